@@ -1,0 +1,67 @@
+"""The ``cosim`` command line.  User errors print one line and exit with code 2."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from .errors import CosimError
+
+
+def _fmus_build(args) -> int:
+    from . import fmu_build
+
+    names = args.names or fmu_build.bundled_plants()
+    for name in names:
+        fmu_build.check_plant_name(name)
+    versions = [args.fmi] if args.fmi else list(fmu_build.FMI_VERSIONS)
+    for name in names:
+        for version in versions:
+            result = fmu_build.build_fmu(name, version, force=args.force)
+            state = "built" if result.compiled else "up to date"
+            print(f"{name:12s} FMI {version}.0  {state:10s} {result.path}")
+    return 0
+
+
+def _fmus_list(args) -> int:
+    from . import fmu_build
+
+    print(f"{'plant':12s} {'FMI':8s} {'FMI 2.0':10s} {'FMI 3.0':10s} description")
+    for name in fmu_build.bundled_plants():
+        table = fmu_build.load_table(name)
+        states = [fmu_build.build_status(name, v) for v in fmu_build.FMI_VERSIONS]
+        print(f"{name:12s} {'2.0 3.0':8s} {states[0]:10s} {states[1]:10s} {table.description}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="cosim", description="Iterative learning control on FMU plants.")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    fmus = sub.add_parser("fmus", help="build and list the bundled plant FMUs")
+    fmus_sub = fmus.add_subparsers(dest="fmus_command", required=True)
+    build = fmus_sub.add_parser("build", help="compile bundled plant FMUs into the cache (only what changed)")
+    build.add_argument("names", nargs="*", metavar="NAME", help="plants to build (default: all)")
+    build.add_argument("--fmi", type=int, choices=(2, 3), help="only this FMI version (default: both)")
+    build.add_argument("--force", action="store_true", help="compile even when the cache is current")
+    build.set_defaults(func=_fmus_build)
+    listing = fmus_sub.add_parser("list", help="each bundled plant, its FMI versions and build state")
+    listing.set_defaults(func=_fmus_list)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except CosimError as exc:
+        print(f"cosim: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print("cosim: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

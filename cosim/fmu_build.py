@@ -1,0 +1,428 @@
+"""Generate and compile the bundled plant FMUs.
+
+Each plant folder under ``fmus/`` holds its physics (``model.c``, ``model_state.h``), a readme and
+one variable table, ``variables.toml``.  From that table this module generates the C side
+(``model_vars.h``, ``model_vars.c``: the ``ModelData`` struct, value references, ranges and start
+values) and the FMI 2.0 and FMI 3.0 model descriptions, compiles the shared library with the
+machine's C compiler together with the FMI glue in ``fmus/common/``, and zips the FMU into a cache
+outside the source tree.  An FMU is identified by a content hash of everything that goes into it,
+so an unchanged plant is never compiled twice and an edited one is rebuilt on next use.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+import tomllib
+import uuid
+import xml.etree.ElementTree as ET
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+from .errors import BuildError, did_you_mean
+
+FMI_VERSIONS = (2, 3)
+_CAUSALITIES = ("parameter", "input", "output")
+_TYPES = ("Real", "Integer", "Boolean")
+_VAR_KEYS = {"causality", "type", "start", "unit", "min", "max", "description", "size"}
+
+
+def source_root() -> Path:
+    """The folder that holds ``common/`` and one folder per bundled plant.
+
+    ``COSIM_FMU_SOURCES`` overrides it (tests use this to build an edited copy)."""
+    env = os.environ.get("COSIM_FMU_SOURCES")
+    if env:
+        return Path(env)
+    here = Path(__file__).resolve().parent
+    for candidate in (here.parent / "fmus", here / "_fmus"):
+        if (candidate / "common").is_dir():
+            return candidate
+    raise BuildError(f"cannot find the plant sources: neither {here.parent / 'fmus'} nor {here / '_fmus'} exists")
+
+
+def cache_root() -> Path:
+    """Where built FMUs live: ``COSIM_CACHE_DIR``, else ``$XDG_CACHE_HOME/cosim``, else ``~/.cache/cosim``."""
+    env = os.environ.get("COSIM_CACHE_DIR")
+    if env:
+        return Path(env)
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    return (Path(xdg) if xdg else Path.home() / ".cache") / "cosim"
+
+
+# --- the variable table -------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Variable:
+    """One scalar FMU variable as the table defines it (array entries are expanded)."""
+
+    name: str          # FMU name, e.g. ``num[3]``
+    field: str         # C member of ModelData, e.g. ``num``
+    index: int | None  # element of an array member, or None
+    causality: str
+    type: str
+    start: float | int | bool | None
+    unit: str | None
+    min: float | None
+    max: float | None
+    description: str
+
+
+@dataclass(frozen=True)
+class PlantTable:
+    """A plant's variable table: the single source of truth for its variables."""
+
+    name: str
+    description: str
+    step: float
+    stop_time: float
+    io: dict
+    variables: tuple[Variable, ...]   # value reference = position + 1 (0 is time)
+    folder: Path
+
+    def value_reference(self, name: str) -> int:
+        for i, v in enumerate(self.variables):
+            if v.name == name:
+                return i + 1
+        raise KeyError(name)
+
+
+def bundled_plants(root: Path | None = None) -> list[str]:
+    """Names of the bundled plants (folders with a ``variables.toml``), sorted."""
+    root = root or source_root()
+    return sorted(p.parent.name for p in root.glob("*/variables.toml"))
+
+
+def check_plant_name(name: str, root: Path | None = None) -> str:
+    names = bundled_plants(root)
+    if name not in names:
+        raise BuildError(f"unknown bundled plant '{name}'{did_you_mean(name, names)}; bundled plants are: "
+                         + ", ".join(names))
+    return name
+
+
+def load_table(name: str, root: Path | None = None) -> PlantTable:
+    """Read and check ``fmus/<name>/variables.toml``."""
+    root = root or source_root()
+    check_plant_name(name, root)
+    path = root / name / "variables.toml"
+    try:
+        raw = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise BuildError(f"{path}: not valid TOML: {exc}") from None
+    model = raw.get("model", {})
+    variables: list[Variable] = []
+    for field, spec in raw.get("variables", {}).items():
+        where = f"{path}: variables.{field}"
+        unknown = set(spec) - _VAR_KEYS
+        if unknown:
+            key = sorted(unknown)[0]
+            raise BuildError(f"{where}: unknown key '{key}'{did_you_mean(key, _VAR_KEYS)}")
+        causality = spec.get("causality")
+        if causality not in _CAUSALITIES:
+            raise BuildError(f"{where}.causality: expected one of {', '.join(_CAUSALITIES)} but was {causality!r}")
+        vtype = spec.get("type", "Real")
+        if vtype not in _TYPES:
+            raise BuildError(f"{where}.type: expected one of {', '.join(_TYPES)} but was {vtype!r}")
+        if causality != "output" and "start" not in spec:
+            raise BuildError(f"{where}: a {causality} needs a start value")
+        size = spec.get("size")
+        starts = spec.get("start")
+        if size is None:
+            elements = [(field, None, starts)]
+        else:
+            starts = list(starts) if isinstance(starts, list) else [starts] * size
+            starts += [0.0] * (size - len(starts))
+            elements = [(f"{field}[{i}]", i, starts[i]) for i in range(size)]
+        for fmu_name, index, start in elements:
+            variables.append(Variable(
+                name=fmu_name, field=field, index=index, causality=causality, type=vtype,
+                start=None if causality == "output" else start, unit=spec.get("unit"),
+                min=spec.get("min"), max=spec.get("max"), description=spec.get("description", "")))
+    return PlantTable(name=model.get("name", name), description=model.get("description", ""),
+                      step=float(model["step"]), stop_time=float(model.get("stop_time", 1.0)),
+                      io=raw.get("io", {}), variables=tuple(variables), folder=root / name)
+
+
+# --- code generation ----------------------------------------------------------------------------
+
+
+def _c_number(x: float) -> str:
+    if x == float("inf"):
+        return "INFINITY"
+    if x == float("-inf"):
+        return "-INFINITY"
+    return repr(float(x))
+
+
+def generate_c(table: PlantTable, token: str) -> tuple[str, str]:
+    """The generated ``model_vars.h`` and ``model_vars.c`` of a plant."""
+    ctype = {"Real": "double", "Integer": "int", "Boolean": "int"}
+    members: dict[str, tuple[str, int | None]] = {}
+    for v in table.variables:
+        size = (v.index + 1) if v.index is not None else None
+        members[v.field] = (ctype[v.type], size)
+    lines = [
+        "/* Generated by cosim.fmu_build from variables.toml: do not edit. */",
+        "#ifndef MODEL_VARS_H", "#define MODEL_VARS_H", '#include "model_state.h"',
+        f'#define MODEL_IDENTIFIER "{table.name}"', f'#define MODEL_TOKEN "{token}"',
+        "typedef struct ModelData {",
+    ]
+    for field, (ct, size) in members.items():
+        lines.append(f"    {ct} {field}{f'[{size}]' if size else ''};")
+    lines += ["    ModelState s;", "} ModelData;", f"#define MODEL_NVARS {len(table.variables) + 1}",
+              "extern const VarInfo MODEL_VARS[MODEL_NVARS];", "#endif", ""]
+    header = "\n".join(lines)
+
+    ctypes_enum = {"Real": "T_REAL", "Integer": "T_INTEGER", "Boolean": "T_BOOLEAN"}
+    caus_enum = {"parameter": "C_PARAMETER", "input": "C_INPUT", "output": "C_OUTPUT"}
+    rows = ['    {"time", T_REAL, C_INDEPENDENT, 0, -INFINITY, INFINITY},']
+    defaults = []
+    for v in table.variables:
+        member = f"{v.field}[{v.index}]" if v.index is not None else v.field
+        offset = f"offsetof(ModelData, {v.field})"
+        if v.index is not None:
+            offset += f" + {v.index} * sizeof({ctype[v.type]})"
+        lo = _c_number(v.min if v.min is not None else (0 if v.type == "Boolean" else float("-inf")))
+        hi = _c_number(v.max if v.max is not None else (1 if v.type == "Boolean" else float("inf")))
+        rows.append(f'    {{"{v.name}", {ctypes_enum[v.type]}, {caus_enum[v.causality]}, {offset}, {lo}, {hi}}},')
+        if v.start is not None:
+            value = int(v.start) if v.type != "Real" else _c_number(v.start)
+            defaults.append(f"    d->{member} = {value};")
+    source = "\n".join([
+        "/* Generated by cosim.fmu_build from variables.toml: do not edit. */",
+        "#include <math.h>", "#include <stddef.h>", '#include "cosim_fmu.h"', "",
+        "const VarInfo MODEL_VARS[MODEL_NVARS] = {", *rows, "};", "",
+        "void model_defaults(ModelData *d) {", *defaults, "}", ""])
+    return header, source
+
+
+def _load_units(root: Path) -> dict[str, dict[str, int]]:
+    return tomllib.loads((root / "common" / "units.toml").read_text())
+
+
+def generate_model_description(table: PlantTable, fmi_version: int, token: str, root: Path) -> str:
+    """The ``modelDescription.xml`` of the FMI 2.0 or 3.0 build."""
+    units = _load_units(root)
+    used = sorted({v.unit for v in table.variables if v.unit})
+    for u in used:
+        if u not in units:
+            raise BuildError(f"{table.folder / 'variables.toml'}: unit '{u}' is not in common/units.toml"
+                             f"{did_you_mean(u, units)}")
+    fmi2 = fmi_version == 2
+    root_el = ET.Element("fmiModelDescription", {
+        "fmiVersion": "2.0" if fmi2 else "3.0", "modelName": table.name,
+        ("guid" if fmi2 else "instantiationToken"): token, "description": table.description,
+        "generationTool": "cosim", "variableNamingConvention": "flat"})
+    cs = {"modelIdentifier": table.name, "canHandleVariableCommunicationStepSize": "true",
+          "canBeInstantiatedOnlyOncePerProcess": "false", "needsExecutionTool": "false"}
+    if fmi2:
+        cs |= {"canGetAndSetFMUstate": "true", "canSerializeFMUstate": "true"}
+        root_el.attrib["numberOfEventIndicators"] = "0"
+    else:
+        cs |= {"canGetAndSetFMUState": "true", "canSerializeFMUState": "true", "hasEventMode": "false",
+               "providesIntermediateUpdate": "false", "canReturnEarlyAfterIntermediateUpdate": "false"}
+    ET.SubElement(root_el, "CoSimulation", cs)
+    if used:
+        unit_defs = ET.SubElement(root_el, "UnitDefinitions")
+        for u in used:
+            ET.SubElement(ET.SubElement(unit_defs, "Unit", {"name": u}), "BaseUnit",
+                          {k: str(e) for k, e in units[u].items()})
+    ET.SubElement(root_el, "DefaultExperiment", {
+        "startTime": "0", "stopTime": repr(table.stop_time), "stepSize": repr(table.step)})
+    mv = ET.SubElement(root_el, "ModelVariables")
+    type3 = {"Real": "Float64", "Integer": "Int32", "Boolean": "Boolean"}
+
+    def add(name: str, vr: int, causality: str, variability: str, vtype: str, extra: dict, description: str = ""):
+        attrs = {"name": name, "valueReference": str(vr), "causality": causality, "variability": variability}
+        if description:
+            attrs["description"] = description
+        if fmi2:
+            sv = ET.SubElement(mv, "ScalarVariable", attrs)
+            ET.SubElement(sv, vtype, extra)
+        else:
+            ET.SubElement(mv, type3[vtype], attrs | extra)
+
+    add("time", 0, "independent", "continuous", "Real", {}, "simulation time")
+    outputs = []
+    for vr, v in enumerate(table.variables, start=1):
+        extra: dict[str, str] = {}
+        if v.start is not None:
+            extra["start"] = ("true" if v.start else "false") if v.type == "Boolean" else repr(v.start)
+        if v.unit and v.type == "Real":
+            extra["unit"] = v.unit
+        for key in ("min", "max"):
+            bound = getattr(v, key)
+            if bound is not None and v.type != "Boolean":
+                extra[key] = repr(int(bound) if v.type == "Integer" else float(bound))
+        variability = {"parameter": "fixed", "input": "continuous" if v.type == "Real" else "discrete",
+                       "output": "continuous" if v.type == "Real" else "discrete"}[v.causality]
+        add(v.name, vr, v.causality, variability, v.type, extra, v.description)
+        if v.causality == "output":
+            outputs.append(vr)
+    ms = ET.SubElement(root_el, "ModelStructure")
+    if fmi2:
+        out_el = ET.SubElement(ms, "Outputs")
+        for vr in outputs:
+            ET.SubElement(out_el, "Unknown", {"index": str(vr + 1)})  # 1-based position in ModelVariables
+        init_el = ET.SubElement(ms, "InitialUnknowns")
+        for vr in outputs:
+            ET.SubElement(init_el, "Unknown", {"index": str(vr + 1)})
+    else:
+        for vr in outputs:
+            ET.SubElement(ms, "Output", {"valueReference": str(vr)})
+        for vr in outputs:
+            ET.SubElement(ms, "InitialUnknown", {"valueReference": str(vr)})
+    ET.indent(root_el)
+    return '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root_el, encoding="unicode") + "\n"
+
+
+# --- hashing, compiling, caching ----------------------------------------------------------------
+
+
+def _input_files(name: str, root: Path) -> list[Path]:
+    files = sorted(p for p in (root / "common").iterdir() if p.is_file())
+    files += sorted(p for p in (root / name).iterdir() if p.is_file())
+    return files
+
+
+def content_hash(name: str, fmi_version: int, root: Path | None = None) -> str:
+    """Hash of every input of one FMU build: plant folder, FMI glue, this generator, FMI version."""
+    root = root or source_root()
+    h = hashlib.sha256(f"fmi{fmi_version}".encode())
+    h.update(Path(__file__).read_bytes())
+    for f in _input_files(name, root):
+        h.update(f.relative_to(root).as_posix().encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()
+
+
+def fmu_cache_path(name: str, fmi_version: int, digest: str) -> Path:
+    return cache_root() / "fmus" / name / f"fmi{fmi_version}-{digest[:16]}.fmu"
+
+
+def find_compiler() -> str:
+    """The C compiler to use: ``$CC``, else the first of cc, gcc, clang on PATH."""
+    cc = os.environ.get("CC")
+    if cc:
+        if shutil.which(cc.split()[0]) is None:
+            raise BuildError(f"CC={cc!r} is not an executable on PATH; install a C compiler or unset CC")
+        return cc
+    for candidate in ("cc", "gcc", "clang"):
+        if shutil.which(candidate):
+            return candidate
+    raise BuildError("no C compiler found (looked for $CC, cc, gcc, clang): install one, e.g. "
+                     "'apt-get install gcc', to build the bundled plant FMUs")
+
+
+def _fmi_headers() -> Path:
+    import fmpy
+
+    path = Path(fmpy.__file__).parent / "c-code"
+    if not (path / "fmi2Functions.h").exists():
+        raise BuildError(f"the FMI headers that fmpy ships are missing from {path}; reinstall fmpy")
+    return path
+
+
+def _platform_folder(fmi_version: int) -> str:
+    import fmpy
+
+    return fmpy.platform if fmi_version == 2 else fmpy.platform_tuple
+
+
+def _compile(table: PlantTable, fmi_version: int, token: str, root: Path, work: Path) -> Path:
+    import fmpy
+
+    header, source = generate_c(table, token)
+    gen = work / "generated"
+    gen.mkdir()
+    (gen / "model_vars.h").write_text(header)
+    (gen / "model_vars.c").write_text(source)
+    tree = work / "fmu"
+    binary_dir = tree / "binaries" / _platform_folder(fmi_version)
+    binary_dir.mkdir(parents=True)
+    library = binary_dir / (table.name + fmpy.sharedLibraryExtension)
+    common = root / "common"
+    cmd = [*find_compiler().split(), "-std=c99", "-O2", "-fPIC", "-shared", "-fvisibility=hidden", "-Wall",
+           f"-I{_fmi_headers()}", f"-I{common}", f"-I{table.folder}", f"-I{gen}",
+           str(common / f"fmi{fmi_version}_glue.c"), str(common / "instance.c"), str(common / "linalg.c"),
+           str(table.folder / "model.c"), str(gen / "model_vars.c"), "-o", str(library), "-lm"]
+    result = subprocess.run(cmd, capture_output=True, text=True)
+    if result.returncode != 0:
+        first = next((ln for ln in result.stderr.splitlines() if "error" in ln), result.stderr.strip()[:300])
+        raise BuildError(f"compiling plant '{table.name}' (FMI {fmi_version}.0) failed: {first}")
+    (tree / "modelDescription.xml").write_text(generate_model_description(table, fmi_version, token, root))
+    docs = tree / "documentation"
+    docs.mkdir()
+    readme = table.folder / "README.md"
+    if readme.exists():
+        shutil.copy(readme, docs / "README.md")
+    archive = work / "plant.fmu"
+    with zipfile.ZipFile(archive, "w", zipfile.ZIP_DEFLATED) as zf:
+        for f in sorted(tree.rglob("*")):
+            if f.is_file():
+                zf.write(f, f.relative_to(tree).as_posix())
+    return archive
+
+
+@contextlib.contextmanager
+def _locked(path: Path):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "w") as fh:
+        try:
+            import fcntl
+        except ImportError:  # not POSIX: builds are rare enough to race harmlessly
+            yield
+            return
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+@dataclass(frozen=True)
+class BuildResult:
+    name: str
+    fmi_version: int
+    path: Path
+    compiled: bool   # False when the cache already held this exact build
+
+
+def build_fmu(name: str, fmi_version: int = 2, force: bool = False) -> BuildResult:
+    """Return the cached FMU of a bundled plant, compiling it first if its sources changed."""
+    if fmi_version not in FMI_VERSIONS:
+        raise BuildError(f"FMI version must be 2 or 3 but was {fmi_version!r}")
+    root = source_root()
+    table = load_table(name, root)
+    digest = content_hash(name, fmi_version, root)
+    target = fmu_cache_path(name, fmi_version, digest)
+    with _locked(target.parent / f".fmi{fmi_version}.lock"):
+        if target.exists() and not force:
+            return BuildResult(name, fmi_version, target, compiled=False)
+        token = "{" + str(uuid.UUID(digest[:32])) + "}"
+        with tempfile.TemporaryDirectory(prefix=f"cosim-build-{name}-") as tmp:
+            archive = _compile(table, fmi_version, token, root, Path(tmp))
+            for stale in target.parent.glob(f"fmi{fmi_version}-*.fmu"):
+                stale.unlink()
+            partial = target.with_suffix(".partial")
+            shutil.copyfile(archive, partial)   # the cache may sit on another file system than tmp
+            os.replace(partial, target)
+    return BuildResult(name, fmi_version, target, compiled=True)
+
+
+def build_status(name: str, fmi_version: int) -> str:
+    """``current``, ``stale`` (an older build is cached) or ``not built``."""
+    root = source_root()
+    target = fmu_cache_path(name, fmi_version, content_hash(name, fmi_version, root))
+    if target.exists():
+        return "current"
+    if any(target.parent.glob(f"fmi{fmi_version}-*.fmu")):
+        return "stale"
+    return "not built"

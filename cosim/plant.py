@@ -1,0 +1,441 @@
+"""FMU plants: open a bundled plant or any co-simulation ``.fmu`` and run whole trials on it.
+
+An :class:`FmuPlant` extracts and instantiates its FMU once; each :meth:`FmuPlant.run_trial`
+resets it, applies the parameters, initializes at ``t0`` and steps it sample by sample, with the
+time of sample ``n`` computed as ``t0 + n*h`` (never accumulated).  FMI 2.0 and FMI 3.0 are two
+small adapters behind one interface; fmpy's camelCase stays inside them.
+
+Sample convention: ``inputs[n]`` is applied at ``time[n]`` and held until ``time[n+1]``;
+``outputs[n]`` are the FMU's outputs at ``time[n]`` after ``inputs[n]`` is set.  A trial of N
+samples therefore makes N - 1 communication steps.  With this convention the ``lti`` plant
+``0.09516 q^-1 / (1 - 0.9048 q^-1)`` answers an impulse at n = 0 with ``y[0] = 0``, ``y[1] = 0.09516``.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import shutil
+import tempfile
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import PlantError, did_you_mean
+
+
+@dataclass(frozen=True)
+class Trial:
+    """One trial's signals; every array has one row per sample.
+
+    Attributes
+    ----------
+    time : ndarray, shape (N,)
+        ``t0 + n*h``.
+    inputs : ndarray, shape (N, n_inputs)
+        What was sent to the FMU's ILC inputs (for a reference input: r + u_k).
+    measured : ndarray, shape (N, n_measured)
+        The outputs the learner may use (y).
+    controlled : ndarray, shape (N, n_controlled)
+        The outputs the task is judged on (z).
+    outputs : mapping of str to ndarray, shape (N,)
+        Every recorded FMU output by its own name.
+    """
+
+    time: np.ndarray
+    inputs: np.ndarray
+    measured: np.ndarray
+    controlled: np.ndarray
+    outputs: Mapping[str, np.ndarray] = field(default_factory=dict)
+
+    @property
+    def n_samples(self) -> int:
+        return len(self.time)
+
+
+# --- FMI adapters: the only place that speaks fmpy ----------------------------------------------
+
+
+class _Fmi2:
+    def __init__(self, md, unzipdir: str, instance_name: str, log):
+        from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                               fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+        import fmpy
+
+        self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir,
+                             modelIdentifier=md.coSimulation.modelIdentifier, instanceName=instance_name)
+        self._callbacks = fmi2CallbackFunctions()
+        self._callbacks.logger = fmi2CallbackLoggerTYPE(
+            lambda env, name, status, category, message: log(status, category, message))
+        self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(fmpy.calloc)
+        self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(fmpy.free)
+        try:
+            from fmpy.logging import addLoggerProxy
+
+            addLoggerProxy(ctypes.byref(self._callbacks))  # formats the FMU's printf-style messages
+        except Exception:  # no native proxy for this platform: messages arrive unformatted
+            pass
+        self.fmu.instantiate(callbacks=self._callbacks)
+        self.c = self.fmu.component
+
+    def start(self, t0: float) -> None:
+        self.fmu.setupExperiment(startTime=t0)
+
+    def enter_init(self, t0: float) -> None:
+        self.fmu.enterInitializationMode()
+
+    def exit_init(self) -> None:
+        self.fmu.exitInitializationMode()
+
+    def set_real(self, vrs, values) -> None:
+        self.fmu.fmi2SetReal(self.c, vrs, len(vrs), values)
+
+    def get_real(self, vrs, out) -> None:
+        self.fmu.fmi2GetReal(self.c, vrs, len(vrs), out)
+
+    def set_scalar(self, vtype: str, vr: int, value) -> None:
+        setter = {"Real": self.fmu.setReal, "Integer": self.fmu.setInteger, "Boolean": self.fmu.setBoolean}
+        setter[vtype]([vr], [value])
+
+    def do_step(self, t: float, h: float) -> None:
+        self.fmu.fmi2DoStep(self.c, t, h, 1)
+
+    def reset(self) -> None:
+        self.fmu.reset()
+
+    def close(self) -> None:
+        self.fmu.freeInstance()
+
+
+class _Fmi3:
+    def __init__(self, md, unzipdir: str, instance_name: str, log):
+        from fmpy.fmi3 import FMU3Slave, fmi3Boolean, fmi3Float64
+
+        self.fmu = FMU3Slave(guid=md.guid, unzipDirectory=unzipdir,
+                             modelIdentifier=md.coSimulation.modelIdentifier, instanceName=instance_name)
+        self.fmu.instantiate(logMessage=lambda env, status, category, message: log(status, category, message))
+        self.c = self.fmu.component
+        self._flags = [fmi3Boolean() for _ in range(3)]
+        self._last = fmi3Float64()
+
+    def start(self, t0: float) -> None:
+        pass
+
+    def enter_init(self, t0: float) -> None:
+        self.fmu.enterInitializationMode(startTime=t0)
+
+    def exit_init(self) -> None:
+        self.fmu.exitInitializationMode()
+
+    def set_real(self, vrs, values) -> None:
+        self.fmu.fmi3SetFloat64(self.c, vrs, len(vrs), values, len(vrs))
+
+    def get_real(self, vrs, out) -> None:
+        self.fmu.fmi3GetFloat64(self.c, vrs, len(vrs), out, len(vrs))
+
+    def set_scalar(self, vtype: str, vr: int, value) -> None:
+        setter = {"Float64": self.fmu.setFloat64, "Int32": self.fmu.setInt32, "Boolean": self.fmu.setBoolean}
+        setter[vtype]([vr], [value])
+
+    def do_step(self, t: float, h: float) -> None:
+        a, b, c = self._flags
+        self.fmu.fmi3DoStep(self.c, t, h, True, ctypes.byref(a), ctypes.byref(b), ctypes.byref(c),
+                            ctypes.byref(self._last))
+
+    def reset(self) -> None:
+        self.fmu.reset()
+
+    def close(self) -> None:
+        self.fmu.freeInstance()
+
+
+# --- the plant ------------------------------------------------------------------------------------
+
+_REAL_TYPES = ("Real", "Float64")
+
+
+@dataclass(frozen=True)
+class _Var:
+    name: str
+    vr: int
+    type: str
+    causality: str
+    unit: str | None
+
+
+class FmuPlant:
+    """A co-simulation FMU that runs trials.
+
+    Parameters
+    ----------
+    fmu : str or Path
+        Path to a ``.fmu`` file.
+    inputs : sequence of str, optional
+        FMU inputs that receive the trial input, in column order. Default: every Real input.
+    measured, controlled : sequence of str, optional
+        FMU outputs that are measured (learned from) and controlled (evaluated). Default: every
+        Real output, for both.
+    parameters : mapping of str to value, optional
+        Parameter values by FMU variable name, applied at the start of every trial.
+    step : float, optional
+        Communication step h in seconds. Default: the FMU's default experiment step size.
+    label : str, optional
+        How messages name this plant (default: the file name).
+    """
+
+    def __init__(self, fmu: str | Path, *, inputs: Sequence[str] | None = None,
+                 measured: Sequence[str] | None = None, controlled: Sequence[str] | None = None,
+                 parameters: Mapping[str, object] | None = None, step: float | None = None,
+                 label: str | None = None, instance_name: str = "cosim"):
+        import fmpy
+        from fmpy.model_description import read_model_description
+
+        self.path = Path(fmu)
+        self.label = label or self.path.name
+        if not self.path.is_file():
+            raise PlantError(f"{self.path}: no such FMU file")
+        self.log: list[tuple[int, str, str]] = []
+        try:
+            md = read_model_description(str(self.path), validate=False)
+        except Exception as exc:
+            raise PlantError(f"{self.label}: cannot read modelDescription.xml: {exc}") from None
+        if md.coSimulation is None:
+            raise PlantError(f"{self.label}: not a co-simulation FMU (it offers no <CoSimulation> interface)")
+        self.model_description = md
+        self.fmi_version = 2 if md.fmiVersion == "2.0" else 3
+        self.variables = {v.name: _Var(v.name, v.valueReference, v.type, v.causality, v.unit)
+                          for v in md.modelVariables}
+        real = [v for v in self.variables.values() if v.type in _REAL_TYPES]
+        self.input_names = self._pick(inputs, [v.name for v in real if v.causality == "input"], "input", ("input",))
+        outs = [v.name for v in real if v.causality == "output"]
+        self.measured_names = self._pick(measured, outs, "measured output", ("output", "local"))
+        self.controlled_names = self._pick(controlled, outs, "controlled output", ("output", "local"))
+        self.recorded_names = list(dict.fromkeys([*self.measured_names, *self.controlled_names, *outs]))
+        self.parameters: dict[str, object] = {}
+        self.set_parameters(parameters or {})
+        de = md.defaultExperiment
+        default_step = float(de.stepSize) if de is not None and de.stepSize else None
+        self.step = float(step) if step is not None else default_step
+        if self.step is None or not self.step > 0:
+            raise PlantError(f"{self.label}: the FMU declares no default step size; give the communication step "
+                             f"explicitly (expected a number > 0 but was {step!r})")
+        self.start_time = float(de.startTime) if de is not None and de.startTime else 0.0
+
+        self._vr_in = (ctypes.c_uint * len(self.input_names))(*[self.variables[n].vr for n in self.input_names])
+        self._vr_out = (ctypes.c_uint * len(self.recorded_names))(
+            *[self.variables[n].vr for n in self.recorded_names])
+        self._buf_in = (ctypes.c_double * len(self.input_names))()
+        self._buf_out = (ctypes.c_double * len(self.recorded_names))()
+        self._unzipdir = tempfile.mkdtemp(prefix="cosim-fmu-")
+        try:
+            fmpy.extract(str(self.path), unzipdir=self._unzipdir)
+            adapter = _Fmi2 if self.fmi_version == 2 else _Fmi3
+            self._fmi = adapter(md, self._unzipdir, instance_name, self._record_log)
+        except Exception as exc:
+            shutil.rmtree(self._unzipdir, ignore_errors=True)
+            raise PlantError(f"{self.label}: cannot instantiate: {exc}{self._last_log()}") from None
+        self._fresh = True
+
+    # -- configuration -----------------------------------------------------------------------
+
+    def _pick(self, names, default, what, causalities) -> list[str]:
+        chosen = list(default if names is None else names)
+        if not chosen:
+            raise PlantError(f"{self.label}: expected at least one {what} but the FMU has none of causality "
+                             f"{'/'.join(causalities)}")
+        for name in chosen:
+            self._check_variable(name, what, causalities)
+        return chosen
+
+    def _check_variable(self, name: str, what: str, causalities: Sequence[str]) -> _Var:
+        v = self.variables.get(name)
+        if v is None:
+            candidates = [n for n, x in self.variables.items() if x.causality in causalities]
+            raise PlantError(f"{self.label}: no variable '{name}' to use as {what}{did_you_mean(name, candidates)}"
+                             f"; {'/'.join(causalities)} variables are: {', '.join(candidates) or '(none)'}")
+        if v.causality not in causalities:
+            raise PlantError(f"{self.label}: variable '{name}' cannot be the {what}: expected causality "
+                             f"{' or '.join(causalities)} but it is {v.causality}")
+        if what != "parameter" and v.type not in _REAL_TYPES:
+            raise PlantError(f"{self.label}: variable '{name}' cannot be the {what}: expected a Real but it is {v.type}")
+        return v
+
+    def set_parameters(self, values: Mapping[str, object]) -> None:
+        """Set parameters by FMU variable name; they take effect from the next trial on."""
+        for name, value in values.items():
+            v = self._check_variable(name, "parameter", ("parameter", "structuralParameter"))
+            self.parameters[name] = _coerce(self.label, name, v.type, value)
+
+    # -- trials ------------------------------------------------------------------------------
+
+    @property
+    def n_inputs(self) -> int:
+        return len(self.input_names)
+
+    def time_vector(self, n_samples: int, t0: float | None = None) -> np.ndarray:
+        """``t0 + n*h`` for n = 0 .. n_samples - 1."""
+        t0 = self.start_time if t0 is None else t0
+        return t0 + np.arange(n_samples) * self.step
+
+    def _as_input(self, u) -> np.ndarray:
+        u = np.asarray(u, dtype=float)
+        if u.ndim == 1:
+            u = u[:, None]
+        if u.ndim != 2 or u.shape[1] != self.n_inputs or u.shape[0] < 1:
+            raise PlantError(f"{self.label}: trial input has shape {u.shape} but the plant has {self.n_inputs} "
+                             f"input(s) ({', '.join(self.input_names)}): expected (N, {self.n_inputs}) with N >= 1")
+        return u
+
+    def _samples(self, u: np.ndarray, t0: float) -> Iterator[np.ndarray]:
+        """Run one trial, yielding the recorded outputs of each sample as soon as they are known."""
+        fmi, h = self._fmi, self.step
+        n_samples = len(u)
+        try:
+            if not self._fresh:
+                fmi.reset()
+            self._fresh = False
+            fmi.start(t0)
+            for name, value in self.parameters.items():
+                v = self.variables[name]
+                fmi.set_scalar(v.type, v.vr, value)
+            fmi.enter_init(t0)
+            for n in range(n_samples):
+                self._buf_in[:] = u[n]
+                fmi.set_real(self._vr_in, self._buf_in)
+                if n == 0:
+                    fmi.exit_init()
+                fmi.get_real(self._vr_out, self._buf_out)
+                yield np.frombuffer(self._buf_out, dtype=float).copy()
+                if n < n_samples - 1:
+                    fmi.do_step(t0 + n * h, h)
+        except PlantError:
+            raise
+        except Exception as exc:
+            t = t0 + n * h if "n" in locals() else t0
+            raise PlantError(f"{self.label}: {exc} (trial time t = {t:.6g} s){self._last_log()}") from None
+
+    def run_trial(self, u, t0: float | None = None) -> Trial:
+        """Run one trial from the input array ``u`` (shape (N,) or (N, n_inputs))."""
+        u = self._as_input(u)
+        t0 = self.start_time if t0 is None else float(t0)
+        out = np.empty((len(u), len(self.recorded_names)))
+        for n, row in enumerate(self._samples(u, t0)):
+            out[n] = row
+        return self._trial(u, t0, out)
+
+    def _trial(self, u: np.ndarray, t0: float, out: np.ndarray) -> Trial:
+        col = {name: i for i, name in enumerate(self.recorded_names)}
+        return Trial(time=self.time_vector(len(u), t0), inputs=u,
+                     measured=out[:, [col[n] for n in self.measured_names]],
+                     controlled=out[:, [col[n] for n in self.controlled_names]],
+                     outputs={name: out[:, i] for name, i in col.items()})
+
+    # -- logging and life cycle --------------------------------------------------------------
+
+    def _record_log(self, status, category, message) -> None:
+        def text(x):
+            return x.decode("utf-8", "replace") if isinstance(x, bytes) else str(x)
+
+        self.log.append((int(status), text(category), text(message)))
+        del self.log[:-200]
+
+    def _last_log(self) -> str:
+        errors = [m for s, _, m in self.log if s >= 2]
+        return f"; the FMU says: {errors[-1]}" if errors else ""
+
+    def close(self) -> None:
+        fmi = getattr(self, "_fmi", None)
+        if fmi is not None:
+            try:
+                fmi.close()
+            finally:
+                self._fmi = None
+                shutil.rmtree(self._unzipdir, ignore_errors=True)
+
+    def __enter__(self) -> FmuPlant:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:
+            pass
+
+
+def _coerce(label: str, name: str, vtype: str, value):
+    if vtype in ("Boolean",):
+        if isinstance(value, bool):
+            return value
+        raise PlantError(f"{label}: parameter '{name}' is a Boolean: expected true or false but was {value!r}")
+    if vtype in ("Integer", "Int32", "Int64", "Int16", "Int8", "UInt8", "UInt16", "UInt32", "UInt64"):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+            raise PlantError(f"{label}: parameter '{name}' is an Integer: expected a whole number but was {value!r}")
+        return int(value)
+    if vtype in _REAL_TYPES or vtype == "Float32":
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+            raise PlantError(f"{label}: parameter '{name}' is a Real: expected a number but was {value!r}")
+        return float(value)
+    raise PlantError(f"{label}: parameter '{name}' has type {vtype}, which cosim cannot set yet")
+
+
+def open_plant(plant: str | Path, *, fmi_version: int | None = None, inputs: Sequence[str] | None = None,
+               measured: Sequence[str] | None = None, controlled: Sequence[str] | None = None,
+               parameters: Mapping[str, object] | None = None, step: float | None = None) -> FmuPlant:
+    """Open a bundled plant by name (building its FMU on first use) or any ``.fmu`` by path.
+
+    A bundled plant's inputs, measured and controlled outputs default to the ``[io]`` table of its
+    ``variables.toml``; ``fmi_version`` (2 or 3, default 2) picks which of its two builds to run.
+    """
+    from . import fmu_build
+
+    text = str(plant)
+    if text.endswith(".fmu") or Path(text).is_file():
+        if fmi_version is not None:
+            raise PlantError(f"{text}: fmi_version is only for bundled plants; a .fmu file has its own")
+        return FmuPlant(text, inputs=inputs, measured=measured, controlled=controlled, parameters=parameters,
+                        step=step)
+    fmu_build.check_plant_name(text)
+    table = fmu_build.load_table(text)
+    built = fmu_build.build_fmu(text, fmi_version or 2)
+    return FmuPlant(built.path, inputs=inputs or table.io.get("ilc_input"),
+                    measured=measured or table.io.get("measured"), controlled=controlled or table.io.get("controlled"),
+                    parameters=parameters, step=step, label=f"plant '{text}' (FMI {built.fmi_version}.0)")
+
+
+def check_plant(plant: FmuPlant, n_samples: int = 200, seed: int = 0) -> None:
+    """Check what the trial loop relies on; raise AssertionError naming the first broken promise.
+
+    1. The same input twice gives bit-identical outputs.
+    2. Reset leaves no state: a trial after a different trial equals the first one.
+    3. Two instances of the same FMU in one process are independent, stepped interleaved.
+    """
+    rng = np.random.default_rng(seed)
+    # Smooth inputs of the size of one unit, so every plant moves but none saturates.
+    base = np.cumsum(rng.standard_normal((n_samples, plant.n_inputs)), axis=0) / np.sqrt(n_samples)
+    other = np.sin(np.linspace(0, 3 * np.pi, n_samples))[:, None] * np.ones(plant.n_inputs)
+    first = plant.run_trial(base)
+    again = plant.run_trial(base)
+    if not all(np.array_equal(first.outputs[k], again.outputs[k]) for k in first.outputs):
+        raise AssertionError(f"{plant.label}: the same input twice gave different outputs")
+    plant.run_trial(other)
+    after = plant.run_trial(base)
+    if not all(np.array_equal(first.outputs[k], after.outputs[k]) for k in first.outputs):
+        raise AssertionError(f"{plant.label}: reset left state behind (a trial after another one differs)")
+    twin = FmuPlant(plant.path, inputs=plant.input_names, measured=plant.measured_names,
+                    controlled=plant.controlled_names, parameters=plant.parameters, step=plant.step,
+                    label=plant.label + " (second instance)")
+    try:
+        solo = twin.run_trial(other)
+        mine = plant._samples(plant._as_input(base), plant.start_time)
+        theirs = twin._samples(twin._as_input(other), twin.start_time)
+        pairs = list(zip(mine, theirs))
+    finally:
+        twin.close()
+    together = (np.array([a for a, _ in pairs]), np.array([b for _, b in pairs]))
+    alone = tuple(np.column_stack([t.outputs[k] for k in plant.recorded_names]) for t in (first, solo))
+    if not all(np.array_equal(x, y) for x, y in zip(together, alone)):
+        raise AssertionError(f"{plant.label}: two instances stepped together disturb each other")

@@ -1,0 +1,78 @@
+/* The part of an FMU that does not depend on the FMI version: the instance, its variables,
+ * its life cycle and its snapshots.  fmi2_glue.c and fmi3_glue.c translate the two APIs onto it;
+ * each plant supplies only its physics (model.c) and its variable table (variables.toml, from
+ * which the build generates model_vars.h / model_vars.c). */
+#ifndef COSIM_FMU_H
+#define COSIM_FMU_H
+
+#include <stddef.h>
+#include <stdarg.h>
+
+/* Status codes share their numbers with fmi2Status and fmi3Status. */
+enum { ST_OK = 0, ST_WARNING = 1, ST_DISCARD = 2, ST_ERROR = 3, ST_FATAL = 4 };
+
+typedef enum { T_REAL, T_INTEGER, T_BOOLEAN } VarType;
+typedef enum { C_INDEPENDENT, C_PARAMETER, C_INPUT, C_OUTPUT } VarCausality;
+
+typedef struct {
+    const char *name;
+    VarType type;
+    VarCausality causality;
+    size_t offset;          /* byte offset of the value inside ModelData */
+    double min, max;        /* accepted range of a parameter or input (inclusive) */
+} VarInfo;
+
+#include "model_vars.h"     /* generated: ModelData, MODEL_VARS, MODEL_NVARS, MODEL_TOKEN */
+
+typedef enum { MODE_INSTANTIATED, MODE_INIT, MODE_STEP, MODE_TERMINATED, MODE_ERROR } Mode;
+
+struct Instance;
+typedef void (*LogSink)(struct Instance *m, int status, const char *category, const char *message);
+
+typedef struct Instance {
+    char name[256];
+    void *env;              /* the importer's instance environment */
+    void *logger;           /* the importer's callback, called by `sink` */
+    LogSink sink;
+    int logging_on;
+    Mode mode;
+    double time;
+    int outputs_current;    /* outputs agree with the current state and inputs */
+    ModelData d;
+} Instance;
+
+/* What get/set FMU state saves: everything that evolves, nothing that names the instance. */
+typedef struct {
+    Mode mode;
+    double time;
+    int outputs_current;
+    ModelData d;
+} Snapshot;
+
+/* --- the plant's physics (model.c) --------------------------------------------------------- */
+void model_defaults(ModelData *d);                 /* generated: start values of the table */
+int model_initialize(struct Instance *m);          /* check parameters, set the initial state */
+void model_outputs(struct Instance *m);            /* outputs from the state and the inputs */
+int model_step(struct Instance *m, double h);      /* advance the state by one communication step */
+
+/* --- the version-independent life cycle (instance.c) ---------------------------------------- */
+void inst_log(Instance *m, int status, const char *category, const char *fmt, ...);
+Instance *inst_new(const char *name, const char *token, void *env, void *logger, LogSink sink,
+                   int logging_on);
+void inst_free(Instance *m);
+int inst_enter_init(Instance *m, double start_time);
+int inst_exit_init(Instance *m);
+int inst_do_step(Instance *m, double current_time, double h);
+int inst_reset(Instance *m);
+int inst_terminate(Instance *m);
+int inst_get(Instance *m, VarType type, const unsigned int vr[], size_t nvr, void *values);
+int inst_set(Instance *m, VarType type, const unsigned int vr[], size_t nvr, const void *values);
+int inst_get_state(Instance *m, void **state);
+int inst_set_state(Instance *m, const void *state);
+int inst_free_state(Instance *m, void **state);
+size_t inst_state_size(void);
+int inst_serialize_state(Instance *m, const void *state, char *bytes, size_t size);
+int inst_deserialize_state(Instance *m, const char *bytes, size_t size, void **state);
+int inst_unsupported(Instance *m, const char *function);
+
+#endif

@@ -1,0 +1,11 @@
+/* What two_mass keeps between samples besides its variables. */
+#ifndef TWO_MASS_STATE_H
+#define TWO_MASS_STATE_H
+typedef struct {
+    double x[4];          /* y, dy/dt, z, dz/dt */
+    double Ad[16], Bd[4]; /* zero-order-hold discretization over one controller sample */
+    double e_prev;        /* control error of the previous sample */
+    double D;             /* filtered derivative term of the previous sample */
+    double A[16];         /* continuous-time system matrix, kept for the arm acceleration */
+} ModelState;
+#endif
