@@ -34,9 +34,49 @@ def _fmus_list(args) -> int:
     return 0
 
 
+def _run(args) -> int:
+    from .loop import run_recipe
+    from .recipe import load_recipe
+
+    recipe = load_recipe(args.recipe)
+    result = run_recipe(recipe, trials=args.trials, output=args.output, quiet=args.quiet, spawn=args.spawn,
+                        connect=args.connect)
+    last, first = result.metrics[-1], result.metrics[0]
+    line = (f"{recipe.run.name}: {result.status}: {result.message}; controlled RMS {last['z_rms']:.4g} "
+            f"(trial 0: {first['z_rms']:.4g}), learning RMS {last['e_rms']:.4g} (trial 0: {first['e_rms']:.4g}); "
+            f"results in {result.output}")
+    print(line, file=sys.stderr if result.exit_code else sys.stdout)
+    return result.exit_code
+
+
+def _view(args) -> int:
+    import subprocess
+    from pathlib import Path
+
+    target = Path(args.run)
+    rrd = target / "run.rrd" if target.is_dir() else target
+    if not rrd.is_file():
+        raise CosimError(f"{target}: no rerun recording (expected {rrd}); run the recipe with [log] rerun = true")
+    return subprocess.call([sys.executable, "-m", "rerun", str(rrd)])
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="cosim", description="Iterative learning control on FMU plants.")
     sub = parser.add_subparsers(dest="command", required=True)
+
+    run = sub.add_parser("run", help="run a recipe's ILC trials and log them")
+    run.add_argument("recipe", help="recipe file (TOML)")
+    run.add_argument("--trials", type=int, help="number of trials (overrides [run] trials)")
+    run.add_argument("--output", help="output folder (overrides [run] output)")
+    run.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    sink = run.add_mutually_exclusive_group()
+    sink.add_argument("--spawn", action="store_true", help="stream to a new rerun viewer instead of run.rrd")
+    sink.add_argument("--connect", metavar="URL", help="stream to a running rerun viewer (gRPC URL)")
+    run.set_defaults(func=_run)
+
+    view = sub.add_parser("view", help="open a run's recording in the rerun viewer")
+    view.add_argument("run", help="run folder (or a .rrd file)")
+    view.set_defaults(func=_view)
 
     fmus = sub.add_parser("fmus", help="build and list the bundled plant FMUs")
     fmus_sub = fmus.add_subparsers(dest="fmus_command", required=True)

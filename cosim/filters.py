@@ -1,0 +1,70 @@
+"""Q filters and L operators of classical ILC, applied to whole trials (non-causal in time).
+
+Arrays are shaped ``(N, channels)``; every operation acts per channel along axis 0.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import signal
+
+
+def shift_ahead(e: np.ndarray, delta: int) -> np.ndarray:
+    """The non-causal shift ``q^delta``: ``(q^delta e)(t) = e(t + delta)``.
+
+    The last ``delta`` samples look past the end of the trial, where the error is unknown; they
+    are filled with zero, so the update there leaves u unchanged (a standard choice: nothing is
+    learned from samples that were never measured).
+    """
+    e = np.asarray(e, dtype=float)
+    if delta < 0:
+        raise ValueError(f"delta must be >= 0 but was {delta}")
+    out = np.zeros_like(e)
+    n = len(e)
+    if delta < n:
+        out[: n - delta] = e[delta:]
+    return out
+
+
+def butterworth_sos(order: int, cutoff: float) -> np.ndarray:
+    """Second-order sections of a digital Butterworth low-pass, ``cutoff`` as a fraction of Nyquist."""
+    if not 0 < cutoff < 1:
+        raise ValueError(f"cutoff must lie in (0, 1) as a fraction of the Nyquist frequency but was {cutoff}")
+    if order < 1:
+        raise ValueError(f"order must be >= 1 but was {order}")
+    return signal.butter(order, cutoff, btype="low", output="sos")
+
+
+def zero_phase_lowpass(x: np.ndarray, order: int, cutoff: float) -> np.ndarray:
+    """Zero-phase low-pass ``Q(q) = Qbar(q) Qbar(1/q)``: a Butterworth run forward then backward.
+
+    Parameters
+    ----------
+    x : ndarray, shape (N,) or (N, channels)
+    order : int
+        Order of the Butterworth ``Qbar`` (the zero-phase Q has twice this order in magnitude).
+    cutoff : float
+        Cut-off of ``Qbar`` as a fraction of the Nyquist frequency.
+
+    Notes
+    -----
+    The edges are where a forward-backward filter goes wrong.  Each pass here starts in the
+    steady state of its first input value, i.e. the trial is taken to be at rest at its edge
+    values before it starts and after it ends — which is what a machine between trials is.  A
+    signal that starts and ends at rest therefore passes unchanged near both ends, and one that
+    ends away from zero is not pulled towards zero.  scipy's default (an odd reflection about the
+    end value) continues the slope instead; in ILC with L = kappa q^delta the last delta samples of
+    u are never learned, the reflection amplifies that step, and the filter re-injects it every
+    iteration: on Norrlöf's Example 1 with a reference that ends at 1 it raised the converged RMS
+    error from 2.9e-5 to 1.0e-2 (tests/test_filters.py measures it).
+    """
+    x = np.asarray(x, dtype=float)
+    squeeze = x.ndim == 1
+    if squeeze:
+        x = x[:, None]
+    sos = butterworth_sos(order, cutoff)
+    zi = signal.sosfilt_zi(sos)[:, :, None]           # (sections, 2, 1): steady state for a unit input
+    forward, _ = signal.sosfilt(sos, x, axis=0, zi=zi * x[0])
+    backward, _ = signal.sosfilt(sos, forward[::-1], axis=0, zi=zi * forward[-1])
+    out = backward[::-1]
+    return out[:, 0] if squeeze else out

@@ -1,0 +1,121 @@
+"""Learners: the ILC update laws, behind one small protocol and a registry.
+
+A learner class has
+
+- ``name``: its registered name, the recipe's ``[learner] kind``;
+- ``Params``: a frozen dataclass whose fields are its recipe keys (checked by cosim.recipe);
+- ``__init__(problem, params)``: built from the :class:`Problem`, never from the plant;
+- ``initial_input() -> u_0`` and ``update(k, u_k, e_k, trial) -> u_{k+1}``, arrays ``(N, channels)``.
+
+Third-party learners register through the entry-point group ``cosim.learners`` (each entry point
+names a learner class), or by calling :func:`register` before the run.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from importlib import metadata
+from typing import ClassVar, Protocol, runtime_checkable
+
+import numpy as np
+
+from ..errors import RecipeError, did_you_mean
+
+
+@dataclass(frozen=True)
+class Problem:
+    """What a learner is built from: the task, not the plant.
+
+    Attributes
+    ----------
+    reference : ndarray, shape (N, channels)
+        r, the desired output per channel.
+    time : ndarray, shape (N,)
+    step : float
+        Sample time h in seconds.
+    ilc_enters : str
+        ``"reference"`` (the plant input is r + u_k) or ``"input"`` (the plant input is u_k).
+    """
+
+    reference: np.ndarray
+    time: np.ndarray
+    step: float
+    ilc_enters: str = "reference"
+
+    @property
+    def n_samples(self) -> int:
+        return self.reference.shape[0]
+
+    @property
+    def n_channels(self) -> int:
+        return self.reference.shape[1]
+
+
+@runtime_checkable
+class Learner(Protocol):
+    name: ClassVar[str]
+
+    def initial_input(self) -> np.ndarray: ...
+
+    def update(self, k: int, u: np.ndarray, e: np.ndarray, trial) -> np.ndarray: ...
+
+
+_REGISTRY: dict[str, type] = {}
+_entry_points_loaded = False
+
+
+def register(cls: type) -> type:
+    """Register a learner class under ``cls.name`` (usable as a decorator)."""
+    for attr in ("name", "Params", "initial_input", "update"):
+        if not hasattr(cls, attr):
+            raise TypeError(f"learner {cls.__qualname__} lacks '{attr}'")
+    _REGISTRY[cls.name] = cls
+    return cls
+
+
+def _load_entry_points() -> None:
+    global _entry_points_loaded
+    if _entry_points_loaded:
+        return
+    _entry_points_loaded = True
+    for ep in metadata.entry_points(group="cosim.learners"):
+        try:
+            register(ep.load())
+        except Exception as exc:  # a broken plug-in must not take the built-in learners down
+            import warnings
+
+            warnings.warn(f"cosim: learner plug-in '{ep.name}' failed to load: {exc}", stacklevel=2)
+
+
+def registered_learners() -> list[str]:
+    _load_entry_points()
+    return sorted(_REGISTRY)
+
+
+def learner_class(name: str, where: str = "learner") -> type:
+    """The learner class registered as ``name``; a close name gets a "did you mean"."""
+    _load_entry_points()
+    if name not in _REGISTRY:
+        known = registered_learners()
+        raise RecipeError(f"{where}: unknown learner '{name}'{did_you_mean(name, known)}; "
+                          f"registered learners are: {', '.join(known)}")
+    return _REGISTRY[name]
+
+
+def per_channel(value, n_channels: int, what: str) -> list:
+    """A scalar for every channel, or a list with one entry per channel."""
+    if isinstance(value, tuple):
+        if len(value) != n_channels:
+            raise RecipeError(f"{what}: expected one value per channel ({n_channels}) but found {len(value)}")
+        return list(value)
+    return [value] * n_channels
+
+
+def initial_input(problem: Problem, u0: str) -> np.ndarray:
+    """u_0: zero, or the reference itself (Butcher et al.: u_0 = y_d when u_k is the plant input)."""
+    if u0 == "reference":
+        return problem.reference.copy()
+    return np.zeros_like(problem.reference)
+
+
+from . import heuristic  # noqa: E402,F401  (registers the built-in learners)

@@ -1,0 +1,155 @@
+"""rerun logging of an ILC run — the only module that imports rerun.
+
+Layout of a recording:
+
+- ``reference/<c>``: r of channel c, once.
+- ``trial/<signal>/<c>/<k>``: signal (y, z, u, e) of channel c in trial k, sent in bulk with
+  ``send_columns`` on the ``time`` timeline (seconds in the trial) and the ``iteration`` timeline
+  (= k), styled once as static.
+- ``metrics/<name>``: one scalar per trial on the ``iteration`` timeline.
+- ``overview/log10_rms``: bar chart of the controlled error's log10 RMS per trial so far, and
+  ``overview/error_map``: log10|e| over (iteration x time); both static, so they show on any timeline.
+
+The blueprint is declared once: one time-series view per signal with the reference beside it,
+then the metrics, the overview bar chart and the error map.
+"""
+
+from __future__ import annotations
+
+import colorsys
+from pathlib import Path
+
+import numpy as np
+
+_MAP_COLUMNS = 512         # the error map keeps at most this many time columns (max-pooled)
+_SIGNAL_TITLES = {"y": "y: measured output", "z": "z: controlled output", "u": "u: ILC input",
+                  "e": "e: learning error r - y", "r": "r: reference"}
+
+
+def _iteration_color(k: int, trials: int) -> list[int]:
+    """From light to saturated blue as k grows, so the last trial stands out."""
+    frac = k / max(1, trials - 1)
+    r, g, b = colorsys.hls_to_rgb(0.6, 0.8 - 0.45 * frac, 0.4 + 0.5 * frac)
+    return [int(255 * r), int(255 * g), int(255 * b)]
+
+
+def _pool_columns(row: np.ndarray) -> np.ndarray:
+    n = len(row)
+    if n <= _MAP_COLUMNS:
+        return row
+    edges = np.linspace(0, n, _MAP_COLUMNS + 1).astype(int)
+    return np.maximum.reduceat(row, edges[:-1])
+
+
+class RerunLog:
+    """Write one run to a rerun recording: a file, a spawned viewer or a running viewer.
+
+    Parameters
+    ----------
+    application : str
+        Application id shown in the viewer (the run's name).
+    path : Path, optional
+        Save to this ``.rrd`` file.
+    spawn : bool
+        Stream to a newly spawned viewer.
+    connect : str, optional
+        Stream to a running viewer at this gRPC URL (e.g. ``rerun+http://127.0.0.1:9876/proxy``).
+    signals : sequence of str
+        Which of r, y, z, u, e to log per trial.
+    channels : sequence of str
+        Channel labels, one per ILC channel.
+    trials : int
+        Number of planned trials (for colours and the error map).
+    error_map : bool
+        Log the log10|e| overview.
+    """
+
+    def __init__(self, application: str, *, path: Path | None = None, spawn: bool = False,
+                 connect: str | None = None, signals=("r", "y", "z", "u", "e"), channels=("0",), trials: int = 1,
+                 error_map: bool = True, recording_id: str | None = None):
+        import rerun as rr
+        import rerun.blueprint as rrb
+
+        self._rr = rr
+        self.signals = [s for s in signals if s != "r"]
+        self.log_reference = "r" in signals
+        self.channels = list(channels)
+        self.trials = trials
+        self.error_map = error_map
+        self.rec = rr.RecordingStream(application, recording_id=recording_id)
+        views = []
+        for s in self.signals:
+            contents = [f"/trial/{s}/**"] + (["/reference/**"] if self.log_reference and s in "yz" else [])
+            views.append(rrb.TimeSeriesView(name=_SIGNAL_TITLES[s], origin="/", contents=contents))
+        side = [rrb.TimeSeriesView(name="metrics per iteration (iteration timeline)", origin="/metrics"),
+                rrb.BarChartView(name="log10 RMS of z error per trial", origin="/overview/log10_rms")]
+        if error_map:
+            side.append(rrb.TensorView(name="log10|e| over (iteration x time)", origin="/overview/error_map"))
+        blueprint = rrb.Blueprint(
+            rrb.Horizontal(rrb.Grid(*views), rrb.Vertical(*side), column_shares=[3, 2]),
+            rrb.TimePanel(timeline="time"), collapse_panels=False)
+        if path is not None:
+            self.rec.save(str(path), default_blueprint=blueprint)
+        elif spawn:
+            self.rec.spawn(default_blueprint=blueprint)
+        elif connect:
+            self.rec.connect_grpc(connect, default_blueprint=blueprint)
+        else:
+            raise ValueError("RerunLog needs a path, spawn=True or a connect URL")
+        self.rec.set_log_time_enabled(False)
+        self._map_rows: list[np.ndarray] = []
+        self._map_logged = 0
+        self._rms_history: list[float] = []
+
+    def log_reference_signal(self, time: np.ndarray, r: np.ndarray) -> None:
+        """Log r once; it is the same in every trial."""
+        if not self.log_reference:
+            return
+        rr = self._rr
+        for c, label in enumerate(self.channels):
+            path = f"reference/{label}"
+            self.rec.send_columns(path, indexes=[rr.TimeColumn("time", duration=time)],
+                                  columns=rr.Scalars.columns(scalars=r[:, c]))
+            self.rec.log(path, rr.SeriesLines(colors=[[120, 120, 120]], names=[f"r {label}"], widths=[2.0]),
+                         static=True)
+
+    def log_trial(self, k: int, time: np.ndarray, signals: dict[str, np.ndarray], metrics: dict[str, float],
+                  error_for_map: np.ndarray) -> None:
+        """Log trial k: its signals (each ``(N, channels)``), its metrics, and the overview."""
+        rr = self._rr
+        n = len(time)
+        indexes = [rr.TimeColumn("time", duration=time),
+                   rr.TimeColumn("iteration", sequence=np.full(n, k, dtype=np.int64))]
+        color = _iteration_color(k, self.trials)
+        for s in self.signals:
+            values = signals[s]
+            for c, label in enumerate(self.channels):
+                path = f"trial/{s}/{label}/{k}"
+                self.rec.send_columns(path, indexes=indexes, columns=rr.Scalars.columns(scalars=values[:, c]))
+                self.rec.log(path, rr.SeriesLines(colors=[color], names=[f"{s} {label} k={k}"]), static=True)
+        self.rec.set_time("iteration", sequence=k)
+        for name, value in metrics.items():
+            # "e_rms[0]" -> "e_rms_ch0": brackets would need escaping in an entity path
+            self.rec.log(f"metrics/{name.replace('[', '_ch').replace(']', '')}", rr.Scalars(float(value)))
+        rms = float(metrics.get("z_rms", np.nan))
+        self._rms_history.append(np.log10(rms) if rms > 0 else -16.0)
+        self.rec.log("overview/log10_rms", rr.BarChart(np.array(self._rms_history)), static=True)
+        # A long run re-logs the growing map only now and then, so the file stays small.
+        stride = max(1, self.trials // 50)
+        if self.error_map:
+            magnitude = np.max(np.abs(error_for_map), axis=1)
+            self._map_rows.append(np.log10(_pool_columns(magnitude) + 1e-16).astype(np.float32))
+            if k % stride == 0 or k == self.trials - 1:
+                self._log_map()
+
+    def _log_map(self) -> None:
+        rr = self._rr
+        self.rec.log("overview/error_map", rr.Tensor(np.vstack(self._map_rows), dim_names=["iteration", "time"]),
+                     static=True)
+        self._map_logged = len(self._map_rows)
+
+    def close(self) -> None:
+        if self.error_map and len(self._map_rows) > self._map_logged:
+            self._log_map()   # a run that stopped early still shows its whole map
+        self.rec.flush()
+        self.rec.disconnect()

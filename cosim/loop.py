@@ -1,0 +1,245 @@
+"""The ILC trial loop: u_k -> plant -> errors -> metrics -> log -> learner -> u_{k+1}.
+
+Per trial k:
+
+- the plant input is ``r + u_k`` (``ilc_enters = "reference"``) or ``u_k`` (``"input"``);
+- the learning error is ``e_k = r - y_k`` on the measured outputs (or ``r - z_k`` when the recipe
+  says ``learn_from = "controlled"``); the task is always judged on ``r - z_k``;
+- metrics (see :func:`trial_metrics`) are computed, every result file is rewritten and the trial
+  is logged before the learner computes ``u_{k+1}``;
+- the run stops early, keeping what was done, when the learning error is not finite or its RMS
+  exceeds ``divergence_factor`` times trial 0's, or when the controlled RMS reaches ``tolerance``.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time as wallclock
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import results
+from .errors import CosimError, RecipeError
+from .learners import Problem, learner_class
+from .plant import FmuPlant, open_plant
+from .recipe import Recipe
+
+EXIT_STOPPED = 3   # the run was stopped: diverged or not finite (user errors are 2)
+
+
+def trial_metrics(e: np.ndarray, z_error: np.ndarray, first: dict | None) -> dict:
+    """Per-trial numbers for the learning error ``e`` and the controlled error ``z_error`` (N, channels).
+
+    ``rms`` = ||e||_2 / sqrt(N) over all channels, ``max`` = max |e|, ``mse`` = mean e^2, and
+    Norrlöf & Gunnarsson's normalized measure (22): ``V2`` = max over channels of ||e_k,c||_2
+    divided by the largest channel 2-norm of trial 0, ``Vinf`` the same with the max-norm.
+    """
+    out: dict = {}
+    for prefix, err in (("e", e), ("z", z_error)):
+        n = err.shape[0]
+        norms2 = np.linalg.norm(err, axis=0)
+        norms_inf = np.max(np.abs(err), axis=0)
+        out[f"{prefix}_rms"] = float(np.sqrt(np.mean(err**2)))
+        out[f"{prefix}_max"] = float(np.max(np.abs(err)))
+        out[f"{prefix}_mse"] = float(np.mean(err**2))
+        base2 = first[f"_{prefix}_norm2"] if first else float(np.max(norms2))
+        base_inf = first[f"_{prefix}_norminf"] if first else float(np.max(norms_inf))
+        out[f"{prefix}_V2"] = float(np.max(norms2) / base2) if base2 > 0 else 0.0
+        out[f"{prefix}_Vinf"] = float(np.max(norms_inf) / base_inf) if base_inf > 0 else 0.0
+        for c in range(err.shape[1]):
+            out[f"{prefix}_rms[{c}]"] = float(norms2[c] / math.sqrt(n))
+        out[f"_{prefix}_norm2"] = base2
+        out[f"_{prefix}_norminf"] = base_inf
+    return out
+
+
+@dataclass
+class RunResult:
+    """What a run did: ``status`` is completed, converged, diverged or failed."""
+
+    status: str
+    message: str
+    output: Path
+    metrics: list[dict] = field(default_factory=list)
+    wall_time: float = 0.0
+
+    @property
+    def exit_code(self) -> int:
+        return {"completed": 0, "converged": 0, "diverged": EXIT_STOPPED}.get(self.status, 2)
+
+
+class Progress:
+    """``trial k/N  rms …`` on one line of stderr (redrawn in place on a terminal)."""
+
+    def __init__(self, total: int, enabled: bool):
+        self.total, self.enabled = total, enabled
+        self.tty = sys.stderr.isatty()
+
+    def update(self, k: int, e_rms: float, z_rms: float) -> None:
+        if not self.enabled:
+            return
+        width = 24
+        filled = int(width * (k + 1) / self.total)
+        line = (f"trial {k + 1:>{len(str(self.total))}}/{self.total} [{'#' * filled}{'.' * (width - filled)}] "
+                f"rms e {e_rms:.3e}  z {z_rms:.3e}")
+        sys.stderr.write(("\r" + line) if self.tty else line + "\n")
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.enabled and self.tty:
+            sys.stderr.write("\n")
+
+
+def _reference(recipe: Recipe, plant: FmuPlant) -> tuple[np.ndarray, np.ndarray]:
+    spec = recipe.reference
+    n = spec.samples if spec.samples is not None else int(round(spec.duration / plant.step)) + 1
+    t = plant.time_vector(n, 0.0)
+    columns = []
+    for i, generator in enumerate(spec.channels):
+        try:
+            columns.append(np.asarray(generator(t, recipe.base), dtype=float))
+        except RecipeError as exc:
+            raise RecipeError(f"{recipe.path}: [reference] channel {i}: {exc}") from None
+    return t, np.column_stack(columns)
+
+
+def open_recipe_plant(recipe: Recipe) -> FmuPlant:
+    spec = recipe.plant
+    fmu = spec.fmu
+    if fmu.endswith(".fmu") and not Path(fmu).is_absolute():
+        fmu = str(recipe.base / fmu)
+    try:
+        return open_plant(fmu, fmi_version=spec.fmi_version, inputs=spec.ilc_input, measured=spec.measured,
+                          controlled=spec.controlled, parameters=spec.parameters, step=spec.step)
+    except CosimError as exc:
+        raise type(exc)(f"{recipe.path}: [plant] {exc}") from None
+
+
+def run_recipe(recipe: Recipe, *, trials: int | None = None, output: Path | None = None, quiet: bool = True,
+               spawn: bool = False, connect: str | None = None) -> RunResult:
+    """Run a recipe's trials; results go to ``output`` (default: the recipe's ``[run] output``)."""
+    started = wallclock.perf_counter()
+    n_trials = trials if trials is not None else recipe.run.trials
+    if n_trials < 1:
+        raise RecipeError(f"--trials: expected a whole number >= 1 but was {n_trials}")
+    run_dir = Path(output or recipe.run.output or Path("runs") / recipe.run.name)
+
+    plant = open_recipe_plant(recipe)
+    try:
+        t, r = _reference(recipe, plant)
+        channels = r.shape[1]
+        counts = {"reference channels": channels, "ILC inputs": len(plant.input_names),
+                  "measured outputs": len(plant.measured_names), "controlled outputs": len(plant.controlled_names)}
+        if len(set(counts.values())) != 1:
+            raise RecipeError(f"{recipe.path}: [plant]/[reference]: per-channel ILC needs as many reference "
+                              "channels, ILC inputs, measured and controlled outputs, but found "
+                              + ", ".join(f"{v} {k}" for k, v in counts.items()))
+        problem = Problem(reference=r, time=t, step=plant.step, ilc_enters=recipe.plant.ilc_enters)
+        try:
+            learner = learner_class(recipe.learner.kind)(problem, recipe.learner.params)
+        except RecipeError as exc:
+            raise RecipeError(f"{recipe.path}: {exc}") from None
+        run_dir.mkdir(parents=True, exist_ok=True)
+        for stale in (run_dir / "trials").glob("trial_*.parquet"):
+            stale.unlink()   # a rerun into the same folder must not mix old trials with new ones
+        logger = None
+        if recipe.log.rerun or spawn or connect:
+            from .log import RerunLog
+
+            logger = RerunLog(recipe.run.name, path=None if (spawn or connect) else run_dir / "run.rrd",
+                              spawn=spawn, connect=connect, signals=recipe.log.signals,
+                              channels=[str(c) for c in range(channels)], trials=n_trials,
+                              error_map=recipe.log.error_map)
+            logger.log_reference_signal(t, r)
+        summary = {
+            "recipe": {"path": str(recipe.path), "contents": recipe.raw},
+            "plant": {"fmu": str(plant.path), "label": plant.label, "fmi_version": plant.fmi_version,
+                      "step": plant.step, "inputs": plant.input_names, "measured": plant.measured_names,
+                      "controlled": plant.controlled_names, "parameters": plant.parameters,
+                      "ilc_enters": recipe.plant.ilc_enters, "learn_from": recipe.plant.learn_from},
+            "learner": {"kind": recipe.learner.kind, "params": _params_dict(recipe.learner.params)},
+            "samples": len(t), "trials_planned": n_trials,
+        }
+        result = _trials(recipe, plant, learner, logger, run_dir, t, r, n_trials, summary, quiet, started)
+    finally:
+        plant.close()
+    return result
+
+
+def _params_dict(params) -> dict:
+    import dataclasses
+
+    return {f.name: getattr(params, f.name) for f in dataclasses.fields(params)}
+
+
+def _trials(recipe, plant, learner, logger, run_dir, t, r, n_trials, summary, quiet, started) -> RunResult:
+    progress = Progress(n_trials, enabled=not quiet)
+    metrics: list[dict] = []
+    first = None
+    status, message = "completed", f"{n_trials} trials completed"
+    u = learner.initial_input()
+    try:
+        for k in range(n_trials):
+            plant_input = r + u if recipe.plant.ilc_enters == "reference" else u
+            trial = plant.run_trial(plant_input, t0=0.0)
+            y, z = trial.measured, trial.controlled
+            e = r - (y if recipe.plant.learn_from == "measured" else z)
+            z_error = r - z
+            m = trial_metrics(e, z_error, first)
+            if first is None:
+                first = m
+            row = {"trial": k, **{key: v for key, v in m.items() if not key.startswith("_")}}
+            metrics.append(row)
+            signals = {"r": r, "u": u, "y": y, "z": z, "e": e, "e_z": z_error}
+            results.write_trial(run_dir, k, t, signals)
+            results.write_metrics(run_dir, metrics)
+            if logger is not None:
+                logger.log_trial(k, t, signals, {key: v for key, v in row.items() if key != "trial"}, e)
+            progress.update(k, row["e_rms"], row["z_rms"])
+            if not np.isfinite(e).all():
+                status, message = "diverged", f"trial {k}: the learning error is not finite: stopped"
+                break
+            if k > 0 and row["e_rms"] > recipe.run.divergence_factor * metrics[0]["e_rms"]:
+                status = "diverged"
+                message = (f"trial {k}: the learning error's RMS {row['e_rms']:.4g} is "
+                           f"{row['e_rms'] / metrics[0]['e_rms']:.3g}x trial 0's {metrics[0]['e_rms']:.4g} "
+                           f"(divergence_factor = {recipe.run.divergence_factor:g}): stopped, the ILC diverges")
+                break
+            if recipe.run.tolerance > 0 and row["z_rms"] <= recipe.run.tolerance:
+                status, message = "converged", (f"trial {k}: controlled RMS {row['z_rms']:.4g} <= tolerance "
+                                                f"{recipe.run.tolerance:g}")
+                break
+            if k < n_trials - 1:
+                u = learner.update(k, u, e, trial)
+                _check_shape(u, r, recipe)
+            _finish(summary, run_dir, metrics, "running", f"{k + 1} of {n_trials} trials done", started)
+    except CosimError as exc:
+        status, message = "failed", f"trial {len(metrics)}: {exc}"
+        raise
+    except KeyboardInterrupt:
+        status, message = "failed", f"interrupted during trial {len(metrics)}"
+        raise
+    finally:
+        progress.close()
+        if logger is not None:
+            logger.close()
+        _finish(summary, run_dir, metrics, status, message, started)
+        if metrics and recipe.log.plot:
+            results.write_plot(run_dir, metrics, f"{recipe.run.name}: {status}")
+    return RunResult(status=status, message=message, output=run_dir, metrics=metrics,
+                     wall_time=wallclock.perf_counter() - started)
+
+
+def _check_shape(u: np.ndarray, r: np.ndarray, recipe: Recipe) -> None:
+    if u.shape != r.shape:
+        raise CosimError(f"learner '{recipe.learner.kind}' returned u of shape {u.shape} but the trial is "
+                         f"{r.shape}: expected the same shape")
+
+
+def _finish(summary: dict, run_dir: Path, metrics: list[dict], status: str, message: str, started: float) -> None:
+    summary = {**summary, "status": status, "message": message, "trials_done": len(metrics),
+               "wall_time_s": wallclock.perf_counter() - started, "metrics": metrics}
+    results.write_summary(run_dir, summary)

@@ -1,0 +1,366 @@
+"""Recipes: a TOML file read into frozen, validated objects.
+
+The recipe is the only configuration.  Every section is a frozen dataclass whose fields are the
+section's keys; :func:`parse_table` checks a TOML table against such a class — unknown keys (with
+"did you mean"), types, ranges and choices — and every error is one line naming the file, the key,
+what was expected and what was found.  The format is documented key by key in recipes/README.md.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .errors import RecipeError, did_you_mean
+
+
+def _meta(unit: str = "", doc: str = "", **checks) -> dict:
+    return {"unit": unit, "doc": doc, **checks}
+
+
+# --- generic table checking ---------------------------------------------------------------------
+
+
+def _describe(value) -> str:
+    if isinstance(value, str):
+        return f"the string {value!r}"
+    if isinstance(value, bool):
+        return f"the boolean {str(value).lower()}"
+    if isinstance(value, dict):
+        return "a table"
+    if isinstance(value, list):
+        return f"a list of {len(value)}"
+    return repr(value)
+
+
+def _convert(value, hint, where: str):
+    """Check ``value`` against the type hint ``hint``; return it converted (lists become tuples)."""
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        options = typing.get_args(hint)
+        if value is None and type(None) in options:
+            return None
+        errors = []
+        for option in options:
+            if option is type(None):
+                continue
+            try:
+                return _convert(value, option, where)
+            except RecipeError as exc:
+                errors.append(exc)
+        names = " or ".join(_type_name(o) for o in options if o is not type(None))
+        raise RecipeError(f"{where}: expected {names} but was {_describe(value)}")
+    if origin is typing.Literal:
+        choices = typing.get_args(hint)
+        if value not in choices:
+            hint_text = did_you_mean(str(value), [str(c) for c in choices]) if isinstance(value, str) else ""
+            raise RecipeError(f"{where}: expected one of {', '.join(repr(c) for c in choices)} but was "
+                              f"{_describe(value)}{hint_text}")
+        return value
+    if origin is tuple:
+        inner = typing.get_args(hint)[0]
+        if not isinstance(value, list):
+            raise RecipeError(f"{where}: expected a list of {_type_name(inner)} but was {_describe(value)}")
+        return tuple(_convert(v, inner, f"{where}[{i}]") for i, v in enumerate(value))
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise RecipeError(f"{where}: expected a number but was {_describe(value)}")
+        return float(value)
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise RecipeError(f"{where}: expected a whole number but was {_describe(value)}")
+        return value
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise RecipeError(f"{where}: expected true or false but was {_describe(value)}")
+        return value
+    if hint is str:
+        if not isinstance(value, str):
+            raise RecipeError(f"{where}: expected a string but was {_describe(value)}")
+        return value
+    if hint is dict or origin is dict:
+        if not isinstance(value, dict):
+            raise RecipeError(f"{where}: expected a table but was {_describe(value)}")
+        return dict(value)
+    raise TypeError(f"unsupported recipe field type {hint!r}")
+
+
+def _type_name(hint) -> str:
+    origin = typing.get_origin(hint)
+    if origin is tuple:
+        inner = typing.get_args(hint)[0]
+        return "a list of " + {float: "numbers", int: "whole numbers", str: "strings", bool: "booleans"}.get(
+            inner, _type_name(inner))
+    if origin is typing.Literal:
+        return "one of " + ", ".join(repr(c) for c in typing.get_args(hint))
+    return {float: "a number", int: "a whole number", bool: "true or false", str: "a string",
+            dict: "a table"}.get(hint, str(hint))
+
+
+def _check_bounds(value, meta: dict, where: str) -> None:
+    values = value if isinstance(value, tuple) else (value,)
+    for v in values:
+        if not isinstance(v, (int, float)) or isinstance(v, bool):
+            continue
+        if "gt" in meta and not v > meta["gt"]:
+            raise RecipeError(f"{where}: expected a value > {meta['gt']} but was {v}")
+        if "ge" in meta and not v >= meta["ge"]:
+            raise RecipeError(f"{where}: expected a value >= {meta['ge']} but was {v}")
+        if "lt" in meta and not v < meta["lt"]:
+            raise RecipeError(f"{where}: expected a value < {meta['lt']} but was {v}")
+        if "le" in meta and not v <= meta["le"]:
+            raise RecipeError(f"{where}: expected a value <= {meta['le']} but was {v}")
+
+
+def parse_table(cls, raw: dict, where: str, *, ignore: tuple[str, ...] = ()):
+    """Build the frozen dataclass ``cls`` from the TOML table ``raw``; ``where`` prefixes errors."""
+    if not isinstance(raw, dict):
+        raise RecipeError(f"{where}: expected a table but was {_describe(raw)}")
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    hints = typing.get_type_hints(cls)
+    for key in raw:
+        if key not in fields and key not in ignore:
+            raise RecipeError(f"{where}: unknown key '{key}'{did_you_mean(key, fields)}; "
+                              f"known keys are: {', '.join(fields)}")
+    values = {}
+    for name, f in fields.items():
+        key_where = f"{where} {name}"
+        if name not in raw:
+            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+                doc = f.metadata.get("doc")
+                raise RecipeError(f"{where}: missing key '{name}'" + (f" ({doc})" if doc else ""))
+            continue
+        value = _convert(raw[name], hints[name], key_where)
+        _check_bounds(value, f.metadata, key_where)
+        values[name] = value
+    return cls(**values)
+
+
+# --- the sections -------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RunSection:
+    name: str = field(default="", metadata=_meta(doc="name of the run (default: the recipe's file name)"))
+    trials: int = field(default=10, metadata=_meta(doc="number of trials (iterations) k = 0 .. trials-1", ge=1))
+    seed: int = field(default=0, metadata=_meta(doc="seed of every random choice of the run", ge=0))
+    output: str = field(default="", metadata=_meta(doc="output folder (default: runs/<name>), relative to "
+                                                       "the current directory"))
+    divergence_factor: float = field(default=10.0, metadata=_meta(
+        doc="stop when the learning error's RMS exceeds this multiple of trial 0's", gt=1.0))
+    tolerance: float = field(default=0.0, metadata=_meta(
+        unit="output unit", doc="stop early once the controlled error's RMS is at most this (0: never)", ge=0.0))
+
+
+@dataclass(frozen=True)
+class PlantSection:
+    fmu: str = field(metadata=_meta(doc="a bundled plant name or a path to a .fmu file (relative to the recipe)"))
+    fmi_version: int | None = field(default=None, metadata=_meta(doc="2 or 3: which build of a bundled plant",
+                                                                  ge=2, le=3))
+    step: float | None = field(default=None, metadata=_meta(unit="s", doc="communication step (default: the "
+                                                                         "FMU's default experiment)", gt=0.0))
+    ilc_input: tuple[str, ...] | None = field(default=None, metadata=_meta(doc="FMU inputs that receive the "
+                                                                               "ILC signal"))
+    measured: tuple[str, ...] | None = field(default=None, metadata=_meta(doc="FMU outputs that are measured"))
+    controlled: tuple[str, ...] | None = field(default=None, metadata=_meta(doc="FMU outputs that are "
+                                                                                "controlled"))
+    ilc_enters: typing.Literal["reference", "input"] = field(default="reference", metadata=_meta(
+        doc="'reference': the FMU input is r + u_k; 'input': the FMU input is u_k itself"))
+    learn_from: typing.Literal["measured", "controlled"] = field(default="measured", metadata=_meta(
+        doc="error the learner sees: r - y (measured) or r - z (controlled, simulation only)"))
+    parameters: dict = field(default_factory=dict, metadata=_meta(doc="FMU parameters by name"))
+
+
+@dataclass(frozen=True)
+class ReferenceSection:
+    samples: int | None = field(default=None, metadata=_meta(doc="N, samples per trial", ge=2))
+    duration: float | None = field(default=None, metadata=_meta(unit="s", doc="trial length; N = duration/h + 1",
+                                                                gt=0.0))
+    channels: tuple[object, ...] = ()   # one generator per channel, filled by parse_recipe
+
+
+@dataclass(frozen=True)
+class LearnerSection:
+    kind: str
+    params: object    # the learner's own frozen parameter dataclass
+
+
+@dataclass(frozen=True)
+class LogSection:
+    rerun: bool = field(default=True, metadata=_meta(doc="write run.rrd"))
+    signals: tuple[str, ...] = field(default=("r", "y", "z", "u", "e"), metadata=_meta(
+        doc="per-trial signals to log to rerun: any of r, y, z, u, e"))
+    error_map: bool = field(default=True, metadata=_meta(doc="log log10|e| over (iteration x time)"))
+    plot: bool = field(default=True, metadata=_meta(doc="write errors.png"))
+
+
+@dataclass(frozen=True)
+class Recipe:
+    path: Path
+    raw: dict
+    run: RunSection
+    plant: PlantSection
+    reference: ReferenceSection
+    learner: LearnerSection
+    log: LogSection
+
+    @property
+    def base(self) -> Path:
+        return self.path.parent
+
+
+_SECTIONS = ("run", "plant", "reference", "learner", "log")
+_LOG_SIGNALS = ("r", "y", "z", "u", "e")
+
+
+def _parse_reference(raw: dict, where: str) -> ReferenceSection:
+    from .references import REFERENCES
+
+    if not isinstance(raw, dict):
+        raise RecipeError(f"{where}: expected a table but was {_describe(raw)}")
+    if "channels" in raw:
+        specs = raw["channels"]
+        if not isinstance(specs, list) or not specs or not all(isinstance(s, dict) for s in specs):
+            raise RecipeError(f"{where} channels: expected a non-empty list of tables but was {_describe(specs)}")
+        generator_keys = set(raw) - {"samples", "duration", "channels"}
+        if generator_keys:
+            key = sorted(generator_keys)[0]
+            raise RecipeError(f"{where}: key '{key}' belongs inside each entry of channels")
+        outer = {k: raw[k] for k in ("samples", "duration") if k in raw}
+        labelled = [(f"{where} channels[{i}]", s) for i, s in enumerate(specs)]
+    else:
+        outer = {k: raw[k] for k in ("samples", "duration") if k in raw}
+        labelled = [(where, {k: v for k, v in raw.items() if k not in outer})]
+    section = parse_table(ReferenceSection, outer, where)
+    if (section.samples is None) == (section.duration is None):
+        raise RecipeError(f"{where}: expected exactly one of 'samples' or 'duration' but found "
+                          f"{'both' if section.samples is not None else 'neither'}")
+    channels = []
+    for label, spec in labelled:
+        kind = spec.get("kind")
+        if kind is None:
+            raise RecipeError(f"{label}: missing key 'kind' (one of {', '.join(REFERENCES)})")
+        if kind not in REFERENCES:
+            raise RecipeError(f"{label} kind: unknown reference '{kind}'{did_you_mean(str(kind), REFERENCES)}; "
+                              f"known kinds are: {', '.join(REFERENCES)}")
+        channels.append(parse_table(REFERENCES[kind], {k: v for k, v in spec.items() if k != "kind"},
+                                    f"{label} ({kind})"))
+    return dataclasses.replace(section, channels=tuple(channels))
+
+
+def _parse_learner(raw: dict, where: str) -> LearnerSection:
+    from .learners import learner_class
+
+    if not isinstance(raw, dict):
+        raise RecipeError(f"{where}: expected a table but was {_describe(raw)}")
+    kind = raw.get("kind")
+    if not isinstance(kind, str):
+        raise RecipeError(f"{where}: missing key 'kind' (the learner's registered name)" if kind is None else
+                          f"{where} kind: expected a string but was {_describe(kind)}")
+    cls = learner_class(kind, where=f"{where} kind")
+    params = parse_table(cls.Params, {k: v for k, v in raw.items() if k != "kind"}, f"{where} ({kind})")
+    return LearnerSection(kind=kind, params=params)
+
+
+def parse_recipe(text: str, path: Path) -> Recipe:
+    """Check the TOML text of the recipe at ``path`` and return the frozen :class:`Recipe`."""
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise RecipeError(f"{path}: not valid TOML: {exc}") from None
+    label = str(path)
+    for key in raw:
+        if key not in _SECTIONS:
+            raise RecipeError(f"{label}: unknown section [{key}]{did_you_mean(key, _SECTIONS)}; "
+                              f"sections are: {', '.join(f'[{s}]' for s in _SECTIONS)}")
+    for required in ("plant", "reference", "learner"):
+        if required not in raw:
+            raise RecipeError(f"{label}: missing section [{required}]")
+    run = parse_table(RunSection, raw.get("run", {}), f"{label}: [run]")
+    if not run.name:
+        run = dataclasses.replace(run, name=path.stem)
+    plant = parse_table(PlantSection, raw["plant"], f"{label}: [plant]")
+    reference = _parse_reference(raw["reference"], f"{label}: [reference]")
+    learner = _parse_learner(raw["learner"], f"{label}: [learner]")
+    log = parse_table(LogSection, raw.get("log", {}), f"{label}: [log]")
+    for s in log.signals:
+        if s not in _LOG_SIGNALS:
+            raise RecipeError(f"{label}: [log] signals: unknown signal '{s}'{did_you_mean(s, _LOG_SIGNALS)}; "
+                              f"expected any of {', '.join(_LOG_SIGNALS)}")
+    return Recipe(path=path, raw=raw, run=run, plant=plant, reference=reference, learner=learner, log=log)
+
+
+def load_recipe(path: str | Path) -> Recipe:
+    """Read and check a recipe file."""
+    path = Path(path)
+    if not path.is_file():
+        raise RecipeError(f"{path}: no such recipe file")
+    return parse_recipe(path.read_text(), path)
+
+
+# --- documentation, generated from the same dataclasses that check the recipe -------------------
+
+
+def _default_text(f) -> str:
+    if f.default is not dataclasses.MISSING:
+        value = f.default
+    elif f.default_factory is not dataclasses.MISSING:
+        value = f.default_factory()
+    else:
+        return "required"
+    if value is None:
+        return "—"
+    if isinstance(value, bool):
+        return str(value).lower()
+    if isinstance(value, tuple):
+        return "[" + ", ".join(repr(v) if isinstance(v, str) else f"{v:g}" if isinstance(v, float) else str(v)
+                               for v in value) + "]"
+    if isinstance(value, str):
+        return f'"{value}"' if value else '""'
+    if isinstance(value, dict):
+        return "{}"
+    return f"{value:g}" if isinstance(value, float) else str(value)
+
+
+def _table(cls) -> list[str]:
+    hints = typing.get_type_hints(cls)
+    lines = ["| key | type | unit | default | meaning |", "|---|---|---|---|---|"]
+    for f in dataclasses.fields(cls):
+        if not f.init or f.name == "channels":
+            continue
+        kind = " or ".join(_type_name(a) for a in typing.get_args(hints[f.name]) if a is not type(None)) \
+            if typing.get_origin(hints[f.name]) in (typing.Union, types.UnionType) else _type_name(hints[f.name])
+        bounds = ", ".join(f"{op} {f.metadata[k]:g}" for k, op in (("gt", ">"), ("ge", "≥"), ("lt", "<"), ("le", "≤"))
+                          if k in f.metadata)
+        doc = f.metadata.get("doc", "") + (f" ({bounds})" if bounds else "")
+        lines.append(f"| `{f.name}` | {kind} | {f.metadata.get('unit', '')} | {_default_text(f)} | {doc} |")
+    return lines
+
+
+def reference_markdown() -> str:
+    """The key-by-key reference of the recipe format, as recipes/README.md shows it."""
+    from .learners import learner_class, registered_learners
+    from .references import REFERENCES
+
+    out = ["<!-- generated by `python -m cosim.recipe`: do not edit by hand -->", ""]
+    for title, cls in (("[run]", RunSection), ("[plant]", PlantSection), ("[reference]", ReferenceSection)):
+        out += [f"### `{title}`", "", *_table(cls), ""]
+    out += ["Besides `samples` or `duration`, `[reference]` holds one generator (`kind = ...` and its keys) "
+            "or `channels = [{ kind = ... }, ...]`, one per channel.", ""]
+    for kind, cls in REFERENCES.items():
+        doc = " ".join((cls.__doc__ or "").split())
+        out += [f"#### reference `kind = \"{kind}\"`", "", doc, "", *_table(cls), ""]
+    for name in registered_learners():
+        cls = learner_class(name)
+        first = (cls.__doc__ or "").strip().splitlines()[0]
+        out += [f"### `[learner]` `kind = \"{name}\"`", "", first, "", *_table(cls.Params), ""]
+    out += ["### `[log]`", "", *_table(LogSection), ""]
+    return "\n".join(out)
+
+
+if __name__ == "__main__":
+    print(reference_markdown())

@@ -1,0 +1,134 @@
+"""Reference generators: r(t) for one channel, sampled on a trial's time vector.
+
+Each generator is a frozen dataclass whose fields are its recipe keys (with units in the field
+metadata) and whose ``__call__(t, base)`` returns r at the times ``t`` (seconds from the start of
+the trial); ``base`` is the recipe's folder, for generators that read files.  ``REFERENCES`` maps
+the recipe's ``kind`` to the class.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy import signal
+
+from .errors import RecipeError
+
+
+def _doc(unit: str, text: str) -> dict:
+    return {"unit": unit, "doc": text}
+
+
+def minimum_jerk(s: np.ndarray) -> np.ndarray:
+    """The quintic 10 s^3 - 15 s^4 + 6 s^5 on s in [0, 1]: rest to rest, continuous acceleration."""
+    s = np.clip(s, 0.0, 1.0)
+    return s**3 * (10.0 - 15.0 * s + 6.0 * s**2)
+
+
+@dataclass(frozen=True)
+class OneMinusCosine:
+    """Butcher et al. eq. (55): ``amplitude (1 - cos(2 pi t / period))`` up to ``end``, then 0.
+
+    The defaults are the paper's: 1 - cos(0.1 pi t) for 0 <= t <= 20 s, zero after.
+    """
+
+    amplitude: float = field(default=1.0, metadata=_doc("", "peak is 2 x amplitude"))
+    period: float = field(default=20.0, metadata=_doc("s", "period of the cosine (> 0)"))
+    end: float = field(default=20.0, metadata=_doc("s", "time after which r = 0"))
+
+    def __call__(self, t: np.ndarray, base: Path) -> np.ndarray:
+        r = self.amplitude * (1.0 - np.cos(2.0 * np.pi * t / self.period))
+        return np.where(t <= self.end + 1e-12, r, 0.0)
+
+
+@dataclass(frozen=True)
+class FilteredSteps:
+    """A series of steps through a causal Butterworth low-pass (Butcher et al. Fig. 3).
+
+    ``times[i]`` is when step i starts and ``heights[i]`` its size (steps add up).
+    """
+
+    times: tuple[float, ...] = field(default=(0.5,), metadata=_doc("s", "start of each step"))
+    heights: tuple[float, ...] = field(default=(1.0,), metadata=_doc("", "size of each step, in output units"))
+    cutoff_hz: float = field(default=5.0, metadata=_doc("Hz", "cut-off of the low-pass"))
+    order: int = field(default=2, metadata=_doc("", "order of the Butterworth low-pass"))
+
+    def __call__(self, t: np.ndarray, base: Path) -> np.ndarray:
+        if len(self.times) != len(self.heights):
+            raise RecipeError(f"filtered_steps: times has {len(self.times)} entries but heights has "
+                             f"{len(self.heights)}: expected one height per step time")
+        raw = np.zeros_like(t)
+        for start, height in zip(self.times, self.heights):
+            raw += np.where(t >= start - 1e-12, height, 0.0)
+        h = t[1] - t[0] if len(t) > 1 else 1.0
+        nyquist = 0.5 / h
+        if not 0 < self.cutoff_hz < nyquist:
+            raise RecipeError(f"filtered_steps: cutoff_hz must lie in (0, {nyquist:g}) (the Nyquist frequency at "
+                             f"h = {h:g} s) but was {self.cutoff_hz}")
+        sos = signal.butter(self.order, self.cutoff_hz / nyquist, output="sos")
+        return signal.sosfilt(sos, raw)
+
+
+@dataclass(frozen=True)
+class PointToPoint:
+    """Rest-to-rest minimum-jerk moves through ``positions``, each taking ``move_time``.
+
+    Starts at ``positions[0]``, waits ``start``, then moves to each next position, dwelling
+    ``dwell`` seconds after every move.
+    """
+
+    positions: tuple[float, ...] = field(default=(0.0, 1.0, 0.0), metadata=_doc("", "points visited in order"))
+    move_time: float = field(default=0.5, metadata=_doc("s", "duration of each move (> 0)"))
+    dwell: float = field(default=0.25, metadata=_doc("s", "rest after each move"))
+    start: float = field(default=0.1, metadata=_doc("s", "rest before the first move"))
+
+    def __call__(self, t: np.ndarray, base: Path) -> np.ndarray:
+        if len(self.positions) < 1:
+            raise RecipeError("point_to_point: positions must hold at least one point")
+        if self.move_time <= 0:
+            raise RecipeError(f"point_to_point: move_time must be > 0 but was {self.move_time}")
+        r = np.full_like(t, float(self.positions[0]))
+        begin = self.start
+        for a, b in zip(self.positions[:-1], self.positions[1:]):
+            r += (b - a) * minimum_jerk((t - begin) / self.move_time)
+            begin += self.move_time + self.dwell
+        return r
+
+
+@dataclass(frozen=True)
+class CsvReference:
+    """One column of a CSV file, one row per sample (a header row is skipped if not numeric)."""
+
+    file: str = field(default="", metadata=_doc("", "path, relative to the recipe"))
+    column: int = field(default=0, metadata=_doc("", "0-based column index"))
+
+    def __call__(self, t: np.ndarray, base: Path) -> np.ndarray:
+        path = (base / self.file) if not Path(self.file).is_absolute() else Path(self.file)
+        if not path.is_file():
+            raise RecipeError(f"csv reference: file {path} does not exist")
+        try:
+            data = np.genfromtxt(path, delimiter=",", skip_header=0)
+            if data.ndim == 1:
+                data = data[:, None] if np.isfinite(data).all() else data[1:, None]
+            elif not np.isfinite(data[0]).all():
+                data = data[1:]
+        except ValueError as exc:
+            raise RecipeError(f"csv reference: {path}: cannot read numbers: {exc}") from None
+        if self.column >= data.shape[1]:
+            raise RecipeError(f"csv reference: {path} has {data.shape[1]} column(s) but column = {self.column}")
+        values = data[:, self.column]
+        if len(values) < len(t):
+            raise RecipeError(f"csv reference: {path} has {len(values)} rows but the trial has {len(t)} samples")
+        if not np.isfinite(values[: len(t)]).all():
+            raise RecipeError(f"csv reference: {path} column {self.column} holds a value that is not a number")
+        return values[: len(t)].astype(float)
+
+
+REFERENCES: dict[str, type] = {
+    "one_minus_cosine": OneMinusCosine,
+    "filtered_steps": FilteredSteps,
+    "point_to_point": PointToPoint,
+    "csv": CsvReference,
+}
