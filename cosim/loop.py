@@ -100,10 +100,12 @@ def _reference(recipe: Recipe, plant: FmuPlant) -> tuple[np.ndarray, np.ndarray]
     columns = []
     for i, generator in enumerate(spec.channels):
         try:
-            columns.append(np.asarray(generator(t, recipe.base), dtype=float))
+            values = np.asarray(generator(t, recipe.base), dtype=float)
         except RecipeError as exc:
             raise RecipeError(f"{recipe.path}: [reference] channel {i}: {exc}") from None
-    return t, np.column_stack(columns)
+        # a generator gives one channel (N,) or several at once (N, c), e.g. joint angles of a path
+        columns.append(values[:, None] if values.ndim == 1 else values)
+    return t, np.hstack(columns)
 
 
 def open_recipe_plant(recipe: Recipe) -> FmuPlant:

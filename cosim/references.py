@@ -2,7 +2,8 @@
 
 Each generator is a frozen dataclass whose fields are its recipe keys (with units in the field
 metadata) and whose ``__call__(t, base)`` returns r at the times ``t`` (seconds from the start of
-the trial); ``base`` is the recipe's folder, for generators that read files.  ``REFERENCES`` maps
+the trial), shape ``(N,)`` for one channel or ``(N, c)`` for a generator that makes several
+channels at once; ``base`` is the recipe's folder, for generators that read files.  ``REFERENCES`` maps
 the recipe's ``kind`` to the class.
 """
 
