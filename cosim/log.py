@@ -2,7 +2,7 @@
 
 Layout of a recording:
 
-- ``reference/<c>``: r of channel c, once.
+- ``reference/y/<c>``, ``reference/z/<c>``: r and the desired controlled output z_d, once.
 - ``trial/<signal>/<c>/<k>``: signal (y, z, u, e) of channel c in trial k, sent in bulk with
   ``send_columns`` on the ``time`` timeline (seconds in the trial) and the ``iteration`` timeline
   (= k), styled once as static.
@@ -56,8 +56,6 @@ class RerunLog:
         Stream to a running viewer at this gRPC URL (e.g. ``rerun+http://127.0.0.1:9876/proxy``).
     signals : sequence of str
         Which of r, y, z, u, e to log per trial.
-    channels : sequence of str
-        Channel labels, one per ILC channel.
     trials : int
         Number of planned trials (for colours and the error map).
     error_map : bool
@@ -65,7 +63,7 @@ class RerunLog:
     """
 
     def __init__(self, application: str, *, path: Path | None = None, spawn: bool = False,
-                 connect: str | None = None, signals=("r", "y", "z", "u", "e"), channels=("0",), trials: int = 1,
+                 connect: str | None = None, signals=("r", "y", "z", "u", "e"), trials: int = 1,
                  error_map: bool = True, recording_id: str | None = None):
         import rerun as rr
         import rerun.blueprint as rrb
@@ -73,13 +71,12 @@ class RerunLog:
         self._rr = rr
         self.signals = [s for s in signals if s != "r"]
         self.log_reference = "r" in signals
-        self.channels = list(channels)
         self.trials = trials
         self.error_map = error_map
         self.rec = rr.RecordingStream(application, recording_id=recording_id)
         views = []
         for s in self.signals:
-            contents = [f"/trial/{s}/**"] + (["/reference/**"] if self.log_reference and s in "yz" else [])
+            contents = [f"/trial/{s}/**"] + ([f"/reference/{s}/**"] if self.log_reference and s in "yz" else [])
             views.append(rrb.TimeSeriesView(name=_SIGNAL_TITLES[s], origin="/", contents=contents))
         side = [rrb.TimeSeriesView(name="metrics per iteration (iteration timeline)", origin="/metrics"),
                 rrb.BarChartView(name="log10 RMS of z error per trial", origin="/overview/log10_rms")]
@@ -101,17 +98,20 @@ class RerunLog:
         self._map_logged = 0
         self._rms_history: list[float] = []
 
-    def log_reference_signal(self, time: np.ndarray, r: np.ndarray) -> None:
-        """Log r once; it is the same in every trial."""
+    def log_reference_signal(self, time: np.ndarray, r: np.ndarray, z_desired: np.ndarray | None = None) -> None:
+        """Log r (beside y) and the desired controlled output z_d (beside z) once: they are the
+        same in every trial."""
         if not self.log_reference:
             return
         rr = self._rr
-        for c, label in enumerate(self.channels):
-            path = f"reference/{label}"
-            self.rec.send_columns(path, indexes=[rr.TimeColumn("time", duration=time)],
-                                  columns=rr.Scalars.columns(scalars=r[:, c]))
-            self.rec.log(path, rr.SeriesLines(colors=[[120, 120, 120]], names=[f"r {label}"], widths=[2.0]),
-                         static=True)
+        for name, values in (("y", r), ("z", r if z_desired is None else z_desired)):
+            for c in range(values.shape[1]):
+                path = f"reference/{name}/{c}"
+                self.rec.send_columns(path, indexes=[rr.TimeColumn("time", duration=time)],
+                                      columns=rr.Scalars.columns(scalars=values[:, c]))
+                label = "r" if name == "y" else "z_d"
+                self.rec.log(path, rr.SeriesLines(colors=[[120, 120, 120]], names=[f"{label} {c}"], widths=[2.0]),
+                             static=True)
 
     def log_trial(self, k: int, time: np.ndarray, signals: dict[str, np.ndarray], metrics: dict[str, float],
                   error_for_map: np.ndarray) -> None:
@@ -123,7 +123,8 @@ class RerunLog:
         color = _iteration_color(k, self.trials)
         for s in self.signals:
             values = signals[s]
-            for c, label in enumerate(self.channels):
+            for c in range(values.shape[1]):
+                label = str(c)
                 path = f"trial/{s}/{label}/{k}"
                 self.rec.send_columns(path, indexes=indexes, columns=rr.Scalars.columns(scalars=values[:, c]))
                 self.rec.log(path, rr.SeriesLines(colors=[color], names=[f"{s} {label} k={k}"]), static=True)

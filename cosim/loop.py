@@ -93,19 +93,26 @@ class Progress:
             sys.stderr.write("\n")
 
 
-def _reference(recipe: Recipe, plant: FmuPlant) -> tuple[np.ndarray, np.ndarray]:
+def _reference(recipe: Recipe, plant: FmuPlant) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Time, the reference r of the learning channels and the desired controlled outputs z_d.
+
+    z_d is r itself, unless the generator says otherwise through a ``controlled(t, base)`` method
+    (a robot program's joint references r against its tool path z_d)."""
     spec = recipe.reference
     n = spec.samples if spec.samples is not None else int(round(spec.duration / plant.step)) + 1
     t = plant.time_vector(n, 0.0)
-    columns = []
+    r_columns, z_columns = [], []
     for i, generator in enumerate(spec.channels):
         try:
-            values = np.asarray(generator(t, recipe.base), dtype=float)
+            r = np.asarray(generator(t, recipe.base), dtype=float)
+            z = np.asarray(generator.controlled(t, recipe.base), dtype=float) if hasattr(generator, "controlled") \
+                else r
         except RecipeError as exc:
             raise RecipeError(f"{recipe.path}: [reference] channel {i}: {exc}") from None
         # a generator gives one channel (N,) or several at once (N, c), e.g. joint angles of a path
-        columns.append(values[:, None] if values.ndim == 1 else values)
-    return t, np.hstack(columns)
+        r_columns.append(r[:, None] if r.ndim == 1 else r)
+        z_columns.append(z[:, None] if z.ndim == 1 else z)
+    return t, np.hstack(r_columns), np.hstack(z_columns)
 
 
 def open_recipe_plant(recipe: Recipe) -> FmuPlant:
@@ -131,14 +138,20 @@ def run_recipe(recipe: Recipe, *, trials: int | None = None, output: Path | None
 
     plant = open_recipe_plant(recipe)
     try:
-        t, r = _reference(recipe, plant)
+        t, r, z_desired = _reference(recipe, plant)
         channels = r.shape[1]
         counts = {"reference channels": channels, "ILC inputs": len(plant.input_names),
-                  "measured outputs": len(plant.measured_names), "controlled outputs": len(plant.controlled_names)}
+                  "measured outputs": len(plant.measured_names)}
+        if recipe.plant.learn_from == "controlled":
+            counts["controlled outputs"] = len(plant.controlled_names)
         if len(set(counts.values())) != 1:
             raise RecipeError(f"{recipe.path}: [plant]/[reference]: per-channel ILC needs as many reference "
-                              "channels, ILC inputs, measured and controlled outputs, but found "
+                              "channels, ILC inputs and learned outputs, but found "
                               + ", ".join(f"{v} {k}" for k, v in counts.items()))
+        if z_desired.shape[1] != len(plant.controlled_names):
+            raise RecipeError(f"{recipe.path}: [plant]/[reference]: the reference gives {z_desired.shape[1]} "
+                              f"desired controlled output(s) but the plant has {len(plant.controlled_names)} "
+                              f"controlled output(s) ({', '.join(plant.controlled_names)})")
         problem = Problem(reference=r, time=t, step=plant.step, ilc_enters=recipe.plant.ilc_enters)
         try:
             learner = learner_class(recipe.learner.kind)(problem, recipe.learner.params)
@@ -152,10 +165,9 @@ def run_recipe(recipe: Recipe, *, trials: int | None = None, output: Path | None
             from .log import RerunLog
 
             logger = RerunLog(recipe.run.name, path=None if (spawn or connect) else run_dir / "run.rrd",
-                              spawn=spawn, connect=connect, signals=recipe.log.signals,
-                              channels=[str(c) for c in range(channels)], trials=n_trials,
+                              spawn=spawn, connect=connect, signals=recipe.log.signals, trials=n_trials,
                               error_map=recipe.log.error_map)
-            logger.log_reference_signal(t, r)
+            logger.log_reference_signal(t, r, z_desired)
         summary = {
             "recipe": {"path": str(recipe.path), "contents": recipe.raw},
             "plant": {"fmu": str(plant.path), "label": plant.label, "fmi_version": plant.fmi_version,
@@ -165,7 +177,8 @@ def run_recipe(recipe: Recipe, *, trials: int | None = None, output: Path | None
             "learner": {"kind": recipe.learner.kind, "params": _params_dict(recipe.learner.params)},
             "samples": len(t), "trials_planned": n_trials,
         }
-        result = _trials(recipe, plant, learner, logger, run_dir, t, r, n_trials, summary, quiet, started)
+        result = _trials(recipe, plant, learner, logger, run_dir, t, r, z_desired, n_trials, summary, quiet,
+                         started)
     finally:
         plant.close()
     return result
@@ -177,7 +190,8 @@ def _params_dict(params) -> dict:
     return {f.name: getattr(params, f.name) for f in dataclasses.fields(params)}
 
 
-def _trials(recipe, plant, learner, logger, run_dir, t, r, n_trials, summary, quiet, started) -> RunResult:
+def _trials(recipe, plant, learner, logger, run_dir, t, r, z_desired, n_trials, summary, quiet,
+            started) -> RunResult:
     progress = Progress(n_trials, enabled=not quiet)
     metrics: list[dict] = []
     first = None
@@ -188,14 +202,14 @@ def _trials(recipe, plant, learner, logger, run_dir, t, r, n_trials, summary, qu
             plant_input = r + u if recipe.plant.ilc_enters == "reference" else u
             trial = plant.run_trial(plant_input, t0=0.0)
             y, z = trial.measured, trial.controlled
-            e = r - (y if recipe.plant.learn_from == "measured" else z)
-            z_error = r - z
+            e = r - y if recipe.plant.learn_from == "measured" else z_desired - z
+            z_error = z_desired - z
             m = trial_metrics(e, z_error, first)
             if first is None:
                 first = m
             row = {"trial": k, **{key: v for key, v in m.items() if not key.startswith("_")}}
             metrics.append(row)
-            signals = {"r": r, "u": u, "y": y, "z": z, "e": e, "e_z": z_error}
+            signals = {"r": r, "u": u, "y": y, "z": z, "e": e, "z_d": z_desired, "e_z": z_error}
             results.write_trial(run_dir, k, t, signals)
             results.write_metrics(run_dir, metrics)
             if logger is not None:

@@ -133,3 +133,7 @@ REFERENCES: dict[str, type] = {
     "point_to_point": PointToPoint,
     "csv": CsvReference,
 }
+
+from .robot import MoveL  # noqa: E402  (the robot's program needs its kinematics)
+
+REFERENCES["movel"] = MoveL
