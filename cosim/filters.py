@@ -68,3 +68,41 @@ def zero_phase_lowpass(x: np.ndarray, order: int, cutoff: float) -> np.ndarray:
     backward, _ = signal.sosfilt(sos, forward[::-1], axis=0, zi=zi * forward[-1])
     out = backward[::-1]
     return out[:, 0] if squeeze else out
+
+
+def stable_inverse(e: np.ndarray, model) -> np.ndarray:
+    """Apply the stable (possibly non-causal) inverse of a SISO model to one channel's signal.
+
+    With the model written as ``T(q) = q^-d b0 prod(1 - z_i q^-1) / a(q^-1)`` (d its delay), the
+    inverse ``q^d a(q^-1) / (b0 prod(1 - z_i q^-1))`` is applied as: a shift ahead by d (the last
+    d samples count as zero), the causal filter ``a / prod over |z_i| < 1``, and for every zero
+    outside the unit circle the anti-causal factor ``1/(1 - z q^-1) = -(q/z) / (1 - q/z)``, run
+    backwards in time.  A zero on the unit circle has no stable inverse and is refused.
+    """
+    num, den = _polynomials(model)
+    d = len(den) - len(num)                      # relative degree: the delay in samples
+    zeros = np.roots(num) if len(num) > 1 else np.array([])
+    if np.any(np.abs(np.abs(zeros) - 1.0) < 1e-9):
+        raise ValueError("the model has a zero on the unit circle: it has no stable inverse "
+                         "(use a Q filter with a lead L, or the quadratic or noilc learner)")
+    stable, unstable = zeros[np.abs(zeros) < 1], zeros[np.abs(zeros) > 1]
+    x = shift_ahead(np.asarray(e, dtype=float), d)
+    causal_den = np.real(np.poly(stable)) if len(stable) else np.array([1.0])
+    y = signal.lfilter(den / den[0], causal_den, x)
+    y = y.astype(complex)
+    for z in unstable:
+        y = signal.lfilter([0.0, -1.0 / z], [1.0, -1.0 / z], y[::-1])[::-1]
+    return np.real(y) / (num[0] / den[0])
+
+
+def _polynomials(model) -> tuple[np.ndarray, np.ndarray]:
+    """num, den in z (highest power first) of a SisoModel, leading zeros of num removed."""
+    tf = model.transfer_function()
+    num = np.atleast_1d(np.squeeze(tf.num[0][0])).astype(float)
+    den = np.atleast_1d(np.squeeze(tf.den[0][0])).astype(float)
+    scale = np.max(np.abs(num)) if len(num) else 0.0
+    if scale == 0.0:
+        raise ValueError("the model is zero: it has no inverse")
+    while len(num) > 1 and abs(num[0]) <= 1e-12 * scale:
+        num = num[1:]
+    return num, den

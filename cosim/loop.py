@@ -152,7 +152,17 @@ def run_recipe(recipe: Recipe, *, trials: int | None = None, output: Path | None
             raise RecipeError(f"{recipe.path}: [plant]/[reference]: the reference gives {z_desired.shape[1]} "
                               f"desired controlled output(s) but the plant has {len(plant.controlled_names)} "
                               f"controlled output(s) ({', '.join(plant.controlled_names)})")
-        problem = Problem(reference=r, time=t, step=plant.step, ilc_enters=recipe.plant.ilc_enters)
+        model = None
+        if recipe.model is not None:
+            from .models import build_nominal_model
+
+            base = r[0] if recipe.plant.ilc_enters == "reference" else np.zeros(channels)
+            try:
+                model = build_nominal_model(list(recipe.model.channels), plant.step, channels, plant=plant,
+                                            base_input=base)
+            except RecipeError as exc:
+                raise RecipeError(f"{recipe.path}: {exc}") from None
+        problem = Problem(reference=r, time=t, step=plant.step, ilc_enters=recipe.plant.ilc_enters, model=model)
         try:
             learner = learner_class(recipe.learner.kind)(problem, recipe.learner.params)
         except RecipeError as exc:

@@ -184,6 +184,13 @@ class ReferenceSection:
 
 
 @dataclass(frozen=True)
+class ModelSection:
+    """The learner's nominal model: one spec for every channel, or one per channel."""
+
+    channels: tuple[object, ...] = ()
+
+
+@dataclass(frozen=True)
 class LearnerSection:
     kind: str
     params: object    # the learner's own frozen parameter dataclass
@@ -207,13 +214,14 @@ class Recipe:
     reference: ReferenceSection
     learner: LearnerSection
     log: LogSection
+    model: ModelSection | None = None
 
     @property
     def base(self) -> Path:
         return self.path.parent
 
 
-_SECTIONS = ("run", "plant", "reference", "learner", "log")
+_SECTIONS = ("run", "plant", "reference", "model", "learner", "log")
 _LOG_SIGNALS = ("r", "y", "z", "u", "e")
 
 
@@ -252,6 +260,32 @@ def _parse_reference(raw: dict, where: str) -> ReferenceSection:
     return dataclasses.replace(section, channels=tuple(channels))
 
 
+def _parse_kinds(raw: dict, where: str, kinds: dict, what: str) -> tuple:
+    """One spec, or ``channels = [...]`` of specs, each a ``kind`` from ``kinds`` and its keys."""
+    if not isinstance(raw, dict):
+        raise RecipeError(f"{where}: expected a table but was {_describe(raw)}")
+    if "channels" in raw:
+        specs = raw["channels"]
+        if not isinstance(specs, list) or not specs or not all(isinstance(s, dict) for s in specs):
+            raise RecipeError(f"{where} channels: expected a non-empty list of tables but was {_describe(specs)}")
+        if set(raw) - {"channels"}:
+            key = sorted(set(raw) - {"channels"})[0]
+            raise RecipeError(f"{where}: key '{key}' belongs inside each entry of channels")
+        labelled = [(f"{where} channels[{i}]", s) for i, s in enumerate(specs)]
+    else:
+        labelled = [(where, raw)]
+    out = []
+    for label, spec in labelled:
+        kind = spec.get("kind")
+        if kind is None:
+            raise RecipeError(f"{label}: missing key 'kind' (one of {', '.join(kinds)})")
+        if kind not in kinds:
+            raise RecipeError(f"{label} kind: unknown {what} '{kind}'{did_you_mean(str(kind), kinds)}; "
+                              f"known kinds are: {', '.join(kinds)}")
+        out.append(parse_table(kinds[kind], {k: v for k, v in spec.items() if k != "kind"}, f"{label} ({kind})"))
+    return tuple(out)
+
+
 def _parse_learner(raw: dict, where: str) -> LearnerSection:
     from .learners import learner_class
 
@@ -287,11 +321,17 @@ def parse_recipe(text: str, path: Path) -> Recipe:
     reference = _parse_reference(raw["reference"], f"{label}: [reference]")
     learner = _parse_learner(raw["learner"], f"{label}: [learner]")
     log = parse_table(LogSection, raw.get("log", {}), f"{label}: [log]")
+    model = None
+    if "model" in raw:
+        from .models import MODEL_KINDS
+
+        model = ModelSection(channels=_parse_kinds(raw["model"], f"{label}: [model]", MODEL_KINDS, "model"))
     for s in log.signals:
         if s not in _LOG_SIGNALS:
             raise RecipeError(f"{label}: [log] signals: unknown signal '{s}'{did_you_mean(s, _LOG_SIGNALS)}; "
                               f"expected any of {', '.join(_LOG_SIGNALS)}")
-    return Recipe(path=path, raw=raw, run=run, plant=plant, reference=reference, learner=learner, log=log)
+    return Recipe(path=path, raw=raw, run=run, plant=plant, reference=reference, learner=learner, log=log,
+                  model=model)
 
 
 def load_recipe(path: str | Path) -> Recipe:
@@ -354,6 +394,13 @@ def reference_markdown() -> str:
     for kind, cls in REFERENCES.items():
         doc = " ".join((cls.__doc__ or "").split())
         out += [f"#### reference `kind = \"{kind}\"`", "", doc, "", *_table(cls), ""]
+    from .models import MODEL_KINDS
+
+    out += ["### `[model]`", "", "The learner's nominal model, kept apart from the plant: one `kind = ...` with its "
+            "keys, or `channels = [{ kind = ... }, ...]`, one per channel.", ""]
+    for kind, cls in MODEL_KINDS.items():
+        doc = " ".join((cls.__doc__ or "").split())
+        out += [f"#### model `kind = \"{kind}\"`", "", doc, "", *_table(cls), ""]
     for name in registered_learners():
         cls = learner_class(name)
         first = (cls.__doc__ or "").strip().splitlines()[0]

@@ -41,6 +41,13 @@ class Problem:
     time: np.ndarray
     step: float
     ilc_enters: str = "reference"
+    model: object = None     # a cosim.models.NominalModel, when the recipe has a [model]
+
+    def require_model(self, learner: str):
+        if self.model is None:
+            raise RecipeError(f"[learner] {learner}: this learner needs a nominal model: add a [model] table "
+                              "(kind = \"tf\", \"zpk\", \"arx\" or \"impulse\")")
+        return self.model
 
     @property
     def n_samples(self) -> int:
@@ -118,4 +125,40 @@ def initial_input(problem: Problem, u0: str) -> np.ndarray:
     return np.zeros_like(problem.reference)
 
 
-from . import heuristic  # noqa: E402,F401  (registers the built-in learners)
+def q_filter(x: np.ndarray, cutoff: float | None, order: int) -> np.ndarray:
+    """Q = 1 (``cutoff`` None) or the zero-phase Butterworth low-pass of cosim.filters."""
+    from ..filters import zero_phase_lowpass
+
+    return x if cutoff is None else zero_phase_lowpass(x, order, cutoff)
+
+
+class LearningOperator:
+    """L per channel: ``"lead"`` kappa q^delta, or ``"inverse"`` kappa T^-1 of the nominal model."""
+
+    def __init__(self, problem: Problem, kind: str, kappa, delta, learner: str):
+        c = problem.n_channels
+        self.kind = kind
+        self.kappa = per_channel(kappa, c, "[learner] kappa")
+        self.delta = per_channel(delta, c, "[learner] delta")
+        self.models = problem.require_model(learner).channels if kind == "inverse" else None
+        if self.models is not None and len(self.models) != c:
+            raise RecipeError(f"[learner] {learner}: the model has {len(self.models)} channels but the trial {c}")
+
+    def __call__(self, e: np.ndarray) -> np.ndarray:
+        from ..filters import shift_ahead, stable_inverse
+
+        out = np.empty_like(e)
+        for ch in range(e.shape[1]):
+            if self.kind == "lead":
+                out[:, ch] = self.kappa[ch] * shift_ahead(e[:, ch], self.delta[ch])
+            else:
+                out[:, ch] = self.kappa[ch] * stable_inverse(e[:, ch], self.models[ch])
+        return out
+
+    def frequency_response(self, ch: int, w: np.ndarray) -> np.ndarray:
+        if self.kind == "lead":
+            return self.kappa[ch] * np.exp(1j * w * self.delta[ch])
+        return self.kappa[ch] / self.models[ch].frequency_response(w)
+
+
+from . import heuristic, inverse, quadratic, stochastic  # noqa: E402,F401  (registers the built-in learners)

@@ -1,0 +1,121 @@
+"""Optimization-based ILC: Norrlöf & Gunnarsson's Algorithm 3, and lifted norm-optimal ILC."""
+
+from __future__ import annotations
+
+import typing
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.linalg import cho_factor, cho_solve
+
+from . import Problem, initial_input, per_channel, register
+
+
+class _LiftedQuadratic:
+    """Shared machinery: per channel, u_{k+1} = (W_u + lam I + T'W_e T)^-1 ((lam I + T'W_e T) u_k + T'W_e e_k).
+
+    The N x N matrices are formed (Algorithm 3 is defined by them) and factored once by Cholesky.
+    """
+
+    def _setup(self, problem: Problem, w_e, w_u, lam):
+        model = problem.require_model(self.name)
+        n, c = problem.n_samples, problem.n_channels
+        self.w_e, self.w_u, self.lam = (per_channel(x, c, f"[learner] {k}") for k, x in
+                                        (("w_e", w_e), ("w_u", w_u), ("lam", lam)))
+        self.T, self.factor = [], []
+        for ch in range(c):
+            T = model[ch].toeplitz(n)
+            TtT = self.w_e[ch] * T.T @ T
+            self.T.append(T)
+            self.factor.append(cho_factor((self.w_u[ch] + self.lam[ch]) * np.eye(n) + TtT))
+
+    def initial_input(self) -> np.ndarray:
+        return initial_input(self.problem, self.params.u0)
+
+    def update(self, k: int, u: np.ndarray, e: np.ndarray, trial=None) -> np.ndarray:
+        nxt = np.empty_like(u)
+        for ch in range(u.shape[1]):
+            T = self.T[ch]
+            rhs = self.lam[ch] * u[:, ch] + self.w_e[ch] * (T.T @ (T @ u[:, ch])) + self.w_e[ch] * (T.T @ e[:, ch])
+            nxt[:, ch] = cho_solve(self.factor[ch], rhs)
+        return nxt
+
+    def lifted_operators(self, ch: int) -> tuple[np.ndarray, np.ndarray]:
+        """The matrices Q and L of eqs. (18)-(19) for channel ``ch`` (dense, N x N)."""
+        T, n = self.T[ch], self.T[ch].shape[0]
+        inner = self.lam[ch] * np.eye(n) + self.w_e[ch] * T.T @ T
+        Q = cho_solve(self.factor[ch], inner)
+        L = np.linalg.solve(inner, self.w_e[ch] * T.T)
+        return Q, L
+
+
+@register
+class Quadratic(_LiftedQuadratic):
+    """Quadratic-criterion ILC, Algorithm 3 of Norrlöf & Gunnarsson (2002), eqs. (17)-(19).
+
+    With W_e = w_e I, W_u = rho I and the lifted nominal model T (lower-triangular Toeplitz of its
+    Markov parameters), per channel::
+
+        Q = (W_u + lam I + T' W_e T)^-1 (lam I + T' W_e T)                  (18)
+        L = (lam I + T' W_e T)^-1 T' W_e                                     (19)
+        u_{k+1} = Q (u_k + L e_k)
+
+    Index convention: lifted over the whole trial, samples 0..N-1 of u and e (e(0) gets no weight
+    when the model has a delay, since T's first row is then zero).
+
+    Convergence: with an exact model Q(I - L T) = (W_u + lam I + T'W_eT)^-1 lam I, whose singular
+    values lam / (rho + lam + w_e s_i^2) < 1: monotone for any lam >= 0 and rho > 0 (or lam > 0);
+    rho > 0 trades the asymptotic error for robustness.  The paper's designs 3a/3b: rho = 0.01 / 0.1,
+    lam = 0.1, w_e = 1.
+    """
+
+    name: typing.ClassVar[str] = "quadratic"
+
+    @dataclass(frozen=True)
+    class Params:
+        rho: float | tuple[float, ...] = field(default=0.01, metadata={"doc": "W_u = rho I", "ge": 0.0})
+        lam: float | tuple[float, ...] = field(default=0.1, metadata={"doc": "lambda, the weight on u_{k+1} - u_k",
+                                                                       "ge": 0.0})
+        w_e: float | tuple[float, ...] = field(default=1.0, metadata={"doc": "W_e = w_e I", "gt": 0.0})
+        u0: typing.Literal["zero", "reference"] = field(default="zero", metadata={"doc": "first input u_0"})
+
+    def __init__(self, problem: Problem, params: Params):
+        self.problem, self.params = problem, params
+        self._setup(problem, params.w_e, params.rho, params.lam)
+
+
+@register
+class NormOptimal(_LiftedQuadratic):
+    """Norm-optimal ILC (Amann, Owens, Rogers) in lifted form — the reference for ``fnoilc``.
+
+    Each update minimises, on the nominal model T, per channel::
+
+        J(u_{k+1}) = q ||e_{k+1}||^2 + r ||u_{k+1} - u_k||^2
+        =>  u_{k+1} = u_k + (r I + q T'T)^-1 q T' e_k
+
+    i.e. Algorithm 3 with rho = 0, lam = r, w_e = q.  Index convention as ``quadratic``: the whole
+    trial at once; u(N-1) never moves the output within the trial and so is never changed.
+
+    Convergence: monotone in the error norm for any q, r > 0 with an exact model
+    (||e_{k+1}|| <= ||e_k||); with model error, monotone if the multiplicative error keeps
+    Re(1 + Delta) > 0 weighted as in Amann et al.  Ratcliffe et al.'s Table I: q = 100 (X, Y),
+    1000 (Z), r = 0.01.
+    """
+
+    name: typing.ClassVar[str] = "noilc"
+
+    @dataclass(frozen=True)
+    class Params:
+        q: float | tuple[float, ...] = field(default=1.0, metadata={"doc": "weight on the error", "gt": 0.0})
+        r: float | tuple[float, ...] = field(default=0.01, metadata={"doc": "weight on the input change", "gt": 0.0})
+        u0: typing.Literal["zero", "reference"] = field(default="zero", metadata={"doc": "first input u_0"})
+
+    def __init__(self, problem: Problem, params: Params):
+        self.problem, self.params = problem, params
+        self._setup(problem, params.q, 0.0, params.r)
+
+    def update(self, k: int, u: np.ndarray, e: np.ndarray, trial=None) -> np.ndarray:
+        nxt = np.empty_like(u)
+        for ch in range(u.shape[1]):
+            nxt[:, ch] = u[:, ch] + cho_solve(self.factor[ch], self.w_e[ch] * (self.T[ch].T @ e[:, ch]))
+        return nxt

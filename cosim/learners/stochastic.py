@@ -1,0 +1,128 @@
+"""The algorithms Butcher, Karimi & Longchamp analyse under disturbances: forgetting factor,
+decreasing gain and filtered ILC.  Each has L' either a lead kappa q^delta or kappa times the
+nominal model's stable inverse (``l = "inverse"``, the paper's L' = (1 + Delta) G^-1)."""
+
+from __future__ import annotations
+
+import typing
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import LearningOperator, Problem, initial_input, q_filter, register
+
+
+def _l_fields():
+    return {
+        "l": field(default="inverse", metadata={"doc": "L': 'inverse' (kappa G^-1 of [model]) or 'lead' (kappa q^delta)"}),
+        "kappa": field(default=1.0, metadata={"doc": "gain of L'"}),
+        "delta": field(default=1, metadata={"doc": "lead of L' = kappa q^delta, samples", "ge": 0}),
+    }
+
+
+class _WithL:
+    def _setup(self, problem, params):
+        self.problem, self.params = problem, params
+        self.L = LearningOperator(problem, params.l, params.kappa, params.delta, self.name)
+
+    def initial_input(self) -> np.ndarray:
+        return initial_input(self.problem, self.params.u0)
+
+
+@register
+class Forgetting(_WithL):
+    """ILC with a forgetting factor, Butcher et al. eq. (38), in both variants.
+
+    ``variant = "input"`` (forget only the previous input)::
+
+        u_{k+1} = (1 - alpha) u_k + L' e_k          i.e. Q = 1 - alpha, L = L' / (1 - alpha)
+
+    ``variant = "update"`` (forget the whole update)::
+
+        u_{k+1} = (1 - alpha) (u_k + L' e_k)        i.e. Q = 1 - alpha, L = L'
+
+    Index convention: that of L' (a lead reads e_k(t + delta); the inverse leads by the model delay).
+    Convergence: stable iff rho((1 - alpha)(I - L T)) < 1, monotone if
+    |1 - alpha| |1 - L T(e^{iw})| < 1.  With a perfect model (L' = G^-1) the expected error tends to
+    alpha/(1 + alpha) y_d (eq. 39, "input") or alpha y_d (eq. 42, "update"), and the error variance to
+    sigma_d^2 + (sigma_d^2 + sigma_n^2)/(1 - alpha^2) (eq. 41) or sigma_d^2 + (1 - alpha)^2 (sigma_d^2 +
+    sigma_n^2) (eq. 44).
+    """
+
+    name: typing.ClassVar[str] = "forgetting"
+
+    @dataclass(frozen=True)
+    class Params:
+        alpha: float = field(default=0.1, metadata={"doc": "forgetting factor", "ge": 0.0, "lt": 1.0})
+        variant: typing.Literal["input", "update"] = field(default="input", metadata={
+            "doc": "'input': (1 - alpha) u_k + L' e_k; 'update': (1 - alpha)(u_k + L' e_k)"})
+        l: typing.Literal["inverse", "lead"] = _l_fields()["l"]
+        kappa: float | tuple[float, ...] = _l_fields()["kappa"]
+        delta: int | tuple[int, ...] = _l_fields()["delta"]
+        u0: typing.Literal["zero", "reference"] = field(default="zero", metadata={"doc": "first input u_0"})
+
+    def __init__(self, problem: Problem, params: Params):
+        self._setup(problem, params)
+
+    def update(self, k: int, u: np.ndarray, e: np.ndarray, trial=None) -> np.ndarray:
+        keep = 1.0 - self.params.alpha
+        if self.params.variant == "input":
+            return keep * u + self.L(e)
+        return keep * (u + self.L(e))
+
+
+@register
+class DecreasingGain(_WithL):
+    """ILC with a decreasing learning gain, Butcher et al. eq. (45)::
+
+        u_{k+1} = u_k + L' e_k / (k + 1)
+
+    Index convention: that of L'; k counts from 0, so trial 0's error is learned in full.
+    Convergence: with a perfect model the expected error tends to 0 (eq. 46) and its variance to
+    sigma_d^2 (eq. 49) — the best achievable — but learning slows down as 1/k.
+    """
+
+    name: typing.ClassVar[str] = "decreasing_gain"
+
+    @dataclass(frozen=True)
+    class Params:
+        l: typing.Literal["inverse", "lead"] = _l_fields()["l"]
+        kappa: float | tuple[float, ...] = _l_fields()["kappa"]
+        delta: int | tuple[int, ...] = _l_fields()["delta"]
+        u0: typing.Literal["zero", "reference"] = field(default="zero", metadata={"doc": "first input u_0"})
+
+    def __init__(self, problem: Problem, params: Params):
+        self._setup(problem, params)
+
+    def update(self, k: int, u: np.ndarray, e: np.ndarray, trial=None) -> np.ndarray:
+        return u + self.L(e) / (k + 1)
+
+
+@register
+class Filtered(_WithL):
+    """Filtered ILC, Butcher et al. section 4.4: the general law (3) with a zero-phase Q::
+
+        u_{k+1} = Q(q) (u_k + L' e_k),    Q = Qbar(q) Qbar(1/q), Qbar Butterworth
+
+    Index convention: that of L'.  Convergence: monotone if |Q(e^{iw})| |1 - L' T(e^{iw})| < 1
+    (condition (8)); with a perfect model the expected error tends to (1 - Q) y_d (eq. 50) and the
+    variance to sigma_d^2 + E[(Q d)^2] + E[(Q n)^2] (eqs. 52-53).
+    """
+
+    name: typing.ClassVar[str] = "filtered"
+
+    @dataclass(frozen=True)
+    class Params:
+        q_cutoff: float = field(default=0.2, metadata={"doc": "cut-off of Qbar as a fraction of Nyquist", "gt": 0.0,
+                                                       "lt": 1.0})
+        q_order: int = field(default=5, metadata={"doc": "order of the Butterworth Qbar", "ge": 1, "le": 12})
+        l: typing.Literal["inverse", "lead"] = _l_fields()["l"]
+        kappa: float | tuple[float, ...] = _l_fields()["kappa"]
+        delta: int | tuple[int, ...] = _l_fields()["delta"]
+        u0: typing.Literal["zero", "reference"] = field(default="zero", metadata={"doc": "first input u_0"})
+
+    def __init__(self, problem: Problem, params: Params):
+        self._setup(problem, params)
+
+    def update(self, k: int, u: np.ndarray, e: np.ndarray, trial=None) -> np.ndarray:
+        return q_filter(u + self.L(e), self.params.q_cutoff, self.params.q_order)
