@@ -127,15 +127,22 @@ def open_recipe_plant(recipe: Recipe) -> FmuPlant:
         raise type(exc)(f"{recipe.path}: [plant] {exc}") from None
 
 
-def run_recipe(recipe: Recipe, *, trials: int | None = None, output: Path | None = None, quiet: bool = True,
-               spawn: bool = False, connect: str | None = None) -> RunResult:
-    """Run a recipe's trials; results go to ``output`` (default: the recipe's ``[run] output``)."""
-    started = wallclock.perf_counter()
-    n_trials = trials if trials is not None else recipe.run.trials
-    if n_trials < 1:
-        raise RecipeError(f"--trials: expected a whole number >= 1 but was {n_trials}")
-    run_dir = Path(output or recipe.run.output or Path("runs") / recipe.run.name)
+@dataclass
+class Prepared:
+    """A recipe made concrete: the open plant, the signals of the task, and the learner."""
 
+    plant: FmuPlant
+    time: np.ndarray
+    reference: np.ndarray
+    z_desired: np.ndarray
+    problem: Problem
+    learner: object
+
+
+def prepare(recipe: Recipe) -> Prepared:
+    """Open the recipe's plant, generate its reference, build the nominal model and the learner.
+
+    The caller closes ``prepared.plant``."""
     plant = open_recipe_plant(recipe)
     try:
         t, r, z_desired = _reference(recipe, plant)
@@ -156,10 +163,9 @@ def run_recipe(recipe: Recipe, *, trials: int | None = None, output: Path | None
         if recipe.model is not None:
             from .models import build_nominal_model
 
-            base = r[0] if recipe.plant.ilc_enters == "reference" else np.zeros(channels)
             try:
                 model = build_nominal_model(list(recipe.model.channels), plant.step, channels, plant=plant,
-                                            base_input=base)
+                                            base_input=operating_input(recipe, r))
             except RecipeError as exc:
                 raise RecipeError(f"{recipe.path}: {exc}") from None
         problem = Problem(reference=r, time=t, step=plant.step, ilc_enters=recipe.plant.ilc_enters, model=model)
@@ -167,6 +173,31 @@ def run_recipe(recipe: Recipe, *, trials: int | None = None, output: Path | None
             learner = learner_class(recipe.learner.kind)(problem, recipe.learner.params)
         except RecipeError as exc:
             raise RecipeError(f"{recipe.path}: {exc}") from None
+    except BaseException:
+        plant.close()
+        raise
+    return Prepared(plant=plant, time=t, reference=r, z_desired=z_desired, problem=problem, learner=learner)
+
+
+def operating_input(recipe: Recipe, r: np.ndarray) -> np.ndarray:
+    """The plant input around which a model is identified: r(0) when the ILC signal is added to the
+    reference (the machine holds its start), zero when u_k is the plant input itself."""
+    return r[0] if recipe.plant.ilc_enters == "reference" else np.zeros(r.shape[1])
+
+
+def run_recipe(recipe: Recipe, *, trials: int | None = None, output: Path | None = None, quiet: bool = True,
+               spawn: bool = False, connect: str | None = None) -> RunResult:
+    """Run a recipe's trials; results go to ``output`` (default: the recipe's ``[run] output``)."""
+    started = wallclock.perf_counter()
+    n_trials = trials if trials is not None else recipe.run.trials
+    if n_trials < 1:
+        raise RecipeError(f"--trials: expected a whole number >= 1 but was {n_trials}")
+    run_dir = Path(output or recipe.run.output or Path("runs") / recipe.run.name)
+
+    prepared = prepare(recipe)
+    plant, t, r, z_desired, learner = (prepared.plant, prepared.time, prepared.reference, prepared.z_desired,
+                                       prepared.learner)
+    try:
         run_dir.mkdir(parents=True, exist_ok=True)
         for stale in (run_dir / "trials").glob("trial_*.parquet"):
             stale.unlink()   # a rerun into the same folder must not mix old trials with new ones

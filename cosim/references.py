@@ -127,11 +127,80 @@ class CsvReference:
         return values[: len(t)].astype(float)
 
 
+def _smooth_ramp(s: np.ndarray) -> np.ndarray:
+    """The integral of :func:`minimum_jerk` from 0 to s: 0 before 0, s^4 (2.5 - 3 s + s^2) on [0, 1],
+    s - 1/2 after 1 -- the position of a rest-to-constant-speed start with continuous acceleration."""
+    c = np.clip(s, 0.0, 1.0)
+    return np.where(s > 1.0, s - 0.5, c**4 * (2.5 - 3.0 * c + c**2))
+
+
+@dataclass(frozen=True)
+class PickAndPlace:
+    """Ratcliffe et al.'s synchronising pick and place on the gantry (Fig. 2, missing from the text: our design).
+
+    Three channels (x, y, z) in metres, from rest at the origin back to rest there at ``end``. Z lowers
+    by ``lower`` and lifts at the dispenser from ``pick_time`` (each half taking ``sync_time``/2); Y
+    crosses to ``cross`` above the conveyor until ``sync_start``; X speeds up to ``conveyor_speed``
+    over ``ramp_time`` and follows the conveyor for ``sync_time`` from ``sync_start`` while Z lowers
+    and lifts again to place the payload; then X slows down over ``ramp_time`` and X and Y return to
+    the origin by ``end``. Every piece is minimum jerk: positions, velocities and accelerations are
+    continuous. The defaults fit the 2 s, 2000-sample cycle of the paper.
+    """
+
+    cross: float = field(default=0.05, metadata=_doc("m", "Y travel from the dispenser to above the conveyor"))
+    lower: float = field(default=0.02, metadata=_doc("m", "how far Z lowers at the pick and at the place (z = -lower)"))
+    conveyor_speed: float = field(default=0.04, metadata=_doc("m/s", "X speed while it follows the conveyor"))
+    pick_time: float = field(default=0.1, metadata=_doc("s", "when Z starts lowering at the dispenser (>= 0)"))
+    sync_start: float = field(default=0.9, metadata=_doc(
+        "s", "when X reaches the conveyor speed and Z starts lowering onto the conveyor"))
+    sync_time: float = field(default=0.4, metadata=_doc("s", "how long X follows the conveyor (> 0)"))
+    ramp_time: float = field(default=0.3, metadata=_doc(
+        "s", "X speeding up to and slowing down from the conveyor speed (> 0)"))
+    end: float = field(default=1.9, metadata=_doc("s", "when every axis is back at rest at the origin"))
+
+    def __call__(self, t: np.ndarray, base: Path) -> np.ndarray:
+        sync_end = self.sync_start + self.sync_time
+        checks = (
+            (self.sync_time > 0, f"sync_time must be > 0 but was {self.sync_time}"),
+            (self.ramp_time > 0, f"ramp_time must be > 0 but was {self.ramp_time}"),
+            (self.pick_time >= 0, f"pick_time must be >= 0 but was {self.pick_time}"),
+            (self.sync_start - self.ramp_time >= 0,
+             f"sync_start - ramp_time must be >= 0 but was {self.sync_start - self.ramp_time:g} s"),
+            (self.pick_time + self.sync_time < self.sync_start,
+             f"pick_time + sync_time must be < sync_start (Y crosses in between) but was "
+             f"{self.pick_time + self.sync_time:g} s >= {self.sync_start:g} s"),
+            (sync_end + self.ramp_time < self.end,
+             f"sync_start + sync_time + ramp_time must be < end (X returns in between) but was "
+             f"{sync_end + self.ramp_time:g} s >= {self.end:g} s"),
+            (len(t) == 0 or self.end <= t[-1] + 1e-12,
+             f"end must be <= the trial's last time {t[-1] if len(t) else 0:g} s but was {self.end:g} s"),
+        )
+        for ok, message in checks:
+            if not ok:
+                raise RecipeError(f"pick_and_place: {message}")
+        half = 0.5 * self.sync_time
+
+        def dip(start: float) -> np.ndarray:   # down and up again, half each
+            return -self.lower * (minimum_jerk((t - start) / half) - minimum_jerk((t - start - half) / half))
+
+        z = dip(self.pick_time) + dip(self.sync_start)
+        out_start = self.pick_time + self.sync_time
+        y = self.cross * (minimum_jerk((t - out_start) / (self.sync_start - out_start))
+                          - minimum_jerk((t - sync_end) / (self.end - sync_end)))
+        T, accel = self.ramp_time, self.sync_start - self.ramp_time
+        travel = self.conveyor_speed * (self.ramp_time + self.sync_time)
+        back = sync_end + self.ramp_time
+        x = (self.conveyor_speed * T * (_smooth_ramp((t - accel) / T) - _smooth_ramp((t - sync_end) / T))
+             - travel * minimum_jerk((t - back) / (self.end - back)))
+        return np.column_stack([x, y, z])
+
+
 REFERENCES: dict[str, type] = {
     "one_minus_cosine": OneMinusCosine,
     "filtered_steps": FilteredSteps,
     "point_to_point": PointToPoint,
     "csv": CsvReference,
+    "pick_and_place": PickAndPlace,
 }
 
 from .robot import MoveL  # noqa: E402  (the robot's program needs its kinematics)

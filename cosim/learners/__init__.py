@@ -132,6 +132,18 @@ def q_filter(x: np.ndarray, cutoff: float | None, order: int) -> np.ndarray:
     return x if cutoff is None else zero_phase_lowpass(x, order, cutoff)
 
 
+def q_response(cutoff: float | None, order: int, w: np.ndarray) -> np.ndarray:
+    """|Q(e^{iw})| of q_filter: 1, or |Qbar|^2 for the zero-phase Butterworth."""
+    if cutoff is None:
+        return np.ones_like(w)
+    from scipy.signal import sosfreqz
+
+    from ..filters import butterworth_sos
+
+    _, h = sosfreqz(butterworth_sos(order, cutoff), worN=w)
+    return np.abs(h) ** 2
+
+
 class LearningOperator:
     """L per channel: ``"lead"`` kappa q^delta, or ``"inverse"`` kappa T^-1 of the nominal model."""
 

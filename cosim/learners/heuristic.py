@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..filters import shift_ahead, zero_phase_lowpass
-from . import Problem, initial_input, per_channel, register
+from . import Problem, initial_input, per_channel, q_response, register
 
 
 @register
@@ -58,3 +58,12 @@ class Heuristic:
         if self.params.q_cutoff is not None:
             nxt = zero_phase_lowpass(nxt, self.params.q_order, self.params.q_cutoff)
         return nxt
+
+    def frequency_response(self, ch: int, w: np.ndarray):
+        """Q(e^{iw}) (zero-phase: |Qbar|^2) and L(e^{iw}) = kappa e^{i w delta}."""
+        return (q_response(self.params.q_cutoff, self.params.q_order, w),
+                self.kappa[ch] * np.exp(1j * w * self.delta[ch]))
+
+    def lead(self, ch: int) -> int | None:
+        """delta, when L is a pure lead and Q = 1 (then kappa bounds have closed forms)."""
+        return self.delta[ch] if self.params.q_cutoff is None else None

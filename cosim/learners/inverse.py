@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import LearningOperator, Problem, initial_input, q_filter, register
+from . import LearningOperator, Problem, initial_input, q_filter, q_response, register
 
 
 @register
@@ -51,3 +51,6 @@ class Inverse:
 
     def update(self, k: int, u: np.ndarray, e: np.ndarray, trial=None) -> np.ndarray:
         return q_filter(u + self.L(e), self.params.q_cutoff, self.params.q_order)
+
+    def frequency_response(self, ch: int, w: np.ndarray):
+        return q_response(self.params.q_cutoff, self.params.q_order, w), self.L.frequency_response(ch, w)

@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import LearningOperator, Problem, initial_input, q_filter, register
+from . import LearningOperator, Problem, initial_input, q_filter, q_response, register
 
 
 def _l_fields():
@@ -70,6 +70,11 @@ class Forgetting(_WithL):
             return keep * u + self.L(e)
         return keep * (u + self.L(e))
 
+    def frequency_response(self, ch: int, w: np.ndarray):
+        keep = 1.0 - self.params.alpha
+        L = self.L.frequency_response(ch, w)
+        return np.full_like(w, keep), (L / keep if self.params.variant == "input" else L)
+
 
 @register
 class DecreasingGain(_WithL):
@@ -96,6 +101,10 @@ class DecreasingGain(_WithL):
 
     def update(self, k: int, u: np.ndarray, e: np.ndarray, trial=None) -> np.ndarray:
         return u + self.L(e) / (k + 1)
+
+    def frequency_response(self, ch: int, w: np.ndarray):
+        """At k = 0, the first (largest) gain; later iterations only learn more slowly."""
+        return np.ones_like(w), self.L.frequency_response(ch, w)
 
 
 @register
@@ -126,3 +135,6 @@ class Filtered(_WithL):
 
     def update(self, k: int, u: np.ndarray, e: np.ndarray, trial=None) -> np.ndarray:
         return q_filter(u + self.L(e), self.params.q_cutoff, self.params.q_order)
+
+    def frequency_response(self, ch: int, w: np.ndarray):
+        return q_response(self.params.q_cutoff, self.params.q_order, w), self.L.frequency_response(ch, w)
