@@ -78,11 +78,22 @@ def lead_kappa_bounds(g: np.ndarray, delta: int, T_freq: np.ndarray, w: np.ndarr
     """kappa bounds for L = kappa q^delta, Q = 1: Theorem 1 (when Q(I - L T) is triangular, i.e.
     delta <= the plant delay, rho = |1 - kappa g(delta)|) and condition (11)
     (|1 - kappa a(w)| < 1 with a = e^{i w delta} T(e^{iw}) for all w  <=>  kappa < min 2 Re a / |a|^2)."""
-    first = next((i for i, x in enumerate(g) if abs(x) > 1e-12 * np.max(np.abs(g))), None)
-    stable = 2.0 / g[delta] if first is not None and delta <= first and g[delta] > 0 else 0.0
+    first = plant_delay(g)
+    if delta < first:
+        stable = 0.0                       # the diagonal of Q(I - L T) is 1: rho = 1 for every kappa
+    elif delta == first:
+        stable = 2.0 / g[delta] if g[delta] > 0 else 0.0
+    else:
+        stable = None                      # L leads past the delay: Q(I - L T) is not triangular
     a = np.exp(1j * w * delta) * T_freq
     monotone = float(np.min(2 * a.real / np.abs(a) ** 2)) if np.all(a.real > 0) else 0.0
-    return float(stable), max(monotone, 0.0)
+    return stable, max(monotone, 0.0)
+
+
+def plant_delay(g: np.ndarray) -> int:
+    """Index of the first Markov parameter that is not zero (relative to the largest)."""
+    big = np.max(np.abs(g))
+    return int(np.argmax(np.abs(g) > 1e-12 * big)) if big > 0 else 0
 
 
 def analyze(learner, T_markov: np.ndarray, e_bar: np.ndarray, channel: int, n_channels: int, against: str,
@@ -110,11 +121,78 @@ def analyze(learner, T_markov: np.ndarray, e_bar: np.ndarray, channel: int, n_ch
     except TypeError:
         result.notes.append("this learner needs the trial itself (e.g. estimate-based): not analysed here")
         return result
-    T = toeplitz(T_markov, np.zeros(n))
-    H = A_u - A_e @ T
+    # The last d inputs (d the plant's delay) never reach the output within the trial and the first d
+    # errors never depend on u: as in the papers' lifted form, H acts on u(0..N-1-d) against
+    # e(d..N-1), with g(d) on the diagonal of T.  (With Q = 1 this is exact: the excluded inputs
+    # just keep their value; with a Q filter it neglects their feedback into the rest through Q.)
+    d = plant_delay(T_markov)
+    m = n - d
+    T = toeplitz(T_markov[d:], np.zeros(m))
+    H = A_u[:m, :m] - A_e[:m, d:] @ T
+    if d:
+        result.notes.append(f"plant delay d = {d}: analysed on u(0..N-1-d) against e(d..N-1)")
     result.rho = float(np.max(np.abs(np.linalg.eigvals(H))))
     result.sigma = float(np.linalg.norm(H, 2))
     if result.rho < 1:
-        u_inf = np.linalg.solve(np.eye(n) - H, A_e @ e_bar)
-        result.asymptotic_rms = float(np.sqrt(np.mean((e_bar - T @ u_inf) ** 2)))
+        u_inf = np.linalg.solve(np.eye(m) - H, A_e[:m, d:] @ e_bar[d:] + A_e[:m, :d] @ e_bar[:d])
+        e_inf = np.concatenate([e_bar[:d], e_bar[d:] - T @ u_inf])
+        result.asymptotic_rms = float(np.sqrt(np.mean(e_inf**2)))
     return result
+
+
+def analyze_recipe(recipe, n_freq: int = 4096) -> dict:
+    """Analyse a recipe's design per channel against the plant FMU (its impulse response around the
+    operating input) and, when the recipe has a [model], against the nominal model."""
+    from .identify import impulse_response
+    from .loop import operating_input, prepare
+
+    prepared = prepare(recipe)
+    plant, learner, r = prepared.plant, prepared.learner, prepared.reference
+    n, channels = r.shape
+    w = np.linspace(np.pi / n_freq, np.pi, n_freq)
+    try:
+        base = np.tile(operating_input(recipe, r), (n, 1))
+        zero_ilc = r if recipe.plant.ilc_enters == "reference" else np.zeros_like(r)
+        e_bar = r - plant.run_trial(zero_ilc).measured
+        report = {"recipe": str(recipe.path), "plant": plant.label, "learner": recipe.learner.kind, "samples": n,
+                  "channels": []}
+        for c in range(channels):
+            amplitude = 1e-3 * max(1e-6, float(np.max(np.abs(r[:, c]))))
+            # at sample 1, not 0: some plants start at rest at their first input (robot_joints)
+            g = impulse_response(plant, n, amplitude, channel=c, base_input=base, at=1)[:, c]
+            T_freq = np.exp(-1j * np.outer(w, np.arange(n))) @ g
+            entries = [analyze(learner, g, e_bar[:, c], c, channels, "plant (impulse response from the FMU)",
+                               T_freq, w).as_dict()]
+            model = prepared.problem.model
+            if model is not None:
+                gm = model[c].markov(n)
+                entries.append(analyze(learner, gm, e_bar[:, c], c, channels, "nominal model ([model])",
+                                       model[c].frequency_response(w), w).as_dict())
+            report["channels"].append(entries)
+    finally:
+        plant.close()
+    return report
+
+
+def format_report(report: dict) -> str:
+    lines = [f"{report['recipe']}: learner '{report['learner']}' on {report['plant']}, N = {report['samples']}"]
+    rows = [("rho", "spectral radius rho(Q(I - L T))", "< 1: stable (Theorem 1)"),
+            ("sigma", "max singular value of Q(I - L T)", "< 1: monotone (Theorem 2)"),
+            ("frequency", "sup_w |Q| |1 - L T|", "< 1: monotone (condition (11))"),
+            ("asymptotic_rms", "predicted asymptotic error, RMS", "")]
+    for c, entries in enumerate(report["channels"]):
+        for entry in entries:
+            lines.append(f"  channel {c}, against the {entry['against']}:")
+            for key, label, meaning in rows:
+                if entry[key] is not None:
+                    lines.append(f"    {label:36s} {entry[key]:.6g}  {meaning}".rstrip())
+            if entry["kappa_monotone"] is not None:
+                for label, bound in (("kappa for stability (Theorem 1)", entry["kappa_stable"]),
+                                     ("kappa for monotone convergence (11)", entry["kappa_monotone"])):
+                    text = ("no closed form" if bound is None else "none" if bound == 0
+                            else f"0 < kappa < {bound:.6g}")
+                    lines.append(f"    {label:36s} {text}")
+            for note in entry["notes"]:
+                lines.append(f"    note: {note}")
+            lines.append(f"    verdict: {entry['verdict']}")
+    return "\n".join(lines)

@@ -49,6 +49,17 @@ def _run(args) -> int:
     return result.exit_code
 
 
+def _analyze(args) -> int:
+    import json
+
+    from .analysis import analyze_recipe, format_report
+    from .recipe import load_recipe
+
+    report = analyze_recipe(load_recipe(args.recipe))
+    print(json.dumps(report, indent=2) if args.json else format_report(report))
+    return 0
+
+
 def _view(args) -> int:
     import subprocess
     from pathlib import Path
@@ -73,6 +84,11 @@ def build_parser() -> argparse.ArgumentParser:
     sink.add_argument("--spawn", action="store_true", help="stream to a new rerun viewer instead of run.rrd")
     sink.add_argument("--connect", metavar="URL", help="stream to a running rerun viewer (gRPC URL)")
     run.set_defaults(func=_run)
+
+    analyze = sub.add_parser("analyze", help="will the recipe's design converge? (Theorems 1-2, condition (11))")
+    analyze.add_argument("recipe", help="recipe file (TOML)")
+    analyze.add_argument("--json", action="store_true", help="print the report as JSON")
+    analyze.set_defaults(func=_analyze)
 
     view = sub.add_parser("view", help="open a run's recording in the rerun viewer")
     view.add_argument("run", help="run folder (or a .rrd file)")

@@ -115,8 +115,17 @@ def experiment(plant, excitation, channel: int = 0, base_input=None):
     return plant.run_trial(excited).measured - plant.run_trial(base).measured
 
 
-def impulse_response(plant, n_samples: int, amplitude: float = 1.0, channel: int = 0, base_input=None):
-    """Markov parameters g(0..N-1) from input ``channel`` to every measured output, ``(N, n_measured)``."""
+def impulse_response(plant, n_samples: int, amplitude: float = 1.0, channel: int = 0, base_input=None,
+                     at: int = 0):
+    """Markov parameters g(0..N-1) from input ``channel`` to every measured output, ``(N, n_measured)``.
+
+    The impulse is applied at sample ``at``; use ``at = 1`` for plants whose initial state follows
+    their first input (e.g. robot_joints starts at rest at its first reference).  The last ``at``
+    Markov parameters are then not measured and are returned as zero.
+    """
     impulse = np.zeros(n_samples)
-    impulse[0] = amplitude
-    return experiment(plant, impulse, channel, base_input) / amplitude
+    impulse[at] = amplitude
+    dy = experiment(plant, impulse, channel, base_input) / amplitude
+    g = np.zeros_like(dy)
+    g[: n_samples - at] = dy[at:]
+    return g

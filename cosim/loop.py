@@ -240,8 +240,11 @@ def _trials(recipe, plant, learner, logger, run_dir, t, r, z_desired, n_trials, 
     u = learner.initial_input()
     try:
         for k in range(n_trials):
-            plant_input = r + u if recipe.plant.ilc_enters == "reference" else u
-            trial = plant.run_trial(plant_input, t0=0.0)
+            offset = r if recipe.plant.ilc_enters == "reference" else np.zeros_like(r)
+            policy = learner.in_trial(k, u) if hasattr(learner, "in_trial") else None
+            trial = plant.run_trial(offset + u, t0=0.0, feedback=_Offset(policy, offset) if policy else None)
+            if policy is not None:
+                u = trial.inputs - offset          # what the learner applied, sample by sample
             y, z = trial.measured, trial.controlled
             e = r - y if recipe.plant.learn_from == "measured" else z_desired - z
             z_error = z_desired - z
@@ -288,6 +291,19 @@ def _trials(recipe, plant, learner, logger, run_dir, t, r, z_desired, n_trials, 
             results.write_plot(run_dir, metrics, f"{recipe.run.name}: {status}")
     return RunResult(status=status, message=message, output=run_dir, metrics=metrics,
                      wall_time=wallclock.perf_counter() - started)
+
+
+class _Offset:
+    """Adds the reference to an in-trial policy's ILC signal when it enters at the reference."""
+
+    def __init__(self, policy, offset: np.ndarray):
+        self.policy, self.offset = policy, offset
+
+    def input(self, n: int) -> np.ndarray:
+        return self.offset[n] + self.policy.input(n)
+
+    def observe(self, n: int, y: np.ndarray) -> None:
+        self.policy.observe(n, y)
 
 
 def _check_shape(u: np.ndarray, r: np.ndarray, recipe: Recipe) -> None:

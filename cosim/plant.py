@@ -287,8 +287,11 @@ class FmuPlant:
                              f"input(s) ({', '.join(self.input_names)}): expected (N, {self.n_inputs}) with N >= 1")
         return u
 
-    def _samples(self, u: np.ndarray, t0: float) -> Iterator[np.ndarray]:
-        """Run one trial, yielding the recorded outputs of each sample as soon as they are known."""
+    def _samples(self, u: np.ndarray, t0: float, feedback=None) -> Iterator[np.ndarray]:
+        """Run one trial, yielding the recorded outputs of each sample as soon as they are known.
+
+        With ``feedback``, row n of ``u`` is replaced by ``feedback.input(n)`` before it is set, and
+        ``feedback.observe(n, measured)`` gets the measured outputs of sample n once they are read."""
         fmi, h = self._fmi, self.step
         n_samples = len(u)
         try:
@@ -300,13 +303,19 @@ class FmuPlant:
                 v = self.variables[name]
                 fmi.set_scalar(v.type, v.vr, value)
             fmi.enter_init(t0)
+            n_measured = len(self.measured_names)
             for n in range(n_samples):
+                if feedback is not None:
+                    u[n] = feedback.input(n)
                 self._buf_in[:] = u[n]
                 fmi.set_real(self._vr_in, self._buf_in)
                 if n == 0:
                     fmi.exit_init()
                 fmi.get_real(self._vr_out, self._buf_out)
-                yield np.frombuffer(self._buf_out, dtype=float).copy()
+                row = np.frombuffer(self._buf_out, dtype=float).copy()
+                if feedback is not None:
+                    feedback.observe(n, row[:n_measured])
+                yield row
                 if n < n_samples - 1:
                     fmi.do_step(t0 + n * h, h)
         except PlantError:
@@ -315,12 +324,16 @@ class FmuPlant:
             t = t0 + n * h if "n" in locals() else t0
             raise PlantError(f"{self.label}: {exc} (trial time t = {t:.6g} s){self._last_log()}") from None
 
-    def run_trial(self, u, t0: float | None = None) -> Trial:
-        """Run one trial from the input array ``u`` (shape (N,) or (N, n_inputs))."""
-        u = self._as_input(u)
+    def run_trial(self, u, t0: float | None = None, feedback=None) -> Trial:
+        """Run one trial from the input array ``u`` (shape (N,) or (N, n_inputs)).
+
+        ``feedback`` (optional) computes the input inside the trial, sample by sample: an object
+        with ``input(n) -> row`` and ``observe(n, measured_row)``; ``u`` then only gives the shape and
+        the trial's ``inputs`` are what was applied."""
+        u = self._as_input(u).copy()
         t0 = self.start_time if t0 is None else float(t0)
         out = np.empty((len(u), len(self.recorded_names)))
-        for n, row in enumerate(self._samples(u, t0)):
+        for n, row in enumerate(self._samples(u, t0, feedback)):
             out[n] = row
         return self._trial(u, t0, out)
 

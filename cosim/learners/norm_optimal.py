@@ -1,0 +1,145 @@
+"""Fast norm-optimal ILC (Ratcliffe et al.): the Riccati form of NOILC, acting inside the trial."""
+
+from __future__ import annotations
+
+import typing
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.linalg import solve_discrete_are
+
+from ..errors import RecipeError
+from . import Problem, initial_input, per_channel, register
+
+
+class _Channel:
+    """Offline matrices (eqs. 2, 5-10) and the observer of one channel's nominal model."""
+
+    def __init__(self, model, n: int, q: float, r: float, obs_q: float, obs_r: float):
+        A, B, C = model.A, model.B[:, None], model.C[None, :]
+        if model.D != 0:
+            raise RecipeError("[learner] fnoilc: the nominal model must be strictly proper (D = 0)")
+        self.A, self.B, self.C = A, B, C
+        nx = A.shape[0]
+        T = n - 1                                      # last sample; K(T) = 0, xi(T) = 0
+        self.beta = np.zeros((n, nx, nx))
+        self.gamma = np.zeros((n, nx))
+        self.lam = np.zeros((n, nx))
+        self.omega = (B.T / r).ravel()                 # (10)
+        K = np.zeros((nx, nx))
+        for t in range(T, -1, -1):
+            # K holds K(t+1) here (K(T+1) is not used: the loop below starts with K(T) = 0)
+            if t < T:
+                BK = B.T @ K
+                K = A.T @ K @ A + q * C.T @ C - (A.T @ K @ B) @ np.linalg.solve(BK @ B + r, BK @ A)   # (2)
+            alpha = np.linalg.inv(np.eye(nx) + K @ B @ B.T / r)                                   # (5)
+            self.beta[t] = alpha @ A.T                                                             # (6)
+            self.gamma[t] = (alpha @ C.T * q).ravel()                                              # (7)
+            self.lam[t] = np.linalg.solve(B.T @ K @ B + r, B.T @ K @ A).ravel()                    # (9)
+        # a stationary Kalman predictor: x+ = A x + B u + Lo (y - C x)
+        P = solve_discrete_are(A.T, C.T, obs_q * B @ B.T + 1e-12 * np.eye(nx), np.array([[obs_r]]))
+        self.Lo = (A @ P @ C.T / (C @ P @ C.T + obs_r)).ravel()
+        self.x_prev = np.zeros((n, nx))                # x_k(t), the estimate of the previous trial
+        self.xi = np.zeros((n, nx))
+
+    def predictive(self, e: np.ndarray) -> None:
+        """xi_{k+1}(t) = beta(t) xi_{k+1}(t+1) + gamma(t) e_k(t+1), backwards from xi(T) = 0 (8)."""
+        n = len(e)
+        self.xi[n - 1] = 0.0
+        for t in range(n - 2, -1, -1):
+            self.xi[t] = self.beta[t] @ self.xi[t + 1] + self.gamma[t] * e[t + 1]
+
+
+class _Policy:
+    """The in-trial input update (11) with the observer's state estimate."""
+
+    def __init__(self, channels: list[_Channel], u_prev: np.ndarray, first: bool):
+        self.channels, self.u_prev, self.first = channels, u_prev, first
+        n, c = u_prev.shape
+        self.x_hat = [np.zeros(ch.A.shape[0]) for ch in channels]
+        self.x_trial = [np.zeros((n, ch.A.shape[0])) for ch in channels]
+        self.u = u_prev.copy()
+
+    def input(self, t: int) -> np.ndarray:
+        n = len(self.u)
+        for c, ch in enumerate(self.channels):
+            self.x_trial[c][t] = self.x_hat[c]
+            if not self.first and t < n - 1:
+                self.u[t, c] = (self.u_prev[t, c] - ch.lam[t] @ (self.x_hat[c] - ch.x_prev[t])
+                                + ch.omega @ ch.xi[t])
+        return self.u[t]
+
+    def observe(self, t: int, y: np.ndarray) -> None:
+        for c, ch in enumerate(self.channels):
+            x = self.x_hat[c]
+            self.x_hat[c] = ch.A @ x + ch.B.ravel() * self.u[t, c] + ch.Lo * (y[c] - ch.C.ravel() @ x)
+
+
+@register
+class FastNormOptimal:
+    """Fast norm-optimal ILC (F-NOILC), Ratcliffe et al. eqs. (2)-(11), per channel.
+
+    Offline, backwards from K(T) = 0 (T = N-1, the last sample) on the nominal model (A, B, C)::
+
+        K(t) = A'K(t+1)A + C'QC - A'K(t+1)B (B'K(t+1)B + R)^-1 B'K(t+1)A          (2)
+        alpha = (I + K B R^-1 B')^-1, beta = alpha A', gamma = alpha C'Q,
+        lambda = (B'K B + R)^-1 B'K A, omega = R^-1 B'                              (5)-(10)
+
+    between trials, backwards from xi(T) = 0: xi_{k+1}(t) = beta(t) xi_{k+1}(t+1) + gamma(t) e_k(t+1) (8),
+    and inside trial k+1, at every sample t < T, with x the state estimate of a Luenberger (stationary
+    Kalman) predictor of the nominal model driven by the applied input and the measured output::
+
+        u_{k+1}(t) = u_k(t) - lambda(t) (x_{k+1}(t) - x_k(t)) + omega(t) xi_{k+1}(t)          (11)
+
+    Index convention: e_k(t+1) drives xi(t), so u(t) answers to the errors after it; u(N-1) never
+    reaches the output within the trial and keeps its value.  Trial 0 runs u_0 (zero) open loop and
+    only records its state estimate.
+
+    Convergence: the same as lifted NOILC (``noilc``, q = Q, r = R), of which it is the causal
+    implementation: with an exact model and no noise the two give the same inputs, and the error
+    norm is non-increasing for any Q, R > 0.  Table I: Q = 100 (X, Y), 1000 (Z), R = 0.01.
+    """
+
+    name: typing.ClassVar[str] = "fnoilc"
+
+    @dataclass(frozen=True)
+    class Params:
+        q: float | tuple[float, ...] = field(default=1.0, metadata={"doc": "Q, weight on the error", "gt": 0.0})
+        r: float | tuple[float, ...] = field(default=0.01, metadata={"doc": "R, weight on the input change",
+                                                                      "gt": 0.0})
+        observer_q: float = field(default=1.0, metadata={"doc": "observer design: input noise intensity", "gt": 0.0})
+        observer_r: float = field(default=1e-12, metadata={"doc": "observer design: measurement noise variance",
+                                                           "gt": 0.0})
+        u0: typing.Literal["zero", "reference"] = field(default="zero", metadata={"doc": "first input u_0"})
+
+    def __init__(self, problem: Problem, params: Params):
+        self.problem, self.params = problem, params
+        model = problem.require_model(self.name)
+        c, n = problem.n_channels, problem.n_samples
+        q, r = per_channel(params.q, c, "[learner] q"), per_channel(params.r, c, "[learner] r")
+        self.channels = [_Channel(model[i], n, q[i], r[i], params.observer_q, params.observer_r) for i in range(c)]
+        self._policy: _Policy | None = None
+
+    def initial_input(self) -> np.ndarray:
+        return initial_input(self.problem, self.params.u0)
+
+    def in_trial(self, k: int, u: np.ndarray) -> _Policy:
+        """The policy that computes trial k's input sample by sample (trial 0: u_0 as it is)."""
+        self._policy = _Policy(self.channels, u, first=(k == 0))
+        return self._policy
+
+    def update(self, k: int, u: np.ndarray, e: np.ndarray, trial=None) -> np.ndarray:
+        """After trial k: keep its state estimates as x_k and compute xi_{k+1}; returns u_k, which the
+        next trial corrects sample by sample."""
+        if self._policy is None:
+            raise RuntimeError("fnoilc.update before a trial ran with its in-trial policy")
+        for c, ch in enumerate(self.channels):
+            ch.x_prev = self._policy.x_trial[c]
+            ch.predictive(e[:, c])
+        return u.copy()
+
+    def lifted_equivalent(self):
+        from .quadratic import NormOptimal
+
+        p = self.params
+        return NormOptimal(self.problem, NormOptimal.Params(q=p.q, r=p.r, u0=p.u0))
