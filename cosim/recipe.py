@@ -230,34 +230,13 @@ def _parse_reference(raw: dict, where: str) -> ReferenceSection:
 
     if not isinstance(raw, dict):
         raise RecipeError(f"{where}: expected a table but was {_describe(raw)}")
-    if "channels" in raw:
-        specs = raw["channels"]
-        if not isinstance(specs, list) or not specs or not all(isinstance(s, dict) for s in specs):
-            raise RecipeError(f"{where} channels: expected a non-empty list of tables but was {_describe(specs)}")
-        generator_keys = set(raw) - {"samples", "duration", "channels"}
-        if generator_keys:
-            key = sorted(generator_keys)[0]
-            raise RecipeError(f"{where}: key '{key}' belongs inside each entry of channels")
-        outer = {k: raw[k] for k in ("samples", "duration") if k in raw}
-        labelled = [(f"{where} channels[{i}]", s) for i, s in enumerate(specs)]
-    else:
-        outer = {k: raw[k] for k in ("samples", "duration") if k in raw}
-        labelled = [(where, {k: v for k, v in raw.items() if k not in outer})]
-    section = parse_table(ReferenceSection, outer, where)
+    length = {k: raw[k] for k in ("samples", "duration") if k in raw}
+    section = parse_table(ReferenceSection, length, where)
     if (section.samples is None) == (section.duration is None):
         raise RecipeError(f"{where}: expected exactly one of 'samples' or 'duration' but found "
                           f"{'both' if section.samples is not None else 'neither'}")
-    channels = []
-    for label, spec in labelled:
-        kind = spec.get("kind")
-        if kind is None:
-            raise RecipeError(f"{label}: missing key 'kind' (one of {', '.join(REFERENCES)})")
-        if kind not in REFERENCES:
-            raise RecipeError(f"{label} kind: unknown reference '{kind}'{did_you_mean(str(kind), REFERENCES)}; "
-                              f"known kinds are: {', '.join(REFERENCES)}")
-        channels.append(parse_table(REFERENCES[kind], {k: v for k, v in spec.items() if k != "kind"},
-                                    f"{label} ({kind})"))
-    return dataclasses.replace(section, channels=tuple(channels))
+    generators = {k: v for k, v in raw.items() if k not in length}
+    return dataclasses.replace(section, channels=_parse_kinds(generators, where, REFERENCES, "reference"))
 
 
 def _parse_kinds(raw: dict, where: str, kinds: dict, what: str) -> tuple:

@@ -12,12 +12,15 @@ import numpy as np
 from . import LearningOperator, Problem, initial_input, q_filter, q_response, register
 
 
-def _l_fields():
-    return {
-        "l": field(default="inverse", metadata={"doc": "L': 'inverse' (kappa G^-1 of [model]) or 'lead' (kappa q^delta)"}),
-        "kappa": field(default=1.0, metadata={"doc": "gain of L'"}),
-        "delta": field(default=1, metadata={"doc": "lead of L' = kappa q^delta, samples", "ge": 0}),
-    }
+@dataclass(frozen=True)
+class _LParams:
+    """The keys every learner of this module shares: its L' and its first input."""
+
+    l: typing.Literal["inverse", "lead"] = field(default="inverse", metadata={
+        "doc": "L': 'inverse' (kappa G^-1 of [model]) or 'lead' (kappa q^delta)"})
+    kappa: float | tuple[float, ...] = field(default=1.0, metadata={"doc": "gain of L'"})
+    delta: int | tuple[int, ...] = field(default=1, metadata={"doc": "lead of L' = kappa q^delta, samples", "ge": 0})
+    u0: typing.Literal["zero", "reference"] = field(default="zero", metadata={"doc": "first input u_0"})
 
 
 class _WithL:
@@ -52,14 +55,10 @@ class Forgetting(_WithL):
     name: typing.ClassVar[str] = "forgetting"
 
     @dataclass(frozen=True)
-    class Params:
+    class Params(_LParams):
         alpha: float = field(default=0.1, metadata={"doc": "forgetting factor", "ge": 0.0, "lt": 1.0})
         variant: typing.Literal["input", "update"] = field(default="input", metadata={
             "doc": "'input': (1 - alpha) u_k + L' e_k; 'update': (1 - alpha)(u_k + L' e_k)"})
-        l: typing.Literal["inverse", "lead"] = _l_fields()["l"]
-        kappa: float | tuple[float, ...] = _l_fields()["kappa"]
-        delta: int | tuple[int, ...] = _l_fields()["delta"]
-        u0: typing.Literal["zero", "reference"] = field(default="zero", metadata={"doc": "first input u_0"})
 
     def __init__(self, problem: Problem, params: Params):
         self._setup(problem, params)
@@ -90,11 +89,8 @@ class DecreasingGain(_WithL):
     name: typing.ClassVar[str] = "decreasing_gain"
 
     @dataclass(frozen=True)
-    class Params:
-        l: typing.Literal["inverse", "lead"] = _l_fields()["l"]
-        kappa: float | tuple[float, ...] = _l_fields()["kappa"]
-        delta: int | tuple[int, ...] = _l_fields()["delta"]
-        u0: typing.Literal["zero", "reference"] = field(default="zero", metadata={"doc": "first input u_0"})
+    class Params(_LParams):
+        pass
 
     def __init__(self, problem: Problem, params: Params):
         self._setup(problem, params)
@@ -121,14 +117,10 @@ class Filtered(_WithL):
     name: typing.ClassVar[str] = "filtered"
 
     @dataclass(frozen=True)
-    class Params:
+    class Params(_LParams):
         q_cutoff: float = field(default=0.2, metadata={"doc": "cut-off of Qbar as a fraction of Nyquist", "gt": 0.0,
                                                        "lt": 1.0})
         q_order: int = field(default=5, metadata={"doc": "order of the Butterworth Qbar", "ge": 1, "le": 12})
-        l: typing.Literal["inverse", "lead"] = _l_fields()["l"]
-        kappa: float | tuple[float, ...] = _l_fields()["kappa"]
-        delta: int | tuple[int, ...] = _l_fields()["delta"]
-        u0: typing.Literal["zero", "reference"] = field(default="zero", metadata={"doc": "first input u_0"})
 
     def __init__(self, problem: Problem, params: Params):
         self._setup(problem, params)

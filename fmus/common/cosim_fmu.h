@@ -74,5 +74,8 @@ size_t inst_state_size(void);
 int inst_serialize_state(Instance *m, const void *state, char *bytes, size_t size);
 int inst_deserialize_state(Instance *m, const char *bytes, size_t size, void **state);
 int inst_unsupported(Instance *m, const char *function);
+/* Samples of period Ts in one communication step h (>= 1), or -1 after logging why h is not a
+ * whole multiple of Ts (the plants with a sampled controller step it sample by sample). */
+long inst_samples_per_step(Instance *m, double h, double Ts);
 
 #endif

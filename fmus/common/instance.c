@@ -258,3 +258,14 @@ int inst_unsupported(Instance *m, const char *function) {
     inst_log(m, ST_ERROR, "logStatusError", "%s is not supported by %s", function, MODEL_IDENTIFIER);
     return ST_ERROR;
 }
+
+long inst_samples_per_step(Instance *m, double h, double Ts) {
+    double samples = h / Ts;
+    long count = lround(samples);
+    if (count < 1 || fabs(samples - count) > 1e-9 * samples) {
+        inst_log(m, ST_ERROR, "logStatusError",
+                 "communication step %.9g s is not a whole multiple of the sample time Ts = %.9g s", h, Ts);
+        return -1;
+    }
+    return count;
+}

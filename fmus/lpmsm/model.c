@@ -123,14 +123,8 @@ static void advance(ModelData *p, double i_c) {
 
 int model_step(Instance *m, double h) {
     ModelData *p = &m->d;
-    double samples = h / p->Ts;
-    long n = lround(samples);
-    if (n < 1 || fabs(samples - n) > 1e-9 * samples) {
-        inst_log(m, ST_ERROR, "logStatusError",
-                 "communication step %.9g s is not a whole multiple of the controller sample time Ts = %.9g s", h,
-                 p->Ts);
-        return ST_ERROR;
-    }
+    long n = inst_samples_per_step(m, h, p->Ts);
+    if (n < 0) return ST_ERROR;
     for (long j = 0; j < n; j++) advance(p, controller(p));
     return ST_OK;
 }

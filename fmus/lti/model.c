@@ -59,13 +59,8 @@ int model_step(Instance *m, double h) {
     ModelData *p = &m->d;
     ModelState *s = &p->s;
     if (p->discrete) {
-        double samples = h / p->Ts;
-        long count = lround(samples);
-        if (count < 1 || fabs(samples - count) > 1e-9 * samples) {
-            inst_log(m, ST_ERROR, "logStatusError",
-                     "communication step %.9g s is not a whole multiple of the sample time Ts = %.9g s", h, p->Ts);
-            return ST_ERROR;
-        }
+        long count = inst_samples_per_step(m, h, p->Ts);
+        if (count < 0) return ST_ERROR;
         for (long j = 0; j < count; j++) advance(s, p->u);
         return ST_OK;
     }

@@ -218,14 +218,8 @@ void model_outputs(Instance *m) {
 int model_step(Instance *m, double h) {
     ModelData *p = &m->d;
     ModelState *s = &p->s;
-    double samples = h / p->Ts;
-    long count = lround(samples);
-    if (count < 1 || fabs(samples - count) > 1e-9 * samples) {
-        inst_log(m, ST_ERROR, "logStatusError",
-                 "communication step %.9g s is not a whole multiple of the controller sample time Ts = %.9g s", h,
-                 p->Ts);
-        return ST_ERROR;
-    }
+    long count = inst_samples_per_step(m, h, p->Ts);
+    if (count < 0) return ST_ERROR;
     double dt = p->Ts / p->substeps;
     for (long j = 0; j < count; j++) {
         double tau[3];

@@ -53,14 +53,8 @@ void model_outputs(Instance *m) {
 int model_step(Instance *m, double h) {
     ModelData *p = &m->d;
     ModelState *s = &p->s;
-    double samples = h / p->Ts;
-    long n = lround(samples);
-    if (n < 1 || fabs(samples - n) > 1e-9 * samples) {
-        inst_log(m, ST_ERROR, "logStatusError",
-                 "communication step %.9g s is not a whole multiple of the controller sample time Ts = %.9g s", h,
-                 p->Ts);
-        return ST_ERROR;
-    }
+    long n = inst_samples_per_step(m, h, p->Ts);
+    if (n < 0) return ST_ERROR;
     for (long j = 0; j < n; j++) {
         double u = controller(p, 1);
         double x[4];
