@@ -240,3 +240,141 @@ def build_nominal_model(specs, dt: float, n_channels: int, plant=None, base_inpu
     for c, spec in enumerate(specs):
         models.append(spec.build(dt, plant=plant, channel=c, base_input=base_input))
     return NominalModel(channels=tuple(models), source=", ".join(type(s).__name__ for s in specs))
+
+
+# --- the nominal two-mass joint of Wallén, Norrlöf & Gunnarsson (fmus/two_mass) ----------------
+
+#: The bundled two_mass plant's defaults (fmus/two_mass/README.md), written out here on purpose:
+#: the learner's nominal model never reads the FMU.
+TWO_MASS_DEFAULTS: dict[str, float] = {"J_m": 0.05, "J_a": 0.1, "k": 500.0, "d": 0.5, "f_m": 0.1, "k_u": 1.0,
+                                       "r_g": 1.0, "K_p": 60.0, "K_d": 4.1, "T_f": 0.002, "Ts": 0.001}
+
+
+@dataclass(frozen=True)
+class TwoMassLoop:
+    """The nominal discrete closed loop of the two-mass joint under the PD controller F.
+
+    Attributes
+    ----------
+    params : dict
+        The physical and controller parameters used (defaults with the overrides applied).
+    dt : float
+        Sample time (= the controller's Ts).
+    plant_continuous : control.StateSpace
+        The joint in continuous time: (ū, τ_a) -> (y, z, z''), x = (y, ẏ, z, ż); the second input
+        is a torque τ_a (N m) acting on the arm, for disturbance models (an observer's design).
+    plant : control.StateSpace
+        The joint alone, discrete (torque ū held over each sample, exact ZOH):
+        ū -> (y, z, z''), states x = (y, ẏ, z, ż); z'' has no direct term.
+    closed_loop : control.StateSpace
+        r + u -> (y, z, z'', ū) with F in the loop, states (y, ẏ, z, ż, s), s the state of F.
+        At rest (all zero) at the start of a trial, as the FMU.
+    T_yz_continuous : control.TransferFunction
+        z = T_yz(s) y, the continuous-time relation (36): r_g (d s + k) / (J_a s² + d s + k).
+    """
+
+    params: dict
+    dt: float
+    plant_continuous: object
+    plant: object
+    closed_loop: object
+    T_yz_continuous: object
+
+    OUTPUTS: typing.ClassVar[tuple[str, ...]] = ("y", "z", "z_ddot", "u_bar")
+
+    def siso(self, output: str) -> SisoModel:
+        """The closed loop from the ILC input (r + u) to one of ``OUTPUTS``."""
+        if output not in self.OUTPUTS:
+            raise ValueError(f"output must be one of {', '.join(self.OUTPUTS)} but was '{output}'")
+        i = self.OUTPUTS.index(output)
+        cl = self.closed_loop
+        return SisoModel(A=np.asarray(cl.A, float), B=np.asarray(cl.B, float)[:, 0],
+                         C=np.asarray(cl.C, float)[i], D=float(np.asarray(cl.D)[i, 0]), dt=self.dt)
+
+    @property
+    def T_uy(self) -> SisoModel:
+        """r + u -> y (= T_ry: the ILC input is added to r)."""
+        return self.siso("y")
+
+    @property
+    def T_uz(self) -> SisoModel:
+        """r + u -> z (= T_rz)."""
+        return self.siso("z")
+
+    def T_yz(self, method: str = "foh") -> SisoModel:
+        """A discrete approximation of z = T_yz(s) y (no exact one exists: y is a continuous signal).
+
+        ``"foh"`` (the default) takes y piecewise linear between its samples (a triangle hold), right
+        for a smooth motor angle: the error is O(h²) and there is no half-sample lag, where ``"zoh"``
+        (y held) lags by h/2.  ``"tustin"`` is the paper's suggestion, also O(h²) but frequency-warped.
+        """
+        import control as ct
+
+        if method not in ("foh", "zoh", "tustin"):
+            raise ValueError(f"method must be 'foh', 'zoh' or 'tustin' but was '{method}'")
+        return SisoModel.from_control(ct.c2d(ct.ss(self.T_yz_continuous), self.dt, method))
+
+
+def two_mass_closed_loop(params: dict | None = None, dt: float = 0.001) -> TwoMassLoop:
+    """The nominal closed loop of fmus/two_mass from eqs. (34) and the controller F, as documented there.
+
+    ``params`` overrides any of J_m, J_a, k, d, f_m, k_u, r_g (the joint) and K_p, K_d, T_f, Ts (F);
+    the rest keep the plant's defaults (:data:`TWO_MASS_DEFAULTS`).  ``dt`` is the model's sample
+    time and must equal the controller's Ts.
+
+    The joint, x = (y, ẏ, z, ż)::
+
+        J_m ÿ = −f_m ẏ − r_g k (r_g y − z) − r_g d (r_g ẏ − ż) + k_u ū
+        J_a z̈ =  k (r_g y − z) + d (r_g ẏ − ż)
+
+    discretized exactly for ū held over each sample.  F on e = r + u − y, backward Euler with
+    filtered derivative: D[n] = a D[n−1] + b (e[n] − e[n−1]), ū[n] = K_p e[n] + D[n], a = T_f/(T_f + Ts),
+    b = K_d/(T_f + Ts), realized with the state s[n] = a D[n−1] − b e[n−1]: D[n] = s[n] + b e[n],
+    s[n+1] = a s[n] + b (a − 1) e[n].
+    """
+    import control as ct
+    from scipy.linalg import expm
+
+    p = dict(TWO_MASS_DEFAULTS)
+    for key, value in (params or {}).items():
+        if key not in p:
+            from .errors import did_you_mean
+
+            raise ValueError(f"unknown two_mass parameter '{key}'{did_you_mean(key, list(p))}; "
+                             f"expected any of {', '.join(p)}")
+        p[key] = float(value)
+    if abs(dt - p["Ts"]) > 1e-12 * p["Ts"]:
+        raise ValueError(f"dt = {dt:g} s must equal the controller's sample time Ts = {p['Ts']:g} s")
+    J_m, J_a, k, d, f_m, k_u, r_g = (p[n] for n in ("J_m", "J_a", "k", "d", "f_m", "k_u", "r_g"))
+    K_p, K_d, T_f, Ts = p["K_p"], p["K_d"], p["T_f"], p["Ts"]
+
+    A = np.array([
+        [0.0, 1.0, 0.0, 0.0],
+        [-r_g**2 * k / J_m, -(f_m + r_g**2 * d) / J_m, r_g * k / J_m, r_g * d / J_m],
+        [0.0, 0.0, 0.0, 1.0],
+        [r_g * k / J_a, r_g * d / J_a, -k / J_a, -d / J_a],
+    ])
+    B = np.array([0.0, k_u / J_m, 0.0, 0.0])
+    C = np.vstack([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], A[3]])     # y, z, z''
+    M = np.zeros((5, 5))
+    M[:4, :4], M[:4, 4] = A * Ts, B * Ts
+    E = expm(M)
+    Ad, Bd = E[:4, :4], E[:4, 4]
+    plant = ct.ss(Ad, Bd[:, None], C, np.zeros((3, 1)), Ts)
+
+    a, b = T_f / (T_f + Ts), K_d / (T_f + Ts)
+    A_f, B_f, D_f = a, b * (a - 1.0), K_p + b
+    c_y = C[0]
+    A_cl = np.zeros((5, 5))
+    A_cl[:4, :4] = Ad - D_f * np.outer(Bd, c_y)
+    A_cl[:4, 4] = Bd
+    A_cl[4, :4] = -B_f * c_y
+    A_cl[4, 4] = A_f
+    B_cl = np.concatenate([D_f * Bd, [B_f]])[:, None]
+    C_cl = np.vstack([np.hstack([C, np.zeros((3, 1))]), np.concatenate([-D_f * c_y, [1.0]])])
+    D_cl = np.array([[0.0], [0.0], [0.0], [D_f]])
+    closed = ct.ss(A_cl, B_cl, C_cl, D_cl, Ts)
+    T_yz = ct.tf([r_g * d, r_g * k], [J_a, d, k])
+    continuous = ct.ss(A, np.column_stack([B, [0.0, 0.0, 0.0, 1.0 / J_a]]), C, np.zeros((3, 2)))
+    return TwoMassLoop(params=p, dt=Ts, plant_continuous=continuous, plant=plant, closed_loop=closed,
+                       T_yz_continuous=T_yz)

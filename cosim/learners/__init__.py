@@ -5,7 +5,10 @@ A learner class has
 - ``name``: its registered name, the recipe's ``[learner] kind``;
 - ``Params``: a frozen dataclass whose fields are its recipe keys (checked by cosim.recipe);
 - ``__init__(problem, params)``: built from the :class:`Problem`, never from the plant;
-- ``initial_input() -> u_0`` and ``update(k, u_k, e_k, trial) -> u_{k+1}``, arrays ``(N, channels)``.
+- ``initial_input() -> u_0`` and ``update(k, u_k, e_k, trial) -> u_{k+1}``, arrays ``(N, channels)``;
+- optionally ``in_trial(k, u_k) -> policy``: a learner that acts inside the trial (F-NOILC's state
+  feedback) returns an object with ``input(t) -> u(t)`` (one row, called before sample t is read)
+  and ``observe(t, y(t))``; the loop then runs the plant sample by sample through it.
 
 Third-party learners register through the entry-point group ``cosim.learners`` (each entry point
 names a learner class), or by calling :func:`register` before the run.
@@ -173,4 +176,4 @@ class LearningOperator:
         return self.kappa[ch] / self.models[ch].frequency_response(w)
 
 
-from . import heuristic, inverse, quadratic, stochastic  # noqa: E402,F401  (registers the built-in learners)
+from . import estimate, heuristic, inverse, norm_optimal, quadratic, stochastic  # noqa: E402,F401  (registers the built-in learners)
