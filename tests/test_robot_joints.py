@@ -189,3 +189,20 @@ def test_design_1_recipe_converges_through_cosim_run(tmp_path):
     assert len(e) == 11 and np.all(np.diff(e[:11]) < 0)
     assert e[10] < 0.1 * e[0]
     assert metrics[-1]["z_rms"] < 0.1 * metrics[0]["z_rms"]   # the tool follows the path too
+
+
+def test_designs_2_3a_3b_on_identified_arx_models_converge_as_the_paper_ranks_them(tmp_path):
+    """Models identified from the FMU with ARX(1,1,1) as the paper did; 11 iterations each.  The
+    model inverse learns fastest; a larger rho (3b) is more robust but leaves a higher floor."""
+    from cosim.loop import run_recipe
+
+    final = {}
+    for design in ("2", "3a", "3b"):
+        metrics = run_recipe(load_recipe(ROOT / "recipes" / f"robot_joints_design{design}.toml"),
+                             output=tmp_path / design).metrics
+        v2 = np.array([m["e_V2"] for m in metrics])
+        # falls, then rests on its floor (changes there are below 1 % of the value)
+        assert len(v2) == 11 and v2[-1] < 0.1 and np.all(np.diff(v2) <= 0.01 * v2[1:]), (design, v2)
+        final[design] = v2
+    assert final["2"][1] < final["3a"][1] < final["3b"][1]          # speed of the first step
+    assert final["3a"][-1] < final["3b"][-1]                        # rho trades floor for robustness
