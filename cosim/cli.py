@@ -49,6 +49,41 @@ def _run(args) -> int:
     return result.exit_code
 
 
+def _grid(items: list[str]) -> dict:
+    import tomllib
+
+    grid = {}
+    for item in items or []:
+        key, sep, values = item.partition("=")
+        if not sep or not key or not values:
+            raise CosimError(f"--grid {item!r}: expected KEY=V1,V2,... (e.g. learner.alpha=0.1,0.5)")
+
+        def value(text):
+            try:
+                return tomllib.loads(f"v = {text}")["v"]
+            except tomllib.TOMLDecodeError:
+                return text
+
+        grid[key.strip()] = [value(v.strip()) for v in values.split(",")]
+    return grid
+
+
+def _sweep(args) -> int:
+    from .recipe import load_recipe
+    from .sweep import run_sweep
+
+    recipe = load_recipe(args.recipe)
+    result = run_sweep(recipe, runs=args.runs, grid=_grid(args.grid), workers=args.workers,
+                       scheduler=args.scheduler, output=args.output, trials=args.trials, quiet=args.quiet)
+    print(result.table)
+    print(f"results in {result.output}")
+    if result.failures:
+        print(f"cosim sweep: {len(result.failures)} run(s) failed; the table covers the others. First: "
+              f"{result.failures[0]}", file=sys.stderr)
+        return 3
+    return 0
+
+
 def _analyze(args) -> int:
     import json
 
@@ -71,6 +106,12 @@ def _view(args) -> int:
     return subprocess.call([sys.executable, "-m", "rerun", str(rrd)])
 
 
+def _bench(args) -> int:
+    from .bench import run
+
+    return run(quick=args.quick, out=lambda line: print(line, flush=True))
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="cosim", description="Iterative learning control on FMU plants.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -84,6 +125,18 @@ def build_parser() -> argparse.ArgumentParser:
     sink.add_argument("--spawn", action="store_true", help="stream to a new rerun viewer instead of run.rrd")
     sink.add_argument("--connect", metavar="URL", help="stream to a running rerun viewer (gRPC URL)")
     run.set_defaults(func=_run)
+
+    sweep = sub.add_parser("sweep", help="Monte-Carlo runs and parameter grids, locally or on Dask")
+    sweep.add_argument("recipe", help="recipe file (TOML)")
+    sweep.add_argument("--runs", type=int, help="Monte-Carlo runs per point (overrides [sweep] runs)")
+    sweep.add_argument("--grid", action="append", metavar="KEY=V1,V2",
+                       help="sweep a recipe key over values (repeatable: the Cartesian product)")
+    sweep.add_argument("--workers", type=int, default=1, help="local worker processes (default 1)")
+    sweep.add_argument("--scheduler", metavar="ADDRESS", help="run on a Dask cluster (e.g. tcp://host:8786)")
+    sweep.add_argument("--trials", type=int, help="trials per run (overrides [run] trials)")
+    sweep.add_argument("--output", help="output folder (default runs/<name>-sweep); a rerun resumes it")
+    sweep.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    sweep.set_defaults(func=_sweep)
 
     analyze = sub.add_parser("analyze", help="will the recipe's design converge? (Theorems 1-2, condition (11))")
     analyze.add_argument("recipe", help="recipe file (TOML)")
@@ -103,6 +156,10 @@ def build_parser() -> argparse.ArgumentParser:
     build.set_defaults(func=_fmus_build)
     listing = fmus_sub.add_parser("list", help="each bundled plant, its FMI versions and build state")
     listing.set_defaults(func=_fmus_list)
+
+    bench = sub.add_parser("bench", help="measure trial stepping, learner updates and logging, as ratios")
+    bench.add_argument("--quick", action="store_true", help="small trials and N only (well under a minute)")
+    bench.set_defaults(func=_bench)
     return parser
 
 

@@ -154,3 +154,35 @@ class RerunLog:
             self._log_map()   # a run that stopped early still shows its whole map
         self.rec.flush()
         self.rec.disconnect()
+
+
+def log_sweep(path: Path, application: str, points, stats: list[dict]) -> None:
+    """A sweep's recording: per point, on the ``iteration`` timeline, the 2-norm (31) and the spread
+    of the controlled error at the evaluation time across runs (mean, mean +- one standard deviation)."""
+    import rerun as rr
+    import rerun.blueprint as rrb
+
+    rec = rr.RecordingStream(f"{application}-sweep")
+    blueprint = rrb.Blueprint(rrb.Vertical(rrb.TimeSeriesView(name="||eps_k||_2 per point", origin="/norm2"),
+                                           rrb.TimeSeriesView(name="eps_k(t): mean +- std across runs",
+                                                              origin="/spread")),
+                              rrb.TimePanel(timeline="iteration"))
+    rec.save(str(path), default_blueprint=blueprint)
+    rec.set_log_time_enabled(False)
+    for p in points:
+        rows = [row for row in stats if row["point"] == p.index]
+        if not rows:
+            continue
+        name = f"p{p.index:03d}"
+        k = np.array([row["trial"] for row in rows], dtype=np.int64)
+        mean = np.array([row["mean_eps"] for row in rows])
+        std = np.sqrt(np.array([row["var_eps"] for row in rows]))
+        index = [rr.TimeColumn("iteration", sequence=k)]
+        rec.send_columns(f"norm2/{name}", indexes=index,
+                         columns=rr.Scalars.columns(scalars=np.array([row["norm2"] for row in rows])))
+        rec.log(f"norm2/{name}", rr.SeriesLines(names=[p.label]), static=True)
+        for part, values in (("mean", mean), ("plus", mean + std), ("minus", mean - std)):
+            rec.send_columns(f"spread/{name}/{part}", indexes=index, columns=rr.Scalars.columns(scalars=values))
+            rec.log(f"spread/{name}/{part}", rr.SeriesLines(names=[f"{p.label} {part}"]), static=True)
+    rec.flush()
+    rec.disconnect()

@@ -62,7 +62,7 @@ class RunResult:
 
     status: str
     message: str
-    output: Path
+    output: Path | None
     metrics: list[dict] = field(default_factory=list)
     wall_time: float = 0.0
 
@@ -139,11 +139,13 @@ class Prepared:
     learner: object
 
 
-def prepare(recipe: Recipe) -> Prepared:
+def prepare(recipe: Recipe, plant: FmuPlant | None = None) -> Prepared:
     """Open the recipe's plant, generate its reference, build the nominal model and the learner.
 
-    The caller closes ``prepared.plant``."""
-    plant = open_recipe_plant(recipe)
+    The caller closes ``prepared.plant``.  An already open ``plant`` (of this recipe's ``[plant]``)
+    is used as it is — a sweep reuses one per worker instead of extracting the FMU for every run."""
+    owned = plant is None
+    plant = open_recipe_plant(recipe) if owned else plant
     try:
         t, r, z_desired = _reference(recipe, plant)
         channels = r.shape[1]
@@ -174,7 +176,8 @@ def prepare(recipe: Recipe) -> Prepared:
         except RecipeError as exc:
             raise RecipeError(f"{recipe.path}: {exc}") from None
     except BaseException:
-        plant.close()
+        if owned:
+            plant.close()
         raise
     return Prepared(plant=plant, time=t, reference=r, z_desired=z_desired, problem=problem, learner=learner)
 
@@ -186,30 +189,67 @@ def operating_input(recipe: Recipe, r: np.ndarray) -> np.ndarray:
 
 
 def run_recipe(recipe: Recipe, *, trials: int | None = None, output: Path | None = None, quiet: bool = True,
-               spawn: bool = False, connect: str | None = None) -> RunResult:
-    """Run a recipe's trials; results go to ``output`` (default: the recipe's ``[run] output``)."""
+               spawn: bool = False, connect: str | None = None, run_index: int = 0, store: bool = True,
+               on_trial=None, plant: FmuPlant | None = None) -> RunResult:
+    """Run a recipe's trials.
+
+    Parameters
+    ----------
+    trials, output
+        Override ``[run] trials`` and ``[run] output``.
+    spawn, connect
+        Stream to a rerun viewer instead of writing ``run.rrd``.
+    run_index
+        Which Monte-Carlo run this is: it seeds the disturbances (with ``[run] seed``).
+    store
+        False: write nothing (no folder, no recording) — what a sweep's many runs want.
+    on_trial
+        Called as ``on_trial(k, signals)`` after every trial, ``signals`` the dict of (N, c) arrays
+        (r, u, y, z, e, z_d, e_z, and the disturbances d, n when the recipe has them).
+    plant
+        An open plant of this recipe to use (and leave open) instead of opening one.
+    """
     started = wallclock.perf_counter()
     n_trials = trials if trials is not None else recipe.run.trials
     if n_trials < 1:
         raise RecipeError(f"--trials: expected a whole number >= 1 but was {n_trials}")
     run_dir = Path(output or recipe.run.output or Path("runs") / recipe.run.name)
-
-    prepared = prepare(recipe)
-    plant, t, r, z_desired, learner = (prepared.plant, prepared.time, prepared.reference, prepared.z_desired,
-                                       prepared.learner)
+    prepared = prepare(recipe, plant)
     try:
+        if recipe.disturbance is not None and prepared.plant.measured_names and \
+                len(prepared.plant.measured_names) != len(prepared.plant.controlled_names):
+            raise RecipeError(f"{recipe.path}: [disturbance]: the plant has {len(prepared.plant.measured_names)} "
+                              f"measured but {len(prepared.plant.controlled_names)} controlled outputs: expected "
+                              "the same number, since d_k acts on both")
+        sink = _FileSink(recipe, prepared, run_dir, n_trials, spawn, connect) if store else None
+        result = _trials(recipe, prepared, n_trials, run_index, sink, Progress(n_trials, enabled=not quiet),
+                         on_trial, started)
+    finally:
+        if plant is None:
+            prepared.plant.close()
+    result.output = run_dir if store else None
+    return result
+
+
+class _FileSink:
+    """Everything a run leaves on disk: trials, metrics, summary, plot and the rerun recording."""
+
+    def __init__(self, recipe: Recipe, prepared: Prepared, run_dir: Path, n_trials: int, spawn: bool,
+                 connect: str | None):
+        self.recipe, self.run_dir = recipe, run_dir
+        plant, t = prepared.plant, prepared.time
         run_dir.mkdir(parents=True, exist_ok=True)
         for stale in (run_dir / "trials").glob("trial_*.parquet"):
             stale.unlink()   # a rerun into the same folder must not mix old trials with new ones
-        logger = None
+        self.logger = None
         if recipe.log.rerun or spawn or connect:
             from .log import RerunLog
 
-            logger = RerunLog(recipe.run.name, path=None if (spawn or connect) else run_dir / "run.rrd",
-                              spawn=spawn, connect=connect, signals=recipe.log.signals, trials=n_trials,
-                              error_map=recipe.log.error_map)
-            logger.log_reference_signal(t, r, z_desired)
-        summary = {
+            self.logger = RerunLog(recipe.run.name, path=None if (spawn or connect) else run_dir / "run.rrd",
+                                   spawn=spawn, connect=connect, signals=recipe.log.signals, trials=n_trials,
+                                   error_map=recipe.log.error_map)
+            self.logger.log_reference_signal(t, prepared.reference, prepared.z_desired)
+        self.summary = {
             "recipe": {"path": str(recipe.path), "contents": recipe.raw},
             "plant": {"fmu": str(plant.path), "label": plant.label, "fmi_version": plant.fmi_version,
                       "step": plant.step, "inputs": plant.input_names, "measured": plant.measured_names,
@@ -218,11 +258,20 @@ def run_recipe(recipe: Recipe, *, trials: int | None = None, output: Path | None
             "learner": {"kind": recipe.learner.kind, "params": _params_dict(recipe.learner.params)},
             "samples": len(t), "trials_planned": n_trials,
         }
-        result = _trials(recipe, plant, learner, logger, run_dir, t, r, z_desired, n_trials, summary, quiet,
-                         started)
-    finally:
-        plant.close()
-    return result
+
+    def trial(self, k: int, t: np.ndarray, signals: dict, metrics: list[dict]) -> None:
+        results.write_trial(self.run_dir, k, t, signals)
+        results.write_metrics(self.run_dir, metrics)
+        if self.logger is not None:
+            row = metrics[-1]
+            self.logger.log_trial(k, t, signals, {key: v for key, v in row.items() if key != "trial"}, signals["e"])
+
+    def finish(self, metrics: list[dict], status: str, message: str, started: float, final: bool) -> None:
+        if final and self.logger is not None:
+            self.logger.close()
+        _finish(self.summary, self.run_dir, metrics, status, message, started)
+        if final and metrics and self.recipe.log.plot:
+            results.write_plot(self.run_dir, metrics, f"{self.recipe.run.name}: {status}")
 
 
 def _params_dict(params) -> dict:
@@ -231,21 +280,28 @@ def _params_dict(params) -> dict:
     return {f.name: getattr(params, f.name) for f in dataclasses.fields(params)}
 
 
-def _trials(recipe, plant, learner, logger, run_dir, t, r, z_desired, n_trials, summary, quiet,
-            started) -> RunResult:
-    progress = Progress(n_trials, enabled=not quiet)
+def _trials(recipe: Recipe, prepared: Prepared, n_trials: int, run_index: int, sink, progress: Progress,
+            on_trial, started: float) -> RunResult:
+    plant, learner, t, r, z_desired = (prepared.plant, prepared.learner, prepared.time, prepared.reference,
+                                       prepared.z_desired)
     metrics: list[dict] = []
     first = None
     status, message = "completed", f"{n_trials} trials completed"
+    offset = r if recipe.plant.ilc_enters == "reference" else np.zeros_like(r)
     u = learner.initial_input()
     try:
         for k in range(n_trials):
-            offset = r if recipe.plant.ilc_enters == "reference" else np.zeros_like(r)
             policy = learner.in_trial(k, u) if hasattr(learner, "in_trial") else None
             trial = plant.run_trial(offset + u, t0=0.0, feedback=_Offset(policy, offset) if policy else None)
             if policy is not None:
                 u = trial.inputs - offset          # what the learner applied, sample by sample
             y, z = trial.measured, trial.controlled
+            signals = {"r": r, "u": u}
+            if recipe.disturbance is not None:
+                d_z, d_y, n = recipe.disturbance.realizations(recipe.run.seed, run_index, k, len(t), z.shape[1],
+                                                              plant.step)
+                y, z = y + d_y + n, z + d_z
+                signals |= {"d": d_z, "n": n}
             e = r - y if recipe.plant.learn_from == "measured" else z_desired - z
             z_error = z_desired - z
             m = trial_metrics(e, z_error, first)
@@ -253,11 +309,11 @@ def _trials(recipe, plant, learner, logger, run_dir, t, r, z_desired, n_trials, 
                 first = m
             row = {"trial": k, **{key: v for key, v in m.items() if not key.startswith("_")}}
             metrics.append(row)
-            signals = {"r": r, "u": u, "y": y, "z": z, "e": e, "z_d": z_desired, "e_z": z_error}
-            results.write_trial(run_dir, k, t, signals)
-            results.write_metrics(run_dir, metrics)
-            if logger is not None:
-                logger.log_trial(k, t, signals, {key: v for key, v in row.items() if key != "trial"}, e)
+            signals |= {"y": y, "z": z, "e": e, "z_d": z_desired, "e_z": z_error}
+            if sink is not None:
+                sink.trial(k, t, signals, metrics)
+            if on_trial is not None:
+                on_trial(k, signals)
             progress.update(k, row["e_rms"], row["z_rms"])
             if not np.isfinite(e).all():
                 status, message = "diverged", f"trial {k}: the learning error is not finite: stopped"
@@ -275,7 +331,8 @@ def _trials(recipe, plant, learner, logger, run_dir, t, r, z_desired, n_trials, 
             if k < n_trials - 1:
                 u = learner.update(k, u, e, trial)
                 _check_shape(u, r, recipe)
-            _finish(summary, run_dir, metrics, "running", f"{k + 1} of {n_trials} trials done", started)
+            if sink is not None:
+                sink.finish(metrics, "running", f"{k + 1} of {n_trials} trials done", started, final=False)
     except CosimError as exc:
         status, message = "failed", f"trial {len(metrics)}: {exc}"
         raise
@@ -284,12 +341,9 @@ def _trials(recipe, plant, learner, logger, run_dir, t, r, z_desired, n_trials, 
         raise
     finally:
         progress.close()
-        if logger is not None:
-            logger.close()
-        _finish(summary, run_dir, metrics, status, message, started)
-        if metrics and recipe.log.plot:
-            results.write_plot(run_dir, metrics, f"{recipe.run.name}: {status}")
-    return RunResult(status=status, message=message, output=run_dir, metrics=metrics,
+        if sink is not None:
+            sink.finish(metrics, status, message, started, final=True)
+    return RunResult(status=status, message=message, output=None, metrics=metrics,
                      wall_time=wallclock.perf_counter() - started)
 
 

@@ -215,13 +215,15 @@ class Recipe:
     learner: LearnerSection
     log: LogSection
     model: ModelSection | None = None
+    disturbance: object = None      # a cosim.disturbance.DisturbanceSection, when the recipe has one
+    sweep: object = None            # a cosim.sweep.SweepSection, when the recipe has one
 
     @property
     def base(self) -> Path:
         return self.path.parent
 
 
-_SECTIONS = ("run", "plant", "reference", "model", "learner", "log")
+_SECTIONS = ("run", "plant", "reference", "model", "learner", "disturbance", "log", "sweep")
 _LOG_SIGNALS = ("r", "y", "z", "u", "e")
 
 
@@ -285,6 +287,12 @@ def parse_recipe(text: str, path: Path) -> Recipe:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise RecipeError(f"{path}: not valid TOML: {exc}") from None
+    return recipe_from_dict(raw, path)
+
+
+def recipe_from_dict(raw: dict, path: Path) -> Recipe:
+    """Check an already-parsed recipe table (e.g. one a sweep has modified) as :func:`parse_recipe` does."""
+    path = Path(path)
     label = str(path)
     for key in raw:
         if key not in _SECTIONS:
@@ -309,8 +317,32 @@ def parse_recipe(text: str, path: Path) -> Recipe:
         if s not in _LOG_SIGNALS:
             raise RecipeError(f"{label}: [log] signals: unknown signal '{s}'{did_you_mean(s, _LOG_SIGNALS)}; "
                               f"expected any of {', '.join(_LOG_SIGNALS)}")
+    disturbance = _parse_disturbance(raw["disturbance"], f"{label}: [disturbance]") if "disturbance" in raw else None
+    sweep = None
+    if "sweep" in raw:
+        from .sweep import parse_sweep
+
+        sweep = parse_sweep(raw["sweep"], f"{label}: [sweep]")
     return Recipe(path=path, raw=raw, run=run, plant=plant, reference=reference, learner=learner, log=log,
-                  model=model)
+                  model=model, disturbance=disturbance, sweep=sweep)
+
+
+def _parse_disturbance(raw: dict, where: str):
+    from .disturbance import DisturbanceSection, NoiseSpec
+
+    if not isinstance(raw, dict):
+        raise RecipeError(f"{where}: expected a table but was {_describe(raw)}")
+    known = ("load", "measurement", "repeating", "load_on_measured")
+    values = {}
+    for key, value in raw.items():
+        if key not in known:
+            raise RecipeError(f"{where}: unknown key '{key}'{did_you_mean(key, known)}; known keys are: "
+                              f"{', '.join(known)}")
+        if key == "load_on_measured":
+            values[key] = _convert(value, bool, f"{where} {key}")
+        else:
+            values[key] = parse_table(NoiseSpec, value, f"{where} {key}")
+    return DisturbanceSection(**values)
 
 
 def load_recipe(path: str | Path) -> Recipe:
@@ -384,7 +416,16 @@ def reference_markdown() -> str:
         cls = learner_class(name)
         first = (cls.__doc__ or "").strip().splitlines()[0]
         out += [f"### `[learner]` `kind = \"{name}\"`", "", first, "", *_table(cls.Params), ""]
+    from .disturbance import NoiseSpec
+
+    out += ["### `[disturbance]`", "", "`load` (d_k: on the controlled outputs, and on the measured ones unless "
+            "`load_on_measured = false`), `measurement` (n_k: on the measured outputs) and `repeating` (a load part "
+            "drawn once per run, the same in every trial), each a table of:", "", *_table(NoiseSpec), ""]
     out += ["### `[log]`", "", *_table(LogSection), ""]
+    from .sweep import SweepSection
+
+    out += ["### `[sweep]`", "", "Read by `cosim sweep` only (see its `--runs`, `--grid`, `--workers`, `--scheduler`).",
+            "", *_table(SweepSection), ""]
     return "\n".join(out)
 
 

@@ -1,0 +1,190 @@
+"""Disturbances, Monte-Carlo sweeps on local processes and a real Dask cluster, and Butcher's Table 1."""
+
+import csv
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cosim.disturbance import DisturbanceSection, NoiseSpec
+from cosim.recipe import load_recipe, parse_recipe
+from cosim.sweep import run_sweep
+
+RECIPES = Path(__file__).resolve().parent.parent / "recipes"
+
+# Butcher et al. Table 1 (200 runs): |E{eps_10(15)}|, E{(eps_10(15) - E)^2}, ||eps_10||_2
+TABLE_1 = {
+    "standard": (0.0065, 0.0050, 0.0682),
+    "forgetting 0.1, L = L'/(1-a)": (0.0987, 0.0048, 0.1124),
+    "forgetting 0.1, L = L'": (0.1081, 0.0044, 0.1183),
+    "forgetting 0.5, L = L'/(1-a)": (0.3474, 0.0048, 0.3395),
+    "forgetting 0.5, L = L'": (0.5177, 0.0032, 0.5018),
+    "forgetting 0.9, L = L'/(1-a)": (0.8184, 0.0071, 0.6461),
+    "forgetting 0.9, L = L'": (0.9317, 0.0027, 0.8996),
+    "decreasing gain": (0.0266, 0.0030, 0.0556),
+    "low-pass filter 0.3 Hz": (0.0045, 0.0027, 0.0513),
+}
+
+
+def test_disturbances_are_seeded_by_run_trial_and_channel_only():
+    spec = DisturbanceSection(load=NoiseSpec(variance=0.0025),
+                              measurement=NoiseSpec(variance=0.0025, filter="highpass", order=5, cutoff_hz=2.0))
+    a = spec.realizations(7, run=3, trial=2, n=301, channels=2, step=0.1)
+    b = spec.realizations(7, run=3, trial=2, n=301, channels=2, step=0.1)
+    assert all(np.array_equal(x, y) for x, y in zip(a, b))
+    other_run = spec.realizations(7, run=4, trial=2, n=301, channels=2, step=0.1)
+    assert not np.allclose(a[0], other_run[0]) and not np.allclose(a[0][:, 0], a[0][:, 1])
+    # Butcher et al.: the high-passed measurement noise "had a measured variance of 0.0015"
+    noise = np.concatenate([spec.realizations(1, run, 0, 301, 1, 0.1)[2][50:, 0] for run in range(200)])
+    assert np.var(noise) == pytest.approx(0.0015, rel=0.05)
+    assert np.var(np.concatenate([spec.realizations(1, r, 0, 301, 1, 0.1)[0][:, 0] for r in range(200)])) == \
+        pytest.approx(0.0025, rel=0.03)
+
+
+SMALL = """
+[run]
+trials = 4
+seed = 11
+[plant]
+fmu = "lti"
+ilc_enters = "input"
+step = 0.1
+parameters = { discrete = false, order = 2, "num[2]" = 20.0, "den[0]" = 1.0, "den[1]" = 21.0, "den[2]" = 20.0 }
+[reference]
+samples = 101
+kind = "one_minus_cosine"
+end = 8.0
+period = 8.0
+[model]
+kind = "tf"
+num = [1.0]
+den = [1.0, 1.0]
+domain = "s"
+[learner]
+kind = "forgetting"
+alpha = 0.0
+[disturbance]
+load = { variance = 0.0025 }
+measurement = { variance = 0.0025, filter = "highpass", order = 5, cutoff_hz = 2.0 }
+[log]
+rerun = false
+plot = false
+[sweep]
+runs = 6
+time = 5.0
+cases = [
+  { label = "standard" },
+  { label = "decreasing", learner = { kind = "decreasing_gain" } },
+]
+"""
+
+
+def small_recipe(tmp_path, text=SMALL):
+    path = tmp_path / "small.toml"
+    path.write_text(text)
+    return path
+
+
+def test_dask_local_cluster_gives_exactly_the_local_statistics(tmp_path):
+    from distributed import LocalCluster
+
+    recipe = parse_recipe(SMALL, small_recipe(tmp_path))
+    local = run_sweep(recipe, output=tmp_path / "local", chunk=2)
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        distributed = run_sweep(recipe, output=tmp_path / "dask", scheduler=cluster.scheduler_address, chunk=2)
+    assert local.stats == distributed.stats and not local.failures
+    assert len(local.stats) == 2 * 4
+    # the same disturbance realizations for every algorithm and on every executor
+    import pandas as pd
+
+    for folder in ("local", "dask"):
+        jobs = pd.read_parquet(tmp_path / folder / "jobs")
+        per_run = jobs.groupby(["run", "point"]).checksum.first().unstack()
+        assert np.array_equal(per_run[0].to_numpy(), per_run[1].to_numpy())
+        assert per_run[0].nunique() == 6
+    a, b = (pd.read_parquet(tmp_path / f / "jobs").sort_values(["point", "run", "trial"]) for f in ("local", "dask"))
+    assert np.array_equal(a.checksum.to_numpy(), b.checksum.to_numpy())
+
+
+def test_butcher_table1_at_40_runs_lands_in_the_papers_band(tmp_path):
+    """Band: 3 combined Monte-Carlo standard errors (ours at 40 runs, the paper's at 200), plus 5 % on
+    the 2-norm, whose Monte-Carlo error is tiny but which also holds the deterministic error the paper
+    leaves under-specified.  The forgetting-0.9 (L = L'/(1-a)) mean is not compared: its transient
+    at k = 10 is still oscillating as (-0.9)^k; eq. (39)'s recursion gives 0.66 for u_0 = 0, the paper
+    prints 0.8184 (see docs/reproductions.md)."""
+    result = run_sweep(load_recipe(RECIPES / "butcher_table1.toml"), runs=40, workers=2, output=tmp_path / "t1")
+    final = {row["label"]: row for row in result.stats if row["trial"] == 10}
+    assert set(final) == set(TABLE_1)
+    for label, (mean_p, var_p, norm_p) in TABLE_1.items():
+        row = final[label]
+        se_mean = np.hypot(row["se_mean_eps"], np.sqrt(var_p / 200))
+        se_var = np.hypot(row["se_var_eps"], var_p * np.sqrt(2 / 199))
+        if label != "forgetting 0.9, L = L'/(1-a)":
+            assert abs(abs(row["mean_eps"]) - mean_p) <= 3 * se_mean, (label, row["mean_eps"])
+        assert abs(row["var_eps"] - var_p) <= 3 * se_var, (label, row["var_eps"])
+        assert abs(row["norm2"] - norm_p) <= 0.05 * norm_p + 3 * row["se_norm2"], (label, row["norm2"])
+    # the orderings the paper draws: the filter has the smallest norm, forgetting 0.9 (L = L') the largest
+    norms = {label: row["norm2"] for label, row in final.items()}
+    assert min(norms, key=norms.get) == "low-pass filter 0.3 Hz"
+    assert max(norms, key=norms.get) == "forgetting 0.9, L = L'"
+
+
+FAILING = """
+[run]
+trials = 8
+[plant]
+fmu = "lti"
+ilc_enters = "input"
+[reference]
+samples = 100
+kind = "point_to_point"
+positions = [0.0, 1.0, 0.0]
+start = 1.0
+move_time = 3.0
+dwell = 2.0
+[learner]
+kind = "heuristic"
+kappa = 1.0
+[log]
+rerun = false
+plot = false
+[sweep]
+runs = 3
+"""
+
+
+def test_a_diverging_grid_point_fails_alone_and_is_reported(tmp_path):
+    path = small_recipe(tmp_path, FAILING)
+    result = subprocess.run([sys.executable, "-m", "cosim", "sweep", str(path), "--grid", "learner.kappa=1.0,40.0",
+                             "--output", str(tmp_path / "out"), "-q"], capture_output=True, text=True)
+    assert result.returncode == 3
+    assert "3 run(s) failed" in result.stderr and "learner.kappa=40.0" in result.stderr
+    assert "the ILC diverges" in result.stderr and "Traceback" not in result.stderr
+    with open(tmp_path / "out" / "stats.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert {row["label"] for row in rows} == {"learner.kappa=1.0"} and len(rows) == 8
+    assert float(rows[-1]["norm2"]) < 0.05 * float(rows[0]["norm2"])
+
+
+def test_a_killed_sweep_resumes_to_the_same_table(tmp_path):
+    path = small_recipe(tmp_path, FAILING.replace("runs = 3", "runs = 40"))
+    command = [sys.executable, "-m", "cosim", "sweep", str(path), "--grid", "learner.kappa=0.5,1.0", "-q"]
+    whole = subprocess.run(command + ["--output", str(tmp_path / "whole")], capture_output=True, text=True)
+    assert whole.returncode == 0, whole.stderr
+    jobs = tmp_path / "cut" / "jobs"
+    process = subprocess.Popen(command + ["--output", str(tmp_path / "cut")], stdout=subprocess.DEVNULL,
+                               stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and len(list(jobs.glob("*.parquet"))) < 10:
+        time.sleep(0.02)
+    process.kill()
+    process.wait()
+    done = len(list(jobs.glob("*.parquet")))
+    assert 10 <= done < 80, done                       # killed half-way
+    resumed = subprocess.run(command + ["--output", str(tmp_path / "cut")], capture_output=True, text=True)
+    assert resumed.returncode == 0, resumed.stderr
+    assert (tmp_path / "cut" / "stats.csv").read_text() == (tmp_path / "whole" / "stats.csv").read_text()
