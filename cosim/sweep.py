@@ -290,6 +290,7 @@ def statistics(folder: Path, points: list[Point], runs: int) -> tuple[list[dict]
         n_trials = min(len(t["trial"]) for t in good)
         eps = np.array([t["eps_t"][:n_trials] for t in good])
         mse = np.array([t["mse"][:n_trials] for t in good])
+        e_ms = np.array([t["e_rms"][:n_trials] for t in good]) ** 2
         r = len(good)
         for k in range(n_trials):
             mean, var = float(np.mean(eps[:, k])), float(np.var(eps[:, k], ddof=1)) if r > 1 else math.nan
@@ -298,7 +299,8 @@ def statistics(folder: Path, points: list[Point], runs: int) -> tuple[list[dict]
             rows.append({"point": p.index, "label": p.label, "trial": k, "runs": r,
                          "mean_eps": mean, "se_mean_eps": math.sqrt(var / r) if r > 1 else math.nan,
                          "var_eps": var, "se_var_eps": var * math.sqrt(2 / (r - 1)) if r > 1 else math.nan,
-                         "norm2": norm2, "se_norm2": se_mse / (2 * norm2) if norm2 > 0 else math.nan})
+                         "norm2": norm2, "se_norm2": se_mse / (2 * norm2) if norm2 > 0 else math.nan,
+                         "norm2_measured": float(np.sqrt(np.mean(e_ms[:, k])))})
     return rows, failures
 
 
@@ -307,17 +309,19 @@ def format_table(stats: list[dict], points: list[Point], recipe) -> str:
     for row in stats:
         if row["trial"] is not None:
             last[row["point"]] = row
-    lines = [f"{'point':40s} {'runs':>5s} {'|E{eps_k(t)}|':>20s} {'E{(eps - E eps)^2}':>22s} {'||eps_k||_2':>20s}"]
+    lines = [f"{'point':40s} {'runs':>5s} {'|E{eps_k(t)}|':>21s} {'E{(eps - E eps)^2}':>21s} {'||eps_k||_2':>21s} "
+             f"{'||e_k||_2':>10s}"]
     for p in points:
         row = last.get(p.index)
         if row is None:
             lines.append(f"{p.label[:40]:40s} {0:5d}   every run failed")
             continue
-        lines.append(f"{p.label[:40]:40s} {row['runs']:5d} {abs(row['mean_eps']):10.4f} ± {row['se_mean_eps']:<7.4f} "
-                     f"{row['var_eps']:12.5f} ± {row['se_var_eps']:<7.5f} {row['norm2']:10.4f} ± "
-                     f"{row['se_norm2']:<7.4f}")
+        lines.append(f"{p.label[:40]:40s} {row['runs']:5d} {abs(row['mean_eps']):10.4g} ± {row['se_mean_eps']:<8.2g} "
+                     f"{row['var_eps']:10.4g} ± {row['se_var_eps']:<8.2g} {row['norm2']:10.4g} ± "
+                     f"{row['se_norm2']:<8.2g} {row['norm2_measured']:10.4g}")
     k = max((row["trial"] for row in last.values()), default=0)
-    lines.append(f"(trial k = {k}; ± one Monte-Carlo standard error)")
+    lines.append(f"(trial k = {k}; eps = z_d - z, the controlled error, at the evaluation time; e = r - y, the "
+                 "measured one; ± one Monte-Carlo standard error)")
     return "\n".join(lines)
 
 
