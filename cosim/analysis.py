@@ -96,6 +96,31 @@ def plant_delay(g: np.ndarray) -> int:
     return int(np.argmax(np.abs(g) > 1e-12 * big)) if big > 0 else 0
 
 
+def spectral_radius_matrix_free(learner, T_markov: np.ndarray, channel: int, n_channels: int) -> float:
+    """rho(H) on the reachable inputs without forming H: ARPACK on v -> A_u v - A_e T v, each product one
+    learner update and one FFT convolution (O(N log N))."""
+    from scipy.signal import fftconvolve
+    from scipy.sparse.linalg import LinearOperator, eigs
+
+    n = len(T_markov)
+    d = plant_delay(T_markov)
+    m = n - d
+    zero = np.zeros((n, n_channels))
+    offset = learner.update(0, zero, zero, None)[:, channel]
+
+    def matvec(v):
+        u = zero.copy()
+        u[:m, channel] = np.real(np.ravel(v))
+        y = fftconvolve(T_markov, u[:, channel])[:n]       # T u, the output d samples later
+        e = zero.copy()
+        e[:, channel] = -y
+        return (learner.update(0, u, e, None)[:, channel] - offset)[:m]
+
+    values = eigs(LinearOperator((m, m), matvec=matvec, dtype=float), k=1, which="LM", return_eigenvectors=False,
+                  maxiter=2000, tol=1e-8)
+    return float(np.max(np.abs(values)))
+
+
 def analyze(learner, T_markov: np.ndarray, e_bar: np.ndarray, channel: int, n_channels: int, against: str,
             T_freq=None, w=None, dense_limit: int = DENSE_LIMIT) -> ChannelAnalysis:
     """Analyse one channel of ``learner`` against a plant with Markov parameters ``T_markov`` (N,)."""
@@ -109,13 +134,23 @@ def analyze(learner, T_markov: np.ndarray, e_bar: np.ndarray, channel: int, n_ch
         lead = getattr(learner, "lead", lambda ch: None)(channel)
         if lead is not None:
             result.kappa_stable, result.kappa_monotone = lead_kappa_bounds(T_markov, lead, T_freq, w)
-    if n > dense_limit:
-        result.notes.append(f"N = {n} > {dense_limit}: rho, sigma and the asymptotic error need the dense N x N "
-                            "matrices and were skipped; the frequency condition stands alone")
-        return result
     if getattr(learner, "in_trial", None) is not None and hasattr(learner, "lifted_equivalent"):
         learner = learner.lifted_equivalent()
         result.notes.append("analysed through its lifted equivalent (noilc with the same weights)")
+    if n > dense_limit:
+        from scipy.sparse.linalg import ArpackNoConvergence
+
+        try:
+            result.rho = spectral_radius_matrix_free(learner, T_markov, channel, n_channels)
+            result.notes.append(f"N = {n} > {dense_limit}: rho by Arnoldi iteration on H applied matrix-free (FFT "
+                                "convolution for T); sigma and the asymptotic error need the dense matrices and "
+                                "were skipped")
+        except ArpackNoConvergence:
+            result.notes.append(f"N = {n} > {dense_limit}: Arnoldi iteration found no dominant eigenvalue (H is far "
+                                "from normal, e.g. a Toeplitz Jordan block); the frequency condition stands alone")
+        except TypeError:
+            result.notes.append("this learner needs the trial itself (e.g. estimate-based): not analysed here")
+        return result
     try:
         A_u, A_e = linear_maps(learner, channel, n, n_channels)
     except TypeError:
@@ -155,7 +190,7 @@ def analyze_recipe(recipe, n_freq: int = 4096) -> dict:
         zero_ilc = r if recipe.plant.ilc_enters == "reference" else np.zeros_like(r)
         e_bar = r - plant.run_trial(zero_ilc).measured
         report = {"recipe": str(recipe.path), "plant": plant.label, "learner": recipe.learner.kind, "samples": n,
-                  "channels": []}
+                  "channels": [], "predicted_variance": predicted_variance(learner, recipe.disturbance, plant.step)}
         for c in range(channels):
             amplitude = 1e-3 * max(1e-6, float(np.max(np.abs(r[:, c]))))
             # at sample 1, not 0: some plants start at rest at their first input (robot_joints)
@@ -195,4 +230,71 @@ def format_report(report: dict) -> str:
             for note in entry["notes"]:
                 lines.append(f"    note: {note}")
             lines.append(f"    verdict: {entry['verdict']}")
+    variance = report.get("predicted_variance")
+    if variance:
+        lines.append(f"  converged variance of the controlled error, Butcher et al. eq. {variance['equation']} "
+                     f"(perfect model): {variance['value']:.6g}")
     return "\n".join(lines)
+
+
+def stationary_variance(spec, step: float) -> float:
+    """Variance of a disturbance after its shaping filter (white: the variance itself)."""
+    if spec is None or spec.variance == 0:
+        return 0.0
+    if spec.filter == "none":
+        return spec.variance
+    from scipy import signal
+
+    sos = signal.butter(spec.order, spec.cutoff_hz / (0.5 / step), btype=spec.filter[:-4], output="sos")
+    impulse = np.zeros(1 << 14)
+    impulse[0] = 1.0
+    return float(spec.variance * np.sum(signal.sosfilt(sos, impulse) ** 2))
+
+
+def predicted_variance(learner, disturbance, step: float) -> dict | None:
+    """Butcher et al.'s converged variance of the controlled error, where a closed form exists.
+
+    All assume a perfect model (Delta = 0) and L' = kappa G^-1 (``l = "inverse"``): eq. (37) (and (34)
+    for kappa = 1) for the standard law, (41)/(44) for forgetting with kappa = 1, (49) for the
+    decreasing gain, (53) for the filtered law (numerically, from |Q| and the disturbance spectra).
+    Returns None where the papers give no closed form."""
+    params = getattr(learner, "params", None)
+    kind = getattr(learner, "name", "")
+    if params is None or getattr(params, "l", None) != "inverse" or disturbance is None:
+        return None
+    kappa = params.kappa if not isinstance(params.kappa, tuple) else None
+    if kappa is None:
+        return None
+    d2 = stationary_variance(disturbance.load, step) + 0.0
+    n2 = stationary_variance(disturbance.measurement, step)
+    if disturbance.repeating is not None and disturbance.repeating.variance:
+        return None
+    if kind == "forgetting" and params.alpha == 0:
+        b = kappa
+        return {"value": 2 / (2 - b) * d2 + b / (2 - b) * n2, "equation": "(37)" if b != 1 else "(34)"}
+    if kind == "forgetting" and kappa == 1:
+        a = params.alpha
+        if params.variant == "input":
+            return {"value": d2 + (d2 + n2) / (1 - a * a), "equation": "(41)"}
+        return {"value": d2 + (1 - a) ** 2 * (d2 + n2), "equation": "(44)"}
+    if kind == "decreasing_gain" and kappa == 1:
+        return {"value": d2, "equation": "(49), as k -> infinity"}
+    if kind == "filtered" and kappa == 1:
+        from scipy import signal
+
+        from .learners import q_response
+
+        w = np.linspace(0, np.pi, 8192)
+        Q2 = q_response(params.q_cutoff, params.q_order, w) ** 2
+
+        def filtered(spec):
+            if spec is None or spec.variance == 0:
+                return 0.0
+            shape = np.ones_like(w)
+            if spec.filter != "none":
+                sos = signal.butter(spec.order, spec.cutoff_hz / (0.5 / step), btype=spec.filter[:-4], output="sos")
+                shape = np.abs(signal.sosfreqz(sos, worN=w)[1]) ** 2
+            return float(spec.variance * np.trapezoid(Q2 * shape, w) / np.pi)
+
+        return {"value": d2 + filtered(disturbance.load) + filtered(disturbance.measurement), "equation": "(53)"}
+    return None

@@ -198,12 +198,19 @@ def monte_carlo_variance(kind, params, runs=200, trials=10, seed=0):
     return float(np.mean(np.var(final[:, 20:-20], axis=0)))
 
 
-@pytest.mark.parametrize("kind, params, expected", [
-    ("forgetting", {"alpha": 0.0}, 2 * SIGMA_D2 + SIGMA_N2),                                     # (34)
-    ("forgetting", {"alpha": 0.0, "kappa": 0.5}, 2 / 1.5 * SIGMA_D2 + 0.5 / 1.5 * SIGMA_N2),       # (37)
-    ("forgetting", {"alpha": 0.5}, SIGMA_D2 + (SIGMA_D2 + SIGMA_N2) / (1 - 0.25)),               # (41)
+@pytest.mark.parametrize("kind, params, expected, equation", [
+    ("forgetting", {"alpha": 0.0}, 2 * SIGMA_D2 + SIGMA_N2, "(34)"),
+    ("forgetting", {"alpha": 0.0, "kappa": 0.5}, 2 / 1.5 * SIGMA_D2 + 0.5 / 1.5 * SIGMA_N2, "(37)"),
+    ("forgetting", {"alpha": 0.5}, SIGMA_D2 + (SIGMA_D2 + SIGMA_N2) / (1 - 0.25), "(41)"),
 ])
-def test_butcher_closed_form_variances(kind, params, expected):
+def test_butcher_closed_form_variances(kind, params, expected, equation):
+    from cosim.analysis import predicted_variance
+    from cosim.disturbance import DisturbanceSection, NoiseSpec
+
+    learner = learner_class(kind)(small_problem(), learner_class(kind).Params(**params))
+    white = DisturbanceSection(load=NoiseSpec(variance=SIGMA_D2), measurement=NoiseSpec(variance=SIGMA_N2))
+    predicted = predicted_variance(learner, white, 0.1)
+    assert predicted["equation"] == equation and predicted["value"] == pytest.approx(expected, rel=1e-12)
     measured = monte_carlo_variance(kind, params)
     # 200 runs x 261 samples: the standard error of the mean variance is well under 1 %
     assert measured == pytest.approx(expected, rel=0.10)
