@@ -3,7 +3,10 @@
 An :class:`FmuPlant` extracts and instantiates its FMU once; each :meth:`FmuPlant.run_trial`
 resets it, applies the parameters, initializes at ``t0`` and steps it sample by sample, with the
 time of sample ``n`` computed as ``t0 + n*h`` (never accumulated).  FMI 2.0 and FMI 3.0 are two
-small adapters behind one interface; fmpy's camelCase stays inside them.
+small adapters behind one interface; fmpy's camelCase stays inside them.  A trial that needs no
+per-sample Python (no ``feedback``) runs in one call into compiled code (:mod:`cosim.native`) over
+the FMU's own function pointers, with bit-identical results; without a C compiler it falls back to
+the Python loop after one warning.  ``plant.native = False`` forces the Python loop.
 
 Sample convention: ``inputs[n]`` is applied at ``time[n]`` and held until ``time[n+1]``;
 ``outputs[n]`` are the FMU's outputs at ``time[n]`` after ``inputs[n]`` is set.  A trial of N
@@ -236,6 +239,8 @@ class FmuPlant:
             shutil.rmtree(self._unzipdir, ignore_errors=True)
             raise PlantError(f"{self.label}: cannot instantiate: {exc}{self._last_log()}") from None
         self._fresh = True
+        self.native = True       # step trials without feedback natively when cosim.native is available
+        self._stepper = None
 
     # -- configuration -----------------------------------------------------------------------
 
@@ -295,14 +300,7 @@ class FmuPlant:
         fmi, h = self._fmi, self.step
         n_samples = len(u)
         try:
-            if not self._fresh:
-                fmi.reset()
-            self._fresh = False
-            fmi.start(t0)
-            for name, value in self.parameters.items():
-                v = self.variables[name]
-                fmi.set_scalar(v.type, v.vr, value)
-            fmi.enter_init(t0)
+            self._begin(t0)
             n_measured = len(self.measured_names)
             for n in range(n_samples):
                 if feedback is not None:
@@ -324,6 +322,46 @@ class FmuPlant:
             t = t0 + n * h if "n" in locals() else t0
             raise PlantError(f"{self.label}: {exc} (trial time t = {t:.6g} s){self._last_log()}") from None
 
+    def _begin(self, t0: float) -> None:
+        """Reset (after the first trial), set the parameters and enter initialization mode at ``t0``."""
+        fmi = self._fmi
+        if not self._fresh:
+            fmi.reset()
+        self._fresh = False
+        fmi.start(t0)
+        for name, value in self.parameters.items():
+            v = self.variables[name]
+            fmi.set_scalar(v.type, v.vr, value)
+        fmi.enter_init(t0)
+
+    def _native_stepper(self):
+        """The compiled whole-trial loop for this instance (cosim.native), or None to use Python."""
+        if self._stepper is None:
+            from . import native
+
+            lib = native.library()
+            if lib is None:
+                return None
+            self._stepper = native.Stepper(lib, self.fmi_version, self._fmi.fmu.dll, self._fmi.c,
+                                           self._vr_in, self._vr_out)
+        return self._stepper
+
+    def _run_native(self, stepper, u: np.ndarray, t0: float, out: np.ndarray) -> None:
+        """One trial in one native call; the same sample convention, results and errors as _samples."""
+        n = None
+        try:
+            self._begin(t0)
+            status, n, call = stepper.run(u, out, t0, self.step)
+            if status:
+                from fmpy.fmi1 import FMICallException
+
+                raise FMICallException(function=call, status=status)
+        except PlantError:
+            raise
+        except Exception as exc:
+            t = t0 + n * self.step if n is not None else t0
+            raise PlantError(f"{self.label}: {exc} (trial time t = {t:.6g} s){self._last_log()}") from None
+
     def run_trial(self, u, t0: float | None = None, feedback=None) -> Trial:
         """Run one trial from the input array ``u`` (shape (N,) or (N, n_inputs)).
 
@@ -333,6 +371,10 @@ class FmuPlant:
         u = self._as_input(u).copy()
         t0 = self.start_time if t0 is None else float(t0)
         out = np.empty((len(u), len(self.recorded_names)))
+        stepper = self._native_stepper() if feedback is None and self.native else None
+        if stepper is not None:   # no per-sample Python needed: the whole trial in one native call
+            self._run_native(stepper, u, t0, out)
+            return self._trial(u, t0, out)
         for n, row in enumerate(self._samples(u, t0, feedback)):
             out[n] = row
         return self._trial(u, t0, out)

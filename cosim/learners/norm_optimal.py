@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
+from .. import native
 from ..errors import RecipeError
 from . import Problem, initial_input, per_channel, register
 
@@ -21,21 +22,12 @@ class _Channel:
             raise RecipeError("[learner] fnoilc: the nominal model must be strictly proper (D = 0)")
         self.A, self.B, self.C = A, B, C
         nx = A.shape[0]
-        T = n - 1                                      # last sample; K(T) = 0, xi(T) = 0
-        self.beta = np.zeros((n, nx, nx))
-        self.gamma = np.zeros((n, nx))
-        self.lam = np.zeros((n, nx))
         self.omega = (B.T / r).ravel()                 # (10)
-        K = np.zeros((nx, nx))
-        for t in range(T, -1, -1):
-            # K holds K(t+1) here (K(T+1) is not used: the loop below starts with K(T) = 0)
-            if t < T:
-                BK = B.T @ K
-                K = A.T @ K @ A + q * C.T @ C - (A.T @ K @ B) @ np.linalg.solve(BK @ B + r, BK @ A)   # (2)
-            alpha = np.linalg.inv(np.eye(nx) + K @ B @ B.T / r)                                   # (5)
-            self.beta[t] = alpha @ A.T                                                             # (6)
-            self.gamma[t] = (alpha @ C.T * q).ravel()                                              # (7)
-            self.lam[t] = np.linalg.solve(B.T @ K @ B + r, B.T @ K @ A).ravel()                    # (9)
+        self._lib = native.library()                   # None: the numpy fallbacks below
+        if self._lib is not None:
+            self.beta, self.gamma, self.lam = native.fnoilc_riccati(self._lib, A, B, C, q, r, n)
+        else:
+            self.beta, self.gamma, self.lam = riccati_pass(A, B, C, q, r, n)
         # a stationary Kalman predictor: x+ = A x + B u + Lo (y - C x)
         P = solve_discrete_are(A.T, C.T, obs_q * B @ B.T + 1e-12 * np.eye(nx), np.array([[obs_r]]))
         self.Lo = (A @ P @ C.T / (C @ P @ C.T + obs_r)).ravel()
@@ -44,10 +36,49 @@ class _Channel:
 
     def predictive(self, e: np.ndarray) -> None:
         """xi_{k+1}(t) = beta(t) xi_{k+1}(t+1) + gamma(t) e_k(t+1), backwards from xi(T) = 0 (8)."""
-        n = len(e)
-        self.xi[n - 1] = 0.0
-        for t in range(n - 2, -1, -1):
-            self.xi[t] = self.beta[t] @ self.xi[t + 1] + self.gamma[t] * e[t + 1]
+        if self._lib is not None:
+            native.fnoilc_xi(self._lib, self.beta, self.gamma, e, self.xi)
+        else:
+            xi_recursion(self.beta, self.gamma, e, self.xi)
+
+
+def riccati_pass(A, B, C, q: float, r: float, n: int):
+    """F-NOILC's offline pass (2), (5)-(9) for one input and one output, in O(n nx^2) memory.
+
+    Only K(t) is sequential (with M = [A B], one product K M and one M'(K M) per sample give
+    A'KA, A'KB, B'KA and s = B'KB + R at once); alpha, beta, gamma and lambda then follow for all t in
+    batched array operations, with alpha = (I + K B B'/R)^-1 = I - K B B' / s (Sherman-Morrison).
+    Returns beta (n, nx, nx), gamma (n, nx), lambda (n, nx).  cosim/_native/stepper.c does the same in C.
+    """
+    nx = A.shape[0]
+    b, c = np.ravel(B), np.ravel(C)
+    M = np.hstack([A, b[:, None]])
+    qCC = q * np.outer(c, c)
+    Ks = np.empty((n, nx, nx))                     # K(t), later overwritten by beta(t)
+    K = np.zeros((nx, nx))                         # K(T) = 0, T = n - 1
+    Ks[n - 1] = K
+    for t in range(n - 2, -1, -1):
+        MKM = M.T @ (K @ M)
+        K = MKM[:nx, :nx] + qCC - np.outer(MKM[:nx, nx], MKM[nx, :nx]) / (MKM[nx, nx] + r)   # (2)
+        Ks[t] = K
+    KB = Ks @ b                                    # (n, nx)
+    s = KB @ b + r                                 # B'K(t)B + R
+    lam = (np.einsum("i,tij->tj", b, Ks) @ A) / s[:, None]                                      # (9)
+    w = KB / s[:, None]                            # alpha(t) = I - w(t) B'
+    gamma = q * (c[None, :] - w * (b @ c))                                                      # (7)
+    beta = Ks
+    np.subtract(A.T[None], w[:, :, None] * (A @ b)[None, None, :], out=beta)                    # (6)
+    return beta, gamma, lam
+
+
+def xi_recursion(beta: np.ndarray, gamma: np.ndarray, e: np.ndarray, xi: np.ndarray) -> None:
+    """xi(t) = beta(t) xi(t+1) + gamma(t) e(t+1) backwards from xi(n-1) = 0, into ``xi`` (the numpy
+    fallback of cosim/_native/stepper.c: a loop of one small product per sample)."""
+    n = len(e)
+    g = gamma[:-1] * np.asarray(e, float)[1:, None]
+    xi[n - 1] = 0.0
+    for t in range(n - 2, -1, -1):
+        np.add(beta[t] @ xi[t + 1], g[t], out=xi[t])
 
 
 class _Policy:

@@ -1,0 +1,327 @@
+"""``cosim bench``: how fast cosim runs, as ratios measured side by side in one run.
+
+Benchmarks, not tests: nothing here asserts a time.  Each section prints its measurements and the
+issue-8 target it is judged against:
+
+- trial stepping on each bundled plant: the harness's native path, its Python loop, fmpy's own
+  high-level loop (FMU2Slave/FMU3Slave setReal/doStep/getReal) and a C driver that dlopens the same
+  shared library from the extracted FMU (cosim/_native/driver.c); µs per sample, harness / C driver;
+- learner update per trial: F-NOILC vs lifted NOILC on the gantry X axis (7 states), each (learner,
+  N) in its own subprocess with tracemalloc's peak; lifted skipped where its N×N matrices do not fit;
+- share of run time spent in rerun logging (a bundled recipe with [log] rerun on and off);
+- the Butcher Table 1 sweep with 1 and 2 workers, when cosim.sweep is there.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+# The gantry X axis, eq. (12) of Ratcliffe et al., as in recipes/gantry_fnoilc.toml's [model]
+GANTRY_X = dict(gain=9.032734325588838e-06,
+                zeros=((-500.19, 0.0), (-4.90e5, 0.0), (-10.99, 169.93), (-5.29, 106.86)),
+                poles=((0.0, 0.0), (-69.74, 459.75), (-10.69, 141.62), (-12.00, 79.10)))
+LEARNER_SIZES = (2000, 8192, 100_000, 1_000_000)
+QUICK_LEARNER_SIZES = (2000,)
+
+
+def machine() -> str:
+    cpu = "unknown CPU"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        cpu = platform.processor() or cpu
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    mem = _meminfo("MemTotal")
+    mem_text = f", {mem / 2**30:.1f} GiB RAM" if mem else ""
+    import numpy
+    return (f"{cpu}, {cores} cores available{mem_text}; {platform.system()} {platform.release()}, "
+            f"Python {platform.python_version()}, numpy {numpy.__version__}")
+
+
+def _meminfo(key: str) -> int | None:
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith(key + ":"):
+                return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return None
+
+
+def _best(fn, repeats: int) -> float:
+    best = float("inf")
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t)
+    return best
+
+
+# --- trial stepping -------------------------------------------------------------------------------
+
+
+def _fmpy_loop(plant, u: np.ndarray):
+    """fmpy's own high-level API on a second instance of the same FMU, looped like simulate_fmu."""
+    from fmpy.fmi2 import FMU2Slave
+    from fmpy.fmi3 import FMU3Slave
+
+    md = plant.model_description
+    cls = FMU2Slave if plant.fmi_version == 2 else FMU3Slave
+    fmu = cls(guid=md.guid, unzipDirectory=plant._unzipdir, modelIdentifier=md.coSimulation.modelIdentifier,
+              instanceName="bench")
+    fmu.instantiate()
+    vr_in = [plant.variables[n].vr for n in plant.input_names]
+    vr_out = [plant.variables[n].vr for n in plant.recorded_names]
+    h, n_samples, v2 = plant.step, len(u), plant.fmi_version == 2
+    setter, getter = (fmu.setReal, fmu.getReal) if v2 else (fmu.setFloat64, fmu.getFloat64)
+    state = {"fresh": True}
+    out = np.empty((n_samples, len(vr_out)))
+
+    def trial():
+        if not state["fresh"]:
+            fmu.reset()
+        state["fresh"] = False
+        if v2:
+            fmu.setupExperiment(startTime=0.0)
+            fmu.enterInitializationMode()
+        else:
+            fmu.enterInitializationMode(startTime=0.0)
+        for n in range(n_samples):
+            setter(vr_in, list(u[n]))
+            if n == 0:
+                fmu.exitInitializationMode()
+            out[n] = getter(vr_out)
+            if n < n_samples - 1:
+                fmu.doStep(currentCommunicationPoint=n * h, communicationStepSize=h)
+    return fmu, trial, out
+
+
+def _c_driver(plant, u: np.ndarray, repeats: int) -> tuple[float, np.ndarray]:
+    import fmpy
+
+    from . import native
+
+    md = plant.model_description
+    folder = fmpy.platform if plant.fmi_version == 2 else fmpy.platform_tuple
+    lib = Path(plant._unzipdir) / "binaries" / folder / (md.coSimulation.modelIdentifier + fmpy.sharedLibraryExtension)
+    vr_in = ",".join(str(plant.variables[n].vr) for n in plant.input_names)
+    vr_out = ",".join(str(plant.variables[n].vr) for n in plant.recorded_names)
+    with tempfile.TemporaryDirectory(prefix="cosim-bench-") as tmp:
+        u_file, y_file = Path(tmp) / "u.bin", Path(tmp) / "y.bin"
+        np.ascontiguousarray(u, dtype=np.float64).tofile(u_file)
+        cmd = [str(native.driver()), str(lib), str(plant.fmi_version), md.guid, str(len(u)), "0", repr(plant.step),
+               str(repeats), vr_in, vr_out, str(u_file), str(y_file)]
+        result = subprocess.run(cmd, capture_output=True, text=True)
+        if result.returncode != 0:
+            raise RuntimeError(f"C driver failed: {result.stderr.strip()[:300]}")
+        seconds = float(result.stdout.split()[-1])
+        y = np.fromfile(y_file).reshape(len(u), len(plant.recorded_names))
+    return seconds, y
+
+
+def bench_stepping(quick: bool) -> list[str]:
+    from . import fmu_build, native
+    from .plant import open_plant
+
+    n_samples, repeats = (2000, 3) if quick else (20000, 5)
+    versions = (2,) if quick else (2, 3)
+    lines = [f"## trial stepping: {n_samples} samples per trial, best of {repeats}; µs per sample "
+             "(target: harness <= 1.5x the C driver)",
+             f"{'plant':13s}{'FMI':>4s}{'native':>9s}{'python':>9s}{'fmpy':>9s}{'C drv':>9s}"
+             f"{'native/C':>10s}{'python/C':>10s}{'fmpy/C':>9s}  outputs"]
+    if native.library() is None:
+        lines.append(f"(the native stepper is unavailable: {native._REASON}; 'native' below is the Python loop)")
+    for name in fmu_build.bundled_plants():
+        for version in versions:
+            plant = open_plant(name, fmi_version=version)
+            try:
+                rng = np.random.default_rng(0)
+                u = 0.01 * np.cumsum(rng.standard_normal((n_samples, plant.n_inputs)), axis=0) / np.sqrt(n_samples)
+                u += 0.05 * np.sin(2 * np.pi * np.arange(n_samples)[:, None] / n_samples)
+                plant.native = True
+                t_native = _best(lambda: plant.run_trial(u), repeats)
+                ref = plant.run_trial(u)
+                plant.native = False
+                t_python = _best(lambda: plant.run_trial(u), repeats)
+                slow = plant.run_trial(u)
+                fmu, trial, out_fmpy = _fmpy_loop(plant, u)
+                try:
+                    t_fmpy = _best(trial, repeats)
+                finally:
+                    fmu.freeInstance()
+                t_c, y_c = _c_driver(plant, u, repeats)
+            finally:
+                plant.close()
+            out = np.column_stack([ref.outputs[n] for n in plant.recorded_names])
+            out_py = np.column_stack([slow.outputs[n] for n in plant.recorded_names])
+            same = (np.array_equal(out, out_py, equal_nan=True) and np.array_equal(out, y_c, equal_nan=True)
+                    and np.array_equal(out, out_fmpy, equal_nan=True))
+            us = [t / n_samples * 1e6 for t in (t_native, t_python, t_fmpy, t_c)]
+            lines.append(f"{name:13s}{version:>4d}{us[0]:9.3f}{us[1]:9.3f}{us[2]:9.3f}{us[3]:9.3f}"
+                         f"{t_native / t_c:9.2f}x{t_python / t_c:9.2f}x{t_fmpy / t_c:8.2f}x  "
+                         f"{'identical' if same else 'DIFFER'}")
+    return lines
+
+
+# --- learner update per trial ---------------------------------------------------------------------
+
+
+def _learner_case(kind: str, n: int) -> dict:
+    """Build one learner on the gantry X axis at N samples and time its setup and update (worker)."""
+    import tracemalloc
+
+    from .learners import Problem
+    from .learners.norm_optimal import FastNormOptimal
+    from .learners.quadratic import NormOptimal
+    from .models import NominalModel, ZpkSpec
+
+    model = NominalModel(channels=(ZpkSpec(**GANTRY_X).build(0.001),))
+    h = 0.001
+    t = np.arange(n) * h
+    reference = np.sin(2 * np.pi * t / max(t[-1], h))[:, None]
+    problem = Problem(reference=reference, time=t, step=h, ilc_enters="input", model=model)
+    rng = np.random.default_rng(1)
+    u = rng.standard_normal((n, 1)) * 0.1
+    e = rng.standard_normal((n, 1)) * 0.01
+    tracemalloc.start()
+    started = time.perf_counter()
+    if kind == "fnoilc":
+        learner = FastNormOptimal(problem, FastNormOptimal.Params(q=100.0, r=0.01))
+        setup = time.perf_counter() - started
+
+        def update():
+            learner.in_trial(1, u)
+            learner.update(1, u, e)
+    else:
+        learner = NormOptimal(problem, NormOptimal.Params(q=100.0, r=0.01))
+        setup = time.perf_counter() - started
+
+        def update():
+            learner.update(1, u, e)
+    repeats = 5 if n <= 10_000 else 2
+    seconds = _best(update, repeats)
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    return {"setup": setup, "update": seconds, "peak": peak}
+
+
+def _run_case(kind: str, n: int) -> dict:
+    code = f"import json; from cosim.bench import _learner_case; print(json.dumps(_learner_case({kind!r}, {n})))"
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    if result.returncode != 0:
+        tail = (result.stderr.strip().splitlines() or ["(no output)"])[-1]
+        return {"error": f"exit {result.returncode}: {tail}"}
+    return json.loads(result.stdout.strip().splitlines()[-1])
+
+
+def _lifted_bytes(n: int) -> int:
+    return 5 * 8 * n * n     # T, T'T, the identity, their sum and its Cholesky factor, N x N each
+
+
+def bench_learners(quick: bool) -> list[str]:
+    sizes = QUICK_LEARNER_SIZES if quick else LEARNER_SIZES
+    lines = ["## learner update per trial: F-NOILC vs lifted NOILC, gantry X axis (7 states), q = 100, r = 0.01 "
+             "(targets: >= 50x faster at N = 8192; N = 1e6 completes)",
+             f"{'N':>9s}  {'F-NOILC setup':>13s} {'update':>10s} {'peak':>10s}   {'NOILC setup':>11s} "
+             f"{'update':>10s} {'peak':>10s}   {'update ratio':>12s}"]
+    available = _meminfo("MemAvailable") or 8 * 2**30
+    for n in sizes:
+        f = _run_case("fnoilc", n)
+        if "error" in f:
+            lines.append(f"{n:>9d}  F-NOILC failed: {f['error']}")
+            continue
+        left = f"{n:>9d}  {f['setup']:12.3f}s {f['update'] * 1e3:8.3f}ms {f['peak'] / 2**20:7.1f}MiB"
+        need = _lifted_bytes(n)
+        if need > 0.8 * available:
+            lines.append(f"{left}   lifted NOILC skipped: its N x N matrices need ~{need / 2**30:.0f} GiB, "
+                         f"{available / 2**30:.1f} GiB available")
+            continue
+        g = _run_case("noilc", n)
+        if "error" in g:
+            lines.append(f"{left}   lifted NOILC failed: {g['error']}")
+            continue
+        lines.append(f"{left}   {g['setup']:10.3f}s {g['update'] * 1e3:8.3f}ms {g['peak'] / 2**20:7.1f}MiB   "
+                     f"{g['update'] / f['update']:11.1f}x")
+    return lines
+
+
+# --- rerun logging share --------------------------------------------------------------------------
+
+
+def bench_logging(quick: bool) -> list[str]:
+    from .loop import run_recipe
+    from .recipe import load_recipe
+
+    path = Path(__file__).resolve().parent.parent / "recipes" / "two_mass_heuristic.toml"
+    if not path.exists():
+        return ["## rerun logging: recipes/two_mass_heuristic.toml not found (not a source checkout): skipped"]
+    recipe = load_recipe(path)
+    trials = 3 if quick else recipe.run.trials
+    repeats = 1 if quick else 3
+    times = {}
+    with tempfile.TemporaryDirectory(prefix="cosim-bench-") as tmp:
+        for rerun in (False, True, False, True)[: 2 * repeats if repeats < 2 else 4]:
+            r = dataclasses.replace(recipe, log=dataclasses.replace(recipe.log, rerun=rerun, plot=False))
+            started = time.perf_counter()
+            run_recipe(r, trials=trials, output=Path(tmp) / f"run-{rerun}", quiet=True)
+            times[rerun] = min(times.get(rerun, float("inf")), time.perf_counter() - started)
+    share = max(times[True] - times[False], 0.0) / times[True]
+    return [f"## rerun logging: {path.name}, {trials} trials, best of {min(repeats, 2)} (target: <= 10 %)",
+            f"rerun off {times[False]:.3f} s, rerun on {times[True]:.3f} s: logging is {100 * share:.1f} % "
+            "of the run time"]
+
+
+# --- sweep ----------------------------------------------------------------------------------------
+
+
+def bench_sweep(quick: bool) -> list[str]:
+    import importlib.util
+
+    header = "## Butcher Table 1 sweep (200 runs x 9 algorithms; targets: < 10 s on 2 cores, >= 1.8x from 1 to 2 workers)"
+    if importlib.util.find_spec("cosim.sweep") is None:
+        return [header, "not available yet: cosim.sweep does not exist"]
+    from . import sweep
+
+    if not hasattr(sweep, "run_sweep"):
+        return [header, "not available yet: cosim.sweep has no run_sweep"]
+    if quick:
+        return [header, "skipped with --quick"]
+    from .recipe import load_recipe
+
+    path = Path(__file__).resolve().parent.parent / "recipes" / "butcher_table1.toml"
+    if not path.exists():
+        return [header, "not available yet: no recipes/butcher_table1.toml"]
+    times = {}
+    try:
+        recipe = load_recipe(path)
+        for workers in (1, 2):
+            with tempfile.TemporaryDirectory(prefix="cosim-bench-") as tmp:
+                started = time.perf_counter()
+                sweep.run_sweep(recipe, workers=workers, output=Path(tmp) / "sweep", quiet=True)
+                times[workers] = time.perf_counter() - started
+    except Exception as exc:  # a module still in the works: say so rather than fail the whole bench
+        return [header, f"not available: run_sweep({path.name}, workers=...) failed: {type(exc).__name__}: {exc}"]
+    return [header, f"{path.name}: 1 worker {times[1]:.2f} s, 2 workers {times[2]:.2f} s: "
+                    f"{times[1] / times[2]:.2f}x from 1 to 2 workers"]
+
+
+def run(quick: bool = False, out=print) -> int:
+    out(f"cosim bench{' --quick' if quick else ''}: {machine()}")
+    for section in (bench_stepping, bench_learners, bench_logging, bench_sweep):
+        out("")
+        for line in section(quick):
+            out(line)
+    return 0

@@ -1,0 +1,162 @@
+"""cosim's compiled inner loops: whole trials over an FMU's own function pointers, F-NOILC's recursions.
+
+The C sources live in ``cosim/_native/``.  On first use they are compiled with the machine's C
+compiler (:func:`cosim.fmu_build.find_compiler`) into the same cache as the bundled FMUs
+(``<cache>/native/``), named by a content hash of the source and the compile command, under the
+same file lock as FMU builds — so a fresh install needs no extra step and an edited source is
+rebuilt on next use.  The library is loaded with :mod:`ctypes`.
+
+Where it cannot be built or loaded (no compiler, say), :func:`library` returns ``None`` after one
+:class:`RuntimeWarning`, and every caller falls back to its Python loop: slower, same results.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import subprocess
+import sys
+import tempfile
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from .errors import BuildError
+
+SOURCE_DIR = Path(__file__).resolve().parent / "_native"
+_SUFFIX = ".dll" if sys.platform == "win32" else (".dylib" if sys.platform == "darwin" else ".so")
+
+_UNSET = object()
+_LIB = _UNSET          # the loaded library, None once it failed (then _REASON says why)
+_REASON = ""
+_WARNED = False
+
+_DOUBLES = np.ctypeslib.ndpointer(dtype=np.float64, flags="C_CONTIGUOUS")
+_I64P = ctypes.POINTER(ctypes.c_int64)
+_INTP = ctypes.POINTER(ctypes.c_int)
+_VP = ctypes.c_void_p
+
+
+def _compile(source: Path, target: Path, shared: bool, libs: tuple[str, ...] = ()) -> Path:
+    """Compile one C file into ``target`` (content-addressed by the caller), atomically."""
+    from .fmu_build import _locked, find_compiler
+
+    cc = find_compiler()
+    flags = ["-std=c99", "-O2", "-Wall"] + (["-fPIC", "-shared"] if shared else [])
+    with _locked(target.parent / f".{target.stem}.lock"):
+        if target.exists():
+            return target
+        with tempfile.TemporaryDirectory(prefix="cosim-native-") as tmp:
+            out = Path(tmp) / target.name
+            cmd = [*cc.split(), *flags, str(source), "-o", str(out), *libs]
+            result = subprocess.run(cmd, capture_output=True, text=True)
+            if result.returncode != 0:
+                first = next((ln for ln in result.stderr.splitlines() if "error" in ln), result.stderr.strip()[:300])
+                raise BuildError(f"compiling {source.name} failed: {first}")
+            for stale in target.parent.glob(f"{target.name.split('-')[0]}-*{target.suffix}"):
+                stale.unlink(missing_ok=True)
+            partial = target.with_name(target.name + ".partial")
+            partial.write_bytes(out.read_bytes())
+            partial.chmod(0o755)
+            os.replace(partial, target)
+    return target
+
+
+def _artifact(stem: str, suffix: str, shared: bool, libs: tuple[str, ...] = ()) -> Path:
+    from .fmu_build import cache_root, find_compiler
+
+    source = SOURCE_DIR / f"{stem}.c"
+    h = hashlib.sha256(source.read_bytes())
+    h.update(f"{find_compiler()}|{shared}|{libs}|{sys.platform}".encode())
+    target = cache_root() / "native" / f"{stem}-{h.hexdigest()[:16]}{suffix}"
+    return target if target.exists() else _compile(source, target, shared, libs)
+
+
+def _load() -> ctypes.CDLL:
+    """Build (if needed) and load the native library, declaring its functions' argument types."""
+    lib = ctypes.CDLL(str(_artifact("stepper", _SUFFIX, shared=True)))
+    stepper_args = [_VP, _VP, _VP, _VP, _VP, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p, ctypes.c_size_t,
+                    _DOUBLES, _DOUBLES, ctypes.c_int64, ctypes.c_double, ctypes.c_double, _I64P, _INTP]
+    for name in ("cosim_run_fmi2", "cosim_run_fmi3"):
+        fn = getattr(lib, name)
+        fn.argtypes, fn.restype = stepper_args, ctypes.c_int
+    lib.cosim_fnoilc_riccati.argtypes = [_DOUBLES, _DOUBLES, _DOUBLES, ctypes.c_double, ctypes.c_double,
+                                         ctypes.c_int64, ctypes.c_int, _DOUBLES, _DOUBLES, _DOUBLES, _DOUBLES]
+    lib.cosim_fnoilc_riccati.restype = None
+    lib.cosim_fnoilc_xi.argtypes = [_DOUBLES, _DOUBLES, _DOUBLES, ctypes.c_int64, ctypes.c_int, _DOUBLES]
+    lib.cosim_fnoilc_xi.restype = None
+    return lib
+
+
+def library() -> ctypes.CDLL | None:
+    """The native library, or ``None`` (after one warning) where it cannot be built or loaded."""
+    global _LIB, _REASON, _WARNED
+    if _LIB is _UNSET:
+        try:
+            _LIB = _load()
+        except Exception as exc:   # no compiler, a failed build, an unloadable file: degrade, never fail
+            _LIB, _REASON = None, str(exc)
+    if _LIB is None and not _WARNED:
+        _WARNED = True
+        warnings.warn(f"cosim: the native stepper is unavailable ({_REASON}); trials and F-NOILC's recursions "
+                      "run through the Python loop instead (same results, slower)", RuntimeWarning, stacklevel=2)
+    return _LIB
+
+
+def driver() -> Path:
+    """The C baseline program of ``cosim bench`` (built like the library; raises BuildError)."""
+    libs = () if sys.platform == "darwin" else ("-ldl",)
+    return _artifact("driver", ".exe" if sys.platform == "win32" else "", shared=False, libs=libs)
+
+
+def address(fn) -> int:
+    """The address of a ctypes function pointer (e.g. ``fmu.dll.fmi2DoStep``)."""
+    return ctypes.cast(fn, ctypes.c_void_p).value
+
+
+# --- the calls ------------------------------------------------------------------------------------
+
+FMI_CALLS = {2: ("fmi2SetReal", "fmi2ExitInitializationMode", "fmi2GetReal", "fmi2DoStep"),
+             3: ("fmi3SetFloat64", "fmi3ExitInitializationMode", "fmi3GetFloat64", "fmi3DoStep")}
+
+
+class Stepper:
+    """Steps whole trials of one FMU instance natively. ``dll`` is fmpy's loaded library."""
+
+    def __init__(self, lib: ctypes.CDLL, fmi_version: int, dll, component, vr_in, vr_out):
+        names = FMI_CALLS[fmi_version]
+        self._fn = lib.cosim_run_fmi2 if fmi_version == 2 else lib.cosim_run_fmi3
+        set_, exit_, get, step = (address(getattr(dll, n)) for n in names)
+        self._pointers = (set_, get, step, exit_)
+        self._component = component
+        self._vr_in, self._vr_out = vr_in, vr_out          # ctypes arrays of unsigned int (kept alive)
+        self._names = names
+        self._fail_sample, self._fail_call = ctypes.c_int64(), ctypes.c_int()
+
+    def run(self, u: np.ndarray, out: np.ndarray, t0: float, h: float) -> tuple[int, int, str]:
+        """Run one trial from the initialization mode on; returns (status, failing sample, FMI call)."""
+        status = self._fn(*self._pointers, self._component, ctypes.addressof(self._vr_in), len(self._vr_in),
+                          ctypes.addressof(self._vr_out), len(self._vr_out), u, out, len(u), t0, h,
+                          ctypes.byref(self._fail_sample), ctypes.byref(self._fail_call))
+        if status == 0:
+            return 0, -1, ""
+        return status, self._fail_sample.value, self._names[self._fail_call.value]
+
+
+def fnoilc_riccati(lib, A, B, C, q: float, r: float, n: int):
+    """beta (n, nx, nx), gamma (n, nx), lam (n, nx) of F-NOILC's offline pass, in C."""
+    nx = A.shape[0]
+    beta, gamma, lam = np.empty((n, nx, nx)), np.empty((n, nx)), np.empty((n, nx))
+    work = np.empty(4 * nx * nx + 4 * nx)
+    lib.cosim_fnoilc_riccati(np.ascontiguousarray(A, float), np.ascontiguousarray(np.ravel(B), float),
+                             np.ascontiguousarray(np.ravel(C), float), float(q), float(r), n, nx,
+                             beta, gamma, lam, work)
+    return beta, gamma, lam
+
+
+def fnoilc_xi(lib, beta: np.ndarray, gamma: np.ndarray, e: np.ndarray, xi: np.ndarray) -> None:
+    """xi(t) = beta(t) xi(t+1) + gamma(t) e(t+1) into ``xi`` (n, nx), in C."""
+    n, nx = gamma.shape
+    lib.cosim_fnoilc_xi(beta, gamma, np.ascontiguousarray(e, float), n, nx, xi)

@@ -1,0 +1,178 @@
+"""The native paths (cosim.native) against their Python counterparts: same numbers, same errors."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from cosim import fmu_build, native
+from cosim.errors import BuildError, PlantError
+from cosim.learners import norm_optimal
+from cosim.models import ZpkSpec
+from cosim.plant import open_plant
+
+GANTRY = {  # recipes/gantry_fnoilc.toml's [model]: X (12) and Z (14)
+    "x": ZpkSpec(gain=9.032734325588838e-06, zeros=((-500.19, 0.0), (-4.90e5, 0.0), (-10.99, 169.93), (-5.29, 106.86)),
+                 poles=((0.0, 0.0), (-69.74, 459.75), (-10.69, 141.62), (-12.00, 79.10))),
+    "z": ZpkSpec(gain=26.45939011799479, zeros=((-473.51, 0.0), (-199.02, 0.0)),
+                 poles=((0.0, 0.0), (-989.06, 0.0), (-266.22, 157.81))),
+}
+
+
+def _input(plant, n):
+    rng = np.random.default_rng(7)
+    u = 0.01 * np.cumsum(rng.standard_normal((n, plant.n_inputs)), axis=0) / np.sqrt(n)
+    return u + 0.05 * np.sin(2 * np.pi * np.arange(n)[:, None] / n)
+
+
+def _assert_same_trial(a, b):
+    for name in ("time", "inputs", "measured", "controlled"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    assert a.outputs.keys() == b.outputs.keys()
+    for name in a.outputs:
+        assert np.array_equal(a.outputs[name], b.outputs[name]), name
+
+
+@pytest.mark.parametrize("version", [2, 3])
+@pytest.mark.parametrize("name", fmu_build.bundled_plants())
+def test_native_and_python_trials_are_bit_identical(name, version):
+    assert native.library() is not None, native._REASON
+    with open_plant(name, fmi_version=version) as plant:
+        u = _input(plant, 400)
+        fast = plant.run_trial(u)
+        assert plant._stepper is not None                   # the native path ran
+        plant.native = False
+        slow = plant.run_trial(u)
+        plant.native = True
+        again = plant.run_trial(u, t0=0.25)                 # another start time: time = t0 + n h
+        plant.native = False
+        again_slow = plant.run_trial(u, t0=0.25)
+    assert np.isfinite(fast.measured).all()
+    _assert_same_trial(fast, slow)
+    _assert_same_trial(again, again_slow)
+    assert again.time[3] == 0.25 + 3 * plant.step
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_an_fmi_error_mid_trial_reads_the_same_through_both_paths(version):
+    with open_plant("two_mass", fmi_version=version) as plant:
+        u = np.zeros(50)
+        u[7] = np.nan
+        messages = []
+        for use_native in (True, False):
+            plant.native = use_native
+            with pytest.raises(PlantError) as info:
+                plant.run_trial(u)
+            messages.append(str(info.value))
+        assert messages[0] == messages[1]
+        setter = "fmi2SetReal" if version == 2 else "fmi3SetFloat64"
+        assert f"{setter} failed with status 3 (error). (trial time t = 0.007 s)" in messages[0]
+        assert "r must be finite but was nan" in messages[0]
+        plant.native = True
+        u[7] = 0.0
+        after = plant.run_trial(u)                           # the next trial starts clean
+        plant.native = False
+        _assert_same_trial(after, plant.run_trial(u))
+
+
+def test_without_the_native_library_trials_fall_back_to_python_with_one_notice(monkeypatch):
+    with open_plant("two_mass") as plant:
+        u = _input(plant, 300)
+        reference = plant.run_trial(u)
+
+    def no_compiler():
+        raise BuildError("no C compiler found (looked for $CC, cc, gcc, clang)")
+
+    monkeypatch.setattr(native, "_load", no_compiler)
+    monkeypatch.setattr(native, "_LIB", native._UNSET)
+    monkeypatch.setattr(native, "_WARNED", False)
+    with open_plant("two_mass") as plant:
+        with pytest.warns(RuntimeWarning, match=r"native stepper is unavailable \(no C compiler found.*Python loop"):
+            first = plant.run_trial(u)
+        assert plant._stepper is None
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")                   # one notice only
+            second = plant.run_trial(u)
+            m = GANTRY["z"].build(0.001)
+            channel = norm_optimal._Channel(m, 200, 1000.0, 0.01, 1.0, 1e-12)   # numpy fallbacks
+    _assert_same_trial(first, reference)
+    _assert_same_trial(second, reference)
+    ref_beta, ref_gamma, ref_lam = _reference_riccati(m, 200, 1000.0, 0.01)
+    assert _rel(channel.beta, ref_beta) < 1e-12 and _rel(channel.lam, ref_lam) < 1e-12
+
+
+# --- F-NOILC's recursions ------------------------------------------------------------------------
+
+
+def _reference_riccati(model, n, q, r):
+    """Ratcliffe et al. (2), (5)-(9) written out sample by sample (the code before issue 8)."""
+    A, B, C = model.A, model.B[:, None], model.C[None, :]
+    nx = A.shape[0]
+    beta, gamma, lam = np.zeros((n, nx, nx)), np.zeros((n, nx)), np.zeros((n, nx))
+    K = np.zeros((nx, nx))
+    for t in range(n - 1, -1, -1):
+        if t < n - 1:
+            BK = B.T @ K
+            K = A.T @ K @ A + q * C.T @ C - (A.T @ K @ B) @ np.linalg.solve(BK @ B + r, BK @ A)
+        alpha = np.linalg.inv(np.eye(nx) + K @ B @ B.T / r)
+        beta[t] = alpha @ A.T
+        gamma[t] = (alpha @ C.T * q).ravel()
+        lam[t] = np.linalg.solve(B.T @ K @ B + r, B.T @ K @ A).ravel()
+    return beta, gamma, lam
+
+
+def _reference_xi(beta, gamma, e):
+    xi = np.zeros_like(gamma)
+    for t in range(len(e) - 2, -1, -1):
+        xi[t] = beta[t] @ xi[t + 1] + gamma[t] * e[t + 1]
+    return xi
+
+
+def _rel(a, b):
+    return np.linalg.norm(a - b) / np.linalg.norm(b)
+
+
+@pytest.mark.parametrize("axis, q", [("x", 100.0), ("z", 1000.0)])
+def test_fnoilc_recursions_equal_the_sample_by_sample_reference(axis, q):
+    model, n, r = GANTRY[axis].build(0.001), 1500, 0.01
+    ref = _reference_riccati(model, n, q, r)
+    lib = native.library()
+    assert lib is not None
+    for beta, gamma, lam in (native.fnoilc_riccati(lib, model.A, model.B, model.C, q, r, n),
+                             norm_optimal.riccati_pass(model.A, model.B, model.C, q, r, n)):
+        nx = model.A.shape[0]
+        assert beta.shape == (n, nx, nx) and (nx == 7 or axis != "x")
+        assert _rel(beta, ref[0]) < 1e-12
+        assert _rel(gamma, ref[1]) < 1e-12
+        assert _rel(lam, ref[2]) < 1e-12
+    e = np.random.default_rng(3).standard_normal(n)
+    xi_ref = _reference_xi(ref[0], ref[1], e)
+    xi_c, xi_np = np.empty_like(xi_ref), np.empty_like(xi_ref)
+    native.fnoilc_xi(lib, ref[0], ref[1], e, xi_c)
+    norm_optimal.xi_recursion(ref[0], ref[1], e, xi_np)
+    assert _rel(xi_c, xi_ref) < 1e-12
+    assert _rel(xi_np, xi_ref) < 1e-12
+    assert not xi_ref[-1].any() and np.abs(xi_ref[0]).max() > 0
+    channel = norm_optimal._Channel(model, n, q, r, 1.0, 1e-12)   # what the learner uses
+    channel.predictive(e)
+    assert _rel(channel.beta, ref[0]) < 1e-12 and _rel(channel.xi, xi_ref) < 1e-12
+
+
+def test_bench_quick_runs_and_prints_its_ratios():
+    result = subprocess.run([sys.executable, "-m", "cosim", "bench", "--quick"], capture_output=True, text=True,
+                            timeout=120)
+    assert result.returncode == 0, result.stderr
+    out = result.stdout
+    assert out.startswith("cosim bench --quick: ") and "cores" in out.splitlines()[0]
+    for name in fmu_build.bundled_plants():
+        assert any(line.startswith(name) and line.rstrip().endswith("identical") and "x" in line
+                   for line in out.splitlines()), name
+    assert "native/C" in out
+    import re
+
+    assert re.search(r"^\s+2000\s+.*\d+\.\dx$", out, re.M)              # F-NOILC vs lifted NOILC at N = 2000
+    assert re.search(r"logging is \d+\.\d % of the run time", out)
+    assert "Butcher Table 1 sweep" in out
