@@ -262,26 +262,31 @@ def bench_learners(quick: bool) -> list[str]:
 
 
 def bench_logging(quick: bool) -> list[str]:
+    """Run time with [log] rerun on and off, on a plant whose trials cost almost nothing (two_mass:
+    logging against the harness alone) and on one whose FMU does real work (lpmsm)."""
     from .loop import run_recipe
     from .recipe import load_recipe
 
-    path = Path(__file__).resolve().parent.parent / "recipes" / "two_mass_heuristic.toml"
-    if not path.exists():
-        return ["## rerun logging: recipes/two_mass_heuristic.toml not found (not a source checkout): skipped"]
-    recipe = load_recipe(path)
-    trials = 3 if quick else recipe.run.trials
-    repeats = 1 if quick else 3
-    times = {}
-    with tempfile.TemporaryDirectory(prefix="cosim-bench-") as tmp:
-        for rerun in (False, True, False, True)[: 2 * repeats if repeats < 2 else 4]:
-            r = dataclasses.replace(recipe, log=dataclasses.replace(recipe.log, rerun=rerun, plot=False))
-            started = time.perf_counter()
-            run_recipe(r, trials=trials, output=Path(tmp) / f"run-{rerun}", quiet=True)
-            times[rerun] = min(times.get(rerun, float("inf")), time.perf_counter() - started)
-    share = max(times[True] - times[False], 0.0) / times[True]
-    return [f"## rerun logging: {path.name}, {trials} trials, best of {min(repeats, 2)} (target: <= 10 %)",
-            f"rerun off {times[False]:.3f} s, rerun on {times[True]:.3f} s: logging is {100 * share:.1f} % "
-            "of the run time"]
+    folder = Path(__file__).resolve().parent.parent / "recipes"
+    lines = ["## rerun logging: run time with [log] rerun off and on, best of 2 (target: <= 10 %)"]
+    for name in ("two_mass_heuristic.toml", "lpmsm_heuristic.toml"):
+        path = folder / name
+        if not path.exists():
+            lines.append(f"{name}: not found (not a source checkout): skipped")
+            continue
+        recipe = load_recipe(path)
+        trials = 3 if quick else recipe.run.trials
+        times = {}
+        with tempfile.TemporaryDirectory(prefix="cosim-bench-") as tmp:
+            for rerun in (False, True, False, True):
+                r = dataclasses.replace(recipe, log=dataclasses.replace(recipe.log, rerun=rerun, plot=False))
+                started = time.perf_counter()
+                run_recipe(r, trials=trials, output=Path(tmp) / f"run-{rerun}", quiet=True)
+                times[rerun] = min(times.get(rerun, float("inf")), time.perf_counter() - started)
+        share = max(times[True] - times[False], 0.0) / times[True]
+        lines.append(f"{name:26s} {trials:3d} trials  rerun off {times[False]:.3f} s, on {times[True]:.3f} s: "
+                     f"logging is {100 * share:4.1f} % of the run time")
+    return lines
 
 
 # --- sweep ----------------------------------------------------------------------------------------

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import typing
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 from scipy import signal
@@ -38,8 +39,13 @@ class NoiseSpec:
         if not self.cutoff_hz < nyquist:
             raise RecipeError(f"[disturbance] cutoff_hz must be below the Nyquist frequency {nyquist:g} Hz but was "
                               f"{self.cutoff_hz:g}")
-        return signal.sosfilt(signal.butter(self.order, self.cutoff_hz / nyquist, btype=self.filter[:-4],
-                                            output="sos"), x)
+        return signal.sosfilt(_butterworth(self.order, self.cutoff_hz / nyquist, self.filter[:-4]), x)
+
+
+@lru_cache(maxsize=64)
+def _butterworth(order: int, cutoff: float, btype: str) -> np.ndarray:
+    """Designed once per shape: a sweep draws thousands of realizations through the same filter."""
+    return signal.butter(order, cutoff, btype=btype, output="sos")
 
 
 @dataclass(frozen=True)

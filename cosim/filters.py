@@ -79,20 +79,33 @@ def stable_inverse(e: np.ndarray, model) -> np.ndarray:
     outside the unit circle the anti-causal factor ``1/(1 - z q^-1) = -(q/z) / (1 - q/z)``, run
     backwards in time.  A zero on the unit circle has no stable inverse and is refused.
     """
-    num, den = _polynomials(model)
-    d = len(den) - len(num)                      # relative degree: the delay in samples
-    zeros = np.roots(num) if len(num) > 1 else np.array([])
-    if np.any(np.abs(np.abs(zeros) - 1.0) < 1e-9):
-        raise ValueError("the model has a zero on the unit circle: it has no stable inverse "
-                         "(use a Q filter with a lead L, or the quadratic or noilc learner)")
-    stable, unstable = zeros[np.abs(zeros) < 1], zeros[np.abs(zeros) > 1]
-    x = shift_ahead(np.asarray(e, dtype=float), d)
-    causal_den = np.real(np.poly(stable)) if len(stable) else np.array([1.0])
-    y = signal.lfilter(den / den[0], causal_den, x)
-    y = y.astype(complex)
-    for z in unstable:
-        y = signal.lfilter([0.0, -1.0 / z], [1.0, -1.0 / z], y[::-1])[::-1]
-    return np.real(y) / (num[0] / den[0])
+    return StableInverse(model)(e)
+
+
+class StableInverse:
+    """:func:`stable_inverse` with the model's factorization done once (a learner applies it every trial)."""
+
+    def __init__(self, model):
+        num, den = _polynomials(model)
+        self.delay = len(den) - len(num)          # relative degree: the delay in samples
+        zeros = np.roots(num) if len(num) > 1 else np.array([])
+        if np.any(np.abs(np.abs(zeros) - 1.0) < 1e-9):
+            raise ValueError("the model has a zero on the unit circle: it has no stable inverse "
+                             "(use a Q filter with a lead L, or the quadratic or noilc learner)")
+        stable = zeros[np.abs(zeros) < 1]
+        self.unstable = zeros[np.abs(zeros) > 1]
+        self.causal_num = den / den[0]
+        self.causal_den = np.real(np.poly(stable)) if len(stable) else np.array([1.0])
+        self.gain = num[0] / den[0]
+
+    def __call__(self, e: np.ndarray) -> np.ndarray:
+        x = shift_ahead(np.asarray(e, dtype=float), self.delay)
+        y = signal.lfilter(self.causal_num, self.causal_den, x)
+        if len(self.unstable):
+            y = y.astype(complex)
+            for z in self.unstable:
+                y = signal.lfilter([0.0, -1.0 / z], [1.0, -1.0 / z], y[::-1])[::-1]
+        return np.real(y) / self.gain
 
 
 def _polynomials(model) -> tuple[np.ndarray, np.ndarray]:

@@ -134,24 +134,26 @@ class RerunLog:
             self.rec.log(f"metrics/{name.replace('[', '_ch').replace(']', '')}", rr.Scalars(float(value)))
         rms = float(metrics.get("z_rms", np.nan))
         self._rms_history.append(np.log10(rms) if rms > 0 else -16.0)
-        self.rec.log("overview/log10_rms", rr.BarChart(np.array(self._rms_history)), static=True)
-        # A long run re-logs the growing map only now and then, so the file stays small.
-        stride = max(1, self.trials // 50)
+        # The growing map is re-logged only now and then (and at the end), so the file stays small and
+        # logging stays a small share of the run.
+        stride = max(1, self.trials // 5)
         if self.error_map:
             magnitude = np.max(np.abs(error_for_map), axis=1)
             self._map_rows.append(np.log10(_pool_columns(magnitude) + 1e-16).astype(np.float32))
-            if k % stride == 0 or k == self.trials - 1:
-                self._log_map()
+        if k % stride == 0 or k == self.trials - 1:
+            self._log_overview()
 
-    def _log_map(self) -> None:
+    def _log_overview(self) -> None:
         rr = self._rr
-        self.rec.log("overview/error_map", rr.Tensor(np.vstack(self._map_rows), dim_names=["iteration", "time"]),
-                     static=True)
-        self._map_logged = len(self._map_rows)
+        self.rec.log("overview/log10_rms", rr.BarChart(np.array(self._rms_history)), static=True)
+        if self.error_map:
+            self.rec.log("overview/error_map", rr.Tensor(np.vstack(self._map_rows), dim_names=["iteration", "time"]),
+                         static=True)
+        self._map_logged = len(self._rms_history)
 
     def close(self) -> None:
-        if self.error_map and len(self._map_rows) > self._map_logged:
-            self._log_map()   # a run that stopped early still shows its whole map
+        if len(self._rms_history) > self._map_logged:
+            self._log_overview()   # a run that stopped early still shows its whole overview
         self.rec.flush()
         self.rec.disconnect()
 

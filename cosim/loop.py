@@ -261,14 +261,20 @@ class _FileSink:
 
     def trial(self, k: int, t: np.ndarray, signals: dict, metrics: list[dict]) -> None:
         results.write_trial(self.run_dir, k, t, signals)
-        results.write_metrics(self.run_dir, metrics)
         if self.logger is not None:
             row = metrics[-1]
             self.logger.log_trial(k, t, signals, {key: v for key, v in row.items() if key != "trial"}, signals["e"])
 
     def finish(self, metrics: list[dict], status: str, message: str, started: float, final: bool) -> None:
+        # Each trial's own Parquet file is written at once; the metrics table and summary.json, which
+        # repeat all trials so far, only every half second during a run — and always at its end.
+        now = wallclock.perf_counter()
+        if not final and now - getattr(self, "_written", -1.0) < 0.5:
+            return
+        self._written = now
         if final and self.logger is not None:
             self.logger.close()
+        results.write_metrics(self.run_dir, metrics)
         _finish(self.summary, self.run_dir, metrics, status, message, started)
         if final and metrics and self.recipe.log.plot:
             results.write_plot(self.run_dir, metrics, f"{self.recipe.run.name}: {status}")

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import typing
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 from scipy.signal import fftconvolve
@@ -127,6 +128,9 @@ class TfSpec:
     domain: typing.Literal["z", "s"] = field(default="z", metadata=_meta(doc="z: discrete; s: continuous, ZOH"))
 
     def build(self, dt: float, plant=None, channel: int = 0, base_input=None) -> SisoModel:
+        return _tf_model(self, dt)
+
+    def _build(self, dt: float) -> SisoModel:
         import control as ct
 
         if len(self.num) > len(self.den):
@@ -148,7 +152,19 @@ class ZpkSpec:
     gain: float = field(default=1.0, metadata=_meta(doc="k in k prod(s - z) / prod(s - p)"))
 
     def build(self, dt: float, plant=None, channel: int = 0, base_input=None) -> SisoModel:
-        return SisoModel.from_control(zpk_cascade(self.zeros, self.poles, self.gain), dt)
+        return _zpk_model(self, dt)
+
+
+@lru_cache(maxsize=128)
+def _tf_model(spec: TfSpec, dt: float) -> SisoModel:
+    """Models given in the recipe are pure functions of their spec: built once (a sweep's every run
+    would rediscretize them)."""
+    return spec._build(dt)
+
+
+@lru_cache(maxsize=128)
+def _zpk_model(spec: ZpkSpec, dt: float) -> SisoModel:
+    return SisoModel.from_control(zpk_cascade(spec.zeros, spec.poles, spec.gain), dt)
 
 
 def _factors(pairs) -> list[np.ndarray]:

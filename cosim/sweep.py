@@ -6,9 +6,9 @@ overrides, e.g. a whole ``[learner]`` table) times the Cartesian product of its 
 draws the same disturbance realizations (they are seeded from the recipe's seed, the run index,
 the trial and the channel only), so the points are compared on equal terms, as Butcher et al. did.
 
-Every finished run is written at once to ``jobs/p<point>_r<run>.parquet`` (one row per trial), so
-an interrupted sweep keeps what it did and the next call with the same output folder only runs what
-is missing.  A run that fails (an exception, or a diverging ILC) is recorded and reported; the
+Every finished chunk of runs is written at once to ``jobs/p<point>_r<first>-<last>.parquet`` (one
+row per run and trial), so an interrupted sweep keeps what it did and the next call with the same
+output folder only runs what is missing.  A run that fails (an exception, or a diverging ILC) is recorded and reported; the
 sweep carries on.  The statistics per point and iteration — mean and variance of the controlled
 error at the evaluation time, and Butcher's 2-norm (31) ``(1/N sum_t E{eps_k(t)^2})^(1/2)``, each
 with its Monte-Carlo standard error — go to ``stats.csv``/``stats.parquet``, a table like
@@ -100,8 +100,16 @@ _PLANTS: dict = {}    # per worker process: open plants by their recipe [plant] 
 
 
 def run_chunk(recipe_raw: dict, recipe_path: str, point: Point, runs: list[int], trials: int | None,
-              eval_time: float | None) -> list[dict]:
-    """Run ``runs`` of one point; each result is a dict of per-trial lists (never raises)."""
+              eval_time: float | None, folder: str | None = None) -> list[dict]:
+    """Run ``runs`` of one point; each result is a dict of per-trial lists (never raises).  With
+    ``folder``, each run's job file is written by the worker as soon as the run ends."""
+    records = _run_chunk(recipe_raw, recipe_path, point, runs, trials, eval_time)
+    if folder is not None:
+        _write_jobs(Path(folder), records)
+    return records
+
+
+def _run_chunk(recipe_raw, recipe_path, point, runs, trials, eval_time) -> list[dict]:
     from .loop import open_recipe_plant, run_recipe
     from .recipe import recipe_from_dict
 
@@ -141,17 +149,24 @@ def run_chunk(recipe_raw: dict, recipe_path: str, point: Point, runs: list[int],
 # --- the sweep ----------------------------------------------------------------------------------
 
 
-def _job_path(folder: Path, point: int, run: int) -> Path:
-    return folder / "jobs" / f"p{point:03d}_r{run:05d}.parquet"
-
-
-def _write_job(folder: Path, record: dict) -> None:
-    import pyarrow as pa
+def _jobs_done(folder: Path) -> dict:
+    """The job tables already on disk, by (point, run)."""
     import pyarrow.parquet as pq
 
+    done = {}
+    for path in sorted((folder / "jobs").glob("p*_r*.parquet")):
+        table = pq.read_table(path).to_pydict()
+        for key in sorted(set(zip(table["point"], table["run"]))):
+            rows = [i for i, k in enumerate(zip(table["point"], table["run"])) if k == key]
+            done[key] = {column: [values[i] for i in rows] for column, values in table.items()}
+    return done
+
+
+def _record_table(record: dict) -> dict:
+    """A run's record as the columns of its job file: one row per trial (one row if it failed early)."""
     trials = len(record.get("e_rms", []))
     rows = max(trials, 1)
-    table = pa.table({
+    return {
         "point": [record["point"]] * rows, "run": [record["run"]] * rows,
         "trial": list(range(rows)), "status": [record["status"]] * rows,
         "message": [record.get("message", "")] * rows,
@@ -160,16 +175,26 @@ def _write_job(folder: Path, record: dict) -> None:
         "e_rms": record.get("e_rms", [math.nan]) if trials else [math.nan],
         "z_rms": record.get("z_rms", [math.nan]) if trials else [math.nan],
         "checksum": [record.get("checksum", math.nan)] * rows,
-    })
-    path = _job_path(folder, record["point"], record["run"])
+    }
+
+
+def _write_jobs(folder: Path, records: list[dict]) -> None:
+    """One file per finished chunk (one point, consecutive runs), written atomically."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    tables = [_record_table(r) for r in records]
+    merged = {column: sum((t[column] for t in tables), []) for column in tables[0]}
+    first, last = records[0], records[-1]
+    path = folder / "jobs" / f"p{first['point']:03d}_r{first['run']:05d}-{last['run']:05d}.parquet"
     partial = path.with_name(path.name + ".partial")
-    pq.write_table(table, partial)
+    pq.write_table(pa.table(merged), partial)
     os.replace(partial, path)
 
 
-def _chunks(points, runs, folder, per_chunk):
+def _chunks(points, runs, done, per_chunk):
     for point in points:
-        missing = [r for r in range(runs) if not _job_path(folder, point.index, r).exists()]
+        missing = [r for r in range(runs) if (point.index, r) not in done]
         for i in range(0, len(missing), per_chunk):
             yield point, missing[i:i + per_chunk]
 
@@ -201,24 +226,25 @@ def run_sweep(recipe, *, runs: int | None = None, grid: dict | None = None, work
 
     for p in points:
         recipe_from_dict(apply_overrides(recipe.raw, p.overrides), recipe.path)
-    todo = list(_chunks(points, runs, folder, chunk))
+    records = {key: table for key, table in _jobs_done(folder).items() if key[1] < runs}
+    todo = list(_chunks(points, runs, records, chunk))
     total = len(points) * runs
     done = total - sum(len(c[1]) for c in todo)
     args = (recipe.raw, str(recipe.path))
     progress = _Progress(total, done, quiet)
-    for records in _execute(todo, args, trials, section.time, workers, scheduler):
-        for record in records:
-            _write_job(folder, record)
+    for chunk_records in _execute(todo, args, trials, section.time, workers, scheduler, str(folder)):
+        for record in chunk_records:
+            records[(record["point"], record["run"])] = _record_table(record)
             progress.advance(record)
     progress.close()
-    stats, failures = statistics(folder, points, runs)
+    stats, failures = statistics(records, points, runs)
     table = format_table(stats, points, recipe)
     if write_outputs:
         _write_outputs(folder, stats, points, recipe)
     return SweepResult(output=folder, points=points, stats=stats, failures=failures, table=table)
 
 
-def _execute(todo, args, trials, eval_time, workers, scheduler):
+def _execute(todo, args, trials, eval_time, workers, scheduler, folder):
     if scheduler:
         try:
             from distributed import Client, as_completed
@@ -229,24 +255,44 @@ def _execute(todo, args, trials, eval_time, workers, scheduler):
         except (OSError, TimeoutError) as exc:
             raise CosimError(f"--scheduler {scheduler}: cannot connect to a Dask scheduler there ({exc})") from None
         try:
+            # a cluster's workers may not share this file system: the records come back, the parent writes
             futures = [client.submit(run_chunk, *args, point, runs, trials, eval_time, pure=False)
                        for point, runs in todo]
             for future in as_completed(futures):
-                yield future.result()
+                records = future.result()
+                _write_jobs(Path(folder), records)
+                yield records
+            return
         finally:
             client.close()
     elif workers > 1:
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor, as_completed
 
-        # spawn, not fork: the parent may hold FMU libraries and threads that a fork would copy
-        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-            futures = [pool.submit(run_chunk, *args, point, runs, trials, eval_time) for point, runs in todo]
+        # fork where it is safe (POSIX, and the parent has started no rerun threads: it has opened no
+        # plant and logged nothing yet), so workers start in milliseconds instead of re-importing
+        # numpy, scipy and fmpy; spawn elsewhere.  One BLAS thread per worker: the workers are the
+        # parallelism, more threads only oversubscribe.
+        single = {name: "1" for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
+        saved = {name: os.environ.get(name) for name in single}
+        os.environ.update(single)
+        try:
+            method = "fork" if "fork" in multiprocessing.get_all_start_methods() and "rerun" not in sys.modules \
+                else "spawn"
+            pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context(method))
+        finally:
+            for name, value in saved.items():
+                if value is None:
+                    os.environ.pop(name, None)
+                else:
+                    os.environ[name] = value
+        with pool:
+            futures = [pool.submit(run_chunk, *args, point, runs, trials, eval_time, folder) for point, runs in todo]
             for future in as_completed(futures):
                 yield future.result()
     else:
         for point, runs in todo:
-            yield run_chunk(*args, point, runs, trials, eval_time)
+            yield run_chunk(*args, point, runs, trials, eval_time, folder)
 
 
 class _Progress:
@@ -272,14 +318,12 @@ class _Progress:
             sys.stderr.write("\n")
 
 
-def statistics(folder: Path, points: list[Point], runs: int) -> tuple[list[dict], list[str]]:
-    """Per point and trial: mean, variance (unbiased) and 2-norm with Monte-Carlo standard errors."""
-    import pyarrow.parquet as pq
-
+def statistics(records: dict, points: list[Point], runs: int) -> tuple[list[dict], list[str]]:
+    """Per point and trial: mean, variance (unbiased) and 2-norm with Monte-Carlo standard errors,
+    from the job tables ``records[(point, run)]``."""
     rows, failures = [], []
     for p in points:
-        tables = [pq.read_table(_job_path(folder, p.index, r)).to_pydict() for r in range(runs)
-                  if _job_path(folder, p.index, r).exists()]
+        tables = [records[(p.index, r)] for r in range(runs) if (p.index, r) in records]
         good = [t for t in tables if t["status"][0] == "done"]
         for t in tables:
             if t["status"][0] != "done":

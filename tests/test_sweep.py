@@ -179,12 +179,14 @@ def test_a_killed_sweep_resumes_to_the_same_table(tmp_path):
     process = subprocess.Popen(command + ["--output", str(tmp_path / "cut")], stdout=subprocess.DEVNULL,
                                stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 60
-    while time.monotonic() < deadline and len(list(jobs.glob("*.parquet"))) < 10:
+    while time.monotonic() < deadline and len(list(jobs.glob("*.parquet"))) < 2:
         time.sleep(0.02)
     process.kill()
     process.wait()
-    done = len(list(jobs.glob("*.parquet")))
-    assert 10 <= done < 80, done                       # killed half-way
+    import pandas as pd
+
+    done = len(pd.read_parquet(jobs).groupby(["point", "run"]))
+    assert 8 <= done < 80, done                        # killed half-way: whole chunks of 8 runs are kept
     resumed = subprocess.run(command + ["--output", str(tmp_path / "cut")], capture_output=True, text=True)
     assert resumed.returncode == 0, resumed.stderr
     assert (tmp_path / "cut" / "stats.csv").read_text() == (tmp_path / "whole" / "stats.csv").read_text()

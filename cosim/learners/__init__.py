@@ -158,16 +158,23 @@ class LearningOperator:
         self.models = problem.require_model(learner).channels if kind == "inverse" else None
         if self.models is not None and len(self.models) != c:
             raise RecipeError(f"[learner] {learner}: the model has {len(self.models)} channels but the trial {c}")
+        if self.models is not None:
+            from ..filters import StableInverse
+
+            try:
+                self.inverses = [StableInverse(m) for m in self.models]
+            except ValueError as exc:
+                raise RecipeError(f"[learner] {learner}: {exc}") from None
 
     def __call__(self, e: np.ndarray) -> np.ndarray:
-        from ..filters import shift_ahead, stable_inverse
+        from ..filters import shift_ahead
 
         out = np.empty_like(e)
         for ch in range(e.shape[1]):
             if self.kind == "lead":
                 out[:, ch] = self.kappa[ch] * shift_ahead(e[:, ch], self.delta[ch])
             else:
-                out[:, ch] = self.kappa[ch] * stable_inverse(e[:, ch], self.models[ch])
+                out[:, ch] = self.kappa[ch] * self.inverses[ch](e[:, ch])
         return out
 
     def frequency_response(self, ch: int, w: np.ndarray) -> np.ndarray:
