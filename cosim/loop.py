@@ -122,7 +122,7 @@ def open_recipe_plant(recipe: Recipe) -> FmuPlant:
         fmu = str(recipe.base / fmu)
     try:
         return open_plant(fmu, fmi_version=spec.fmi_version, inputs=spec.ilc_input, measured=spec.measured,
-                          controlled=spec.controlled, parameters=spec.parameters, step=spec.step)
+                          controlled=spec.controlled, parameters=spec.parameters, step=spec.step, units=spec.units)
     except CosimError as exc:
         raise type(exc)(f"{recipe.path}: [plant] {exc}") from None
 

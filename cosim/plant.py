@@ -185,12 +185,15 @@ class FmuPlant:
         Communication step h in seconds. Default: the FMU's default experiment step size.
     label : str, optional
         How messages name this plant (default: the file name).
+    units : mapping of str to str, optional
+        The unit the caller expects of a variable, by name; a different or missing declared unit is
+        an error (a unit mismatch is never silently scaled).
     """
 
     def __init__(self, fmu: str | Path, *, inputs: Sequence[str] | None = None,
                  measured: Sequence[str] | None = None, controlled: Sequence[str] | None = None,
                  parameters: Mapping[str, object] | None = None, step: float | None = None,
-                 label: str | None = None, instance_name: str = "cosim"):
+                 label: str | None = None, instance_name: str = "cosim", units: Mapping[str, str] | None = None):
         import fmpy
         from fmpy.model_description import read_model_description
 
@@ -207,7 +210,8 @@ class FmuPlant:
             raise PlantError(f"{self.label}: not a co-simulation FMU (it offers no <CoSimulation> interface)")
         self.model_description = md
         self.fmi_version = 2 if md.fmiVersion == "2.0" else 3
-        self.variables = {v.name: _Var(v.name, v.valueReference, v.type, v.causality, v.unit)
+        self.variables = {v.name: _Var(v.name, v.valueReference, v.type, v.causality,
+                                       v.unit or (v.declaredType.unit if v.declaredType is not None else None))
                           for v in md.modelVariables}
         real = [v for v in self.variables.values() if v.type in _REAL_TYPES]
         self.input_names = self._pick(inputs, [v.name for v in real if v.causality == "input"], "input", ("input",))
@@ -224,6 +228,8 @@ class FmuPlant:
             raise PlantError(f"{self.label}: the FMU declares no default step size; give the communication step "
                              f"explicitly (expected a number > 0 but was {step!r})")
         self.start_time = float(de.startTime) if de is not None and de.startTime else 0.0
+        self._check_step(md, default_step)
+        self._check_units(units or {})
 
         self._vr_in = (ctypes.c_uint * len(self.input_names))(*[self.variables[n].vr for n in self.input_names])
         self._vr_out = (ctypes.c_uint * len(self.recorded_names))(
@@ -243,6 +249,32 @@ class FmuPlant:
         self._stepper = None
 
     # -- configuration -----------------------------------------------------------------------
+
+    def _check_step(self, md, default_step: float | None) -> None:
+        """The communication step must be one the FMU can take."""
+        cs = md.coSimulation
+        fixed = getattr(cs, "fixedInternalStepSize", None)
+        if fixed:
+            fixed = float(fixed)
+            ratio = self.step / fixed
+            if abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio) or round(ratio) < 1:
+                raise PlantError(f"{self.label}: communication step {self.step:g} s is not a whole multiple of the "
+                                 f"FMU's fixed internal step {fixed:g} s")
+        if not getattr(cs, "canHandleVariableCommunicationStepSize", True) and default_step is not None \
+                and abs(self.step - default_step) > 1e-12 * default_step:
+            raise PlantError(f"{self.label}: the FMU cannot handle a variable communication step and declares "
+                             f"{default_step:g} s, but the step asked for is {self.step:g} s")
+
+    def _check_units(self, units: Mapping[str, str]) -> None:
+        for name, expected in units.items():
+            v = self.variables.get(name)
+            if v is None:
+                raise PlantError(f"{self.label}: units: no variable '{name}'{did_you_mean(name, self.variables)}")
+            if v.unit is None:
+                raise PlantError(f"{self.label}: variable '{name}' declares no unit, but '{expected}' is expected")
+            if v.unit != expected:
+                raise PlantError(f"{self.label}: variable '{name}' has unit '{v.unit}' but '{expected}' is "
+                                 "expected (cosim never rescales silently)")
 
     def _pick(self, names, default, what, causalities) -> list[str]:
         chosen = list(default if names is None else names)
@@ -439,7 +471,8 @@ def _coerce(label: str, name: str, vtype: str, value):
 
 def open_plant(plant: str | Path, *, fmi_version: int | None = None, inputs: Sequence[str] | None = None,
                measured: Sequence[str] | None = None, controlled: Sequence[str] | None = None,
-               parameters: Mapping[str, object] | None = None, step: float | None = None) -> FmuPlant:
+               parameters: Mapping[str, object] | None = None, step: float | None = None,
+               units: Mapping[str, str] | None = None) -> FmuPlant:
     """Open a bundled plant by name (building its FMU on first use) or any ``.fmu`` by path.
 
     A bundled plant's inputs, measured and controlled outputs default to the ``[io]`` table of its
@@ -452,13 +485,14 @@ def open_plant(plant: str | Path, *, fmi_version: int | None = None, inputs: Seq
         if fmi_version is not None:
             raise PlantError(f"{text}: fmi_version is only for bundled plants; a .fmu file has its own")
         return FmuPlant(text, inputs=inputs, measured=measured, controlled=controlled, parameters=parameters,
-                        step=step)
+                        step=step, units=units)
     fmu_build.check_plant_name(text)
     table = fmu_build.load_table(text)
     built = fmu_build.build_fmu(text, fmi_version or 2)
     return FmuPlant(built.path, inputs=inputs or table.io.get("ilc_input"),
                     measured=measured or table.io.get("measured"), controlled=controlled or table.io.get("controlled"),
-                    parameters=parameters, step=step, label=f"plant '{text}' (FMI {built.fmi_version}.0)")
+                    parameters=parameters, step=step, label=f"plant '{text}' (FMI {built.fmi_version}.0)",
+                    units=units)
 
 
 def check_plant(plant: FmuPlant, n_samples: int = 200, seed: int = 0) -> None:

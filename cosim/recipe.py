@@ -173,6 +173,8 @@ class PlantSection:
     learn_from: typing.Literal["measured", "controlled"] = field(default="measured", metadata=_meta(
         doc="error the learner sees: r - y (measured) or r - z (controlled, simulation only)"))
     parameters: dict = field(default_factory=dict, metadata=_meta(doc="FMU parameters by name"))
+    units: dict = field(default_factory=dict, metadata=_meta(
+        doc="the unit expected of a variable, by name (e.g. { arm_angle = \"rad\" }); a mismatch is an error"))
 
 
 @dataclass(frozen=True)
