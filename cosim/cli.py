@@ -35,12 +35,40 @@ def _fmus_list(args) -> int:
 
 
 def _run(args) -> int:
-    from .loop import run_recipe
-    from .recipe import load_recipe
+    import json
+    from pathlib import Path
 
-    recipe = load_recipe(args.recipe)
-    result = run_recipe(recipe, trials=args.trials, output=args.output, quiet=args.quiet, spawn=args.spawn,
-                        connect=args.connect)
+    from .loop import run_recipe
+    from .recipe import load_recipe, recipe_from_dict
+
+    if args.resume:
+        run_dir = Path(args.resume)
+        summary_path = run_dir / "summary.json"
+        if not summary_path.is_file():
+            raise CosimError(f"--resume {run_dir}: no summary.json there (expected the folder of an earlier run)")
+        summary = json.loads(summary_path.read_text())
+        # the recipe as it ran, not as the file may read now
+        recipe = recipe_from_dict(summary["recipe"]["contents"], Path(summary["recipe"]["path"]))
+        trials, output = args.trials or summary["trials_planned"], run_dir
+    elif args.recipe:
+        recipe, trials, output = load_recipe(args.recipe), args.trials, args.output
+    else:
+        raise CosimError("cosim run: expected a RECIPE file, or --resume RUN_DIR")
+    target = Path(output or recipe.run.output or Path("runs") / recipe.run.name)
+    try:
+        result = run_recipe(recipe, trials=trials, output=target, quiet=args.quiet, spawn=args.spawn,
+                            connect=args.connect, resume=bool(args.resume))
+    except KeyboardInterrupt:
+        done = len(list((target / "trials").glob("trial_*.parquet")))
+        print(f"cosim: interrupted; the {done} completed trial(s) are in {target}; continue with: "
+              f"cosim run --resume {target}", file=sys.stderr)
+        return 130
+    except CosimError as exc:
+        done = len(list((target / "trials").glob("trial_*.parquet")))
+        if done:
+            raise type(exc)(f"{exc} — the {done} completed trial(s) are in {target} "
+                            f"(cosim run --resume {target})") from None
+        raise
     last, first = result.metrics[-1], result.metrics[0]
     line = (f"{recipe.run.name}: {result.status}: {result.message}; controlled RMS {last['z_rms']:.4g} "
             f"(trial 0: {first['z_rms']:.4g}), learning RMS {last['e_rms']:.4g} (trial 0: {first['e_rms']:.4g}); "
@@ -106,6 +134,13 @@ def _view(args) -> int:
     return subprocess.call([sys.executable, "-m", "rerun", str(rrd)])
 
 
+def _inspect(args) -> int:
+    from .inspect import format_inspection, inspect_fmu
+
+    print(format_inspection(inspect_fmu(args.fmu, fmi_version=args.fmi)))
+    return 0
+
+
 def _bench(args) -> int:
     from .bench import run
 
@@ -117,7 +152,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     run = sub.add_parser("run", help="run a recipe's ILC trials and log them")
-    run.add_argument("recipe", help="recipe file (TOML)")
+    run.add_argument("recipe", nargs="?", help="recipe file (TOML)")
+    run.add_argument("--resume", metavar="RUN_DIR", help="continue an interrupted run from its last completed trial")
     run.add_argument("--trials", type=int, help="number of trials (overrides [run] trials)")
     run.add_argument("--output", help="output folder (overrides [run] output)")
     run.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
@@ -147,6 +183,11 @@ def build_parser() -> argparse.ArgumentParser:
     view.add_argument("run", help="run folder (or a .rrd file)")
     view.set_defaults(func=_view)
 
+    inspect = sub.add_parser("inspect", help="what an FMU offers, and a [plant] table to paste into a recipe")
+    inspect.add_argument("fmu", metavar="FMU", help="a .fmu file or a bundled plant name")
+    inspect.add_argument("--fmi", type=int, choices=(2, 3), help="which build of a bundled plant (default 2)")
+    inspect.set_defaults(func=_inspect)
+
     fmus = sub.add_parser("fmus", help="build and list the bundled plant FMUs")
     fmus_sub = fmus.add_subparsers(dest="fmus_command", required=True)
     build = fmus_sub.add_parser("build", help="compile bundled plant FMUs into the cache (only what changed)")
@@ -174,6 +215,15 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("cosim: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:  # a bug in cosim, not the user's fault: still one line, the trace on request
+        import os
+        import traceback
+
+        if os.environ.get("COSIM_TRACEBACK"):
+            traceback.print_exc()
+        print(f"cosim: internal error: {type(exc).__name__}: {exc} (set COSIM_TRACEBACK=1 for the traceback)",
+              file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from . import results
-from .errors import CosimError, RecipeError
+from .errors import CosimError, PlantError, RecipeError
 from .learners import Problem, learner_class
 from .plant import FmuPlant, open_plant
 from .recipe import Recipe
@@ -38,12 +38,22 @@ def trial_metrics(e: np.ndarray, z_error: np.ndarray, first: dict | None) -> dic
     divided by the largest channel 2-norm of trial 0, ``Vinf`` the same with the max-norm.
     """
     out: dict = {}
+    with np.errstate(over="ignore", invalid="ignore"):   # an overflowing error is reported, not warned about
+        _metrics_into(out, e, z_error, first)
+    return out
+
+
+def _metrics_into(out: dict, e: np.ndarray, z_error: np.ndarray, first: dict | None) -> None:
     for prefix, err in (("e", e), ("z", z_error)):
         n = err.shape[0]
-        norms2 = np.linalg.norm(err, axis=0)
+        peak = float(np.max(np.abs(err)))
+        # scaled by the peak, so an error of 1e200 has an RMS of about 1e200, not inf
+        scaled = err / peak if 0 < peak < np.inf else err
+        scale = peak if 0 < peak < np.inf else 1.0
+        norms2 = np.linalg.norm(scaled, axis=0) * scale
         norms_inf = np.max(np.abs(err), axis=0)
-        out[f"{prefix}_rms"] = float(np.sqrt(np.mean(err**2)))
-        out[f"{prefix}_max"] = float(np.max(np.abs(err)))
+        out[f"{prefix}_rms"] = float(np.sqrt(np.mean(scaled**2)) * scale)
+        out[f"{prefix}_max"] = peak
         out[f"{prefix}_mse"] = float(np.mean(err**2))
         base2 = first[f"_{prefix}_norm2"] if first else float(np.max(norms2))
         base_inf = first[f"_{prefix}_norminf"] if first else float(np.max(norms_inf))
@@ -53,7 +63,6 @@ def trial_metrics(e: np.ndarray, z_error: np.ndarray, first: dict | None) -> dic
             out[f"{prefix}_rms[{c}]"] = float(norms2[c] / math.sqrt(n))
         out[f"_{prefix}_norm2"] = base2
         out[f"_{prefix}_norminf"] = base_inf
-    return out
 
 
 @dataclass
@@ -122,7 +131,8 @@ def open_recipe_plant(recipe: Recipe) -> FmuPlant:
         fmu = str(recipe.base / fmu)
     try:
         return open_plant(fmu, fmi_version=spec.fmi_version, inputs=spec.ilc_input, measured=spec.measured,
-                          controlled=spec.controlled, parameters=spec.parameters, step=spec.step, units=spec.units)
+                          controlled=spec.controlled, parameters=spec.parameters, step=spec.step, units=spec.units,
+                          isolate=spec.isolate)
     except CosimError as exc:
         raise type(exc)(f"{recipe.path}: [plant] {exc}") from None
 
@@ -190,7 +200,7 @@ def operating_input(recipe: Recipe, r: np.ndarray) -> np.ndarray:
 
 def run_recipe(recipe: Recipe, *, trials: int | None = None, output: Path | None = None, quiet: bool = True,
                spawn: bool = False, connect: str | None = None, run_index: int = 0, store: bool = True,
-               on_trial=None, plant: FmuPlant | None = None) -> RunResult:
+               on_trial=None, plant: FmuPlant | None = None, resume: bool = False) -> RunResult:
     """Run a recipe's trials.
 
     Parameters
@@ -208,6 +218,10 @@ def run_recipe(recipe: Recipe, *, trials: int | None = None, output: Path | None
         (r, u, y, z, e, z_d, e_z, and the disturbances d, n when the recipe has them).
     plant
         An open plant of this recipe to use (and leave open) instead of opening one.
+    resume
+        Continue the run in ``output`` from its last completed trial: the learner is replayed on the
+        trials on disk (no plant steps), then the loop goes on — the same result as a run that was
+        never interrupted, since plants and disturbances are deterministic.
     """
     started = wallclock.perf_counter()
     n_trials = trials if trials is not None else recipe.run.trials
@@ -221,9 +235,13 @@ def run_recipe(recipe: Recipe, *, trials: int | None = None, output: Path | None
             raise RecipeError(f"{recipe.path}: [disturbance]: the plant has {len(prepared.plant.measured_names)} "
                               f"measured but {len(prepared.plant.controlled_names)} controlled outputs: expected "
                               "the same number, since d_k acts on both")
-        sink = _FileSink(recipe, prepared, run_dir, n_trials, spawn, connect) if store else None
+        state = _replay(recipe, prepared, run_dir, n_trials) if resume else None
+        sink = _FileSink(recipe, prepared, run_dir, n_trials, spawn, connect, keep=state.k if state else 0) \
+            if store else None
+        if sink is not None and state is not None:
+            sink.relog(state)
         result = _trials(recipe, prepared, n_trials, run_index, sink, Progress(n_trials, enabled=not quiet),
-                         on_trial, started)
+                         on_trial, started, state)
     finally:
         if plant is None:
             prepared.plant.close()
@@ -235,12 +253,13 @@ class _FileSink:
     """Everything a run leaves on disk: trials, metrics, summary, plot and the rerun recording."""
 
     def __init__(self, recipe: Recipe, prepared: Prepared, run_dir: Path, n_trials: int, spawn: bool,
-                 connect: str | None):
+                 connect: str | None, keep: int = 0):
         self.recipe, self.run_dir = recipe, run_dir
         plant, t = prepared.plant, prepared.time
         run_dir.mkdir(parents=True, exist_ok=True)
         for stale in (run_dir / "trials").glob("trial_*.parquet"):
-            stale.unlink()   # a rerun into the same folder must not mix old trials with new ones
+            if int(stale.stem.split("_")[1]) >= keep:
+                stale.unlink()   # a rerun into the same folder must not mix old trials with new ones
         self.logger = None
         if recipe.log.rerun or spawn or connect:
             from .log import RerunLog
@@ -259,8 +278,17 @@ class _FileSink:
             "samples": len(t), "trials_planned": n_trials,
         }
 
-    def trial(self, k: int, t: np.ndarray, signals: dict, metrics: list[dict]) -> None:
-        results.write_trial(self.run_dir, k, t, signals)
+    def relog(self, state: _State) -> None:
+        """A resumed run's recording starts with the trials done before the interruption."""
+        if self.logger is None:
+            return
+        for k, stored in enumerate(state.signals):
+            row = state.metrics[k]
+            self.logger.log_trial(k, stored["time"], stored, {key: v for key, v in row.items() if key != "trial"},
+                                  stored["e"])
+
+    def trial(self, k: int, t: np.ndarray, signals: dict, metrics: list[dict], outputs: dict | None = None) -> None:
+        results.write_trial(self.run_dir, k, t, signals, outputs)
         if self.logger is not None:
             row = metrics[-1]
             self.logger.log_trial(k, t, signals, {key: v for key, v in row.items() if key != "trial"}, signals["e"])
@@ -286,19 +314,70 @@ def _params_dict(params) -> dict:
     return {f.name: getattr(params, f.name) for f in dataclasses.fields(params)}
 
 
+@dataclass
+class _State:
+    """Where a run stands after trial k - 1: the next input and the metrics so far."""
+
+    k: int
+    u: np.ndarray
+    metrics: list
+    first: dict | None
+    signals: list = field(default_factory=list)   # per completed trial, for re-logging
+
+
+def _replay(recipe: Recipe, prepared: Prepared, run_dir: Path, n_trials: int) -> _State:
+    """Rebuild the learner's state from the completed trials on disk, without stepping the plant."""
+    from .plant import Trial
+
+    done = 0
+    while (run_dir / "trials" / f"trial_{done:05d}.parquet").exists():
+        done += 1
+    if done == 0:
+        raise CosimError(f"{run_dir}: no completed trial to resume from (expected trials/trial_00000.parquet)")
+    if done >= n_trials:
+        raise CosimError(f"{run_dir}: all {done} trials are done already (--trials to run more)")
+    learner, r = prepared.learner, prepared.reference
+    offset = r if recipe.plant.ilc_enters == "reference" else np.zeros_like(r)
+    plant = prepared.plant
+    u = learner.initial_input()
+    metrics, first, kept = [], None, []
+    for k in range(done):
+        stored = results.read_trial(run_dir, k)
+        outputs = stored["outputs"]
+        measured = np.column_stack([outputs[n] for n in plant.measured_names])
+        policy = learner.in_trial(k, u) if hasattr(learner, "in_trial") else None
+        if policy is not None:                       # let the policy see the trial again, sample by sample
+            for n in range(len(measured)):
+                policy.input(n)
+                policy.observe(n, measured[n])
+        u = stored["u"]
+        trial = Trial(time=stored["time"], inputs=offset + u, measured=measured,
+                      controlled=np.column_stack([outputs[n] for n in plant.controlled_names]), outputs=outputs)
+        m = trial_metrics(stored["e"], stored["e_z"], first)
+        first = first or m
+        metrics.append({"trial": k, **{key: v for key, v in m.items() if not key.startswith("_")}})
+        kept.append(stored)
+        if k < n_trials - 1:
+            u = learner.update(k, u, stored["e"], trial)
+    return _State(k=done, u=u, metrics=metrics, first=first, signals=kept)
+
+
 def _trials(recipe: Recipe, prepared: Prepared, n_trials: int, run_index: int, sink, progress: Progress,
-            on_trial, started: float) -> RunResult:
+            on_trial, started: float, state: _State | None = None) -> RunResult:
     plant, learner, t, r, z_desired = (prepared.plant, prepared.learner, prepared.time, prepared.reference,
                                        prepared.z_desired)
-    metrics: list[dict] = []
-    first = None
+    state = state or _State(k=0, u=learner.initial_input(), metrics=[], first=None)
+    metrics, first, u = list(state.metrics), state.first, state.u
     status, message = "completed", f"{n_trials} trials completed"
     offset = r if recipe.plant.ilc_enters == "reference" else np.zeros_like(r)
-    u = learner.initial_input()
+    k = state.k
     try:
-        for k in range(n_trials):
+        for k in range(state.k, n_trials):
             policy = learner.in_trial(k, u) if hasattr(learner, "in_trial") else None
-            trial = plant.run_trial(offset + u, t0=0.0, feedback=_Offset(policy, offset) if policy else None)
+            try:
+                trial = plant.run_trial(offset + u, t0=0.0, feedback=_Offset(policy, offset) if policy else None)
+            except PlantError as exc:
+                raise PlantError(f"trial {k}: {exc}") from None
             if policy is not None:
                 u = trial.inputs - offset          # what the learner applied, sample by sample
             y, z = trial.measured, trial.controlled
@@ -317,7 +396,7 @@ def _trials(recipe: Recipe, prepared: Prepared, n_trials: int, run_index: int, s
             metrics.append(row)
             signals |= {"y": y, "z": z, "e": e, "z_d": z_desired, "e_z": z_error}
             if sink is not None:
-                sink.trial(k, t, signals, metrics)
+                sink.trial(k, t, signals, metrics, trial.outputs)
             if on_trial is not None:
                 on_trial(k, signals)
             progress.update(k, row["e_rms"], row["z_rms"])
@@ -335,15 +414,19 @@ def _trials(recipe: Recipe, prepared: Prepared, n_trials: int, run_index: int, s
                                                 f"{recipe.run.tolerance:g}")
                 break
             if k < n_trials - 1:
-                u = learner.update(k, u, e, trial)
+                with np.errstate(over="ignore", invalid="ignore"):   # the FMU's status reports what overflows
+                    u = learner.update(k, u, e, trial)
                 _check_shape(u, r, recipe)
             if sink is not None:
                 sink.finish(metrics, "running", f"{k + 1} of {n_trials} trials done", started, final=False)
     except CosimError as exc:
-        status, message = "failed", f"trial {len(metrics)}: {exc}"
+        status, message = "failed", str(exc)
         raise
     except KeyboardInterrupt:
-        status, message = "failed", f"interrupted during trial {len(metrics)}"
+        status, message = "interrupted", f"interrupted during trial {len(metrics)}"
+        raise
+    except Exception as exc:
+        status, message = "failed", f"internal error in trial {len(metrics)}: {type(exc).__name__}: {exc}"
         raise
     finally:
         progress.close()

@@ -173,6 +173,9 @@ class PlantSection:
     learn_from: typing.Literal["measured", "controlled"] = field(default="measured", metadata=_meta(
         doc="error the learner sees: r - y (measured) or r - z (controlled, simulation only)"))
     parameters: dict = field(default_factory=dict, metadata=_meta(doc="FMU parameters by name"))
+    isolate: typing.Literal["auto", "always", "never"] = field(default="auto", metadata=_meta(
+        doc="run the FMU in a child process, so a native crash ends the run cleanly: 'auto' for FMUs not built "
+            "by cosim"))
     units: dict = field(default_factory=dict, metadata=_meta(
         doc="the unit expected of a variable, by name (e.g. { arm_angle = \"rad\" }); a mismatch is an error"))
 

@@ -4,7 +4,9 @@ Everything is (re)written after every trial, so a run that stops — diverged, f
 leaves its completed trials readable:
 
 - ``trials/trial_<k>.parquet``: one row per sample: trial, sample, time and per channel
-  ``r[c]``, ``u[c]``, ``y[c]``, ``z[c]``, ``e[c]`` (learning error) and ``e_z[c]`` (r - z).
+  ``r[c]``, ``u[c]``, ``y[c]``, ``z[c]``, ``e[c]`` (learning error) and ``e_z[c]`` (r - z), the
+  disturbances ``d[c]``, ``n[c]`` when there are any, and every raw FMU output as ``out:<name>``
+  (what ``cosim run --resume`` replays the learner from).
   ``pandas.read_parquet(run_dir / "trials")`` reads all of them as one table.
 - ``metrics.parquet``: one row per trial, the same numbers as ``summary.json``'s ``metrics``.
 - ``summary.json``: the recipe as written, the plant, the learner, metrics per trial, status, wall time.
@@ -28,8 +30,10 @@ def _atomic_write_bytes(path: Path, data: bytes) -> None:
     os.replace(partial, path)
 
 
-def write_trial(run_dir: Path, k: int, time: np.ndarray, signals: dict[str, np.ndarray]) -> Path:
-    """Write one trial's signals (each ``(N, channels)``) to ``trials/trial_<k>.parquet``."""
+def write_trial(run_dir: Path, k: int, time: np.ndarray, signals: dict[str, np.ndarray],
+                outputs: dict[str, np.ndarray] | None = None) -> Path:
+    """Write one trial's signals (each ``(N, channels)``) and the FMU's raw outputs (each ``(N,)``, as
+    columns ``out:<name>``) to ``trials/trial_<k>.parquet``."""
     folder = run_dir / "trials"
     folder.mkdir(parents=True, exist_ok=True)
     n = len(time)
@@ -38,6 +42,8 @@ def write_trial(run_dir: Path, k: int, time: np.ndarray, signals: dict[str, np.n
     for name, values in signals.items():
         for c in range(values.shape[1]):
             columns[f"{name}[{c}]"] = pa.array(values[:, c])
+    for name, values in (outputs or {}).items():
+        columns[f"out:{name}"] = pa.array(values)
     path = folder / f"trial_{k:05d}.parquet"
     partial = path.with_name(path.name + ".partial")
     pq.write_table(pa.table(columns), partial)
@@ -85,8 +91,29 @@ def write_plot(run_dir: Path, metrics: list[dict], title: str) -> Path:
     ax.set_title(title)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
-    fig.tight_layout()
-    path = run_dir / "errors.png"
-    fig.savefig(path)
+    import warnings
+
+    with warnings.catch_warnings(), np.errstate(all="ignore"):
+        warnings.simplefilter("ignore", RuntimeWarning)   # a diverged run's 1e300 errors still get a plot
+        fig.tight_layout()
+        path = run_dir / "errors.png"
+        fig.savefig(path)
     plt.close(fig)
     return path
+
+
+def read_trial(run_dir: Path, k: int) -> dict:
+    """A trial file back as {signal: (N, channels)} plus ``outputs`` {name: (N,)} and ``time``."""
+    table = pq.read_table(run_dir / "trials" / f"trial_{k:05d}.parquet").to_pydict()
+    signals: dict = {}
+    outputs = {}
+    for column, values in table.items():
+        if column.startswith("out:"):
+            outputs[column[4:]] = np.asarray(values, dtype=float)
+        elif "[" in column:
+            name, c = column[:-1].split("[")
+            signals.setdefault(name, {})[int(c)] = np.asarray(values, dtype=float)
+    out = {name: np.column_stack([cols[c] for c in sorted(cols)]) for name, cols in signals.items()}
+    out["outputs"] = outputs
+    out["time"] = np.asarray(table["time"], dtype=float)
+    return out
