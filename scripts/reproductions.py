@@ -22,18 +22,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 RECIPES = ROOT / "recipes"
 
-TABLE_1 = {
-    "standard": (0.0065, 0.0050, 0.0682),
-    "forgetting 0.1, L = L'/(1-a)": (0.0987, 0.0048, 0.1124),
-    "forgetting 0.1, L = L'": (0.1081, 0.0044, 0.1183),
-    "forgetting 0.5, L = L'/(1-a)": (0.3474, 0.0048, 0.3395),
-    "forgetting 0.5, L = L'": (0.5177, 0.0032, 0.5018),
-    "forgetting 0.9, L = L'/(1-a)": (0.8184, 0.0071, 0.6461),
-    "forgetting 0.9, L = L'": (0.9317, 0.0027, 0.8996),
-    "decreasing gain": (0.0266, 0.0030, 0.0556),
-    "low-pass filter 0.3 Hz": (0.0045, 0.0027, 0.0513),
-}
-TABLE_2 = {"low-pass filter": 7.4257e-5, "forgetting factor 1e-6": 3.8603e-4, "decreasing gain": 1.0673e-4}
+from cosim.papers import BUTCHER_TABLE_1 as TABLE_1  # noqa: E402
+from cosim.papers import BUTCHER_TABLE_2 as TABLE_2  # noqa: E402
 
 
 def butcher_table1(workers: int, runs: int, out: Path) -> list[str]:

@@ -17,29 +17,8 @@ from cosim.recipe import load_recipe
 
 RECIPES = Path(__file__).resolve().parent.parent / "recipes"
 
-# the plant's defaults, written out here so that the oracle is independent of cosim.models
-J_m, J_a, k, d, f_m, k_u, r_g = 0.05, 0.1, 500.0, 0.5, 0.1, 1.0, 1.0
-K_p, K_d, T_f, Ts = 60.0, 4.1, 0.002, 0.001
-
-
-def closed_loop():
-    """r + u -> (y, z) of the joint under F, discrete, by python-control's feedback."""
-    A = np.array([
-        [0, 1, 0, 0],
-        [-r_g**2 * k / J_m, -(f_m + r_g**2 * d) / J_m, r_g * k / J_m, r_g * d / J_m],
-        [0, 0, 0, 1],
-        [r_g * k / J_a, r_g * d / J_a, -k / J_a, -d / J_a],
-    ])
-    B = np.array([[0], [k_u / J_m], [0], [0]])
-    C = np.array([[1.0, 0, 0, 0], [0, 0, 1.0, 0]])
-    plant = ct.c2d(ct.ss(A, B, C, np.zeros((2, 1))), Ts, "zoh")
-    F = ct.tf([K_p * (T_f + Ts) + K_d, -K_p * T_f - K_d], [T_f + Ts, -T_f], Ts)
-    return ct.feedback(plant * ct.ss(F), np.array([[1.0, 0.0]]))
-
-
-def T_yz(stiffness=k):
-    """z = T_yz(s) y from eqs. (34): r_g (d s + k) / (J_a s^2 + d s + k)."""
-    return ct.tf([r_g * d, r_g * stiffness], [J_a, d, stiffness])
+from oracles import T_yz, Ts, k
+from oracles import two_mass_closed_loop as closed_loop
 
 
 def run(tmp_path_factory, recipe: str, name: str, replace: dict | None = None, trials: int | None = None):

@@ -11,23 +11,13 @@ import numpy as np
 import pytest
 
 from cosim.disturbance import DisturbanceSection, NoiseSpec
+from cosim.papers import BUTCHER_TABLE_1
 from cosim.recipe import load_recipe, parse_recipe
 from cosim.sweep import run_sweep
 
 RECIPES = Path(__file__).resolve().parent.parent / "recipes"
 
-# Butcher et al. Table 1 (200 runs): |E{eps_10(15)}|, E{(eps_10(15) - E)^2}, ||eps_10||_2
-TABLE_1 = {
-    "standard": (0.0065, 0.0050, 0.0682),
-    "forgetting 0.1, L = L'/(1-a)": (0.0987, 0.0048, 0.1124),
-    "forgetting 0.1, L = L'": (0.1081, 0.0044, 0.1183),
-    "forgetting 0.5, L = L'/(1-a)": (0.3474, 0.0048, 0.3395),
-    "forgetting 0.5, L = L'": (0.5177, 0.0032, 0.5018),
-    "forgetting 0.9, L = L'/(1-a)": (0.8184, 0.0071, 0.6461),
-    "forgetting 0.9, L = L'": (0.9317, 0.0027, 0.8996),
-    "decreasing gain": (0.0266, 0.0030, 0.0556),
-    "low-pass filter 0.3 Hz": (0.0045, 0.0027, 0.0513),
-}
+TABLE_1 = BUTCHER_TABLE_1
 
 
 def test_disturbances_are_seeded_by_run_trial_and_channel_only():

@@ -6,28 +6,13 @@ import pytest
 
 from cosim.plant import open_plant
 
-# plants.md defaults, written out here rather than read from the FMU, so the model is independent.
-J_m, J_a, k, d, f_m, k_u, r_g = 0.05, 0.1, 500.0, 0.5, 0.1, 1.0, 1.0
-K_p, K_d, T_f, Ts = 60.0, 4.1, 0.002, 0.001
+from oracles import controller_F, two_mass_closed_loop
 
 
 def reference_model():
-    """Closed loop r -> (y, z, z_ddot, u_bar) as a discrete python-control system."""
-    A = np.array([
-        [0, 1, 0, 0],
-        [-r_g**2 * k / J_m, -(f_m + r_g**2 * d) / J_m, r_g * k / J_m, r_g * d / J_m],
-        [0, 0, 0, 1],
-        [r_g * k / J_a, r_g * d / J_a, -k / J_a, -d / J_a],
-    ])
-    B = np.array([[0], [k_u / J_m], [0], [0]])
-    C = np.vstack([[1, 0, 0, 0], [0, 0, 1, 0], A[3]])
-    plant = ct.c2d(ct.ss(A, B, C, np.zeros((3, 1))), Ts, "zoh")
-    # F(z) = K_p + K_d (1 - z^-1) / ((T_f + Ts) - T_f z^-1), on e = r - y
-    F = ct.tf([K_p * (T_f + Ts) + K_d, -K_p * T_f - K_d], [T_f + Ts, -T_f], Ts)
-    open_loop = plant * ct.ss(F)                          # e -> (y, z, z_ddot)
-    closed = ct.feedback(open_loop, np.array([[1.0, 0.0, 0.0]]))  # r -> (y, z, z_ddot)
-    y_of_r = closed[0, 0]
-    u_of_r = ct.ss(F) * (1 - y_of_r)                      # u_bar = F (r - y)
+    """Closed loop r -> (y, z, z_ddot) and r -> u_bar, from tests/oracles.py."""
+    closed = two_mass_closed_loop(with_acceleration=True)
+    u_of_r = ct.ss(controller_F()) * (1 - closed[0, 0])      # u_bar = F (r - y)
     return closed, u_of_r
 
 
