@@ -8,6 +8,8 @@ issue-8 target it is judged against:
   shared library from the extracted FMU (cosim/_native/driver.c); µs per sample, harness / C driver;
 - learner update per trial: F-NOILC vs lifted NOILC on the gantry X axis (7 states), each (learner,
   N) in its own subprocess with tracemalloc's peak; lifted skipped where its N×N matrices do not fit;
+- an F-NOILC trial with its in-trial state feedback and observer (gantry, N = 2000, 3 channels):
+  the native loop against the per-sample Python policy;
 - share of run time spent in rerun logging (a bundled recipe with [log] rerun on and off);
 - the Butcher Table 1 sweep with 1 and 2 workers, when cosim.sweep is there.
 """
@@ -258,6 +260,46 @@ def bench_learners(quick: bool) -> list[str]:
     return lines
 
 
+# --- F-NOILC's in-trial state feedback -----------------------------------------------------------
+
+
+def bench_in_trial(quick: bool) -> list[str]:
+    """One F-NOILC trial (trial 1, after a real trial 0 and update) on the gantry recipe, N = 2000 and
+    3 channels: the policy and observer inside the native loop vs sample by sample from Python."""
+    from .loop import prepare
+    from .recipe import load_recipe
+
+    header = "## F-NOILC trial with in-trial state feedback + observer: native loop vs Python policy, best of {}"
+    path = Path(__file__).resolve().parent.parent / "recipes" / "gantry_fnoilc.toml"
+    if not path.exists():
+        return [header.format("-"), f"{path.name}: not found (not a source checkout): skipped"]
+    repeats = 3 if quick else 7
+    prepared = prepare(load_recipe(path))
+    plant, learner, r = prepared.plant, prepared.learner, prepared.reference
+    try:
+        u = learner.initial_input()
+        trial = plant.run_trial(u, t0=0.0, feedback=learner.in_trial(0, u))
+        u = learner.update(0, u, r - trial.measured, trial)
+        times, runs = {}, {}
+        for native in (True, False):
+            plant.native = native
+
+            def one():
+                runs[native] = plant.run_trial(u, t0=0.0, feedback=learner.in_trial(1, u))
+            times[native] = _best(one, repeats)
+        plant.native = True
+    finally:
+        plant.close()
+    a, b = runs[True], runs[False]
+    rel = max(float(np.linalg.norm(a.inputs - b.inputs) / np.linalg.norm(b.inputs)),
+              float(np.linalg.norm(a.measured - b.measured) / np.linalg.norm(b.measured)))
+    n, c = u.shape
+    return [header.format(repeats),
+            f"gantry_fnoilc  N = {n}, {c} channels: native {times[True] * 1e3:8.2f} ms, python "
+            f"{times[False] * 1e3:8.2f} ms: {times[False] / times[True]:6.1f}x; inputs and outputs agree to "
+            f"{rel:.1e} relative"]
+
+
 # --- rerun logging share --------------------------------------------------------------------------
 
 
@@ -325,7 +367,7 @@ def bench_sweep(quick: bool) -> list[str]:
 
 def run(quick: bool = False, out=print) -> int:
     out(f"cosim bench{' --quick' if quick else ''}: {machine()}")
-    for section in (bench_stepping, bench_learners, bench_logging, bench_sweep):
+    for section in (bench_stepping, bench_learners, bench_in_trial, bench_logging, bench_sweep):
         out("")
         for line in section(quick):
             out(line)

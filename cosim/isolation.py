@@ -11,8 +11,12 @@ importing numpy and fmpy) and a copy of the trial's arrays through the pipe (mil
 from __future__ import annotations
 
 import multiprocessing
+import os
+import shutil
 import signal
+import tempfile
 import traceback
+from pathlib import Path
 
 import numpy as np
 
@@ -22,7 +26,7 @@ _ATTRIBUTES = ("path", "label", "fmi_version", "variables", "input_names", "meas
                "recorded_names", "parameters", "step", "start_time", "log")
 
 
-def _serve(conn, kwargs) -> None:
+def _serve(conn, kwargs, log_path: str) -> None:
     """The child: open the plant, then answer requests until told to stop or the pipe closes."""
     from .plant import FmuPlant
 
@@ -31,6 +35,7 @@ def _serve(conn, kwargs) -> None:
     except Exception as exc:  # noqa: BLE001 - every failure goes back as one line
         conn.send(("error", str(exc) if isinstance(exc, CosimError) else f"{type(exc).__name__}: {exc}"))
         return
+    plant.log_sink = open(log_path, "a", buffering=1)      # survives a crash: the parent reads it
     conn.send(("ok", {name: getattr(plant, name) for name in _ATTRIBUTES}))
     try:
         while True:
@@ -64,14 +69,27 @@ class IsolatedPlant:
     def __init__(self, **kwargs):
         context = multiprocessing.get_context("spawn")   # a fresh interpreter: no shared native state
         self._conn, child = context.Pipe()
-        self._process = context.Process(target=_serve, args=(child, kwargs), daemon=True,
-                                        name=f"cosim-fmu-{kwargs.get('label') or kwargs.get('fmu')}")
-        self._process.start()
+        self._label = kwargs.get("label") or Path(str(kwargs.get("fmu"))).name
+        # The parent owns the child's temporary folder (its FMU extraction and log), so nothing is left
+        # behind when the child dies without cleaning up.
+        self._workdir = tempfile.mkdtemp(prefix="cosim-isolated-")
+        self._log_path = os.path.join(self._workdir, "fmu.log")
+        self._process = context.Process(target=_serve, args=(child, kwargs, self._log_path), daemon=True,
+                                        name=f"cosim-fmu-{self._label}")
+        saved = os.environ.get("TMPDIR")
+        os.environ["TMPDIR"] = self._workdir
+        try:
+            self._process.start()
+        finally:
+            if saved is None:
+                os.environ.pop("TMPDIR", None)
+            else:
+                os.environ["TMPDIR"] = saved
         child.close()
-        self._label = kwargs.get("label") or str(kwargs.get("fmu"))
         status, payload = self._receive("opening it")[:2]
         if status == "error":
             self._process.join(timeout=5)
+            self._cleanup()
             raise PlantError(payload)
         for name, value in payload.items():
             setattr(self, name, value)
@@ -107,6 +125,10 @@ class IsolatedPlant:
             if self._process.is_alive():
                 self._process.kill()
         self._conn.close()
+        self._cleanup()
+
+    def _cleanup(self) -> None:
+        shutil.rmtree(self._workdir, ignore_errors=True)
 
     def __enter__(self):
         return self
@@ -144,5 +166,12 @@ class IsolatedPlant:
                 how = f"killed by signal {-code}"
         else:
             how = f"exited with code {code}"
-        return PlantError(f"{self._label}: the FMU's process {how} {when} — the FMU crashed in its native code; "
-                          "it ran isolated, so the harness and the trials already done are intact")
+        last = ""
+        try:
+            lines = Path(self._log_path).read_text().splitlines()
+            last = f"; its last log line: {lines[-1].split(chr(9), 1)[-1]}" if lines else ""
+        except OSError:
+            pass
+        self._cleanup()
+        return PlantError(f"{self._label}: the FMU's process {how} {when} — the FMU crashed in its native code"
+                          f"{last}; it ran isolated, so the harness and the trials already done are intact")

@@ -346,7 +346,9 @@ def _replay(recipe: Recipe, prepared: Prepared, run_dir: Path, n_trials: int) ->
         outputs = stored["outputs"]
         measured = np.column_stack([outputs[n] for n in plant.measured_names])
         policy = learner.in_trial(k, u) if hasattr(learner, "in_trial") else None
-        if policy is not None:                       # let the policy see the trial again, sample by sample
+        if policy is not None and hasattr(policy, "replay"):   # as the trial ran (natively, say)
+            policy.replay(measured)
+        elif policy is not None:                     # let the policy see the trial again, sample by sample
             for n in range(len(measured)):
                 policy.input(n)
                 policy.observe(n, measured[n])
@@ -401,7 +403,9 @@ def _trials(recipe: Recipe, prepared: Prepared, n_trials: int, run_index: int, s
                 on_trial(k, signals)
             progress.update(k, row["e_rms"], row["z_rms"])
             if not np.isfinite(e).all():
-                status, message = "diverged", f"trial {k}: the learning error is not finite: stopped"
+                status = "diverged"
+                message = (f"trial {k}: the learning error is not finite{_first_nonfinite(trial, plant)}: "
+                           "stopped")
                 break
             if k > 0 and row["e_rms"] > recipe.run.divergence_factor * metrics[0]["e_rms"]:
                 status = "diverged"
@@ -436,6 +440,15 @@ def _trials(recipe: Recipe, prepared: Prepared, n_trials: int, run_index: int, s
                      wall_time=wallclock.perf_counter() - started)
 
 
+def _first_nonfinite(trial, plant) -> str:
+    """Where a trial's outputs first stop being numbers, as ' (output y is nan from t = 1.5 s on)'."""
+    for name, values in trial.outputs.items():
+        bad = np.nonzero(~np.isfinite(values))[0]
+        if len(bad):
+            return f" ({plant.label}: output {name} is {values[bad[0]]} from t = {trial.time[bad[0]]:.6g} s on)"
+    return ""
+
+
 class _Offset:
     """Adds the reference to an in-trial policy's ILC signal when it enters at the reference."""
 
@@ -447,6 +460,11 @@ class _Offset:
 
     def observe(self, n: int, y: np.ndarray) -> None:
         self.policy.observe(n, y)
+
+    def native_plan(self):
+        """The policy's description for the native trial loop (cosim.native), with the offset, or None."""
+        plan = getattr(self.policy, "native_plan", None)
+        return plan(self.offset) if plan is not None else None
 
 
 def _check_shape(u: np.ndarray, r: np.ndarray, recipe: Recipe) -> None:

@@ -1,4 +1,5 @@
-"""cosim's compiled inner loops: whole trials over an FMU's own function pointers, F-NOILC's recursions.
+"""cosim's compiled inner loops: whole trials over an FMU's own function pointers, F-NOILC's recursions,
+and whole trials under F-NOILC's in-trial state feedback (:class:`FnoilcPlan`).
 
 The C sources live in ``cosim/_native/``.  On first use they are compiled with the machine's C
 compiler (:func:`cosim.fmu_build.find_compiler`) into the same cache as the bundled FMUs
@@ -87,6 +88,15 @@ def _load() -> ctypes.CDLL:
     lib.cosim_fnoilc_riccati.restype = None
     lib.cosim_fnoilc_xi.argtypes = [_DOUBLES, _DOUBLES, _DOUBLES, ctypes.c_int64, ctypes.c_int, _DOUBLES]
     lib.cosim_fnoilc_xi.restype = None
+    policy_args = [_VP, _VP, _VP, _VP, _VP, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p, ctypes.c_size_t,
+                   _DOUBLES, _DOUBLES, _DOUBLES, ctypes.c_int64, ctypes.c_double, ctypes.c_double,
+                   ctypes.POINTER(FnoilcChannel), ctypes.c_int, ctypes.c_int, _DOUBLES, _DOUBLES, _I64P, _INTP]
+    for name in ("cosim_fnoilc_trial_fmi2", "cosim_fnoilc_trial_fmi3"):
+        fn = getattr(lib, name)
+        fn.argtypes, fn.restype = policy_args, ctypes.c_int
+    lib.cosim_fnoilc_replay.argtypes = [_DOUBLES, ctypes.c_size_t, ctypes.c_int64, ctypes.POINTER(FnoilcChannel),
+                                        ctypes.c_int, ctypes.c_int, _DOUBLES, _DOUBLES]
+    lib.cosim_fnoilc_replay.restype = None
     return lib
 
 
@@ -128,6 +138,7 @@ class Stepper:
     def __init__(self, lib: ctypes.CDLL, fmi_version: int, dll, component, vr_in, vr_out):
         names = FMI_CALLS[fmi_version]
         self._fn = lib.cosim_run_fmi2 if fmi_version == 2 else lib.cosim_run_fmi3
+        self._fn_fnoilc = lib.cosim_fnoilc_trial_fmi2 if fmi_version == 2 else lib.cosim_fnoilc_trial_fmi3
         set_, exit_, get, step = (address(getattr(dll, n)) for n in names)
         self._pointers = (set_, get, step, exit_)
         self._component = component
@@ -140,9 +151,85 @@ class Stepper:
         status = self._fn(*self._pointers, self._component, ctypes.addressof(self._vr_in), len(self._vr_in),
                           ctypes.addressof(self._vr_out), len(self._vr_out), u, out, len(u), t0, h,
                           ctypes.byref(self._fail_sample), ctypes.byref(self._fail_call))
+        return self._outcome(status)
+
+    def run_fnoilc(self, plan: FnoilcPlan, applied: np.ndarray, out: np.ndarray, t0: float,
+                   h: float) -> tuple[int, int, str]:
+        """Run one trial under ``plan``'s in-trial policy: ``applied`` (N, n_in) receives the inputs set,
+        ``out`` the recorded outputs, the plan's arrays the policy's u and state estimates."""
+        status = self._fn_fnoilc(*self._pointers, self._component, ctypes.addressof(self._vr_in), len(self._vr_in),
+                                 ctypes.addressof(self._vr_out), len(self._vr_out), plan.offset, applied, out,
+                                 len(applied), t0, h, plan.channels, len(plan.channels), int(plan.first),
+                                 plan.u_prev, plan.u, ctypes.byref(self._fail_sample), ctypes.byref(self._fail_call))
+        return self._outcome(status)
+
+    def _outcome(self, status: int) -> tuple[int, int, str]:
         if status == 0:
             return 0, -1, ""
         return status, self._fail_sample.value, self._names[self._fail_call.value]
+
+
+class FnoilcChannel(ctypes.Structure):
+    """cosim_fnoilc_channel of stepper.c: one channel's matrices and arrays, by address."""
+
+    _fields_ = [("nx", ctypes.c_int64)] + [(name, _VP) for name in (
+        "A", "B", "C", "Lo", "omega", "lam", "xi", "x_prev", "x_trial", "x_hat", "work")]
+
+
+class FnoilcPlan:
+    """F-NOILC's in-trial policy (a linear time-varying state feedback with its observer) described for
+    the native loops: per channel the arrays of ``norm_optimal._Policy``, which the C code reads and
+    writes in place (``u``, ``x_trial``, ``x_hat``).  ``offset`` (N, c) is added to ``u`` to make the
+    applied input (the reference, when the ILC signal enters there; zeros otherwise).
+
+    ``channels``: dicts with A (nx, nx), B, C, Lo, omega (nx,), lam, xi, x_prev, x_trial (N, nx), x_hat (nx,),
+    all C-contiguous float64 (checked); the plan keeps them alive."""
+
+    def __init__(self, lib, channels: list[dict], u_prev: np.ndarray, u: np.ndarray, first: bool,
+                 offset: np.ndarray | None = None):
+        self.lib, self.first = lib, bool(first)
+        self.u_prev, self.u = _contiguous(u_prev, "u_prev"), _contiguous(u, "u")
+        n, c = self.u.shape
+        if self.u_prev.shape != (n, c) or len(channels) != c:
+            raise ValueError(f"FnoilcPlan: {len(channels)} channels, u {self.u.shape}, u_prev {self.u_prev.shape}")
+        self.offset = np.zeros((n, c)) if offset is None else np.ascontiguousarray(offset, dtype=np.float64)
+        if self.offset.shape != (n, c):
+            raise ValueError(f"FnoilcPlan: offset of shape {self.offset.shape}, expected {(n, c)}")
+        self._keep = []
+        self.channels = (FnoilcChannel * c)()
+        for slot, ch in zip(self.channels, channels):
+            nx = len(ch["x_hat"])
+            shapes = {"A": (nx, nx), "B": (nx,), "C": (nx,), "Lo": (nx,), "omega": (nx,), "lam": (n, nx),
+                      "xi": (n, nx), "x_prev": (n, nx), "x_trial": (n, nx), "x_hat": (nx,)}
+            slot.nx = nx
+            for name, shape in shapes.items():
+                a = _contiguous(ch[name], name)
+                if a.shape != shape:
+                    raise ValueError(f"FnoilcPlan: {name} has shape {a.shape}, expected {shape}")
+                self._keep.append(a)
+                setattr(slot, name, a.ctypes.data)
+            work = np.empty(nx)
+            self._keep.append(work)
+            slot.work = work.ctypes.data
+
+    @property
+    def n_channels(self) -> int:
+        return len(self.channels)
+
+    def replay(self, measured: np.ndarray) -> None:
+        """Run the policy over recorded measured outputs (N, >= c), without a plant."""
+        measured = np.ascontiguousarray(measured, dtype=np.float64)
+        if measured.ndim != 2 or len(measured) != len(self.u) or measured.shape[1] < self.n_channels:
+            raise ValueError(f"FnoilcPlan.replay: measured of shape {measured.shape} for u {self.u.shape}")
+        self.lib.cosim_fnoilc_replay(measured, measured.shape[1], len(self.u), self.channels, self.n_channels,
+                                     int(self.first), self.u_prev, self.u)
+
+
+def _contiguous(a: np.ndarray, name: str) -> np.ndarray:
+    """The array itself (the C code may write into it): it must already be C-contiguous float64."""
+    if not (isinstance(a, np.ndarray) and a.dtype == np.float64 and a.flags.c_contiguous):
+        raise ValueError(f"FnoilcPlan: {name} must be a C-contiguous float64 array")
+    return a
 
 
 def fnoilc_riccati(lib, A, B, C, q: float, r: float, n: int):

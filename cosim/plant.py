@@ -194,20 +194,22 @@ class FmuPlant:
                  measured: Sequence[str] | None = None, controlled: Sequence[str] | None = None,
                  parameters: Mapping[str, object] | None = None, step: float | None = None,
                  label: str | None = None, instance_name: str = "cosim", units: Mapping[str, str] | None = None):
-        import fmpy
-        from fmpy.model_description import read_model_description
+        from .fmu_archive import check_binary, interface_refusal, read_description, safe_extract
 
         self.path = Path(fmu)
         self.label = label or self.path.name
         if not self.path.is_file():
             raise PlantError(f"{self.path}: no such FMU file")
         self.log: list[tuple[int, str, str]] = []
+        self.log_sink = None     # a file that also gets every FMU log line as it arrives
         try:
-            md = read_model_description(str(self.path), validate=False)
+            md = read_description(self.path, self.label)
+        except PlantError:
+            raise
         except Exception as exc:
             raise PlantError(f"{self.label}: cannot read modelDescription.xml: {exc}") from None
         if md.coSimulation is None:
-            raise PlantError(f"{self.label}: not a co-simulation FMU (it offers no <CoSimulation> interface)")
+            raise PlantError(interface_refusal(md, self.label))
         self.model_description = md
         self.fmi_version = 2 if md.fmiVersion == "2.0" else 3
         self.variables = {v.name: _Var(v.name, v.valueReference, v.type, v.causality,
@@ -238,9 +240,13 @@ class FmuPlant:
         self._buf_out = (ctypes.c_double * len(self.recorded_names))()
         self._unzipdir = tempfile.mkdtemp(prefix="cosim-fmu-")
         try:
-            fmpy.extract(str(self.path), unzipdir=self._unzipdir)
+            safe_extract(self.path, self._unzipdir, self.label)
+            check_binary(md, self._unzipdir, self.fmi_version, self.label)
             adapter = _Fmi2 if self.fmi_version == 2 else _Fmi3
             self._fmi = adapter(md, self._unzipdir, instance_name, self._record_log)
+        except PlantError:
+            shutil.rmtree(self._unzipdir, ignore_errors=True)
+            raise
         except Exception as exc:
             shutil.rmtree(self._unzipdir, ignore_errors=True)
             raise PlantError(f"{self.label}: cannot instantiate: {exc}{self._last_log()}") from None
@@ -378,12 +384,27 @@ class FmuPlant:
                                            self._vr_in, self._vr_out)
         return self._stepper
 
-    def _run_native(self, stepper, u: np.ndarray, t0: float, out: np.ndarray) -> None:
-        """One trial in one native call; the same sample convention, results and errors as _samples."""
+    def _native_plan(self, feedback, u: np.ndarray):
+        """The native description of an in-trial ``feedback`` policy (its ``native_plan()``, e.g.
+        cosim.native.FnoilcPlan) when this plant can run it natively, else None (the Python loop)."""
+        describe = getattr(feedback, "native_plan", None)
+        if describe is None or not self.native or self._native_stepper() is None:
+            return None
+        plan = describe()
+        if plan is None or plan.u.shape != u.shape or plan.n_channels > len(self.measured_names):
+            return None
+        return plan
+
+    def _run_native(self, stepper, u: np.ndarray, t0: float, out: np.ndarray, plan=None) -> None:
+        """One trial in one native call; the same sample convention, results and errors as _samples.
+        With ``plan`` (an in-trial policy, see _native_plan) ``u`` receives the inputs applied."""
         n = None
         try:
             self._begin(t0)
-            status, n, call = stepper.run(u, out, t0, self.step)
+            if plan is None:
+                status, n, call = stepper.run(u, out, t0, self.step)
+            else:
+                status, n, call = stepper.run_fnoilc(plan, u, out, t0, self.step)
             if status:
                 from fmpy.fmi1 import FMICallException
 
@@ -399,13 +420,18 @@ class FmuPlant:
 
         ``feedback`` (optional) computes the input inside the trial, sample by sample: an object
         with ``input(n) -> row`` and ``observe(n, measured_row)``; ``u`` then only gives the shape and
-        the trial's ``inputs`` are what was applied."""
+        the trial's ``inputs`` are what was applied.  A policy that also offers ``native_plan()``
+        (F-NOILC's, cosim.native.FnoilcPlan) runs inside the native loop, when it is available."""
         u = self._as_input(u).copy()
         t0 = self.start_time if t0 is None else float(t0)
         out = np.empty((len(u), len(self.recorded_names)))
         stepper = self._native_stepper() if feedback is None and self.native else None
         if stepper is not None:   # no per-sample Python needed: the whole trial in one native call
             self._run_native(stepper, u, t0, out)
+            return self._trial(u, t0, out)
+        plan = self._native_plan(feedback, u)
+        if plan is not None:      # a policy the native loop runs itself (F-NOILC's state feedback)
+            self._run_native(self._stepper, u, t0, out, plan)
             return self._trial(u, t0, out)
         for n, row in enumerate(self._samples(u, t0, feedback)):
             out[n] = row
@@ -426,6 +452,9 @@ class FmuPlant:
 
         self.log.append((int(status), text(category), text(message)))
         del self.log[:-200]
+        if self.log_sink is not None:      # an isolated plant's parent reads this after a crash
+            self.log_sink.write(f"{int(status)}\t{text(message)}\n")
+            self.log_sink.flush()
 
     def _last_log(self) -> str:
         errors = [m for s, _, m in self.log if s >= 2]
@@ -472,11 +501,13 @@ def _coerce(label: str, name: str, vtype: str, value):
 def open_plant(plant: str | Path, *, fmi_version: int | None = None, inputs: Sequence[str] | None = None,
                measured: Sequence[str] | None = None, controlled: Sequence[str] | None = None,
                parameters: Mapping[str, object] | None = None, step: float | None = None,
-               units: Mapping[str, str] | None = None) -> FmuPlant:
+               units: Mapping[str, str] | None = None, isolate: str = "auto") -> FmuPlant:
     """Open a bundled plant by name (building its FMU on first use) or any ``.fmu`` by path.
 
     A bundled plant's inputs, measured and controlled outputs default to the ``[io]`` table of its
     ``variables.toml``; ``fmi_version`` (2 or 3, default 2) picks which of its two builds to run.
+    ``isolate``: ``"auto"`` runs FMUs not built by this project in a child process
+    (cosim.isolation), ``"always"`` every FMU, ``"never"`` none.
     """
     from . import fmu_build
 
@@ -484,12 +515,18 @@ def open_plant(plant: str | Path, *, fmi_version: int | None = None, inputs: Seq
     if text.endswith(".fmu") or Path(text).is_file():
         if fmi_version is not None:
             raise PlantError(f"{text}: fmi_version is only for bundled plants; a .fmu file has its own")
-        return FmuPlant(text, inputs=inputs, measured=measured, controlled=controlled, parameters=parameters,
-                        step=step, units=units)
+        cls = FmuPlant
+        if isolate in ("auto", "always"):
+            from .isolation import IsolatedPlant as cls
+        return cls(fmu=text, inputs=inputs, measured=measured, controlled=controlled, parameters=parameters,
+                   step=step, units=units)
     fmu_build.check_plant_name(text)
     table = fmu_build.load_table(text)
     built = fmu_build.build_fmu(text, fmi_version or 2)
-    return FmuPlant(built.path, inputs=inputs or table.io.get("ilc_input"),
+    cls = FmuPlant
+    if isolate == "always":
+        from .isolation import IsolatedPlant as cls
+    return cls(fmu=built.path, inputs=inputs or table.io.get("ilc_input"),
                     measured=measured or table.io.get("measured"), controlled=controlled or table.io.get("controlled"),
                     parameters=parameters, step=step, label=f"plant '{text}' (FMI {built.fmi_version}.0)",
                     units=units)

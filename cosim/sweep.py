@@ -226,6 +226,8 @@ def run_sweep(recipe, *, runs: int | None = None, grid: dict | None = None, work
 
     for p in points:
         recipe_from_dict(apply_overrides(recipe.raw, p.overrides), recipe.path)
+    for partial in (folder / "jobs").glob("*.partial"):
+        partial.unlink()          # a chunk an interrupted call was writing when it died
     records = {key: table for key, table in _jobs_done(folder).items() if key[1] < runs}
     todo = list(_chunks(points, runs, records, chunk))
     total = len(points) * runs

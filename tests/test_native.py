@@ -176,3 +176,123 @@ def test_bench_quick_runs_and_prints_its_ratios():
     assert re.search(r"^\s+2000\s+.*\d+\.\dx$", out, re.M)              # F-NOILC vs lifted NOILC at N = 2000
     assert re.search(r"logging is \d+\.\d % of the run time", out)
     assert "Butcher Table 1 sweep" in out
+    assert re.search(r"^gantry_fnoilc  N = 2000, 3 channels: native .* ms, python .* ms: +\d+\.\dx", out, re.M)
+
+
+# --- F-NOILC's in-trial state feedback and observer ------------------------------------------------
+
+RECIPES = __import__("pathlib").Path(__file__).resolve().parent.parent / "recipes"
+
+
+def _fnoilc_run(version, use_native, monkeypatch):
+    """The gantry F-NOILC recipe (10 trials) on FMI ``version``, natively or through the Python policy:
+    per trial the loop's signals and the policy's recorded state estimates, and how many native calls."""
+    import dataclasses
+
+    from cosim.learners.norm_optimal import FastNormOptimal
+    from cosim.loop import open_recipe_plant, run_recipe
+    from cosim.recipe import load_recipe
+
+    recipe = load_recipe(RECIPES / "gantry_fnoilc.toml")
+    recipe = dataclasses.replace(recipe, plant=dataclasses.replace(recipe.plant, fmi_version=version))
+    policies, signals, calls = [], [], []
+    in_trial, run_fnoilc = FastNormOptimal.in_trial, native.Stepper.run_fnoilc
+
+    def spy_policy(self, k, u):
+        policies.append(in_trial(self, k, u))
+        return policies[-1]
+
+    def spy_native(self, *args):
+        calls.append(1)
+        return run_fnoilc(self, *args)
+
+    monkeypatch.setattr(FastNormOptimal, "in_trial", spy_policy)
+    monkeypatch.setattr(native.Stepper, "run_fnoilc", spy_native)
+    with open_recipe_plant(recipe) as plant:
+        plant.native = use_native
+        run_recipe(recipe, store=False, plant=plant,
+                   on_trial=lambda k, s: signals.append({n: v.copy() for n, v in s.items()}))
+    monkeypatch.undo()
+    return signals, [p.x_trial for p in policies], len(calls)
+
+
+def _close(a, b, tol):
+    scale = np.linalg.norm(b)
+    return np.linalg.norm(a - b) <= tol * scale if scale else np.array_equal(a, b)
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_native_in_trial_fnoilc_equals_the_python_policy_on_the_gantry(version, monkeypatch):
+    """Same inputs, outputs, errors and state estimates to 1e-12 relative (not bit for bit: numpy's
+    BLAS sums the policy's dot products in another order than the C loop; measured: u, y ~1e-15,
+    x_hat ~4e-13 through the nearly deadbeat observer)."""
+    assert native.library() is not None, native._REASON
+    fast, x_fast, calls = _fnoilc_run(version, True, monkeypatch)
+    slow, x_slow, none = _fnoilc_run(version, False, monkeypatch)
+    assert (calls, none) == (10, 0) and len(fast) == len(slow) == 10
+    for k in range(10):
+        for name in ("u", "y", "e", "z"):
+            assert _close(fast[k][name], slow[k][name], 1e-12), (k, name)
+        for a, b in zip(x_fast[k], x_slow[k]):
+            assert _close(a, b, 1e-12), (k, "x_trial")
+    assert np.array_equal(fast[0]["u"], slow[0]["u"]) and np.array_equal(fast[0]["y"], slow[0]["y"])
+    assert not np.array_equal(fast[3]["u"], fast[2]["u"])                # it learns
+    assert fast[-1]["e"].std() < 0.2 * fast[0]["e"].std()
+
+
+def _gantry_trial_one():
+    """The gantry F-NOILC learner after a real trial 0 and its update, and the plant it ran on."""
+    from cosim.loop import prepare
+    from cosim.recipe import load_recipe
+
+    prepared = prepare(load_recipe(RECIPES / "gantry_fnoilc.toml"))
+    plant, learner = prepared.plant, prepared.learner
+    u = learner.initial_input()
+    trial = plant.run_trial(u, t0=0.0, feedback=learner.in_trial(0, u))
+    return plant, learner, learner.update(0, u, prepared.reference - trial.measured, trial)
+
+
+def test_native_in_trial_policy_adds_the_offset_replays_bit_identically_and_reports_errors_alike():
+    from cosim.loop import _Offset
+
+    plant, learner, u = _gantry_trial_one()
+    try:
+        offset = 0.01 * np.sin(np.linspace(0, 5, len(u)))[:, None] * np.arange(1, 4)
+        runs = {}
+        for use_native in (True, False):
+            plant.native = use_native
+            policy = learner.in_trial(1, u)
+            runs[use_native] = (plant.run_trial(offset + u, t0=0.0, feedback=_Offset(policy, offset)), policy)
+        (a, pa), (b, pb) = runs[True], runs[False]
+        assert _close(a.inputs, b.inputs, 1e-12) and _close(a.measured, b.measured, 1e-12)
+        assert np.array_equal(a.inputs, offset + pa.u) and np.array_equal(b.inputs, offset + pb.u)
+        assert not np.allclose(a.inputs, offset + u)                     # the policy did act
+        again = learner.in_trial(1, u)                                    # what --resume does
+        again.replay(a.measured)
+        assert np.array_equal(again.u, pa.u)
+        assert all(np.array_equal(x, y) for x, y in zip(again.x_trial, pa.x_trial))
+        assert all(np.array_equal(x, y) for x, y in zip(again.x_hat, pa.x_hat))
+        bad = u.copy()
+        bad[7, 1] = np.nan
+        messages = []
+        for use_native in (True, False):
+            plant.native = use_native
+            with pytest.raises(PlantError) as info:
+                plant.run_trial(bad, t0=0.0, feedback=learner.in_trial(1, bad))
+            messages.append(str(info.value))
+        assert messages[0] == messages[1] and "(trial time t = 0.007 s)" in messages[0]
+    finally:
+        plant.close()
+
+
+def test_without_the_native_library_the_policy_runs_sample_by_sample(monkeypatch):
+    plant, learner, u = _gantry_trial_one()
+    try:
+        reference = plant.run_trial(u, t0=0.0, feedback=learner.in_trial(1, u))
+        monkeypatch.setattr(native, "library", lambda: None)
+        policy = learner.in_trial(1, u)
+        assert policy.native_plan() is None
+        slow = plant.run_trial(u, t0=0.0, feedback=policy)
+        assert _close(slow.inputs, reference.inputs, 1e-12) and not np.array_equal(slow.inputs, u)
+    finally:
+        plant.close()

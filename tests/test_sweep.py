@@ -175,7 +175,8 @@ def test_a_killed_sweep_resumes_to_the_same_table(tmp_path):
     process.wait()
     import pandas as pd
 
-    done = len(pd.read_parquet(jobs).groupby(["point", "run"]))
+    # whole files only: the kill may have caught a chunk half-written (its .partial is discarded on resume)
+    done = sum(len(set(zip(t.point, t.run))) for t in (pd.read_parquet(f) for f in jobs.glob("*.parquet")))
     assert 8 <= done < 80, done                        # killed half-way: whole chunks of 8 runs are kept
     resumed = subprocess.run(command + ["--output", str(tmp_path / "cut")], capture_output=True, text=True)
     assert resumed.returncode == 0, resumed.stderr

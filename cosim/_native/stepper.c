@@ -7,6 +7,8 @@
  *    fmi2ValueReference = unsigned int, fmi2Boolean = int; FMI 3.0: fmi3Float64 = double,
  *    fmi3ValueReference = uint32_t, fmi3Boolean = bool).
  * 2. F-NOILC's Riccati pass and xi recursion (cosim.learners.norm_optimal), single input per channel.
+ * 3. F-NOILC's in-trial state feedback and observer (norm_optimal._Policy) inside the trial loop of 1,
+ *    and the same policy replayed over recorded outputs (for --resume).
  *
  * Status convention of the steppers: returns the first FMI status > 1 (warning is not a failure, as
  * in fmpy) or 0; *fail_sample and *fail_call say where (call: 0 set, 1 exitInit, 2 get, 3 doStep). */
@@ -142,5 +144,119 @@ void cosim_fnoilc_xi(const double *beta, const double *gamma, const double *e, i
             for (int j = 0; j < nx; j++) acc += bt[i * nx + j] * next[j];
             x[i] = acc + gt[i] * et;
         }
+    }
+}
+
+/* 3. F-NOILC's in-trial policy (norm_optimal._Policy), per channel i driving FMU input i from measured
+ *    output i, with the same operation order as the numpy expressions it mirrors:
+ *      input(t):   x_trial[t] = x_hat;  t < N-1 and not trial 0:
+ *                  u[t,i] = (u_prev[t,i] - lam[t].(x_hat - x_prev[t])) + omega.xi[t]
+ *      observe(t): x_hat = (A x_hat + B u[t,i]) + Lo (y[i] - C.x_hat)
+ *    Every dot product sums j = 0..nx-1 from 0.0 in order; numpy hands its dot and matrix-vector
+ *    products to BLAS, whose kernels sum in another (CPU-dependent) order, so the two paths agree to
+ *    rounding (~1e-15 relative per sample), not bit for bit. u_prev and u are (N, c) row-major. */
+typedef struct {
+    int64_t nx;
+    const double *A, *B, *C, *Lo, *omega;          /* nx*nx, nx, nx, nx, nx */
+    const double *lam, *xi, *x_prev;               /* N*nx each */
+    double *x_trial;                               /* N*nx, written */
+    double *x_hat;                                 /* nx, the estimate, updated in place */
+    double *work;                                  /* nx */
+} cosim_fnoilc_channel;
+
+static void fnoilc_input(const cosim_fnoilc_channel *chs, int c, int64_t t, int64_t n_samples, int first,
+                         const double *u_prev, double *u) {
+    for (int i = 0; i < c; i++) {
+        const cosim_fnoilc_channel *ch = chs + i;
+        const int64_t nx = ch->nx;
+        const double *lam = ch->lam + t * nx, *xp = ch->x_prev + t * nx, *xi = ch->xi + t * nx;
+        double *xt = ch->x_trial + t * nx;
+        for (int64_t j = 0; j < nx; j++) xt[j] = ch->x_hat[j];
+        if (!first && t < n_samples - 1) {
+            double d = 0.0, o = 0.0;
+            for (int64_t j = 0; j < nx; j++) d += lam[j] * (ch->x_hat[j] - xp[j]);
+            for (int64_t j = 0; j < nx; j++) o += ch->omega[j] * xi[j];
+            u[t * c + i] = (u_prev[t * c + i] - d) + o;
+        }
+    }
+}
+
+static void fnoilc_observe(const cosim_fnoilc_channel *chs, int c, int64_t t, const double *u, const double *y) {
+    for (int i = 0; i < c; i++) {
+        const cosim_fnoilc_channel *ch = chs + i;
+        const int64_t nx = ch->nx;
+        const double *x = ch->x_hat;
+        double cx = 0.0;
+        for (int64_t j = 0; j < nx; j++) cx += ch->C[j] * x[j];
+        const double innovation = y[i] - cx, ut = u[t * c + i];
+        for (int64_t r = 0; r < nx; r++) {
+            double ax = 0.0;
+            for (int64_t j = 0; j < nx; j++) ax += ch->A[r * nx + j] * x[j];
+            ch->work[r] = (ax + ch->B[r] * ut) + ch->Lo[r] * innovation;
+        }
+        for (int64_t r = 0; r < nx; r++) ch->x_hat[r] = ch->work[r];
+    }
+}
+
+/* One trial of the FMU under the policy: row n of the applied input is offset[n] + u[n] (offset and
+ * applied are N x n_in, n_in == c); the measured output of channel i is column i of the recorded y. */
+#define FNOILC_INPUT(n)                                                                            \
+    do {                                                                                           \
+        fnoilc_input(chs, c, (n), n_samples, first, u_prev, u);                                    \
+        for (size_t i = 0; i < n_in; i++)                                                          \
+            applied[(n) * (int64_t)n_in + i] = offset[(n) * (int64_t)n_in + i] + u[(n) * (int64_t)c + i]; \
+    } while (0)
+
+int cosim_fnoilc_trial_fmi2(void *set_real, void *get_real, void *do_step, void *exit_init, void *comp,
+                            const unsigned int *vr_in, size_t n_in, const unsigned int *vr_out, size_t n_out,
+                            const double *offset, double *applied, double *y, int64_t n_samples, double t0,
+                            double h, const cosim_fnoilc_channel *chs, int c, int first, const double *u_prev,
+                            double *u, int64_t *fail_sample, int *fail_call) {
+    fmi2SetRealT set = (fmi2SetRealT)set_real;
+    fmi2GetRealT get = (fmi2GetRealT)get_real;
+    fmi2DoStepT step = (fmi2DoStepT)do_step;
+    fmiExitInitT exit_ = (fmiExitInitT)exit_init;
+    int status;
+    for (int64_t n = 0; n < n_samples; n++) {
+        FNOILC_INPUT(n);
+        if ((status = set(comp, vr_in, n_in, applied + n * (int64_t)n_in)) > 1) FAIL(0);
+        if (n == 0 && (status = exit_(comp)) > 1) FAIL(1);
+        if ((status = get(comp, vr_out, n_out, y + n * (int64_t)n_out)) > 1) FAIL(2);
+        fnoilc_observe(chs, c, n, u, y + n * (int64_t)n_out);
+        if (n < n_samples - 1 && (status = step(comp, t0 + (double)n * h, h, 1)) > 1) FAIL(3);
+    }
+    return 0;
+}
+
+int cosim_fnoilc_trial_fmi3(void *set_float64, void *get_float64, void *do_step, void *exit_init, void *comp,
+                            const uint32_t *vr_in, size_t n_in, const uint32_t *vr_out, size_t n_out,
+                            const double *offset, double *applied, double *y, int64_t n_samples, double t0,
+                            double h, const cosim_fnoilc_channel *chs, int c, int first, const double *u_prev,
+                            double *u, int64_t *fail_sample, int *fail_call) {
+    fmi3SetFloat64T set = (fmi3SetFloat64T)set_float64;
+    fmi3GetFloat64T get = (fmi3GetFloat64T)get_float64;
+    fmi3DoStepT step = (fmi3DoStepT)do_step;
+    fmiExitInitT exit_ = (fmiExitInitT)exit_init;
+    bool event = false, terminate = false, early = false;
+    double last = 0.0;
+    int status;
+    for (int64_t n = 0; n < n_samples; n++) {
+        FNOILC_INPUT(n);
+        if ((status = set(comp, vr_in, n_in, applied + n * (int64_t)n_in, n_in)) > 1) FAIL(0);
+        if (n == 0 && (status = exit_(comp)) > 1) FAIL(1);
+        if ((status = get(comp, vr_out, n_out, y + n * (int64_t)n_out, n_out)) > 1) FAIL(2);
+        fnoilc_observe(chs, c, n, u, y + n * (int64_t)n_out);
+        if (n < n_samples - 1 &&
+            (status = step(comp, t0 + (double)n * h, h, true, &event, &terminate, &early, &last)) > 1) FAIL(3);
+    }
+    return 0;
+}
+
+/* The policy over recorded measured outputs (N x n_meas), without a plant: what --resume replays. */
+void cosim_fnoilc_replay(const double *measured, size_t n_meas, int64_t n_samples, const cosim_fnoilc_channel *chs,
+                         int c, int first, const double *u_prev, double *u) {
+    for (int64_t n = 0; n < n_samples; n++) {
+        fnoilc_input(chs, c, n, n_samples, first, u_prev, u);
+        fnoilc_observe(chs, c, n, u, measured + n * (int64_t)n_meas);
     }
 }

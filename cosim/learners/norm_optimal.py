@@ -82,7 +82,14 @@ def xi_recursion(beta: np.ndarray, gamma: np.ndarray, e: np.ndarray, xi: np.ndar
 
 
 class _Policy:
-    """The in-trial input update (11) with the observer's state estimate."""
+    """The in-trial input update (11) with the observer's state estimate.
+
+    Sample by sample from Python through :meth:`input` and :meth:`observe`, or, being linear
+    time-varying, as a whole in compiled code: :meth:`native_plan` describes it for the native
+    trial loop (cosim.native, used by FmuPlant.run_trial) and :meth:`replay` reruns it over recorded
+    outputs the same way.  The two agree to rounding, not bit for bit (numpy's BLAS sums its dot
+    products in another order), so a run and its --resume must take the same path: both use the
+    native one whenever the library is there."""
 
     def __init__(self, channels: list[_Channel], u_prev: np.ndarray, first: bool):
         self.channels, self.u_prev, self.first = channels, u_prev, first
@@ -90,8 +97,38 @@ class _Policy:
         self.x_hat = [np.zeros(ch.A.shape[0]) for ch in channels]
         self.x_trial = [np.zeros((n, ch.A.shape[0])) for ch in channels]
         self.u = u_prev.copy()
+        self._started = False
+
+    def native_plan(self, offset: np.ndarray | None = None):
+        """This policy for the native trial loop (``offset`` added to the applied input), or None where
+        the native library is unavailable or the policy has already begun sample by sample."""
+        lib = native.library()
+        if lib is None or self._started:
+            return None
+        self.u_prev = np.ascontiguousarray(self.u_prev, dtype=float)
+        self.x_hat = [np.ascontiguousarray(x, dtype=float) for x in self.x_hat]
+        flat = np.ravel
+        channels = [dict(A=np.ascontiguousarray(ch.A, float), B=np.ascontiguousarray(flat(ch.B), float),
+                         C=np.ascontiguousarray(flat(ch.C), float), Lo=np.ascontiguousarray(ch.Lo, float),
+                         omega=np.ascontiguousarray(ch.omega, float), lam=np.ascontiguousarray(ch.lam, float),
+                         xi=np.ascontiguousarray(ch.xi, float), x_prev=np.ascontiguousarray(ch.x_prev, float),
+                         x_trial=self.x_trial[c], x_hat=self.x_hat[c]) for c, ch in enumerate(self.channels)]
+        return native.FnoilcPlan(lib, channels, self.u_prev, self.u, self.first, offset)
+
+    def replay(self, measured: np.ndarray) -> None:
+        """Run the whole trial again over its recorded measured outputs (N, >= channels), the way the
+        trial itself ran: natively when the library is there, else sample by sample."""
+        plan = self.native_plan()
+        if plan is not None:
+            self._started = True
+            plan.replay(measured)
+            return
+        for t in range(len(measured)):
+            self.input(t)
+            self.observe(t, measured[t])
 
     def input(self, t: int) -> np.ndarray:
+        self._started = True
         n = len(self.u)
         for c, ch in enumerate(self.channels):
             self.x_trial[c][t] = self.x_hat[c]

@@ -1,0 +1,260 @@
+"""``cosim inspect FMU``: what an FMU offers, and the ``[plant]`` table that runs it.
+
+Reads ``modelDescription.xml`` straight from the archive (nothing is extracted or loaded; the
+archive is checked as :mod:`cosim.fmu_archive` checks it before a run) and prints the FMI version,
+interfaces, generation tool and date, the platforms it has binaries for, its default experiment,
+its capability flags, and every input, output and parameter (structural parameters too) with
+causality, variability, type, unit, start value and description, as an aligned table.  It ends
+with a ``[plant]`` table ready to paste into a recipe: ``fmu`` the FMU, ``ilc_input`` its Real
+inputs, ``measured``/``controlled`` its Real outputs, and its parameters at their start values,
+commented out.  A bundled plant's name works too (its FMU is built first).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+from .errors import PlantError
+from .fmu_archive import check_archive, read_description
+
+_REAL = ("Real", "Float64", "Float32")
+_SHOWN = ("input", "output", "parameter", "structuralParameter", "calculatedParameter")
+_CAUSALITY_ORDER = {c: i for i, c in enumerate(("structuralParameter", "parameter", "calculatedParameter",
+                                                 "input", "output"))}
+_BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
+
+
+@dataclass(frozen=True)
+class Inspection:
+    """An FMU's description, the platforms in its archive, and how a recipe names it."""
+
+    fmu: str            # what the [plant] table's `fmu` says: a bundled name or an absolute path
+    path: Path          # the .fmu file
+    md: object          # fmpy's ModelDescription
+    platforms: tuple[str, ...]
+    io: dict            # a bundled plant's [io] defaults, else {}
+
+
+def _platforms(path: Path) -> tuple[str, ...]:
+    with zipfile.ZipFile(path) as zf:
+        names = zf.namelist()
+    found = sorted({n.split("/")[1] for n in names
+                    if n.startswith("binaries/") and n.count("/") >= 2 and not n.endswith("/")})
+    if any(n.startswith("sources/") and n.endswith(".c") for n in names):
+        found.append("c-code")
+    return tuple(found)
+
+
+def inspect_fmu(target: str | Path, fmi_version: int | None = None) -> Inspection:
+    """Open ``target`` (a ``.fmu`` path or a bundled plant name) for inspection."""
+    from . import fmu_build
+
+    text = str(target)
+    io: dict = {}
+    if text.endswith(".fmu") or Path(text).is_file():
+        if fmi_version is not None:
+            raise PlantError(f"{text}: --fmi is only for bundled plants; a .fmu file has its own FMI version")
+        path = Path(text)
+        if not path.is_file():
+            raise PlantError(f"{path}: no such FMU file")
+        fmu = str(path.resolve())
+    else:
+        fmu_build.check_plant_name(text)
+        io = dict(fmu_build.load_table(text).io)
+        path = fmu_build.build_fmu(text, fmi_version or 2).path
+        fmu = text
+    check_archive(path, path.name)
+    md = read_description(path, path.name)
+    return Inspection(fmu=fmu, path=path, md=md, platforms=_platforms(path), io=io)
+
+
+# --- formatting -----------------------------------------------------------------------------------
+
+
+def _yes(x) -> str:
+    return "yes" if x else "no"
+
+
+def _unit(v) -> str:
+    unit = v.unit or (v.declaredType.unit if getattr(v, "declaredType", None) is not None else None)
+    return unit or ""
+
+
+def _type(v) -> str:
+    dims = getattr(v, "dimensions", None) or []
+    if not dims:
+        return v.type
+    sizes = []
+    for d in dims:
+        if getattr(d, "start", None) not in (None, ""):
+            sizes.append(str(d.start))
+        elif getattr(d, "variable", None) is not None:
+            sizes.append(d.variable.name)
+        else:
+            sizes.append("?")
+    return f"{v.type}[{','.join(sizes)}]"
+
+
+def _shown(md) -> list:
+    variables = [v for v in md.modelVariables if v.causality in _SHOWN]
+    return sorted(variables, key=lambda v: _CAUSALITY_ORDER[v.causality])   # stable: file order within
+
+
+def _table(rows: list[list[str]]) -> list[str]:
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]) - 1)]
+    lines = []
+    for r in rows:
+        cells = [c.ljust(w) for c, w in zip(r, widths)] + [r[-1]]
+        lines.append("  " + "  ".join(cells).rstrip())
+    return lines
+
+
+def _capabilities(md) -> list[tuple[str, str]]:
+    out = []
+    cs, me = md.coSimulation, md.modelExchange
+    if cs is not None:
+        fixed = getattr(cs, "fixedInternalStepSize", None)
+        out += [
+            ("variable communication step", _yes(cs.canHandleVariableCommunicationStepSize)),
+            ("fixed internal step", f"{float(fixed):g} s" if fixed else "none declared"),
+            ("get/set FMU state", _yes(cs.canGetAndSetFMUstate)),
+            ("serialize FMU state", _yes(cs.canSerializeFMUstate)),
+            ("instantiate only once per process", _yes(cs.canBeInstantiatedOnlyOncePerProcess)),
+            ("needs execution tool", _yes(cs.needsExecutionTool)),
+            ("interpolate inputs", _yes(cs.canInterpolateInputs)),
+            ("max output derivative order", str(cs.maxOutputDerivativeOrder or 0)),
+            ("directional derivatives", _yes(cs.providesDirectionalDerivative)),
+        ]
+        if md.fmiVersion.startswith("3"):
+            out += [("event mode", _yes(cs.hasEventMode)),
+                    ("intermediate update", _yes(cs.providesIntermediateUpdate)),
+                    ("return early after intermediate update", _yes(cs.canReturnEarlyAfterIntermediateUpdate)),
+                    ("might return early from doStep", _yes(cs.mightReturnEarlyFromDoStep))]
+    if me is not None:
+        prefix = "model exchange: " if cs is not None else ""
+        out += [(prefix + "get/set FMU state", _yes(me.canGetAndSetFMUstate)),
+                (prefix + "instantiate only once per process", _yes(me.canBeInstantiatedOnlyOncePerProcess)),
+                (prefix + "needs completed integrator step",
+                 _yes(not getattr(me, "completedIntegratorStepNotNeeded", False)
+                      if md.fmiVersion.startswith("2") else getattr(me, "needsCompletedIntegratorStep", False))),
+                (prefix + "continuous states", str(md.numberOfContinuousStates or 0)),
+                (prefix + "event indicators", str(md.numberOfEventIndicators or 0))]
+    return out
+
+
+def format_inspection(ins: Inspection) -> str:
+    """The whole report: header, capabilities, variable table and the ``[plant]`` table."""
+    import fmpy
+
+    md = ins.md
+    here = fmpy.platform if md.fmiVersion.startswith("2") else fmpy.platform_tuple
+    interfaces = [f"{name} ({i.modelIdentifier})" for name, i in
+                  (("co-simulation", md.coSimulation), ("model exchange", md.modelExchange)) if i is not None]
+    de = md.defaultExperiment
+
+    def num(x, unit=" s"):
+        return f"{float(x):g}{unit}" if x not in (None, "") else "-"
+
+    platforms = ", ".join(ins.platforms) or "none"
+    platforms += f"  (this machine: {here}, {'present' if here in ins.platforms else 'MISSING'})"
+    header = [
+        ("FMU", str(ins.path)),
+        ("model", md.modelName + (f": {md.description}" if md.description else "")),
+        ("FMI version", md.fmiVersion),
+        ("interfaces", ", ".join(interfaces) or "none (neither co-simulation nor model exchange)"),
+        ("generated by", (md.generationTool or "-") + (f", {md.generationDateAndTime}"
+                                                        if md.generationDateAndTime else "")),
+        ("platforms", platforms),
+        ("default experiment", "-" if de is None else
+         f"start {num(de.startTime)}, stop {num(de.stopTime)}, step {num(de.stepSize)}, "
+         f"tolerance {num(de.tolerance, '')}"),
+    ]
+    width = max(len(k) for k, _ in header)
+    lines = [f"{k:<{width}}  {v}" for k, v in header]
+    caps = _capabilities(md)
+    if caps:
+        lines += ["", "capabilities"]
+        cw = max(len(k) for k, _ in caps)
+        lines += [f"  {k:<{cw}}  {v}" for k, v in caps]
+    variables = _shown(md)
+    lines += ["", f"variables ({len(variables)} of {len(md.modelVariables)}; locals and the independent "
+                  "variable not shown)"]
+    rows = [["name", "causality", "variability", "type", "unit", "start", "description"]]
+    for v in variables:
+        rows.append([v.name, v.causality, v.variability or "", _type(v), _unit(v),
+                     "" if v.start is None else str(v.start), " ".join((v.description or "").split())])
+    lines += _table(rows) if len(rows) > 1 else ["  (none)"]
+    lines += ["", "# paste into a recipe:", plant_toml(ins)]
+    return "\n".join(lines)
+
+
+def _key(name: str) -> str:
+    return name if _BARE_KEY.match(name) else json.dumps(name)
+
+
+def _toml_value(v) -> str | None:
+    """A start value as TOML, or None when it has none cosim can set."""
+    s = v.start
+    if s is None:
+        return None
+    text = str(s).strip()
+    try:
+        if v.type in _REAL:
+            return repr(float(text))
+        if v.type == "Boolean":
+            return "true" if text.lower() in ("true", "1") else "false"
+        if v.type.startswith(("Int", "UInt")) or v.type == "Enumeration":
+            return str(int(text))
+    except ValueError:
+        return None
+    return json.dumps(text)
+
+
+def _names(values) -> str:
+    return "[" + ", ".join(json.dumps(n) for n in values) + "]"
+
+
+def plant_toml(ins: Inspection) -> str:
+    """A ``[plant]`` table for a recipe: the FMU, its I/O and (commented out) its parameters."""
+    md = ins.md
+    real_in = [v.name for v in md.modelVariables if v.causality == "input" and v.type in _REAL]
+    real_out = [v.name for v in md.modelVariables if v.causality == "output" and v.type in _REAL]
+    ilc = ins.io.get("ilc_input", real_in)
+    measured = ins.io.get("measured", real_out)
+    controlled = ins.io.get("controlled", real_out)
+    lines = ["[plant]", f"fmu = {json.dumps(ins.fmu)}"]
+    lines.append(f"ilc_input = {_names(ilc)}" if ilc else "# ilc_input = []   # the FMU has no Real input")
+    for key, names in (("measured", measured), ("controlled", controlled)):
+        lines.append(f"{key} = {_names(names)}" if names else f"# {key} = []   # the FMU has no Real output")
+    if ilc and len(measured) != len(ilc):
+        lines.append(f"# per-channel ILC learns one output per ILC input: keep {len(ilc)} of the measured outputs")
+    de = md.defaultExperiment
+    if de is not None and de.stepSize:
+        lines.append(f"# step = {float(de.stepSize)!r}   # s, the FMU's default experiment")
+    else:
+        lines.append("# step = ...   # s, REQUIRED: the FMU declares no default step size")
+    units = {v.name: _unit(v) for v in md.modelVariables if v.name in {*ilc, *measured, *controlled} and _unit(v)}
+    if units:
+        lines.append("# units = { " + ", ".join(f"{_key(n)} = {json.dumps(u)}" for n, u in units.items())
+                     + " }   # a mismatch with the FMU is an error")
+    params = [v for v in md.modelVariables if v.causality in ("parameter", "structuralParameter")
+              and v.variability in ("fixed", "tunable")]
+    if params:
+        lines.append("# [plant.parameters]   # uncomment this line and the ones to change (start values shown)")
+        entries = []
+        for v in params:
+            value = _toml_value(v)
+            left = f"# {_key(v.name)} = {value if value is not None else '...'}"
+            note = f"{v.type}, {v.variability}" + (", structural" if v.causality == "structuralParameter" else "")
+            if _unit(v):
+                note += f", {_unit(v)}"
+            if value is None:
+                note += ", no start value cosim can write"
+            entries.append((left, note))
+        w = max(len(left) for left, _ in entries)
+        lines += [f"{left:<{w}}   # {note}" for left, note in entries]
+    return "\n".join(lines)
