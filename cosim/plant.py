@@ -357,8 +357,7 @@ class FmuPlant:
         except PlantError:
             raise
         except Exception as exc:
-            t = t0 + n * h if "n" in locals() else t0
-            raise PlantError(f"{self.label}: {exc} (trial time t = {t:.6g} s){self._last_log()}") from None
+            raise self._fault(exc, t0 + n * h if "n" in locals() else t0) from None
 
     def _begin(self, t0: float) -> None:
         """Reset (after the first trial), set the parameters and enter initialization mode at ``t0``."""
@@ -412,8 +411,14 @@ class FmuPlant:
         except PlantError:
             raise
         except Exception as exc:
-            t = t0 + n * self.step if n is not None else t0
-            raise PlantError(f"{self.label}: {exc} (trial time t = {t:.6g} s){self._last_log()}") from None
+            raise self._fault(exc, t0 + n * self.step if n is not None else t0) from None
+
+    def _fault(self, exc: Exception, t: float) -> PlantError:
+        """One line for a failed FMI call at trial time t: the call, when, and what the FMU said."""
+        text = str(exc).rstrip(".")
+        when = (f"in the step from t = {t:.6g} s to {t + self.step:.6g} s" if "DoStep" in text
+                else f"at trial time t = {t:.6g} s")
+        return PlantError(f"{self.label}: {text} ({when}){self._last_log()}")
 
     def run_trial(self, u, t0: float | None = None, feedback=None) -> Trial:
         """Run one trial from the input array ``u`` (shape (N,) or (N, n_inputs)).

@@ -48,7 +48,7 @@ def test_error_status_names_the_fmu_the_time_and_its_log_line(corpus, native, st
             plant.run_trial(u)                        # trial 1: doStep 20, from t = 2 s, fails
     message = str(caught.value)
     assert message.startswith(f"error_step.fmu: fmi2DoStep failed with status {status} ({word})"), message
-    assert "(trial time t = 2 s)" in message and "\n" not in message
+    assert "(in the step from t = 2 s to 2.1 s)" in message and "\n" not in message
     assert message.endswith(f"; the FMU says: injected fault: doStep 20 of trial 1 (from t = 2 s) fails with "
                             f"status {status}"), message
 
@@ -57,7 +57,8 @@ def test_nan_output_is_reported_by_the_fmu_with_its_time(corpus):
     with FmuPlant(corpus["nan_output"], parameters={"nan_time": 1.5}) as plant, \
             pytest.raises(PlantError) as caught:
         plant.run_trial(np.ones(50))
-    assert str(caught.value).endswith("(trial time t = 1.4 s); the FMU says: output y is nan at t = 1.5 s")
+    assert str(caught.value).endswith("(in the step from t = 1.4 s to 1.5 s); the FMU says: output y is nan at "
+                                      "t = 1.5 s")
 
 
 def test_silent_nan_reaches_the_harness_from_the_given_sample_on(corpus):
@@ -103,10 +104,10 @@ kind = "heuristic"
 # fault -> (parameters, exit code, what the one line must say besides "trial 3" and the FMU's name)
 RUN_FAULTS = {
     "error_step": ("fail_trial = 3, fail_step = 20", 2,
-                   ["(trial time t = 2 s)", "the FMU says: injected fault: doStep 20 of trial 3 (from t = 2 s) "
+                   ["(in the step from t = 2 s to 2.1 s)", "the FMU says: injected fault: doStep 20 of trial 3 (from t = 2 s) "
                                             "fails with status 3"]),
     "nan_output": ("nan_trial = 3, nan_time = 1.5", 2,
-                   ["(trial time t = 1.4 s)", "the FMU says: output y is nan at t = 1.5 s"]),
+                   ["(in the step from t = 1.4 s to 1.5 s)", "the FMU says: output y is nan at t = 1.5 s"]),
     "native_crash": ("crash_trial = 3, crash_step = 20", 2, ["killed by SIGSEGV"]),
     "native_crash_abort": ("crash_trial = 3, crash_step = 20, how = 1", 2, ["killed by SIGABRT"]),
 }

@@ -67,7 +67,7 @@ def test_an_fmi_error_mid_trial_reads_the_same_through_both_paths(version):
             messages.append(str(info.value))
         assert messages[0] == messages[1]
         setter = "fmi2SetReal" if version == 2 else "fmi3SetFloat64"
-        assert f"{setter} failed with status 3 (error). (trial time t = 0.007 s)" in messages[0]
+        assert f"{setter} failed with status 3 (error) (at trial time t = 0.007 s)" in messages[0]
         assert "r must be finite but was nan" in messages[0]
         plant.native = True
         u[7] = 0.0
@@ -280,7 +280,7 @@ def test_native_in_trial_policy_adds_the_offset_replays_bit_identically_and_repo
             with pytest.raises(PlantError) as info:
                 plant.run_trial(bad, t0=0.0, feedback=learner.in_trial(1, bad))
             messages.append(str(info.value))
-        assert messages[0] == messages[1] and "(trial time t = 0.007 s)" in messages[0]
+        assert messages[0] == messages[1] and "(at trial time t = 0.007 s)" in messages[0]
     finally:
         plant.close()
 
