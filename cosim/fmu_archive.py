@@ -177,12 +177,15 @@ def read_description(fmu_path, label: str | None = None):
 
 
 def interface_refusal(md, label: str) -> str | None:
-    """Why cosim cannot run this FMU's interfaces, or None when it offers co-simulation."""
+    """Why cosim cannot run this FMU's interfaces, or None when it offers co-simulation, or FMI 2.0
+    model exchange (which cosim integrates between communication points, cosim.plant._Fmi2ME)."""
     if md.coSimulation is not None:
         return None
     if md.modelExchange is not None:
-        return (f"{label}: the FMU offers only model exchange, which cosim does not run yet (expected a "
-                "<CoSimulation> interface)")
+        if md.fmiVersion == "2.0":
+            return None
+        return (f"{label}: the FMU offers only model exchange, which cosim runs for FMI 2.0 only, but this is "
+                f"FMI {md.fmiVersion} (expected a <CoSimulation> interface)")
     return (f"{label}: the FMU offers neither co-simulation nor model exchange (its modelDescription.xml has "
             "no <CoSimulation> and no <ModelExchange> element)")
 

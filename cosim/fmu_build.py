@@ -75,6 +75,26 @@ class Variable:
 
 
 @dataclass(frozen=True)
+class States:
+    """The continuous states a plant declares for its model-exchange build (``[model] states``).
+
+    ``member`` is where they live in the C ``ModelData`` (e.g. ``s.x``); the plant's model.c gets
+    and sets them and computes their derivatives (the ``model_*_states`` hooks of cosim_fmu.h)."""
+
+    name: str
+    size: int
+    member: str
+    description: str
+
+    def names(self) -> list[str]:
+        return [f"{self.name}[{i}]" for i in range(self.size)]
+
+
+INTERFACES = ("cs", "me")
+"""Build flavours: co-simulation (FMI 2.0 and 3.0) and model exchange (FMI 2.0, plants with states)."""
+
+
+@dataclass(frozen=True)
 class PlantTable:
     """A plant's variable table: the single source of truth for its variables."""
 
@@ -85,6 +105,7 @@ class PlantTable:
     io: dict
     variables: tuple[Variable, ...]   # value reference = position + 1 (0 is time)
     folder: Path
+    states: States | None = None      # declared by plants that also build as model exchange
 
     def value_reference(self, name: str) -> int:
         for i, v in enumerate(self.variables):
@@ -145,9 +166,22 @@ def load_table(name: str, root: Path | None = None) -> PlantTable:
                 name=fmu_name, field=field, index=index, causality=causality, type=vtype,
                 start=None if causality == "output" else start, unit=spec.get("unit"),
                 min=spec.get("min"), max=spec.get("max"), description=spec.get("description", "")))
+    states = None
+    if model.get("model_exchange", False):
+        spec = model.get("states")
+        where = f"{path}: model.states"
+        if not isinstance(spec, dict) or not {"name", "size", "member"} <= set(spec):
+            raise BuildError(f"{where}: model_exchange = true needs states = {{ name = ..., size = ..., member = ... }}")
+        unknown = set(spec) - {"name", "size", "member", "description"}
+        if unknown:
+            raise BuildError(f"{where}: unknown key '{sorted(unknown)[0]}'")
+        if not isinstance(spec["size"], int) or spec["size"] < 1:
+            raise BuildError(f"{where}.size: expected a whole number >= 1 but was {spec['size']!r}")
+        states = States(name=spec["name"], size=spec["size"], member=spec["member"],
+                        description=spec.get("description", ""))
     return PlantTable(name=model.get("name", name), description=model.get("description", ""),
                       step=float(model["step"]), stop_time=float(model.get("stop_time", 1.0)),
-                      io=raw.get("io", {}), variables=tuple(variables), folder=root / name)
+                      io=raw.get("io", {}), variables=tuple(variables), folder=root / name, states=states)
 
 
 # --- code generation ----------------------------------------------------------------------------
@@ -161,8 +195,14 @@ def _c_number(x: float) -> str:
     return repr(float(x))
 
 
-def generate_c(table: PlantTable, token: str) -> tuple[str, str]:
-    """The generated ``model_vars.h`` and ``model_vars.c`` of a plant."""
+def generate_c(table: PlantTable, token: str, interface: str = "cs") -> tuple[str, str]:
+    """The generated ``model_vars.h`` and ``model_vars.c`` of a plant.
+
+    The model-exchange build (``interface="me"``) adds the continuous states and their derivatives
+    as local variables after the table's, ``MODEL_NSTATES`` and a ``der_<name>`` member that the glue
+    fills from ``model_derivatives``."""
+    me = interface == "me"
+    states = table.states
     ctype = {"Real": "double", "Integer": "int", "Boolean": "int"}
     members: dict[str, tuple[str, int | None]] = {}
     for v in table.variables:
@@ -176,8 +216,14 @@ def generate_c(table: PlantTable, token: str) -> tuple[str, str]:
     ]
     for field, (ct, size) in members.items():
         lines.append(f"    {ct} {field}{f'[{size}]' if size else ''};")
-    lines += ["    ModelState s;", "} ModelData;", f"#define MODEL_NVARS {len(table.variables) + 1}",
-              "extern const VarInfo MODEL_VARS[MODEL_NVARS];", "#endif", ""]
+    n_local = 2 * states.size if me else 0
+    if me:
+        lines.append(f"    double der_{states.name}[{states.size}];")
+    lines += ["    ModelState s;", "} ModelData;", f"#define MODEL_NVARS {len(table.variables) + 1 + n_local}",
+              "extern const VarInfo MODEL_VARS[MODEL_NVARS];"]
+    if me:
+        lines += [f"#define MODEL_NSTATES {states.size}", f"#define MODEL_DERIVATIVES der_{states.name}"]
+    lines += ["#endif", ""]
     header = "\n".join(lines)
 
     ctypes_enum = {"Real": "T_REAL", "Integer": "T_INTEGER", "Boolean": "T_BOOLEAN"}
@@ -195,6 +241,11 @@ def generate_c(table: PlantTable, token: str) -> tuple[str, str]:
         if v.start is not None:
             value = int(v.start) if v.type != "Real" else _c_number(v.start)
             defaults.append(f"    d->{member} = {value};")
+    if me:   # the states, then their derivatives: the value references after the table's
+        for label, member in (("{}", states.member), ("der({})", f"der_{states.name}")):
+            for i, name in enumerate(states.names()):
+                rows.append(f'    {{"{label.format(name)}", T_REAL, C_LOCAL, offsetof(ModelData, {member}[{i}]), '
+                            '-INFINITY, INFINITY},')
     source = "\n".join([
         "/* Generated by cosim.fmu_build from variables.toml: do not edit. */",
         "#include <math.h>", "#include <stddef.h>", '#include "cosim_fmu.h"', "",
@@ -207,8 +258,11 @@ def _load_units(root: Path) -> dict[str, dict[str, int]]:
     return tomllib.loads((root / "common" / "units.toml").read_text())
 
 
-def generate_model_description(table: PlantTable, fmi_version: int, token: str, root: Path) -> str:
-    """The ``modelDescription.xml`` of the FMI 2.0 or 3.0 build."""
+def generate_model_description(table: PlantTable, fmi_version: int, token: str, root: Path,
+                               interface: str = "cs") -> str:
+    """The ``modelDescription.xml`` of the FMI 2.0 or 3.0 build (``interface="me"``: the FMI 2.0
+    model-exchange build, with the states, their derivatives and ModelStructure/Derivatives)."""
+    me = interface == "me"
     units = _load_units(root)
     used = sorted({v.unit for v in table.variables if v.unit})
     for u in used:
@@ -228,7 +282,11 @@ def generate_model_description(table: PlantTable, fmi_version: int, token: str, 
     else:
         cs |= {"canGetAndSetFMUState": "true", "canSerializeFMUState": "true", "hasEventMode": "false",
                "providesIntermediateUpdate": "false", "canReturnEarlyAfterIntermediateUpdate": "false"}
-    ET.SubElement(root_el, "CoSimulation", cs)
+    if me:
+        del cs["canHandleVariableCommunicationStepSize"]
+        ET.SubElement(root_el, "ModelExchange", cs)
+    else:
+        ET.SubElement(root_el, "CoSimulation", cs)
     if used:
         unit_defs = ET.SubElement(root_el, "UnitDefinitions")
         for u in used:
@@ -266,13 +324,29 @@ def generate_model_description(table: PlantTable, fmi_version: int, token: str, 
         add(v.name, vr, v.causality, variability, v.type, extra, v.description)
         if v.causality == "output":
             outputs.append(vr)
+    states, derivatives = [], []
+    if me:   # value references (= position - 1) follow the table's, as in generate_c
+        vr = len(table.variables) + 1
+        for name in table.states.names():
+            add(name, vr, "local", "continuous", "Real", {}, table.states.description)
+            states.append(vr)
+            vr += 1
+        for name, state in zip(table.states.names(), states):
+            add(f"der({name})", vr, "local", "continuous", "Real", {"derivative": str(state + 1)},
+                f"time derivative of {name}")
+            derivatives.append(vr)
+            vr += 1
     ms = ET.SubElement(root_el, "ModelStructure")
     if fmi2:
         out_el = ET.SubElement(ms, "Outputs")
         for vr in outputs:
             ET.SubElement(out_el, "Unknown", {"index": str(vr + 1)})  # 1-based position in ModelVariables
+        if me:
+            der_el = ET.SubElement(ms, "Derivatives")
+            for vr in derivatives:
+                ET.SubElement(der_el, "Unknown", {"index": str(vr + 1)})
         init_el = ET.SubElement(ms, "InitialUnknowns")
-        for vr in outputs:
+        for vr in [*outputs, *states, *derivatives]:
             ET.SubElement(init_el, "Unknown", {"index": str(vr + 1)})
     else:
         for vr in outputs:
@@ -292,10 +366,16 @@ def _input_files(name: str, root: Path) -> list[Path]:
     return files
 
 
-def content_hash(name: str, fmi_version: int, root: Path | None = None) -> str:
-    """Hash of every input of one FMU build: plant folder, FMI glue, this generator, FMI version."""
+def _flavour(fmi_version: int, interface: str = "cs") -> str:
+    """``fmi2``, ``fmi3`` (co-simulation) or ``fmi2me``: the name of a build in hashes and the cache."""
+    return f"fmi{fmi_version}" + ("me" if interface == "me" else "")
+
+
+def content_hash(name: str, fmi_version: int, root: Path | None = None, interface: str = "cs") -> str:
+    """Hash of every input of one FMU build: plant folder, FMI glue, this generator, FMI version and
+    interface (co-simulation or model exchange)."""
     root = root or source_root()
-    h = hashlib.sha256(f"fmi{fmi_version}".encode())
+    h = hashlib.sha256(_flavour(fmi_version, interface).encode())
     h.update(Path(__file__).read_bytes())
     for f in _input_files(name, root):
         h.update(f.relative_to(root).as_posix().encode())
@@ -303,8 +383,8 @@ def content_hash(name: str, fmi_version: int, root: Path | None = None) -> str:
     return h.hexdigest()
 
 
-def fmu_cache_path(name: str, fmi_version: int, digest: str) -> Path:
-    return cache_root() / "fmus" / name / f"fmi{fmi_version}-{digest[:16]}.fmu"
+def fmu_cache_path(name: str, fmi_version: int, digest: str, interface: str = "cs") -> Path:
+    return cache_root() / "fmus" / name / f"{_flavour(fmi_version, interface)}-{digest[:16]}.fmu"
 
 
 def find_compiler() -> str:
@@ -336,10 +416,10 @@ def _platform_folder(fmi_version: int) -> str:
     return fmpy.platform if fmi_version == 2 else fmpy.platform_tuple
 
 
-def _compile(table: PlantTable, fmi_version: int, token: str, root: Path, work: Path) -> Path:
+def _compile(table: PlantTable, fmi_version: int, token: str, root: Path, work: Path, interface: str = "cs") -> Path:
     import fmpy
 
-    header, source = generate_c(table, token)
+    header, source = generate_c(table, token, interface)
     gen = work / "generated"
     gen.mkdir()
     (gen / "model_vars.h").write_text(header)
@@ -356,8 +436,9 @@ def _compile(table: PlantTable, fmi_version: int, token: str, root: Path, work: 
     result = subprocess.run(cmd, capture_output=True, text=True)
     if result.returncode != 0:
         first = next((ln for ln in result.stderr.splitlines() if "error" in ln), result.stderr.strip()[:300])
-        raise BuildError(f"compiling plant '{table.name}' (FMI {fmi_version}.0) failed: {first}")
-    (tree / "modelDescription.xml").write_text(generate_model_description(table, fmi_version, token, root))
+        what = f"FMI {fmi_version}.0" + (", model exchange" if interface == "me" else "")
+        raise BuildError(f"compiling plant '{table.name}' ({what}) failed: {first}")
+    (tree / "modelDescription.xml").write_text(generate_model_description(table, fmi_version, token, root, interface))
     docs = tree / "documentation"
     docs.mkdir()
     readme = table.folder / "README.md"
@@ -393,28 +474,42 @@ class BuildResult:
     fmi_version: int
     path: Path
     compiled: bool   # False when the cache already held this exact build
+    interface: str = "cs"
 
 
-def build_fmu(name: str, fmi_version: int = 2, force: bool = False) -> BuildResult:
-    """Return the cached FMU of a bundled plant, compiling it first if its sources changed."""
+def build_fmu(name: str, fmi_version: int = 2, force: bool = False, interface: str = "cs") -> BuildResult:
+    """Return the cached FMU of a bundled plant, compiling it first if its sources changed.
+
+    ``interface="me"`` builds the FMI 2.0 model-exchange-only FMU of a plant whose table declares
+    ``[model] model_exchange = true`` and its ``states`` (cached apart from the co-simulation builds)."""
     if fmi_version not in FMI_VERSIONS:
         raise BuildError(f"FMI version must be 2 or 3 but was {fmi_version!r}")
+    if interface not in INTERFACES:
+        raise BuildError(f"interface must be 'cs' or 'me' but was {interface!r}")
     root = source_root()
     table = load_table(name, root)
-    digest = content_hash(name, fmi_version, root)
-    target = fmu_cache_path(name, fmi_version, digest)
-    with _locked(target.parent / f".fmi{fmi_version}.lock"):
+    if interface == "me":
+        if fmi_version != 2:
+            raise BuildError(f"plant '{name}': model-exchange builds are FMI 2.0 only, but FMI {fmi_version}.0 "
+                             "was asked for")
+        if table.states is None:
+            raise BuildError(f"plant '{name}' has no model-exchange build: its variables.toml declares no "
+                             "[model] model_exchange = true with its continuous states")
+    flavour = _flavour(fmi_version, interface)
+    digest = content_hash(name, fmi_version, root, interface)
+    target = fmu_cache_path(name, fmi_version, digest, interface)
+    with _locked(target.parent / f".{flavour}.lock"):
         if target.exists() and not force:
-            return BuildResult(name, fmi_version, target, compiled=False)
+            return BuildResult(name, fmi_version, target, compiled=False, interface=interface)
         token = "{" + str(uuid.UUID(digest[:32])) + "}"
         with tempfile.TemporaryDirectory(prefix=f"cosim-build-{name}-") as tmp:
-            archive = _compile(table, fmi_version, token, root, Path(tmp))
-            for stale in target.parent.glob(f"fmi{fmi_version}-*.fmu"):
+            archive = _compile(table, fmi_version, token, root, Path(tmp), interface)
+            for stale in target.parent.glob(f"{flavour}-*.fmu"):
                 stale.unlink()
             partial = target.with_suffix(".partial")
             shutil.copyfile(archive, partial)   # the cache may sit on another file system than tmp
             os.replace(partial, target)
-    return BuildResult(name, fmi_version, target, compiled=True)
+    return BuildResult(name, fmi_version, target, compiled=True, interface=interface)
 
 
 def build_status(name: str, fmi_version: int) -> str:

@@ -1,5 +1,8 @@
 """FMU plants: open a bundled plant or any co-simulation ``.fmu`` and run whole trials on it.
 
+An FMI 2.0 FMU that offers only model exchange runs the same way: :class:`_Fmi2ME` holds the
+inputs over each communication step and integrates the states with fmpy's CVode (no native path).
+
 An :class:`FmuPlant` extracts and instantiates its FMU once; each :meth:`FmuPlant.run_trial`
 resets it, applies the parameters, initializes at ``t0`` and steps it sample by sample, with the
 time of sample ``n`` computed as ``t0 + n*h`` (never accumulated).  FMI 2.0 and FMI 3.0 are two
@@ -62,12 +65,11 @@ class Trial:
 
 class _Fmi2:
     def __init__(self, md, unzipdir: str, instance_name: str, log):
-        from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+        from fmpy.fmi2 import (fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
                                fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
         import fmpy
 
-        self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir,
-                             modelIdentifier=md.coSimulation.modelIdentifier, instanceName=instance_name)
+        self.fmu = self._load(md, unzipdir, instance_name)
         self._callbacks = fmi2CallbackFunctions()
         self._callbacks.logger = fmi2CallbackLoggerTYPE(
             lambda env, name, status, category, message: log(status, category, message))
@@ -81,6 +83,12 @@ class _Fmi2:
             pass
         self.fmu.instantiate(callbacks=self._callbacks)
         self.c = self.fmu.component
+
+    def _load(self, md, unzipdir: str, instance_name: str):
+        from fmpy.fmi2 import FMU2Slave
+
+        return FMU2Slave(guid=md.guid, unzipDirectory=unzipdir, modelIdentifier=md.coSimulation.modelIdentifier,
+                         instanceName=instance_name)
 
     def start(self, t0: float) -> None:
         self.fmu.setupExperiment(startTime=t0)
@@ -109,6 +117,121 @@ class _Fmi2:
 
     def close(self) -> None:
         self.fmu.freeInstance()
+
+
+class _StepFailed(RuntimeError):
+    """Integrating a model-exchange FMU over one communication step failed (named like a DoStep)."""
+
+
+class _Fmi2ME(_Fmi2):
+    """An FMI 2.0 model-exchange FMU driven like a co-simulation one.
+
+    Per communication step the inputs are held (zero-order hold, as a co-simulation FMU holds them)
+    and the continuous states are integrated from t to t + h by fmpy's CVode (SUNDIALS, BDF with a
+    dense Newton solver) with relative tolerance ``rtol`` and absolute tolerance ``rtol`` times each
+    state's nominal value.  CVode is restarted at every communication point, because the held input
+    jumps there (a multistep method must not step across the discontinuity), and after every event.
+    Event iteration (fmi2NewDiscreteStates until no new discrete states are needed) runs at the end
+    of initialization and at every time event, state event (CVode's root finding on the event
+    indicators) or step event (fmi2CompletedIntegratorStep asking for event mode)."""
+
+    rtol = 1e-10
+    max_solver_steps = 100_000   # CVode's internal steps per call (fmpy's default 500 is too few at rtol)
+    _MAX_EVENT_ITERATIONS = 1000
+
+    def __init__(self, md, unzipdir: str, instance_name: str, log):
+        from fmpy.fmi2 import FMU2Model
+
+        self.md = md
+        self.nx = int(md.numberOfContinuousStates or 0)
+        self.nz = int(md.numberOfEventIndicators or 0)
+        self._solver = None
+        self._next_event = None
+        self._make = lambda: FMU2Model(guid=md.guid, unzipDirectory=unzipdir,
+                                       modelIdentifier=md.modelExchange.modelIdentifier,
+                                       instanceName=instance_name)
+        super().__init__(md, unzipdir, instance_name, log)
+
+    def _load(self, md, unzipdir, instance_name):
+        try:
+            return self._make()
+        except AttributeError as exc:   # fmpy looks each function up in the library
+            missing = str(exc).rsplit(":", 1)[-1].strip()
+            raise RuntimeError(f"the binary does not export {missing}, which its <ModelExchange> interface "
+                               "needs") from None
+
+    def start(self, t0: float) -> None:
+        self.fmu.setupExperiment(tolerance=self.rtol, startTime=t0)
+
+    def exit_init(self) -> None:
+        self.fmu.exitInitializationMode()
+        self._t = None
+        self._events()
+        self.fmu.enterContinuousTimeMode()
+
+    def _events(self) -> None:
+        """Event iteration: new discrete states until the FMU needs no more."""
+        for _ in range(self._MAX_EVENT_ITERATIONS):
+            needed, terminate, _, _, defined, next_time = self.fmu.newDiscreteStates()
+            if terminate:
+                raise _StepFailed("the FMU asked to terminate the simulation (fmi2NewDiscreteStates)")
+            if not needed:
+                self._next_event = next_time if defined else None
+                return
+        raise _StepFailed(f"event iteration did not settle in {self._MAX_EVENT_ITERATIONS} rounds")
+
+    def _restart(self, t: float) -> None:
+        from fmpy.sundials import CVodeSolver
+
+        if self._solver is None:
+            fmu = self.fmu
+            self._solver = CVodeSolver(
+                nx=self.nx, nz=self.nz, get_x=fmu.getContinuousStates, set_x=fmu.setContinuousStates,
+                get_dx=fmu.getDerivatives, get_z=fmu.getEventIndicators,
+                get_nominals=fmu.getNominalsOfContinuousStates, set_time=fmu.setTime, input=_HeldInput(),
+                startTime=t, relativeTolerance=self.rtol, maxNumSteps=self.max_solver_steps)
+        else:
+            self._solver.reset(t)
+
+    def do_step(self, t: float, h: float) -> None:
+        end = t + h
+        try:
+            self.fmu.setTime(t)
+            self._restart(t)   # the input set at t starts a new smooth piece
+            now = t
+            while now < end:
+                target = end
+                if self._next_event is not None and now < self._next_event < end:
+                    target = self._next_event
+                state_event, _, now = self._solver.step(now, target)
+                if not state_event and abs(now - target) <= 1e-12 * max(1.0, abs(target)):
+                    now = target
+                self.fmu.setTime(now)
+                step_event, terminate = self.fmu.completedIntegratorStep()
+                if terminate:
+                    raise _StepFailed(f"the FMU asked to terminate the simulation at t = {now:.9g} s")
+                time_event = self._next_event is not None and now >= self._next_event
+                if state_event or step_event or time_event:
+                    self.fmu.enterEventMode()
+                    self._events()
+                    self.fmu.enterContinuousTimeMode()
+                    if now < end:
+                        self._restart(now)
+        except _StepFailed:
+            raise
+        except Exception as exc:
+            raise _StepFailed(f"integrating the model-exchange FMU with CVode failed: {str(exc).rstrip('.')}") from None
+
+    def close(self) -> None:
+        self._solver = None
+        super().close()
+
+
+class _HeldInput:
+    """What fmpy's CVodeSolver calls to apply inputs at time t: nothing, they are held (ZOH)."""
+
+    def apply(self, t) -> None:
+        pass
 
 
 class _Fmi3:
@@ -208,10 +331,12 @@ class FmuPlant:
             raise
         except Exception as exc:
             raise PlantError(f"{self.label}: cannot read modelDescription.xml: {exc}") from None
-        if md.coSimulation is None:
-            raise PlantError(interface_refusal(md, self.label))
+        refusal = interface_refusal(md, self.label)
+        if refusal:
+            raise PlantError(refusal)
         self.model_description = md
         self.fmi_version = 2 if md.fmiVersion == "2.0" else 3
+        self.model_exchange = md.coSimulation is None   # FMI 2.0 only: integrated by _Fmi2ME
         self.variables = {v.name: _Var(v.name, v.valueReference, v.type, v.causality,
                                        v.unit or (v.declaredType.unit if v.declaredType is not None else None))
                           for v in md.modelVariables}
@@ -242,7 +367,7 @@ class FmuPlant:
         try:
             safe_extract(self.path, self._unzipdir, self.label)
             check_binary(md, self._unzipdir, self.fmi_version, self.label)
-            adapter = _Fmi2 if self.fmi_version == 2 else _Fmi3
+            adapter = _Fmi2ME if self.model_exchange else _Fmi2 if self.fmi_version == 2 else _Fmi3
             self._fmi = adapter(md, self._unzipdir, instance_name, self._record_log)
         except PlantError:
             shutil.rmtree(self._unzipdir, ignore_errors=True)
@@ -257,8 +382,10 @@ class FmuPlant:
     # -- configuration -----------------------------------------------------------------------
 
     def _check_step(self, md, default_step: float | None) -> None:
-        """The communication step must be one the FMU can take."""
+        """The communication step must be one the FMU can take (a model-exchange FMU takes any)."""
         cs = md.coSimulation
+        if cs is None:
+            return
         fixed = getattr(cs, "fixedInternalStepSize", None)
         if fixed:
             fixed = float(fixed)
@@ -372,7 +499,10 @@ class FmuPlant:
         fmi.enter_init(t0)
 
     def _native_stepper(self):
-        """The compiled whole-trial loop for this instance (cosim.native), or None to use Python."""
+        """The compiled whole-trial loop for this instance (cosim.native), or None to use Python
+        (always for a model-exchange FMU: its steps are integrated in Python, see _Fmi2ME)."""
+        if self.model_exchange:
+            return None
         if self._stepper is None:
             from . import native
 
@@ -416,7 +546,7 @@ class FmuPlant:
     def _fault(self, exc: Exception, t: float) -> PlantError:
         """One line for a failed FMI call at trial time t: the call, when, and what the FMU said."""
         text = str(exc).rstrip(".")
-        when = (f"in the step from t = {t:.6g} s to {t + self.step:.6g} s" if "DoStep" in text
+        when = (f"in the step from t = {t:.6g} s to {t + self.step:.6g} s" if "DoStep" in text or isinstance(exc, _StepFailed)
                 else f"at trial time t = {t:.6g} s")
         return PlantError(f"{self.label}: {text} ({when}){self._last_log()}")
 

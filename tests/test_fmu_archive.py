@@ -28,8 +28,10 @@ REFUSED = {
     "symlink_member": "archive member 'resources/outside' is a symbolic link; an FMU may not contain links",
     "missing_binary": "no binary for this platform (linux64): expected binaries/linux64/lti.so but it has binaries "
                       "for: darwin64, win64",
-    "model_exchange_only": "the FMU offers only model exchange, which cosim does not run yet (expected a "
-                           "<CoSimulation> interface)",
+    # a model-exchange description over a co-simulation binary: accepted as FMI 2.0 model exchange, refused
+    # when fmpy finds the binary lacks the model-exchange functions
+    "model_exchange_only": "cannot instantiate: the binary does not export fmi2CompletedIntegratorStep, which its "
+                           "<ModelExchange> interface needs",
     "no_interface": "the FMU offers neither co-simulation nor model exchange (its modelDescription.xml has no "
                     "<CoSimulation> and no <ModelExchange> element)",
     "malformed_description": "modelDescription.xml is malformed: AttValue: ' expected, line 89, column 62 "

@@ -12,7 +12,7 @@
 enum { ST_OK = 0, ST_WARNING = 1, ST_DISCARD = 2, ST_ERROR = 3, ST_FATAL = 4 };
 
 typedef enum { T_REAL, T_INTEGER, T_BOOLEAN } VarType;
-typedef enum { C_INDEPENDENT, C_PARAMETER, C_INPUT, C_OUTPUT } VarCausality;
+typedef enum { C_INDEPENDENT, C_PARAMETER, C_INPUT, C_OUTPUT, C_LOCAL } VarCausality;  /* local: ME states */
 
 typedef struct {
     const char *name;
@@ -38,6 +38,7 @@ typedef struct Instance {
     Mode mode;
     double time;
     int outputs_current;    /* outputs agree with the current state and inputs */
+    int model_exchange;     /* instantiated as model exchange (an ME build): the importer integrates */
     ModelData d;
 } Instance;
 
@@ -54,6 +55,14 @@ void model_defaults(ModelData *d);                 /* generated: start values of
 int model_initialize(struct Instance *m);          /* check parameters, set the initial state */
 void model_outputs(struct Instance *m);            /* outputs from the state and the inputs */
 int model_step(struct Instance *m, double h);      /* advance the state by one communication step */
+#ifdef MODEL_NSTATES
+/* Model exchange (generated MODEL_NSTATES: the plant's table declares [model] states): the
+ * importer integrates the MODEL_NSTATES continuous states; model_initialize sees m->model_exchange
+ * and refuses a configuration without continuous dynamics. */
+void model_get_states(struct Instance *m, double x[]);
+void model_set_states(struct Instance *m, const double x[]);
+void model_derivatives(struct Instance *m, double dx[]);  /* dx/dt at the current state and inputs */
+#endif
 
 /* --- the version-independent life cycle (instance.c) ---------------------------------------- */
 void inst_log(Instance *m, int status, const char *category, const char *fmt, ...);

@@ -1,4 +1,7 @@
-/* FMI 2.0 co-simulation interface of a bundled plant: a thin translation onto instance.c. */
+/* FMI 2.0 co-simulation interface of a bundled plant: a thin translation onto instance.c.  A
+ * model-exchange build (the generated header defines MODEL_NSTATES) instantiates as model exchange
+ * only and adds the model-exchange functions at the end; its importer integrates the states. */
+#include <math.h>
 #include <stdlib.h>
 #include <string.h>
 
@@ -33,19 +36,26 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     fmi2CallbackFunctions *cb = malloc(sizeof *cb);
     if (!cb) return NULL;
     *cb = *functions;
-    if (fmuType != fmi2CoSimulation) {
+#ifdef MODEL_NSTATES
+    const fmi2Type built_for = fmi2ModelExchange;
+    const char *refusal = "%s is a model-exchange FMU; co-simulation is not supported by this build";
+#else
+    const fmi2Type built_for = fmi2CoSimulation;
+    const char *refusal = "%s is a co-simulation FMU; model exchange is not supported";
+#endif
+    if (fmuType != built_for) {
         Instance probe;
         memset(&probe, 0, sizeof probe);
         probe.logger = cb;
         probe.sink = sink2;
         strncpy(probe.name, instanceName ? instanceName : "", sizeof probe.name - 1);
-        inst_log(&probe, ST_ERROR, "logStatusError", "%s is a co-simulation FMU; model exchange is not supported",
-                 MODEL_IDENTIFIER);
+        inst_log(&probe, ST_ERROR, "logStatusError", refusal, MODEL_IDENTIFIER);
         free(cb);
         return NULL;
     }
     Instance *m = inst_new(instanceName, fmuGUID, functions->componentEnvironment, cb, sink2, loggingOn);
     if (!m) free(cb);
+    else m->model_exchange = fmuType == fmi2ModelExchange;
     return m;
 }
 
@@ -137,6 +147,7 @@ fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReferenc
 fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2Real communicationStepSize,
                       fmi2Boolean noSetFMUStatePriorToCurrentPoint) {
     (void)noSetFMUStatePriorToCurrentPoint;
+    if (M->model_exchange) return (fmi2Status)inst_unsupported(M, "fmi2DoStep (a model-exchange instance)");
     return (fmi2Status)inst_do_step(M, currentCommunicationPoint, communicationStepSize);
 }
 fmi2Status fmi2CancelStep(fmi2Component c) { return (fmi2Status)inst_unsupported(M, "fmi2CancelStep"); }
@@ -167,3 +178,95 @@ fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2Stri
     (void)s, (void)value;
     return no_status(c, "fmi2GetStringStatus");
 }
+
+#ifdef MODEL_NSTATES
+/* --- model exchange: no events of its own (no event indicators, no time events); the importer
+ * integrates dx/dt = model_derivatives() between the points where it sets inputs. ------------- */
+
+static fmi2Status me_running(fmi2Component c, const char *function) {
+    if (M->mode == MODE_STEP) return fmi2OK;
+    inst_log(M, ST_ERROR, "logStatusError", "%s is only allowed after exitInitializationMode", function);
+    return fmi2Error;
+}
+
+static fmi2Status me_count(fmi2Component c, const char *function, size_t given, size_t expected) {
+    if (given == expected) return fmi2OK;
+    inst_log(M, ST_ERROR, "logStatusError", "%s: expected %u values but was given %u", function,
+             (unsigned)expected, (unsigned)given);
+    return fmi2Error;
+}
+
+fmi2Status fmi2EnterEventMode(fmi2Component c) { return me_running(c, "fmi2EnterEventMode"); }
+
+fmi2Status fmi2NewDiscreteStates(fmi2Component c, fmi2EventInfo *info) {
+    fmi2Status status = me_running(c, "fmi2NewDiscreteStates");
+    if (status != fmi2OK) return status;
+    info->newDiscreteStatesNeeded = fmi2False;
+    info->terminateSimulation = fmi2False;
+    info->nominalsOfContinuousStatesChanged = fmi2False;
+    info->valuesOfContinuousStatesChanged = fmi2False;
+    info->nextEventTimeDefined = fmi2False;
+    info->nextEventTime = 0.0;
+    return fmi2OK;
+}
+
+fmi2Status fmi2EnterContinuousTimeMode(fmi2Component c) { return me_running(c, "fmi2EnterContinuousTimeMode"); }
+
+fmi2Status fmi2CompletedIntegratorStep(fmi2Component c, fmi2Boolean noSetFMUStatePriorToCurrentPoint,
+                                       fmi2Boolean *enterEventMode, fmi2Boolean *terminateSimulation) {
+    (void)noSetFMUStatePriorToCurrentPoint;
+    *enterEventMode = fmi2False;
+    *terminateSimulation = fmi2False;
+    return me_running(c, "fmi2CompletedIntegratorStep");
+}
+
+fmi2Status fmi2SetTime(fmi2Component c, fmi2Real time) {
+    if (M->mode == MODE_TERMINATED || M->mode == MODE_ERROR) return me_running(c, "fmi2SetTime");
+    M->time = time;
+    M->outputs_current = 0;
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetContinuousStates(fmi2Component c, const fmi2Real x[], size_t nx) {
+    fmi2Status status = me_running(c, "fmi2SetContinuousStates");
+    if (status == fmi2OK) status = me_count(c, "fmi2SetContinuousStates", nx, MODEL_NSTATES);
+    if (status != fmi2OK) return status;
+    model_set_states(M, x);
+    M->outputs_current = 0;
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetContinuousStates(fmi2Component c, fmi2Real x[], size_t nx) {
+    fmi2Status status = me_running(c, "fmi2GetContinuousStates");
+    if (status == fmi2OK) status = me_count(c, "fmi2GetContinuousStates", nx, MODEL_NSTATES);
+    if (status != fmi2OK) return status;
+    model_get_states(M, x);
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetDerivatives(fmi2Component c, fmi2Real dx[], size_t nx) {
+    fmi2Status status = me_running(c, "fmi2GetDerivatives");
+    if (status == fmi2OK) status = me_count(c, "fmi2GetDerivatives", nx, MODEL_NSTATES);
+    if (status != fmi2OK) return status;
+    model_derivatives(M, dx);
+    for (size_t i = 0; i < nx; i++) {
+        if (!isfinite(dx[i])) {
+            inst_log(M, ST_ERROR, "logStatusError", "derivative %u is %g at t = %.9g s", (unsigned)i, dx[i], M->time);
+            return fmi2Error;
+        }
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetEventIndicators(fmi2Component c, fmi2Real eventIndicators[], size_t ni) {
+    (void)eventIndicators;
+    return me_count(c, "fmi2GetEventIndicators", ni, 0);
+}
+
+fmi2Status fmi2GetNominalsOfContinuousStates(fmi2Component c, fmi2Real x_nominal[], size_t nx) {
+    fmi2Status status = me_count(c, "fmi2GetNominalsOfContinuousStates", nx, MODEL_NSTATES);
+    if (status != fmi2OK) return status;
+    for (size_t i = 0; i < nx; i++) x_nominal[i] = 1.0;
+    return fmi2OK;
+}
+#endif

@@ -154,6 +154,9 @@ int inst_get(Instance *m, VarType type, const unsigned int vr[], size_t nvr, voi
     }
     if (!m->outputs_current && (m->mode == MODE_INIT || m->mode == MODE_STEP)) {
         model_outputs(m);
+#ifdef MODEL_NSTATES
+        model_derivatives(m, m->d.MODEL_DERIVATIVES);
+#endif
         m->outputs_current = 1;
     }
     for (size_t i = 0; i < nvr; i++) {
@@ -176,7 +179,7 @@ int inst_set(Instance *m, VarType type, const unsigned int vr[], size_t nvr, con
     for (size_t i = 0; i < nvr; i++) {
         const VarInfo *v = lookup(m, vr[i], type);
         if (!v) return ST_ERROR;
-        if (v->causality == C_OUTPUT || v->causality == C_INDEPENDENT) {
+        if (v->causality != C_INPUT && v->causality != C_PARAMETER) {
             inst_log(m, ST_ERROR, "logStatusError", "%s is not an input or parameter and cannot be set", v->name);
             return ST_ERROR;
         }

@@ -1,5 +1,7 @@
 /* lti: y = num/den u realized in observer canonical form; continuous plants are held exactly by a
- * zero-order hold over each communication step (matrix exponential), discrete ones stepped per Ts. */
+ * zero-order hold over each communication step (matrix exponential), discrete ones stepped per Ts.
+ * The model-exchange build exposes x (LTI_MAX_ORDER states, those past the order stay 0) and
+ * dx/dt = A x + B u; the importer integrates it. */
 #include <math.h>
 #include <string.h>
 
@@ -20,6 +22,12 @@ int model_initialize(Instance *m) {
     }
     if (p->den[0] == 0.0) {
         inst_log(m, ST_ERROR, "logStatusError", "den[0] must be non-zero (it is the leading coefficient of order %d)", n);
+        return ST_ERROR;
+    }
+    if (m->model_exchange && p->discrete) {
+        inst_log(m, ST_ERROR, "logStatusError",
+                 "a discrete plant (discrete = true) has no continuous states to integrate: run it as "
+                 "co-simulation, or set discrete = false for model exchange");
         return ST_ERROR;
     }
     s->n = n;
@@ -74,3 +82,22 @@ int model_step(Instance *m, double h) {
     advance(s, p->u);
     return ST_OK;
 }
+
+#ifdef MODEL_NSTATES
+typedef char states_in_variables_toml_equal_LTI_MAX_ORDER[MODEL_NSTATES == LTI_MAX_ORDER ? 1 : -1];
+
+void model_get_states(Instance *m, double x[]) { memcpy(x, m->d.s.x, sizeof(double) * MODEL_NSTATES); }
+
+void model_set_states(Instance *m, const double x[]) { memcpy(m->d.s.x, x, sizeof(double) * MODEL_NSTATES); }
+
+void model_derivatives(Instance *m, double dx[]) {
+    const ModelState *s = &m->d.s;
+    int n = s->n;
+    for (int i = 0; i < MODEL_NSTATES; i++) {
+        dx[i] = 0.0;
+        if (i >= n) continue;
+        dx[i] = s->B[i] * m->d.u;
+        for (int k = 0; k < n; k++) dx[i] += s->A[i * n + k] * s->x[k];
+    }
+}
+#endif
