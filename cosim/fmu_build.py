@@ -7,6 +7,14 @@ values) and the FMI 2.0 and FMI 3.0 model descriptions, compiles the shared libr
 machine's C compiler together with the FMI glue in ``fmus/common/``, and zips the FMU into a cache
 outside the source tree.  An FMU is identified by a content hash of everything that goes into it,
 so an unchanged plant is never compiled twice and an edited one is rebuilt on next use.
+
+FMI 3 arrays and structural parameters are opt-in per variable (no bundled plant uses them; the
+test plant ``tests/array_fmus/gain_array`` does): ``structural = true`` on a scalar Integer parameter
+with a ``max`` makes it a UInt64 structural parameter of the FMI 3 build (set in configuration mode),
+and ``fmi3_array = true, dimension = "<that parameter>"`` on a sized input or output makes the FMI 3
+build declare one array variable (the value reference of element 0, a ``<Dimension>`` on the
+parameter) instead of the scalars ``name[i]`` that the FMI 2 build keeps.  The C side then also gets
+``MODEL_FMI3_ARRAYS`` and the glue moves ``n`` values per array value reference.
 """
 
 from __future__ import annotations
@@ -29,7 +37,8 @@ from .errors import BuildError, did_you_mean
 FMI_VERSIONS = (2, 3)
 _CAUSALITIES = ("parameter", "input", "output")
 _TYPES = ("Real", "Integer", "Boolean")
-_VAR_KEYS = {"causality", "type", "start", "unit", "min", "max", "description", "size"}
+_VAR_KEYS = {"causality", "type", "start", "unit", "min", "max", "description", "size", "structural", "fmi3_array",
+             "dimension"}
 
 
 def source_root() -> Path:
@@ -72,6 +81,8 @@ class Variable:
     min: float | None
     max: float | None
     description: str
+    structural: bool = False     # FMI 3: a structural parameter (set in configuration mode); FMI 2: a parameter
+    dimension: str | None = None  # FMI 3: an element of an array variable sized by this structural parameter
 
 
 @dataclass(frozen=True)
@@ -154,6 +165,20 @@ def load_table(name: str, root: Path | None = None) -> PlantTable:
         if causality != "output" and "start" not in spec:
             raise BuildError(f"{where}: a {causality} needs a start value")
         size = spec.get("size")
+        structural = spec.get("structural", False)
+        if structural and (causality != "parameter" or vtype != "Integer" or size is not None
+                           or spec.get("max") is None):
+            raise BuildError(f"{where}.structural: only a scalar Integer parameter with a max can be structural")
+        dimension = None
+        if spec.get("fmi3_array", False):
+            dimension = spec.get("dimension")
+            if size is None or not isinstance(dimension, str):
+                raise BuildError(f"{where}.fmi3_array: an FMI 3 array needs a size and dimension = \"<structural "
+                                 "parameter>\"")
+            if causality == "parameter":
+                raise BuildError(f"{where}.fmi3_array: only inputs and outputs can be FMI 3 arrays")
+        elif "dimension" in spec:
+            raise BuildError(f"{where}.dimension: only for fmi3_array = true")
         starts = spec.get("start")
         if size is None:
             elements = [(field, None, starts)]
@@ -165,7 +190,20 @@ def load_table(name: str, root: Path | None = None) -> PlantTable:
             variables.append(Variable(
                 name=fmu_name, field=field, index=index, causality=causality, type=vtype,
                 start=None if causality == "output" else start, unit=spec.get("unit"),
-                min=spec.get("min"), max=spec.get("max"), description=spec.get("description", "")))
+                min=spec.get("min"), max=spec.get("max"), description=spec.get("description", ""),
+                structural=structural, dimension=dimension))
+    by_name = {v.name: v for v in variables}
+    for v in variables:
+        if v.dimension is None:
+            continue
+        dim = by_name.get(v.dimension)
+        if dim is None or not dim.structural:
+            raise BuildError(f"{path}: variables.{v.field}.dimension: '{v.dimension}' is not a structural parameter"
+                             f"{did_you_mean(v.dimension, [x.name for x in variables if x.structural])}")
+        size = sum(1 for x in variables if x.field == v.field)
+        if dim.max > size:
+            raise BuildError(f"{path}: variables.{v.field}: {v.dimension} may reach {dim.max} but the array has "
+                             f"{size} elements")
     states = None
     if model.get("model_exchange", False):
         spec = model.get("states")
@@ -223,6 +261,12 @@ def generate_c(table: PlantTable, token: str, interface: str = "cs") -> tuple[st
               "extern const VarInfo MODEL_VARS[MODEL_NVARS];"]
     if me:
         lines += [f"#define MODEL_NSTATES {states.size}", f"#define MODEL_DERIVATIVES der_{states.name}"]
+    arrays = _fmi3_arrays(table)
+    structural = [vr for vr, v in enumerate(table.variables, start=1) if v.structural]
+    if arrays or structural:   # FMI 3 arrays and configuration mode; absent from every plant that opts out
+        lines += ["#define MODEL_FMI3_ARRAYS 1",
+                  "size_t model_fmi3_count(const ModelData *d, unsigned int vr);  /* values behind one vr */",
+                  "int model_structural(unsigned int vr);  /* a structural parameter (configuration mode) */"]
     lines += ["#endif", ""]
     header = "\n".join(lines)
 
@@ -251,7 +295,23 @@ def generate_c(table: PlantTable, token: str, interface: str = "cs") -> tuple[st
         "#include <math.h>", "#include <stddef.h>", '#include "cosim_fmu.h"', "",
         "const VarInfo MODEL_VARS[MODEL_NVARS] = {", *rows, "};", "",
         "void model_defaults(ModelData *d) {", *defaults, "}", ""])
+    if arrays or structural:
+        cases = [f"    case {vr}: return (size_t)d->{dim.field};" for vr, (v, dim, _) in arrays.items()]
+        tests = " || ".join(f"vr == {vr}" for vr in structural) or "0"
+        source += "\n".join([
+            "size_t model_fmi3_count(const ModelData *d, unsigned int vr) {", "    (void)d;", "    switch (vr) {",
+            *cases, "    default: return 1;", "    }", "}", "",
+            f"int model_structural(unsigned int vr) {{ return {tests}; }}", ""])
     return header, source
+
+
+def _fmi3_arrays(table: PlantTable) -> dict[int, tuple[Variable, Variable, int]]:
+    """FMI 3 array variables by the value reference of their element 0: (element 0, its dimension's
+    structural parameter, the dimension's value reference).  The other elements keep their value
+    references (consecutive) in the C table but are not declared in the FMI 3 model description."""
+    vrs = {v.name: vr for vr, v in enumerate(table.variables, start=1)}
+    return {vr: (v, table.variables[vrs[v.dimension] - 1], vrs[v.dimension])
+            for vr, v in enumerate(table.variables, start=1) if v.dimension is not None and v.index == 0}
 
 
 def _load_units(root: Path) -> dict[str, dict[str, int]]:
@@ -304,13 +364,29 @@ def generate_model_description(table: PlantTable, fmi_version: int, token: str, 
         if fmi2:
             sv = ET.SubElement(mv, "ScalarVariable", attrs)
             ET.SubElement(sv, vtype, extra)
-        else:
-            ET.SubElement(mv, type3[vtype], attrs | extra)
+            return sv
+        return ET.SubElement(mv, type3[vtype], attrs | extra)
 
     add("time", 0, "independent", "continuous", "Real", {}, "simulation time")
     outputs = []
+    arrays = {} if fmi2 else _fmi3_arrays(table)
     for vr, v in enumerate(table.variables, start=1):
         extra: dict[str, str] = {}
+        if not fmi2 and v.dimension is not None:   # FMI 3: one array variable, declared at its element 0
+            if vr not in arrays:
+                continue
+            _, dim, dim_vr = arrays[vr]
+            if v.start is not None:
+                elements = table.variables[vr - 1: vr - 1 + int(dim.start)]
+                extra["start"] = " ".join(repr(e.start) for e in elements)
+            if v.unit and v.type == "Real":
+                extra["unit"] = v.unit
+            variability = "continuous" if v.type == "Real" else "discrete"
+            el = add(v.field, vr, v.causality, variability, v.type, extra, v.description)
+            ET.SubElement(el, "Dimension", {"valueReference": str(dim_vr)})
+            if v.causality == "output":
+                outputs.append(vr)
+            continue
         if v.start is not None:
             extra["start"] = ("true" if v.start else "false") if v.type == "Boolean" else repr(v.start)
         if v.unit and v.type == "Real":
@@ -321,7 +397,11 @@ def generate_model_description(table: PlantTable, fmi_version: int, token: str, 
                 extra[key] = repr(int(bound) if v.type == "Integer" else float(bound))
         variability = {"parameter": "fixed", "input": "continuous" if v.type == "Real" else "discrete",
                        "output": "continuous" if v.type == "Real" else "discrete"}[v.causality]
-        add(v.name, vr, v.causality, variability, v.type, extra, v.description)
+        if v.structural and not fmi2:   # an array size: UInt64, set in configuration mode
+            el = add(v.name, vr, "structuralParameter", "fixed", "Real", extra, v.description)
+            el.tag = "UInt64"
+        else:
+            add(v.name, vr, v.causality, variability, v.type, extra, v.description)
         if v.causality == "output":
             outputs.append(vr)
     states, derivatives = [], []

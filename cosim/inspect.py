@@ -218,11 +218,21 @@ def _names(values) -> str:
     return "[" + ", ".join(json.dumps(n) for n in values) + "]"
 
 
+def _elements(v) -> list[str]:
+    """A scalar's name, or an FMI 3 array's elements as a recipe names them (``u[0]`` ...), at its start size."""
+    if not getattr(v, "dimensions", None):
+        return [v.name]
+    count = 1
+    for size in getattr(v, "shape", None) or ():
+        count *= int(size)
+    return [f"{v.name}[{i}]" for i in range(count)]
+
+
 def plant_toml(ins: Inspection) -> str:
     """A ``[plant]`` table for a recipe: the FMU, its I/O and (commented out) its parameters."""
     md = ins.md
-    real_in = [v.name for v in md.modelVariables if v.causality == "input" and v.type in _REAL]
-    real_out = [v.name for v in md.modelVariables if v.causality == "output" and v.type in _REAL]
+    real_in = [n for v in md.modelVariables if v.causality == "input" and v.type in _REAL for n in _elements(v)]
+    real_out = [n for v in md.modelVariables if v.causality == "output" and v.type in _REAL for n in _elements(v)]
     ilc = ins.io.get("ilc_input", real_in)
     measured = ins.io.get("measured", real_out)
     controlled = ins.io.get("controlled", real_out)
@@ -237,7 +247,8 @@ def plant_toml(ins: Inspection) -> str:
         lines.append(f"# step = {float(de.stepSize)!r}   # s, the FMU's default experiment")
     else:
         lines.append("# step = ...   # s, REQUIRED: the FMU declares no default step size")
-    units = {v.name: _unit(v) for v in md.modelVariables if v.name in {*ilc, *measured, *controlled} and _unit(v)}
+    units = {n: _unit(v) for v in md.modelVariables for n in _elements(v) if n in {*ilc, *measured, *controlled}
+             and _unit(v)}
     if units:
         lines.append("# units = { " + ", ".join(f"{_key(n)} = {json.dumps(u)}" for n, u in units.items())
                      + " }   # a mismatch with the FMU is an error")

@@ -11,6 +11,11 @@ per-sample Python (no ``feedback``) runs in one call into compiled code (:mod:`c
 the FMU's own function pointers, with bit-identical results; without a C compiler it falls back to
 the Python loop after one warning.  ``plant.native = False`` forces the Python loop.
 
+FMI 3 array variables are named by element (``u[2]``): the whole array moves over each FMI call
+(one value reference, all its values) and the chosen elements are scattered and gathered in Python
+(such plants always use the Python loop).  Structural parameters (FMI 3, e.g. an array's size) are
+set in configuration mode at the start of every trial, before the other parameters.
+
 Sample convention: ``inputs[n]`` is applied at ``time[n]`` and held until ``time[n+1]``;
 ``outputs[n]`` are the FMU's outputs at ``time[n]`` after ``inputs[n]`` is set.  A trial of N
 samples therefore makes N - 1 communication steps.  With this convention the ``lti`` plant
@@ -254,15 +259,23 @@ class _Fmi3:
     def exit_init(self) -> None:
         self.fmu.exitInitializationMode()
 
-    def set_real(self, vrs, values) -> None:
-        self.fmu.fmi3SetFloat64(self.c, vrs, len(vrs), values, len(vrs))
+    def set_real(self, vrs, values) -> None:   # an array variable's vr carries all its values
+        self.fmu.fmi3SetFloat64(self.c, vrs, len(vrs), values, len(values))
 
     def get_real(self, vrs, out) -> None:
-        self.fmu.fmi3GetFloat64(self.c, vrs, len(vrs), out, len(vrs))
+        self.fmu.fmi3GetFloat64(self.c, vrs, len(vrs), out, len(out))
 
     def set_scalar(self, vtype: str, vr: int, value) -> None:
-        setter = {"Float64": self.fmu.setFloat64, "Int32": self.fmu.setInt32, "Boolean": self.fmu.setBoolean}
+        setter = {"Float64": self.fmu.setFloat64, "Int32": self.fmu.setInt32, "Boolean": self.fmu.setBoolean,
+                  "Int64": self.fmu.setInt64, "UInt32": self.fmu.setUInt32, "UInt64": self.fmu.setUInt64}
         setter[vtype]([vr], [value])
+
+    def configure(self, structural) -> None:
+        """Set structural parameters ``(type, vr, value)`` in configuration mode (from the instantiated state)."""
+        self.fmu.enterConfigurationMode()
+        for vtype, vr, value in structural:
+            self.set_scalar(vtype, vr, value)
+        self.fmu.exitConfigurationMode()
 
     def do_step(self, t: float, h: float) -> None:
         a, b, c = self._flags
@@ -288,6 +301,8 @@ class _Var:
     type: str
     causality: str
     unit: str | None
+    dims: tuple = ()     # FMI 3 array: per dimension (fixed size or None, vr of the structural parameter or None)
+    start: str | None = None
 
 
 class FmuPlant:
@@ -338,16 +353,21 @@ class FmuPlant:
         self.fmi_version = 2 if md.fmiVersion == "2.0" else 3
         self.model_exchange = md.coSimulation is None   # FMI 2.0 only: integrated by _Fmi2ME
         self.variables = {v.name: _Var(v.name, v.valueReference, v.type, v.causality,
-                                       v.unit or (v.declaredType.unit if v.declaredType is not None else None))
+                                       v.unit or (v.declaredType.unit if v.declaredType is not None else None),
+                                       tuple((int(d.start) if d.start is not None else None,
+                                              d.valueReference if d.start is None else None)
+                                             for d in getattr(v, "dimensions", None) or ()),
+                                       v.start if isinstance(v.start, str) else None)
                           for v in md.modelVariables}
-        real = [v for v in self.variables.values() if v.type in _REAL_TYPES]
-        self.input_names = self._pick(inputs, [v.name for v in real if v.causality == "input"], "input", ("input",))
-        outs = [v.name for v in real if v.causality == "output"]
+        self._by_vr = {v.vr: v for v in self.variables.values()}
+        self._arrays = any(v.dims for v in self.variables.values())
+        self.parameters: dict[str, object] = {}
+        self.set_parameters(parameters or {})   # first: a structural parameter sizes the arrays
+        self.input_names = self._pick(inputs, self._names(_REAL_TYPES, ("input",)), "input", ("input",))
+        outs = self._names(_REAL_TYPES, ("output",))
         self.measured_names = self._pick(measured, outs, "measured output", ("output", "local"))
         self.controlled_names = self._pick(controlled, outs, "controlled output", ("output", "local"))
         self.recorded_names = list(dict.fromkeys([*self.measured_names, *self.controlled_names, *outs]))
-        self.parameters: dict[str, object] = {}
-        self.set_parameters(parameters or {})
         de = md.defaultExperiment
         default_step = float(de.stepSize) if de is not None and de.stepSize else None
         self.step = float(step) if step is not None else default_step
@@ -358,11 +378,7 @@ class FmuPlant:
         self._check_step(md, default_step)
         self._check_units(units or {})
 
-        self._vr_in = (ctypes.c_uint * len(self.input_names))(*[self.variables[n].vr for n in self.input_names])
-        self._vr_out = (ctypes.c_uint * len(self.recorded_names))(
-            *[self.variables[n].vr for n in self.recorded_names])
-        self._buf_in = (ctypes.c_double * len(self.input_names))()
-        self._buf_out = (ctypes.c_double * len(self.recorded_names))()
+        self._plan_transfers()
         self._unzipdir = tempfile.mkdtemp(prefix="cosim-fmu-")
         try:
             safe_extract(self.path, self._unzipdir, self.label)
@@ -400,7 +416,7 @@ class FmuPlant:
 
     def _check_units(self, units: Mapping[str, str]) -> None:
         for name, expected in units.items():
-            v = self.variables.get(name)
+            v = self.variables.get(name) or self._element(name)[0]
             if v is None:
                 raise PlantError(f"{self.label}: units: no variable '{name}'{did_you_mean(name, self.variables)}")
             if v.unit is None:
@@ -418,10 +434,92 @@ class FmuPlant:
             self._check_variable(name, what, causalities)
         return chosen
 
+    # -- FMI 3 array variables: a recipe names one element as ``name[i]`` ---------------------
+
+    def _count(self, v: _Var) -> int:
+        """The number of values of variable ``v`` (1 for a scalar), with the structural parameters set."""
+        count = 1
+        for size, vr in v.dims:
+            if size is None:
+                dim = self._by_vr.get(vr)
+                size = self.parameters.get(dim.name, int(dim.start or 0)) if dim is not None else 0
+            count *= int(size)
+        return count
+
+    def _element(self, name: str) -> tuple[_Var | None, int | None]:
+        """``u[2]`` of an FMI 3 array variable ``u``: (u, 2); else (None, None)."""
+        base, bracket, rest = name.partition("[")
+        v = self.variables.get(base)
+        if not bracket or v is None or not v.dims or not rest.endswith("]") or not rest[:-1].isdigit():
+            return None, None
+        index = int(rest[:-1])
+        count = self._count(v)
+        if index >= count:
+            raise PlantError(f"{self.label}: variable '{base}' has {count} elements, index {index} is out of range "
+                             f"(use {base}[0] .. {base}[{count - 1}])" if count else
+                             f"{self.label}: variable '{base}' has 0 elements, index {index} is out of range")
+        return v, index
+
+    def _resolve(self, name: str) -> tuple[_Var, int | None]:
+        v = self.variables.get(name)
+        return (v, None) if v is not None and not v.dims else self._element(name)
+
+    def _names(self, types, causalities) -> list[str]:
+        """Every variable of these types and causalities by name, FMI 3 arrays by element."""
+        names = []
+        for v in self.variables.values():
+            if v.type in types and v.causality in causalities:
+                names += [f"{v.name}[{i}]" for i in range(self._count(v))] if v.dims else [v.name]
+        return names
+
+    def _plan_transfers(self) -> None:
+        """Value references and buffers that move the inputs and recorded outputs over the FMI calls.
+
+        Without arrays there is one value per value reference, in column order.  An FMI 3 array moves
+        whole (all its values behind one value reference); ``_pos_in``/``_pos_out`` then place each
+        column among the values, and undriven input elements keep their start values."""
+        def plan(names):
+            vrs, offsets, positions, total = [], {}, [], 0
+            for name in names:
+                v, index = self._resolve(name)
+                if v.vr not in offsets:
+                    offsets[v.vr] = total
+                    vrs.append(v)
+                    total += self._count(v)
+                positions.append(offsets[v.vr] + (index or 0))
+            return vrs, total, np.array(positions, dtype=np.intp)
+
+        ins, n_in, self._pos_in = plan(self.input_names)
+        outs, n_out, self._pos_out = plan(self.recorded_names)
+        self._vr_in = (ctypes.c_uint * len(ins))(*[v.vr for v in ins])
+        self._vr_out = (ctypes.c_uint * len(outs))(*[v.vr for v in outs])
+        self._buf_in = (ctypes.c_double * n_in)()
+        self._buf_out = (ctypes.c_double * n_out)()
+        if not self._arrays:
+            self._pos_in = self._pos_out = None
+            return
+        at = 0
+        for v in ins:   # the start values of the elements no column drives
+            count = self._count(v)
+            try:
+                starts = [float(x) for x in (v.start or "").split()] if v.dims else []
+            except ValueError:
+                starts = []
+            starts = (starts + [starts[-1] if starts else 0.0] * count)[:count]
+            self._buf_in[at:at + count] = starts
+            at += count
+        self._view_in = np.frombuffer(self._buf_in, dtype=float)
+        self._view_out = np.frombuffer(self._buf_out, dtype=float)
+
     def _check_variable(self, name: str, what: str, causalities: Sequence[str]) -> _Var:
         v = self.variables.get(name)
+        if v is not None and v.dims and what != "parameter":
+            raise PlantError(f"{self.label}: variable '{name}' is an array of {self._count(v)} elements: name one "
+                             f"element as the {what}, e.g. '{name}[0]'")
         if v is None:
-            candidates = [n for n, x in self.variables.items() if x.causality in causalities]
+            v = self._element(name)[0]
+        if v is None:
+            candidates = self._names(set(x.type for x in self.variables.values()), causalities)
             raise PlantError(f"{self.label}: no variable '{name}' to use as {what}{did_you_mean(name, candidates)}"
                              f"; {'/'.join(causalities)} variables are: {', '.join(candidates) or '(none)'}")
         if v.causality not in causalities:
@@ -435,7 +533,13 @@ class FmuPlant:
         """Set parameters by FMU variable name; they take effect from the next trial on."""
         for name, value in values.items():
             v = self._check_variable(name, "parameter", ("parameter", "structuralParameter"))
+            if v.dims:
+                raise PlantError(f"{self.label}: parameter '{name}' is an array, which cosim cannot set yet")
             self.parameters[name] = _coerce(self.label, name, v.type, value)
+        if self._arrays and hasattr(self, "recorded_names"):   # a new array size: check the elements again
+            for name in [*self.input_names, *self.recorded_names]:
+                self._resolve(name)
+            self._plan_transfers()
 
     # -- trials ------------------------------------------------------------------------------
 
@@ -470,12 +574,18 @@ class FmuPlant:
             for n in range(n_samples):
                 if feedback is not None:
                     u[n] = feedback.input(n)
-                self._buf_in[:] = u[n]
+                if self._pos_in is None:
+                    self._buf_in[:] = u[n]
+                else:
+                    self._view_in[self._pos_in] = u[n]
                 fmi.set_real(self._vr_in, self._buf_in)
                 if n == 0:
                     fmi.exit_init()
                 fmi.get_real(self._vr_out, self._buf_out)
-                row = np.frombuffer(self._buf_out, dtype=float).copy()
+                if self._pos_out is None:
+                    row = np.frombuffer(self._buf_out, dtype=float).copy()
+                else:
+                    row = self._view_out[self._pos_out]
                 if feedback is not None:
                     feedback.observe(n, row[:n_measured])
                 yield row
@@ -493,15 +603,21 @@ class FmuPlant:
             fmi.reset()
         self._fresh = False
         fmi.start(t0)
+        structural = [(v.type, v.vr, value) for v, value in
+                      ((self.variables[name], value) for name, value in self.parameters.items())
+                      if v.causality == "structuralParameter"]
+        if structural:   # FMI 3: array sizes are set in configuration mode, before everything else
+            fmi.configure(structural)
         for name, value in self.parameters.items():
             v = self.variables[name]
-            fmi.set_scalar(v.type, v.vr, value)
+            if v.causality != "structuralParameter":
+                fmi.set_scalar(v.type, v.vr, value)
         fmi.enter_init(t0)
 
     def _native_stepper(self):
         """The compiled whole-trial loop for this instance (cosim.native), or None to use Python
         (always for a model-exchange FMU: its steps are integrated in Python, see _Fmi2ME)."""
-        if self.model_exchange:
+        if self.model_exchange or self._arrays:   # the native loop moves one value per value reference
             return None
         if self._stepper is None:
             from . import native

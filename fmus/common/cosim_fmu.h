@@ -39,6 +39,7 @@ typedef struct Instance {
     double time;
     int outputs_current;    /* outputs agree with the current state and inputs */
     int model_exchange;     /* instantiated as model exchange (an ME build): the importer integrates */
+    int configuring;        /* FMI 3 configuration mode (plants with structural parameters) */
     ModelData d;
 } Instance;
 

@@ -81,12 +81,19 @@ void fmi3FreeInstance(fmi3Instance instance) {
 fmi3Status fmi3EnterInitializationMode(fmi3Instance instance, fmi3Boolean toleranceDefined, fmi3Float64 tolerance,
                                        fmi3Float64 startTime, fmi3Boolean stopTimeDefined, fmi3Float64 stopTime) {
     (void)toleranceDefined, (void)tolerance, (void)stopTimeDefined, (void)stopTime;
+    if (M->configuring) {
+        inst_log(M, ST_ERROR, "logStatusError", "enterInitializationMode is not allowed in configuration mode");
+        return fmi3Error;
+    }
     return (fmi3Status)inst_enter_init(M, startTime);
 }
 fmi3Status fmi3ExitInitializationMode(fmi3Instance instance) { return (fmi3Status)inst_exit_init(M); }
 fmi3Status fmi3EnterEventMode(fmi3Instance instance) { UNSUPPORTED("fmi3EnterEventMode"); }
 fmi3Status fmi3Terminate(fmi3Instance instance) { return (fmi3Status)inst_terminate(M); }
-fmi3Status fmi3Reset(fmi3Instance instance) { return (fmi3Status)inst_reset(M); }
+fmi3Status fmi3Reset(fmi3Instance instance) {
+    M->configuring = 0;
+    return (fmi3Status)inst_reset(M);
+}
 
 static int check_counts(Instance *m, size_t nvr, size_t nvalues) {
     if (nvr == nvalues) return 1;
@@ -95,6 +102,7 @@ static int check_counts(Instance *m, size_t nvr, size_t nvalues) {
     return 0;
 }
 
+#ifndef MODEL_FMI3_ARRAYS
 fmi3Status fmi3GetFloat64(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr, fmi3Float64 values[],
                           size_t nValues) {
     if (!check_counts(M, nvr, nValues)) return fmi3Error;
@@ -105,6 +113,83 @@ fmi3Status fmi3SetFloat64(fmi3Instance instance, const fmi3ValueReference vr[], 
     if (!check_counts(M, nvr, nValues)) return fmi3Error;
     return (fmi3Status)inst_set(M, T_REAL, vr, nvr, values);
 }
+#else
+/* Plants with FMI 3 arrays (generated MODEL_FMI3_ARRAYS): an array variable's value reference is
+ * that of its element 0; its model_fmi3_count(...) elements follow it in MODEL_VARS. */
+static size_t count_of(Instance *m, fmi3ValueReference vr) {
+    size_t count = vr < MODEL_NVARS ? model_fmi3_count(&m->d, vr) : 1;
+    return count >= 1 && count <= MODEL_NVARS - vr ? count : 1;
+}
+
+static int check_array_counts(Instance *m, const fmi3ValueReference vr[], size_t nvr, size_t nvalues) {
+    size_t total = 0;
+    for (size_t i = 0; i < nvr; i++) total += count_of(m, vr[i]);
+    if (total == nvalues) return 1;
+    inst_log(m, ST_ERROR, "logStatusError", "%zu value references hold %zu values, but %zu values were passed", nvr,
+             total, nvalues);
+    return 0;
+}
+
+static int access_values(Instance *m, int set, VarType type, const fmi3ValueReference vr[], size_t nvr,
+                         void *values, size_t width) {
+    size_t k = 0;
+    for (size_t i = 0; i < nvr; i++) {
+        unsigned int run[MODEL_NVARS];
+        size_t count = count_of(m, vr[i]);
+        for (size_t j = 0; j < count; j++) run[j] = vr[i] + (unsigned int)j;
+        char *at = (char *)values + k * width;
+        int status = set ? inst_set(m, type, run, count, at) : inst_get(m, type, run, count, at);
+        if (status > ST_WARNING) return status;
+        k += count;
+    }
+    return ST_OK;
+}
+
+fmi3Status fmi3GetFloat64(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr, fmi3Float64 values[],
+                          size_t nValues) {
+    if (!check_array_counts(M, vr, nvr, nValues)) return fmi3Error;
+    return (fmi3Status)access_values(M, 0, T_REAL, vr, nvr, values, sizeof(fmi3Float64));
+}
+fmi3Status fmi3SetFloat64(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr,
+                          const fmi3Float64 values[], size_t nValues) {
+    if (!check_array_counts(M, vr, nvr, nValues)) return fmi3Error;
+    return (fmi3Status)access_values(M, 1, T_REAL, vr, nvr, (void *)values, sizeof(fmi3Float64));
+}
+
+/* Structural parameters (array sizes) are UInt64 in FMI 3 and int in ModelData; they are set in
+ * configuration mode only. */
+fmi3Status fmi3GetUInt64(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr, fmi3UInt64 values[],
+                         size_t nValues) {
+    if (!check_counts(M, nvr, nValues)) return fmi3Error;
+    for (size_t i = 0; i < nvr; i++) {
+        int v;
+        int status = inst_get(M, T_INTEGER, &vr[i], 1, &v);
+        if (status > ST_WARNING) return (fmi3Status)status;
+        values[i] = (fmi3UInt64)v;
+    }
+    return fmi3OK;
+}
+fmi3Status fmi3SetUInt64(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr,
+                         const fmi3UInt64 values[], size_t nValues) {
+    if (!check_counts(M, nvr, nValues)) return fmi3Error;
+    for (size_t i = 0; i < nvr; i++) {
+        if (vr[i] >= MODEL_NVARS || !model_structural(vr[i])) {
+            inst_log(M, ST_ERROR, "logStatusError", "value reference %u is not a UInt64 structural parameter",
+                     (unsigned)vr[i]);
+            return fmi3Error;
+        }
+        if (!M->configuring) {
+            inst_log(M, ST_ERROR, "logStatusError", "structural parameter %s can only be set in configuration mode",
+                     MODEL_VARS[vr[i]].name);
+            return fmi3Error;
+        }
+        int v = values[i] > 1000000 ? 1000000 : (int)values[i];
+        int status = inst_set(M, T_INTEGER, &vr[i], 1, &v);
+        if (status > ST_WARNING) return (fmi3Status)status;
+    }
+    return fmi3OK;
+}
+#endif
 fmi3Status fmi3GetInt32(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr, fmi3Int32 values[],
                         size_t nValues) {
     if (!check_counts(M, nvr, nValues)) return fmi3Error;
@@ -161,7 +246,9 @@ NO_SUCH_TYPE(fmi3GetInt16, fmi3SetInt16, fmi3Int16)
 NO_SUCH_TYPE(fmi3GetUInt16, fmi3SetUInt16, fmi3UInt16)
 NO_SUCH_TYPE(fmi3GetUInt32, fmi3SetUInt32, fmi3UInt32)
 NO_SUCH_TYPE(fmi3GetInt64, fmi3SetInt64, fmi3Int64)
+#ifndef MODEL_FMI3_ARRAYS
 NO_SUCH_TYPE(fmi3GetUInt64, fmi3SetUInt64, fmi3UInt64)
+#endif
 NO_SUCH_TYPE(fmi3GetString, fmi3SetString, fmi3String)
 
 fmi3Status fmi3GetBinary(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr, size_t valueSizes[],
@@ -231,12 +318,31 @@ fmi3Status fmi3GetAdjointDerivative(fmi3Instance instance, const fmi3ValueRefere
     UNSUPPORTED("fmi3GetAdjointDerivative");
 }
 
+#ifndef MODEL_FMI3_ARRAYS
 fmi3Status fmi3EnterConfigurationMode(fmi3Instance instance) {
     UNSUPPORTED("fmi3EnterConfigurationMode (no structural parameters)");
 }
 fmi3Status fmi3ExitConfigurationMode(fmi3Instance instance) {
     UNSUPPORTED("fmi3ExitConfigurationMode (no structural parameters)");
 }
+#else
+fmi3Status fmi3EnterConfigurationMode(fmi3Instance instance) {
+    if (M->mode != MODE_INSTANTIATED || M->configuring) {
+        inst_log(M, ST_ERROR, "logStatusError", "enterConfigurationMode is allowed only after instantiation or reset");
+        return fmi3Error;
+    }
+    M->configuring = 1;
+    return fmi3OK;
+}
+fmi3Status fmi3ExitConfigurationMode(fmi3Instance instance) {
+    if (!M->configuring) {
+        inst_log(M, ST_ERROR, "logStatusError", "exitConfigurationMode outside configuration mode");
+        return fmi3Error;
+    }
+    M->configuring = 0;
+    return fmi3OK;
+}
+#endif
 
 fmi3Status fmi3GetIntervalDecimal(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr,
                                   fmi3Float64 intervals[], fmi3IntervalQualifier qualifiers[]) {
