@@ -1,7 +1,20 @@
-"""One exception family for everything a user can get wrong.
+"""One exception family for everything a user can get wrong, and the exit codes of the command line.
 
 Every message is one line that names the file, key or variable, what was expected and what was
-found; the CLI prints it and exits with code 2, without a traceback.
+found; the CLI prints it and exits with the error's ``exit_code``, without a traceback.
+
+Exit codes (README.md documents the same table):
+
+======  ==========================================================================================
+code    meaning
+======  ==========================================================================================
+0       done: every trial ran (or the tolerance was reached)
+1       a bug in cosim (``cosim: internal error``); never the answer to bad input
+2       a user error: a recipe, file, folder or option that cannot be used as given
+3       the learning diverged (or its error stopped being finite); completed trials are kept
+4       the FMU failed: it crashed, hung past its timeout, or returned a fatal status
+130     interrupted (Ctrl-C); 143 terminated (SIGTERM) — completed trials are kept
+======  ==========================================================================================
 """
 
 from __future__ import annotations
@@ -9,11 +22,19 @@ from __future__ import annotations
 import difflib
 from collections.abc import Iterable
 
+EXIT_DONE = 0
+EXIT_BUG = 1
+EXIT_USER = 2
+EXIT_DIVERGED = 3
+EXIT_FMU_FAILED = 4
+EXIT_INTERRUPTED = 130
+EXIT_TERMINATED = 143
+
 
 class CosimError(Exception):
     """A user-facing error: its message is the whole story."""
 
-    exit_code = 2
+    exit_code = EXIT_USER
 
 
 class BuildError(CosimError):
@@ -25,7 +46,17 @@ class RecipeError(CosimError):
 
 
 class PlantError(CosimError):
-    """An FMU could not be opened, configured or stepped."""
+    """An FMU could not be opened, configured or stepped as the recipe asks (a user error)."""
+
+
+class FmuFailure(PlantError):
+    """The FMU itself failed while it ran: a native crash, a hang past its timeout, a fatal status."""
+
+    exit_code = EXIT_FMU_FAILED
+
+
+class ResultsError(CosimError):
+    """A run or sweep folder that cannot be written, or whose contents do not match what made them."""
 
 
 def did_you_mean(name: str, candidates: Iterable[str]) -> str:

@@ -22,12 +22,10 @@ from pathlib import Path
 import numpy as np
 
 from . import results
-from .errors import CosimError, PlantError, RecipeError
+from .errors import EXIT_DIVERGED, EXIT_USER, CosimError, PlantError, RecipeError
 from .learners import Problem, learner_class
 from .plant import FmuPlant, open_plant
 from .recipe import Recipe
-
-EXIT_STOPPED = 3   # the run was stopped: diverged or not finite (user errors are 2)
 
 
 def trial_metrics(e: np.ndarray, z_error: np.ndarray, first: dict | None) -> dict:
@@ -77,7 +75,7 @@ class RunResult:
 
     @property
     def exit_code(self) -> int:
-        return {"completed": 0, "converged": 0, "diverged": EXIT_STOPPED}.get(self.status, 2)
+        return {"completed": 0, "converged": 0, "diverged": EXIT_DIVERGED}.get(self.status, EXIT_USER)
 
 
 class Progress:
