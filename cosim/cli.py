@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .errors import CosimError
+from .errors import EXIT_INTERRUPTED, CosimError
 
 
 def _fmus_build(args) -> int:
@@ -35,37 +35,40 @@ def _fmus_list(args) -> int:
 
 
 def _run(args) -> int:
-    import json
     from pathlib import Path
 
-    from .loop import run_recipe
-    from .recipe import load_recipe, recipe_from_dict
+    from .folders import Folder
+    from .loop import recipe_of_run, run_recipe
+    from .recipe import load_recipe
 
+    folder = None
     if args.resume:
-        run_dir = Path(args.resume)
-        summary_path = run_dir / "summary.json"
-        if not summary_path.is_file():
-            raise CosimError(f"--resume {run_dir}: no summary.json there (expected the folder of an earlier run)")
-        summary = json.loads(summary_path.read_text())
-        # the recipe as it ran, not as the file may read now
-        recipe = recipe_from_dict(summary["recipe"]["contents"], Path(summary["recipe"]["path"]))
-        trials, output = args.trials or summary["trials_planned"], run_dir
+        if args.recipe or args.output:
+            raise CosimError("cosim run --resume RUN_DIR: the run's recipe and folder are the ones it ran with; "
+                             "expected no RECIPE or --output beside it")
+        folder = Folder.reopen(Path(args.resume), "run")
+        try:
+            recipe, planned = recipe_of_run(folder)
+        except BaseException:
+            folder.release()
+            raise
+        trials, output = args.trials or planned, folder.path
     elif args.recipe:
         recipe, trials, output = load_recipe(args.recipe), args.trials, args.output
     else:
         raise CosimError("cosim run: expected a RECIPE file, or --resume RUN_DIR")
-    target = Path(output or recipe.run.output or Path("runs") / recipe.run.name)
     try:
-        result = run_recipe(recipe, trials=trials, output=target, quiet=args.quiet, spawn=args.spawn,
-                            connect=args.connect, resume=bool(args.resume))
-    except KeyboardInterrupt:
-        done = len(list((target / "trials").glob("trial_*.parquet")))
-        print(f"cosim: interrupted; the {done} completed trial(s) are in {target}; continue with: "
-              f"cosim run --resume {target}", file=sys.stderr)
-        return 130
+        result = run_recipe(recipe, trials=trials, output=output, quiet=args.quiet, spawn=args.spawn,
+                            connect=args.connect, resume=bool(args.resume), folder=folder)
+    except KeyboardInterrupt as exc:
+        target, done = getattr(exc, "run_dir", None), getattr(exc, "trials_done", 0)
+        kept = f"; the {done} completed trial(s) are in {target}; continue with: cosim run --resume {target}" \
+            if target is not None and done else ""
+        print(f"cosim: interrupted{kept}", file=sys.stderr)
+        return EXIT_INTERRUPTED
     except CosimError as exc:
-        done = len(list((target / "trials").glob("trial_*.parquet")))
-        if done:
+        target, done = getattr(exc, "run_dir", None), getattr(exc, "trials_done", 0)
+        if target is not None and done:
             raise type(exc)(f"{exc} — the {done} completed trial(s) are in {target} "
                             f"(cosim run --resume {target})") from None
         raise
@@ -73,7 +76,7 @@ def _run(args) -> int:
     line = (f"{recipe.run.name}: {result.status}: {result.message}; controlled RMS {last['z_rms']:.4g} "
             f"(trial 0: {first['z_rms']:.4g}), learning RMS {last['e_rms']:.4g} (trial 0: {first['e_rms']:.4g}); "
             f"results in {result.output}")
-    print(line, file=sys.stderr if result.exit_code else sys.stdout)
+    print(line if not result.exit_code else f"cosim: {line}", file=sys.stderr if result.exit_code else sys.stdout)
     return result.exit_code
 
 
@@ -102,7 +105,8 @@ def _sweep(args) -> int:
 
     recipe = load_recipe(args.recipe)
     result = run_sweep(recipe, runs=args.runs, grid=_grid(args.grid), workers=args.workers,
-                       scheduler=args.scheduler, output=args.output, trials=args.trials, quiet=args.quiet)
+                       scheduler=args.scheduler, output=args.output, trials=args.trials, quiet=args.quiet,
+                       fresh=args.fresh)
     print(result.table)
     print(f"results in {result.output}")
     if result.failures:
@@ -170,7 +174,9 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--workers", type=int, default=1, help="local worker processes (default 1)")
     sweep.add_argument("--scheduler", metavar="ADDRESS", help="run on a Dask cluster (e.g. tcp://host:8786)")
     sweep.add_argument("--trials", type=int, help="trials per run (overrides [run] trials)")
-    sweep.add_argument("--output", help="output folder (default runs/<name>-sweep); a rerun resumes it")
+    sweep.add_argument("--output", help="output folder (default runs/<name>-sweep); a rerun of the same sweep "
+                       "reuses its finished runs")
+    sweep.add_argument("--fresh", action="store_true", help="discard the folder's earlier runs and start over")
     sweep.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     sweep.set_defaults(func=_sweep)
 

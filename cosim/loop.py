@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from . import results
-from .errors import EXIT_DIVERGED, EXIT_USER, CosimError, PlantError, RecipeError
+from .errors import EXIT_DIVERGED, EXIT_USER, CosimError, PlantError, RecipeError, ResultsError
 from .learners import Problem, learner_class
 from .plant import FmuPlant, open_plant
 from .recipe import Recipe
@@ -196,9 +196,44 @@ def operating_input(recipe: Recipe, r: np.ndarray) -> np.ndarray:
     return r[0] if recipe.plant.ilc_enters == "reference" else np.zeros(r.shape[1])
 
 
+def run_provenance(recipe: Recipe, fmu_path: Path) -> dict:
+    """What determines a run's trials: the recipe as it runs (less its name, output folder, trial
+    count and logging, which change no trial's numbers), the FMU's bytes, every other file the
+    recipe names, and cosim itself (see cosim.folders)."""
+    import copy
+
+    from .folders import cosim_identity, named_files, sha256_file
+
+    raw = copy.deepcopy(recipe.raw)
+    for key in ("name", "output", "trials"):
+        raw.get("run", {}).pop(key, None)
+    raw.pop("log", None)
+    raw.pop("sweep", None)
+    return {"recipe": raw, "fmu": {"sha256": sha256_file(fmu_path)}, "files": named_files(recipe.raw, recipe.base),
+            "cosim": cosim_identity()}
+
+
+PROVENANCE_LABELS = {"recipe.": "", "fmu.sha256": "the FMU file's SHA-256", "files.": "the SHA-256 of the file in ",
+                     "cosim.version": "the cosim version", "cosim.source": "cosim's source code (digest)"}
+
+
+def recipe_of_run(folder) -> tuple[Recipe, int]:
+    """The recipe a run folder's manifest recorded (as it ran, not as its file may read now) and the
+    number of trials it planned."""
+    from .recipe import recipe_from_dict
+
+    run = folder.manifest.get("run") or {}
+    try:
+        raw, path, planned = run["recipe"], run["recipe_path"], int(run["trials_planned"])
+    except (KeyError, TypeError, ValueError):
+        raise ResultsError(f"{folder.path}: its manifest does not record the recipe it ran; start it afresh "
+                           "with cosim run RECIPE --output " + str(folder.path)) from None
+    return recipe_from_dict(raw, Path(path)), planned
+
+
 def run_recipe(recipe: Recipe, *, trials: int | None = None, output: Path | None = None, quiet: bool = True,
                spawn: bool = False, connect: str | None = None, run_index: int = 0, store: bool = True,
-               on_trial=None, plant: FmuPlant | None = None, resume: bool = False) -> RunResult:
+               on_trial=None, plant: FmuPlant | None = None, resume: bool = False, folder=None) -> RunResult:
     """Run a recipe's trials.
 
     Parameters
@@ -219,54 +254,159 @@ def run_recipe(recipe: Recipe, *, trials: int | None = None, output: Path | None
     resume
         Continue the run in ``output`` from its last completed trial: the learner is replayed on the
         trials on disk (no plant steps), then the loop goes on — the same result as a run that was
-        never interrupted, since plants and disturbances are deterministic.
+        never interrupted, since plants and disturbances are deterministic.  Only when the folder's
+        manifest records the same provenance (recipe, FMU bytes, named files, cosim) and every trial
+        file matches its checksum; otherwise ResultsError says what differs.
+    folder
+        The run's :class:`cosim.folders.Folder`, already held (``cosim run --resume`` reads the
+        recipe from it first); released when the run ends.
+
+    A CosimError or KeyboardInterrupt that ends a stored run carries ``trials_done`` (the trials that
+    landed on disk) and ``run_dir``.
     """
+    from .folders import Folder, check_output_path
+
     started = wallclock.perf_counter()
     n_trials = trials if trials is not None else recipe.run.trials
     if n_trials < 1:
         raise RecipeError(f"--trials: expected a whole number >= 1 but was {n_trials}")
-    run_dir = Path(output or recipe.run.output or Path("runs") / recipe.run.name)
-    prepared = prepare(recipe, plant)
+    run_dir = folder.path if folder is not None else \
+        check_output_path(output or recipe.run.output or Path("runs") / recipe.run.name, "output folder")
+    sink, state = None, None
     try:
-        if recipe.disturbance is not None and prepared.plant.measured_names and \
-                len(prepared.plant.measured_names) != len(prepared.plant.controlled_names):
-            raise RecipeError(f"{recipe.path}: [disturbance]: the plant has {len(prepared.plant.measured_names)} "
-                              f"measured but {len(prepared.plant.controlled_names)} controlled outputs: expected "
-                              "the same number, since d_k acts on both")
-        state = _replay(recipe, prepared, run_dir, n_trials) if resume else None
-        sink = _FileSink(recipe, prepared, run_dir, n_trials, spawn, connect, keep=state.k if state else 0) \
-            if store else None
-        if sink is not None and state is not None:
-            sink.relog(state)
-        result = _trials(recipe, prepared, n_trials, run_index, sink, Progress(n_trials, enabled=not quiet),
-                         on_trial, started, state)
+        prepared = prepare(recipe, plant)
+        try:
+            if recipe.disturbance is not None and prepared.plant.measured_names and \
+                    len(prepared.plant.measured_names) != len(prepared.plant.controlled_names):
+                raise RecipeError(f"{recipe.path}: [disturbance]: the plant has {len(prepared.plant.measured_names)} "
+                                  f"measured but {len(prepared.plant.controlled_names)} controlled outputs: expected "
+                                  "the same number, since d_k acts on both")
+            if store:
+                provenance = run_provenance(recipe, prepared.plant.path)
+                if resume:
+                    folder = folder or Folder.reopen(run_dir, "run")
+                    folder.check_provenance(provenance, "start it afresh with cosim run RECIPE --output "
+                                            f"{run_dir}", PROVENANCE_LABELS)
+                    state = _replay(recipe, prepared, folder, n_trials)
+                    folder.remove_unlisted()
+                else:
+                    folder = Folder.claim(run_dir, "run", provenance)
+                sink = _FileSink(recipe, prepared, folder, n_trials, spawn, connect, keep=state.k if state else 0,
+                                 kept_rows=state.metrics if state else None)
+                if state is not None:
+                    sink.relog(state)
+            result = _trials(recipe, prepared, n_trials, run_index, sink, Progress(n_trials, enabled=not quiet),
+                             on_trial, started, state)
+        finally:
+            if plant is None:
+                prepared.plant.close()
+    except (CosimError, KeyboardInterrupt) as exc:
+        if store:
+            exc.run_dir = run_dir
+            exc.trials_done = sink.landed if sink is not None else (state.k if state is not None else 0)
+        raise
     finally:
-        if plant is None:
-            prepared.plant.close()
+        if folder is not None:
+            folder.release()
     result.output = run_dir if store else None
     return result
+
+
+class _Writer:
+    """Lands a run's files from a thread of its own, in order, so that the loop never waits for a disk:
+    each trial file is written, fsync'ed, renamed and then entered in the manifest; metrics.parquet
+    and summary.json, which count only landed trials, follow every half second and at the end,
+    summary.json last.  A write that fails (a full disk) stops the writing; the loop learns of it at
+    its next trial and ends the run with that one error."""
+
+    def __init__(self, folder, summary: dict, title: str, plot: bool, keep_rows: list[dict]):
+        import queue
+        import threading
+
+        self.folder, self.summary, self.title, self.plot = folder, summary, title, plot
+        self.rows = list(keep_rows)          # the metrics of the trials landed so far
+        self.error: CosimError | None = None
+        self._queue = queue.Queue(maxsize=4)
+        self._written = -1.0
+        self._thread = threading.Thread(target=self._work, name="cosim-writer", daemon=True)
+        self._thread.start()
+
+    @property
+    def landed(self) -> int:
+        return len(self.rows)
+
+    def trial(self, k: int, data: bytes, row: dict) -> None:
+        if self.error is not None:
+            raise self.error
+        self._queue.put(("trial", k, data, row))
+
+    def report(self, status: str, message: str, wall: float) -> None:
+        self._queue.put(("report", status, message, wall))
+
+    def close(self, status: str, message: str, wall: float) -> None:
+        self._queue.put(("final", status, message, wall))
+        self._thread.join()
+
+    def _work(self) -> None:
+        kind = None
+        while kind != "final":
+            kind, *item = self._queue.get()
+            try:
+                if kind == "trial" and self.error is None:
+                    k, data, row = item
+                    self.folder.write(results.trial_file(k), data)
+                    self.rows.append(row)
+                elif kind == "report" and self.error is None:
+                    if wallclock.perf_counter() - self._written >= 0.5:
+                        self._summary(*item)
+                elif kind == "final":
+                    self._final(*item)
+            except CosimError as exc:
+                self.error = self.error or exc
+            except Exception as exc:  # noqa: BLE001 - reported by the loop, never lost in this thread
+                self.error = self.error or CosimError(f"{self.folder.path}: writing the results failed: "
+                                                      f"{type(exc).__name__}: {exc}")
+
+    def _summary(self, status: str, message: str, wall: float) -> None:
+        self._written = wallclock.perf_counter()
+        if self.rows:
+            self.folder.write("metrics.parquet", results.encode_metrics(self.rows), checksum=False, save=False)
+        summary = {**self.summary, "status": status, "message": message, "trials_done": len(self.rows),
+                   "wall_time_s": wall, "metrics": self.rows}
+        self.folder.write("summary.json", results.encode_summary(summary), checksum=False)
+
+    def _final(self, status: str, message: str, wall: float) -> None:
+        if self.error is not None:
+            status, message = "failed", str(self.error)
+        try:
+            if self.plot and self.rows:
+                self.folder.write("errors.png", results.plot_png(self.rows, f"{self.title}: {status}"),
+                                  checksum=False, save=False, sync=False)
+            self._summary(status, message, wall)
+        finally:
+            self.folder.manifest["status"] = status
+            self.folder.manifest["run"]["trials_done"] = len(self.rows)
+            self.folder.save()
 
 
 class _FileSink:
     """Everything a run leaves on disk: trials, metrics, summary, plot and the rerun recording."""
 
-    def __init__(self, recipe: Recipe, prepared: Prepared, run_dir: Path, n_trials: int, spawn: bool,
-                 connect: str | None, keep: int = 0):
-        self.recipe, self.run_dir = recipe, run_dir
+    def __init__(self, recipe: Recipe, prepared: Prepared, folder, n_trials: int, spawn: bool,
+                 connect: str | None, keep: int = 0, kept_rows: list[dict] | None = None):
+        self.recipe, self.folder, self.run_dir = recipe, folder, folder.path
         plant, t = prepared.plant, prepared.time
-        run_dir.mkdir(parents=True, exist_ok=True)
-        for stale in (run_dir / "trials").glob("trial_*.parquet"):
-            if int(stale.stem.split("_")[1]) >= keep:
-                stale.unlink()   # a rerun into the same folder must not mix old trials with new ones
         self.logger = None
         if recipe.log.rerun or spawn or connect:
             from .log import RerunLog
 
-            self.logger = RerunLog(recipe.run.name, path=None if (spawn or connect) else run_dir / "run.rrd",
-                                   spawn=spawn, connect=connect, signals=recipe.log.signals, trials=n_trials,
-                                   error_map=recipe.log.error_map)
+            path = None if (spawn or connect) else self.run_dir / "run.rrd"
+            if path is not None:
+                folder.record("run.rrd", None)       # rerun writes it; listed, so a fresh run replaces it
+            self.logger = RerunLog(recipe.run.name, path=path, spawn=spawn, connect=connect,
+                                   signals=recipe.log.signals, trials=n_trials, error_map=recipe.log.error_map)
             self.logger.log_reference_signal(t, prepared.reference, prepared.z_desired)
-        self.summary = {
+        summary = {
             "recipe": {"path": str(recipe.path), "contents": recipe.raw},
             "plant": {"fmu": str(plant.path), "label": plant.label, "fmi_version": plant.fmi_version,
                       "step": plant.step, "inputs": plant.input_names, "measured": plant.measured_names,
@@ -274,7 +414,16 @@ class _FileSink:
                       "ilc_enters": recipe.plant.ilc_enters, "learn_from": recipe.plant.learn_from},
             "learner": {"kind": recipe.learner.kind, "params": _params_dict(recipe.learner.params)},
             "samples": len(t), "trials_planned": n_trials,
+            "provenance": {"fingerprint": folder.manifest["fingerprint"], "manifest": "cosim-manifest.json"},
         }
+        folder.manifest["run"] = {"recipe": recipe.raw, "recipe_path": str(recipe.path), "trials_planned": n_trials,
+                                  "samples": len(t), "trials_done": keep}
+        folder.save()
+        self.writer = _Writer(folder, summary, recipe.run.name, recipe.log.plot, kept_rows or [])
+
+    @property
+    def landed(self) -> int:
+        return self.writer.landed
 
     def relog(self, state: _State) -> None:
         """A resumed run's recording starts with the trials done before the interruption."""
@@ -286,24 +435,23 @@ class _FileSink:
                                   stored["e"])
 
     def trial(self, k: int, t: np.ndarray, signals: dict, metrics: list[dict], outputs: dict | None = None) -> None:
-        results.write_trial(self.run_dir, k, t, signals, outputs)
+        self.writer.trial(k, results.encode_trial(k, t, signals, outputs), metrics[-1])
         if self.logger is not None:
             row = metrics[-1]
             self.logger.log_trial(k, t, signals, {key: v for key, v in row.items() if key != "trial"}, signals["e"])
 
     def finish(self, metrics: list[dict], status: str, message: str, started: float, final: bool) -> None:
-        # Each trial's own Parquet file is written at once; the metrics table and summary.json, which
-        # repeat all trials so far, only every half second during a run — and always at its end.
-        now = wallclock.perf_counter()
-        if not final and now - getattr(self, "_written", -1.0) < 0.5:
+        wall = wallclock.perf_counter() - started
+        if not final:
+            self.writer.report(status, message, wall)
             return
-        self._written = now
-        if final and self.logger is not None:
-            self.logger.close()
-        results.write_metrics(self.run_dir, metrics)
-        _finish(self.summary, self.run_dir, metrics, status, message, started)
-        if final and metrics and self.recipe.log.plot:
-            results.write_plot(self.run_dir, metrics, f"{self.recipe.run.name}: {status}")
+        try:
+            if self.logger is not None:
+                self.logger.close()
+        finally:
+            self.writer.close(status, message, wall)
+        if self.writer.error is not None and status not in ("failed", "interrupted"):
+            raise self.writer.error
 
 
 def _params_dict(params) -> dict:
@@ -323,26 +471,47 @@ class _State:
     signals: list = field(default_factory=list)   # per completed trial, for re-logging
 
 
-def _replay(recipe: Recipe, prepared: Prepared, run_dir: Path, n_trials: int) -> _State:
-    """Rebuild the learner's state from the completed trials on disk, without stepping the plant."""
+def _replay(recipe: Recipe, prepared: Prepared, folder, n_trials: int) -> _State:
+    """Rebuild the learner's state from the completed trials on disk, without stepping the plant.
+
+    Only trials the manifest lists, each checked against its checksum, its own trial number, the
+    trial's sample count and time grid, and the channels the plant has now."""
     from .plant import Trial
 
+    run_dir = folder.path
+    status = folder.manifest.get("status")
+    if status in ("diverged", "converged"):
+        raise ResultsError(f"{run_dir}: the run ended {status} "
+                           f"({'its learning error grew' if status == 'diverged' else 'at its tolerance'}); "
+                           "there is nothing to resume: start it afresh with cosim run RECIPE --output "
+                           f"{run_dir}")
+    listed = folder.listed("trials/")
     done = 0
-    while (run_dir / "trials" / f"trial_{done:05d}.parquet").exists():
+    while results.trial_file(done) in listed:
         done += 1
     if done == 0:
-        raise CosimError(f"{run_dir}: no completed trial to resume from (expected trials/trial_00000.parquet)")
+        raise ResultsError(f"{run_dir}: no completed trial to resume from (its manifest lists none)")
     if done >= n_trials:
-        raise CosimError(f"{run_dir}: all {done} trials are done already (--trials to run more)")
-    learner, r = prepared.learner, prepared.reference
+        raise ResultsError(f"{run_dir}: all {done} trials are done already (--trials to run more)")
+    learner, r, t = prepared.learner, prepared.reference, prepared.time
     offset = r if recipe.plant.ilc_enters == "reference" else np.zeros_like(r)
     plant = prepared.plant
     u = learner.initial_input()
     metrics, first, kept = [], None, []
     for k in range(done):
-        stored = results.read_trial(run_dir, k)
-        outputs = stored["outputs"]
-        measured = np.column_stack([outputs[n] for n in plant.measured_names])
+        where = str(run_dir / results.trial_file(k))
+        stored = results.decode_trial(folder.verified(results.trial_file(k)), k, where, samples=len(t))
+        if not np.array_equal(stored["time"], t):
+            raise ResultsError(f"{where}: its time grid differs from the trial's (step {plant.step:g} s)")
+        try:
+            outputs = stored["outputs"]
+            measured = np.column_stack([outputs[n] for n in plant.measured_names])
+            controlled = np.column_stack([outputs[n] for n in plant.controlled_names])
+            for name in ("u", "e", "e_z"):
+                if stored[name].shape != (len(t), r.shape[1]):
+                    raise KeyError(name)
+        except KeyError as exc:
+            raise ResultsError(f"{where}: lacks the signal {exc} of this run's plant and channels") from None
         policy = learner.in_trial(k, u) if hasattr(learner, "in_trial") else None
         if policy is not None and hasattr(policy, "replay"):   # as the trial ran (natively, say)
             policy.replay(measured)
@@ -351,8 +520,8 @@ def _replay(recipe: Recipe, prepared: Prepared, run_dir: Path, n_trials: int) ->
                 policy.input(n)
                 policy.observe(n, measured[n])
         u = stored["u"]
-        trial = Trial(time=stored["time"], inputs=offset + u, measured=measured,
-                      controlled=np.column_stack([outputs[n] for n in plant.controlled_names]), outputs=outputs)
+        trial = Trial(time=stored["time"], inputs=offset + u, measured=measured, controlled=controlled,
+                      outputs=outputs)
         m = trial_metrics(stored["e"], stored["e_z"], first)
         first = first or m
         metrics.append({"trial": k, **{key: v for key, v in m.items() if not key.startswith("_")}})
@@ -469,9 +638,3 @@ def _check_shape(u: np.ndarray, r: np.ndarray, recipe: Recipe) -> None:
     if u.shape != r.shape:
         raise CosimError(f"learner '{recipe.learner.kind}' returned u of shape {u.shape} but the trial is "
                          f"{r.shape}: expected the same shape")
-
-
-def _finish(summary: dict, run_dir: Path, metrics: list[dict], status: str, message: str, started: float) -> None:
-    summary = {**summary, "status": status, "message": message, "trials_done": len(metrics),
-               "wall_time_s": wallclock.perf_counter() - started, "metrics": metrics}
-    results.write_summary(run_dir, summary)

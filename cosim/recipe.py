@@ -307,8 +307,15 @@ def recipe_from_dict(raw: dict, path: Path) -> Recipe:
         if required not in raw:
             raise RecipeError(f"{label}: missing section [{required}]")
     run = parse_table(RunSection, raw.get("run", {}), f"{label}: [run]")
-    if not run.name:
-        run = dataclasses.replace(run, name=path.stem)
+    from .folders import check_name, check_output_path
+
+    if run.name:
+        check_name(run.name, f"{label}: [run] name")
+    else:
+        run = dataclasses.replace(run, name=check_name(path.stem, f"{label}: the run's name (the recipe's file name; "
+                                                                  "set [run] name)"))
+    if run.output:
+        check_output_path(run.output, f"{label}: [run] output")
     plant = parse_table(PlantSection, raw["plant"], f"{label}: [plant]")
     reference = _parse_reference(raw["reference"], f"{label}: [reference]")
     learner = _parse_learner(raw["learner"], f"{label}: [learner]")

@@ -1,7 +1,8 @@
 """Results on disk: per-trial signals and metrics as Parquet, summary.json, and a PNG of the errors.
 
-Everything is (re)written after every trial, so a run that stops — diverged, failed, interrupted —
-leaves its completed trials readable:
+Each trial's file is written as soon as the trial ends, and entered in the folder's manifest once
+it has landed (:mod:`cosim.folders`), so a run that stops — diverged, failed, interrupted, killed —
+leaves its completed trials readable and checkable:
 
 - ``trials/trial_<k>.parquet``: one row per sample: trial, sample, time and per channel
   ``r[c]``, ``u[c]``, ``y[c]``, ``z[c]``, ``e[c]`` (learning error) and ``e_z[c]`` (r - z), the
@@ -9,33 +10,33 @@ leaves its completed trials readable:
   (what ``cosim run --resume`` replays the learner from).
   ``pandas.read_parquet(run_dir / "trials")`` reads all of them as one table.
 - ``metrics.parquet``: one row per trial, the same numbers as ``summary.json``'s ``metrics``.
-- ``summary.json``: the recipe as written, the plant, the learner, metrics per trial, status, wall time.
+- ``summary.json``: the recipe as written, the plant, the learner, metrics per trial, status, wall time;
+  strict JSON (a non-finite number is ``null``, its place listed in ``non_finite``), written last.
+- ``cosim-manifest.json``: provenance, fingerprint and checksums (see :mod:`cosim.folders`).
 - ``errors.png``: RMS of the learning and controlled errors against iteration.
 """
 
 from __future__ import annotations
 
-import json
-import os
+import io
 from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    partial = path.with_name(path.name + ".partial")
-    partial.write_bytes(data)
-    os.replace(partial, path)
+from .errors import ResultsError
 
 
-def write_trial(run_dir: Path, k: int, time: np.ndarray, signals: dict[str, np.ndarray],
-                outputs: dict[str, np.ndarray] | None = None) -> Path:
-    """Write one trial's signals (each ``(N, channels)``) and the FMU's raw outputs (each ``(N,)``, as
-    columns ``out:<name>``) to ``trials/trial_<k>.parquet``."""
-    folder = run_dir / "trials"
-    folder.mkdir(parents=True, exist_ok=True)
+def trial_file(k: int) -> str:
+    """Where trial k lives inside a run folder."""
+    return f"trials/trial_{k:05d}.parquet"
+
+
+def encode_trial(k: int, time: np.ndarray, signals: dict[str, np.ndarray],
+                 outputs: dict[str, np.ndarray] | None = None) -> bytes:
+    """One trial's signals (each ``(N, channels)``) and the FMU's raw outputs (each ``(N,)``, as
+    columns ``out:<name>``) as the bytes of ``trials/trial_<k>.parquet``."""
     n = len(time)
     columns = {"trial": pa.array(np.full(n, k, dtype=np.int32)), "sample": pa.array(np.arange(n, dtype=np.int32)),
                "time": pa.array(time)}
@@ -44,45 +45,80 @@ def write_trial(run_dir: Path, k: int, time: np.ndarray, signals: dict[str, np.n
             columns[f"{name}[{c}]"] = pa.array(values[:, c])
     for name, values in (outputs or {}).items():
         columns[f"out:{name}"] = pa.array(values)
-    path = folder / f"trial_{k:05d}.parquet"
-    partial = path.with_name(path.name + ".partial")
-    pq.write_table(pa.table(columns), partial)
-    os.replace(partial, path)
-    return path
+    sink = pa.BufferOutputStream()
+    pq.write_table(pa.table(columns), sink)
+    return sink.getvalue().to_pybytes()
 
 
-def write_metrics(run_dir: Path, metrics: list[dict]) -> None:
-    if not metrics:
-        return
-    table = pa.Table.from_pylist(metrics)
-    partial = run_dir / "metrics.parquet.partial"
-    pq.write_table(table, partial)
-    os.replace(partial, run_dir / "metrics.parquet")
+def decode_trial(data: bytes, k: int, where: str, samples: int | None = None) -> dict:
+    """The bytes of a trial file back as {signal: (N, channels)} plus ``outputs`` {name: (N,)} and
+    ``time`` — after checking that they hold trial ``k`` (and ``samples`` rows), else ResultsError."""
+    try:
+        table = pq.read_table(pa.BufferReader(data)).to_pydict()
+    except Exception as exc:  # noqa: BLE001 - pyarrow raises several kinds for damaged files
+        raise ResultsError(f"{where}: not a readable Parquet trial file ({type(exc).__name__})") from None
+    for column in ("trial", "sample", "time"):
+        if column not in table:
+            raise ResultsError(f"{where}: no '{column}' column: not a cosim trial file")
+    if set(table["trial"]) != {k}:
+        found = sorted(set(table["trial"]))[:3]
+        raise ResultsError(f"{where}: expected trial {k} but the file holds trial(s) {found}")
+    n = len(table["sample"])
+    if table["sample"] != list(range(n)) or (samples is not None and n != samples):
+        raise ResultsError(f"{where}: expected samples 0..{(samples or n) - 1} but the file holds {n} "
+                           "rows out of order or of another length")
+    signals: dict = {}
+    outputs = {}
+    for column, values in table.items():
+        if column.startswith("out:"):
+            outputs[column[4:]] = np.asarray(values, dtype=float)
+        elif "[" in column:
+            name, c = column[:-1].split("[")
+            signals.setdefault(name, {})[int(c)] = np.asarray(values, dtype=float)
+    out = {name: np.column_stack([cols[c] for c in sorted(cols)]) for name, cols in signals.items()}
+    out["outputs"] = outputs
+    out["time"] = np.asarray(table["time"], dtype=float)
+    return out
 
 
-def write_summary(run_dir: Path, summary: dict) -> None:
-    _atomic_write_bytes(run_dir / "summary.json", json.dumps(summary, indent=2, default=_jsonable).encode())
+def read_trial(run_dir: Path, k: int) -> dict:
+    """Trial k of a run folder, checked against the folder's manifest (see cosim.folders)."""
+    from .folders import Folder
+
+    folder = Folder.reopen(Path(run_dir), "run")
+    try:
+        return decode_trial(folder.verified(trial_file(k)), k, str(Path(run_dir) / trial_file(k)))
+    finally:
+        folder.release()
 
 
-def _jsonable(x):
-    if isinstance(x, (np.floating, np.integer)):
-        return x.item()
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    if isinstance(x, Path):
-        return str(x)
-    raise TypeError(f"not JSON serializable: {type(x).__name__}")
+def encode_metrics(metrics: list[dict]) -> bytes:
+    sink = pa.BufferOutputStream()
+    pq.write_table(pa.Table.from_pylist(metrics), sink)
+    return sink.getvalue().to_pybytes()
 
 
-def write_plot(run_dir: Path, metrics: list[dict], title: str) -> Path:
-    """Semilog plot of the learning (y) and controlled (z) error RMS against iteration."""
-    import matplotlib
+def encode_summary(summary: dict) -> bytes:
+    """summary.json as strict JSON: a non-finite number (a diverged run's error) is written as null
+    and its place listed in ``non_finite``."""
+    from .folders import strict_json
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    data, where = strict_json(summary)
+    if where:
+        data, _ = strict_json({**summary, "non_finite": where})
+    return data
+
+
+def plot_png(metrics: list[dict], title: str) -> bytes:
+    """errors.png: semilog plot of the learning (y) and controlled (z) error RMS against iteration."""
+    # a Figure of its own, without pyplot's global state: this runs in the run's writer thread
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
     k = [m["trial"] for m in metrics]
-    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=100)
+    fig = Figure(figsize=(6.4, 4.0), dpi=100)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
     few = len(k) <= 40
     ax.semilogy(k, [m["e_rms"] for m in metrics], "o-" if few else "-", label="learning error (RMS)")
     ax.semilogy(k, [m["z_rms"] for m in metrics], "s--" if few else "--", label="controlled error r - z (RMS)")
@@ -96,10 +132,9 @@ def write_plot(run_dir: Path, metrics: list[dict], title: str) -> Path:
     with warnings.catch_warnings(), np.errstate(all="ignore"):
         warnings.simplefilter("ignore", RuntimeWarning)   # a diverged run's 1e300 errors still get a plot
         fig.tight_layout()
-        path = run_dir / "errors.png"
-        fig.savefig(path)
-    plt.close(fig)
-    return path
+        buffer = io.BytesIO()
+        fig.savefig(buffer, format="png")
+    return buffer.getvalue()
 
 
 def read_trial(run_dir: Path, k: int) -> dict:

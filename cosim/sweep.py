@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import CosimError, RecipeError
+from .errors import CosimError, RecipeError, ResultsError
 
 
 @dataclass(frozen=True)
@@ -100,13 +100,28 @@ _PLANTS: dict = {}    # per worker process: open plants by their recipe [plant] 
 
 
 def run_chunk(recipe_raw: dict, recipe_path: str, point: Point, runs: list[int], trials: int | None,
-              eval_time: float | None, folder: str | None = None) -> list[dict]:
-    """Run ``runs`` of one point; each result is a dict of per-trial lists (never raises).  With
-    ``folder``, each run's job file is written by the worker as soon as the run ends."""
+              eval_time: float | None, folder: str | None = None) -> dict:
+    """Run ``runs`` of one point (never raises): ``{"records": [...], "file": ..., "sha256": ...}``,
+    each record a dict of per-trial lists.  With ``folder``, the chunk's job file is written by the
+    worker as soon as its runs end, and named with its checksum for the parent's manifest."""
     records = _run_chunk(recipe_raw, recipe_path, point, runs, trials, eval_time)
+    out = {"records": records, "file": None, "sha256": None}
     if folder is not None:
-        _write_jobs(Path(folder), records)
-    return records
+        from .folders import write_atomic
+
+        relative, data = _job_file(records)
+        try:
+            write_atomic(Path(folder) / relative, data)
+        except CosimError as exc:
+            return {**out, "error": str(exc)}
+        out |= {"file": relative, "sha256": _sha(data)}
+    return out
+
+
+def _sha(data: bytes) -> str:
+    from .folders import sha256_bytes
+
+    return sha256_bytes(data)
 
 
 def _run_chunk(recipe_raw, recipe_path, point, runs, trials, eval_time) -> list[dict]:
@@ -149,13 +164,25 @@ def _run_chunk(recipe_raw, recipe_path, point, runs, trials, eval_time) -> list[
 # --- the sweep ----------------------------------------------------------------------------------
 
 
-def _jobs_done(folder: Path) -> dict:
-    """The job tables already on disk, by (point, run)."""
+def _jobs_done(folder, n_points: int) -> dict:
+    """The job tables the sweep folder's manifest lists, by (point, run), each file checked against
+    its checksum and its name against the point it holds."""
+    import pyarrow as pa
     import pyarrow.parquet as pq
 
     done = {}
-    for path in sorted((folder / "jobs").glob("p*_r*.parquet")):
-        table = pq.read_table(path).to_pydict()
+    for relative in sorted(folder.listed("jobs/")):
+        where = folder.path / relative
+        data = folder.verified(relative)
+        try:
+            table = pq.read_table(pa.BufferReader(data)).to_pydict()
+            points = set(table["point"])
+        except Exception as exc:  # noqa: BLE001 - pyarrow raises several kinds for damaged files
+            raise CosimError(f"{where}: not a readable job file ({type(exc).__name__})") from None
+        named = int(Path(relative).name[1:4])
+        if points != {named} or named >= n_points:
+            raise CosimError(f"{where}: holds point(s) {sorted(points)} but is named for point {named} of "
+                             f"{n_points}; start the sweep afresh with --fresh")
         for key in sorted(set(zip(table["point"], table["run"]))):
             rows = [i for i, k in enumerate(zip(table["point"], table["run"])) if k == key]
             done[key] = {column: [values[i] for i in rows] for column, values in table.items()}
@@ -178,18 +205,18 @@ def _record_table(record: dict) -> dict:
     }
 
 
-def _write_jobs(folder: Path, records: list[dict]) -> None:
-    """One file per finished chunk (one point, consecutive runs), written atomically."""
+def _job_file(records: list[dict]) -> tuple[str, bytes]:
+    """One file per finished chunk (one point, consecutive runs): its name in the folder and bytes."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
     tables = [_record_table(r) for r in records]
     merged = {column: sum((t[column] for t in tables), []) for column in tables[0]}
     first, last = records[0], records[-1]
-    path = folder / "jobs" / f"p{first['point']:03d}_r{first['run']:05d}-{last['run']:05d}.parquet"
-    partial = path.with_name(path.name + ".partial")
-    pq.write_table(pa.table(merged), partial)
-    os.replace(partial, path)
+    sink = pa.BufferOutputStream()
+    pq.write_table(pa.table(merged), sink)
+    return (f"jobs/p{first['point']:03d}_r{first['run']:05d}-{last['run']:05d}.parquet",
+            sink.getvalue().to_pybytes())
 
 
 def _chunks(points, runs, done, per_chunk):
@@ -208,42 +235,124 @@ class SweepResult:
     table: str
 
 
+def sweep_provenance(recipe, points: list[Point], point_recipes: list, trials: int | None,
+                     eval_time: float | None) -> dict:
+    """What determines a sweep's job files (its runs count aside, which only adds or leaves out runs):
+    the recipe as it runs (less its name, output and logging), the points, the trial count and the
+    evaluation time, the bytes of every FMU the points use and of every file they name, cosim."""
+    import copy
+
+    from .folders import cosim_identity, named_files, sha256_file
+
+    raw = copy.deepcopy(recipe.raw)
+    for key in ("name", "output", "trials"):        # the trial count is "trials" below, after --trials
+        raw.get("run", {}).pop(key, None)
+    raw.pop("log", None)
+    raw.get("sweep", {}).pop("runs", None)
+    fmus = {}
+    for p, r in zip(points, point_recipes):
+        path = _fmu_file(r)
+        fmus.setdefault(str(r.plant.fmu) + (f" (FMI {r.plant.fmi_version})" if r.plant.fmi_version else ""),
+                        sha256_file(path))
+    return {"recipe": raw, "points": [{"label": p.label, "overrides": p.overrides} for p in points],
+            "trials": trials if trials is not None else recipe.run.trials, "eval_time": eval_time,
+            "fmu": fmus, "files": named_files(recipe.raw, recipe.base), "cosim": cosim_identity()}
+
+
+def _fmu_file(recipe) -> Path:
+    """The FMU file a recipe's plant runs (a bundled plant is built, or found in the cache)."""
+    from . import fmu_build
+
+    fmu = recipe.plant.fmu
+    if fmu.endswith(".fmu") or Path(fmu).is_file():
+        path = Path(fmu) if Path(fmu).is_absolute() else recipe.base / fmu
+        if not path.is_file():
+            raise RecipeError(f"{recipe.path}: [plant] fmu: no such FMU file {path}")
+        return path
+    fmu_build.check_plant_name(fmu)
+    return fmu_build.build_fmu(fmu, recipe.plant.fmi_version or 2).path
+
+
+def _points_change(old: list, new: list[Point]) -> str | None:
+    """How the points of a sweep changed, as ``grid value learner.kappa changed: 0.3 -> 1.9``."""
+    from .folders import canonical, difference
+
+    if len(old) != len(new):
+        return f"the sweep has {len(new)} points now but had {len(old)}"
+    for before, p in zip(old, new):
+        after = canonical({"label": p.label, "overrides": p.overrides})
+        if before != after:
+            what = difference(before.get("overrides", {}), after["overrides"])
+            return f"point {p.index} ({before.get('label')}): grid value {what}" if what else \
+                f"point {p.index} was '{before.get('label')}' and is '{p.label}' now"
+    return None
+
+
 def run_sweep(recipe, *, runs: int | None = None, grid: dict | None = None, workers: int = 1,
               scheduler: str | None = None, output: Path | None = None, trials: int | None = None,
-              quiet: bool = True, chunk: int = 8, write_outputs: bool = True) -> SweepResult:
-    """Run every point ``runs`` times; see the module docstring for what it writes."""
+              quiet: bool = True, chunk: int = 8, write_outputs: bool = True, fresh: bool = False) -> SweepResult:
+    """Run every point ``runs`` times; see the module docstring for what it writes.
+
+    The folder's finished runs are reused only when the sweep's provenance is the one its manifest
+    records (else ResultsError names what changed); ``fresh`` removes them and starts over."""
+    from .folders import Folder, check_output_path
+    from .loop import PROVENANCE_LABELS
+    from .recipe import recipe_from_dict
+
     section = recipe.sweep or SweepSection()
     runs = runs if runs is not None else section.runs
     if runs < 1:
         raise RecipeError(f"--runs: expected a whole number >= 1 but was {runs}")
     if workers < 1:
         raise RecipeError(f"--workers: expected a whole number >= 1 but was {workers}")
+    if trials is not None and trials < 1:
+        raise RecipeError(f"--trials: expected a whole number >= 1 but was {trials}")
     points = sweep_points(recipe, grid)
-    folder = Path(output or Path("runs") / f"{recipe.run.name}-sweep")
-    (folder / "jobs").mkdir(parents=True, exist_ok=True)
+    path = check_output_path(output or Path("runs") / f"{recipe.run.name}-sweep", "--output")
     # validate every point before any run: a typo in a case is an error, not a failed run
-    from .recipe import recipe_from_dict
+    point_recipes = [recipe_from_dict(apply_overrides(recipe.raw, p.overrides), recipe.path) for p in points]
+    provenance = sweep_provenance(recipe, points, point_recipes, trials, section.time)
+    hint = f"start it afresh with --fresh, or choose another --output than {path}"
 
-    for p in points:
-        recipe_from_dict(apply_overrides(recipe.raw, p.overrides), recipe.path)
-    for partial in (folder / "jobs").glob("*.partial"):
-        partial.unlink()          # a chunk an interrupted call was writing when it died
-    records = {key: table for key, table in _jobs_done(folder).items() if key[1] < runs}
-    todo = list(_chunks(points, runs, records, chunk))
-    total = len(points) * runs
-    done = total - sum(len(c[1]) for c in todo)
-    args = (recipe.raw, str(recipe.path))
-    progress = _Progress(total, done, quiet)
-    for chunk_records in _execute(todo, args, trials, section.time, workers, scheduler, str(folder)):
-        for record in chunk_records:
-            records[(record["point"], record["run"])] = _record_table(record)
-            progress.advance(record)
-    progress.close()
-    stats, failures = statistics(records, points, runs)
-    table = format_table(stats, points, recipe)
-    if write_outputs:
-        _write_outputs(folder, stats, points, recipe)
-    return SweepResult(output=folder, points=points, stats=stats, failures=failures, table=table)
+    def reuse(earlier) -> None:
+        changed = _points_change(earlier.provenance.get("points", []), points)
+        if changed:
+            raise ResultsError(f"{path}: {changed} since its runs were computed; {hint}")
+        earlier.check_provenance(provenance, hint, PROVENANCE_LABELS | {"trials": "--trials / [run] trials",
+                                                                         "eval_time": "[sweep] time",
+                                                                         "fmu.": "the SHA-256 of the FMU "})
+
+    folder = Folder.claim(path, "sweep", provenance, reuse=None if fresh else reuse)
+    try:
+        (folder.path / "jobs").mkdir(exist_ok=True)
+        records = {key: table for key, table in _jobs_done(folder, len(points)).items() if key[1] < runs}
+        todo = list(_chunks(points, runs, records, chunk))
+        total = len(points) * runs
+        done = total - sum(len(c[1]) for c in todo)
+        args = (recipe.raw, str(recipe.path))
+        progress = _Progress(total, done, quiet)
+        for result in _execute(todo, args, trials, section.time, workers, scheduler, str(folder.path)):
+            if result.get("error"):
+                raise ResultsError(result["error"])
+            if result["file"] is None:
+                relative, data = _job_file(result["records"])
+                folder.write(relative, data, sync=False, save=False)
+            else:
+                folder.record(result["file"], result["sha256"], save=False)
+            folder.save(sync=False)
+            for record in result["records"]:
+                records[(record["point"], record["run"])] = _record_table(record)
+                progress.advance(record)
+        progress.close()
+        stats, failures = statistics(records, points, runs)
+        table = format_table(stats, points, recipe)
+        if write_outputs:
+            _write_outputs(folder, stats, points, recipe)
+        folder.manifest["status"] = "failed runs" if failures else "done"
+        folder.save()
+    finally:
+        folder.release()
+    return SweepResult(output=folder.path, points=points, stats=stats, failures=failures, table=table)
 
 
 def _execute(todo, args, trials, eval_time, workers, scheduler, folder):
@@ -261,9 +370,7 @@ def _execute(todo, args, trials, eval_time, workers, scheduler, folder):
             futures = [client.submit(run_chunk, *args, point, runs, trials, eval_time, pure=False)
                        for point, runs in todo]
             for future in as_completed(futures):
-                records = future.result()
-                _write_jobs(Path(folder), records)
-                yield records
+                yield future.result()          # the parent writes the job file
             return
         finally:
             client.close()
@@ -371,27 +478,30 @@ def format_table(stats: list[dict], points: list[Point], recipe) -> str:
     return "\n".join(lines)
 
 
-def _write_outputs(folder: Path, stats: list[dict], points: list[Point], recipe) -> None:
+def _write_outputs(folder, stats: list[dict], points: list[Point], recipe) -> None:
     import csv
+    import io
 
     import pyarrow as pa
     import pyarrow.parquet as pq
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
     good = [row for row in stats if row["trial"] is not None]
     if not good:
         return
-    columns = list(good[0])
-    with open(folder / "stats.csv", "w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=columns)
-        writer.writeheader()
-        writer.writerows(good)
-    pq.write_table(pa.Table.from_pylist(good), folder / "stats.parquet")
-    import matplotlib
+    text = io.StringIO(newline="")
+    writer = csv.DictWriter(text, fieldnames=list(good[0]))
+    writer.writeheader()
+    writer.writerows(good)
+    folder.write("stats.csv", text.getvalue().encode(), save=False)
+    sink = pa.BufferOutputStream()
+    pq.write_table(pa.Table.from_pylist(good), sink)
+    folder.write("stats.parquet", sink.getvalue().to_pybytes(), save=False)
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(7, 4.2), dpi=100)
+    fig = Figure(figsize=(7, 4.2), dpi=100)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
     for p in points:
         rows = [row for row in good if row["point"] == p.index]
         if rows:
@@ -402,8 +512,10 @@ def _write_outputs(folder: Path, stats: list[dict], points: list[Point], recipe)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(folder / "sweep.png")
-    plt.close(fig)
+    png = io.BytesIO()
+    fig.savefig(png, format="png")
+    folder.write("sweep.png", png.getvalue(), checksum=False, save=False, sync=False)
     from .log import log_sweep
 
-    log_sweep(folder / "sweep.rrd", recipe.run.name, points, good)
+    folder.record("sweep.rrd", None, save=False)
+    log_sweep(folder.path / "sweep.rrd", recipe.run.name, points, good)

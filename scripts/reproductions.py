@@ -32,7 +32,7 @@ def butcher_table1(workers: int, runs: int, out: Path) -> list[str]:
 
     started = time.perf_counter()
     result = run_sweep(load_recipe(RECIPES / "butcher_table1.toml"), runs=runs, workers=workers,
-                       output=out / "butcher_table1")
+                       output=out / "butcher_table1", fresh=True)
     wall = time.perf_counter() - started
     final = {row["label"]: row for row in result.stats if row["trial"] == 10}
     lines = ["## Butcher et al., Table 1 — simulation, section 5.1", "",
@@ -80,7 +80,7 @@ def butcher_table2(workers: int, runs: int, out: Path) -> list[str]:
 
     started = time.perf_counter()
     result = run_sweep(load_recipe(RECIPES / "butcher_lpmsm.toml"), runs=runs, workers=workers,
-                       output=out / "butcher_lpmsm")
+                       output=out / "butcher_lpmsm", fresh=True)
     wall = time.perf_counter() - started
     final = {row["label"]: row for row in result.stats if row["trial"] == 100}
     lines = ["## Butcher et al., Table 2 — the linear motor, section 5.2", "",

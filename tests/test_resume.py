@@ -58,7 +58,7 @@ def test_resume_after_an_interrupt_gives_the_uninterrupted_result(recipe, tmp_pa
 
 def test_resume_refuses_what_it_cannot_do(tmp_path):
     result = cosim("run", "--resume", str(tmp_path))
-    assert result.returncode == 2 and "no summary.json there" in result.stderr
+    assert result.returncode == 2 and "not a cosim run folder" in result.stderr
     done = cosim("run", str(RECIPES / "norrlof_example1.toml"), "--output", str(tmp_path / "r"), "-q")
     assert done.returncode == 0
     again = cosim("run", "--resume", str(tmp_path / "r"))
