@@ -214,7 +214,7 @@ def write_atomic(path: Path, data: bytes, *, sync: bool = True) -> None:
             fh.write(data)
             fh.flush()
             if sync:
-                os.fsync(fh.fileno())
+                os.fdatasync(fh.fileno())
         os.replace(partial, path)
     except OSError as exc:
         try:

@@ -327,7 +327,7 @@ class _Writer:
         self.rows = list(keep_rows)          # the metrics of the trials landed so far
         self.error: CosimError | None = None
         self._queue = queue.Queue(maxsize=4)
-        self._written = -1.0
+        self._written = self._saved = -1.0
         self._thread = threading.Thread(target=self._work, name="cosim-writer", daemon=True)
         self._thread.start()
 
@@ -354,8 +354,15 @@ class _Writer:
             try:
                 if kind == "trial" and self.error is None:
                     k, data, row = item
-                    self.folder.write(results.trial_file(k), data)
+                    # The trial file is fsync'ed before the manifest lists it.  The manifest is saved at
+                    # most every half second and synced at the end: one that lags (after a kill or a
+                    # power cut) lists fewer trials than landed, never more, and the unlisted ones are
+                    # run again on resume.
+                    self.folder.write(results.trial_file(k), data, save=False)
                     self.rows.append(row)
+                    if wallclock.perf_counter() - self._saved >= 0.5:
+                        self._saved = wallclock.perf_counter()
+                        self.folder.save(sync=False)
                 elif kind == "report" and self.error is None:
                     if wallclock.perf_counter() - self._written >= 0.5:
                         self._summary(*item)

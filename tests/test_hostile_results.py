@@ -527,3 +527,19 @@ def test_a_full_disk_ends_a_sweep_with_one_line(small_disk, tmp_path):
     recipe = sweep_recipe(tmp_path, kappas=", ".join(str(0.1 * k) for k in range(1, 40)), trials=4)
     outcome = cli(["sweep", recipe, "--output", small_disk / "sw", "-q"], cwd=tmp_path)
     assert_refused(outcome, 2, r"cannot write: No space left on device")
+
+
+def test_a_read_only_file_system_is_one_line(tmp_path):
+    mount = tmp_path / "ro"
+    mount.mkdir()
+    made = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k,ro", "tmpfs", str(mount)], capture_output=True)
+    if made.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {made.stderr.decode().strip()}")
+    try:
+        recipe = small(tmp_path)
+        run = cli(["run", recipe, "--output", mount / "run", "-q"], cwd=tmp_path)
+        sweep = cli(["sweep", recipe, "--runs", "2", "--output", mount / "sw", "-q"], cwd=tmp_path)
+    finally:
+        subprocess.run(["umount", "-l", str(mount)], capture_output=True)
+    assert_refused(run, 2, r"cannot create the run folder: Read-only file system")
+    assert_refused(sweep, 2, r"cannot create the sweep folder: Read-only file system")
