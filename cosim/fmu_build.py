@@ -525,10 +525,15 @@ def _compile(table: PlantTable, fmi_version: int, token: str, root: Path, work: 
     if readme.exists():
         shutil.copy(readme, docs / "README.md")
     archive = work / "plant.fmu"
+    # Reproducible: no file times in the archive, so a rebuild from the same sources gives the same
+    # bytes, and a run's recorded FMU checksum (cosim.folders) still holds after the cache is rebuilt.
     with zipfile.ZipFile(archive, "w", zipfile.ZIP_DEFLATED) as zf:
         for f in sorted(tree.rglob("*")):
             if f.is_file():
-                zf.write(f, f.relative_to(tree).as_posix())
+                info = zipfile.ZipInfo(f.relative_to(tree).as_posix(), date_time=(1980, 1, 1, 0, 0, 0))
+                info.external_attr = (0o755 if f.suffix in (".so", ".dylib", ".dll") else 0o644) << 16
+                info.compress_type = zipfile.ZIP_DEFLATED
+                zf.writestr(info, f.read_bytes())
     return archive
 
 
@@ -546,6 +551,28 @@ def _locked(path: Path):
             yield
         finally:
             fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def _seal_path(target: Path) -> Path:
+    return target.with_name(target.name + ".sha256")
+
+
+def seal(target: Path) -> None:
+    """Record the SHA-256 of a file just built into the cache, beside it."""
+    digest = hashlib.sha256(target.read_bytes()).hexdigest()
+    partial = _seal_path(target).with_name(_seal_path(target).name + ".partial")
+    partial.write_text(digest + "\n")
+    os.replace(partial, _seal_path(target))
+
+
+def sealed(target: Path) -> bool:
+    """Whether a cached file is the one that was built: its bytes still match the recorded SHA-256
+    (a cache damaged on disk, or edited by hand, is built again instead of being run)."""
+    try:
+        expected = _seal_path(target).read_text().strip()
+        return hashlib.sha256(target.read_bytes()).hexdigest() == expected
+    except OSError:
+        return False
 
 
 @dataclass(frozen=True)
@@ -579,16 +606,17 @@ def build_fmu(name: str, fmi_version: int = 2, force: bool = False, interface: s
     digest = content_hash(name, fmi_version, root, interface)
     target = fmu_cache_path(name, fmi_version, digest, interface)
     with _locked(target.parent / f".{flavour}.lock"):
-        if target.exists() and not force:
+        if target.exists() and not force and sealed(target):
             return BuildResult(name, fmi_version, target, compiled=False, interface=interface)
         token = "{" + str(uuid.UUID(digest[:32])) + "}"
         with tempfile.TemporaryDirectory(prefix=f"cosim-build-{name}-") as tmp:
             archive = _compile(table, fmi_version, token, root, Path(tmp), interface)
-            for stale in target.parent.glob(f"{flavour}-*.fmu"):
+            for stale in [*target.parent.glob(f"{flavour}-*.fmu"), *target.parent.glob(f"{flavour}-*.fmu.sha256")]:
                 stale.unlink()
             partial = target.with_suffix(".partial")
             shutil.copyfile(archive, partial)   # the cache may sit on another file system than tmp
             os.replace(partial, target)
+            seal(target)
     return BuildResult(name, fmi_version, target, compiled=True, interface=interface)
 
 
@@ -596,7 +624,7 @@ def build_status(name: str, fmi_version: int) -> str:
     """``current``, ``stale`` (an older build is cached) or ``not built``."""
     root = source_root()
     target = fmu_cache_path(name, fmi_version, content_hash(name, fmi_version, root))
-    if target.exists():
+    if target.exists() and sealed(target):
         return "current"
     if any(target.parent.glob(f"fmi{fmi_version}-*.fmu")):
         return "stale"

@@ -42,12 +42,12 @@ _VP = ctypes.c_void_p
 
 def _compile(source: Path, target: Path, shared: bool, libs: tuple[str, ...] = ()) -> Path:
     """Compile one C file into ``target`` (content-addressed by the caller), atomically."""
-    from .fmu_build import _locked, find_compiler
+    from .fmu_build import _locked, find_compiler, seal, sealed
 
     cc = find_compiler()
     flags = ["-std=c99", "-O2", "-Wall"] + (["-fPIC", "-shared"] if shared else [])
     with _locked(target.parent / f".{target.stem}.lock"):
-        if target.exists():
+        if target.exists() and sealed(target):
             return target
         with tempfile.TemporaryDirectory(prefix="cosim-native-") as tmp:
             out = Path(tmp) / target.name
@@ -62,6 +62,7 @@ def _compile(source: Path, target: Path, shared: bool, libs: tuple[str, ...] = (
             partial.write_bytes(out.read_bytes())
             partial.chmod(0o755)
             os.replace(partial, target)
+            seal(target)
     return target
 
 
@@ -72,7 +73,9 @@ def _artifact(stem: str, suffix: str, shared: bool, libs: tuple[str, ...] = ()) 
     h = hashlib.sha256(source.read_bytes())
     h.update(f"{find_compiler()}|{shared}|{libs}|{sys.platform}".encode())
     target = cache_root() / "native" / f"{stem}-{h.hexdigest()[:16]}{suffix}"
-    return target if target.exists() else _compile(source, target, shared, libs)
+    from .fmu_build import sealed
+
+    return target if target.exists() and sealed(target) else _compile(source, target, shared, libs)
 
 
 def _load() -> ctypes.CDLL:

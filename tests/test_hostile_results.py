@@ -543,3 +543,27 @@ def test_a_read_only_file_system_is_one_line(tmp_path):
         subprocess.run(["umount", "-l", str(mount)], capture_output=True)
     assert_refused(run, 2, r"cannot create the run folder: Read-only file system")
     assert_refused(sweep, 2, r"cannot create the sweep folder: Read-only file system")
+
+
+def test_a_damaged_fmu_or_native_library_in_the_cache_is_built_again_not_run(tmp_path, monkeypatch):
+    """The cache is checked against the SHA-256 recorded when each file was built: a flipped byte in the
+    cached FMU or in the native stepper is rebuilt, and the run gives the numbers of an intact cache.
+    (The runs are processes of their own: this one must not map the library that the test damages.)"""
+    from cosim import fmu_build, native
+
+    cache = tmp_path / "cache"
+    monkeypatch.setenv("COSIM_CACHE_DIR", str(cache))
+    recipe = small(tmp_path, trials=3)
+    assert_ok(cosim_process(["run", recipe, "--output", tmp_path / "before", "-q"], cwd=tmp_path))
+    fmu = fmu_build.build_fmu("lti", 2).path
+    library = next((cache / "native").glob("stepper-*" + native._SUFFIX))
+    good = fmu.read_bytes(), library.read_bytes()
+    _flip_byte(fmu)
+    _flip_byte(library)
+    assert not fmu_build.sealed(fmu) and not fmu_build.sealed(library)
+    assert fmu_build.build_fmu("lti", 2).compiled
+    assert native._artifact("stepper", native._SUFFIX, shared=True) == library
+    assert (fmu.read_bytes(), library.read_bytes()) == good      # reproducible builds: the same bytes again
+    assert fmu_build.sealed(fmu) and fmu_build.sealed(library)
+    assert_ok(cosim_process(["run", recipe, "--output", tmp_path / "after", "-q"], cwd=tmp_path))
+    assert trials_of(tmp_path / "after").equals(trials_of(tmp_path / "before"))
