@@ -357,15 +357,21 @@ class Folder:
 
     # -- files ---------------------------------------------------------------------------------------
 
+    def subfolder(self, relative: str) -> Path:
+        """A folder inside this one (created), or ResultsError."""
+        target = self.path / relative
+        try:
+            target.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ResultsError(f"{target}: cannot create the folder: {exc.strerror or exc}") from None
+        return target
+
     def write(self, relative: str, data: bytes, *, checksum: bool = True, save: bool = True,
               sync: bool = True) -> str:
         """Write a file atomically and enter it in the manifest once it has landed; its SHA-256."""
         target = self.path / relative
         if target.parent != self.path and not target.parent.is_dir():
-            try:
-                target.parent.mkdir(parents=True, exist_ok=True)
-            except OSError as exc:
-                raise ResultsError(f"{target.parent}: cannot create the folder: {exc.strerror or exc}") from None
+            self.subfolder(str(Path(relative).parent))
         write_atomic(target, data, sync=sync)
         digest = sha256_bytes(data) if checksum else None
         self.record(relative, digest, save=save)

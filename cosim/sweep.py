@@ -324,7 +324,7 @@ def run_sweep(recipe, *, runs: int | None = None, grid: dict | None = None, work
 
     folder = Folder.claim(path, "sweep", provenance, reuse=None if fresh else reuse)
     try:
-        (folder.path / "jobs").mkdir(exist_ok=True)
+        folder.subfolder("jobs")
         records = {key: table for key, table in _jobs_done(folder, len(points)).items() if key[1] < runs}
         todo = list(_chunks(points, runs, records, chunk))
         total = len(points) * runs

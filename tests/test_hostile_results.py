@@ -567,3 +567,63 @@ def test_a_damaged_fmu_or_native_library_in_the_cache_is_built_again_not_run(tmp
     assert fmu_build.sealed(fmu) and fmu_build.sealed(library)
     assert_ok(cosim_process(["run", recipe, "--output", tmp_path / "after", "-q"], cwd=tmp_path))
     assert trials_of(tmp_path / "after").equals(trials_of(tmp_path / "before"))
+
+
+def _replace_with_dir(path: Path) -> None:
+    if path.is_dir():
+        shutil.rmtree(path)
+    else:
+        path.unlink()
+    path.mkdir()
+
+
+def _replace_with_file(path: Path) -> None:
+    shutil.rmtree(path) if path.is_dir() else path.unlink()
+    path.write_text("not what cosim wrote\n")
+
+
+ODD = {
+    "trials_is_a_file": (lambda out: _replace_with_file(out / "trials"), "Not a directory"),
+    "lock_is_a_folder": (lambda out: _replace_with_dir(out / LOCK), "cannot create the folder's lock: Is a directory"),
+    "manifest_is_a_folder": (lambda out: _replace_with_dir(out / MANIFEST), r"cannot read the manifest \(Is a directory\)"),
+    "summary_is_a_folder": (lambda out: _replace_with_dir(out / "summary.json"),
+                            "summary.json: cannot remove the earlier result: Is a directory"),
+}
+
+
+@pytest.mark.parametrize("again", ["fresh", "resume"])
+@pytest.mark.parametrize("odd", list(ODD), ids=list(ODD))
+def test_a_run_folder_in_an_odd_state_is_one_line(odd, again, tmp_path):
+    recipe = small(tmp_path, trials=3)
+    out = tmp_path / "out"
+    assert_ok(cli(["run", recipe, "--output", out, "--trials", "2", "-q"], cwd=tmp_path))
+    damage, expected = ODD[odd]
+    damage(out)
+    argv = ["run", recipe, "--output", out, "-q"] if again == "fresh" else ["run", "--resume", out, "--trials", "3", "-q"]
+    outcome = cli(argv, cwd=tmp_path)
+    if again == "resume" and odd == "summary_is_a_folder":   # it resumes (the manifest is the record) ...
+        assert_refused(outcome, 2, "summary.json: cannot write: Is a directory — the 3 completed trial")
+        assert_trials_intact(out, 3)                           # ... and says that it cannot write the summary
+        return
+    assert_refused(outcome, 2, expected if again == "fresh" or odd != "trials_is_a_file" else "cannot read")
+
+
+def test_a_symlink_in_a_run_folder_never_leads_cosim_to_the_users_file(tmp_path):
+    recipe = small(tmp_path, trials=2)
+    out = tmp_path / "out"
+    assert_ok(cli(["run", recipe, "--output", out, "-q"], cwd=tmp_path))
+    victim = tmp_path / "victim.txt"
+    victim.write_text("mine\n")
+    (out / "summary.json").unlink()
+    (out / "summary.json").symlink_to(victim)
+    (out / "metrics.parquet").unlink()
+    (out / "metrics.parquet").symlink_to(victim)
+    assert_ok(cli(["run", recipe, "--output", out, "-q"], cwd=tmp_path))
+    assert victim.read_text() == "mine\n"
+    assert not (out / "summary.json").is_symlink() and json.loads((out / "summary.json").read_text())["trials_done"] == 2
+
+
+def test_a_sweep_whose_jobs_folder_is_a_file_is_one_line(swept, tmp_path):
+    out, recipe = swept
+    _replace_with_file(out / "jobs")
+    assert_refused(cli(["sweep", recipe, "--output", out, "--fresh", "-q"], cwd=tmp_path), 2, "Not a directory")
