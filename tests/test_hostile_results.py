@@ -627,3 +627,31 @@ def test_a_sweep_whose_jobs_folder_is_a_file_is_one_line(swept, tmp_path):
     out, recipe = swept
     _replace_with_file(out / "jobs")
     assert_refused(cli(["sweep", recipe, "--output", out, "--fresh", "-q"], cwd=tmp_path), 2, "Not a directory")
+
+
+def test_kill_9_mid_run_then_resume_gives_the_uninterrupted_result(tmp_path):
+    """SIGKILL gives cosim no chance to tidy up: whatever the manifest lists is intact, a trial file that
+    landed after the manifest's last save is not trusted, and the resumed run equals an unbroken one."""
+    import signal
+
+    recipe = small(tmp_path, trials=300)
+    whole, cut = tmp_path / "whole", tmp_path / "cut"
+    assert_ok(cli(["run", recipe, "--output", whole, "-q"], cwd=tmp_path))
+    process = subprocess.Popen([sys.executable, "-m", "cosim", "run", str(recipe), "--output", str(cut), "-q"],
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not (cut / "trials" / "trial_00060.parquet").exists():
+        time.sleep(0.002)
+    process.send_signal(signal.SIGKILL)
+    process.wait(timeout=30)
+    manifest = json.loads((cut / MANIFEST).read_text())
+    listed = sorted(k for k in manifest["files"] if k.startswith("trials/"))
+    if len(listed) >= 300:
+        pytest.skip("the run finished before the kill arrived")
+    resumed = cli(["run", "--resume", cut, "-q"], cwd=tmp_path)
+    if not listed:
+        assert_refused(resumed, 2, "no completed trial to resume from")
+        return
+    assert_ok(resumed)
+    assert trials_of(cut).equals(trials_of(whole))
+    assert pd.read_parquet(cut / "metrics.parquet").equals(pd.read_parquet(whole / "metrics.parquet"))
