@@ -130,7 +130,7 @@ def open_recipe_plant(recipe: Recipe) -> FmuPlant:
     try:
         return open_plant(fmu, fmi_version=spec.fmi_version, inputs=spec.ilc_input, measured=spec.measured,
                           controlled=spec.controlled, parameters=spec.parameters, step=spec.step, units=spec.units,
-                          isolate=spec.isolate)
+                          isolate=spec.isolate, timeout=spec.timeout)
     except CosimError as exc:
         raise type(exc)(f"{recipe.path}: [plant] {exc}") from None
 
@@ -376,8 +376,8 @@ def _trials(recipe: Recipe, prepared: Prepared, n_trials: int, run_index: int, s
             policy = learner.in_trial(k, u) if hasattr(learner, "in_trial") else None
             try:
                 trial = plant.run_trial(offset + u, t0=0.0, feedback=_Offset(policy, offset) if policy else None)
-            except PlantError as exc:
-                raise PlantError(f"trial {k}: {exc}") from None
+            except PlantError as exc:   # keeps the class: FmuFailure (exit 4) stays one
+                raise type(exc)(f"trial {k}: {exc}") from None
             if policy is not None:
                 u = trial.inputs - offset          # what the learner applied, sample by sample
             y, z = trial.measured, trial.controlled

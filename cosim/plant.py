@@ -33,7 +33,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import PlantError, did_you_mean
+from .errors import FmuFailure, PlantError, did_you_mean
+from .fmulog import FmuLog
 
 
 @dataclass(frozen=True)
@@ -338,8 +339,7 @@ class FmuPlant:
         self.label = label or self.path.name
         if not self.path.is_file():
             raise PlantError(f"{self.path}: no such FMU file")
-        self.log: list[tuple[int, str, str]] = []
-        self.log_sink = None     # a file that also gets every FMU log line as it arrives
+        self.log = FmuLog()      # bounded: the first and last lines of each trial (cosim.fmulog)
         try:
             md = read_description(self.path, self.label)
         except PlantError:
@@ -594,11 +594,13 @@ class FmuPlant:
         except PlantError:
             raise
         except Exception as exc:
-            raise self._fault(exc, t0 + n * h if "n" in locals() else t0) from None
+            n = locals().get("n")
+            raise self._fault(exc, t0 + n * h if n is not None else t0, u[n] if n is not None else None) from None
 
     def _begin(self, t0: float) -> None:
         """Reset (after the first trial), set the parameters and enter initialization mode at ``t0``."""
         fmi = self._fmi
+        self.log.new_trial()
         if not self._fresh:
             fmi.reset()
         self._fresh = False
@@ -611,7 +613,11 @@ class FmuPlant:
         for name, value in self.parameters.items():
             v = self.variables[name]
             if v.causality != "structuralParameter":
-                fmi.set_scalar(v.type, v.vr, value)
+                try:
+                    fmi.set_scalar(v.type, v.vr, value)
+                except Exception as exc:   # the recipe's value, refused: a user error, not the FMU failing
+                    raise PlantError(f"{self.label}: parameter '{name}' = {value!r} was refused: "
+                                     f"{str(exc).rstrip('.')}{self._last_log()}") from None
         fmi.enter_init(t0)
 
     def _native_stepper(self):
@@ -657,14 +663,20 @@ class FmuPlant:
         except PlantError:
             raise
         except Exception as exc:
-            raise self._fault(exc, t0 + n * self.step if n is not None else t0) from None
+            raise self._fault(exc, t0 + n * self.step if n is not None else t0,
+                              u[n] if n is not None and 0 <= n < len(u) else None) from None
 
-    def _fault(self, exc: Exception, t: float) -> PlantError:
-        """One line for a failed FMI call at trial time t: the call, when, and what the FMU said."""
+    def _fault(self, exc: Exception, t: float, u_row=None) -> PlantError:
+        """One line for a failed FMI call at trial time t: the call, when, and what the FMU said.
+
+        A call that fails while the trial runs is the FMU failing (:class:`FmuFailure`, exit code 4) —
+        unless the input of that sample (``u_row``) is not finite: an FMU that refuses inf or nan is
+        right to, and the fault is the learner's (a :class:`PlantError`, exit code 2)."""
         text = str(exc).rstrip(".")
         when = (f"in the step from t = {t:.6g} s to {t + self.step:.6g} s" if "DoStep" in text or isinstance(exc, _StepFailed)
                 else f"at trial time t = {t:.6g} s")
-        return PlantError(f"{self.label}: {text} ({when}){self._last_log()}")
+        cls = PlantError if u_row is not None and not np.isfinite(u_row).all() else FmuFailure
+        return cls(f"{self.label}: {text} ({when}){self._last_log()}")
 
     def run_trial(self, u, t0: float | None = None, feedback=None) -> Trial:
         """Run one trial from the input array ``u`` (shape (N,) or (N, n_inputs)).
@@ -698,18 +710,11 @@ class FmuPlant:
     # -- logging and life cycle --------------------------------------------------------------
 
     def _record_log(self, status, category, message) -> None:
-        def text(x):
-            return x.decode("utf-8", "replace") if isinstance(x, bytes) else str(x)
-
-        self.log.append((int(status), text(category), text(message)))
-        del self.log[:-200]
-        if self.log_sink is not None:      # an isolated plant's parent reads this after a crash
-            self.log_sink.write(f"{int(status)}\t{text(message)}\n")
-            self.log_sink.flush()
+        self.log.append(status, category, message)
 
     def _last_log(self) -> str:
-        errors = [m for s, _, m in self.log if s >= 2]
-        return f"; the FMU says: {errors[-1]}" if errors else ""
+        error = self.log.last_error()
+        return f"; the FMU says: {error}" if error else ""
 
     def close(self) -> None:
         fmi = getattr(self, "_fmi", None)
@@ -752,13 +757,16 @@ def _coerce(label: str, name: str, vtype: str, value):
 def open_plant(plant: str | Path, *, fmi_version: int | None = None, inputs: Sequence[str] | None = None,
                measured: Sequence[str] | None = None, controlled: Sequence[str] | None = None,
                parameters: Mapping[str, object] | None = None, step: float | None = None,
-               units: Mapping[str, str] | None = None, isolate: str = "auto") -> FmuPlant:
+               units: Mapping[str, str] | None = None, isolate: str = "auto",
+               timeout: float | None = None) -> FmuPlant:
     """Open a bundled plant by name (building its FMU on first use) or any ``.fmu`` by path.
 
     A bundled plant's inputs, measured and controlled outputs default to the ``[io]`` table of its
     ``variables.toml``; ``fmi_version`` (2 or 3, default 2) picks which of its two builds to run.
     ``isolate``: ``"auto"`` runs FMUs not built by this project in a child process
-    (cosim.isolation), ``"always"`` every FMU, ``"never"`` none.
+    (cosim.isolation), ``"always"`` every FMU, ``"never"`` none.  ``timeout``: the wall-clock limit in
+    seconds of opening and of each trial of an isolated FMU (default: derived from the first trial,
+    see :func:`cosim.isolation.trial_limit`); an FMU in this process cannot be stopped, so it has none.
     """
     from . import fmu_build
 
@@ -766,21 +774,24 @@ def open_plant(plant: str | Path, *, fmi_version: int | None = None, inputs: Seq
     if text.endswith(".fmu") or Path(text).is_file():
         if fmi_version is not None:
             raise PlantError(f"{text}: fmi_version is only for bundled plants; a .fmu file has its own")
-        cls = FmuPlant
         if isolate in ("auto", "always"):
-            from .isolation import IsolatedPlant as cls
-        return cls(fmu=text, inputs=inputs, measured=measured, controlled=controlled, parameters=parameters,
-                   step=step, units=units)
+            from .isolation import IsolatedPlant
+
+            return IsolatedPlant(fmu=text, inputs=inputs, measured=measured, controlled=controlled,
+                                 parameters=parameters, step=step, units=units, timeout=timeout)
+        return FmuPlant(fmu=text, inputs=inputs, measured=measured, controlled=controlled, parameters=parameters,
+                        step=step, units=units)
     fmu_build.check_plant_name(text)
     table = fmu_build.load_table(text)
     built = fmu_build.build_fmu(text, fmi_version or 2)
-    cls = FmuPlant
+    kwargs = dict(fmu=built.path, inputs=inputs or table.io.get("ilc_input"),
+                  measured=measured or table.io.get("measured"), controlled=controlled or table.io.get("controlled"),
+                  parameters=parameters, step=step, label=f"plant '{text}' (FMI {built.fmi_version}.0)", units=units)
     if isolate == "always":
-        from .isolation import IsolatedPlant as cls
-    return cls(fmu=built.path, inputs=inputs or table.io.get("ilc_input"),
-                    measured=measured or table.io.get("measured"), controlled=controlled or table.io.get("controlled"),
-                    parameters=parameters, step=step, label=f"plant '{text}' (FMI {built.fmi_version}.0)",
-                    units=units)
+        from .isolation import IsolatedPlant
+
+        return IsolatedPlant(**kwargs, timeout=timeout)
+    return FmuPlant(**kwargs)
 
 
 def check_plant(plant: FmuPlant, n_samples: int = 200, seed: int = 0) -> None:

@@ -178,6 +178,10 @@ class PlantSection:
             "by cosim"))
     units: dict = field(default_factory=dict, metadata=_meta(
         doc="the unit expected of a variable, by name (e.g. { arm_angle = \"rad\" }); a mismatch is an error"))
+    timeout: float | None = field(default=None, metadata=_meta(
+        unit="s", doc="wall-clock limit of opening an isolated FMU and of each of its trials; past it the FMU's "
+                      "process is killed and the run fails (exit 4). Default: 60 s for opening and the first trial, "
+                      "then max(10 s, 20 x the first trial's time)", gt=0.0))
 
 
 @dataclass(frozen=True)

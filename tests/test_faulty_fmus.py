@@ -101,15 +101,15 @@ kind = "point_to_point"
 kind = "heuristic"
 """
 
-# fault -> (parameters, exit code, what the one line must say besides "trial 3" and the FMU's name)
+# fault -> (parameters, exit code (4: the FMU failed), what the one line must say besides "trial 3" and the FMU's name)
 RUN_FAULTS = {
-    "error_step": ("fail_trial = 3, fail_step = 20", 2,
+    "error_step": ("fail_trial = 3, fail_step = 20", 4,
                    ["(in the step from t = 2 s to 2.1 s)", "the FMU says: injected fault: doStep 20 of trial 3 (from t = 2 s) "
                                             "fails with status 3"]),
-    "nan_output": ("nan_trial = 3, nan_time = 1.5", 2,
+    "nan_output": ("nan_trial = 3, nan_time = 1.5", 4,
                    ["(in the step from t = 1.4 s to 1.5 s)", "the FMU says: output y is nan at t = 1.5 s"]),
-    "native_crash": ("crash_trial = 3, crash_step = 20", 2, ["killed by SIGSEGV"]),
-    "native_crash_abort": ("crash_trial = 3, crash_step = 20, how = 1", 2, ["killed by SIGABRT"]),
+    "native_crash": ("crash_trial = 3, crash_step = 20", 4, ["killed by SIGSEGV"]),
+    "native_crash_abort": ("crash_trial = 3, crash_step = 20, how = 1", 4, ["killed by SIGABRT"]),
 }
 
 
@@ -157,7 +157,7 @@ def test_a_native_crash_leaves_no_extraction_folder(tmp_path, corpus):
     tmpdir.mkdir()
     result = subprocess.run([sys.executable, "-m", "cosim", "run", str(recipe), "--output", str(tmp_path / "run"),
                              "-q"], capture_output=True, text=True, env={**os.environ, "TMPDIR": str(tmpdir)})
-    assert result.returncode == 2 and "killed by SIGSEGV" in result.stderr, result.stderr
+    assert result.returncode == 4 and "killed by SIGSEGV" in result.stderr, result.stderr
     assert "its last log line: injected crash" in result.stderr    # what the FMU said just before it died
     assert files_under(tmpdir) == []
 
