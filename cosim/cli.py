@@ -1,11 +1,19 @@
-"""The ``cosim`` command line.  User errors print one line and exit with code 2."""
+"""The ``cosim`` command line.  User errors print one line and exit with code 2.
+
+Ctrl-C (SIGINT) and SIGTERM end any command within about two seconds with one line, exit code 130
+or 143 (:func:`cosim.watchdog.stop_signals`): both raise in the main thread, an isolated FMU's
+process group is killed on the way out, a native trial notices between chunks of samples, and an
+in-process FMU stuck in one FMI call is left behind by ``os._exit`` after 1.5 s.  A run's completed
+trials are on disk either way.
+"""
 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 
-from .errors import CosimError
+from .errors import EXIT_INTERRUPTED, EXIT_TERMINATED, CosimError
 
 
 def _fmus_build(args) -> int:
@@ -55,14 +63,16 @@ def _run(args) -> int:
     else:
         raise CosimError("cosim run: expected a RECIPE file, or --resume RUN_DIR")
     target = Path(output or recipe.run.output or Path("runs") / recipe.run.name)
+    from . import watchdog
+
+    watchdog.describe = lambda signum: _stopped_line(signum == signal.SIGTERM, target)
     try:
         result = run_recipe(recipe, trials=trials, output=target, quiet=args.quiet, spawn=args.spawn,
                             connect=args.connect, resume=bool(args.resume))
-    except KeyboardInterrupt:
-        done = len(list((target / "trials").glob("trial_*.parquet")))
-        print(f"cosim: interrupted; the {done} completed trial(s) are in {target}; continue with: "
-              f"cosim run --resume {target}", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        terminated = isinstance(exc, watchdog.Terminated)
+        print(_stopped_line(terminated, target), file=sys.stderr)
+        return EXIT_TERMINATED if terminated else EXIT_INTERRUPTED
     except CosimError as exc:
         done = len(list((target / "trials").glob("trial_*.parquet")))
         if done:
@@ -75,6 +85,13 @@ def _run(args) -> int:
             f"results in {result.output}")
     print(line, file=sys.stderr if result.exit_code else sys.stdout)
     return result.exit_code
+
+
+def _stopped_line(terminated: bool, target) -> str:
+    """The one line of a run stopped by SIGTERM or Ctrl-C: where its completed trials are."""
+    done = len(list((target / "trials").glob("trial_*.parquet")))
+    return (f"cosim: {'terminated' if terminated else 'interrupted'}; the {done} completed trial(s) are in {target}; "
+            f"continue with: cosim run --resume {target}")
 
 
 def _grid(items: list[str]) -> dict:
@@ -207,14 +224,20 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    from .watchdog import Terminated, stop_signals
+
     try:
-        return args.func(args)
+        with stop_signals():
+            return args.func(args)
     except CosimError as exc:
         print(f"cosim: error: {exc}", file=sys.stderr)
         return exc.exit_code
+    except Terminated:
+        print("cosim: terminated", file=sys.stderr)
+        return EXIT_TERMINATED
     except KeyboardInterrupt:
         print("cosim: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
     except BrokenPipeError:        # e.g. cosim inspect X | head: the reader has what it wanted
         import os
 

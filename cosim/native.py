@@ -79,7 +79,8 @@ def _load() -> ctypes.CDLL:
     """Build (if needed) and load the native library, declaring its functions' argument types."""
     lib = ctypes.CDLL(str(_artifact("stepper", _SUFFIX, shared=True)))
     stepper_args = [_VP, _VP, _VP, _VP, _VP, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p, ctypes.c_size_t,
-                    _DOUBLES, _DOUBLES, ctypes.c_int64, ctypes.c_double, ctypes.c_double, _I64P, _INTP]
+                    _DOUBLES, _DOUBLES, ctypes.c_int64, ctypes.c_double, ctypes.c_double, ctypes.c_int64,
+                    ctypes.c_int64, _I64P, _INTP]
     for name in ("cosim_run_fmi2", "cosim_run_fmi3"):
         fn = getattr(lib, name)
         fn.argtypes, fn.restype = stepper_args, ctypes.c_int
@@ -90,7 +91,8 @@ def _load() -> ctypes.CDLL:
     lib.cosim_fnoilc_xi.restype = None
     policy_args = [_VP, _VP, _VP, _VP, _VP, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p, ctypes.c_size_t,
                    _DOUBLES, _DOUBLES, _DOUBLES, ctypes.c_int64, ctypes.c_double, ctypes.c_double,
-                   ctypes.POINTER(FnoilcChannel), ctypes.c_int, ctypes.c_int, _DOUBLES, _DOUBLES, _I64P, _INTP]
+                   ctypes.POINTER(FnoilcChannel), ctypes.c_int, ctypes.c_int, _DOUBLES, _DOUBLES, ctypes.c_int64,
+                   ctypes.c_int64, _I64P, _INTP]
     for name in ("cosim_fnoilc_trial_fmi2", "cosim_fnoilc_trial_fmi3"):
         fn = getattr(lib, name)
         fn.argtypes, fn.restype = policy_args, ctypes.c_int
@@ -128,6 +130,11 @@ def address(fn) -> int:
 
 # --- the calls ------------------------------------------------------------------------------------
 
+#: samples per native call: a trial runs in chunks of this many, returning to Python in between so that
+#: Ctrl-C and SIGTERM are handled within one chunk (10 000 samples: 0.3 ms of lti, 0.13 s of
+#: robot_joints, the slowest bundled plant at 12.6 µs a sample; the call itself costs ~2 µs)
+CHUNK = 10_000
+
 FMI_CALLS = {2: ("fmi2SetReal", "fmi2ExitInitializationMode", "fmi2GetReal", "fmi2DoStep"),
              3: ("fmi3SetFloat64", "fmi3ExitInitializationMode", "fmi3GetFloat64", "fmi3DoStep")}
 
@@ -146,21 +153,35 @@ class Stepper:
         self._names = names
         self._fail_sample, self._fail_call = ctypes.c_int64(), ctypes.c_int()
 
-    def run(self, u: np.ndarray, out: np.ndarray, t0: float, h: float) -> tuple[int, int, str]:
-        """Run one trial from the initialization mode on; returns (status, failing sample, FMI call)."""
-        status = self._fn(*self._pointers, self._component, ctypes.addressof(self._vr_in), len(self._vr_in),
-                          ctypes.addressof(self._vr_out), len(self._vr_out), u, out, len(u), t0, h,
-                          ctypes.byref(self._fail_sample), ctypes.byref(self._fail_call))
+    def run(self, u: np.ndarray, out: np.ndarray, t0: float, h: float, chunk: int | None = None
+            ) -> tuple[int, int, str]:
+        """Run one trial from the initialization mode on, ``chunk`` samples a call (default
+        :data:`CHUNK`); returns (status, failing sample, FMI call).  Between calls Python runs: a
+        signal's handler raises there, with the trial half done (the next trial resets the FMU)."""
+        chunk = chunk or CHUNK
+        for begin in range(0, len(u), chunk):
+            status = self._fn(*self._pointers, self._component, ctypes.addressof(self._vr_in), len(self._vr_in),
+                              ctypes.addressof(self._vr_out), len(self._vr_out), u, out, len(u), t0, h,
+                              begin, min(len(u), begin + chunk),
+                              ctypes.byref(self._fail_sample), ctypes.byref(self._fail_call))
+            if status:
+                break
         return self._outcome(status)
 
     def run_fnoilc(self, plan: FnoilcPlan, applied: np.ndarray, out: np.ndarray, t0: float,
-                   h: float) -> tuple[int, int, str]:
+                   h: float, chunk: int | None = None) -> tuple[int, int, str]:
         """Run one trial under ``plan``'s in-trial policy: ``applied`` (N, n_in) receives the inputs set,
-        ``out`` the recorded outputs, the plan's arrays the policy's u and state estimates."""
-        status = self._fn_fnoilc(*self._pointers, self._component, ctypes.addressof(self._vr_in), len(self._vr_in),
-                                 ctypes.addressof(self._vr_out), len(self._vr_out), plan.offset, applied, out,
-                                 len(applied), t0, h, plan.channels, len(plan.channels), int(plan.first),
-                                 plan.u_prev, plan.u, ctypes.byref(self._fail_sample), ctypes.byref(self._fail_call))
+        ``out`` the recorded outputs, the plan's arrays the policy's u and state estimates.  In chunks,
+        as :meth:`run` (the policy's estimate lives in the plan's arrays between calls)."""
+        chunk = chunk or CHUNK
+        for begin in range(0, len(applied), chunk):
+            status = self._fn_fnoilc(*self._pointers, self._component, ctypes.addressof(self._vr_in),
+                                     len(self._vr_in), ctypes.addressof(self._vr_out), len(self._vr_out), plan.offset,
+                                     applied, out, len(applied), t0, h, plan.channels, len(plan.channels),
+                                     int(plan.first), plan.u_prev, plan.u, begin, min(len(applied), begin + chunk),
+                                     ctypes.byref(self._fail_sample), ctypes.byref(self._fail_call))
+            if status:
+                break
         return self._outcome(status)
 
     def _outcome(self, status: int) -> tuple[int, int, str]:

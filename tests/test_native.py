@@ -296,3 +296,37 @@ def test_without_the_native_library_the_policy_runs_sample_by_sample(monkeypatch
         assert _close(slow.inputs, reference.inputs, 1e-12) and not np.array_equal(slow.inputs, u)
     finally:
         plant.close()
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_a_trial_longer_than_a_chunk_is_bit_identical_to_one_call_and_to_python(version, monkeypatch):
+    """A native trial runs in chunks of native.CHUNK samples (so signals are handled in between); the
+    FMU keeps its state across calls and sample n depends only on n, so any chunking gives the same
+    bits as one call and as the Python loop."""
+    with open_plant("two_mass", fmi_version=version) as plant:
+        n = 2 * native.CHUNK + 123                               # three chunks, the last one short
+        u = _input(plant, n)
+        chunked = plant.run_trial(u)
+        monkeypatch.setattr(native, "CHUNK", n)                  # the whole trial in one call
+        whole = plant.run_trial(u)
+        monkeypatch.setattr(native, "CHUNK", 7)                  # chunk edges everywhere
+        odd = plant.run_trial(u)
+        plant.native = False
+        slow = plant.run_trial(u)
+    _assert_same_trial(chunked, whole)
+    _assert_same_trial(odd, whole)
+    _assert_same_trial(slow, whole)
+
+
+def test_the_in_trial_policy_in_chunks_is_bit_identical_to_one_call(monkeypatch):
+    """F-NOILC's native in-trial loop keeps its estimate in the plan's arrays between chunks."""
+    monkeypatch.setattr(native, "CHUNK", 7)
+    odd, x_odd, calls = _fnoilc_run(2, True, monkeypatch)      # undoes the patch when done
+    whole, x_whole, _ = _fnoilc_run(2, True, monkeypatch)
+    assert calls > 0
+    for a, b in zip(odd, whole):
+        for name in b:
+            assert np.array_equal(a[name], b[name]), name
+    for per_trial_odd, per_trial_whole in zip(x_odd, x_whole):       # per trial, per channel
+        for a, b in zip(per_trial_odd, per_trial_whole):
+            assert np.array_equal(a, b)

@@ -11,7 +11,12 @@
  *    and the same policy replayed over recorded outputs (for --resume).
  *
  * Status convention of the steppers: returns the first FMI status > 1 (warning is not a failure, as
- * in fmpy) or 0; *fail_sample and *fail_call say where (call: 0 set, 1 exitInit, 2 get, 3 doStep). */
+ * in fmpy) or 0; *fail_sample and *fail_call say where (call: 0 set, 1 exitInit, 2 get, 3 doStep).
+ *
+ * Chunks: a stepper runs samples n_begin .. n_end - 1 of a trial of n_samples samples (0 and
+ * n_samples: the whole trial).  The FMU keeps its state between calls and every sample depends only
+ * on its global index n, so consecutive chunks give the unchunked trial bit for bit; the caller
+ * (cosim.native.Stepper) returns to Python between chunks, where Ctrl-C and SIGTERM are handled. */
 #include <stdbool.h>
 #include <stddef.h>
 #include <stdint.h>
@@ -29,13 +34,13 @@ typedef int (*fmi3DoStepT)(void *, double, double, bool, bool *, bool *, bool *,
 int cosim_run_fmi2(void *set_real, void *get_real, void *do_step, void *exit_init, void *c,
                    const unsigned int *vr_in, size_t n_in, const unsigned int *vr_out, size_t n_out,
                    const double *u, double *y, int64_t n_samples, double t0, double h,
-                   int64_t *fail_sample, int *fail_call) {
+                   int64_t n_begin, int64_t n_end, int64_t *fail_sample, int *fail_call) {
     fmi2SetRealT set = (fmi2SetRealT)set_real;
     fmi2GetRealT get = (fmi2GetRealT)get_real;
     fmi2DoStepT step = (fmi2DoStepT)do_step;
     fmiExitInitT exit_ = (fmiExitInitT)exit_init;
     int status;
-    for (int64_t n = 0; n < n_samples; n++) {
+    for (int64_t n = n_begin; n < n_end; n++) {
         if ((status = set(c, vr_in, n_in, u + n * (int64_t)n_in)) > 1) FAIL(0);
         if (n == 0 && (status = exit_(c)) > 1) FAIL(1);
         if ((status = get(c, vr_out, n_out, y + n * (int64_t)n_out)) > 1) FAIL(2);
@@ -47,7 +52,7 @@ int cosim_run_fmi2(void *set_real, void *get_real, void *do_step, void *exit_ini
 int cosim_run_fmi3(void *set_float64, void *get_float64, void *do_step, void *exit_init, void *c,
                    const uint32_t *vr_in, size_t n_in, const uint32_t *vr_out, size_t n_out,
                    const double *u, double *y, int64_t n_samples, double t0, double h,
-                   int64_t *fail_sample, int *fail_call) {
+                   int64_t n_begin, int64_t n_end, int64_t *fail_sample, int *fail_call) {
     fmi3SetFloat64T set = (fmi3SetFloat64T)set_float64;
     fmi3GetFloat64T get = (fmi3GetFloat64T)get_float64;
     fmi3DoStepT step = (fmi3DoStepT)do_step;
@@ -55,7 +60,7 @@ int cosim_run_fmi3(void *set_float64, void *get_float64, void *do_step, void *ex
     bool event = false, terminate = false, early = false;
     double last = 0.0;
     int status;
-    for (int64_t n = 0; n < n_samples; n++) {
+    for (int64_t n = n_begin; n < n_end; n++) {
         if ((status = set(c, vr_in, n_in, u + n * (int64_t)n_in, n_in)) > 1) FAIL(0);
         if (n == 0 && (status = exit_(c)) > 1) FAIL(1);
         if ((status = get(c, vr_out, n_out, y + n * (int64_t)n_out, n_out)) > 1) FAIL(2);
@@ -211,13 +216,13 @@ int cosim_fnoilc_trial_fmi2(void *set_real, void *get_real, void *do_step, void 
                             const unsigned int *vr_in, size_t n_in, const unsigned int *vr_out, size_t n_out,
                             const double *offset, double *applied, double *y, int64_t n_samples, double t0,
                             double h, const cosim_fnoilc_channel *chs, int c, int first, const double *u_prev,
-                            double *u, int64_t *fail_sample, int *fail_call) {
+                            double *u, int64_t n_begin, int64_t n_end, int64_t *fail_sample, int *fail_call) {
     fmi2SetRealT set = (fmi2SetRealT)set_real;
     fmi2GetRealT get = (fmi2GetRealT)get_real;
     fmi2DoStepT step = (fmi2DoStepT)do_step;
     fmiExitInitT exit_ = (fmiExitInitT)exit_init;
     int status;
-    for (int64_t n = 0; n < n_samples; n++) {
+    for (int64_t n = n_begin; n < n_end; n++) {
         FNOILC_INPUT(n);
         if ((status = set(comp, vr_in, n_in, applied + n * (int64_t)n_in)) > 1) FAIL(0);
         if (n == 0 && (status = exit_(comp)) > 1) FAIL(1);
@@ -232,7 +237,7 @@ int cosim_fnoilc_trial_fmi3(void *set_float64, void *get_float64, void *do_step,
                             const uint32_t *vr_in, size_t n_in, const uint32_t *vr_out, size_t n_out,
                             const double *offset, double *applied, double *y, int64_t n_samples, double t0,
                             double h, const cosim_fnoilc_channel *chs, int c, int first, const double *u_prev,
-                            double *u, int64_t *fail_sample, int *fail_call) {
+                            double *u, int64_t n_begin, int64_t n_end, int64_t *fail_sample, int *fail_call) {
     fmi3SetFloat64T set = (fmi3SetFloat64T)set_float64;
     fmi3GetFloat64T get = (fmi3GetFloat64T)get_float64;
     fmi3DoStepT step = (fmi3DoStepT)do_step;
@@ -240,7 +245,7 @@ int cosim_fnoilc_trial_fmi3(void *set_float64, void *get_float64, void *do_step,
     bool event = false, terminate = false, early = false;
     double last = 0.0;
     int status;
-    for (int64_t n = 0; n < n_samples; n++) {
+    for (int64_t n = n_begin; n < n_end; n++) {
         FNOILC_INPUT(n);
         if ((status = set(comp, vr_in, n_in, applied + n * (int64_t)n_in, n_in)) > 1) FAIL(0);
         if (n == 0 && (status = exit_(comp)) > 1) FAIL(1);
