@@ -25,6 +25,8 @@ TAIL = 100
 _SLOT = 256                       # bytes per line in the ring: status (1), length (2), text (253)
 _HEADER = struct.Struct("<QQ")    # lines logged in this trial, the trial's number (informative)
 _RING_SIZE = _HEADER.size + (HEAD + TAIL) * _SLOT
+_SLOT_HEAD = struct.Struct("<BH")
+_COUNT = struct.Struct("<Q")
 
 
 def _text(x) -> str:
@@ -112,9 +114,8 @@ class LogRing:
         slot = i if i < HEAD else HEAD + (i - HEAD) % TAIL
         data = message.encode("utf-8", "replace")[:_SLOT - 3]
         at = _HEADER.size + slot * _SLOT
-        self._map[at:at + 3] = struct.pack("<BH", min(max(status, 0), 255), len(data))
-        self._map[at + 3:at + 3 + len(data)] = data
-        _HEADER.pack_into(self._map, 0, i + 1, 0)
+        self._map[at:at + 3 + len(data)] = _SLOT_HEAD.pack(status & 0xFF, len(data)) + data
+        _COUNT.pack_into(self._map, 0, i + 1)
 
 
 def read_ring(path: str) -> tuple[int, list[tuple[int, str]]]:

@@ -28,8 +28,10 @@ int model_step(Instance *m, double h) {
     if (s->trial == p->fault_trial && s->steps == p->fault_step) {
         inst_log(m, ST_WARNING, "logStatusWarning", "injected fault: fork() a sleeper, then abort() at doStep %ld of trial %ld (from t = %g s)",
                  s->steps, s->trial, m->time);
-        if (fork() == 0)
+        pid_t child = fork();
+        if (child == 0)
             for (;;) pause();   /* the grandchild: outlives its parent unless killed */
+        inst_log(m, ST_WARNING, "logStatusWarning", "forked process %ld sleeps forever; now abort()", (long)child);
         abort();
     }
     s->x = p->a * s->x + p->b * p->u;
