@@ -115,8 +115,10 @@ def _grid(items: list[str]) -> dict:
 
 def _sweep(args) -> int:
     from .recipe import load_recipe
-    from .sweep import run_sweep
+    from .sweep import check_scheduler_address, run_sweep
 
+    if args.scheduler is not None:
+        check_scheduler_address(args.scheduler)
     recipe = load_recipe(args.recipe)
     result = run_sweep(recipe, runs=args.runs, grid=_grid(args.grid), workers=args.workers,
                        scheduler=args.scheduler, output=args.output, trials=args.trials, quiet=args.quiet)

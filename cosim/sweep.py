@@ -21,6 +21,7 @@ import copy
 import itertools
 import math
 import os
+import re
 import sys
 import tomllib
 import typing
@@ -246,16 +247,81 @@ def run_sweep(recipe, *, runs: int | None = None, grid: dict | None = None, work
     return SweepResult(output=folder, points=points, stats=stats, failures=failures, table=table)
 
 
+#: seconds to connect to a Dask scheduler, all in (a port that accepts but never answers included)
+CONNECT_LIMIT = 10.0
+
+_ADDRESS = re.compile(r"(?:(?P<scheme>tcp|tls)://)?(?P<host>\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+):(?P<port>[0-9]{1,5})")
+
+
+def check_scheduler_address(address: str) -> str:
+    """``address`` if it is a Dask scheduler address cosim can connect to, else a one-line CosimError.
+
+    Accepted: ``tcp://HOST:PORT``, ``tls://HOST:PORT``, ``HOST:PORT`` (tcp) and ``inproc://NAME``
+    (a scheduler in this process); PORT is 1..65535, HOST a name, an IPv4 address or ``[IPv6]``."""
+    expected = "expected tcp://HOST:PORT, tls://HOST:PORT, HOST:PORT or inproc://NAME"
+    if address.startswith("inproc://") and len(address) > len("inproc://"):
+        return address
+    match = _ADDRESS.fullmatch(address)
+    if match is None:
+        raise CosimError(f"--scheduler {address!r}: not a Dask scheduler address: {expected}")
+    if not 1 <= int(match["port"]) <= 65535:
+        raise CosimError(f"--scheduler {address!r}: port {int(match['port'])} is out of range: {expected} "
+                         "with PORT 1..65535")
+    return address
+
+
+def _connect(scheduler: str):
+    """A dask.distributed Client of ``scheduler`` within CONNECT_LIMIT seconds, or a one-line CosimError.
+
+    Client's own ``timeout`` bounds each connection attempt, not the handshake after it: a port that
+    accepts and never answers held it for 54 s.  So the client is made in a daemon thread and waited
+    for with one deadline; a thread still stuck at the deadline is abandoned (it does not keep the
+    process alive) and the sweep stops with exit code 2."""
+    import threading
+
+    from distributed import Client
+
+    outcome: dict = {}
+
+    def connect():
+        try:
+            outcome["client"] = Client(scheduler, timeout=f"{CONNECT_LIMIT:g}s")
+        except BaseException as exc:   # noqa: BLE001 - reported below, in the caller's thread
+            outcome["error"] = exc
+
+    thread = threading.Thread(target=connect, name="cosim-dask-connect", daemon=True)
+    thread.start()
+    thread.join(CONNECT_LIMIT)
+    if thread.is_alive():
+        raise CosimError(f"--scheduler {scheduler}: no answer from a Dask scheduler there within "
+                         f"{CONNECT_LIMIT:g} s (is that port a scheduler's?)")
+    if "error" in outcome:
+        exc = outcome["error"]
+        text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise CosimError(f"--scheduler {scheduler}: cannot connect to a Dask scheduler there ({text})") from None
+    return outcome["client"]
+
+
+def _worker_start(parent: int) -> None:
+    """Each local worker dies with the sweep (SIGKILL when its parent dies: a ``kill -9`` of the sweep
+    leaves no worker computing for nobody), and ignores Ctrl-C: the parent handles it and shuts the
+    pool down."""
+    import signal
+
+    from .watchdog import die_with_parent
+
+    die_with_parent(parent)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def _execute(todo, args, trials, eval_time, workers, scheduler, folder):
     if scheduler:
+        check_scheduler_address(scheduler)
         try:
-            from distributed import Client, as_completed
+            from distributed import as_completed
         except ImportError:
             raise CosimError("--scheduler needs dask.distributed: pip install 'cosim[dask]'") from None
-        try:
-            client = Client(scheduler, timeout="10s")
-        except (OSError, TimeoutError) as exc:
-            raise CosimError(f"--scheduler {scheduler}: cannot connect to a Dask scheduler there ({exc})") from None
+        client = _connect(scheduler)
         try:
             # a cluster's workers may not share this file system: the records come back, the parent writes
             futures = [client.submit(run_chunk, *args, point, runs, trials, eval_time, pure=False)
@@ -281,17 +347,24 @@ def _execute(todo, args, trials, eval_time, workers, scheduler, folder):
         try:
             method = "fork" if "fork" in multiprocessing.get_all_start_methods() and "rerun" not in sys.modules \
                 else "spawn"
-            pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context(method))
+            pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context(method),
+                                       initializer=_worker_start, initargs=(os.getpid(),))
         finally:
             for name, value in saved.items():
                 if value is None:
                     os.environ.pop(name, None)
                 else:
                     os.environ[name] = value
-        with pool:
+        try:
             futures = [pool.submit(run_chunk, *args, point, runs, trials, eval_time, folder) for point, runs in todo]
             for future in as_completed(futures):
                 yield future.result()
+        except BaseException:   # Ctrl-C, SIGTERM, a failure: stop the workers now, not after their chunks
+            for process in list((getattr(pool, "_processes", None) or {}).values()):
+                process.kill()
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+        pool.shutdown()
     else:
         for point, runs in todo:
             yield run_chunk(*args, point, runs, trials, eval_time, folder)

@@ -291,3 +291,94 @@ def test_a_signal_ends_a_run_stuck_in_one_fmi_call_in_process(sig, code, word, t
     assert took <= 2.0 + 0.5, f"{took:.2f} s after the signal"   # the 1.5 s grace, then the exit
     assert_trials_intact(run.run_dir, 2)
     assert_no_process_left(run.tag)
+
+
+# --- sweeps: workers die with the sweep; a scheduler address is checked and has a deadline ------------
+
+SWEEP = """[run]
+trials = 20
+[plant]
+fmu = "lti"
+ilc_enters = "input"
+[reference]
+samples = 200000
+kind = "point_to_point"
+[learner]
+kind = "heuristic"
+[log]
+rerun = false
+plot = false
+[sweep]
+runs = 8
+"""
+
+
+def _running(processes: list[psutil.Process]) -> list[psutil.Process]:
+    alive = []
+    for proc in processes:
+        try:
+            if proc.status() != psutil.STATUS_ZOMBIE:
+                alive.append(proc)
+        except psutil.NoSuchProcess:
+            pass
+    return alive
+
+
+def test_kill_9_of_a_sweep_takes_its_workers_along(tmp_path):
+    """Without PR_SET_PDEATHSIG the two workers went on computing (still running 10 s later, measured);
+    with it they are gone in milliseconds (measured 0.02 s; 3 s allowed for a loaded machine)."""
+    recipe = tmp_path / "sweep.toml"
+    recipe.write_text(SWEEP)
+    tag = uuid.uuid4().hex
+    process = subprocess.Popen([sys.executable, "-m", "cosim", "sweep", str(recipe), "--workers", "2", "--output",
+                                str(tmp_path / "sweep"), "-q"], env={**os.environ, TAG: tag},
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    parent = psutil.Process(process.pid)
+    deadline = time.monotonic() + 60
+    while len(parent.children()) < 2:
+        assert process.poll() is None and time.monotonic() < deadline, "the sweep started no workers"
+        time.sleep(0.05)
+    time.sleep(0.5)                                          # the workers are inside their first chunks
+    workers = parent.children(recursive=True)
+    process.kill()
+    process.wait()
+    killed = time.monotonic()
+    while _running(workers) and time.monotonic() - killed < 3.0:
+        time.sleep(0.02)
+    assert not _running(workers), f"workers alive {time.monotonic() - killed:.1f} s after kill -9 of the sweep"
+    assert_no_process_left(tag)
+
+
+@pytest.mark.parametrize("address", ["not-a-url", "http://localhost:8786", "tcp://host", "tcp://host:99999",
+                                     "localhost", "tcp://:8786"])
+def test_a_scheduler_address_that_is_not_one_is_a_user_error(address, tmp_path):
+    from hostile import cli
+
+    recipe = tmp_path / "sweep.toml"
+    recipe.write_text(SWEEP)
+    assert_refused(cli(["sweep", recipe, "--scheduler", address], cwd=tmp_path), 2,
+                   r"^cosim: error: --scheduler .*(not a Dask scheduler address|out of range)")
+    assert not (tmp_path / "runs").exists()                  # refused before anything was written
+
+
+def test_a_scheduler_port_that_never_answers_gives_up_within_its_deadline(tmp_path):
+    """A socket that listens and never accepts: the kernel completes the TCP handshake (backlog), then
+    nothing.  Dask's own timeout bounded only the connection (54 s measured); cosim's deadline is
+    sweep.CONNECT_LIMIT = 10 s all in, plus the interpreter's start."""
+    import socket
+
+    from hostile import cosim_process
+
+    recipe = tmp_path / "sweep.toml"
+    recipe.write_text(SWEEP)
+    with socket.socket() as silent:
+        silent.bind(("127.0.0.1", 0))
+        silent.listen(16)
+        port = silent.getsockname()[1]
+        started = time.monotonic()
+        outcome = cosim_process(["sweep", recipe, "--scheduler", f"tcp://127.0.0.1:{port}", "--output",
+                                 tmp_path / "out"], cwd=tmp_path, timeout=60)
+        took = time.monotonic() - started
+    assert_refused(outcome, 2, rf"^cosim: error: --scheduler tcp://127\.0\.0\.1:{port}: no answer from a Dask "
+                               r"scheduler there within 10 s")
+    assert took <= 15.0, f"{took:.1f} s"
