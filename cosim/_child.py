@@ -1,6 +1,7 @@
 """The child process of an isolated plant (:mod:`cosim.isolation`): ``python -c`` runs :func:`main`.
 
-Arguments: the connection's file descriptor, the lifeline's read end, the parent's pid.  Only the
+Arguments: the connection's file descriptor, the lifeline's read end, the parent's pid, and "1"
+to arm PR_SET_PDEATHSIG (the parent started us from its main thread) or "0".  Only the
 standard library is imported before the guardian is forked, so the fork happens in a process
 without threads.  Nothing here prints: every failure goes back over the connection or is told by
 the exit code (the parent captures the child's stdout and stderr and never shows a traceback).
@@ -42,10 +43,10 @@ def _guardian(lifeline: int) -> None:
 
 
 def main() -> None:
-    fd, lifeline, parent = (int(x) for x in sys.argv[1:4])
+    fd, lifeline, parent, pdeathsig = (int(x) for x in sys.argv[1:5])
     from .watchdog import die_with_parent
 
-    die_with_parent(parent)
+    die_with_parent(parent, arm=bool(pdeathsig))
     _guardian(lifeline)
     os.close(lifeline)
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # Ctrl-C is the parent's business; it kills the group

@@ -24,7 +24,9 @@ What the parent guarantees, whatever the FMU does:
   SIGKILL to the whole group (which also ends a child that stopped itself with SIGSTOP).  When the
   parent dies, even by SIGKILL, the child's guardian (:func:`cosim._child._guardian`) sees the
   lifeline pipe close and kills the group, and the kernel kills the child itself
-  (``PR_SET_PDEATHSIG``).
+  (``PR_SET_PDEATHSIG``, armed only when the plant is opened from the main thread: the kernel's
+  notice fires when the *thread* that started the child ends, and a Dask worker's task thread may
+  end while its cached plant lives on — the guardian alone covers those).
 - **One line.**  The child's stdout and stderr go to a pipe the parent drains (the last lines are
   kept in :attr:`IsolatedPlant.output`), never to the terminal: a traceback of the child, an FMU's
   printf or a closed descriptor cannot break the one-line rule.  Failures come back over the socket
@@ -140,7 +142,8 @@ class IsolatedPlant:
                "PYTHONPATH": os.pathsep.join([package_parent, *filter(None, [os.environ.get("PYTHONPATH")])])}
         try:
             self._process = subprocess.Popen(
-                [sys.executable, "-c", _BOOT, str(theirs.fileno()), str(life_read), str(os.getpid())],
+                [sys.executable, "-c", _BOOT, str(theirs.fileno()), str(life_read), str(os.getpid()),
+                 "1" if threading.current_thread() is threading.main_thread() else "0"],
                 pass_fds=(theirs.fileno(), life_read), stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                 stderr=subprocess.STDOUT, start_new_session=True, env=env, cwd=os.getcwd())
         except OSError as exc:

@@ -37,14 +37,14 @@ class Terminated(KeyboardInterrupt):
     """SIGTERM, raised in the main thread like Ctrl-C's KeyboardInterrupt."""
 
 
-def die_with_parent(parent_pid: int | None = None, sig: int = signal.SIGKILL) -> None:
+def die_with_parent(parent_pid: int | None = None, sig: int = signal.SIGKILL, arm: bool = True) -> None:
     """Have the kernel send ``sig`` to this process when its parent dies (Linux), and exit now if the
     parent (``parent_pid``, when given) is already gone.
 
     The kernel's notice is tied to the *thread* that forked this process: it fires when that thread
     ends, so start such children from a thread that lives as long as they should (the main thread,
-    or the thread that runs the trials)."""
-    if sys.platform.startswith("linux"):
+    or the thread that runs the trials).  ``arm=False`` only checks that the parent is still there."""
+    if arm and sys.platform.startswith("linux"):
         try:
             libc = ctypes.CDLL(None, use_errno=True)
             libc.prctl(_PR_SET_PDEATHSIG, int(sig), 0, 0, 0)

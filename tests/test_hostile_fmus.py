@@ -188,6 +188,20 @@ def test_an_fmu_that_closes_its_file_descriptors_gives_one_line_and_no_traceback
     assert_no_process_left(run.tag)
 
 
+@pytest.mark.parametrize("fault", ["sleep_hang", "self_stop"])
+def test_kill_9_of_cosim_takes_the_isolated_fmus_process_group_along(fault, tmp_path, corpus):
+    """The parent cannot clean up after SIGKILL: the child's guardian sees the lifeline close and kills
+    the group — also when the child is stopped (SIGSTOP), where nothing in it can run."""
+    run = Run(tmp_path, corpus[fault], "fault_trial = 2, fault_step = 5", timeout=60)
+    run.wait_for_trial(1)
+    time.sleep(0.5)                                          # inside the hang
+    assert len(tagged(run.tag)) >= 3                         # cosim, the isolated child, its guardian
+    run.process.kill()
+    run.finish()
+    assert_no_process_left(run.tag)
+    assert_trials_intact(run.run_dir, 2)
+
+
 # --- a log flood: bounded and quick -------------------------------------------------------------
 
 FLOOD = 300_000
