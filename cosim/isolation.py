@@ -99,7 +99,7 @@ class _Output:
 
     def _drain(self) -> None:
         try:
-            for raw in iter(self._stream.readline, b""):
+            for raw in iter(lambda: self._stream.readline(65536), b""):   # bounded: a line without end
                 self.count += 1
                 self.lines.append(raw[:1000].decode("utf-8", "replace").rstrip())
         except (OSError, ValueError):
