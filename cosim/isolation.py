@@ -55,7 +55,7 @@ import numpy as np
 
 from . import _child
 from .errors import FmuFailure, PlantError
-from .fmulog import dropped_line, read_ring
+from .fmulog import read_ring
 from .watchdog import kill_group
 
 #: the child's Python start, before any FMU code runs (importing numpy, scipy and fmpy; seconds on a
@@ -307,9 +307,7 @@ class IsolatedPlant:
         count, lines = read_ring(self._ring_path)
         if lines:
             text = lines[-1][1]
-            dropped = count - len(lines)
-            more = f" (after {count:,} lines in the trial, {dropped_line(dropped)})".replace(",", " ") \
-                if dropped > 0 else ""
+            more = f" (line {count:,} of the trial)".replace(",", " ") if count > len(lines) else ""
             return f"; its last log line: {text}{more}"
         if self.output.lines:
             return f"; its last output: {self.output.lines[-1]}"
