@@ -43,39 +43,44 @@ def _fmus_list(args) -> int:
 
 
 def _run(args) -> int:
-    import json
     from pathlib import Path
 
-    from .loop import run_recipe
-    from .recipe import load_recipe, recipe_from_dict
+    from .folders import Folder
+    from .loop import recipe_of_run, run_recipe
+    from .recipe import load_recipe
 
+    folder = None
     if args.resume:
-        run_dir = Path(args.resume)
-        summary_path = run_dir / "summary.json"
-        if not summary_path.is_file():
-            raise CosimError(f"--resume {run_dir}: no summary.json there (expected the folder of an earlier run)")
-        summary = json.loads(summary_path.read_text())
-        # the recipe as it ran, not as the file may read now
-        recipe = recipe_from_dict(summary["recipe"]["contents"], Path(summary["recipe"]["path"]))
-        trials, output = args.trials or summary["trials_planned"], run_dir
+        if args.recipe or args.output:
+            raise CosimError("cosim run --resume RUN_DIR: the run's recipe and folder are the ones it ran with; "
+                             "expected no RECIPE or --output beside it")
+        folder = Folder.reopen(Path(args.resume), "run")
+        try:
+            recipe, planned = recipe_of_run(folder)
+        except BaseException:
+            folder.release()
+            raise
+        trials, output = args.trials or planned, folder.path
     elif args.recipe:
         recipe, trials, output = load_recipe(args.recipe), args.trials, args.output
     else:
         raise CosimError("cosim run: expected a RECIPE file, or --resume RUN_DIR")
-    target = Path(output or recipe.run.output or Path("runs") / recipe.run.name)
     from . import watchdog
 
-    watchdog.describe = lambda signum: _stopped_line(signum == signal.SIGTERM, target)
+    # what the watchdog prints if it must end the process while the FMU is stuck in native code
+    guess = folder.path if folder is not None else Path(output or recipe.run.output or Path("runs") / recipe.run.name)
+    watchdog.describe = lambda signum: _stopped_line(signum == signal.SIGTERM, guess, _landed(guess))
     try:
-        result = run_recipe(recipe, trials=trials, output=target, quiet=args.quiet, spawn=args.spawn,
-                            connect=args.connect, resume=bool(args.resume))
-    except KeyboardInterrupt as exc:
+        result = run_recipe(recipe, trials=trials, output=output, quiet=args.quiet, spawn=args.spawn,
+                            connect=args.connect, resume=bool(args.resume), folder=folder)
+    except KeyboardInterrupt as exc:   # Ctrl-C, or SIGTERM (watchdog.Terminated)
         terminated = isinstance(exc, watchdog.Terminated)
-        print(_stopped_line(terminated, target), file=sys.stderr)
+        print(_stopped_line(terminated, getattr(exc, "run_dir", None), getattr(exc, "trials_done", 0)),
+              file=sys.stderr)
         return EXIT_TERMINATED if terminated else EXIT_INTERRUPTED
     except CosimError as exc:
-        done = len(list((target / "trials").glob("trial_*.parquet")))
-        if done:
+        target, done = getattr(exc, "run_dir", None), getattr(exc, "trials_done", 0)
+        if target is not None and done:
             raise type(exc)(f"{exc} — the {done} completed trial(s) are in {target} "
                             f"(cosim run --resume {target})") from None
         raise
@@ -83,15 +88,23 @@ def _run(args) -> int:
     line = (f"{recipe.run.name}: {result.status}: {result.message}; controlled RMS {last['z_rms']:.4g} "
             f"(trial 0: {first['z_rms']:.4g}), learning RMS {last['e_rms']:.4g} (trial 0: {first['e_rms']:.4g}); "
             f"results in {result.output}")
-    print(line, file=sys.stderr if result.exit_code else sys.stdout)
+    print(line if not result.exit_code else f"cosim: {line}", file=sys.stderr if result.exit_code else sys.stdout)
     return result.exit_code
 
 
-def _stopped_line(terminated: bool, target) -> str:
+def _stopped_line(terminated: bool, target, done: int) -> str:
     """The one line of a run stopped by SIGTERM or Ctrl-C: where its completed trials are."""
-    done = len(list((target / "trials").glob("trial_*.parquet")))
-    return (f"cosim: {'terminated' if terminated else 'interrupted'}; the {done} completed trial(s) are in {target}; "
-            f"continue with: cosim run --resume {target}")
+    kept = f"; the {done} completed trial(s) are in {target}; continue with: cosim run --resume {target}" \
+        if target is not None and done else ""
+    return f"cosim: {'terminated' if terminated else 'interrupted'}{kept}"
+
+
+def _landed(run_dir) -> int:
+    """Trial files in ``run_dir`` (each lands atomically, so every one counted is whole)."""
+    try:
+        return len(list((run_dir / "trials").glob("trial_*.parquet")))
+    except OSError:
+        return 0
 
 
 def _grid(items: list[str]) -> dict:
@@ -121,7 +134,8 @@ def _sweep(args) -> int:
         check_scheduler_address(args.scheduler)
     recipe = load_recipe(args.recipe)
     result = run_sweep(recipe, runs=args.runs, grid=_grid(args.grid), workers=args.workers,
-                       scheduler=args.scheduler, output=args.output, trials=args.trials, quiet=args.quiet)
+                       scheduler=args.scheduler, output=args.output, trials=args.trials, quiet=args.quiet,
+                       fresh=args.fresh)
     print(result.table)
     print(f"results in {result.output}")
     if result.failures:
@@ -189,7 +203,9 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--workers", type=int, default=1, help="local worker processes (default 1)")
     sweep.add_argument("--scheduler", metavar="ADDRESS", help="run on a Dask cluster (e.g. tcp://host:8786)")
     sweep.add_argument("--trials", type=int, help="trials per run (overrides [run] trials)")
-    sweep.add_argument("--output", help="output folder (default runs/<name>-sweep); a rerun resumes it")
+    sweep.add_argument("--output", help="output folder (default runs/<name>-sweep); a rerun of the same sweep "
+                       "reuses its finished runs")
+    sweep.add_argument("--fresh", action="store_true", help="discard the folder's earlier runs and start over")
     sweep.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     sweep.set_defaults(func=_sweep)
 
