@@ -202,6 +202,22 @@ def test_kill_9_of_cosim_takes_the_isolated_fmus_process_group_along(fault, tmp_
     assert_trials_intact(run.run_dir, 2)
 
 
+# --- the user's mistakes stay user errors (exit 2), isolated or not --------------------------------
+
+
+@pytest.mark.parametrize("isolate", ["always", "never"])
+@pytest.mark.parametrize("parameters, says", [
+    ("no_such_parameter = 1", r"no variable 'no_such_parameter' to use as parameter"),
+    ("fault_trial = -1", r"parameter 'fault_trial' = -1 was refused: fmi2SetInteger failed"),
+], ids=["unknown", "out-of-range"])
+def test_a_configuration_mistake_is_exit_2_not_an_fmu_failure(parameters, says, isolate, tmp_path, corpus):
+    """The FMU did nothing wrong: it was asked for a variable it lacks, or refused a value outside its
+    declared range (fault_trial has min = 0) when the trial set it."""
+    run = Run(tmp_path, corpus["busy_hang"], parameters, isolate=isolate)
+    assert_refused(run.finish(), 2, says)
+    assert_no_process_left(run.tag)
+
+
 # --- a log flood: bounded and quick -------------------------------------------------------------
 
 FLOOD = 300_000
