@@ -1,11 +1,19 @@
-"""The ``cosim`` command line.  User errors print one line and exit with code 2."""
+"""The ``cosim`` command line.  User errors print one line and exit with code 2.
+
+Ctrl-C (SIGINT) and SIGTERM end any command within about two seconds with one line, exit code 130
+or 143 (:func:`cosim.watchdog.stop_signals`): both raise in the main thread, an isolated FMU's
+process group is killed on the way out, a native trial notices between chunks of samples, and an
+in-process FMU stuck in one FMI call is left behind by ``os._exit`` after 1.5 s.  A run's completed
+trials are on disk either way.
+"""
 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 
-from .errors import EXIT_INTERRUPTED, CosimError
+from .errors import EXIT_INTERRUPTED, EXIT_TERMINATED, CosimError
 
 
 def _fmus_build(args) -> int:
@@ -57,15 +65,19 @@ def _run(args) -> int:
         recipe, trials, output = load_recipe(args.recipe), args.trials, args.output
     else:
         raise CosimError("cosim run: expected a RECIPE file, or --resume RUN_DIR")
+    from . import watchdog
+
+    # what the watchdog prints if it must end the process while the FMU is stuck in native code
+    guess = folder.path if folder is not None else Path(output or recipe.run.output or Path("runs") / recipe.run.name)
+    watchdog.describe = lambda signum: _stopped_line(signum == signal.SIGTERM, guess, _landed(guess))
     try:
         result = run_recipe(recipe, trials=trials, output=output, quiet=args.quiet, spawn=args.spawn,
                             connect=args.connect, resume=bool(args.resume), folder=folder)
-    except KeyboardInterrupt as exc:
-        target, done = getattr(exc, "run_dir", None), getattr(exc, "trials_done", 0)
-        kept = f"; the {done} completed trial(s) are in {target}; continue with: cosim run --resume {target}" \
-            if target is not None and done else ""
-        print(f"cosim: interrupted{kept}", file=sys.stderr)
-        return EXIT_INTERRUPTED
+    except KeyboardInterrupt as exc:   # Ctrl-C, or SIGTERM (watchdog.Terminated)
+        terminated = isinstance(exc, watchdog.Terminated)
+        print(_stopped_line(terminated, getattr(exc, "run_dir", None), getattr(exc, "trials_done", 0)),
+              file=sys.stderr)
+        return EXIT_TERMINATED if terminated else EXIT_INTERRUPTED
     except CosimError as exc:
         target, done = getattr(exc, "run_dir", None), getattr(exc, "trials_done", 0)
         if target is not None and done:
@@ -78,6 +90,21 @@ def _run(args) -> int:
             f"results in {result.output}")
     print(line if not result.exit_code else f"cosim: {line}", file=sys.stderr if result.exit_code else sys.stdout)
     return result.exit_code
+
+
+def _stopped_line(terminated: bool, target, done: int) -> str:
+    """The one line of a run stopped by SIGTERM or Ctrl-C: where its completed trials are."""
+    kept = f"; the {done} completed trial(s) are in {target}; continue with: cosim run --resume {target}" \
+        if target is not None and done else ""
+    return f"cosim: {'terminated' if terminated else 'interrupted'}{kept}"
+
+
+def _landed(run_dir) -> int:
+    """Trial files in ``run_dir`` (each lands atomically, so every one counted is whole)."""
+    try:
+        return len(list((run_dir / "trials").glob("trial_*.parquet")))
+    except OSError:
+        return 0
 
 
 def _grid(items: list[str]) -> dict:
@@ -101,8 +128,10 @@ def _grid(items: list[str]) -> dict:
 
 def _sweep(args) -> int:
     from .recipe import load_recipe
-    from .sweep import run_sweep
+    from .sweep import check_scheduler_address, run_sweep
 
+    if args.scheduler is not None:
+        check_scheduler_address(args.scheduler)
     recipe = load_recipe(args.recipe)
     result = run_sweep(recipe, runs=args.runs, grid=_grid(args.grid), workers=args.workers,
                        scheduler=args.scheduler, output=args.output, trials=args.trials, quiet=args.quiet,
@@ -213,14 +242,20 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    from .watchdog import Terminated, stop_signals
+
     try:
-        return args.func(args)
+        with stop_signals():
+            return args.func(args)
     except CosimError as exc:
         print(f"cosim: error: {exc}", file=sys.stderr)
         return exc.exit_code
+    except Terminated:
+        print("cosim: terminated", file=sys.stderr)
+        return EXIT_TERMINATED
     except KeyboardInterrupt:
         print("cosim: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
     except BrokenPipeError:        # e.g. cosim inspect X | head: the reader has what it wanted
         import os
 

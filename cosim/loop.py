@@ -130,7 +130,7 @@ def open_recipe_plant(recipe: Recipe) -> FmuPlant:
     try:
         return open_plant(fmu, fmi_version=spec.fmi_version, inputs=spec.ilc_input, measured=spec.measured,
                           controlled=spec.controlled, parameters=spec.parameters, step=spec.step, units=spec.units,
-                          isolate=spec.isolate)
+                          isolate=spec.isolate, timeout=spec.timeout)
     except CosimError as exc:
         raise type(exc)(f"{recipe.path}: [plant] {exc}") from None
 
@@ -386,7 +386,9 @@ class _Writer:
         if self.error is not None:
             status, message = "failed", str(self.error)
         try:
-            if self.plot and self.rows:
+            # a run stopped by Ctrl-C or SIGTERM must end within 2 s: no plot (matplotlib takes 0.5-2 s);
+            # the resumed run draws it
+            if self.plot and self.rows and status != "interrupted":
                 self.folder.write("errors.png", results.plot_png(self.rows, f"{self.title}: {status}"),
                                   checksum=False, save=False, sync=False)
             self._summary(status, message, wall)
@@ -552,8 +554,8 @@ def _trials(recipe: Recipe, prepared: Prepared, n_trials: int, run_index: int, s
             policy = learner.in_trial(k, u) if hasattr(learner, "in_trial") else None
             try:
                 trial = plant.run_trial(offset + u, t0=0.0, feedback=_Offset(policy, offset) if policy else None)
-            except PlantError as exc:
-                raise PlantError(f"trial {k}: {exc}") from None
+            except PlantError as exc:   # keeps the class: FmuFailure (exit 4) stays one
+                raise type(exc)(f"trial {k}: {exc}") from None
             if policy is not None:
                 u = trial.inputs - offset          # what the learner applied, sample by sample
             y, z = trial.measured, trial.controlled
