@@ -5,6 +5,8 @@ Arrays are shaped ``(N, channels)``; every operation acts per channel along axis
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 from scipy import signal
 
@@ -28,11 +30,62 @@ def shift_ahead(e: np.ndarray, delta: int) -> np.ndarray:
 
 def butterworth_sos(order: int, cutoff: float) -> np.ndarray:
     """Second-order sections of a digital Butterworth low-pass, ``cutoff`` as a fraction of Nyquist."""
-    if not 0 < cutoff < 1:
+    return checked_butterworth(order, cutoff, "low")
+
+
+#: How far the designed filter's gain where it should be 1 (DC for a low-pass, Nyquist for a high-pass)
+#: may be off: beyond it the design lost its precision to rounding (a very low cut-off at a high order
+#: puts every pole within ~1e-12 of z = 1) and the filter is not the one the recipe asked for.
+FILTER_GAIN_TOLERANCE = 1e-6
+
+
+def checked_butterworth(order: int, cutoff: float, btype: str = "low") -> np.ndarray:
+    """A Butterworth design (second-order sections) that is stable and is what was asked for.
+
+    Raises ValueError, saying what is wrong, when the cut-off or order are out of range or the design
+    is unstable or ill-conditioned: non-finite coefficients, a pole on or outside the unit circle, the
+    pass-band gain off by more than :data:`FILTER_GAIN_TOLERANCE`, or a steady state that cannot be
+    solved for (what :func:`zero_phase_lowpass` starts each pass from).  Callers name their keys."""
+    return _checked_design(order, cutoff, btype).copy()   # scipy's sosfilt wants a writable array
+
+
+@lru_cache(maxsize=256)
+def _checked_design(order: int, cutoff: float, btype: str) -> np.ndarray:
+    """The design and its checks, once per (order, cut-off, type): every trial's Q filter uses it."""
+    if not (isinstance(cutoff, (int, float)) and 0 < cutoff < 1):
         raise ValueError(f"cutoff must lie in (0, 1) as a fraction of the Nyquist frequency but was {cutoff}")
-    if order < 1:
-        raise ValueError(f"order must be >= 1 but was {order}")
-    return signal.butter(order, cutoff, btype="low", output="sos")
+    if not 1 <= order <= MAX_FILTER_ORDER:
+        raise ValueError(f"order must lie in [1, {MAX_FILTER_ORDER}] but was {order}")
+    with np.errstate(all="ignore"):
+        sos = signal.butter(order, cutoff, btype=btype, output="sos")
+        problem = None
+        if not np.isfinite(sos).all():
+            problem = "its coefficients are not finite"
+        else:
+            radius = max(float(np.max(np.abs(np.roots([1.0, s[4], s[5]])))) for s in sos)
+            where = 0.0 if btype == "low" else np.pi
+            gain = float(np.abs(signal.sosfreqz(sos, worN=[where])[1][0]))
+            if not radius < 1.0:
+                problem = f"a pole has radius {radius:.12g} (expected < 1: it is unstable)"
+            elif not abs(gain - 1.0) <= FILTER_GAIN_TOLERANCE:
+                problem = (f"its pass-band gain is {gain:.6g} instead of 1 (pole radius 1 - {1 - radius:.3g}: "
+                           "ill-conditioned)")
+            else:
+                try:
+                    if not np.isfinite(signal.sosfilt_zi(sos)).all():
+                        problem = "its steady state is not finite (ill-conditioned)"
+                except np.linalg.LinAlgError:
+                    problem = "its steady state is singular (ill-conditioned)"
+    sos.flags.writeable = False      # cached: shared by every caller
+    if problem:
+        raise ValueError(f"a Butterworth {'low' if btype == 'low' else 'high'}-pass of order {order} with cut-off "
+                         f"{cutoff:g} x Nyquist cannot be designed reliably: {problem}; raise the cut-off or "
+                         "lower the order")
+    return sos
+
+
+#: The highest Butterworth order a recipe may ask for (Q filters, disturbance shapes, reference steps).
+MAX_FILTER_ORDER = 20
 
 
 def zero_phase_lowpass(x: np.ndarray, order: int, cutoff: float) -> np.ndarray:

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import results
+from . import budget, results
 from .errors import EXIT_DIVERGED, EXIT_USER, CosimError, PlantError, RecipeError
 from .learners import Problem, learner_class
 from .plant import FmuPlant, open_plant
@@ -100,13 +100,55 @@ class Progress:
             sys.stderr.write("\n")
 
 
-def _reference(recipe: Recipe, plant: FmuPlant) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _samples(recipe: Recipe, plant: FmuPlant) -> int:
+    """N, from ``samples`` or from ``duration`` at the plant's step, checked before anything is allocated."""
+    spec, step = recipe.reference, plant.step
+    if not (math.isfinite(step) and step > 0):
+        raise RecipeError(f"{recipe.path}: [plant] step: expected a finite communication step > 0 but the plant's "
+                          f"step is {step}")
+    if spec.samples is not None:
+        n = spec.samples
+    else:
+        ratio = spec.duration / step
+        if not ratio <= budget.MAX_SAMPLES:      # also inf and nan, e.g. duration 1e300 at step 1e-300
+            raise RecipeError(f"{recipe.path}: [reference] duration: {spec.duration:g} s at the step h = {step:g} s "
+                              f"gives {ratio:.4g} samples: expected at most {budget.MAX_SAMPLES:.0e} (shorten the "
+                              "duration or lengthen [plant] step)")
+        n = int(round(ratio)) + 1
+        if n < 2:
+            raise RecipeError(f"{recipe.path}: [reference] duration: {spec.duration:g} s at the step h = {step:g} s "
+                              f"gives {n} sample: expected at least 2 (a duration of at least one step)")
+    budget.check_samples(n, f"{recipe.path}: [reference] samples")
+    if not math.isfinite(plant.start_time + (n - 1) * step):
+        raise RecipeError(f"{recipe.path}: [plant] step: {n} samples of {step:g} s end past the largest time a "
+                          "double holds")
+    return n
+
+
+def _check_budget(recipe: Recipe, plant: FmuPlant, n: int, trials: int | None, output: Path | None) -> None:
+    """Refuse up front a run whose arrays or files cannot fit (cosim.budget has the estimates)."""
+    channels = max(len(plant.input_names), len(plant.measured_names), len(plant.controlled_names))
+    recorded = len(getattr(plant, "recorded_names", ()))
+    trials = trials if trials is not None else recipe.run.trials
+    where = f"{recipe.path}: [reference]/[run] trials"
+    budget.check_memory(budget.trial_memory(n, channels, recorded) + trials * budget.METRICS_BYTES_PER_TRIAL,
+                        f"a trial of {n} samples x {channels} channel(s) (+ {recorded} recorded outputs) over "
+                        f"{trials} trial(s)", where)
+    if output is not None:
+        logged = len(recipe.log.signals) if recipe.log.rerun else 0
+        budget.check_disk(budget.run_disk(n, channels, recorded, trials, logged), output,
+                          f"{where}: {trials} trial(s) of {n} samples x {channels} channel(s)")
+
+
+def _reference(recipe: Recipe, plant: FmuPlant, trials: int | None = None,
+               output: Path | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Time, the reference r of the learning channels and the desired controlled outputs z_d.
 
     z_d is r itself, unless the generator says otherwise through a ``controlled(t, base)`` method
     (a robot program's joint references r against its tool path z_d)."""
     spec = recipe.reference
-    n = spec.samples if spec.samples is not None else int(round(spec.duration / plant.step)) + 1
+    n = _samples(recipe, plant)
+    _check_budget(recipe, plant, n, trials, output)
     t = plant.time_vector(n, 0.0)
     r_columns, z_columns = [], []
     for i, generator in enumerate(spec.channels):
@@ -116,10 +158,26 @@ def _reference(recipe: Recipe, plant: FmuPlant) -> tuple[np.ndarray, np.ndarray,
                 else r
         except RecipeError as exc:
             raise RecipeError(f"{recipe.path}: [reference] channel {i}: {exc}") from None
+        for name, values in (("r", r), ("z_d", z)):
+            # the generic safety net: whatever a generator's keys did, a reference is finite or refused
+            if values.shape[:1] != (n,) or values.ndim > 2:
+                raise RecipeError(f"{recipe.path}: [reference] channel {i} ({_kind(generator)}): expected {n} "
+                                  f"samples but the generator gave shape {values.shape}")
+            bad = np.nonzero(~np.isfinite(values.reshape(n, -1)).all(axis=1))[0]
+            if len(bad):
+                raise RecipeError(f"{recipe.path}: [reference] channel {i} ({_kind(generator)}): {name} is not "
+                                  f"finite from t = {t[bad[0]]:.6g} s (sample {bad[0]}): expected finite values; "
+                                  "check the generator's keys")
         # a generator gives one channel (N,) or several at once (N, c), e.g. joint angles of a path
         r_columns.append(r[:, None] if r.ndim == 1 else r)
         z_columns.append(z[:, None] if z.ndim == 1 else z)
     return t, np.hstack(r_columns), np.hstack(z_columns)
+
+
+def _kind(generator) -> str:
+    from .references import REFERENCES
+
+    return next((k for k, cls in REFERENCES.items() if isinstance(generator, cls)), type(generator).__name__)
 
 
 def open_recipe_plant(recipe: Recipe) -> FmuPlant:
@@ -147,15 +205,18 @@ class Prepared:
     learner: object
 
 
-def prepare(recipe: Recipe, plant: FmuPlant | None = None) -> Prepared:
+def prepare(recipe: Recipe, plant: FmuPlant | None = None, *, trials: int | None = None,
+            output: Path | None = None) -> Prepared:
     """Open the recipe's plant, generate its reference, build the nominal model and the learner.
 
     The caller closes ``prepared.plant``.  An already open ``plant`` (of this recipe's ``[plant]``)
-    is used as it is — a sweep reuses one per worker instead of extracting the FMU for every run."""
+    is used as it is — a sweep reuses one per worker instead of extracting the FMU for every run.
+    ``trials`` (default ``[run] trials``) and ``output`` (the run folder, None: nothing is written)
+    size the memory and disk budget checks (cosim.budget), made before the first big allocation."""
     owned = plant is None
     plant = open_recipe_plant(recipe) if owned else plant
     try:
-        t, r, z_desired = _reference(recipe, plant)
+        t, r, z_desired = _reference(recipe, plant, trials, output)
         channels = r.shape[1]
         counts = {"reference channels": channels, "ILC inputs": len(plant.input_names),
                   "measured outputs": len(plant.measured_names)}
@@ -169,6 +230,7 @@ def prepare(recipe: Recipe, plant: FmuPlant | None = None) -> Prepared:
             raise RecipeError(f"{recipe.path}: [plant]/[reference]: the reference gives {z_desired.shape[1]} "
                               f"desired controlled output(s) but the plant has {len(plant.controlled_names)} "
                               f"controlled output(s) ({', '.join(plant.controlled_names)})")
+        _check_filters(recipe, plant.step)
         model = None
         if recipe.model is not None:
             from .models import build_nominal_model
@@ -188,6 +250,35 @@ def prepare(recipe: Recipe, plant: FmuPlant | None = None) -> Prepared:
             plant.close()
         raise
     return Prepared(plant=plant, time=t, reference=r, z_desired=z_desired, problem=problem, learner=learner)
+
+
+def _check_filters(recipe: Recipe, step: float) -> None:
+    """The recipe's Butterworth filters, designed once up front: a Q whose cut-off and order give an
+    unstable or ill-conditioned filter (q_cutoff = 1e-12 at q_order = 12), or a disturbance shape at or
+    past the Nyquist frequency, is refused naming its keys before the first trial (and in cosim analyze)."""
+    from .filters import checked_butterworth
+
+    params = recipe.learner.params
+    cutoff, order = getattr(params, "q_cutoff", None), getattr(params, "q_order", None)
+    if cutoff is not None and order is not None:
+        try:
+            checked_butterworth(order, cutoff, "low")
+        except ValueError as exc:
+            raise RecipeError(f"{recipe.path}: [learner] ({recipe.learner.kind}) q_cutoff = {cutoff:g}, q_order = "
+                              f"{order}: {exc}") from None
+    for which in ("load", "measurement", "repeating"):
+        spec = getattr(recipe.disturbance, which, None)
+        if spec is None or spec.filter == "none" or spec.variance == 0:
+            continue
+        nyquist = 0.5 / step
+        where = f"{recipe.path}: [disturbance] {which}"
+        if not spec.cutoff_hz < nyquist:
+            raise RecipeError(f"{where} cutoff_hz: expected a cut-off below the Nyquist frequency {nyquist:g} Hz "
+                              f"(step {step:g} s) but was {spec.cutoff_hz:g}")
+        try:
+            checked_butterworth(spec.order, spec.cutoff_hz / nyquist, spec.filter[:-4])
+        except ValueError as exc:
+            raise RecipeError(f"{where} cutoff_hz = {spec.cutoff_hz:g} Hz, order = {spec.order}: {exc}") from None
 
 
 def operating_input(recipe: Recipe, r: np.ndarray) -> np.ndarray:
@@ -226,7 +317,7 @@ def run_recipe(recipe: Recipe, *, trials: int | None = None, output: Path | None
     if n_trials < 1:
         raise RecipeError(f"--trials: expected a whole number >= 1 but was {n_trials}")
     run_dir = Path(output or recipe.run.output or Path("runs") / recipe.run.name)
-    prepared = prepare(recipe, plant)
+    prepared = prepare(recipe, plant, trials=n_trials, output=run_dir if store else None)
     try:
         if recipe.disturbance is not None and prepared.plant.measured_names and \
                 len(prepared.plant.measured_names) != len(prepared.plant.controlled_names):

@@ -207,17 +207,25 @@ class ArxSpec:
     """ARX(na, nb, nk) identified from the recipe's plant: a PRBS on one input at a time around the
     reference's first sample (each bit held ``hold`` samples), fitted by least squares."""
 
-    na: int = field(default=1, metadata=_meta(doc="poles", ge=0))
-    nb: int = field(default=1, metadata=_meta(doc="zeros + 1", ge=1))
-    nk: int = field(default=1, metadata=_meta(doc="input delay in samples", ge=0))
+    na: int = field(default=1, metadata=_meta(doc="poles", ge=0, le=50))
+    nb: int = field(default=1, metadata=_meta(doc="zeros + 1", ge=1, le=50))
+    nk: int = field(default=1, metadata=_meta(doc="input delay in samples", ge=0, le=1000))
     bits: int = field(default=6, metadata=_meta(doc="PRBS shift-register length", ge=2, le=16))
-    hold: int = field(default=1, metadata=_meta(doc="samples each PRBS bit is held", ge=1))
-    periods: int = field(default=2, metadata=_meta(doc="PRBS repetitions", ge=1))
+    hold: int = field(default=1, metadata=_meta(doc="samples each PRBS bit is held", ge=1, le=10**4))
+    periods: int = field(default=2, metadata=_meta(doc="PRBS repetitions", ge=1, le=1000))
     amplitude: float = field(default=0.01, metadata=_meta(unit="input unit", doc="PRBS amplitude", gt=0.0))
 
     def build(self, dt: float, plant=None, channel: int = 0, base_input=None) -> SisoModel:
         from .identify import experiment, fit_arx, prbs
 
+        length = (2**self.bits - 1) * self.periods * self.hold
+        if length > MAX_EXPERIMENT:
+            raise RecipeError(f"[model] arx: the PRBS of bits = {self.bits}, periods = {self.periods}, hold = "
+                              f"{self.hold} is {length} samples: expected at most {MAX_EXPERIMENT} (fewer bits, "
+                              "periods or hold)")
+        if length <= self.na + self.nb + self.nk:
+            raise RecipeError(f"[model] arx: the PRBS of {length} samples is too short to fit na = {self.na}, "
+                              f"nb = {self.nb}, nk = {self.nk}: expected more samples than na + nb + nk")
         u = np.repeat(prbs(self.bits, self.periods, self.amplitude), self.hold)
         dy = experiment(plant, u, channel=channel, base_input=base_input)[:, channel]
         return SisoModel.from_control(fit_arx(u, dy, self.na, self.nb, self.nk, dt))
@@ -227,7 +235,8 @@ class ArxSpec:
 class ImpulseSpec:
     """The first ``length`` Markov parameters measured on the plant (an FIR model)."""
 
-    length: int = field(default=64, metadata=_meta(doc="number of Markov parameters", ge=1))
+    length: int = field(default=64, metadata=_meta(doc="number of Markov parameters (a dense state of length - 1)",
+                                                   ge=1, le=4096))
     amplitude: float = field(default=0.01, metadata=_meta(unit="input unit", doc="impulse height", gt=0.0))
 
     def build(self, dt: float, plant=None, channel: int = 0, base_input=None) -> SisoModel:
@@ -242,6 +251,9 @@ class ImpulseSpec:
         return SisoModel(A=A, B=B, C=g[1:].copy(), D=float(g[0]), dt=dt)
 
 
+#: The longest identification experiment (samples) a [model] may ask the plant for.
+MAX_EXPERIMENT = 10**6
+
 MODEL_KINDS: dict[str, type] = {"tf": TfSpec, "zpk": ZpkSpec, "arx": ArxSpec, "impulse": ImpulseSpec}
 
 
@@ -254,7 +266,12 @@ def build_nominal_model(specs, dt: float, n_channels: int, plant=None, base_inpu
                           "per channel")
     models = []
     for c, spec in enumerate(specs):
-        models.append(spec.build(dt, plant=plant, channel=c, base_input=base_input))
+        model = spec.build(dt, plant=plant, channel=c, base_input=base_input)
+        if not all(np.isfinite(np.asarray(x, dtype=float)).all() for x in (model.A, model.B, model.C, model.D)):
+            kind = next((k for k, cls in MODEL_KINDS.items() if isinstance(spec, cls)), type(spec).__name__)
+            raise RecipeError(f"[model] channel {c} ({kind}): the model's matrices are not finite: expected a "
+                              "finite model; check its keys")
+        models.append(model)
     return NominalModel(channels=tuple(models), source=", ".join(type(s).__name__ for s in specs))
 
 

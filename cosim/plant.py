@@ -535,7 +535,8 @@ class FmuPlant:
             v = self._check_variable(name, "parameter", ("parameter", "structuralParameter"))
             if v.dims:
                 raise PlantError(f"{self.label}: parameter '{name}' is an array, which cosim cannot set yet")
-            self.parameters[name] = _coerce(self.label, name, v.type, value)
+            self.parameters[name] = _coerce(self.label, name, v.type, value,
+                                            _declared_range(self.model_description, name))
         if self._arrays and hasattr(self, "recorded_names"):   # a new array size: check the elements again
             for name in [*self.input_names, *self.recorded_names]:
                 self._resolve(name)
@@ -733,20 +734,73 @@ class FmuPlant:
             pass
 
 
-def _coerce(label: str, name: str, vtype: str, value):
+#: The range of every FMI integer type: FMI 2's Integer is a 32-bit int (fmi2Integer), FMI 3 names its width.
+_INT_RANGES = {"Integer": (-(2**31), 2**31 - 1), "Int8": (-(2**7), 2**7 - 1), "Int16": (-(2**15), 2**15 - 1),
+               "Int32": (-(2**31), 2**31 - 1), "Int64": (-(2**63), 2**63 - 1), "UInt8": (0, 2**8 - 1),
+               "UInt16": (0, 2**16 - 1), "UInt32": (0, 2**32 - 1), "UInt64": (0, 2**64 - 1)}
+_FLOAT32_MAX = 3.4028234663852886e38
+
+
+def _declared_range(md, name: str) -> tuple[float | None, float | None]:
+    """The min and max the modelDescription declares for variable ``name`` (None where it declares none)."""
+    for v in md.modelVariables:
+        if v.name == name:
+            def number(text):
+                try:
+                    return float(text) if text not in (None, "") else None
+                except (TypeError, ValueError):
+                    return None
+            return number(getattr(v, "min", None)), number(getattr(v, "max", None))
+    return None, None
+
+
+def _coerce(label: str, name: str, vtype: str, value, declared: tuple = (None, None)):
+    """``value`` as the FMI type ``vtype`` takes it, or a PlantError saying why it cannot be.
+
+    Nothing is converted silently: an integer must fit its type (4294967297 into a 32-bit Integer
+    would arrive as 1), a Real must be finite (NaN is no parameter value; the bundled FMUs refuse inf
+    too) and fit a Float32 when that is its type, a Boolean must be true or false, and any value must
+    lie within the min and max the FMU declares (``declared``)."""
+    def text(v):
+        if isinstance(v, int) and not isinstance(v, bool) and abs(v) >= 10**16:
+            return f"{float(v):.6g}" if abs(v) < 10**300 else f"a whole number of {len(str(v)[:400])}+ digits"
+        return repr(v)
+
     if vtype in ("Boolean",):
-        if isinstance(value, bool):
-            return value
-        raise PlantError(f"{label}: parameter '{name}' is a Boolean: expected true or false but was {value!r}")
-    if vtype in ("Integer", "Int32", "Int64", "Int16", "Int8", "UInt8", "UInt16", "UInt32", "UInt64"):
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-            raise PlantError(f"{label}: parameter '{name}' is an Integer: expected a whole number but was {value!r}")
-        return int(value)
-    if vtype in _REAL_TYPES or vtype == "Float32":
-        if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-            raise PlantError(f"{label}: parameter '{name}' is a Real: expected a number but was {value!r}")
-        return float(value)
-    raise PlantError(f"{label}: parameter '{name}' has type {vtype}, which cosim cannot set yet")
+        if isinstance(value, (bool, np.bool_)):
+            return bool(value)
+        raise PlantError(f"{label}: parameter '{name}' is a Boolean: expected true or false but was {text(value)}")
+    if vtype in _INT_RANGES:
+        if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+            raise PlantError(f"{label}: parameter '{name}' is an Integer: expected a whole number but was {text(value)}")
+        low, high = _INT_RANGES[vtype]
+        width = "FMI 2 Integer, 32-bit" if vtype == "Integer" else vtype
+        if not low <= int(value) <= high:
+            raise PlantError(f"{label}: parameter '{name}' is an Integer ({width}): expected a whole number in "
+                             f"[{low}, {high}] but was {text(int(value))}")
+        value = int(value)
+    elif vtype in _REAL_TYPES or vtype == "Float32":
+        if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.floating, np.integer)):
+            raise PlantError(f"{label}: parameter '{name}' is a Real: expected a number but was {text(value)}")
+        try:
+            value = float(value)
+        except OverflowError:
+            raise PlantError(f"{label}: parameter '{name}' is a Real: expected a finite number but was "
+                             f"{text(value)}") from None
+        if not np.isfinite(value):
+            raise PlantError(f"{label}: parameter '{name}' is a Real: expected a finite number but was {value}")
+        if vtype == "Float32" and abs(value) > _FLOAT32_MAX:
+            raise PlantError(f"{label}: parameter '{name}' is a Float32: expected a number of magnitude at most "
+                             f"{_FLOAT32_MAX:.8g} but was {value:g}")
+    else:
+        raise PlantError(f"{label}: parameter '{name}' has type {vtype}, which cosim cannot set yet")
+    low, high = declared
+    if (low is not None and value < low) or (high is not None and value > high):
+        wanted = (f"in [{low:g}, {high:g}]" if low is not None and high is not None
+                  else f">= {low:g}" if low is not None else f"<= {high:g}")
+        raise PlantError(f"{label}: parameter '{name}': expected a value {wanted} (the FMU's declared min/max) but "
+                         f"was {value:g}")
+    return value
 
 
 def open_plant(plant: str | Path, *, fmi_version: int | None = None, inputs: Sequence[str] | None = None,

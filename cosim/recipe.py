@@ -9,6 +9,7 @@ what was expected and what was found.  The format is documented key by key in re
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 import types
 import typing
@@ -25,6 +26,23 @@ def _meta(unit: str = "", doc: str = "", **checks) -> dict:
 # --- generic table checking ---------------------------------------------------------------------
 
 
+#: Every whole number in a recipe fits a signed 64-bit integer (numpy, Parquet and FMI 3's Int64 hold
+#: it); fields bound themselves more tightly with ``le``/``ge`` metadata.
+INT_MIN, INT_MAX = -(2**63), 2**63 - 1
+
+
+def _number_text(value) -> str:
+    """A number as a message shows it: a 400-digit integer as 1e+400, not 400 digits (or a ValueError
+    from Python's limit on converting huge integers to text)."""
+    if isinstance(value, int) and not isinstance(value, bool) and abs(value) >= 10**16:
+        digits = int(value.bit_length() * 0.30103)
+        try:
+            return f"{float(value):.6g}"
+        except OverflowError:
+            return f"{'-' if value < 0 else ''}~1e+{digits}"
+    return repr(value)
+
+
 def _describe(value) -> str:
     if isinstance(value, str):
         return f"the string {value!r}"
@@ -34,11 +52,18 @@ def _describe(value) -> str:
         return "a table"
     if isinstance(value, list):
         return f"a list of {len(value)}"
-    return repr(value)
+    if isinstance(value, (int, float)):
+        return _number_text(value)
+    return f"{type(value).__name__} {str(value)!r}"
 
 
-def _convert(value, hint, where: str):
-    """Check ``value`` against the type hint ``hint``; return it converted (lists become tuples)."""
+def _convert(value, hint, where: str, meta: dict | None = None):
+    """Check ``value`` against the type hint ``hint``; return it converted (lists become tuples).
+
+    Every number is checked here, wherever it sits (a key, a list entry, a table value): a float must
+    be finite unless the field's metadata says ``allow_inf`` (NaN never is), and a whole number must
+    fit 64 bits.  ``meta`` is the field's metadata."""
+    meta = meta or {}
     origin = typing.get_origin(hint)
     if origin in (typing.Union, types.UnionType):
         options = typing.get_args(hint)
@@ -49,14 +74,18 @@ def _convert(value, hint, where: str):
             if option is type(None):
                 continue
             try:
-                return _convert(value, option, where)
+                return _convert(value, option, where, meta)
             except RecipeError as exc:
                 errors.append(exc)
+        # a value of the right kind but out of range says so, rather than "expected a number or a list"
+        for option, exc in zip([o for o in options if o is not type(None)], errors):
+            if _kind_matches(value, option):
+                raise exc
         names = " or ".join(_type_name(o) for o in options if o is not type(None))
         raise RecipeError(f"{where}: expected {names} but was {_describe(value)}")
     if origin is typing.Literal:
         choices = typing.get_args(hint)
-        if value not in choices:
+        if isinstance(value, (list, dict)) or value not in choices:
             hint_text = did_you_mean(str(value), [str(c) for c in choices]) if isinstance(value, str) else ""
             raise RecipeError(f"{where}: expected one of {', '.join(repr(c) for c in choices)} but was "
                               f"{_describe(value)}{hint_text}")
@@ -65,14 +94,24 @@ def _convert(value, hint, where: str):
         inner = typing.get_args(hint)[0]
         if not isinstance(value, list):
             raise RecipeError(f"{where}: expected a list of {_type_name(inner)} but was {_describe(value)}")
-        return tuple(_convert(v, inner, f"{where}[{i}]") for i, v in enumerate(value))
+        return tuple(_convert(v, inner, f"{where}[{i}]", meta) for i, v in enumerate(value))
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise RecipeError(f"{where}: expected a number but was {_describe(value)}")
-        return float(value)
+        try:
+            number = float(value)
+        except OverflowError:
+            raise RecipeError(f"{where}: expected a finite number but was {_describe(value)} (beyond the "
+                              "largest double, ~1.8e308)") from None
+        if math.isnan(number) or (math.isinf(number) and not meta.get("allow_inf")):
+            raise RecipeError(f"{where}: expected a finite number but was {number}")
+        return number
     if hint is int:
         if isinstance(value, bool) or not isinstance(value, int):
             raise RecipeError(f"{where}: expected a whole number but was {_describe(value)}")
+        if not INT_MIN <= value <= INT_MAX:
+            raise RecipeError(f"{where}: expected a whole number that fits 64 bits (|n| < 2^63) but was "
+                              f"{_describe(value)}")
         return value
     if hint is bool:
         if not isinstance(value, bool):
@@ -81,12 +120,30 @@ def _convert(value, hint, where: str):
     if hint is str:
         if not isinstance(value, str):
             raise RecipeError(f"{where}: expected a string but was {_describe(value)}")
+        if "\x00" in value:   # a NUL ends a C string: no file name, variable or label may hold one
+            raise RecipeError(f"{where}: expected a string without NUL characters but was {value!r}")
         return value
     if hint is dict or origin is dict:
         if not isinstance(value, dict):
             raise RecipeError(f"{where}: expected a table but was {_describe(value)}")
+        args = typing.get_args(hint)
+        if len(args) == 2 and args[1] is not object:
+            return {k: _convert(v, args[1], f"{where}.{k}", meta) for k, v in value.items()}
         return dict(value)
     raise TypeError(f"unsupported recipe field type {hint!r}")
+
+
+def _kind_matches(value, hint) -> bool:
+    """Whether ``value`` is of the kind ``hint`` asks for (before any range check)."""
+    if isinstance(value, bool):
+        return hint is bool
+    if hint is float:
+        return isinstance(value, (int, float))
+    if hint is int:
+        return isinstance(value, int)
+    if typing.get_origin(hint) is tuple:
+        return isinstance(value, list)
+    return False
 
 
 def _type_name(hint) -> str:
@@ -97,6 +154,8 @@ def _type_name(hint) -> str:
             inner, _type_name(inner))
     if origin is typing.Literal:
         return "one of " + ", ".join(repr(c) for c in typing.get_args(hint))
+    if origin is dict:
+        return "a table"
     return {float: "a number", int: "a whole number", bool: "true or false", str: "a string",
             dict: "a table"}.get(hint, str(hint))
 
@@ -106,14 +165,11 @@ def _check_bounds(value, meta: dict, where: str) -> None:
     for v in values:
         if not isinstance(v, (int, float)) or isinstance(v, bool):
             continue
-        if "gt" in meta and not v > meta["gt"]:
-            raise RecipeError(f"{where}: expected a value > {meta['gt']} but was {v}")
-        if "ge" in meta and not v >= meta["ge"]:
-            raise RecipeError(f"{where}: expected a value >= {meta['ge']} but was {v}")
-        if "lt" in meta and not v < meta["lt"]:
-            raise RecipeError(f"{where}: expected a value < {meta['lt']} but was {v}")
-        if "le" in meta and not v <= meta["le"]:
-            raise RecipeError(f"{where}: expected a value <= {meta['le']} but was {v}")
+        for key, op, ok in (("gt", ">", lambda a, b: a > b), ("ge", ">=", lambda a, b: a >= b),
+                            ("lt", "<", lambda a, b: a < b), ("le", "<=", lambda a, b: a <= b)):
+            if key in meta and not ok(v, meta[key]):
+                raise RecipeError(f"{where}: expected a value {op} {_number_text(meta[key])} but was "
+                                  f"{_number_text(v)}{meta.get('why', '')}")
 
 
 def parse_table(cls, raw: dict, where: str, *, ignore: tuple[str, ...] = ()):
@@ -134,7 +190,7 @@ def parse_table(cls, raw: dict, where: str, *, ignore: tuple[str, ...] = ()):
                 doc = f.metadata.get("doc")
                 raise RecipeError(f"{where}: missing key '{name}'" + (f" ({doc})" if doc else ""))
             continue
-        value = _convert(raw[name], hints[name], key_where)
+        value = _convert(raw[name], hints[name], key_where, f.metadata)
         _check_bounds(value, f.metadata, key_where)
         values[name] = value
     return cls(**values)
@@ -146,12 +202,16 @@ def parse_table(cls, raw: dict, where: str, *, ignore: tuple[str, ...] = ()):
 @dataclass(frozen=True)
 class RunSection:
     name: str = field(default="", metadata=_meta(doc="name of the run (default: the recipe's file name)"))
-    trials: int = field(default=10, metadata=_meta(doc="number of trials (iterations) k = 0 .. trials-1", ge=1))
+    trials: int = field(default=10, metadata=_meta(
+        doc="number of trials (iterations) k = 0 .. trials-1; a run whose trials x samples x channels would not fit "
+            "the memory budget (COSIM_MEMORY_BUDGET, default 4 GiB for one trial's arrays) or the disk budget "
+            "(COSIM_DISK_BUDGET, default 20 GiB, and the free space) is refused before it starts", ge=1))
     seed: int = field(default=0, metadata=_meta(doc="seed of every random choice of the run", ge=0))
     output: str = field(default="", metadata=_meta(doc="output folder (default: runs/<name>), relative to "
                                                        "the current directory"))
     divergence_factor: float = field(default=10.0, metadata=_meta(
-        doc="stop when the learning error's RMS exceeds this multiple of trial 0's", gt=1.0))
+        doc="stop when the learning error's RMS exceeds this multiple of trial 0's (inf: never; a non-finite "
+            "error always stops)", gt=1.0, allow_inf=True))
     tolerance: float = field(default=0.0, metadata=_meta(
         unit="output unit", doc="stop early once the controlled error's RMS is at most this (0: never)", ge=0.0))
 
@@ -182,9 +242,9 @@ class PlantSection:
 
 @dataclass(frozen=True)
 class ReferenceSection:
-    samples: int | None = field(default=None, metadata=_meta(doc="N, samples per trial", ge=2))
-    duration: float | None = field(default=None, metadata=_meta(unit="s", doc="trial length; N = duration/h + 1",
-                                                                gt=0.0))
+    samples: int | None = field(default=None, metadata=_meta(doc="N, samples per trial", ge=2, le=10**8))
+    duration: float | None = field(default=None, metadata=_meta(unit="s", doc="trial length; N = duration/h + 1 "
+                                                                "(at most 1e8 samples)", gt=0.0))
     channels: tuple[object, ...] = ()   # one generator per channel, filled by parse_recipe
 
 
@@ -350,12 +410,51 @@ def _parse_disturbance(raw: dict, where: str):
     return DisturbanceSection(**values)
 
 
+#: A recipe is a few kilobytes of TOML; anything this large is not one (and is refused unread).
+MAX_RECIPE_BYTES = 4 * 2**20
+
+
+def read_recipe_text(path: Path) -> str:
+    """The text of the recipe file ``path``: a readable regular file of UTF-8 text, at most
+    :data:`MAX_RECIPE_BYTES`, with no NUL byte (a binary file); a leading byte-order mark is dropped."""
+    if path.is_dir():
+        raise RecipeError(f"{path}: is a directory, expected a recipe file (TOML)")
+    if not path.exists():
+        raise RecipeError(f"{path}: no such recipe file")
+    if not path.is_file():
+        raise RecipeError(f"{path}: expected a regular recipe file (TOML) but it is a device, socket or pipe")
+    try:
+        size = path.stat().st_size
+        if size > MAX_RECIPE_BYTES:
+            raise RecipeError(f"{path}: the recipe file is {size / 2**20:.1f} MiB: expected at most "
+                              f"{MAX_RECIPE_BYTES // 2**20} MiB of TOML")
+        with open(path, "rb") as fh:
+            data = fh.read(MAX_RECIPE_BYTES + 1)
+    except OSError as exc:
+        raise RecipeError(f"{path}: cannot read the recipe file: {exc.strerror or exc}") from None
+    if len(data) > MAX_RECIPE_BYTES:
+        raise RecipeError(f"{path}: the recipe file is larger than {MAX_RECIPE_BYTES // 2**20} MiB")
+    if b"\x00" in data:
+        offset = data.index(b"\x00")
+        line = data[:offset].count(b"\n") + 1
+        raise RecipeError(f"{path}: expected a TOML text file but found a NUL byte at line {line} (byte {offset}): "
+                          "a binary file?")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = data[: exc.start].count(b"\n") + 1
+        raise RecipeError(f"{path}: expected UTF-8 text but line {line} holds the byte 0x{data[exc.start]:02x} "
+                          f"(byte {exc.start}); save the recipe as UTF-8") from None
+    text = text.removeprefix("\ufeff")
+    if not text.strip():
+        raise RecipeError(f"{path}: the recipe file is empty: expected [plant], [reference] and [learner]")
+    return text
+
+
 def load_recipe(path: str | Path) -> Recipe:
     """Read and check a recipe file."""
     path = Path(path)
-    if not path.is_file():
-        raise RecipeError(f"{path}: no such recipe file")
-    return parse_recipe(path.read_text(), path)
+    return parse_recipe(read_recipe_text(path), path)
 
 
 # --- documentation, generated from the same dataclasses that check the recipe -------------------
@@ -392,6 +491,8 @@ def _table(cls) -> list[str]:
             if typing.get_origin(hints[f.name]) in (typing.Union, types.UnionType) else _type_name(hints[f.name])
         bounds = ", ".join(f"{op} {f.metadata[k]:g}" for k, op in (("gt", ">"), ("ge", "≥"), ("lt", "<"), ("le", "≤"))
                           if k in f.metadata)
+        if f.metadata.get("allow_inf"):
+            bounds += ", inf allowed"
         doc = f.metadata.get("doc", "") + (f" ({bounds})" if bounds else "")
         lines.append(f"| `{f.name}` | {kind} | {f.metadata.get('unit', '')} | {_default_text(f)} | {doc} |")
     return lines

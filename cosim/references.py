@@ -9,6 +9,9 @@ the recipe's ``kind`` to the class.
 
 from __future__ import annotations
 
+import io
+import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -16,10 +19,11 @@ import numpy as np
 from scipy import signal
 
 from .errors import RecipeError
+from .filters import MAX_FILTER_ORDER, checked_butterworth
 
 
-def _doc(unit: str, text: str) -> dict:
-    return {"unit": unit, "doc": text}
+def _doc(unit: str, text: str, **checks) -> dict:
+    return {"unit": unit, "doc": text, **checks}
 
 
 def minimum_jerk(s: np.ndarray) -> np.ndarray:
@@ -36,7 +40,7 @@ class OneMinusCosine:
     """
 
     amplitude: float = field(default=1.0, metadata=_doc("", "peak is 2 x amplitude"))
-    period: float = field(default=20.0, metadata=_doc("s", "period of the cosine (> 0)"))
+    period: float = field(default=20.0, metadata=_doc("s", "period of the cosine", gt=0.0))
     end: float = field(default=20.0, metadata=_doc("s", "time after which r = 0"))
 
     def __call__(self, t: np.ndarray, base: Path) -> np.ndarray:
@@ -53,8 +57,8 @@ class FilteredSteps:
 
     times: tuple[float, ...] = field(default=(0.5,), metadata=_doc("s", "start of each step"))
     heights: tuple[float, ...] = field(default=(1.0,), metadata=_doc("", "size of each step, in output units"))
-    cutoff_hz: float = field(default=5.0, metadata=_doc("Hz", "cut-off of the low-pass"))
-    order: int = field(default=2, metadata=_doc("", "order of the Butterworth low-pass"))
+    cutoff_hz: float = field(default=5.0, metadata=_doc("Hz", "cut-off of the low-pass", gt=0.0))
+    order: int = field(default=2, metadata=_doc("", "order of the Butterworth low-pass", ge=1, le=MAX_FILTER_ORDER))
 
     def __call__(self, t: np.ndarray, base: Path) -> np.ndarray:
         if len(self.times) != len(self.heights):
@@ -68,7 +72,11 @@ class FilteredSteps:
         if not 0 < self.cutoff_hz < nyquist:
             raise RecipeError(f"filtered_steps: cutoff_hz must lie in (0, {nyquist:g}) (the Nyquist frequency at "
                              f"h = {h:g} s) but was {self.cutoff_hz}")
-        sos = signal.butter(self.order, self.cutoff_hz / nyquist, output="sos")
+        try:
+            sos = checked_butterworth(self.order, self.cutoff_hz / nyquist, "low")
+        except ValueError as exc:
+            raise RecipeError(f"filtered_steps: cutoff_hz = {self.cutoff_hz:g} Hz with order = {self.order}: {exc}") \
+                from None
         return signal.sosfilt(sos, raw)
 
 
@@ -81,9 +89,9 @@ class PointToPoint:
     """
 
     positions: tuple[float, ...] = field(default=(0.0, 1.0, 0.0), metadata=_doc("", "points visited in order"))
-    move_time: float = field(default=0.5, metadata=_doc("s", "duration of each move (> 0)"))
-    dwell: float = field(default=0.25, metadata=_doc("s", "rest after each move"))
-    start: float = field(default=0.1, metadata=_doc("s", "rest before the first move"))
+    move_time: float = field(default=0.5, metadata=_doc("s", "duration of each move", gt=0.0))
+    dwell: float = field(default=0.25, metadata=_doc("s", "rest after each move", ge=0.0))
+    start: float = field(default=0.1, metadata=_doc("s", "rest before the first move", ge=0.0))
 
     def __call__(self, t: np.ndarray, base: Path) -> np.ndarray:
         if len(self.positions) < 1:
@@ -98,33 +106,99 @@ class PointToPoint:
         return r
 
 
+#: A CSV reference larger than this is refused before it is read (10^8 samples of one column is ~1 GiB).
+MAX_CSV_BYTES = 2**30
+_NUMBER = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?")
+_NON_FINITE = re.compile(r"[+-]?(nan|inf|infinity)", re.IGNORECASE)
+
+
 @dataclass(frozen=True)
 class CsvReference:
-    """One column of a CSV file, one row per sample (a header row is skipped if not numeric)."""
+    """One column of a CSV file, one row per sample.
+
+    Read strictly: the first row is a header if and only if one of its cells is text (not empty and
+    not a number; nan and inf count as numbers there, and are then refused as data); every other row must have as
+    many cells as the first, each a finite decimal number; a UTF-8 byte-order mark is ignored, as are
+    blank lines at the end.  Any other cell (empty, text, nan, inf, a number beyond ~1.8e308) is an
+    error naming the file, its line and its column."""
 
     file: str = field(default="", metadata=_doc("", "path, relative to the recipe"))
-    column: int = field(default=0, metadata=_doc("", "0-based column index"))
+    column: int = field(default=0, metadata=_doc("", "0-based column index", ge=0))
 
     def __call__(self, t: np.ndarray, base: Path) -> np.ndarray:
+        if not self.file:
+            raise RecipeError("csv reference: file: expected the path of a CSV file but was empty")
         path = (base / self.file) if not Path(self.file).is_absolute() else Path(self.file)
-        if not path.is_file():
-            raise RecipeError(f"csv reference: file {path} does not exist")
-        try:
-            data = np.genfromtxt(path, delimiter=",", skip_header=0)
-            if data.ndim == 1:
-                data = data[:, None] if np.isfinite(data).all() else data[1:, None]
-            elif not np.isfinite(data[0]).all():
-                data = data[1:]
-        except ValueError as exc:
-            raise RecipeError(f"csv reference: {path}: cannot read numbers: {exc}") from None
-        if self.column >= data.shape[1]:
-            raise RecipeError(f"csv reference: {path} has {data.shape[1]} column(s) but column = {self.column}")
-        values = data[:, self.column]
+        values = read_csv_column(path, self.column)
         if len(values) < len(t):
             raise RecipeError(f"csv reference: {path} has {len(values)} rows but the trial has {len(t)} samples")
-        if not np.isfinite(values[: len(t)]).all():
-            raise RecipeError(f"csv reference: {path} column {self.column} holds a value that is not a number")
-        return values[: len(t)].astype(float)
+        return values[: len(t)]
+
+
+def read_csv_column(path: Path, column: int) -> np.ndarray:
+    """Column ``column`` of the CSV file ``path`` as floats, parsed as :class:`CsvReference` says."""
+    import csv
+
+    if path.is_dir():
+        raise RecipeError(f"csv reference: {path} is a directory, expected a CSV file")
+    if not path.is_file():
+        raise RecipeError(f"csv reference: file {path} does not exist")
+    try:
+        size = path.stat().st_size
+        if size > MAX_CSV_BYTES:
+            raise RecipeError(f"csv reference: {path} is {size / 2**20:.0f} MiB: expected at most "
+                              f"{MAX_CSV_BYTES // 2**20} MiB")
+        data = path.read_bytes()
+    except OSError as exc:
+        raise RecipeError(f"csv reference: cannot read {path}: {exc.strerror or exc}") from None
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = data[: exc.start].count(b"\n") + 1
+        raise RecipeError(f"csv reference: {path} line {line}: expected UTF-8 text but found the byte "
+                          f"0x{data[exc.start]:02x} (byte {exc.start})") from None
+    if "\x00" in text:
+        line = text[: text.index("\x00")].count("\n") + 1
+        raise RecipeError(f"csv reference: {path} line {line}: expected text but found a NUL byte (a binary file?)")
+    text = text.removeprefix("\ufeff")
+    rows, lines = [], []
+    reader = csv.reader(io.StringIO(text, newline=""))
+    try:
+        for cells in reader:
+            rows.append([c.strip() for c in cells])
+            lines.append(reader.line_num)
+    except csv.Error as exc:
+        raise RecipeError(f"csv reference: {path} line {reader.line_num}: {exc}") from None
+    while rows and not rows[-1]:
+        rows.pop()                       # blank lines at the end of the file
+    if not rows:
+        raise RecipeError(f"csv reference: {path} is empty: expected one number per row")
+    header = any(c and not (_NUMBER.fullmatch(c) or _NON_FINITE.fullmatch(c)) for c in rows[0])   # text
+    width = len(rows[0])
+    if column >= width:
+        raise RecipeError(f"csv reference: {path} has {width} column(s) but column = {column}")
+    first = 1 if header else 0
+    if first >= len(rows):
+        raise RecipeError(f"csv reference: {path} has a header (line 1: {','.join(rows[0])[:60]!r}) but no data rows")
+    values = np.empty(len(rows) - first)
+    for i, cells in enumerate(rows[first:], start=first):
+        line = lines[i]
+        if len(cells) != width:
+            raise RecipeError(f"csv reference: {path} line {line} has {len(cells)} cell(s) but line {lines[0]} has "
+                              f"{width}: "
+                              "expected the same number in every row")
+        for c, cell in enumerate(cells):
+            if not _NUMBER.fullmatch(cell):
+                found = "an empty cell" if not cell else f"{cell[:40]!r}"
+                raise RecipeError(f"csv reference: {path} line {line}, column {c}: expected a finite number but "
+                                  f"found {found}")
+            number = float(cell)
+            if not math.isfinite(number):
+                raise RecipeError(f"csv reference: {path} line {line}, column {c}: expected a finite number but "
+                                  f"found {cell[:40]!r} (beyond the largest double, ~1.8e308)")
+            if c == column:
+                values[i - first] = number
+    return values
 
 
 def _smooth_ramp(s: np.ndarray) -> np.ndarray:
@@ -150,12 +224,12 @@ class PickAndPlace:
     cross: float = field(default=0.05, metadata=_doc("m", "Y travel from the dispenser to above the conveyor"))
     lower: float = field(default=0.02, metadata=_doc("m", "how far Z lowers at the pick and at the place (z = -lower)"))
     conveyor_speed: float = field(default=0.04, metadata=_doc("m/s", "X speed while it follows the conveyor"))
-    pick_time: float = field(default=0.1, metadata=_doc("s", "when Z starts lowering at the dispenser (>= 0)"))
+    pick_time: float = field(default=0.1, metadata=_doc("s", "when Z starts lowering at the dispenser", ge=0.0))
     sync_start: float = field(default=0.9, metadata=_doc(
         "s", "when X reaches the conveyor speed and Z starts lowering onto the conveyor"))
-    sync_time: float = field(default=0.4, metadata=_doc("s", "how long X follows the conveyor (> 0)"))
+    sync_time: float = field(default=0.4, metadata=_doc("s", "how long X follows the conveyor", gt=0.0))
     ramp_time: float = field(default=0.3, metadata=_doc(
-        "s", "X speeding up to and slowing down from the conveyor speed (> 0)"))
+        "s", "X speeding up to and slowing down from the conveyor speed", gt=0.0))
     end: float = field(default=1.9, metadata=_doc("s", "when every axis is back at rest at the origin"))
 
     def __call__(self, t: np.ndarray, base: Path) -> np.ndarray:

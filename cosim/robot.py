@@ -137,10 +137,12 @@ class MoveL:
         "unit": "m", "doc": "p1: where the program starts and ends, base frame (x, y, z)"})
     points: tuple[tuple[float, ...], ...] = field(default=(), metadata={
         "unit": "m", "doc": "p2, p3, ...: the zone points, relative to p1"})
-    speed: float = field(default=0.1, metadata={"unit": "m/s", "doc": "programmed speed (v100 = 0.1)"})
-    zone: float = field(default=0.001, metadata={"unit": "m", "doc": "zone radius at interior points (z1 = 0.001)"})
-    accel_time: float = field(default=0.1, metadata={"unit": "s", "doc": "time to reach the speed from rest"})
-    start: float = field(default=0.2, metadata={"unit": "s", "doc": "rest before the motion"})
+    speed: float = field(default=0.1, metadata={"unit": "m/s", "doc": "programmed speed (v100 = 0.1)", "gt": 0.0})
+    zone: float = field(default=0.001, metadata={"unit": "m", "doc": "zone radius at interior points (z1 = 0.001)",
+                                                 "ge": 0.0})
+    accel_time: float = field(default=0.1, metadata={"unit": "s", "doc": "time to reach the speed from rest",
+                                                     "gt": 0.0})
+    start: float = field(default=0.2, metadata={"unit": "s", "doc": "rest before the motion", "ge": 0.0})
 
     def tool_path(self, t: np.ndarray) -> np.ndarray:
         p1 = np.asarray(self.start_point, dtype=float)
@@ -148,6 +150,9 @@ class MoveL:
             raise RecipeError("movel: start_point and every entry of points must be [x, y, z], and points "
                               "must not be empty")
         corners = np.vstack([p1, p1 + np.asarray(self.points, dtype=float), p1])
+        # every corner within reach before the path is sampled (5 um apart): a point kilometres away
+        # would otherwise be sampled into billions of positions before the inverse kinematics refused it
+        default_geometry().inverse(corners)
         return path_along_time(blended_path(corners, self.zone), t, self.speed, self.accel_time, self.start)
 
     def __call__(self, t: np.ndarray, base: Path | None = None) -> np.ndarray:

@@ -121,6 +121,11 @@ def test_bad_configuration_messages_name_the_thing():
 
 
 def test_parameter_out_of_declared_range_is_an_fmi_error():
-    with open_plant("lti", parameters={"order": 11}) as plant:
+    # refused up front, against the min/max the modelDescription declares ...
+    with pytest.raises(PlantError, match=r"parameter 'order': expected a value in \[1, 10\] .* but was 11"):
+        open_plant("lti", parameters={"order": 11})
+    # ... and by the FMU itself, should a value get past that check
+    with open_plant("lti") as plant:
+        plant.parameters["order"] = 11
         with pytest.raises(PlantError, match=r"order must lie in \[1, 10\] but was 11"):
             plant.run_trial(np.zeros(3))

@@ -86,11 +86,11 @@ class Estimate:
             "doc": "L: 'inverse' (kappa x stable inverse of the nominal T_uy (A) or T_uz (B-D)) or "
                    "'lead' (kappa q^delta)"})
         kappa: float = field(default=1.0, metadata={"doc": "gain of L"})
-        delta: int = field(default=1, metadata={"doc": "lead of L = kappa q^delta, samples", "ge": 0})
+        delta: int = field(default=1, metadata={"doc": "lead of L = kappa q^delta, samples", "ge": 0, "le": 10**8})
         q_cutoff: float | None = field(default=None, metadata={
             "doc": "cut-off of Qbar as a fraction of Nyquist; absent: Q = 1", "gt": 0.0, "lt": 1.0})
         q_order: int = field(default=2, metadata={"doc": "order of the Butterworth Qbar", "ge": 1, "le": 12})
-        nominal: dict = field(default_factory=dict, metadata={
+        nominal: dict[str, float] = field(default_factory=dict, metadata={
             "doc": "overrides of the nominal two-mass model (J_m, J_a, k, d, f_m, k_u, r_g, K_p, K_d, T_f, Ts), "
                    "e.g. { k = 450.0 } for a model error; absent: the plant's defaults"})
         t_yz: typing.Literal["foh", "zoh", "tustin"] = field(default="foh", metadata={

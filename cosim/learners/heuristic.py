@@ -35,7 +35,8 @@ class Heuristic:
     @dataclass(frozen=True)
     class Params:
         kappa: float | tuple[float, ...] = field(default=1.0, metadata={"doc": "learning gain, per channel or one"})
-        delta: int | tuple[int, ...] = field(default=1, metadata={"doc": "lead of L in samples (>= 0)", "ge": 0})
+        delta: int | tuple[int, ...] = field(default=1, metadata={"doc": "lead of L in samples", "ge": 0,
+                                                                         "le": 10**8})
         q_cutoff: float | None = field(default=None, metadata={
             "doc": "cut-off of Qbar as a fraction of Nyquist, in (0, 1); absent: Q = 1", "gt": 0.0, "lt": 1.0})
         q_order: int = field(default=2, metadata={"doc": "order of the Butterworth Qbar", "ge": 1, "le": 12})

@@ -182,8 +182,14 @@ class FastNormOptimal:
 
     def __init__(self, problem: Problem, params: Params):
         self.problem, self.params = problem, params
+        from ..budget import check_memory
+
         model = problem.require_model(self.name)
         c, n = problem.n_channels, problem.n_samples
+        nx = max((m.order for m in model.channels), default=0)
+        # per channel: K/beta (N x nx x nx), gamma, lambda, the state estimates and xi (N x nx each)
+        check_memory(8.0 * c * n * (2 * nx * nx + 6 * nx), f"the fnoilc learner on N = {n} samples x {c} channel(s) "
+                     f"with a model of order {nx}", "[learner]")
         q, r = per_channel(params.q, c, "[learner] q"), per_channel(params.r, c, "[learner] r")
         self.channels = [_Channel(model[i], n, q[i], r[i], params.observer_q, params.observer_r) for i in range(c)]
         self._policy: _Policy | None = None

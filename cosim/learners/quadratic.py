@@ -18,8 +18,13 @@ class _LiftedQuadratic:
     """
 
     def _setup(self, problem: Problem, w_e, w_u, lam):
+        from ..budget import check_memory
+
         model = problem.require_model(self.name)
         n, c = problem.n_samples, problem.n_channels
+        # the lifted form holds N x N matrices per channel (T, T'T and its Cholesky factor, and a temporary)
+        check_memory(4.0 * c * n * n * 8, f"the lifted '{self.name}' learner on N = {n} samples x {c} channel(s) "
+                     "(dense N x N matrices; fnoilc is the O(N) form of noilc)", "[learner]")
         self.w_e, self.w_u, self.lam = (per_channel(x, c, f"[learner] {k}") for k, x in
                                         (("w_e", w_e), ("w_u", w_u), ("lam", lam)))
         self.T, self.factor = [], []

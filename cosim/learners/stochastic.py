@@ -19,7 +19,8 @@ class _LParams:
     l: typing.Literal["inverse", "lead"] = field(default="inverse", metadata={
         "doc": "L': 'inverse' (kappa G^-1 of [model]) or 'lead' (kappa q^delta)"})
     kappa: float | tuple[float, ...] = field(default=1.0, metadata={"doc": "gain of L'"})
-    delta: int | tuple[int, ...] = field(default=1, metadata={"doc": "lead of L' = kappa q^delta, samples", "ge": 0})
+    delta: int | tuple[int, ...] = field(default=1, metadata={"doc": "lead of L' = kappa q^delta, samples",
+                                                                         "ge": 0, "le": 10**8})
     u0: typing.Literal["zero", "reference"] = field(default="zero", metadata={"doc": "first input u_0"})
 
 
