@@ -138,8 +138,18 @@ class TfSpec:
                               "expected a proper model (len(num) <= len(den))")
         if self.den[0] == 0:
             raise RecipeError("[model] tf: den[0] must be non-zero")
-        system = ct.tf(list(self.num), list(self.den), dt if self.domain == "z" else 0)
-        return SisoModel.from_control(system, dt)
+        import warnings
+
+        from scipy.signal import BadCoefficients
+
+        with warnings.catch_warnings():
+            # scipy only warns about coefficients that make its results meaningless: here that is an error
+            warnings.simplefilter("error", BadCoefficients)
+            try:
+                system = ct.tf(list(self.num), list(self.den), dt if self.domain == "z" else 0)
+                return SisoModel.from_control(system, dt)
+            except BadCoefficients as exc:
+                raise RecipeError(f"[model] tf: num = {list(self.num)}, den = {list(self.den)}: {exc}") from None
 
 
 @dataclass(frozen=True)

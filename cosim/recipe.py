@@ -325,6 +325,8 @@ def _parse_kinds(raw: dict, where: str, kinds: dict, what: str) -> tuple:
         kind = spec.get("kind")
         if kind is None:
             raise RecipeError(f"{label}: missing key 'kind' (one of {', '.join(kinds)})")
+        if not isinstance(kind, str):
+            raise RecipeError(f"{label} kind: expected a string (one of {', '.join(kinds)}) but was {_describe(kind)}")
         if kind not in kinds:
             raise RecipeError(f"{label} kind: unknown {what} '{kind}'{did_you_mean(str(kind), kinds)}; "
                               f"known kinds are: {', '.join(kinds)}")

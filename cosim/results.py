@@ -84,8 +84,12 @@ def write_plot(run_dir: Path, metrics: list[dict], title: str) -> Path:
     k = [m["trial"] for m in metrics]
     fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=100)
     few = len(k) <= 40
-    ax.semilogy(k, [m["e_rms"] for m in metrics], "o-" if few else "-", label="learning error (RMS)")
-    ax.semilogy(k, [m["z_rms"] for m in metrics], "s--" if few else "--", label="controlled error r - z (RMS)")
+    def shown(key):   # matplotlib's log axis overflows near 1e308: a diverged run's huge errors end at 1e300
+        v = np.array([m[key] for m in metrics], dtype=float)
+        return np.where(np.isfinite(v), np.clip(v, 1e-300, 1e300), np.nan)
+
+    ax.semilogy(k, shown("e_rms"), "o-" if few else "-", label="learning error (RMS)")
+    ax.semilogy(k, shown("z_rms"), "s--" if few else "--", label="controlled error r - z (RMS)")
     ax.set_xlabel("iteration k")
     ax.set_ylabel("RMS error")
     ax.set_title(title)

@@ -222,10 +222,7 @@ def run_sweep(recipe, *, runs: int | None = None, grid: dict | None = None, work
     folder = Path(output or Path("runs") / f"{recipe.run.name}-sweep")
     (folder / "jobs").mkdir(parents=True, exist_ok=True)
     # validate every point before any run: a typo in a case is an error, not a failed run
-    from .recipe import recipe_from_dict
-
-    for p in points:
-        recipe_from_dict(apply_overrides(recipe.raw, p.overrides), recipe.path)
+    _check_points(recipe, points, trials, section.time)
     for partial in (folder / "jobs").glob("*.partial"):
         partial.unlink()          # a chunk an interrupted call was writing when it died
     records = {key: table for key, table in _jobs_done(folder).items() if key[1] < runs}
@@ -244,6 +241,30 @@ def run_sweep(recipe, *, runs: int | None = None, grid: dict | None = None, work
     if write_outputs:
         _write_outputs(folder, stats, points, recipe)
     return SweepResult(output=folder, points=points, stats=stats, failures=failures, table=table)
+
+
+def _check_points(recipe, points, trials, eval_time) -> None:
+    """Every point made concrete once before any run (its recipe checked, plant opened, reference,
+    model and learner built): a user error in a case or grid value is the sweep's error (exit 2), not
+    a failed run per Monte-Carlo repetition."""
+    from .loop import open_recipe_plant, prepare
+    from .recipe import recipe_from_dict
+
+    plants = {}
+    try:
+        for p in points:
+            point_recipe = recipe_from_dict(apply_overrides(recipe.raw, p.overrides), recipe.path)
+            key = repr(sorted(point_recipe.raw.get("plant", {}).items()))
+            if key not in plants:
+                plants[key] = open_recipe_plant(point_recipe)
+            prepared = prepare(point_recipe, plants[key], trials=trials)
+            end = float(prepared.time[-1])
+            if eval_time is not None and eval_time > end + 1e-12 * max(1.0, end):
+                raise RecipeError(f"{recipe.path}: [sweep] time: expected a time within the trial (at most {end:g} s) "
+                                  f"but was {eval_time:g} s" + (f" (point {p.label})" if len(points) > 1 else ""))
+    finally:
+        for plant in plants.values():
+            plant.close()
 
 
 def _execute(todo, args, trials, eval_time, workers, scheduler, folder):

@@ -127,7 +127,7 @@ def main_() -> int:
     parser.add_argument("--recipes", default="")
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--timeout", type=int, default=60)
-    parser.add_argument("--memory-gib", type=float, default=6.0)
+    parser.add_argument("--memory-gib", type=float, default=10.0)
     args = parser.parse_args()
     limit = int(args.memory_gib * 2**30)
     resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
@@ -140,7 +140,9 @@ def main_() -> int:
         tmp = Path(tmp)
         for path in recipes:
             raw = tomllib.loads(path.read_text())
-            for label, new in mutations(raw, args.quick):
+            for case, (label, new) in enumerate(mutations(raw, args.quick)):
+                if not (label.startswith("[log]") or "log" in new):
+                    new["log"] = {"rerun": False, "plot": False}    # rerun's threads are not what is hunted
                 recipe = tmp / path.name
                 try:
                     recipe.write_text(dump(new))
@@ -149,10 +151,10 @@ def main_() -> int:
                 for command in commands:
                     if command == "sweep" and "sweep" not in new:
                         continue
-                    argv = {"run": ["run", recipe, "--trials", "2", "-q", "--output", tmp / "out"],
+                    argv = {"run": ["run", recipe, "--trials", "2", "-q", "--output", tmp / f"out{case}"],
                             "analyze": ["analyze", recipe],
                             "sweep": ["sweep", recipe, "--runs", "2", "--trials", "2", "-q", "--output",
-                                      tmp / "sweep"]}[command]
+                                      tmp / f"sweep{case}"]}[command]
                     total += 1
                     code, err = run_case([str(a) for a in argv], args.timeout)
                     lines = [x for x in err.splitlines() if x.strip() and not x.startswith("cosim sweep: point")]
