@@ -138,7 +138,7 @@ def analyze(learner, T_markov: np.ndarray, e_bar: np.ndarray, channel: int, n_ch
         learner = learner.lifted_equivalent()
         result.notes.append("analysed through its lifted equivalent (noilc with the same weights)")
     if n > dense_limit:
-        from scipy.sparse.linalg import ArpackNoConvergence
+        from scipy.sparse.linalg import ArpackError, ArpackNoConvergence
 
         try:
             result.rho = spectral_radius_matrix_free(learner, T_markov, channel, n_channels)
@@ -148,6 +148,9 @@ def analyze(learner, T_markov: np.ndarray, e_bar: np.ndarray, channel: int, n_ch
         except ArpackNoConvergence:
             result.notes.append(f"N = {n} > {dense_limit}: Arnoldi iteration found no dominant eigenvalue (H is far "
                                 "from normal, e.g. a Toeplitz Jordan block); the frequency condition stands alone")
+        except ArpackError as exc:   # e.g. H's entries near 1e300 overflow the factorization
+            result.notes.append(f"N = {n} > {dense_limit}: Arnoldi iteration failed ({str(exc).split('.')[0]}); the "
+                                "frequency condition stands alone")
         except TypeError:
             result.notes.append("this learner needs the trial itself (e.g. estimate-based): not analysed here")
         return result

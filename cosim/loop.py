@@ -131,13 +131,13 @@ def _check_budget(recipe: Recipe, plant: FmuPlant, n: int, trials: int | None, o
     recorded = len(getattr(plant, "recorded_names", ()))
     trials = trials if trials is not None else recipe.run.trials
     where = f"{recipe.path}: [reference]/[run] trials"
-    budget.check_memory(budget.trial_memory(n, channels, recorded) + trials * budget.METRICS_BYTES_PER_TRIAL,
-                        f"a trial of {n} samples x {channels} channel(s) (+ {recorded} recorded outputs) over "
-                        f"{trials} trial(s)", where)
-    if output is not None:
+    if output is not None:   # first: a run of too many trials is above all one that fills the disk
         logged = len(recipe.log.signals) if recipe.log.rerun else 0
         budget.check_disk(budget.run_disk(n, channels, recorded, trials, logged), output,
                           f"{where}: {trials} trial(s) of {n} samples x {channels} channel(s)")
+    budget.check_memory(budget.trial_memory(n, channels, recorded) + trials * budget.METRICS_BYTES_PER_TRIAL,
+                        f"a trial of {n} samples x {channels} channel(s) (+ {recorded} recorded outputs) over "
+                        f"{trials} trial(s)", where)
 
 
 def _reference(recipe: Recipe, plant: FmuPlant, trials: int | None = None,

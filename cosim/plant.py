@@ -25,6 +25,7 @@ samples therefore makes N - 1 communication steps.  With this convention the ``l
 from __future__ import annotations
 
 import ctypes
+import functools
 import shutil
 import tempfile
 from collections.abc import Iterator, Mapping, Sequence
@@ -536,7 +537,7 @@ class FmuPlant:
             if v.dims:
                 raise PlantError(f"{self.label}: parameter '{name}' is an array, which cosim cannot set yet")
             self.parameters[name] = _coerce(self.label, name, v.type, value,
-                                            _declared_range(self.model_description, name))
+                                            _declared_range(self.model_description, name, self.path))
         if self._arrays and hasattr(self, "recorded_names"):   # a new array size: check the elements again
             for name in [*self.input_names, *self.recorded_names]:
                 self._resolve(name)
@@ -741,17 +742,39 @@ _INT_RANGES = {"Integer": (-(2**31), 2**31 - 1), "Int8": (-(2**7), 2**7 - 1), "I
 _FLOAT32_MAX = 3.4028234663852886e38
 
 
-def _declared_range(md, name: str) -> tuple[float | None, float | None]:
-    """The min and max the modelDescription declares for variable ``name`` (None where it declares none)."""
+def _declared_range(md, name: str, fmu: Path | None = None) -> tuple[float | None, float | None]:
+    """The min and max the modelDescription declares for variable ``name`` (None where it declares none).
+
+    fmpy reads them for FMI 2 variables and FMI 3 floats; an FMI 3 integer's come from the XML itself."""
+    def number(text):
+        try:
+            return float(text) if text not in (None, "") else None
+        except (TypeError, ValueError):
+            return None
+
     for v in md.modelVariables:
         if v.name == name:
-            def number(text):
-                try:
-                    return float(text) if text not in (None, "") else None
-                except (TypeError, ValueError):
-                    return None
-            return number(getattr(v, "min", None)), number(getattr(v, "max", None))
+            low, high = number(getattr(v, "min", None)), number(getattr(v, "max", None))
+            if low is None and high is None and md.fmiVersion.startswith("3") and fmu is not None:
+                low, high = _fmi3_xml_range(str(fmu)).get(name, (None, None))
+                low, high = number(low), number(high)
+            return low, high
     return None, None
+
+
+@functools.lru_cache(maxsize=16)
+def _fmi3_xml_range(fmu: str) -> dict:
+    """{name: (min, max)} of an FMI 3 modelDescription.xml's variables, as written."""
+    import xml.etree.ElementTree as ET
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(fmu) as z:
+            root = ET.fromstring(z.read("modelDescription.xml"))
+    except Exception:   # the archive was checked when the plant opened; no range is no check
+        return {}
+    variables = root.find("ModelVariables")
+    return {} if variables is None else {e.get("name"): (e.get("min"), e.get("max")) for e in variables}
 
 
 def _coerce(label: str, name: str, vtype: str, value, declared: tuple = (None, None)):

@@ -93,7 +93,7 @@ def _convert(value, hint, where: str, meta: dict | None = None):
     if origin is tuple:
         inner = typing.get_args(hint)[0]
         if not isinstance(value, list):
-            raise RecipeError(f"{where}: expected a list of {_type_name(inner)} but was {_describe(value)}")
+            raise RecipeError(f"{where}: expected {_type_name(hint)} but was {_describe(value)}")
         return tuple(_convert(v, inner, f"{where}[{i}]", meta) for i, v in enumerate(value))
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
@@ -236,7 +236,7 @@ class PlantSection:
     isolate: typing.Literal["auto", "always", "never"] = field(default="auto", metadata=_meta(
         doc="run the FMU in a child process, so a native crash ends the run cleanly: 'auto' for FMUs not built "
             "by cosim"))
-    units: dict = field(default_factory=dict, metadata=_meta(
+    units: dict[str, str] = field(default_factory=dict, metadata=_meta(
         doc="the unit expected of a variable, by name (e.g. { arm_angle = \"rad\" }); a mismatch is an error"))
 
 
