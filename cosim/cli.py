@@ -147,8 +147,16 @@ def _bench(args) -> int:
     return run(quick=args.quick, out=lambda line: print(line, flush=True))
 
 
+class _OneLineParser(argparse.ArgumentParser):
+    """A command-line mistake is a user error like any other: one line on stderr, exit 2 (argparse
+    would print the whole usage first)."""
+
+    def error(self, message: str):
+        self.exit(2, f"cosim: error: {self.prog}: {_one_line(message)} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="cosim", description="Iterative learning control on FMU plants.")
+    parser = _OneLineParser(prog="cosim", description="Iterative learning control on FMU plants.")
     sub = parser.add_subparsers(dest="command", required=True)
 
     run = sub.add_parser("run", help="run a recipe's ILC trials and log them")

@@ -32,9 +32,14 @@ import numpy as np
 from .errors import CosimError, RecipeError
 
 
+#: Monte-Carlo runs per point at most (each is a row per trial in the job files, and a task to schedule).
+MAX_RUNS = 10**6
+MAX_WORKERS = 1024
+
+
 @dataclass(frozen=True)
 class SweepSection:
-    runs: int = field(default=1, metadata={"doc": "Monte-Carlo runs per point", "ge": 1})
+    runs: int = field(default=1, metadata={"doc": "Monte-Carlo runs per point", "ge": 1, "le": MAX_RUNS})
     time: float | None = field(default=None, metadata={
         "unit": "s", "doc": "when E{eps(t)} and its variance are evaluated (default: the middle of the trial)",
         "ge": 0.0})
@@ -214,10 +219,10 @@ def run_sweep(recipe, *, runs: int | None = None, grid: dict | None = None, work
     """Run every point ``runs`` times; see the module docstring for what it writes."""
     section = recipe.sweep or SweepSection()
     runs = runs if runs is not None else section.runs
-    if runs < 1:
-        raise RecipeError(f"--runs: expected a whole number >= 1 but was {runs}")
-    if workers < 1:
-        raise RecipeError(f"--workers: expected a whole number >= 1 but was {workers}")
+    if not 1 <= runs <= MAX_RUNS:
+        raise RecipeError(f"--runs: expected a whole number in [1, {MAX_RUNS}] but was {runs}")
+    if not 1 <= workers <= MAX_WORKERS:
+        raise RecipeError(f"--workers: expected a whole number in [1, {MAX_WORKERS}] but was {workers}")
     points = sweep_points(recipe, grid)
     folder = Path(output or Path("runs") / f"{recipe.run.name}-sweep")
     (folder / "jobs").mkdir(parents=True, exist_ok=True)
