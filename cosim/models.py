@@ -388,6 +388,11 @@ def two_mass_closed_loop(params: dict | None = None, dt: float = 0.001) -> TwoMa
         p[key] = float(value)
     if abs(dt - p["Ts"]) > 1e-12 * p["Ts"]:
         raise ValueError(f"dt = {dt:g} s must equal the controller's sample time Ts = {p['Ts']:g} s")
+    for key in ("J_m", "J_a", "k_u", "Ts"):     # divided by, or a time step: must be positive
+        if not p[key] > 0:
+            raise ValueError(f"{key}: expected a value > 0 but was {p[key]:g}")
+    if not p["T_f"] >= 0:
+        raise ValueError(f"T_f: expected a value >= 0 but was {p['T_f']:g}")
     J_m, J_a, k, d, f_m, k_u, r_g = (p[n] for n in ("J_m", "J_a", "k", "d", "f_m", "k_u", "r_g"))
     K_p, K_d, T_f, Ts = p["K_p"], p["K_d"], p["T_f"], p["Ts"]
 
@@ -416,6 +421,9 @@ def two_mass_closed_loop(params: dict | None = None, dt: float = 0.001) -> TwoMa
     B_cl = np.concatenate([D_f * Bd, [B_f]])[:, None]
     C_cl = np.vstack([np.hstack([C, np.zeros((3, 1))]), np.concatenate([-D_f * c_y, [1.0]])])
     D_cl = np.array([[0.0], [0.0], [0.0], [D_f]])
+    if not all(np.isfinite(x).all() for x in (Ad, Bd, A_cl, B_cl, C_cl, D_cl)):
+        raise ValueError("the parameters give a model that is not finite (overflow): expected physical values, "
+                         f"got {', '.join(f'{k} = {v:g}' for k, v in (params or {}).items())}")
     closed = ct.ss(A_cl, B_cl, C_cl, D_cl, Ts)
     T_yz = ct.tf([r_g * d, r_g * k], [J_a, d, k])
     continuous = ct.ss(A, np.column_stack([B, [0.0, 0.0, 0.0, 1.0 / J_a]]), C, np.zeros((3, 2)))

@@ -30,7 +30,7 @@ from cosim.recipe import recipe_from_dict
 ROOT = Path(__file__).resolve().parent.parent
 RECIPES = {p.stem: tomllib.loads(p.read_text()) for p in sorted((ROOT / "recipes").glob("*.toml"))}
 
-settings.register_profile("ci", max_examples=120, deadline=None, derandomize=True, print_blob=True,
+settings.register_profile("ci", max_examples=300, deadline=None, derandomize=True, print_blob=True,
                           suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 settings.register_profile("thorough", max_examples=3000, deadline=None, print_blob=True,
                           suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
@@ -52,6 +52,23 @@ toml_values = st.recursive(scalars, lambda inner: st.lists(inner, max_size=4) |
                            st.dictionaries(st.text(max_size=6), inner, max_size=3), max_leaves=6)
 
 
+def like(original):
+    """Values of the original's own kind, so that a mutation passes the type check and reaches the deeper
+    ones (ranges known only with the plant's step, filter designs, budgets, the plant's parameters)."""
+    if isinstance(original, bool):
+        return st.booleans()
+    if isinstance(original, int):
+        return st.integers(-(10**9), 10**9) | st.sampled_from([0, 1, 2, 12, 13, 20, 21, 10**8, 10**8 + 1, 2**31, 2**32 + 1])
+    if isinstance(original, float):
+        return (st.floats() | st.floats(-1e6, 1e6) | st.sampled_from([math.nan, math.inf, -math.inf])
+                | st.sampled_from([0.0, 1e-12, 1e-300, 1e300, 0.999999, 1.0]))
+    if isinstance(original, list) and original and all(isinstance(x, (int, float)) for x in original):
+        return st.lists(st.floats() | st.floats(-10, 10) | st.sampled_from([math.nan, math.inf]), max_size=6)
+    if isinstance(original, str):
+        return st.text(max_size=8) | st.just(original + "x")
+    return toml_values
+
+
 @st.composite
 def mutated(draw, names=tuple(RECIPES)):
     """(recipe name, what was changed, the changed recipe table)."""
@@ -70,16 +87,50 @@ def mutated(draw, names=tuple(RECIPES)):
         table[key] = value
         return name, f"[{section}] {key!r} = {value!r} (added)", raw
     key = draw(st.sampled_from(keys))
+    if draw(st.booleans()):
+        value = draw(like(table[key]))
     if how == "element" and isinstance(table[key], list) and table[key]:
         i = draw(st.integers(0, len(table[key]) - 1))
-        table[key][i] = value
+        table[key][i] = draw(like(table[key][i])) if draw(st.booleans()) else value
         return name, f"[{section}] {key}[{i}] = {value!r}", raw
     if how == "element" and isinstance(table[key], dict) and table[key]:
         sub = draw(st.sampled_from(sorted(table[key])))
-        table[key][sub] = value
+        table[key][sub] = draw(like(table[key][sub])) if draw(st.booleans()) else value
         return name, f"[{section}] {key}.{sub} = {value!r}", raw
     table[key] = value
     return name, f"[{section}] {key} = {value!r}", raw
+
+
+def _nonfinite(value) -> bool:
+    """Whether a NaN or an infinity hides anywhere in ``value``."""
+    if isinstance(value, float):
+        return not math.isfinite(value)
+    if isinstance(value, list):
+        return any(_nonfinite(v) for v in value)
+    if isinstance(value, dict):
+        return any(_nonfinite(v) for v in value.values())
+    return False
+
+
+def _must_refuse(raw: dict, original: dict) -> bool:
+    """A NaN or infinity added anywhere a run reads must be refused up front, never run (nor 'diverge'):
+    everywhere but the one key that allows inf, and a sweep's grid and cases (only cosim sweep reads them)."""
+    for section, table in raw.items():
+        old = original.get(section, {})
+        if not isinstance(table, dict):
+            if _nonfinite(table):
+                return True
+            continue
+        for key, value in table.items():
+            if (section, key) in (("run", "divergence_factor"), ("sweep", "grid"), ("sweep", "cases")):
+                if section == "run" and isinstance(value, float) and math.isnan(value):
+                    return True
+                continue
+            if isinstance(old, dict) and value == old.get(key, object()):
+                continue
+            if _nonfinite(value):
+                return True
+    return False
 
 
 def _check_refusal(exc: BaseException, path: Path, what: str) -> None:
@@ -108,6 +159,7 @@ def test_a_mutated_bundled_recipe_is_refused_cleanly_or_prepared(case, tmp_path_
         _check_refusal(exc, path, what)
         return
     prepared.plant.close()
+    assert not _must_refuse(raw, RECIPES[name]), f"{what}: a NaN or infinity was accepted"
 
 
 LTI = ("norrlof_example1", "norrlof_example1_no_delay")
@@ -120,8 +172,17 @@ def test_a_mutated_lti_recipe_is_refused_cleanly_or_runs_two_trials(case):
     path = ROOT / "recipes" / f"{name}.toml"
     try:
         recipe = recipe_from_dict(raw, path)
-        result = run_recipe(recipe, trials=2, store=False)
+        prepared = prepare(recipe, trials=2)
     except Exception as exc:  # noqa: BLE001
         _check_refusal(exc, path, what)
         return
+    try:
+        # refused up front means before the first trial: not as a "diverged" run, nor by the FMU in trial 1
+        assert not _must_refuse(raw, RECIPES[name]), f"{what}: a NaN or infinity was accepted"
+        result = run_recipe(recipe, trials=2, store=False, plant=prepared.plant)
+    except CosimError as exc:
+        _check_refusal(exc, path, what)
+        return
+    finally:
+        prepared.plant.close()
     assert result.status in ("completed", "converged", "diverged"), f"{what}: {result.status}: {result.message}"

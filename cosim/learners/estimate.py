@@ -123,12 +123,22 @@ class Estimate:
             raise RecipeError(f"[learner] {self.name}: the nominal closed loop takes u added to r: expected "
                               f"[plant] ilc_enters = \"reference\" but was \"{problem.ilc_enters}\"")
         try:
-            self.model = two_mass_closed_loop(params.nominal, dt=problem.step)
-        except ValueError as exc:
+            with np.errstate(all="ignore"):
+                self.model = two_mass_closed_loop(params.nominal, dt=problem.step)
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             raise RecipeError(f"[learner] {self.name} nominal: {exc}") from None
         self.T_yz = self.model.T_yz(params.t_yz) if params.case == "B" else None
         if params.case == "C":
-            self.K = self.observer_gain()
+            try:
+                self.K = self.observer_gain()
+            except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+                keys = "sigma_torque, sigma_arm, sigma_y, sigma_acc" if params.observer == "kalman" else \
+                    "observer_bandwidth"
+                raise RecipeError(f"[learner] {self.name} case C: the {params.observer} observer cannot be designed "
+                                  f"for this nominal model and {keys}: {exc}") from None
+            if not np.isfinite(self.K).all():
+                raise RecipeError(f"[learner] {self.name} case C: the {params.observer} observer gain is not finite: "
+                                  "expected finite nominal values and observer keys")
         target = self.model.T_uy if params.case == "A" else self.model.T_uz
         own = Problem(reference=problem.reference, time=problem.time, step=problem.step,
                       ilc_enters=problem.ilc_enters, model=NominalModel((target,), source="two_mass"))
