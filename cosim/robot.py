@@ -40,8 +40,9 @@ class ArmGeometry:
         q1 = np.arctan2(y, x)
         rho = np.hypot(x, y) - self.a1
         height = z - self.d1
-        cos_elbow = (rho**2 + height**2 - self.a2**2 - self.a3**2) / (2 * self.a2 * self.a3)
-        if np.any(np.abs(cos_elbow) > 1):
+        with np.errstate(over="ignore", invalid="ignore"):   # a point 1e300 m away is out of reach, not a warning
+            cos_elbow = (rho**2 + height**2 - self.a2**2 - self.a3**2) / (2 * self.a2 * self.a3)
+        if not np.all(np.abs(cos_elbow) <= 1):   # NaN too
             raise RecipeError("a path point lies outside the arm's reach "
                               f"(|cos elbow| up to {np.max(np.abs(cos_elbow)):.3g} > 1)")
         bend = -np.arccos(cos_elbow)              # forearm angle minus upper-arm angle, elbow up

@@ -140,7 +140,8 @@ def main_() -> int:
         tmp = Path(tmp)
         for path in recipes:
             raw = tomllib.loads(path.read_text())
-            for case, (label, new) in enumerate(mutations(raw, args.quick)):
+            for label, new in mutations(raw, args.quick):
+                case = total     # a fresh output folder per case: no earlier case's trials in it
                 if not (label.startswith("[log]") or "log" in new):
                     new["log"] = {"rerun": False, "plot": False}    # rerun's threads are not what is hunted
                 recipe = tmp / path.name

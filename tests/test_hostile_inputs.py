@@ -655,3 +655,35 @@ def test_an_fmi3_uint64_structural_parameter_is_range_checked_and_reaches_the_fm
     with FmuPlant(array_fmu, inputs=["u[1]"], measured=["y[1]"], controlled=["y[1]"], parameters={"n": 2}) as plant:
         y = plant.run_trial(u).measured[:, 0]
     np.testing.assert_allclose(y, signal.lfilter([0.0, 0.09516 * 2.0], [1.0, -0.9048], u), rtol=1e-12, atol=1e-15)
+
+
+FMI_TYPES = [("Int8", -(2**7), 2**7 - 1), ("Int16", -(2**15), 2**15 - 1), ("Int32", -(2**31), 2**31 - 1),
+             ("Int64", -(2**63), 2**63 - 1), ("UInt8", 0, 2**8 - 1), ("UInt16", 0, 2**16 - 1),
+             ("UInt32", 0, 2**32 - 1), ("UInt64", 0, 2**64 - 1), ("Integer", -(2**31), 2**31 - 1)]
+
+
+@pytest.mark.parametrize("vtype, low, high", FMI_TYPES, ids=[t[0] for t in FMI_TYPES])
+def test_every_fmi_integer_type_takes_exactly_its_range(vtype, low, high):
+    from cosim.errors import PlantError
+    from cosim.plant import _coerce
+
+    assert _coerce("fmu", "p", vtype, low) == low and _coerce("fmu", "p", vtype, high) == high
+    for outside in (low - 1, high + 1):
+        with pytest.raises(PlantError, match=rf"expected a whole number in \[{low}, {high}\] but was"):
+            _coerce("fmu", "p", vtype, outside)
+
+
+def test_a_float32_parameter_must_fit_a_float32_and_every_real_must_be_finite():
+    from cosim.errors import PlantError
+    from cosim.plant import _coerce
+
+    assert _coerce("fmu", "p", "Float32", 3.4e38) == 3.4e38
+    with pytest.raises(PlantError, match=r"is a Float32: expected a number of magnitude at most 3.4028235e\+38"):
+        _coerce("fmu", "p", "Float32", 3.5e38)
+    for vtype in ("Real", "Float64", "Float32"):
+        for bad in (float("nan"), float("inf"), -float("inf")):
+            with pytest.raises(PlantError, match=r"expected a finite number"):
+                _coerce("fmu", "p", vtype, bad)
+    assert _coerce("fmu", "p", "Float64", 1e308) == 1e308
+    with pytest.raises(PlantError, match=r"expected a value in \[0, 1\] \(the FMU's declared min/max\) but was 2"):
+        _coerce("fmu", "p", "Float64", 2, (0.0, 1.0))
