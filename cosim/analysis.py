@@ -184,11 +184,16 @@ def analyze_recipe(recipe, n_freq: int = 4096) -> dict:
     from .identify import impulse_response
     from .loop import operating_input, prepare
 
+    from .budget import check_memory
+
     prepared = prepare(recipe)
     plant, learner, r = prepared.plant, prepared.learner, prepared.reference
     n, channels = r.shape
     w = np.linspace(np.pi / n_freq, np.pi, n_freq)
     try:
+        # the plant's frequency response is a (frequencies x N) complex product: refused before it is formed
+        check_memory(2.0 * 16 * n_freq * n, f"cosim analyze's frequency response at {n_freq} frequencies x N = {n} "
+                     "samples", f"{recipe.path}: [reference]")
         base = np.tile(operating_input(recipe, r), (n, 1))
         zero_ilc = r if recipe.plant.ilc_enters == "reference" else np.zeros_like(r)
         e_bar = r - plant.run_trial(zero_ilc).measured

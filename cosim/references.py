@@ -141,8 +141,10 @@ def read_csv_column(path: Path, column: int) -> np.ndarray:
 
     if path.is_dir():
         raise RecipeError(f"csv reference: {path} is a directory, expected a CSV file")
-    if not path.is_file():
+    if not path.exists():
         raise RecipeError(f"csv reference: file {path} does not exist")
+    if not path.is_file():
+        raise RecipeError(f"csv reference: {path} is a device, socket or pipe, expected a regular CSV file")
     try:
         size = path.stat().st_size
         if size > MAX_CSV_BYTES:

@@ -299,6 +299,8 @@ ANALYZE = [
     ("duration-inf", {"reference": {"samples": None, "duration": INF}}, r"duration: expected a finite number"),
     ("samples-too-many", {"reference": {"samples": "200000000"}}, r"samples: expected a value <= 100000000"),
     ("noise-variance-inf", {"disturbance": {"load": "{ variance = inf }"}}, r"load variance: expected a finite number"),
+    ("frequency-response-too-big", {"reference": {"samples": "1000000"}},
+     r"cosim analyze's frequency response at 4096 frequencies x N = 1000000 samples needs ~122 GiB of memory"),
 ]
 
 
@@ -422,6 +424,7 @@ def test_a_csv_reference_that_is_a_directory_or_missing_is_refused(tmp_path):
     _refuse(tmp_path, _csv_recipe(), r"ref.csv is a directory, expected a CSV file")
     _refuse(tmp_path, _csv_recipe(file="nope.csv"), r"file .*nope.csv does not exist")
     _refuse(tmp_path, _csv_recipe(file=""), r"csv reference: file: expected the path of a CSV file but was empty")
+    _refuse(tmp_path, _csv_recipe(file="/dev/null"), r"/dev/null is a device, socket or pipe, expected a regular CSV")
 
 
 # --- recipe files that are not recipes ----------------------------------------------------------
