@@ -138,7 +138,7 @@ def analyze(learner, T_markov: np.ndarray, e_bar: np.ndarray, channel: int, n_ch
         learner = learner.lifted_equivalent()
         result.notes.append("analysed through its lifted equivalent (noilc with the same weights)")
     if n > dense_limit:
-        from scipy.sparse.linalg import ArpackNoConvergence
+        from scipy.sparse.linalg import ArpackError, ArpackNoConvergence
 
         try:
             result.rho = spectral_radius_matrix_free(learner, T_markov, channel, n_channels)
@@ -148,6 +148,9 @@ def analyze(learner, T_markov: np.ndarray, e_bar: np.ndarray, channel: int, n_ch
         except ArpackNoConvergence:
             result.notes.append(f"N = {n} > {dense_limit}: Arnoldi iteration found no dominant eigenvalue (H is far "
                                 "from normal, e.g. a Toeplitz Jordan block); the frequency condition stands alone")
+        except ArpackError as exc:   # e.g. H's entries near 1e300 overflow the factorization
+            result.notes.append(f"N = {n} > {dense_limit}: Arnoldi iteration failed ({str(exc).split('.')[0]}); the "
+                                "frequency condition stands alone")
         except TypeError:
             result.notes.append("this learner needs the trial itself (e.g. estimate-based): not analysed here")
         return result
@@ -181,11 +184,16 @@ def analyze_recipe(recipe, n_freq: int = 4096) -> dict:
     from .identify import impulse_response
     from .loop import operating_input, prepare
 
+    from .budget import check_memory
+
     prepared = prepare(recipe)
     plant, learner, r = prepared.plant, prepared.learner, prepared.reference
     n, channels = r.shape
     w = np.linspace(np.pi / n_freq, np.pi, n_freq)
     try:
+        # the plant's frequency response is a (frequencies x N) complex product: refused before it is formed
+        check_memory(2.0 * 16 * n_freq * n, f"cosim analyze's frequency response at {n_freq} frequencies x N = {n} "
+                     "samples", f"{recipe.path}: [reference]")
         base = np.tile(operating_input(recipe, r), (n, 1))
         zero_ilc = r if recipe.plant.ilc_enters == "reference" else np.zeros_like(r)
         e_bar = r - plant.run_trial(zero_ilc).measured

@@ -180,8 +180,16 @@ def _bench(args) -> int:
     return run(quick=args.quick, out=lambda line: print(line, flush=True))
 
 
+class _OneLineParser(argparse.ArgumentParser):
+    """A command-line mistake is a user error like any other: one line on stderr, exit 2 (argparse
+    would print the whole usage first)."""
+
+    def error(self, message: str):
+        self.exit(2, f"cosim: error: {self.prog}: {_one_line(message)} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="cosim", description="Iterative learning control on FMU plants.")
+    parser = _OneLineParser(prog="cosim", description="Iterative learning control on FMU plants.")
     sub = parser.add_subparsers(dest="command", required=True)
 
     run = sub.add_parser("run", help="run a recipe's ILC trials and log them")
@@ -239,6 +247,12 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _one_line(text: str) -> str:
+    """A message as one line: a newline or other control character that came from the input (a key, a
+    file name, an FMU's log) is shown escaped, so an error is always exactly one line on stderr."""
+    return "".join(c if c.isprintable() or c == " " else repr(c)[1:-1] for c in text)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -248,7 +262,7 @@ def main(argv: list[str] | None = None) -> int:
         with stop_signals():
             return args.func(args)
     except CosimError as exc:
-        print(f"cosim: error: {exc}", file=sys.stderr)
+        print(f"cosim: error: {_one_line(str(exc))}", file=sys.stderr)
         return exc.exit_code
     except Terminated:
         print("cosim: terminated", file=sys.stderr)

@@ -138,8 +138,18 @@ class TfSpec:
                               "expected a proper model (len(num) <= len(den))")
         if self.den[0] == 0:
             raise RecipeError("[model] tf: den[0] must be non-zero")
-        system = ct.tf(list(self.num), list(self.den), dt if self.domain == "z" else 0)
-        return SisoModel.from_control(system, dt)
+        import warnings
+
+        from scipy.signal import BadCoefficients
+
+        with warnings.catch_warnings():
+            # scipy only warns about coefficients that make its results meaningless: here that is an error
+            warnings.simplefilter("error", BadCoefficients)
+            try:
+                system = ct.tf(list(self.num), list(self.den), dt if self.domain == "z" else 0)
+                return SisoModel.from_control(system, dt)
+            except BadCoefficients as exc:
+                raise RecipeError(f"[model] tf: num = {list(self.num)}, den = {list(self.den)}: {exc}") from None
 
 
 @dataclass(frozen=True)
@@ -207,17 +217,25 @@ class ArxSpec:
     """ARX(na, nb, nk) identified from the recipe's plant: a PRBS on one input at a time around the
     reference's first sample (each bit held ``hold`` samples), fitted by least squares."""
 
-    na: int = field(default=1, metadata=_meta(doc="poles", ge=0))
-    nb: int = field(default=1, metadata=_meta(doc="zeros + 1", ge=1))
-    nk: int = field(default=1, metadata=_meta(doc="input delay in samples", ge=0))
+    na: int = field(default=1, metadata=_meta(doc="poles", ge=0, le=50))
+    nb: int = field(default=1, metadata=_meta(doc="zeros + 1", ge=1, le=50))
+    nk: int = field(default=1, metadata=_meta(doc="input delay in samples", ge=0, le=1000))
     bits: int = field(default=6, metadata=_meta(doc="PRBS shift-register length", ge=2, le=16))
-    hold: int = field(default=1, metadata=_meta(doc="samples each PRBS bit is held", ge=1))
-    periods: int = field(default=2, metadata=_meta(doc="PRBS repetitions", ge=1))
+    hold: int = field(default=1, metadata=_meta(doc="samples each PRBS bit is held", ge=1, le=10**4))
+    periods: int = field(default=2, metadata=_meta(doc="PRBS repetitions", ge=1, le=1000))
     amplitude: float = field(default=0.01, metadata=_meta(unit="input unit", doc="PRBS amplitude", gt=0.0))
 
     def build(self, dt: float, plant=None, channel: int = 0, base_input=None) -> SisoModel:
         from .identify import experiment, fit_arx, prbs
 
+        length = (2**self.bits - 1) * self.periods * self.hold
+        if length > MAX_EXPERIMENT:
+            raise RecipeError(f"[model] arx: the PRBS of bits = {self.bits}, periods = {self.periods}, hold = "
+                              f"{self.hold} is {length} samples: expected at most {MAX_EXPERIMENT} (fewer bits, "
+                              "periods or hold)")
+        if length <= self.na + self.nb + self.nk:
+            raise RecipeError(f"[model] arx: the PRBS of {length} samples is too short to fit na = {self.na}, "
+                              f"nb = {self.nb}, nk = {self.nk}: expected more samples than na + nb + nk")
         u = np.repeat(prbs(self.bits, self.periods, self.amplitude), self.hold)
         dy = experiment(plant, u, channel=channel, base_input=base_input)[:, channel]
         return SisoModel.from_control(fit_arx(u, dy, self.na, self.nb, self.nk, dt))
@@ -227,7 +245,8 @@ class ArxSpec:
 class ImpulseSpec:
     """The first ``length`` Markov parameters measured on the plant (an FIR model)."""
 
-    length: int = field(default=64, metadata=_meta(doc="number of Markov parameters", ge=1))
+    length: int = field(default=64, metadata=_meta(doc="number of Markov parameters (a dense state of length - 1)",
+                                                   ge=1, le=4096))
     amplitude: float = field(default=0.01, metadata=_meta(unit="input unit", doc="impulse height", gt=0.0))
 
     def build(self, dt: float, plant=None, channel: int = 0, base_input=None) -> SisoModel:
@@ -242,6 +261,9 @@ class ImpulseSpec:
         return SisoModel(A=A, B=B, C=g[1:].copy(), D=float(g[0]), dt=dt)
 
 
+#: The longest identification experiment (samples) a [model] may ask the plant for.
+MAX_EXPERIMENT = 10**6
+
 MODEL_KINDS: dict[str, type] = {"tf": TfSpec, "zpk": ZpkSpec, "arx": ArxSpec, "impulse": ImpulseSpec}
 
 
@@ -254,7 +276,12 @@ def build_nominal_model(specs, dt: float, n_channels: int, plant=None, base_inpu
                           "per channel")
     models = []
     for c, spec in enumerate(specs):
-        models.append(spec.build(dt, plant=plant, channel=c, base_input=base_input))
+        model = spec.build(dt, plant=plant, channel=c, base_input=base_input)
+        if not all(np.isfinite(np.asarray(x, dtype=float)).all() for x in (model.A, model.B, model.C, model.D)):
+            kind = next((k for k, cls in MODEL_KINDS.items() if isinstance(spec, cls)), type(spec).__name__)
+            raise RecipeError(f"[model] channel {c} ({kind}): the model's matrices are not finite: expected a "
+                              "finite model; check its keys")
+        models.append(model)
     return NominalModel(channels=tuple(models), source=", ".join(type(s).__name__ for s in specs))
 
 
@@ -361,6 +388,11 @@ def two_mass_closed_loop(params: dict | None = None, dt: float = 0.001) -> TwoMa
         p[key] = float(value)
     if abs(dt - p["Ts"]) > 1e-12 * p["Ts"]:
         raise ValueError(f"dt = {dt:g} s must equal the controller's sample time Ts = {p['Ts']:g} s")
+    for key in ("J_m", "J_a", "k_u", "Ts"):     # divided by, or a time step: must be positive
+        if not p[key] > 0:
+            raise ValueError(f"{key}: expected a value > 0 but was {p[key]:g}")
+    if not p["T_f"] >= 0:
+        raise ValueError(f"T_f: expected a value >= 0 but was {p['T_f']:g}")
     J_m, J_a, k, d, f_m, k_u, r_g = (p[n] for n in ("J_m", "J_a", "k", "d", "f_m", "k_u", "r_g"))
     K_p, K_d, T_f, Ts = p["K_p"], p["K_d"], p["T_f"], p["Ts"]
 
@@ -389,6 +421,9 @@ def two_mass_closed_loop(params: dict | None = None, dt: float = 0.001) -> TwoMa
     B_cl = np.concatenate([D_f * Bd, [B_f]])[:, None]
     C_cl = np.vstack([np.hstack([C, np.zeros((3, 1))]), np.concatenate([-D_f * c_y, [1.0]])])
     D_cl = np.array([[0.0], [0.0], [0.0], [D_f]])
+    if not all(np.isfinite(x).all() for x in (Ad, Bd, A_cl, B_cl, C_cl, D_cl)):
+        raise ValueError("the parameters give a model that is not finite (overflow): expected physical values, "
+                         f"got {', '.join(f'{k} = {v:g}' for k, v in (params or {}).items())}")
     closed = ct.ss(A_cl, B_cl, C_cl, D_cl, Ts)
     T_yz = ct.tf([r_g * d, r_g * k], [J_a, d, k])
     continuous = ct.ss(A, np.column_stack([B, [0.0, 0.0, 0.0, 1.0 / J_a]]), C, np.zeros((3, 2)))

@@ -33,9 +33,14 @@ import numpy as np
 from .errors import CosimError, RecipeError, ResultsError
 
 
+#: Monte-Carlo runs per point at most (each is a row per trial in the job files, and a task to schedule).
+MAX_RUNS = 10**6
+MAX_WORKERS = 1024
+
+
 @dataclass(frozen=True)
 class SweepSection:
-    runs: int = field(default=1, metadata={"doc": "Monte-Carlo runs per point", "ge": 1})
+    runs: int = field(default=1, metadata={"doc": "Monte-Carlo runs per point", "ge": 1, "le": MAX_RUNS})
     time: float | None = field(default=None, metadata={
         "unit": "s", "doc": "when E{eps(t)} and its variance are evaluated (default: the middle of the trial)",
         "ge": 0.0})
@@ -302,16 +307,17 @@ def run_sweep(recipe, *, runs: int | None = None, grid: dict | None = None, work
 
     section = recipe.sweep or SweepSection()
     runs = runs if runs is not None else section.runs
-    if runs < 1:
-        raise RecipeError(f"--runs: expected a whole number >= 1 but was {runs}")
-    if workers < 1:
-        raise RecipeError(f"--workers: expected a whole number >= 1 but was {workers}")
+    if not 1 <= runs <= MAX_RUNS:
+        raise RecipeError(f"--runs: expected a whole number in [1, {MAX_RUNS}] but was {runs}")
+    if not 1 <= workers <= MAX_WORKERS:
+        raise RecipeError(f"--workers: expected a whole number in [1, {MAX_WORKERS}] but was {workers}")
     if trials is not None and trials < 1:
         raise RecipeError(f"--trials: expected a whole number >= 1 but was {trials}")
     points = sweep_points(recipe, grid)
     path = check_output_path(output or Path("runs") / f"{recipe.run.name}-sweep", "--output")
     # validate every point before any run: a typo in a case is an error, not a failed run
     point_recipes = [recipe_from_dict(apply_overrides(recipe.raw, p.overrides), recipe.path) for p in points]
+    _check_points(recipe, points, trials, section.time)
     provenance = sweep_provenance(recipe, points, point_recipes, trials, section.time)
     hint = f"start it afresh with --fresh, or choose another --output than {path}"
 
@@ -421,6 +427,30 @@ def _worker_start(parent: int) -> None:
 
     die_with_parent(parent)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _check_points(recipe, points, trials, eval_time) -> None:
+    """Every point made concrete once before any run (its recipe checked, plant opened, reference,
+    model and learner built): a user error in a case or grid value is the sweep's error (exit 2), not
+    a failed run per Monte-Carlo repetition."""
+    from .loop import open_recipe_plant, prepare
+    from .recipe import recipe_from_dict
+
+    plants = {}
+    try:
+        for p in points:
+            point_recipe = recipe_from_dict(apply_overrides(recipe.raw, p.overrides), recipe.path)
+            key = repr(sorted(point_recipe.raw.get("plant", {}).items()))
+            if key not in plants:
+                plants[key] = open_recipe_plant(point_recipe)
+            prepared = prepare(point_recipe, plants[key], trials=trials)
+            end = float(prepared.time[-1])
+            if eval_time is not None and eval_time > end + 1e-12 * max(1.0, end):
+                raise RecipeError(f"{recipe.path}: [sweep] time: expected a time within the trial (at most {end:g} s) "
+                                  f"but was {eval_time:g} s" + (f" (point {p.label})" if len(points) > 1 else ""))
+    finally:
+        for plant in plants.values():
+            plant.close()
 
 
 def _execute(todo, args, trials, eval_time, workers, scheduler, folder):

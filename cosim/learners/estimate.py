@@ -86,11 +86,11 @@ class Estimate:
             "doc": "L: 'inverse' (kappa x stable inverse of the nominal T_uy (A) or T_uz (B-D)) or "
                    "'lead' (kappa q^delta)"})
         kappa: float = field(default=1.0, metadata={"doc": "gain of L"})
-        delta: int = field(default=1, metadata={"doc": "lead of L = kappa q^delta, samples", "ge": 0})
+        delta: int = field(default=1, metadata={"doc": "lead of L = kappa q^delta, samples", "ge": 0, "le": 10**8})
         q_cutoff: float | None = field(default=None, metadata={
             "doc": "cut-off of Qbar as a fraction of Nyquist; absent: Q = 1", "gt": 0.0, "lt": 1.0})
         q_order: int = field(default=2, metadata={"doc": "order of the Butterworth Qbar", "ge": 1, "le": 12})
-        nominal: dict = field(default_factory=dict, metadata={
+        nominal: dict[str, float] = field(default_factory=dict, metadata={
             "doc": "overrides of the nominal two-mass model (J_m, J_a, k, d, f_m, k_u, r_g, K_p, K_d, T_f, Ts), "
                    "e.g. { k = 450.0 } for a model error; absent: the plant's defaults"})
         t_yz: typing.Literal["foh", "zoh", "tustin"] = field(default="foh", metadata={
@@ -123,12 +123,22 @@ class Estimate:
             raise RecipeError(f"[learner] {self.name}: the nominal closed loop takes u added to r: expected "
                               f"[plant] ilc_enters = \"reference\" but was \"{problem.ilc_enters}\"")
         try:
-            self.model = two_mass_closed_loop(params.nominal, dt=problem.step)
-        except ValueError as exc:
+            with np.errstate(all="ignore"):
+                self.model = two_mass_closed_loop(params.nominal, dt=problem.step)
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             raise RecipeError(f"[learner] {self.name} nominal: {exc}") from None
         self.T_yz = self.model.T_yz(params.t_yz) if params.case == "B" else None
         if params.case == "C":
-            self.K = self.observer_gain()
+            try:
+                self.K = self.observer_gain()
+            except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+                keys = "sigma_torque, sigma_arm, sigma_y, sigma_acc" if params.observer == "kalman" else \
+                    "observer_bandwidth"
+                raise RecipeError(f"[learner] {self.name} case C: the {params.observer} observer cannot be designed "
+                                  f"for this nominal model and {keys}: {exc}") from None
+            if not np.isfinite(self.K).all():
+                raise RecipeError(f"[learner] {self.name} case C: the {params.observer} observer gain is not finite: "
+                                  "expected finite nominal values and observer keys")
         target = self.model.T_uy if params.case == "A" else self.model.T_uz
         own = Problem(reference=problem.reference, time=problem.time, step=problem.step,
                       ilc_enters=problem.ilc_enters, model=NominalModel((target,), source="two_mass"))
