@@ -13,7 +13,8 @@ leaves its completed trials readable and checkable:
 - ``summary.json``: the recipe as written, the plant, the learner, metrics per trial, status, wall time;
   strict JSON (a non-finite number is ``null``, its place listed in ``non_finite``), written last.
 - ``cosim-manifest.json``: provenance, fingerprint and checksums (see :mod:`cosim.folders`).
-- ``errors.png``: RMS of the learning and controlled errors against iteration.
+- ``errors.png``: RMS of the learning and controlled errors against iteration (not drawn for a run that
+  failed or was interrupted, which must end at once; its resumed run draws it).
 """
 
 from __future__ import annotations
