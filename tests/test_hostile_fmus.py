@@ -208,7 +208,7 @@ def test_kill_9_of_cosim_takes_the_isolated_fmus_process_group_along(fault, tmp_
 @pytest.mark.parametrize("isolate", ["always", "never"])
 @pytest.mark.parametrize("parameters, says", [
     ("no_such_parameter = 1", r"no variable 'no_such_parameter' to use as parameter"),
-    ("fault_trial = -1", r"parameter 'fault_trial' = -1 was refused: fmi2SetInteger failed"),
+    ("fault_trial = -1", r"parameter 'fault_trial': expected a value >= 0 \(the FMU's declared min/max\) but was -1"),
 ], ids=["unknown", "out-of-range"])
 def test_a_configuration_mistake_is_exit_2_not_an_fmu_failure(parameters, says, isolate, tmp_path, corpus):
     """The FMU did nothing wrong: it was asked for a variable it lacks, or refused a value outside its

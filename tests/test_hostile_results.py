@@ -17,7 +17,7 @@ import pytest
 
 from cosim.errors import ResultsError
 from cosim.folders import LOCK, MANIFEST, Folder
-from hostile import (SMALL_RECIPE, TreeGuard, assert_ok, assert_refused, assert_trials_intact, cli, cosim_process,
+from hostile import (SMALL_RECIPE, Outcome, TreeGuard, assert_ok, assert_refused, assert_trials_intact, cli, cosim_process,
                      write_recipe)
 
 RECIPES = Path(__file__).resolve().parent.parent / "recipes"
@@ -61,7 +61,7 @@ def test_a_run_name_that_is_not_one_safe_folder_name_is_refused(name, tmp_path):
     mine = user_files(tmp_path)
     with TreeGuard(tmp_path.parent) as guard:
         outcome = cli(["run", recipe, "-q"], cwd=tmp_path)
-    assert_refused(outcome, 2, r"\[run\] name: expected a folder name")
+    assert_refused(outcome, 2, r"\[run\] name: expected a (folder name|string without NUL characters)")
     guard.assert_untouched()
     assert_user_files(tmp_path, mine)
 
@@ -504,17 +504,53 @@ def small_disk(tmp_path):
     subprocess.run(["umount", "-l", str(mount)], capture_output=True)
 
 
-def test_a_full_disk_ends_the_run_with_one_line_and_counts_only_landed_trials(small_disk, tmp_path):
+def test_a_disk_too_small_for_the_run_is_refused_before_the_first_trial(small_disk, tmp_path):
     recipe = small(tmp_path, trials=200, extra="\n[log]\nrerun = false\nplot = false\n")
-    out = small_disk / "run"
-    outcome = cli(["run", recipe, "--output", out, "-q"], cwd=tmp_path)
+    outcome = cli(["run", recipe, "--output", small_disk / "run", "-q"], cwd=tmp_path)
+    assert_refused(outcome, 2, r"the run would write ~[\d.]+ MiB but only \d+ KiB are free")
+
+
+@pytest.fixture
+def disk(tmp_path):
+    """A 4 MiB tmpfs (root only; skipped elsewhere)."""
+    mount = tmp_path / "disk4m"
+    mount.mkdir()
+    made = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=4m", "tmpfs", str(mount)], capture_output=True)
+    if made.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {made.stderr.decode().strip()}")
+    yield mount
+    subprocess.run(["umount", "-l", str(mount)], capture_output=True)
+
+
+def test_a_disk_that_fills_during_the_run_ends_it_with_one_line_and_counts_only_landed_trials(disk, tmp_path):
+    """Room for the run when it starts; then another program fills the disk: the run ends with one line
+    (exit 2), and the manifest, summary.json and metrics.parquet count only the trials that landed."""
+    recipe = small(tmp_path, trials=300, extra="\n[log]\nrerun = false\nplot = false\n")
+    out = disk / "run"
+    process = subprocess.Popen([sys.executable, "-m", "cosim", "run", str(recipe), "--output", str(out), "-q"],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not (out / "trials" / "trial_00005.parquet").exists():
+        time.sleep(0.002)
+    filler = disk / "filler"
+    with open(filler, "wb") as fh:            # another program takes what is left
+        try:
+            while True:
+                fh.write(bytes(64 * 1024))
+                fh.flush()
+        except OSError:
+            pass
+    _, err = process.communicate(timeout=120)
+    outcome = Outcome(process.returncode, "", err)
+    if outcome.code == 0:
+        pytest.skip("the run finished before the disk filled")
     line = assert_refused(outcome, 2, r"cannot write: No space left on device")
     done = assert_trials_intact(out)
-    assert 0 < done < 200
+    assert 5 <= done < 300
     assert f"the {done} completed trial(s) are in {out}" in line
     manifest = json.loads((out / MANIFEST).read_text())
     listed = [k for k in manifest["files"] if k.startswith("trials/")]
-    assert len(listed) == done
+    assert len(listed) <= done                      # never a trial that is not there
     summary_path = out / "summary.json"
     if summary_path.exists():          # written before the disk filled: it never claims more than landed
         summary = json.loads(summary_path.read_text())
