@@ -174,7 +174,7 @@ def test_bench_quick_runs_and_prints_its_ratios():
     import re
 
     assert re.search(r"^\s+2000\s+.*\d+\.\dx$", out, re.M)              # F-NOILC vs lifted NOILC at N = 2000
-    assert re.search(r"logging is \d+\.\d % of the run time", out)
+    assert re.search(r"logging is +\d+\.\d % of the run time", out)   # {:4.1f}: " 5.3" below 10 %
     assert "Butcher Table 1 sweep" in out
     assert re.search(r"^gantry_fnoilc  N = 2000, 3 channels: native .* ms, python .* ms: +\d+\.\dx", out, re.M)
 
