@@ -361,7 +361,7 @@ def test_kill_9_of_a_sweep_takes_its_workers_along(tmp_path):
     recipe.write_text(SWEEP)
     tag = uuid.uuid4().hex
     process = subprocess.Popen([sys.executable, "-m", "cosim", "sweep", str(recipe), "--workers", "2", "--output",
-                                str(tmp_path / "sweep"), "-q"], env={**os.environ, TAG: tag},
+                                str(tmp_path / "sweep"), "-q"], env={**os.environ, TAG: tag}, cwd=tmp_path,
                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     parent = psutil.Process(process.pid)
     deadline = time.monotonic() + 60
@@ -376,6 +376,30 @@ def test_kill_9_of_a_sweep_takes_its_workers_along(tmp_path):
     while _running(workers) and time.monotonic() - killed < 3.0:
         time.sleep(0.02)
     assert not _running(workers), f"workers alive {time.monotonic() - killed:.1f} s after kill -9 of the sweep"
+    assert_no_process_left(tag)
+
+
+@pytest.mark.parametrize("sig, code, word", SIGNALS, ids=["SIGINT", "SIGTERM"])
+def test_a_signal_ends_a_sweep_and_its_workers_at_once(sig, code, word, tmp_path):
+    """The workers are killed, not waited for: their chunks take seconds (measured 0.26 s to exit)."""
+    recipe = tmp_path / "sweep.toml"
+    recipe.write_text(SWEEP)
+    tag = uuid.uuid4().hex
+    process = subprocess.Popen([sys.executable, "-m", "cosim", "sweep", str(recipe), "--workers", "2", "--output",
+                                str(tmp_path / "sweep"), "-q"], env={**os.environ, TAG: tag}, cwd=tmp_path,
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    parent = psutil.Process(process.pid)
+    deadline = time.monotonic() + 60
+    while len(parent.children()) < 2:
+        assert process.poll() is None and time.monotonic() < deadline, "the sweep started no workers"
+        time.sleep(0.05)
+    time.sleep(0.5)
+    sent = time.monotonic()
+    process.send_signal(sig)
+    out, err = process.communicate(timeout=30)
+    took = time.monotonic() - sent
+    assert_refused(Outcome(process.returncode, out, err), code, rf"^cosim: {word}$")
+    assert took <= 2.0, f"{took:.2f} s after the signal"
     assert_no_process_left(tag)
 
 
