@@ -379,9 +379,9 @@ class _Writer:
         if self.error is not None:
             status, message = "failed", str(self.error)
         try:
-            # a run stopped by Ctrl-C or SIGTERM must end within 2 s: no plot (matplotlib takes 0.5-2 s);
-            # the resumed run draws it
-            if self.plot and self.rows and status != "interrupted":
+            # a run stopped early (Ctrl-C, SIGTERM, a failed or hung FMU) must end within 2 s: no plot
+            # (matplotlib takes 0.5-2 s, more on a loaded machine); the resumed run draws it
+            if self.plot and self.rows and status not in ("interrupted", "failed"):
                 self.folder.write("errors.png", results.plot_png(self.rows, f"{self.title}: {status}"),
                                   checksum=False, save=False, sync=False)
             self._summary(status, message, wall)
