@@ -527,3 +527,131 @@ def test_a_full_disk_ends_a_sweep_with_one_line(small_disk, tmp_path):
     recipe = sweep_recipe(tmp_path, kappas=", ".join(str(0.1 * k) for k in range(1, 40)), trials=4)
     outcome = cli(["sweep", recipe, "--output", small_disk / "sw", "-q"], cwd=tmp_path)
     assert_refused(outcome, 2, r"cannot write: No space left on device")
+
+
+def test_a_read_only_file_system_is_one_line(tmp_path):
+    mount = tmp_path / "ro"
+    mount.mkdir()
+    made = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k,ro", "tmpfs", str(mount)], capture_output=True)
+    if made.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {made.stderr.decode().strip()}")
+    try:
+        recipe = small(tmp_path)
+        run = cli(["run", recipe, "--output", mount / "run", "-q"], cwd=tmp_path)
+        sweep = cli(["sweep", recipe, "--runs", "2", "--output", mount / "sw", "-q"], cwd=tmp_path)
+    finally:
+        subprocess.run(["umount", "-l", str(mount)], capture_output=True)
+    assert_refused(run, 2, r"cannot create the run folder: Read-only file system")
+    assert_refused(sweep, 2, r"cannot create the sweep folder: Read-only file system")
+
+
+def test_a_damaged_fmu_or_native_library_in_the_cache_is_built_again_not_run(tmp_path, monkeypatch):
+    """The cache is checked against the SHA-256 recorded when each file was built: a flipped byte in the
+    cached FMU or in the native stepper is rebuilt, and the run gives the numbers of an intact cache.
+    (The runs are processes of their own: this one must not map the library that the test damages.)"""
+    from cosim import fmu_build, native
+
+    cache = tmp_path / "cache"
+    monkeypatch.setenv("COSIM_CACHE_DIR", str(cache))
+    recipe = small(tmp_path, trials=3)
+    assert_ok(cosim_process(["run", recipe, "--output", tmp_path / "before", "-q"], cwd=tmp_path))
+    fmu = fmu_build.build_fmu("lti", 2).path
+    library = next((cache / "native").glob("stepper-*" + native._SUFFIX))
+    good = fmu.read_bytes(), library.read_bytes()
+    _flip_byte(fmu)
+    _flip_byte(library)
+    assert not fmu_build.sealed(fmu) and not fmu_build.sealed(library)
+    assert fmu_build.build_fmu("lti", 2).compiled
+    assert native._artifact("stepper", native._SUFFIX, shared=True) == library
+    assert (fmu.read_bytes(), library.read_bytes()) == good      # reproducible builds: the same bytes again
+    assert fmu_build.sealed(fmu) and fmu_build.sealed(library)
+    assert_ok(cosim_process(["run", recipe, "--output", tmp_path / "after", "-q"], cwd=tmp_path))
+    assert trials_of(tmp_path / "after").equals(trials_of(tmp_path / "before"))
+
+
+def _replace_with_dir(path: Path) -> None:
+    if path.is_dir():
+        shutil.rmtree(path)
+    else:
+        path.unlink()
+    path.mkdir()
+
+
+def _replace_with_file(path: Path) -> None:
+    shutil.rmtree(path) if path.is_dir() else path.unlink()
+    path.write_text("not what cosim wrote\n")
+
+
+ODD = {
+    "trials_is_a_file": (lambda out: _replace_with_file(out / "trials"), "Not a directory"),
+    "lock_is_a_folder": (lambda out: _replace_with_dir(out / LOCK), "cannot create the folder's lock: Is a directory"),
+    "manifest_is_a_folder": (lambda out: _replace_with_dir(out / MANIFEST), r"cannot read the manifest \(Is a directory\)"),
+    "summary_is_a_folder": (lambda out: _replace_with_dir(out / "summary.json"),
+                            "summary.json: cannot remove the earlier result: Is a directory"),
+}
+
+
+@pytest.mark.parametrize("again", ["fresh", "resume"])
+@pytest.mark.parametrize("odd", list(ODD), ids=list(ODD))
+def test_a_run_folder_in_an_odd_state_is_one_line(odd, again, tmp_path):
+    recipe = small(tmp_path, trials=3)
+    out = tmp_path / "out"
+    assert_ok(cli(["run", recipe, "--output", out, "--trials", "2", "-q"], cwd=tmp_path))
+    damage, expected = ODD[odd]
+    damage(out)
+    argv = ["run", recipe, "--output", out, "-q"] if again == "fresh" else ["run", "--resume", out, "--trials", "3", "-q"]
+    outcome = cli(argv, cwd=tmp_path)
+    if again == "resume" and odd == "summary_is_a_folder":   # it resumes (the manifest is the record) ...
+        assert_refused(outcome, 2, "summary.json: cannot write: Is a directory — the 3 completed trial")
+        assert_trials_intact(out, 3)                           # ... and says that it cannot write the summary
+        return
+    assert_refused(outcome, 2, expected if again == "fresh" or odd != "trials_is_a_file" else "cannot read")
+
+
+def test_a_symlink_in_a_run_folder_never_leads_cosim_to_the_users_file(tmp_path):
+    recipe = small(tmp_path, trials=2)
+    out = tmp_path / "out"
+    assert_ok(cli(["run", recipe, "--output", out, "-q"], cwd=tmp_path))
+    victim = tmp_path / "victim.txt"
+    victim.write_text("mine\n")
+    (out / "summary.json").unlink()
+    (out / "summary.json").symlink_to(victim)
+    (out / "metrics.parquet").unlink()
+    (out / "metrics.parquet").symlink_to(victim)
+    assert_ok(cli(["run", recipe, "--output", out, "-q"], cwd=tmp_path))
+    assert victim.read_text() == "mine\n"
+    assert not (out / "summary.json").is_symlink() and json.loads((out / "summary.json").read_text())["trials_done"] == 2
+
+
+def test_a_sweep_whose_jobs_folder_is_a_file_is_one_line(swept, tmp_path):
+    out, recipe = swept
+    _replace_with_file(out / "jobs")
+    assert_refused(cli(["sweep", recipe, "--output", out, "--fresh", "-q"], cwd=tmp_path), 2, "Not a directory")
+
+
+def test_kill_9_mid_run_then_resume_gives_the_uninterrupted_result(tmp_path):
+    """SIGKILL gives cosim no chance to tidy up: whatever the manifest lists is intact, a trial file that
+    landed after the manifest's last save is not trusted, and the resumed run equals an unbroken one."""
+    import signal
+
+    recipe = small(tmp_path, trials=300)
+    whole, cut = tmp_path / "whole", tmp_path / "cut"
+    assert_ok(cli(["run", recipe, "--output", whole, "-q"], cwd=tmp_path))
+    process = subprocess.Popen([sys.executable, "-m", "cosim", "run", str(recipe), "--output", str(cut), "-q"],
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not (cut / "trials" / "trial_00060.parquet").exists():
+        time.sleep(0.002)
+    process.send_signal(signal.SIGKILL)
+    process.wait(timeout=30)
+    manifest = json.loads((cut / MANIFEST).read_text())
+    listed = sorted(k for k in manifest["files"] if k.startswith("trials/"))
+    if len(listed) >= 300:
+        pytest.skip("the run finished before the kill arrived")
+    resumed = cli(["run", "--resume", cut, "-q"], cwd=tmp_path)
+    if not listed:
+        assert_refused(resumed, 2, "no completed trial to resume from")
+        return
+    assert_ok(resumed)
+    assert trials_of(cut).equals(trials_of(whole))
+    assert pd.read_parquet(cut / "metrics.parquet").equals(pd.read_parquet(whole / "metrics.parquet"))
