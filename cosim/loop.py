@@ -330,6 +330,9 @@ class _Writer:
         self._written = self._saved = -1.0
         self._thread = threading.Thread(target=self._work, name="cosim-writer", daemon=True)
         self._thread.start()
+        from . import watchdog
+
+        watchdog.at_hard_exit(self._list_landed)   # an FMU stuck in native code ends the process from there
 
     @property
     def landed(self) -> int:
@@ -344,8 +347,17 @@ class _Writer:
         self._queue.put(("report", status, message, wall))
 
     def close(self, status: str, message: str, wall: float) -> None:
+        from . import watchdog
+
+        watchdog.forget_hard_exit(self._list_landed)
         self._queue.put(("final", status, message, wall))
         self._thread.join()
+
+    def _list_landed(self) -> None:
+        """Save the manifest now (it lags by up to half a second), so that every trial file that landed
+        before the watchdog's ``os._exit`` is listed and kept by ``--resume``.  Called from the watchdog
+        thread while the main thread is stuck inside the FMU and this writer waits on its queue."""
+        self.folder.save()
 
     def _work(self) -> None:
         kind = None

@@ -66,6 +66,20 @@ def _raise_terminated(signum, frame):
     raise Terminated()
 
 
+_hard_exit_hooks: list = []
+
+
+def at_hard_exit(hook) -> None:
+    """Call ``hook()`` (from the watchdog thread) just before the watchdog ends the process with
+    ``os._exit``: what must reach the disk first (a run's manifest).  A failing hook is ignored."""
+    _hard_exit_hooks.append(hook)
+
+
+def forget_hard_exit(hook) -> None:
+    if hook in _hard_exit_hooks:
+        _hard_exit_hooks.remove(hook)
+
+
 #: what the watchdog prints when it has to end the process: ``describe(signum) -> one line``; the
 #: CLI's ``run`` sets it to name the run folder and its completed trials.
 describe = None
@@ -144,6 +158,11 @@ def _watch(read_fd: int, stop_fd: int, handled: threading.Event) -> None:
             left = deadline - time.monotonic()
             if left <= 0:
                 signum = numbers[-1]
+                for hook in list(_hard_exit_hooks):
+                    try:
+                        hook()
+                    except Exception:   # noqa: BLE001 - the exit must happen whatever a hook does
+                        pass
                 try:
                     line = describe(signum) if describe is not None else _default_line(signum)
                 except Exception:   # noqa: BLE001 - the line must come out whatever went wrong

@@ -321,6 +321,10 @@ def test_a_signal_ends_a_run_stuck_in_one_fmi_call_in_process(sig, code, word, t
     assert took <= 2.0 + 0.5, f"{took:.2f} s after the signal"   # the 1.5 s grace, then the exit
     assert_trials_intact(run.run_dir, 2)
     assert_no_process_left(run.tag)
+    import json
+
+    listed = json.loads((run.run_dir / "cosim-manifest.json").read_text())["files"]
+    assert {f"trials/trial_{k:05d}.parquet" for k in range(2)} <= set(listed)   # what --resume keeps
 
 
 # --- sweeps: workers die with the sweep; a scheduler address is checked and has a deadline ------------
