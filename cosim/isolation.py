@@ -239,7 +239,9 @@ class IsolatedPlant:
         except OSError:
             pass
         self._conn.close()
-        self.output.close()
+        if not sys.is_finalizing():
+            # at interpreter exit the drain thread may hold the pipe's lock: closing it then is a fatal error
+            self.output.close()
         shutil.rmtree(self._workdir, ignore_errors=True)
 
     def __enter__(self):

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import CosimError, RecipeError, ResultsError
+from .errors import CosimError, FmuFailure, RecipeError, ResultsError
 
 
 #: Monte-Carlo runs per point at most (each is a row per trial in the job files, and a task to schedule).
@@ -130,6 +130,16 @@ def _sha(data: bytes) -> str:
     return sha256_bytes(data)
 
 
+def close_plants() -> None:
+    """Close the plants this process keeps open for its chunks (the in-process sweep's, at its end)."""
+    while _PLANTS:
+        _, plant = _PLANTS.popitem()
+        try:
+            plant.close()
+        except Exception:  # noqa: BLE001 - a plant that cannot close cleanly is killed by its own close
+            pass
+
+
 def _run_chunk(recipe_raw, recipe_path, point, runs, trials, eval_time) -> list[dict]:
     from .loop import open_recipe_plant, run_recipe
     from .recipe import recipe_from_dict
@@ -164,6 +174,15 @@ def _run_chunk(recipe_raw, recipe_path, point, runs, trials, eval_time) -> list[
         except Exception as exc:  # noqa: BLE001 - a failed run is data, the sweep carries on
             out.append({"point": point.index, "run": run, "status": "failed", "message": f"{type(exc).__name__}: "
                         f"{exc}"})
+            if isinstance(exc, FmuFailure):
+                # a crashed or hung FMU's process is gone: the next run gets a fresh plant, not a dead one
+                _PLANTS.pop(key, None)
+                try:
+                    plant.close()
+                    plant = _PLANTS[key] = open_recipe_plant(recipe)
+                except CosimError as again:
+                    return out + [{"point": point.index, "run": r, "status": "failed", "message": str(again)}
+                                  for r in runs[runs.index(run) + 1:]]
     return out
 
 
@@ -503,8 +522,11 @@ def _execute(todo, args, trials, eval_time, workers, scheduler, folder):
             raise
         pool.shutdown()
     else:
-        for point, runs in todo:
-            yield run_chunk(*args, point, runs, trials, eval_time, folder)
+        try:
+            for point, runs in todo:
+                yield run_chunk(*args, point, runs, trials, eval_time, folder)
+        finally:
+            close_plants()
 
 
 class _Progress:

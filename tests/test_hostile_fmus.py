@@ -440,3 +440,21 @@ def test_a_scheduler_port_that_never_answers_gives_up_within_its_deadline(tmp_pa
     assert_refused(outcome, 2, rf"^cosim: error: --scheduler tcp://127\.0\.0\.1:{port}: no answer from a Dask "
                                r"scheduler there within 10 s")
     assert took <= 15.0, f"{took:.1f} s"
+
+
+def test_a_sweep_reopens_a_plant_whose_process_crashed(tmp_path):
+    """Run 1 of a sweep crashes its isolated FMU (trial 3 of that child process): that run is a failure,
+    and the next run gets a fresh child instead of the dead one."""
+    from faulty import build_faulty
+
+    from cosim.recipe import recipe_from_dict
+    from cosim.sweep import run_sweep
+
+    fmu = build_faulty("native_crash", tmp_path)
+    raw = {"run": {"trials": 2}, "plant": {"fmu": str(fmu), "ilc_enters": "input",
+                                           "parameters": {"crash_trial": 3, "crash_step": 5}},
+           "reference": {"samples": 50, "kind": "point_to_point"}, "learner": {"kind": "heuristic"}}
+    result = run_sweep(recipe_from_dict(raw, tmp_path / "crash.toml"), runs=3, output=tmp_path / "sw")
+    assert len(result.failures) == 1 and "run 1" in result.failures[0], result.failures
+    assert "killed by SIGSEGV" in result.failures[0]
+    assert [row["runs"] for row in result.stats if row["trial"] == 1] == [2]     # runs 0 and 2 are done
