@@ -126,6 +126,7 @@ def main_() -> int:
     parser.add_argument("--commands", default="run,analyze,sweep")
     parser.add_argument("--recipes", default="")
     parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--files", nargs="*", default=[], help="more recipe files to mutate (e.g. one with a [sweep])")
     parser.add_argument("--timeout", type=int, default=60)
     parser.add_argument("--memory-gib", type=float, default=10.0)
     args = parser.parse_args()
@@ -135,6 +136,7 @@ def main_() -> int:
     recipes = sorted((ROOT / "recipes").glob("*.toml"))
     if args.recipes:
         recipes = [p for p in recipes if any(p.stem.startswith(r) for r in args.recipes.split(","))]
+    recipes += [Path(f).resolve() for f in args.files]
     found, total = 0, 0
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)

@@ -191,7 +191,21 @@ class FastNormOptimal:
         check_memory(8.0 * c * n * (2 * nx * nx + 6 * nx), f"the fnoilc learner on N = {n} samples x {c} channel(s) "
                      f"with a model of order {nx}", "[learner]")
         q, r = per_channel(params.q, c, "[learner] q"), per_channel(params.r, c, "[learner] r")
-        self.channels = [_Channel(model[i], n, q[i], r[i], params.observer_q, params.observer_r) for i in range(c)]
+        import warnings
+
+        try:
+            with np.errstate(all="ignore"), warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)   # the failure below says it in one line
+                self.channels = [_Channel(model[i], n, q[i], r[i], params.observer_q, params.observer_r)
+                                 for i in range(c)]
+        except (np.linalg.LinAlgError, ValueError) as exc:
+            raise RecipeError(f"[learner] {self.name}: the Riccati or observer design on the nominal model failed "
+                              f"({str(exc).split('.')[0]}): check the [model] (stable, of sensible gain) and q, r, "
+                              "observer_q, observer_r") from None
+        for i, ch in enumerate(self.channels):
+            if not all(np.isfinite(x).all() for x in (ch.beta, ch.gamma, ch.lam, ch.Lo)):
+                raise RecipeError(f"[learner] {self.name}: channel {i}: the Riccati or observer gains are not finite: "
+                                  "check the [model] (stable, of sensible gain) and q, r, observer_q, observer_r")
         self._policy: _Policy | None = None
 
     def initial_input(self) -> np.ndarray:

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve
 
+from ..errors import RecipeError
 from . import Problem, initial_input, per_channel, register
 
 
@@ -29,10 +30,19 @@ class _LiftedQuadratic:
                                         (("w_e", w_e), ("w_u", w_u), ("lam", lam)))
         self.T, self.factor = [], []
         for ch in range(c):
-            T = model[ch].toeplitz(n)
-            TtT = self.w_e[ch] * T.T @ T
+            with np.errstate(over="ignore", invalid="ignore"):
+                T = model[ch].toeplitz(n)
+                TtT = self.w_e[ch] * T.T @ T
+            if not np.isfinite(TtT).all():
+                raise RecipeError(f"[learner] {self.name}: channel {ch}: the nominal model's impulse response over "
+                                  f"{n} samples overflows (an unstable [model]?): expected finite lifted matrices")
             self.T.append(T)
-            self.factor.append(cho_factor((self.w_u[ch] + self.lam[ch]) * np.eye(n) + TtT))
+            try:
+                self.factor.append(cho_factor((self.w_u[ch] + self.lam[ch]) * np.eye(n) + TtT))
+            except np.linalg.LinAlgError:
+                raise RecipeError(f"[learner] {self.name}: channel {ch}: W_u + lam I + T'W_e T is not positive definite "
+                                  "to rounding (the nominal model's gains are far apart, or rho = lam = 0 with a delay): "
+                                  "raise rho or lam, or check the [model]") from None
 
     def initial_input(self) -> np.ndarray:
         return initial_input(self.problem, self.params.u0)
