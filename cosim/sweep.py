@@ -135,7 +135,8 @@ def _run_chunk(recipe_raw, recipe_path, point, runs, trials, eval_time) -> list[
             t_index = (len(eps) // 2 if eval_time is None else
                        min(len(eps) - 1, int(round(eval_time / plant.step))))
             record["eps_t"].append(float(eps[t_index, 0]))
-            record["mse"].append(float(np.mean(eps[:, 0] ** 2)))
+            with np.errstate(over="ignore"):   # a diverging run's 1e200 errors square to inf: data, not a warning
+                record["mse"].append(float(np.mean(eps[:, 0] ** 2)))
             record["checksum"] += float(np.sum(signals.get("d", 0.0)) + np.sum(signals.get("n", 0.0)))
 
         try:

@@ -126,6 +126,7 @@ def main_() -> int:
     parser.add_argument("--commands", default="run,analyze,sweep")
     parser.add_argument("--recipes", default="")
     parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--trace", help="append each case's label to this file before it runs (to find a crash)")
     parser.add_argument("--files", nargs="*", default=[], help="more recipe files to mutate (e.g. one with a [sweep])")
     parser.add_argument("--timeout", type=int, default=60)
     parser.add_argument("--memory-gib", type=float, default=10.0)
@@ -159,6 +160,9 @@ def main_() -> int:
                             "sweep": ["sweep", recipe, "--runs", "2", "--trials", "2", "-q", "--output",
                                       tmp / f"sweep{case}"]}[command]
                     total += 1
+                    if args.trace:
+                        with open(args.trace, "a") as fh:
+                            fh.write(f"{path.stem}: {command}: {label}\n")
                     code, err = run_case([str(a) for a in argv], args.timeout)
                     lines = [x for x in err.splitlines() if x.strip() and not x.startswith("cosim sweep: point")]
                     bad = code in (1, -1) or "Traceback" in err or (code not in (0,) and len(lines) != 1)
