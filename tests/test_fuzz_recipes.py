@@ -149,7 +149,7 @@ def small_budget(monkeypatch):
 
 @settings(settings.get_profile(PROFILE))
 @given(case=mutated())
-def test_a_mutated_bundled_recipe_is_refused_cleanly_or_prepared(case, tmp_path_factory):
+def test_a_mutated_bundled_recipe_is_refused_cleanly_or_prepared(case):
     name, what, raw = case
     path = ROOT / "recipes" / f"{name}.toml"
     try:

@@ -409,9 +409,8 @@ def test_a_bad_csv_reference_is_refused_naming_the_file_line_and_column(tmp_path
     folder = tmp_path / "work"
     folder.mkdir()
     csv = folder / "ref.csv"
-    rows = content if not content.endswith("\n") or content.count("\n") > 3 else content
-    csv.write_text(rows)
-    line = _refuse(tmp_path, _csv_recipe(3 if "column-out" in match or "column = 3" in match else 0), match)
+    csv.write_text(content)
+    line = _refuse(tmp_path, _csv_recipe(3 if "column = 3" in match else 0), match)   # one case asks for column 3
     assert str(csv) in line
 
 
