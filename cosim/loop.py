@@ -240,6 +240,8 @@ def prepare(recipe: Recipe, plant: FmuPlant | None = None, *, trials: int | None
                                             base_input=operating_input(recipe, r))
             except RecipeError as exc:
                 raise RecipeError(f"{recipe.path}: {exc}") from None
+            except CosimError as exc:   # the plant failed during an identification experiment
+                raise type(exc)(f"{recipe.path}: [model] identifying the model on the plant: {exc}") from None
         problem = Problem(reference=r, time=t, step=plant.step, ilc_enters=recipe.plant.ilc_enters, model=model)
         try:
             learner = learner_class(recipe.learner.kind)(problem, recipe.learner.params)
