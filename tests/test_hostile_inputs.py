@@ -202,6 +202,16 @@ BAD_NUMBERS = [
     ("decreasing-delta-nan", with_model(learner("decreasing_gain", l='"lead"', delta=NAN)), r"\(decreasing_gain\) delta: expected a whole number"),
     ("noilc-too-big", with_model(learner("noilc"), **TF_MODEL) | {"reference": {"samples": "100000"}},
      r"\[learner\]: the lifted 'noilc' learner on N = 100000 samples .* needs ~298 GiB of memory, more than the memory budget of 4 GiB \(set COSIM_MEMORY_BUDGET"),
+    ("quadratic-model-overflows", with_model(learner("quadratic"), kind='"tf"', num="[0.0, 1.0]", den="[1.0, -1000.0]"),
+     r"\[learner\] quadratic: channel 0: the nominal model's impulse response over 101 samples overflows"),
+    ("fnoilc-design-fails", with_model(learner("fnoilc"), kind='"tf"', num="[0.0, 1.0]", den="[1.0, -1e200]"),
+     r"\[learner\] fnoilc: the Riccati or observer design on the nominal model failed"),
+    ("estimate-nominal-zero-inertia", {"plant": {"fmu": '"two_mass"', "ilc_enters": None}, "reference": {"samples": None, "duration": "0.2"},
+                                       "learner": {"__replace__": True, "kind": '"estimate"', "nominal": "{ J_m = 0.0 }"}},
+     r"\[learner\] estimate nominal: J_m: expected a value > 0 but was 0"),
+    ("estimate-nominal-nan", {"plant": {"fmu": '"two_mass"', "ilc_enters": None}, "reference": {"samples": None, "duration": "0.2"},
+                              "learner": {"__replace__": True, "kind": '"estimate"', "nominal": "{ k = nan }"}},
+     r"\(estimate\) nominal.k: expected a finite number but was nan"),
     # [model]
     ("tf-num-nan", with_model(learner("inverse"), kind='"tf"', num="[nan]", den="[1.0, -0.9]"), r"\[model\] \(tf\) num\[0\]: expected a finite number"),
     ("tf-den-inf", with_model(learner("inverse"), kind='"tf"', num="[1.0]", den="[1.0, inf]"), r"\[model\] \(tf\) den\[1\]: expected a finite number"),
@@ -399,9 +409,8 @@ def test_a_bad_csv_reference_is_refused_naming_the_file_line_and_column(tmp_path
     folder = tmp_path / "work"
     folder.mkdir()
     csv = folder / "ref.csv"
-    rows = content if not content.endswith("\n") or content.count("\n") > 3 else content
-    csv.write_text(rows)
-    line = _refuse(tmp_path, _csv_recipe(3 if "column-out" in match or "column = 3" in match else 0), match)
+    csv.write_text(content)
+    line = _refuse(tmp_path, _csv_recipe(3 if "column = 3" in match else 0), match)   # one case asks for column 3
     assert str(csv) in line
 
 
