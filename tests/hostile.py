@@ -50,7 +50,10 @@ def cli(argv: list[str], cwd: Path | None = None) -> Outcome:
         if cwd is not None:
             os.chdir(cwd)
         with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-            code = main([str(a) for a in argv])
+            try:
+                code = main([str(a) for a in argv])
+            except SystemExit as exc:          # argparse's own exit, as the real command would end
+                code = exc.code if isinstance(exc.code, int) else 1
     finally:
         os.chdir(old)
     return Outcome(code, out.getvalue(), err.getvalue())
