@@ -1,29 +1,46 @@
 """rerun logging of an ILC run — the only module that imports rerun.
 
-Layout of a recording:
+The recording is laid out for a control engineer who opens it and reads it without clicking.  The
+viewer opens on the ``iteration`` timeline (one step per trial), on a tab "ILC" that holds:
 
-- ``reference/y/<c>``, ``reference/z/<c>``: r and the desired controlled output z_d, once.
-- ``trial/<signal>/<c>/<k>``: signal (y, z, u, e) of channel c in trial k, sent in bulk with
-  ``send_columns`` on the ``time`` timeline (seconds in the trial) and the ``iteration`` timeline
-  (= k), styled once as static.
-- ``metrics/<name>``: one scalar per trial on the ``iteration`` timeline.
-- ``overview/log10_rms``: bar chart of the controlled error's log10 RMS per trial so far, and
-  ``overview/error_map``: log10|e| over (iteration x time); both static, so they show on any timeline.
+- ``convergence/learning`` and ``convergence/controlled``: log10 RMS of the learning error e and of
+  the controlled error z_d - z per trial (a time-series view whose x axis is the trial);
+- ``current/<output>/...``: per FMU output, trial k against the reference and its error, with the
+  previous trial faded behind it.  They are bar charts over the trial's time in seconds (rerun's
+  time-series views can only plot against the active timeline, and that is ``iteration`` here), so
+  they follow the iteration cursor; output names and units come from the FMU, values are scaled to
+  a readable unit (mm, mrad, µm ...) per channel;
+- ``heatmap/abs_error``: log10 |e| over trial x time (max over channels, pooled to at most 512
+  columns of a round duration), its value range set from the non-zero errors only;
+- ``path3d/desired`` and ``path3d/trial``: for plants with a spatial output (the robot's tool
+  point, the gantry's axes, or three outputs named in ``[log] path3d``), the desired path and trial
+  k's path as 3-D line strips.
 
-The blueprint is declared once: one time-series view per signal with the reference beside it,
-then the metrics, the overview bar chart and the error map.
+A second tab "all trials" overlays every trial's signals on the ``time`` timeline
+(``overlay/<signal>/<output>/k<k>``), light to dark from the first trial to the last.  Every
+per-trial scalar metric is also kept under ``metrics/<name>`` on the ``iteration`` timeline.
+
+Cost: per trial and output a handful of calls (one ``send_columns`` per overlaid signal, one
+``log`` per current-trial chart); styling, abscissae and the reference are static and sent once;
+metrics, convergence and the heat map go out in batches every few trials and at the end.
 """
 
 from __future__ import annotations
 
 import colorsys
+import math
+import re
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-_MAP_COLUMNS = 512         # the error map keeps at most this many time columns (max-pooled)
-_SIGNAL_TITLES = {"y": "y: measured output", "z": "z: controlled output", "u": "u: ILC input",
-                  "e": "e: learning error r - y", "r": "r: reference"}
+_MAP_COLUMNS = 512          # the heat map keeps at most this many time columns (max-pooled)
+_SIGNAL_TITLES = {"y": "measured output", "z": "controlled output", "u": "ILC input u", "e": "learning error e"}
+_GREY, _FADED = [150, 150, 150], [150, 150, 160, 150]
+_CURRENT, _CONTROLLED = [60, 140, 230], [235, 130, 40]
+_SCALED_UNITS = ("m", "rad", "V", "A", "N", "s")    # plain SI units that take a prefix
+_PREFIXES = ((1.0, ""), (1e-3, "m"), (1e-6, "µ"), (1e-9, "n"))
 
 
 def _iteration_color(k: int, trials: int) -> list[int]:
@@ -33,12 +50,125 @@ def _iteration_color(k: int, trials: int) -> list[int]:
     return [int(255 * r), int(255 * g), int(255 * b)]
 
 
-def _pool_columns(row: np.ndarray) -> np.ndarray:
-    n = len(row)
+def display_scale(unit: str | None, magnitude: float) -> tuple[float, str]:
+    """The factor and unit label that show values of about ``magnitude`` as readable numbers.
+
+    A plain SI unit takes the largest prefix (none, milli, micro, nano) under which the magnitude
+    is at least 0.1: a 0.2 mm tracking error reads 0.2 mm, not 0.0002 m.  Other units (and none)
+    are shown as they are.
+    """
+    if unit not in _SCALED_UNITS or not (magnitude > 0 and math.isfinite(magnitude)):
+        return 1.0, unit or ""
+    for factor, prefix in _PREFIXES:
+        if magnitude / factor >= 0.1:
+            return 1.0 / factor, prefix + unit
+    return 1.0 / _PREFIXES[-1][0], _PREFIXES[-1][1] + unit
+
+
+def _part(name: str) -> str:
+    """One entity-path part for an FMU variable name (``q[0]`` needs its brackets escaped)."""
+    import rerun as rr
+
+    return rr.escape_entity_path_part(name)
+
+
+def _column_pooling(n: int, step: float) -> int:
+    """Samples per heat-map column: 1, 2 or 5 times a power of ten, so a column is a round time."""
     if n <= _MAP_COLUMNS:
+        return 1
+    f = 1
+    while math.ceil(n / f) > _MAP_COLUMNS:
+        f = next(m * 10 ** e for e in range(12) for m in (1, 2, 5) if m * 10 ** e > f)
+    return f
+
+
+def _pool(row: np.ndarray, factor: int) -> np.ndarray:
+    if factor == 1:
         return row
-    edges = np.linspace(0, n, _MAP_COLUMNS + 1).astype(int)
-    return np.maximum.reduceat(row, edges[:-1])
+    return np.maximum.reduceat(row, np.arange(0, len(row), factor))
+
+
+def _format_seconds(s: float) -> str:
+    return f"{s * 1e3:g} ms" if s < 1 else f"{s:g} s"
+
+
+@dataclass
+class PlantNames:
+    """What the recording calls the channels: the FMU's own variable names and units.
+
+    Attributes
+    ----------
+    inputs, measured, controlled : list of str
+        FMU variable names of the ILC inputs, the measured (learned) and the controlled outputs.
+    units : dict of str to str or None
+        The declared unit of every name above (None where the FMU declares none).
+    learn_from : str
+        ``"measured"`` (e = r - y) or ``"controlled"`` (e = z_d - z).
+    path3d : list of str or None
+        Three outputs (x, y, z) drawn as a 3-D path, desired against trial k; None for no 3-D view.
+    """
+
+    inputs: list[str]
+    measured: list[str]
+    controlled: list[str]
+    units: dict = field(default_factory=dict)
+    learn_from: str = "measured"
+    path3d: list[str] | None = None
+
+    @classmethod
+    def from_plant(cls, plant, learn_from: str = "measured", path3d=None) -> PlantNames:
+        """Names and units from an open :class:`cosim.plant.FmuPlant`.
+
+        ``path3d`` names three of its outputs; absent, three controlled (or measured) outputs whose
+        names end in x, y and z (``tcp_x``, ``position_y`` ...) in a length unit are taken."""
+        def unit(name):
+            v = plant.variables.get(name) or plant.variables.get(name.split("[", 1)[0])
+            return v.unit if v is not None else None
+
+        outputs = [*plant.measured_names, *plant.controlled_names]
+        if path3d and any(p not in outputs for p in path3d):
+            from .errors import RecipeError
+
+            missing = [p for p in path3d if p not in outputs]
+            raise RecipeError(f"[log] path3d: {', '.join(missing)} is not a measured or controlled output "
+                              f"(those are {', '.join(dict.fromkeys(outputs))})")
+        names = [*plant.input_names, *outputs]
+        units = {n: unit(n) for n in names}
+        if path3d is None:
+            for group in (plant.controlled_names, plant.measured_names):
+                if len(group) == 3 and all(re.search(f"{axis}\\]?$", n, re.IGNORECASE)
+                                           for n, axis in zip(group, "xyz")) \
+                        and all(units.get(n) in ("m", "mm") for n in group):
+                    path3d = list(group)
+                    break
+        return cls(list(plant.input_names), list(plant.measured_names), list(plant.controlled_names), units,
+                   learn_from, list(path3d) if path3d else None)
+
+    @classmethod
+    def numbered(cls, channels: int) -> PlantNames:
+        """Placeholder names ``y[0]`` ... for a logger that is not told the plant's."""
+        return cls([f"u[{c}]" for c in range(channels)], [f"y[{c}]" for c in range(channels)],
+                   [f"z[{c}]" for c in range(channels)])
+
+    @property
+    def same_outputs(self) -> bool:
+        """Measured and controlled outputs are the same variables: one panel, not two."""
+        return self.measured == self.controlled
+
+
+@dataclass
+class _Channel:
+    """One current-trial panel: an output, its reference and its error, with display scales."""
+
+    name: str                   # the FMU variable
+    kind: str                   # "learned" (r vs y, e) or "controlled" (z_d vs z, z_d - z)
+    column: int
+    unit: str | None
+    offset: float = 0.0
+    scale: float = 1.0
+    label: str = ""
+    error_scale: float = 1.0
+    error_label: str = ""
 
 
 class RerunLog:
@@ -57,34 +187,85 @@ class RerunLog:
     signals : sequence of str
         Which of r, y, z, u, e to log per trial.
     trials : int
-        Number of planned trials (for colours and the error map).
+        Number of planned trials (for colours and the heat map).
     error_map : bool
-        Log the log10|e| overview.
+        Log the log10 |e| heat map.
+    recording_id : str, optional
+        The recording's id (a resumed run keeps its own).
+    names : PlantNames, optional
+        The FMU's variable names and units; default ``y[0]``, ``z[0]`` ... without units.
+    time : ndarray, optional
+        The trial's time grid; the blueprint's titles then state the trial length and the heat
+        map's column width.  It is also taken from the first logged trial.
     """
 
     def __init__(self, application: str, *, path: Path | None = None, spawn: bool = False,
                  connect: str | None = None, signals=("r", "y", "z", "u", "e"), trials: int = 1,
-                 error_map: bool = True, recording_id: str | None = None):
+                 error_map: bool = True, recording_id: str | None = None, names: PlantNames | None = None,
+                 time: np.ndarray | None = None, reference: np.ndarray | None = None,
+                 z_desired: np.ndarray | None = None):
         import rerun as rr
-        import rerun.blueprint as rrb
 
         self._rr = rr
         self.signals = [s for s in signals if s != "r"]
         self.log_reference = "r" in signals
         self.trials = trials
         self.error_map = error_map
+        self.names = names
         self.rec = rr.RecordingStream(application, recording_id=recording_id)
-        views = []
-        for s in self.signals:
-            contents = [f"/trial/{s}/**"] + ([f"/reference/{s}/**"] if self.log_reference and s in "yz" else [])
-            views.append(rrb.TimeSeriesView(name=_SIGNAL_TITLES[s], origin="/", contents=contents))
-        side = [rrb.TimeSeriesView(name="metrics per iteration (iteration timeline)", origin="/metrics"),
-                rrb.BarChartView(name="log10 RMS of z error per trial", origin="/overview/log10_rms")]
-        if error_map:
-            side.append(rrb.TensorView(name="log10|e| over (iteration x time)", origin="/overview/error_map"))
-        blueprint = rrb.Blueprint(
-            rrb.Horizontal(rrb.Grid(*views), rrb.Vertical(*side), column_shares=[3, 2]),
-            rrb.TimePanel(timeline="time"), collapse_panels=False)
+        self._sink = (path, spawn, connect)
+        self._started = False
+        self._time = time
+        self._reference, self._z_desired = reference, z_desired
+        self._channels: list[_Channel] = []
+        self._metrics: list[tuple[int, dict]] = []
+        self._metrics_sent = 0
+        self._conv: list[tuple[float, float]] = []
+        self._map_rows: list[np.ndarray] = []
+        self._map_logged = 0
+        self._previous: dict | None = None
+        self._pooling = 1
+
+    # -- set-up --------------------------------------------------------------------------------
+
+    def log_reference_signal(self, time: np.ndarray, r: np.ndarray, z_desired: np.ndarray | None = None) -> None:
+        """Give the logger the trial's time grid, r and the desired controlled output z_d (the same in
+        every trial); they are logged once, as static data, with the first trial."""
+        self._time, self._reference, self._z_desired = time, r, z_desired
+
+    def _start(self, time: np.ndarray, r: np.ndarray, z_desired: np.ndarray | None, first: dict) -> None:
+        """Declare the blueprint and log the static data.  Done at the first trial: the error panels'
+        units (mm or µm?) follow from the first trial's error, and the titles carry them."""
+        rr = self._rr
+        self._started = True
+        self._time = np.asarray(time, dtype=float)
+        r = np.asarray(r, dtype=float)
+        z_desired = r if z_desired is None else np.asarray(z_desired, dtype=float)
+        self._reference, self._z_desired = r, z_desired
+        names = self.names or PlantNames.numbered(r.shape[1])
+        self.names = names
+        step = float(self._time[1] - self._time[0]) if len(self._time) > 1 else 1.0
+        self._pooling = _column_pooling(len(self._time), step)
+        self._step = step
+        # The output panels: every learned channel (r vs y, e), then every controlled output that is
+        # not also a learned one (z_d vs z, z_d - z).
+        learned = names.measured if names.learn_from == "measured" else names.controlled
+        for c, name in enumerate(learned):
+            self._channels.append(self._channel(name, "learned", c, r[:, c]))
+        if not names.same_outputs or names.learn_from == "controlled":
+            for c, name in enumerate(names.controlled):
+                if name not in learned:
+                    self._channels.append(self._channel(name, "controlled", c, z_desired[:, c]))
+        for ch in self._channels:
+            err = first["e"] if ch.kind == "learned" else first.get("e_z", first["e"])
+            ch.error_scale, ch.error_label = display_scale(ch.unit, float(np.max(np.abs(err[:, ch.column]))))
+            out = self._output(first, ch)
+            # the scale fits what is drawn: the reference's motion and the first trial's output
+            ref = (r if ch.kind == "learned" else z_desired)[:, ch.column]
+            span = max(float(np.max(np.abs(ref - ch.offset))), float(np.max(np.abs(out - ch.offset))))
+            ch.scale, ch.label = display_scale(ch.unit, span)
+        path, spawn, connect = self._sink
+        blueprint = self._blueprint()
         if path is not None:
             self.rec.save(str(path), default_blueprint=blueprint)
         elif spawn:
@@ -94,84 +275,278 @@ class RerunLog:
         else:
             raise ValueError("RerunLog needs a path, spawn=True or a connect URL")
         self.rec.set_log_time_enabled(False)
-        self._map_rows: list[np.ndarray] = []
-        self._map_logged = 0
-        self._rms_history: list[float] = []
+        self._log_static(r, z_desired)
 
-    def log_reference_signal(self, time: np.ndarray, r: np.ndarray, z_desired: np.ndarray | None = None) -> None:
-        """Log r (beside y) and the desired controlled output z_d (beside z) once: they are the
-        same in every trial."""
-        if not self.log_reference:
-            return
+    def _channel(self, name: str, kind: str, column: int, reference: np.ndarray) -> _Channel:
+        unit = self.names.units.get(name)
+        lo, hi = float(np.min(reference)), float(np.max(reference))
+        start = float(reference[0])
+        # A channel that moves little about a large value (the tool point at x = 1.3 m moving 3 cm)
+        # is shown as its deviation from the start, so the motion and its error are not flat lines.
+        offset = start if abs(start) > 2 * (hi - lo) else 0.0
+        scale, label = display_scale(unit, max(abs(lo - offset), abs(hi - offset)))
+        return _Channel(name=name, kind=kind, column=column, unit=unit, offset=offset, scale=scale, label=label)
+
+    def _title(self, ch: _Channel) -> str:
+        what = "r (grey) vs y (blue)" if ch.kind == "learned" else "z_d (grey) vs z (blue)"
+        if ch.offset:
+            base = f"{ch.name} − {ch.offset:.4g} {ch.unit or ''}".rstrip()
+        else:
+            base = ch.name
+        return f"{base} [{ch.label or '-'}]: {what}, trial k"
+
+    def _error_title(self, ch: _Channel) -> str:
+        sign = "r − y" if ch.kind == "learned" else "z_d − z"
+        return f"{ch.name}: {sign} [{ch.error_label or ch.label or '-'}], trial k (grey: k − 1)"
+
+    def _blueprint(self):
+        import rerun.blueprint as rrb
+
+        names = self.names
+        duration = self._time[-1] - self._time[0] if len(self._time) > 1 else 0.0
+        conv = rrb.TimeSeriesView(
+            name="convergence: log10 RMS of e (learning) and z_d − z (controlled) per trial",
+            origin="/convergence", plot_legend=rrb.PlotLegend(corner="RightTop"))
+        left = [conv]
+        shares = [3]
+        if self.error_map:
+            unit = names.units.get(names.measured[0] if names.learn_from == "measured" else names.controlled[0])
+            left.append(rrb.TensorView(
+                name=f"log10 |e| [{unit or '-'}]: rows trial 0 → {self.trials - 1}, columns t = 0 → "
+                     f"{duration:g} s, {_format_seconds(self._pooling * self._step)} each",
+                origin="/heatmap", view_fit="Fill",
+                scalar_mapping=rrb.TensorScalarMapping(colormap="Viridis"),
+                slice_selection=rrb.TensorSliceSelection(width=1, height=0)))
+            shares.append(3)
+        if names.path3d:
+            left.append(rrb.Spatial3DView(name=f"3-D path {', '.join(names.path3d)}: desired (grey) vs trial k",
+                                          origin="/path3d"))
+            shares.append(4)
+        panels = []
+        for ch in self._channels:
+            key = _part(ch.name)
+            # the titles say what each colour is: the legends would only repeat entity paths
+            panels.append(rrb.BarChartView(name=self._title(ch), origin=f"/current/{key}/signal",
+                                           plot_legend=rrb.PlotLegend(visible=False)))
+            panels.append(rrb.BarChartView(name=self._error_title(ch), origin=f"/current/{key}/error",
+                                           plot_legend=rrb.PlotLegend(visible=False)))
+        self._panel_views = panels
+        ilc = rrb.Horizontal(rrb.Vertical(*left, row_shares=shares),
+                             rrb.Grid(*panels, grid_columns=2),
+                             column_shares=[2, 3], name="ILC (iteration timeline)")
+        overlays = []
+        for s in self.signals:
+            for c, name in enumerate(self._signal_names(s)):
+                overlays.append(rrb.TimeSeriesView(
+                    name=f"{name}: {_SIGNAL_TITLES[s]} [{names.units.get(name) or '-'}], every trial "
+                         f"(light: 0 → dark: {self.trials - 1})",
+                    origin=f"/overlay/{s}/{_part(name)}", plot_legend=rrb.PlotLegend(visible=False)))
+        tabs = rrb.Tabs(ilc, rrb.Grid(*overlays, name="all trials (time timeline)"), active_tab=0)
+        return rrb.Blueprint(tabs, rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
+                             rrb.TimePanel(timeline="iteration", state="collapsed"))
+
+    def _signal_names(self, s: str) -> list[str]:
+        n = self.names
+        return {"y": n.measured, "z": n.controlled, "u": n.inputs,
+                "e": n.measured if n.learn_from == "measured" else n.controlled}[s]
+
+    def _log_static(self, r: np.ndarray, z_desired: np.ndarray) -> None:
+        import warnings
+
+        with warnings.catch_warnings():
+            # BarChart.from_fields without values warns that it cannot check them against the
+            # abscissa; the values come per trial, and the viewer joins them with these static fields.
+            warnings.simplefilter("ignore")
+            self._log_static_parts(r, z_desired)
+
+    def _log_static_parts(self, r: np.ndarray, z_desired: np.ndarray) -> None:
         rr = self._rr
-        for name, values in (("y", r), ("z", r if z_desired is None else z_desired)):
-            for c in range(values.shape[1]):
-                path = f"reference/{name}/{c}"
-                self.rec.send_columns(path, indexes=[rr.TimeColumn("time", duration=time)],
-                                      columns=rr.Scalars.columns(scalars=values[:, c]))
-                label = "r" if name == "y" else "z_d"
-                self.rec.log(path, rr.SeriesLines(colors=[[120, 120, 120]], names=[f"{label} {c}"], widths=[2.0]),
-                             static=True)
+        t = self._time
+        widths = np.full(len(t), self._step, dtype=np.float32)
+        learned = "r − y" if self.names.learn_from == "measured" else "z_d − z"
+        self.rec.log("convergence/learning", rr.SeriesLines(colors=[_CURRENT], names=[f"learning e = {learned}"],
+                                                            widths=[2.5]), static=True)
+        self.rec.log("convergence/controlled", rr.SeriesLines(colors=[_CONTROLLED], names=["controlled z_d − z"],
+                                                              widths=[2.5]), static=True)
+        for ch in self._channels:
+            key = _part(ch.name)
+            desired = (r if ch.kind == "learned" else z_desired)[:, ch.column]
+            ref_name = "r" if ch.kind == "learned" else "z_d"
+            # Abscissa, bar widths and colour are static; each trial sends only its values.
+            self.rec.log(f"current/{key}/signal/a_{ref_name}",
+                         rr.BarChart((desired - ch.offset) * ch.scale, abscissa=t, widths=widths, color=_GREY),
+                         static=True)
+            self.rec.log(f"current/{key}/signal/trial", rr.BarChart.from_fields(abscissa=t, widths=widths,
+                                                                               color=_CURRENT + [170]), static=True)
+            self.rec.log(f"current/{key}/error/a_previous",
+                         rr.BarChart.from_fields(abscissa=t, widths=widths, color=_FADED), static=True)
+            self.rec.log(f"current/{key}/error/trial", rr.BarChart.from_fields(
+                abscissa=t, widths=widths, color=_CURRENT if ch.kind == "learned" else _CONTROLLED), static=True)
+        if self.log_reference:
+            index = [rr.TimeColumn("time", duration=t)]
+            for s, values, label in (("y", r, "r"), ("z", z_desired, "z_d"), ("e", None, None)):
+                if s not in self.signals or values is None:
+                    continue
+                for c, name in enumerate(self._signal_names(s)):
+                    path = f"overlay/{s}/{_part(name)}/reference"
+                    self.rec.send_columns(path, indexes=index, columns=rr.Scalars.columns(scalars=values[:, c]))
+                    self.rec.log(path, rr.SeriesLines(colors=[[230, 80, 80]], names=[label], widths=[1.5]),
+                                 static=True)
+        if self.names.path3d:
+            cols = self._path_columns()
+            if cols is not None:
+                source, idx = cols
+                desired = (r if source == "learned" else z_desired)[:, idx]
+                self.rec.log("path3d/desired", rr.LineStrips3D([desired], colors=[_GREY], radii=[-3.0],
+                                                               labels=["desired"]), static=True)
+
+    def _output(self, signals: dict, ch: _Channel) -> np.ndarray:
+        """The output a panel shows: y (or z when learning from it) of a learned channel, else z."""
+        learned_z = ch.kind == "controlled" or self.names.learn_from == "controlled"
+        return (signals["z"] if learned_z else signals["y"])[:, ch.column]
+
+    def _path_columns(self):
+        """Where the three path outputs are: ("learned" | "controlled", their column indices)."""
+        n = self.names
+        for source, group in (("controlled", n.controlled), ("learned", n.measured)):
+            if all(p in group for p in n.path3d):
+                return source, [group.index(p) for p in n.path3d]
+        return None
+
+    # -- per trial -----------------------------------------------------------------------------
 
     def log_trial(self, k: int, time: np.ndarray, signals: dict[str, np.ndarray], metrics: dict[str, float],
                   error_for_map: np.ndarray) -> None:
-        """Log trial k: its signals (each ``(N, channels)``), its metrics, and the overview."""
+        """Log trial k: its signals (each ``(N, channels)``), its metrics, and the overviews."""
         rr = self._rr
-        n = len(time)
-        indexes = [rr.TimeColumn("time", duration=time),
-                   rr.TimeColumn("iteration", sequence=np.full(n, k, dtype=np.int64))]
+        if not self._started:
+            r = self._reference if self._reference is not None else signals.get("r")
+            z_d = self._z_desired if self._z_desired is not None else signals.get("z_d")
+            self._start(time, r if r is not None else np.zeros_like(signals["e"]), z_d, signals)
+        # The overlay: one entity per trial and signal channel, on the time timeline only (on the
+        # iteration timeline 2001 samples at x = k would be a vertical smear).
+        index = [rr.TimeColumn("time", duration=time)]
         color = _iteration_color(k, self.trials)
         for s in self.signals:
             values = signals[s]
-            for c in range(values.shape[1]):
-                label = str(c)
-                path = f"trial/{s}/{label}/{k}"
-                self.rec.send_columns(path, indexes=indexes, columns=rr.Scalars.columns(scalars=values[:, c]))
-                self.rec.log(path, rr.SeriesLines(colors=[color], names=[f"{s} {label} k={k}"]), static=True)
+            for c, name in enumerate(self._signal_names(s)):
+                path = f"overlay/{s}/{_part(name)}/k{k}"
+                self.rec.send_columns(path, indexes=index, columns=rr.Scalars.columns(scalars=values[:, c]))
+                self.rec.log(path, rr.SeriesLines(colors=[color], names=[f"k = {k}"]), static=True)
+        # Trial k's panels, on the iteration timeline: they change with the cursor.
         self.rec.set_time("iteration", sequence=k)
-        for name, value in metrics.items():
-            # "e_rms[0]" -> "e_rms_ch0": brackets would need escaping in an entity path
-            self.rec.log(f"metrics/{name.replace('[', '_ch').replace(']', '')}", rr.Scalars(float(value)))
-        rms = float(metrics.get("z_rms", np.nan))
-        self._rms_history.append(np.log10(rms) if rms > 0 else -16.0)
-        # The growing map is re-logged only now and then (and at the end), so the file stays small and
-        # logging stays a small share of the run.
+        e, e_z = signals["e"], signals.get("e_z", signals["e"])
+        for ch in self._channels:
+            key = _part(ch.name)
+            out = self._output(signals, ch)
+            err = (e if ch.kind == "learned" else e_z)[:, ch.column]
+            self.rec.log(f"current/{key}/signal/trial", rr.BarChart.from_fields(values=(out - ch.offset) * ch.scale))
+            self.rec.log(f"current/{key}/error/trial", rr.BarChart.from_fields(values=err * ch.error_scale))
+            if self._previous is not None and key in self._previous:
+                self.rec.log(f"current/{key}/error/a_previous", rr.BarChart.from_fields(values=self._previous[key]))
+            self._previous = self._previous or {}
+            self._previous[key] = err * ch.error_scale
+        if self.names.path3d:
+            cols = self._path_columns()
+            if cols is not None:
+                source, idx = cols
+                actual = (signals["y"] if source == "learned" and self.names.learn_from == "measured"
+                          else signals["z"])[:, idx]
+                self.rec.log("path3d/trial", rr.LineStrips3D([actual], colors=[_CURRENT], radii=[-1.5],
+                                                             labels=[f"trial {k}"]))
+        self._metrics.append((k, dict(metrics)))
+        e_rms, z_rms = float(metrics.get("e_rms", np.nan)), float(metrics.get("z_rms", np.nan))
+        self._conv.append((e_rms, z_rms))
+        if self.error_map:
+            magnitude = _pool(np.max(np.abs(error_for_map), axis=1), self._pooling)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                self._map_rows.append(np.log10(magnitude).astype(np.float32))
+        # Batched: metrics, convergence and the heat map go out every few trials and at the end.
         stride = max(1, self.trials // 5)
-        if self.error_map:
-            magnitude = np.max(np.abs(error_for_map), axis=1)
-            self._map_rows.append(np.log10(_pool_columns(magnitude) + 1e-16).astype(np.float32))
         if k % stride == 0 or k == self.trials - 1:
-            self._log_overview()
+            self._flush_batches()
 
-    def _log_overview(self) -> None:
+    def _flush_batches(self) -> None:
         rr = self._rr
-        self.rec.log("overview/log10_rms", rr.BarChart(np.array(self._rms_history)), static=True)
-        if self.error_map:
-            self.rec.log("overview/error_map", rr.Tensor(np.vstack(self._map_rows), dim_names=["iteration", "time"]),
-                         static=True)
-        self._map_logged = len(self._rms_history)
+        new = self._metrics[self._metrics_sent:]
+        if new:
+            ks = np.array([k for k, _ in new], dtype=np.int64)
+            index = [rr.TimeColumn("iteration", sequence=ks)]
+            for name in new[0][1]:
+                values = np.array([float(m.get(name, np.nan)) for _, m in new])
+                # "e_rms[0]" -> "e_rms_ch0": brackets would need escaping in an entity path
+                path = f"metrics/{name.replace('[', '_ch').replace(']', '')}"
+                self.rec.send_columns(path, indexes=index, columns=rr.Scalars.columns(scalars=values))
+            conv = np.array(self._conv[self._metrics_sent:])
+            with np.errstate(divide="ignore", invalid="ignore"):
+                # an exact zero has no logarithm: it is left out of the plot rather than drawn at -inf
+                logs = np.where(conv > 0, np.log10(conv), np.nan)
+            for j, part in enumerate(("learning", "controlled")):
+                self.rec.send_columns(f"convergence/{part}", indexes=index,
+                                      columns=rr.Scalars.columns(scalars=logs[:, j]))
+            self._metrics_sent = len(self._metrics)
+        if self.error_map and len(self._map_rows) > self._map_logged:
+            self._log_heatmap()
+
+    def _log_heatmap(self) -> None:
+        rr = self._rr
+        rows = np.vstack(self._map_rows)
+        finite = rows[np.isfinite(rows)]
+        if finite.size:
+            # The colours span the errors that are there: exact zeros (log10 = -inf) would otherwise
+            # stretch the scale down to a floor; they are drawn at the bottom colour instead.
+            # at most four decades below the largest error: samples at rest (errors of 1e-12) would
+            # otherwise take most of the colours
+            hi = float(np.max(finite))
+            lo = max(float(np.percentile(finite, 1)), hi - 4.0)
+            hi = hi if hi > lo else lo + 1.0
+        else:
+            lo, hi = -1.0, 0.0
+        shown = np.where(np.isfinite(rows), rows, lo).astype(np.float32)
+        pad = self.trials - len(rows)
+        if pad > 0:     # rows of trials still to come stay empty (NaN) so the map keeps its shape
+            shown = np.vstack([shown, np.full((pad, shown.shape[1]), np.nan, dtype=np.float32)])
+        dt = self._pooling * self._step
+        # the dimension names carry the colour range: the tensor view draws no colour bar
+        self.rec.log("heatmap/abs_error", rr.Tensor(
+            shown, dim_names=[f"trial (colour: log10 |e| {lo:.2f} dark → {hi:.2f} bright)",
+                              f"t / {_format_seconds(dt)}"], value_range=(lo, hi)), static=True)
+        self._map_logged = len(self._map_rows)
 
     def close(self) -> None:
-        if len(self._rms_history) > self._map_logged:
-            self._log_overview()   # a run that stopped early still shows its whole overview
-        self.rec.flush()
+        """Send what is still batched (a run that stopped early shows all it did) and close the file."""
+        if self._started:
+            self._flush_batches()
+            self.rec.flush()
         self.rec.disconnect()
 
 
+def _point_color(i: int, n: int, light: bool = False) -> list[int]:
+    """One hue per sweep point, evenly around the wheel; ``light`` for its ±σ band."""
+    h = (i / max(1, n)) % 1.0
+    r, g, b = colorsys.hls_to_rgb(h, 0.78 if light else 0.5, 0.45 if light else 0.75)
+    return [int(255 * r), int(255 * g), int(255 * b)]
+
+
 def log_sweep(path: Path, application: str, points, stats: list[dict]) -> None:
-    """A sweep's recording: per point, on the ``iteration`` timeline, the 2-norm (31) and the spread
-    of the controlled error at the evaluation time across runs (mean, mean +- one standard deviation)."""
+    """A sweep's recording, on the ``iteration`` timeline: per point, the 2-norm (31) of the
+    controlled error in log10, and E{eps_k(t)} with a lighter ±σ band across runs, one colour per
+    point in both views."""
     import rerun as rr
     import rerun.blueprint as rrb
 
     rec = rr.RecordingStream(f"{application}-sweep")
-    blueprint = rrb.Blueprint(rrb.Vertical(rrb.TimeSeriesView(name="||eps_k||_2 per point", origin="/norm2"),
-                                           rrb.TimeSeriesView(name="eps_k(t): mean +- std across runs",
-                                                              origin="/spread")),
-                              rrb.TimePanel(timeline="iteration"))
+    blueprint = rrb.Blueprint(
+        rrb.Vertical(rrb.TimeSeriesView(name="log10 ||eps_k||_2 per point (eq. 31)", origin="/norm2",
+                                        plot_legend=rrb.PlotLegend(corner="RightTop")),
+                     rrb.TimeSeriesView(name="eps_k(t) across runs: mean (dark) ± one std (light)",
+                                        origin="/spread", plot_legend=rrb.PlotLegend(visible=False))),
+        rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(timeline="iteration", state="collapsed"))
     rec.save(str(path), default_blueprint=blueprint)
     rec.set_log_time_enabled(False)
-    for p in points:
+    n = len(points)
+    for i, p in enumerate(points):
         rows = [row for row in stats if row["point"] == p.index]
         if not rows:
             continue
@@ -180,11 +555,16 @@ def log_sweep(path: Path, application: str, points, stats: list[dict]) -> None:
         mean = np.array([row["mean_eps"] for row in rows])
         std = np.sqrt(np.array([row["var_eps"] for row in rows]))
         index = [rr.TimeColumn("iteration", sequence=k)]
-        rec.send_columns(f"norm2/{name}", indexes=index,
-                         columns=rr.Scalars.columns(scalars=np.array([row["norm2"] for row in rows])))
-        rec.log(f"norm2/{name}", rr.SeriesLines(names=[p.label]), static=True)
-        for part, values in (("mean", mean), ("plus", mean + std), ("minus", mean - std)):
+        norm2 = np.array([row["norm2"] for row in rows])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            rec.send_columns(f"norm2/{name}", indexes=index,
+                             columns=rr.Scalars.columns(scalars=np.where(norm2 > 0, np.log10(norm2), np.nan)))
+        dark, light = _point_color(i, n), _point_color(i, n, light=True)
+        rec.log(f"norm2/{name}", rr.SeriesLines(names=[p.label], colors=[dark], widths=[2.0]), static=True)
+        for part, values, color, width in (("plus", mean + std, light, 1.0), ("minus", mean - std, light, 1.0),
+                                           ("mean", mean, dark, 2.5)):
             rec.send_columns(f"spread/{name}/{part}", indexes=index, columns=rr.Scalars.columns(scalars=values))
-            rec.log(f"spread/{name}/{part}", rr.SeriesLines(names=[f"{p.label} {part}"]), static=True)
+            rec.log(f"spread/{name}/{part}", rr.SeriesLines(names=[f"{p.label} {part}"], colors=[color],
+                                                            widths=[width]), static=True)
     rec.flush()
     rec.disconnect()

@@ -405,13 +405,16 @@ class _FileSink:
         plant, t = prepared.plant, prepared.time
         self.logger = None
         if recipe.log.rerun or spawn or connect:
-            from .log import RerunLog
+            from .log import PlantNames, RerunLog
 
             path = None if (spawn or connect) else self.run_dir / "run.rrd"
             if path is not None:
                 folder.record("run.rrd", None)       # rerun writes it; listed, so a fresh run replaces it
+            # the recording names channels and units as the FMU does
+            names = PlantNames.from_plant(plant, recipe.plant.learn_from, recipe.log.path3d or None)
             self.logger = RerunLog(recipe.run.name, path=path, spawn=spawn, connect=connect,
-                                   signals=recipe.log.signals, trials=n_trials, error_map=recipe.log.error_map)
+                                   signals=recipe.log.signals, trials=n_trials, error_map=recipe.log.error_map,
+                                   names=names)
             self.logger.log_reference_signal(t, prepared.reference, prepared.z_desired)
         summary = {
             "recipe": {"path": str(recipe.path), "contents": recipe.raw},

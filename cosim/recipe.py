@@ -207,6 +207,9 @@ class LogSection:
     signals: tuple[str, ...] = field(default=("r", "y", "z", "u", "e"), metadata=_meta(
         doc="per-trial signals to log to rerun: any of r, y, z, u, e"))
     error_map: bool = field(default=True, metadata=_meta(doc="log log10|e| over (iteration x time)"))
+    path3d: tuple[str, ...] = field(default=(), metadata=_meta(
+        doc="three FMU outputs (x, y, z) drawn in rerun as a 3-D path, desired vs trial k; empty: the "
+            "controlled (or measured) outputs named *x, *y, *z in m, if any"))
     plot: bool = field(default=True, metadata=_meta(doc="write errors.png"))
 
 
@@ -329,6 +332,8 @@ def recipe_from_dict(raw: dict, path: Path) -> Recipe:
         if s not in _LOG_SIGNALS:
             raise RecipeError(f"{label}: [log] signals: unknown signal '{s}'{did_you_mean(s, _LOG_SIGNALS)}; "
                               f"expected any of {', '.join(_LOG_SIGNALS)}")
+    if len(log.path3d) not in (0, 3):
+        raise RecipeError(f"{label}: [log] path3d: expected three FMU outputs (x, y, z) but found {len(log.path3d)}")
     disturbance = _parse_disturbance(raw["disturbance"], f"{label}: [disturbance]") if "disturbance" in raw else None
     sweep = None
     if "sweep" in raw:

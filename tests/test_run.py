@@ -62,19 +62,20 @@ def test_rrd_holds_every_trial_and_the_metrics_per_iteration(two_mass_run):
         rows[c.entity_path] += c.num_rows
         timelines[c.entity_path] |= set(c.timeline_names)
         values[c.entity_path].append(c.to_record_batch())
+    # every trial's signals by the FMU's names, on the time timeline only (see tests/test_log.py)
     for k in range(10):
-        for signal in ("y", "z", "u", "e"):
-            path = f"/trial/{signal}/0/{k}"
+        for signal, name in (("y", "motor_angle"), ("z", "arm_angle"), ("u", "r"), ("e", "motor_angle")):
+            path = f"/overlay/{signal}/{name}/k{k}"
             assert rows[path] == 2001, path
-            assert timelines[path] == {"time", "iteration"}
+            assert timelines[path] == {"time"}
     assert rows["/metrics/e_rms"] == 10 and timelines["/metrics/e_rms"] == {"iteration"}
     batch = pa.Table.from_batches(values["/metrics/z_rms"]).sort_by("iteration")
     logged = batch.column("Scalars:scalars").combine_chunks().flatten().to_numpy()
     assert np.allclose(logged, [row["z_rms"] for row in metrics_of(two_mass_run)], rtol=0, atol=1e-15)
     # the y of trial 3 in the recording is the y of trial 3 in the Parquet files
-    y3 = pa.Table.from_batches(values["/trial/y/0/3"]).column("Scalars:scalars").combine_chunks().flatten()
+    y3 = pa.Table.from_batches(values["/overlay/y/motor_angle/k3"]).column("Scalars:scalars").combine_chunks()
     trials = pd.read_parquet(two_mass_run / "trials")
-    assert np.array_equal(y3.to_numpy(), trials[trials.trial == 3]["y[0]"].to_numpy())
+    assert np.array_equal(y3.flatten().to_numpy(), trials[trials.trial == 3]["y[0]"].to_numpy())
 
 
 def test_parquet_round_trips_and_equals_the_summary(two_mass_run):
