@@ -28,6 +28,7 @@ metrics, convergence and the heat map go out in batches every few trials and at 
 from __future__ import annotations
 
 import colorsys
+import functools
 import math
 import re
 from dataclasses import dataclass, field
@@ -65,6 +66,7 @@ def display_scale(unit: str | None, magnitude: float) -> tuple[float, str]:
     return 1.0 / _PREFIXES[-1][0], _PREFIXES[-1][1] + unit
 
 
+@functools.lru_cache(maxsize=4096)
 def _part(name: str) -> str:
     """One entity-path part for an FMU variable name (``q[0]`` needs its brackets escaped)."""
     import rerun as rr
@@ -90,6 +92,59 @@ def _pool(row: np.ndarray, factor: int) -> np.ndarray:
 
 def _format_seconds(s: float) -> str:
     return f"{s * 1e3:g} ms" if s < 1 else f"{s:g} s"
+
+
+class _ArrowBatch:
+    """A ready Arrow array as a component batch, for ``rr.ComponentColumn``."""
+
+    def __init__(self, descriptor, array):
+        self._descriptor, self._array = descriptor, array
+
+    def component_descriptor(self):
+        return self._descriptor
+
+    def as_arrow_array(self):
+        return self._array
+
+
+def _tensor_rows(rows: np.ndarray):
+    """K float64 vectors of length N as one Arrow array of K rerun TensorData values.
+
+    rerun's Python API converts one tensor per call (and refuses batches of them), a millisecond
+    each; this builds the same Arrow layout (shape, names, a dense union buffer holding F64) at once.
+    """
+    import pyarrow as pa
+
+    rows = np.ascontiguousarray(rows, dtype=np.float64)
+    k, n = rows.shape
+    target = _tensor_type()
+    shape_t, names_t, buffer_t = (target.field(f).type for f in ("shape", "names", "buffer"))
+    shape = pa.ListArray.from_arrays(pa.array(np.arange(k + 1, dtype=np.int32)),
+                                     pa.array(np.full(k, n, dtype=np.uint64))).cast(shape_t)
+    children = []
+    for f in buffer_t:
+        if f.name == "F64":
+            children.append(pa.ListArray.from_arrays(pa.array(np.arange(k + 1, dtype=np.int32) * n),
+                                                     pa.array(rows.reshape(-1))).cast(f.type))
+        else:
+            children.append(pa.array([], type=f.type))
+    code = buffer_t.type_codes[[f.name for f in buffer_t].index("F64")]
+    buffer = pa.Array.from_buffers(buffer_t, k, [None, pa.py_buffer(np.full(k, code, dtype=np.int8)),
+                                                 pa.py_buffer(np.arange(k, dtype=np.int32))], children=children)
+    return pa.StructArray.from_arrays([shape, pa.nulls(k, type=names_t), buffer], fields=list(target))
+
+
+_TENSOR_TYPE = None
+
+
+def _tensor_type():
+    """The Arrow type of rerun's TensorData, as the installed rerun defines it."""
+    global _TENSOR_TYPE
+    if _TENSOR_TYPE is None:
+        import rerun as rr
+
+        _TENSOR_TYPE = rr.components.TensorDataBatch(rr.encodings.TensorData(array=np.zeros(1))).as_arrow_array().type
+    return _TENSOR_TYPE
 
 
 @dataclass
@@ -223,7 +278,13 @@ class RerunLog:
         self._conv: list[tuple[float, float]] = []
         self._map_rows: list[np.ndarray] = []
         self._map_logged = 0
-        self._previous: dict | None = None
+        self._pending: list = []
+        self._last_error: dict = {}
+        self._thread = None
+        self._failure: Exception | None = None
+        # a file gets the trials in two batches (at most 25 trials held, to bound the memory), the
+        # first sent while the second half runs; a viewer gets each trial as it lands
+        self._batch = min(max((trials + 1) // 2, 1), 25) if path is not None else 1
         self._pooling = 1
 
     # -- set-up --------------------------------------------------------------------------------
@@ -350,16 +411,21 @@ class RerunLog:
         return {"y": n.measured, "z": n.controlled, "u": n.inputs,
                 "e": n.measured if n.learn_from == "measured" else n.controlled}[s]
 
+    def _bar_style(self, path: str, color) -> None:
+        """A bar chart's static part: the trial's time as abscissa, one sample step per bar, a colour.
+        Each trial then sends only its values (see :func:`_tensor_rows`)."""
+        import pyarrow as pa
+
+        rr = self._rr
+        rgba = list(color) + [255] * (4 - len(color))
+        packed = (rgba[0] << 24) | (rgba[1] << 16) | (rgba[2] << 8) | rgba[3]
+        n = len(self._time)
+        self.rec.log(path, [
+            _ArrowBatch(rr.BarChart.descriptor_abscissa(), _tensor_rows(self._time[None, :])),
+            _ArrowBatch(rr.BarChart.descriptor_widths(), pa.array(np.full(n, self._step, dtype=np.float32))),
+            _ArrowBatch(rr.BarChart.descriptor_color(), pa.array([packed], type=pa.uint32()))], static=True)
+
     def _log_static(self, r: np.ndarray, z_desired: np.ndarray) -> None:
-        import warnings
-
-        with warnings.catch_warnings():
-            # BarChart.from_fields without values warns that it cannot check them against the
-            # abscissa; the values come per trial, and the viewer joins them with these static fields.
-            warnings.simplefilter("ignore")
-            self._log_static_parts(r, z_desired)
-
-    def _log_static_parts(self, r: np.ndarray, z_desired: np.ndarray) -> None:
         rr = self._rr
         t = self._time
         widths = np.full(len(t), self._step, dtype=np.float32)
@@ -372,20 +438,16 @@ class RerunLog:
             key = _part(ch.name)
             desired = (r if ch.kind == "learned" else z_desired)[:, ch.column]
             ref_name = "r" if ch.kind == "learned" else "z_d"
-            # Abscissa, bar widths and colour are static; each trial sends only its values.
             self.rec.log(f"current/{key}/signal/a_{ref_name}",
                          rr.BarChart((desired - ch.offset) * ch.scale, abscissa=t, widths=widths, color=_GREY),
                          static=True)
-            self.rec.log(f"current/{key}/signal/trial", rr.BarChart.from_fields(abscissa=t, widths=widths,
-                                                                               color=_CURRENT + [170]), static=True)
-            self.rec.log(f"current/{key}/error/a_previous",
-                         rr.BarChart.from_fields(abscissa=t, widths=widths, color=_FADED), static=True)
-            self.rec.log(f"current/{key}/error/trial", rr.BarChart.from_fields(
-                abscissa=t, widths=widths, color=_CURRENT if ch.kind == "learned" else _CONTROLLED), static=True)
+            self._bar_style(f"current/{key}/signal/trial", _CURRENT + [170])
+            self._bar_style(f"current/{key}/error/a_previous", _FADED)
+            self._bar_style(f"current/{key}/error/trial", _CURRENT if ch.kind == "learned" else _CONTROLLED)
         if self.log_reference:
             index = [rr.TimeColumn("time", duration=t)]
-            for s, values, label in (("y", r, "r"), ("z", z_desired, "z_d"), ("e", None, None)):
-                if s not in self.signals or values is None:
+            for s, values, label in (("y", r, "r"), ("z", z_desired, "z_d")):
+                if s not in self.signals:
                     continue
                 for c, name in enumerate(self._signal_names(s)):
                     path = f"overlay/{s}/{_part(name)}/reference"
@@ -417,57 +479,113 @@ class RerunLog:
 
     def log_trial(self, k: int, time: np.ndarray, signals: dict[str, np.ndarray], metrics: dict[str, float],
                   error_for_map: np.ndarray) -> None:
-        """Log trial k: its signals (each ``(N, channels)``), its metrics, and the overviews."""
-        rr = self._rr
+        """Log trial k: its signals (each ``(N, channels)``), its metrics, and the overviews.
+
+        What a trial adds is kept and sent in batches (a few large ``send_columns`` calls): to a file
+        at the end of the run, to a viewer after every trial so that it follows the run live.  The
+        rerun calls run in a thread of the logger's own, beside the trial loop; the arrays are
+        copied here, so the loop may reuse its own."""
+        self._raise_failure()
+        copied = {name: np.array(v, dtype=float) for name, v in signals.items() if isinstance(v, np.ndarray)}
+        self._submit(self._log_trial, k, np.array(time, dtype=float), copied, dict(metrics),
+                     np.array(error_for_map, dtype=float))
+
+    def _submit(self, fn, *args) -> None:
+        if self._thread is None:
+            import queue
+            import threading
+
+            self._queue = queue.Queue()
+            self._thread = threading.Thread(target=self._work, name="cosim-rerun", daemon=True)
+            self._thread.start()
+        self._queue.put((fn, args))
+
+    def _work(self) -> None:
+        while True:
+            fn, args = self._queue.get()
+            if fn is None:
+                return
+            if self._failure is None:
+                try:
+                    fn(*args)
+                except Exception as exc:  # noqa: BLE001 - handed to the loop at its next call
+                    self._failure = exc
+
+    def _raise_failure(self) -> None:
+        if self._failure is not None:
+            failure, self._failure = self._failure, None
+            raise RuntimeError(f"rerun logging failed: {type(failure).__name__}: {failure}") from failure
+
+    def _log_trial(self, k: int, time: np.ndarray, signals: dict[str, np.ndarray], metrics: dict[str, float],
+                   error_for_map: np.ndarray) -> None:
         if not self._started:
             r = self._reference if self._reference is not None else signals.get("r")
             z_d = self._z_desired if self._z_desired is not None else signals.get("z_d")
             self._start(time, r if r is not None else np.zeros_like(signals["e"]), z_d, signals)
-        # The overlay: one entity per trial and signal channel, on the time timeline only (on the
-        # iteration timeline 2001 samples at x = k would be a vertical smear).
-        index = [rr.TimeColumn("time", duration=time)]
-        color = _iteration_color(k, self.trials)
-        for s in self.signals:
-            values = signals[s]
-            for c, name in enumerate(self._signal_names(s)):
-                path = f"overlay/{s}/{_part(name)}/k{k}"
-                self.rec.send_columns(path, indexes=index, columns=rr.Scalars.columns(scalars=values[:, c]))
-                self.rec.log(path, rr.SeriesLines(colors=[color], names=[f"k = {k}"]), static=True)
-        # Trial k's panels, on the iteration timeline: they change with the cursor.
-        self.rec.set_time("iteration", sequence=k)
-        e, e_z = signals["e"], signals.get("e_z", signals["e"])
+        kept = {s: np.array(signals[s], dtype=float) for s in self.signals}
+        e = np.asarray(signals["e"], dtype=float)
+        e_z = np.asarray(signals.get("e_z", e), dtype=float)
+        panels = {}
         for ch in self._channels:
-            key = _part(ch.name)
-            out = self._output(signals, ch)
             err = (e if ch.kind == "learned" else e_z)[:, ch.column]
-            self.rec.log(f"current/{key}/signal/trial", rr.BarChart.from_fields(values=(out - ch.offset) * ch.scale))
-            self.rec.log(f"current/{key}/error/trial", rr.BarChart.from_fields(values=err * ch.error_scale))
-            if self._previous is not None and key in self._previous:
-                self.rec.log(f"current/{key}/error/a_previous", rr.BarChart.from_fields(values=self._previous[key]))
-            self._previous = self._previous or {}
-            self._previous[key] = err * ch.error_scale
+            panels[ch.name] = ((self._output(signals, ch) - ch.offset) * ch.scale, err * ch.error_scale)
+        path = None
         if self.names.path3d:
             cols = self._path_columns()
             if cols is not None:
                 source, idx = cols
-                actual = (signals["y"] if source == "learned" and self.names.learn_from == "measured"
-                          else signals["z"])[:, idx]
-                self.rec.log("path3d/trial", rr.LineStrips3D([actual], colors=[_CURRENT], radii=[-1.5],
-                                                             labels=[f"trial {k}"]))
+                learned_y = source == "learned" and self.names.learn_from == "measured"
+                path = np.array((signals["y"] if learned_y else signals["z"])[:, idx], dtype=float)
+        self._pending.append((k, kept, panels, path))
         self._metrics.append((k, dict(metrics)))
-        e_rms, z_rms = float(metrics.get("e_rms", np.nan)), float(metrics.get("z_rms", np.nan))
-        self._conv.append((e_rms, z_rms))
+        self._conv.append((float(metrics.get("e_rms", np.nan)), float(metrics.get("z_rms", np.nan))))
         if self.error_map:
             magnitude = _pool(np.max(np.abs(error_for_map), axis=1), self._pooling)
             with np.errstate(divide="ignore", invalid="ignore"):
                 self._map_rows.append(np.log10(magnitude).astype(np.float32))
-        # Batched: metrics, convergence and the heat map go out every few trials and at the end.
-        stride = max(1, self.trials // 5)
-        if k % stride == 0 or k == self.trials - 1:
+        if len(self._pending) >= self._batch:
             self._flush_batches()
 
     def _flush_batches(self) -> None:
         rr = self._rr
+        pending, self._pending = self._pending, []
+        if pending:
+            ks = np.array([k for k, *_ in pending], dtype=np.int64)
+            span = f"k{ks[0]}" if len(ks) == 1 else f"k{ks[0]}-{ks[-1]}"
+            index = [rr.TimeColumn("iteration", sequence=ks)]
+            # The overlay, on the time timeline only (on the iteration timeline 2001 samples at x = k
+            # would be a vertical smear): one entity per batch of trials and channel, one series per
+            # trial in it, so a whole run is one call per signal and channel.
+            time_index = [rr.TimeColumn("time", duration=self._time)]
+            colors = [_iteration_color(int(k), self.trials) for k in ks]
+            labels = [f"k = {k}" for k in ks]
+            for s in self.signals:
+                for c, name in enumerate(self._signal_names(s)):
+                    values = np.column_stack([kept[s][:, c] for _, kept, _, _ in pending])
+                    where = f"overlay/{s}/{_part(name)}/{span}"
+                    self.rec.send_columns(where, indexes=time_index, columns=rr.Scalars.columns(scalars=values))
+                    self.rec.log(where, rr.SeriesLines(colors=colors, names=labels), static=True)
+            # Trial k's panels, on the iteration timeline: they change with the cursor.
+            for ch in self._channels:
+                key = _part(ch.name)
+                outs = np.vstack([panels[ch.name][0] for _, _, panels, _ in pending])
+                errs = np.vstack([panels[ch.name][1] for _, _, panels, _ in pending])
+                self._send_bars(f"current/{key}/signal/trial", index, outs)
+                self._send_bars(f"current/{key}/error/trial", index, errs)
+                previous = self._last_error.get(ch.name)
+                before = np.vstack(([previous] if previous is not None else []) + list(errs[:-1])) \
+                    if previous is not None or len(errs) > 1 else None
+                if before is not None:
+                    first = 0 if previous is not None else 1
+                    self._send_bars(f"current/{key}/error/a_previous",
+                                    [rr.TimeColumn("iteration", sequence=ks[first:])], before)
+                self._last_error[ch.name] = errs[-1]
+            paths = [p for *_, p in pending if p is not None]
+            if paths:
+                self.rec.send_columns("path3d/trial", indexes=index,
+                                      columns=rr.LineStrips3D.columns(strips=[[p] for p in paths]))
+                self.rec.log("path3d/trial", rr.LineStrips3D.from_fields(colors=[_CURRENT], radii=[-1.5]),
+                             static=True)
         new = self._metrics[self._metrics_sent:]
         if new:
             ks = np.array([k for k, _ in new], dtype=np.int64)
@@ -475,8 +593,8 @@ class RerunLog:
             for name in new[0][1]:
                 values = np.array([float(m.get(name, np.nan)) for _, m in new])
                 # "e_rms[0]" -> "e_rms_ch0": brackets would need escaping in an entity path
-                path = f"metrics/{name.replace('[', '_ch').replace(']', '')}"
-                self.rec.send_columns(path, indexes=index, columns=rr.Scalars.columns(scalars=values))
+                where = f"metrics/{name.replace('[', '_ch').replace(']', '')}"
+                self.rec.send_columns(where, indexes=index, columns=rr.Scalars.columns(scalars=values))
             conv = np.array(self._conv[self._metrics_sent:])
             with np.errstate(divide="ignore", invalid="ignore"):
                 # an exact zero has no logarithm: it is left out of the plot rather than drawn at -inf
@@ -487,6 +605,12 @@ class RerunLog:
             self._metrics_sent = len(self._metrics)
         if self.error_map and len(self._map_rows) > self._map_logged:
             self._log_heatmap()
+
+    def _send_bars(self, path: str, index, rows: np.ndarray) -> None:
+        rr = self._rr
+        descriptor = rr.BarChart.descriptor_values()
+        column = rr.ComponentColumn(descriptor, _ArrowBatch(descriptor, _tensor_rows(rows)))
+        self.rec.send_columns(path, indexes=index, columns=[column.partition(np.ones(len(rows), dtype=np.int64))])
 
     def _log_heatmap(self) -> None:
         rr = self._rr
@@ -515,6 +639,16 @@ class RerunLog:
 
     def close(self) -> None:
         """Send what is still batched (a run that stopped early shows all it did) and close the file."""
+        if self._thread is not None:
+            self._submit(self._finish)
+            self._queue.put((None, ()))
+            self._thread.join()
+            self._thread = None
+        else:
+            self._finish()
+        self._raise_failure()
+
+    def _finish(self) -> None:
         if self._started:
             self._flush_batches()
             self.rec.flush()
