@@ -63,19 +63,36 @@ def test_rrd_holds_every_trial_and_the_metrics_per_iteration(two_mass_run):
         timelines[c.entity_path] |= set(c.timeline_names)
         values[c.entity_path].append(c.to_record_batch())
     # every trial's signals by the FMU's names, on the time timeline only (see tests/test_log.py)
-    for k in range(10):
-        for signal, name in (("y", "motor_angle"), ("z", "arm_angle"), ("u", "r"), ("e", "motor_angle")):
-            path = f"/overlay/{signal}/{name}/k{k}"
-            assert rows[path] == 2001, path
-            assert timelines[path] == {"time"}
+    for signal, name in (("y", "motor_angle"), ("z", "arm_angle"), ("u", "r"), ("e", "motor_angle")):
+        per_trial = overlay_trials(values, signal, name)
+        assert sorted(per_trial) == list(range(10)), signal
+        assert all(len(v) == 2001 for v in per_trial.values())
+        assert all(timelines[p] == {"time"} for p in values if p.startswith(f"/overlay/{signal}/{name}/k"))
     assert rows["/metrics/e_rms"] == 10 and timelines["/metrics/e_rms"] == {"iteration"}
     batch = pa.Table.from_batches(values["/metrics/z_rms"]).sort_by("iteration")
     logged = batch.column("Scalars:scalars").combine_chunks().flatten().to_numpy()
     assert np.allclose(logged, [row["z_rms"] for row in metrics_of(two_mass_run)], rtol=0, atol=1e-15)
     # the y of trial 3 in the recording is the y of trial 3 in the Parquet files
-    y3 = pa.Table.from_batches(values["/overlay/y/motor_angle/k3"]).column("Scalars:scalars").combine_chunks()
+    y3 = overlay_trials(values, "y", "motor_angle")[3]
     trials = pd.read_parquet(two_mass_run / "trials")
-    assert np.array_equal(y3.flatten().to_numpy(), trials[trials.trial == 3]["y[0]"].to_numpy())
+    assert np.array_equal(y3, trials[trials.trial == 3]["y[0]"].to_numpy())
+
+
+def overlay_trials(values, signal, name):
+    """Trial k's samples of one overlaid signal: an entity ``k<a>-<b>`` holds trials a..b, one series
+    (scalar instance) per trial in each row of the time timeline."""
+    out = {}
+    for path, batches in values.items():
+        prefix = f"/overlay/{signal}/{name}/k"
+        if not path.startswith(prefix):
+            continue
+        span = path[len(prefix):].split("-")
+        first, last = int(span[0]), int(span[-1])
+        table = pa.Table.from_batches(batches).sort_by("time")
+        rows = np.array(table.column("Scalars:scalars").to_pylist())
+        for j, k in enumerate(range(first, last + 1)):
+            out[k] = rows[:, j]
+    return out
 
 
 def test_parquet_round_trips_and_equals_the_summary(two_mass_run):
