@@ -1,0 +1,268 @@
+"""The rerun recording of a run, read back with rerun's own reader: what a control engineer sees.
+
+Checked on real runs of the bundled recipes: the FMU's variable names and units are in the entity
+paths and the views' titles; the blueprint stored in the .rrd opens on the ``iteration`` timeline
+with the convergence plot, the current-trial panels, a heat map that fills its view and (robot,
+gantry) a 3-D path; the convergence series has one row per trial on that timeline.  One test opens
+a recording in the real viewer under Xvfb and checks the convergence panel is not blank.
+"""
+
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pytest
+import rerun.blueprint.components as rrbc
+from rerun.chunk import RrdReader
+
+from cosim.log import PlantNames, RerunLog, display_scale
+
+RECIPES = Path(__file__).resolve().parent.parent / "recipes"
+
+
+def run(recipe: str, out: Path) -> Path:
+    result = subprocess.run([sys.executable, "-m", "cosim", "run", str(RECIPES / f"{recipe}.toml"), "--output",
+                             str(out), "-q"], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    return out / "run.rrd"
+
+
+def recording(rrd: Path) -> dict:
+    """Entity path -> {"static": [batches], "temporal": [batches], "timelines": set}."""
+    out = defaultdict(lambda: {"static": [], "temporal": [], "timelines": set()})
+    for c in RrdReader(rrd).stream().to_chunks():
+        entry = out[c.entity_path]
+        entry["static" if c.is_static else "temporal"].append(c.to_record_batch())
+        entry["timelines"] |= set(c.timeline_names)
+    return out
+
+
+def blueprint(rrd: Path) -> dict:
+    """The default blueprint stored in the .rrd: entity path -> {component column: first value}."""
+    reader = RrdReader(rrd)
+    stores = reader.blueprints()
+    assert stores, "the recording carries no blueprint"
+    out = defaultdict(dict)
+    for c in reader.stream(store=stores[0]).to_chunks():
+        batch = c.to_record_batch()
+        for name in batch.schema.names:
+            if ":" in name:
+                values = batch.column(name).to_pylist()
+                out[c.entity_path][name] = values[-1][0] if values and values[-1] else None
+    return out
+
+
+def views(bp: dict) -> list[dict]:
+    """Every view: class, title, origin, and its properties (by archetype) stored beside it."""
+    found = []
+    for path, fields in bp.items():
+        if path.startswith("/view/") and path.count("/") == 2 and "ViewBlueprint:class_identifier" in fields:
+            props = {p[len(path) + 1:]: f for p, f in bp.items() if p.startswith(path + "/")}
+            found.append({"class": fields["ViewBlueprint:class_identifier"],
+                          "name": fields.get("ViewBlueprint:display_name") or "",
+                          "origin": fields.get("ViewBlueprint:space_origin"), "props": props})
+    return found
+
+
+def archetypes(entry: dict) -> set[str]:
+    return {name.split(":")[0] for b in entry["static"] + entry["temporal"] for name in b.schema.names if ":" in name}
+
+
+@pytest.fixture(scope="module")
+def two_mass(tmp_path_factory):
+    return run("two_mass_heuristic", tmp_path_factory.mktemp("two_mass"))
+
+
+@pytest.fixture(scope="module")
+def robot(tmp_path_factory):
+    return run("robot_joints_heuristic", tmp_path_factory.mktemp("robot"))
+
+
+@pytest.fixture(scope="module")
+def gantry(tmp_path_factory):
+    return run("gantry_noilc", tmp_path_factory.mktemp("gantry"))
+
+
+def test_blueprint_opens_on_the_iteration_timeline_with_the_ilc_views(two_mass):
+    bp = blueprint(two_mass)
+    assert bp["/time_panel"]["TimePanelBlueprint:timeline"] == "iteration"
+    collapsed = rrbc.PanelState.Collapsed.value
+    assert bp["/blueprint_panel"]["PanelBlueprint:state"] == collapsed
+    assert bp["/selection_panel"]["PanelBlueprint:state"] == collapsed
+    found = views(bp)
+    by_origin = {v["origin"]: v for v in found}
+    conv = by_origin["/convergence"]
+    assert conv["class"] == "TimeSeries" and "log10 RMS" in conv["name"]
+    heat = by_origin["/heatmap"]
+    assert heat["class"] == "Tensor"
+    assert heat["props"]["TensorViewFit"]["TensorViewFit:scaling"] == rrbc.ViewFit.Fill.value   # fills its panel
+    assert "trial 0 → 9" in heat["name"] and " s" in heat["name"]
+    # one current-trial pair per output: r vs y and its error, the unit in the title
+    assert by_origin["/current/motor_angle/signal"]["class"] == "BarChart"
+    assert "[rad]" in by_origin["/current/motor_angle/signal"]["name"]
+    assert "[mrad]" in by_origin["/current/motor_angle/error"]["name"]     # a unit-aware scale
+    assert "[mrad]" in by_origin["/current/arm_angle/error"]["name"]
+    # the overlay of all trials stays, on its own tab, for the time timeline
+    assert by_origin["/overlay/y/motor_angle"]["class"] == "TimeSeries"
+    assert "PlotLegend" in by_origin["/overlay/y/motor_angle"]["props"]
+    # the linear 12-series metrics plot and the hanging bars are gone
+    assert not any(v["origin"] in ("/metrics", "/overview/log10_rms") for v in found)
+
+
+def test_convergence_has_one_row_per_trial_on_the_iteration_timeline(two_mass):
+    rec = recording(two_mass)
+    summary = (two_mass.parent / "summary.json").read_text()
+    import json
+
+    metrics = json.loads(summary)["metrics"]
+    for part, key in (("learning", "e_rms"), ("controlled", "z_rms")):
+        entry = rec[f"/convergence/{part}"]
+        assert entry["timelines"] == {"iteration"}
+        table = pa.Table.from_batches(entry["temporal"]).sort_by("iteration")
+        assert table.column("iteration").to_pylist() == list(range(10))
+        logged = table.column("Scalars:scalars").combine_chunks().flatten().to_numpy()
+        assert np.allclose(logged, np.log10([row[key] for row in metrics]), rtol=0, atol=1e-12)
+    # the current-trial bars follow the iteration cursor: one row per trial
+    bars = rec["/current/motor_angle/error/trial"]
+    assert bars["timelines"] == {"iteration"}
+    assert sum(b.num_rows for b in bars["temporal"]) == 10
+    assert "BarChart" in archetypes(bars)
+
+
+def test_heat_map_range_ignores_exact_zeros(two_mass):
+    rec = recording(two_mass)
+    batch = rec["/heatmap/abs_error"]["static"][-1]
+    lo, hi = batch.column("Tensor:value_range").to_pylist()[-1][0]
+    tensor = batch.column("Tensor:data").to_pylist()[-1][0]
+    assert tensor["shape"] == [10, 401]                 # 2001 samples, 5 ms columns
+    assert hi > lo > -16 + 1                            # no 1e-16 floor stretching the colours
+    assert hi - lo <= 4.0 + 1e-9
+    assert "dark" in tensor["names"][0] and tensor["names"][1].startswith("t / 5 ms")
+
+
+def test_robot_names_units_and_3d_tool_path(robot):
+    rec = recording(robot)
+    paths = set(rec)
+    for name in ("tcp_x", "tcp_y", "tcp_z", r"q\[0\]", r"q\[2\]"):
+        assert f"/current/{name}/error" in {p.rsplit("/", 1)[0] for p in paths}, name
+    assert "LineStrips3D" in archetypes(rec["/path3d/desired"])
+    trial = rec["/path3d/trial"]
+    assert "LineStrips3D" in archetypes(trial) and trial["timelines"] == {"iteration"}
+    assert sum(b.num_rows for b in trial["temporal"]) == 11
+    found = {v["origin"]: v for v in views(blueprint(robot))}
+    assert found["/path3d"]["class"] == "3D"
+    assert "tcp_x, tcp_y, tcp_z" in found["/path3d"]["name"]
+    # millimetre errors on their own axis per coordinate, in a unit that shows them
+    assert "[mm]" in found["/current/tcp_x/error"]["name"] or "[µm]" in found["/current/tcp_x/error"]["name"]
+    assert "[mrad]" in found[r"/current/q\[0\]/error"]["name"]
+    # x sits at 1.3 m and moves little: shown as its deviation from the start
+    assert "tcp_x − 1.3 m" in found["/current/tcp_x/signal"]["name"]
+
+
+def test_gantry_path_and_no_duplicate_panels_when_measured_is_controlled(gantry):
+    rec = recording(gantry)
+    assert "LineStrips3D" in archetypes(rec["/path3d/trial"])
+    found = views(blueprint(gantry))
+    bars = [v for v in found if v["class"] == "BarChart"]
+    assert len(bars) == 6        # x, y, z: one signal and one error panel each, not twice
+    assert {v["origin"] for v in bars} >= {"/current/position_x/signal", "/current/position_z/error"}
+
+
+def test_vendor_style_names_reach_the_recording(tmp_path):
+    """Dotted FMU names (a Modelica export's ``Axis1.carriagePosition``) and their units."""
+    n, trials = 500, 3
+    t = np.arange(n) * 0.002
+    r = np.column_stack([0.1 * np.sin(np.pi * t)])
+    names = PlantNames(inputs=["Axis1.positionReference"], measured=["Axis1.carriagePosition"],
+                       controlled=["Axis1.carriagePosition"],
+                       units={"Axis1.positionReference": "m", "Axis1.carriagePosition": "m"})
+    log = RerunLog("vendor", path=tmp_path / "run.rrd", trials=trials, names=names)
+    log.log_reference_signal(t, r, r)
+    for k in range(trials):
+        e = r * 0.3 ** (k + 1)
+        y = r - e
+        log.log_trial(k, t, {"r": r, "y": y, "z": y, "u": e, "e": e, "z_d": r, "e_z": e},
+                      {"e_rms": float(np.sqrt(np.mean(e**2))), "z_rms": float(np.sqrt(np.mean(e**2)))}, e)
+    log.close()
+    rec = recording(tmp_path / "run.rrd")
+    assert "/current/Axis1.carriagePosition/error/trial" in rec
+    assert any(p.startswith("/overlay/y/Axis1.carriagePosition/k") for p in rec)
+    titles = [v["name"] for v in views(blueprint(tmp_path / "run.rrd"))]
+    assert any(t.startswith("Axis1.carriagePosition [m]: r (grey) vs y") for t in titles), titles
+    assert any(t.startswith("Axis1.carriagePosition: r − y [mm]") for t in titles), titles   # 30 mm at k = 0
+
+
+def test_display_scale_picks_a_readable_prefix():
+    assert display_scale("m", 2e-4) == (1e3, "mm")
+    assert display_scale("m", 0.5) == (1.0, "m")
+    assert display_scale("rad", 3e-6)[1] == "µrad"
+    assert display_scale("N.m", 1e-5) == (1.0, "N.m")       # compound units stay as declared
+    assert display_scale(None, 1.0) == (1.0, "")
+
+
+# --- the real viewer --------------------------------------------------------------------------
+
+
+def _viewer_missing() -> str | None:
+    if shutil.which("Xvfb") is None:
+        return "Xvfb is not installed (apt-get install xvfb mesa-vulkan-drivers)"
+    if not any(Path(p).exists() for p in ("/usr/share/vulkan/icd.d", "/etc/vulkan/icd.d")):
+        return "no Vulkan driver (apt-get install mesa-vulkan-drivers)"
+    if shutil.which("rerun", path=str(Path(sys.executable).parent)) is None:
+        return "the rerun viewer binary is not installed beside this Python"
+    return None
+
+
+def _free_display() -> int:
+    for number in range(90, 140):
+        if not Path(f"/tmp/.X11-unix/X{number}").exists() and not Path(f"/tmp/.X{number}-lock").exists():
+            return number
+    raise RuntimeError("no free X display number")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def render(rrd: Path, png: Path, size: str = "1600x1000", timeout: float = 240) -> None:
+    """Open ``rrd`` in the real rerun viewer under a private Xvfb and save a screenshot to ``png``.
+
+    The Composite extension is off: with it on, the viewer's window stays black under Xvfb."""
+    display = _free_display()
+    xvfb = subprocess.Popen(["Xvfb", f":{display}", "-screen", "0", "1920x1080x24", "-extension", "Composite"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        time.sleep(1.0)
+        env = {**os.environ, "DISPLAY": f":{display}"}
+        viewer = str(Path(sys.executable).parent / "rerun")
+        subprocess.run([viewer, str(rrd), "--screenshot-to", str(png), "--window-size", size,
+                        "--port", str(_free_port())], env=env, timeout=timeout, capture_output=True, check=True)
+    finally:
+        xvfb.terminate()
+        xvfb.wait(timeout=10)
+
+
+@pytest.mark.skipif(_viewer_missing() is not None, reason=_viewer_missing() or "")
+def test_the_real_viewer_draws_the_convergence_panel(two_mass, tmp_path):
+    from PIL import Image
+
+    png = tmp_path / "shot.png"
+    render(two_mass, png)
+    image = np.asarray(Image.open(png).convert("L"), dtype=float)
+    h, w = image.shape
+    # the convergence plot sits in the upper left (2/5 of the width, under the tab bar)
+    region = image[int(0.1 * h):int(0.5 * h), int(0.02 * w):int(0.38 * w)]
+    assert region.std() > 8.0, f"the convergence panel looks blank (pixel std {region.std():.1f})"
+    # and its two coloured curves are there: pixels far from grey
+    rgb = np.asarray(Image.open(png).convert("RGB"), dtype=float)[int(0.1 * h):int(0.5 * h), int(0.02 * w):int(0.38 * w)]
+    colourful = (rgb.max(axis=2) - rgb.min(axis=2)) > 80
+    assert colourful.mean() > 0.002, "no coloured curve in the convergence panel"
