@@ -310,7 +310,8 @@ def bench_logging(quick: bool) -> list[str]:
     from .recipe import load_recipe
 
     folder = Path(__file__).resolve().parent.parent / "recipes"
-    lines = ["## rerun logging: run time with [log] rerun off and on, best of 2 (target: <= 10 %)"]
+    repeats = 2 if quick else 5     # interleaved, best of each: a loaded machine makes single runs noisy
+    lines = [f"## rerun logging: run time with [log] rerun off and on, best of {repeats} (target: <= 10 %)"]
     for name in ("two_mass_heuristic.toml", "lpmsm_heuristic.toml"):
         path = folder / name
         if not path.exists():
@@ -320,7 +321,7 @@ def bench_logging(quick: bool) -> list[str]:
         trials = 3 if quick else recipe.run.trials
         times = {}
         with tempfile.TemporaryDirectory(prefix="cosim-bench-") as tmp:
-            for rerun in (False, True, False, True):
+            for rerun in (False, True) * repeats:
                 r = dataclasses.replace(recipe, log=dataclasses.replace(recipe.log, rerun=rerun, plot=False))
                 started = time.perf_counter()
                 run_recipe(r, trials=trials, output=Path(tmp) / f"run-{rerun}", quiet=True)

@@ -658,7 +658,7 @@ class RerunLog:
 def _point_color(i: int, n: int, light: bool = False) -> list[int]:
     """One hue per sweep point, evenly around the wheel; ``light`` for its ±σ band."""
     h = (i / max(1, n)) % 1.0
-    r, g, b = colorsys.hls_to_rgb(h, 0.78 if light else 0.5, 0.45 if light else 0.75)
+    r, g, b = colorsys.hls_to_rgb(h, 0.72 if light else 0.5, 0.65 if light else 0.8)
     return [int(255 * r), int(255 * g), int(255 * b)]
 
 
