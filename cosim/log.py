@@ -283,7 +283,8 @@ class RerunLog:
         self._thread = None
         self._failure: Exception | None = None
         # a file gets the trials in two batches (at most 25 trials held, to bound the memory), the
-        # first sent while the second half runs; a viewer gets each trial as it lands
+        # first sent by the logger's thread while the second half runs; a viewer gets each trial
+        # as it lands
         self._batch = min(max((trials + 1) // 2, 1), 25) if path is not None else 1
         self._pooling = 1
 
