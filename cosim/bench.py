@@ -319,16 +319,20 @@ def bench_logging(quick: bool) -> list[str]:
             continue
         recipe = load_recipe(path)
         trials = 3 if quick else recipe.run.trials
-        times = {}
+        times, cpu = {}, {}
         with tempfile.TemporaryDirectory(prefix="cosim-bench-") as tmp:
             for rerun in (False, True) * repeats:
                 r = dataclasses.replace(recipe, log=dataclasses.replace(recipe.log, rerun=rerun, plot=False))
-                started = time.perf_counter()
+                started, started_cpu = time.perf_counter(), time.process_time()
                 run_recipe(r, trials=trials, output=Path(tmp) / f"run-{rerun}", quiet=True)
                 times[rerun] = min(times.get(rerun, float("inf")), time.perf_counter() - started)
+                # CPU time of the process (all its threads): less at the mercy of other loads
+                cpu[rerun] = min(cpu.get(rerun, float("inf")), time.process_time() - started_cpu)
         share = max(times[True] - times[False], 0.0) / times[True]
+        cpu_share = max(cpu[True] - cpu[False], 0.0) / cpu[True]
         lines.append(f"{name:26s} {trials:3d} trials  rerun off {times[False]:.3f} s, on {times[True]:.3f} s: "
-                     f"logging is {100 * share:4.1f} % of the run time")
+                     f"logging is {100 * share:4.1f} % of the run time ({100 * cpu_share:4.1f} % of its CPU time: "
+                     f"{cpu[False]:.3f} s vs {cpu[True]:.3f} s)")
     return lines
 
 

@@ -462,6 +462,8 @@ class RerunLog:
                 desired = (r if source == "learned" else z_desired)[:, idx]
                 self.rec.log("path3d/desired", rr.LineStrips3D([desired], colors=[_GREY], radii=[-3.0],
                                                                labels=["desired"]), static=True)
+                self.rec.log("path3d/trial", rr.LineStrips3D.from_fields(colors=[_CURRENT], radii=[-1.5]),
+                             static=True)
 
     def _output(self, signals: dict, ch: _Channel) -> np.ndarray:
         """The output a panel shows: y (or z when learning from it) of a learned channel, else z."""
@@ -547,7 +549,7 @@ class RerunLog:
         if len(self._pending) >= self._batch:
             self._flush_batches()
 
-    def _flush_batches(self) -> None:
+    def _flush_batches(self, final: bool = False) -> None:
         rr = self._rr
         pending, self._pending = self._pending, []
         if pending:
@@ -585,10 +587,9 @@ class RerunLog:
             if paths:
                 self.rec.send_columns("path3d/trial", indexes=index,
                                       columns=rr.LineStrips3D.columns(strips=[[p] for p in paths]))
-                self.rec.log("path3d/trial", rr.LineStrips3D.from_fields(colors=[_CURRENT], radii=[-1.5]),
-                             static=True)
         new = self._metrics[self._metrics_sent:]
-        if new:
+        # the metrics (a dozen entities, in no view of the blueprint) go to a file once, at the end
+        if new and (final or self._batch == 1):
             ks = np.array([k for k, _ in new], dtype=np.int64)
             index = [rr.TimeColumn("iteration", sequence=ks)]
             for name in new[0][1]:
@@ -604,7 +605,7 @@ class RerunLog:
                 self.rec.send_columns(f"convergence/{part}", indexes=index,
                                       columns=rr.Scalars.columns(scalars=logs[:, j]))
             self._metrics_sent = len(self._metrics)
-        if self.error_map and len(self._map_rows) > self._map_logged:
+        if self.error_map and (final or self._batch == 1) and len(self._map_rows) > self._map_logged:
             self._log_heatmap()
 
     def _send_bars(self, path: str, index, rows: np.ndarray) -> None:
@@ -651,7 +652,7 @@ class RerunLog:
 
     def _finish(self) -> None:
         if self._started:
-            self._flush_batches()
+            self._flush_batches(final=True)
             self.rec.flush()
         self.rec.disconnect()
 
