@@ -18,7 +18,8 @@ viewer opens on the ``iteration`` timeline (one step per trial), on a tab "ILC" 
 
 A second tab "all trials" overlays every trial's signals on the ``time`` timeline
 (``overlay/<signal>/<output>/k<k>``), light to dark from the first trial to the last.  Every
-per-trial scalar metric is also kept under ``metrics/<name>`` on the ``iteration`` timeline.
+per-trial scalar metric is also kept, one series each (named ``e_rms``, ``z_V2`` ...), in the entity
+``metrics`` on the ``iteration`` timeline.
 
 Cost: per trial and output a handful of calls (one ``send_columns`` per overlaid signal, one
 ``log`` per current-trial chart); styling, abscissae and the reference are static and sent once;
@@ -592,11 +593,12 @@ class RerunLog:
         if new and (final or self._batch == 1):
             ks = np.array([k for k, _ in new], dtype=np.int64)
             index = [rr.TimeColumn("iteration", sequence=ks)]
-            for name in new[0][1]:
-                values = np.array([float(m.get(name, np.nan)) for _, m in new])
-                # "e_rms[0]" -> "e_rms_ch0": brackets would need escaping in an entity path
-                where = f"metrics/{name.replace('[', '_ch').replace(']', '')}"
-                self.rec.send_columns(where, indexes=index, columns=rr.Scalars.columns(scalars=values))
+            # every metric as one series of one entity: one call, however many metrics there are
+            keys = list(new[0][1])
+            values = np.array([[float(m.get(name, np.nan)) for name in keys] for _, m in new])
+            self.rec.send_columns("metrics", indexes=index, columns=rr.Scalars.columns(scalars=values))
+            if not self._metrics_sent:
+                self.rec.log("metrics", rr.SeriesLines(names=keys), static=True)
             conv = np.array(self._conv[self._metrics_sent:])
             with np.errstate(divide="ignore", invalid="ignore"):
                 # an exact zero has no logarithm: it is left out of the plot rather than drawn at -inf

@@ -68,10 +68,15 @@ def test_rrd_holds_every_trial_and_the_metrics_per_iteration(two_mass_run):
         assert sorted(per_trial) == list(range(10)), signal
         assert all(len(v) == 2001 for v in per_trial.values())
         assert all(timelines[p] == {"time"} for p in values if p.startswith(f"/overlay/{signal}/{name}/k"))
-    assert rows["/metrics/e_rms"] == 10 and timelines["/metrics/e_rms"] == {"iteration"}
-    batch = pa.Table.from_batches(values["/metrics/z_rms"]).sort_by("iteration")
-    logged = batch.column("Scalars:scalars").combine_chunks().flatten().to_numpy()
-    assert np.allclose(logged, [row["z_rms"] for row in metrics_of(two_mass_run)], rtol=0, atol=1e-15)
+    # every metric, one series each of the entity /metrics, named as in summary.json
+    assert rows["/metrics"] == 10 and timelines["/metrics"] == {"iteration"}
+    static = [c.to_record_batch() for c in chunks if c.is_static and c.entity_path == "/metrics"]
+    names = pa.Table.from_batches(static).column("SeriesLines:names").to_pylist()[-1]
+    batch = pa.Table.from_batches(values["/metrics"]).sort_by("iteration")
+    logged = np.array(batch.column("Scalars:scalars").to_pylist())
+    for key in ("e_rms", "z_rms", "z_V2"):
+        expected = [row[key] for row in metrics_of(two_mass_run)]
+        assert np.allclose(logged[:, names.index(key)], expected, rtol=0, atol=1e-15), key
     # the y of trial 3 in the recording is the y of trial 3 in the Parquet files
     y3 = overlay_trials(values, "y", "motor_angle")[3]
     trials = pd.read_parquet(two_mass_run / "trials")
