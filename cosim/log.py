@@ -250,16 +250,11 @@ class RerunLog:
         The recording's id (a resumed run keeps its own).
     names : PlantNames, optional
         The FMU's variable names and units; default ``y[0]``, ``z[0]`` ... without units.
-    time : ndarray, optional
-        The trial's time grid; the blueprint's titles then state the trial length and the heat
-        map's column width.  It is also taken from the first logged trial.
     """
 
     def __init__(self, application: str, *, path: Path | None = None, spawn: bool = False,
                  connect: str | None = None, signals=("r", "y", "z", "u", "e"), trials: int = 1,
-                 error_map: bool = True, recording_id: str | None = None, names: PlantNames | None = None,
-                 time: np.ndarray | None = None, reference: np.ndarray | None = None,
-                 z_desired: np.ndarray | None = None):
+                 error_map: bool = True, recording_id: str | None = None, names: PlantNames | None = None):
         import rerun as rr
 
         self._rr = rr
@@ -271,8 +266,8 @@ class RerunLog:
         self.rec = rr.RecordingStream(application, recording_id=recording_id)
         self._sink = (path, spawn, connect)
         self._started = False
-        self._time = time
-        self._reference, self._z_desired = reference, z_desired
+        self._time = None
+        self._reference = self._z_desired = None
         self._channels: list[_Channel] = []
         self._metrics: list[tuple[int, dict]] = []
         self._metrics_sent = 0
