@@ -62,19 +62,42 @@ def test_rrd_holds_every_trial_and_the_metrics_per_iteration(two_mass_run):
         rows[c.entity_path] += c.num_rows
         timelines[c.entity_path] |= set(c.timeline_names)
         values[c.entity_path].append(c.to_record_batch())
-    for k in range(10):
-        for signal in ("y", "z", "u", "e"):
-            path = f"/trial/{signal}/0/{k}"
-            assert rows[path] == 2001, path
-            assert timelines[path] == {"time", "iteration"}
-    assert rows["/metrics/e_rms"] == 10 and timelines["/metrics/e_rms"] == {"iteration"}
-    batch = pa.Table.from_batches(values["/metrics/z_rms"]).sort_by("iteration")
-    logged = batch.column("Scalars:scalars").combine_chunks().flatten().to_numpy()
-    assert np.allclose(logged, [row["z_rms"] for row in metrics_of(two_mass_run)], rtol=0, atol=1e-15)
+    # every trial's signals by the FMU's names, on the time timeline only (see tests/test_log.py)
+    for signal, name in (("y", "motor_angle"), ("z", "arm_angle"), ("u", "r"), ("e", "motor_angle")):
+        per_trial = overlay_trials(values, signal, name)
+        assert sorted(per_trial) == list(range(10)), signal
+        assert all(len(v) == 2001 for v in per_trial.values())
+        assert all(timelines[p] == {"time"} for p in values if p.startswith(f"/overlay/{signal}/{name}/k"))
+    # every metric, one series each of the entity /metrics, named as in summary.json
+    assert rows["/metrics"] == 10 and timelines["/metrics"] == {"iteration"}
+    static = [c.to_record_batch() for c in chunks if c.is_static and c.entity_path == "/metrics"]
+    names = pa.Table.from_batches(static).column("SeriesLines:names").to_pylist()[-1]
+    batch = pa.Table.from_batches(values["/metrics"]).sort_by("iteration")
+    logged = np.array(batch.column("Scalars:scalars").to_pylist())
+    for key in ("e_rms", "z_rms", "z_V2"):
+        expected = [row[key] for row in metrics_of(two_mass_run)]
+        assert np.allclose(logged[:, names.index(key)], expected, rtol=0, atol=1e-15), key
     # the y of trial 3 in the recording is the y of trial 3 in the Parquet files
-    y3 = pa.Table.from_batches(values["/trial/y/0/3"]).column("Scalars:scalars").combine_chunks().flatten()
+    y3 = overlay_trials(values, "y", "motor_angle")[3]
     trials = pd.read_parquet(two_mass_run / "trials")
-    assert np.array_equal(y3.to_numpy(), trials[trials.trial == 3]["y[0]"].to_numpy())
+    assert np.array_equal(y3, trials[trials.trial == 3]["y[0]"].to_numpy())
+
+
+def overlay_trials(values, signal, name):
+    """Trial k's samples of one overlaid signal: an entity ``k<a>-<b>`` holds trials a..b, one series
+    (scalar instance) per trial in each row of the time timeline."""
+    out = {}
+    for path, batches in values.items():
+        prefix = f"/overlay/{signal}/{name}/k"
+        if not path.startswith(prefix):
+            continue
+        span = path[len(prefix):].split("-")
+        first, last = int(span[0]), int(span[-1])
+        table = pa.Table.from_batches(batches).sort_by("time")
+        rows = np.array(table.column("Scalars:scalars").to_pylist())
+        for j, k in enumerate(range(first, last + 1)):
+            out[k] = rows[:, j]
+    return out
 
 
 def test_parquet_round_trips_and_equals_the_summary(two_mass_run):
