@@ -15,7 +15,8 @@ and :func:`analyze` reports, for one channel:
 - the predicted asymptotic error e_inf = e_bar - T u_inf, u_inf = (I - H)^-1 A_e e_bar (Lemma 3).
 
 A_u and A_e are found by applying the learner's own update to unit vectors, so the analysis is of
-the code that runs, not of a formula beside it.  That needs the dense N x N matrices; above
+the code that runs, not of a formula beside it (a lifted learner's own dense maps are taken instead
+once they reproduce its update, see :func:`linear_maps`).  That needs the dense N x N matrices; above
 ``dense_limit`` samples only the frequency condition is computed, and the report says so.
 """
 
@@ -24,6 +25,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.linalg
 
 DENSE_LIMIT = 3000
 
@@ -61,7 +63,44 @@ class ChannelAnalysis:
 
 
 def linear_maps(learner, channel: int, n: int, n_channels: int) -> tuple[np.ndarray, np.ndarray]:
-    """A_u and A_e of ``u_{k+1} = A_u u_k + A_e e_k`` for one channel, by probing ``learner.update``."""
+    """A_u and A_e of ``u_{k+1} = A_u u_k + A_e e_k`` for one channel.
+
+    A learner whose update is a dense lifted operator (``quadratic``, ``noilc``) exposes it as
+    ``learner.linear_maps(channel)``: probing it with 2N unit vectors would cost 2N O(N^2) updates
+    (minutes at N = 1601).  Those maps are used only after they reproduce ``learner.update`` on a
+    random (u, e) pair, so the analysis stays of the code that runs; any other learner (or one whose
+    maps disagree with its update) is probed unit vector by unit vector.
+
+    Parameters
+    ----------
+    learner
+        The learner, with ``update(k, u, e, trial)``.
+    channel, n, n_channels : int
+        The channel analysed, the samples per trial and the number of channels.
+
+    Returns
+    -------
+    A_u, A_e : numpy.ndarray
+        The two N x N matrices.
+    """
+    zero = np.zeros((n, n_channels))
+    offset = learner.update(0, zero, zero, None)[:, channel]
+    exposed = getattr(learner, "linear_maps", None)
+    if exposed is not None:
+        A_u, A_e = exposed(channel)
+        rng = np.random.default_rng(0)
+        u, e = zero.copy(), zero.copy()
+        u[:, channel], e[:, channel] = rng.standard_normal((2, n))
+        probed = learner.update(0, u, e, None)[:, channel] - offset
+        scale = np.max(np.abs(probed)) + np.max(np.abs(A_u)) + np.max(np.abs(A_e))
+        if A_u.shape == A_e.shape == (n, n) and np.max(np.abs(A_u @ u[:, channel] + A_e @ e[:, channel] - probed)) \
+                <= 1e-9 * max(scale, 1e-300) * np.sqrt(n):
+            return A_u, A_e
+    return probe_maps(learner, channel, n, n_channels)
+
+
+def probe_maps(learner, channel: int, n: int, n_channels: int) -> tuple[np.ndarray, np.ndarray]:
+    """A_u and A_e by applying ``learner.update`` to each of the 2N unit vectors (any linear learner)."""
     zero = np.zeros((n, n_channels))
     offset = learner.update(0, zero, zero, None)[:, channel]
     A_u = np.empty((n, n))
@@ -169,7 +208,7 @@ def analyze(learner, T_markov: np.ndarray, e_bar: np.ndarray, channel: int, n_ch
     H = A_u[:m, :m] - A_e[:m, d:] @ T
     if d:
         result.notes.append(f"plant delay d = {d}: analysed on u(0..N-1-d) against e(d..N-1)")
-    result.rho = float(np.max(np.abs(np.linalg.eigvals(H))))
+    result.rho = float(np.max(np.abs(scipy.linalg.eigvals(H, check_finite=False))))
     result.sigma = float(np.linalg.norm(H, 2))
     if result.rho < 1:
         u_inf = np.linalg.solve(np.eye(m) - H, A_e[:m, d:] @ e_bar[d:] + A_e[:m, :d] @ e_bar[:d])
@@ -219,16 +258,23 @@ def analyze_recipe(recipe, n_freq: int = 4096) -> dict:
 
 def format_report(report: dict) -> str:
     lines = [f"{report['recipe']}: learner '{report['learner']}' on {report['plant']}, N = {report['samples']}"]
-    rows = [("rho", "spectral radius rho(Q(I - L T))", "< 1: stable (Theorem 1)"),
-            ("sigma", "max singular value of Q(I - L T)", "< 1: monotone (Theorem 2)"),
-            ("frequency", "sup_w |Q| |1 - L T|", "< 1: monotone (condition (11))"),
-            ("asymptotic_rms", "predicted asymptotic error, RMS", "")]
+    # each criterion is printed with whether this design meets it: a bare "< 1: monotone" after a
+    # value of 1.05 reads as a pass
+    rows = [("rho", "spectral radius rho(Q(I - L T))", "stable (Theorem 1)", 1 - 1e-12),
+            ("sigma", "max singular value of Q(I - L T)", "monotone (Theorem 2)", 1.0),
+            ("frequency", "sup_w |Q| |1 - L T|", "monotone (condition (11))", 1.0),
+            ("asymptotic_rms", "predicted asymptotic error, RMS", None, None)]
     for c, entries in enumerate(report["channels"]):
         for entry in entries:
             lines.append(f"  channel {c}, against the {entry['against']}:")
-            for key, label, meaning in rows:
-                if entry[key] is not None:
-                    lines.append(f"    {label:36s} {entry[key]:.6g}  {meaning}".rstrip())
+            for key, label, meaning, bound in rows:
+                if entry[key] is None:
+                    continue
+                text = f"    {label:36s} {entry[key]:.6g}"
+                if meaning is not None:
+                    met = entry[key] < bound
+                    text += f"  {'met' if met else 'not met'}: {meaning} needs < 1"
+                lines.append(text)
             if entry["kappa_monotone"] is not None:
                 for label, bound in (("kappa for stability (Theorem 1)", entry["kappa_stable"]),
                                      ("kappa for monotone convergence (11)", entry["kappa_monotone"])):

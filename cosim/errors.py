@@ -60,10 +60,23 @@ class ResultsError(CosimError):
 
 
 def did_you_mean(name: str, candidates: Iterable[str]) -> str:
-    """Return `` (did you mean 'x'?)`` for the closest candidate, or ``""`` when none is close."""
+    """Return `` (did you mean 'x'?)`` for the closest candidate, or ``""`` when none is close.
+
+    A candidate is close when its whole name is (difflib, cutoff 0.6), when it starts with ``name``
+    or equals it up to case, or when its last component (after the last ``.``, as in Modelica's
+    ``Axis1.kp``) is close to ``name``: a bare ``kp`` gets ``Axis1.kp``.
+    """
     candidates = list(candidates)
     close = difflib.get_close_matches(name, candidates, n=1, cutoff=0.6)
     if not close and name:
         # an abbreviation ('ref' for 'reference') or a case slip is close too
         close = [c for c in candidates if c.lower().startswith(name.lower()) or c.lower() == name.lower()][:1]
+    if not close and name:
+        # a name given without its dotted path: match it against each candidate's last component
+        last = {}
+        for c in candidates:
+            last.setdefault(c.rsplit(".", 1)[-1].lower(), c)
+        exact = last.get(name.rsplit(".", 1)[-1].lower())
+        near = difflib.get_close_matches(name.rsplit(".", 1)[-1].lower(), list(last), n=1, cutoff=0.6)
+        close = [exact] if exact is not None else [last[near[0]]] if near else []
     return f" (did you mean '{close[0]}'?)" if close else ""

@@ -19,6 +19,7 @@ from __future__ import annotations
 import os
 import re
 import stat
+import warnings
 import zipfile
 from pathlib import Path, PurePosixPath
 
@@ -93,8 +94,18 @@ def check_archive(fmu_path, label: str | None = None, *, max_members: int = MAX_
             continue
         key = rel.as_posix()
         if key in seen and not info.is_dir():
-            raise PlantError(f"{who}: archive member '{info.filename}' appears twice (also as '{seen[key]}')")
-        seen[key] = info.filename
+            first = seen[key]
+            # some zip tools append a member again instead of replacing it: with the same bytes the
+            # archive means one file, with different bytes it is ambiguous which one the FMU is
+            if first.file_size == info.file_size and first.CRC == info.CRC and _same_bytes(fmu_path, first, info):
+                warnings.warn(f"cosim: {who}: archive member '{info.filename}' appears twice with identical "
+                              "contents; extracting it once", stacklevel=2)
+                continue
+            also = f"'{first.filename}'" if first.filename != info.filename else "the same name"
+            raise PlantError(f"{who}: archive member '{info.filename}' appears twice (also as {also}) with "
+                             f"different contents ({first.file_size} and {info.file_size} bytes, CRC-32 "
+                             f"{first.CRC:08x} and {info.CRC:08x}); expected one file per name")
+        seen[key] = info
         total += info.file_size
         if total > max_total_bytes:
             raise PlantError(f"{who}: the archive inflates to more than {max_total_bytes} bytes (at member "
@@ -105,6 +116,20 @@ def check_archive(fmu_path, label: str | None = None, *, max_members: int = MAX_
                              f"expected a ratio of at most {max_ratio:g} for a member this large (a zip bomb?)")
         checked.append((info, rel))
     return checked
+
+
+def _same_bytes(fmu_path, a: zipfile.ZipInfo, b: zipfile.ZipInfo) -> bool:
+    """Whether two members inflate to the same bytes (compared chunk by chunk; an unreadable one differs)."""
+    try:
+        with zipfile.ZipFile(fmu_path) as zf, zf.open(a) as x, zf.open(b) as y:
+            while True:
+                chunk = x.read(_CHUNK)
+                if chunk != y.read(len(chunk) or 1):
+                    return False
+                if not chunk:
+                    return True
+    except (zipfile.BadZipFile, EOFError, ValueError, NotImplementedError, OSError):
+        return False
 
 
 def safe_extract(fmu_path, dest, label: str | None = None, **limits) -> None:
@@ -186,6 +211,9 @@ def interface_refusal(md, label: str) -> str | None:
             return None
         return (f"{label}: the FMU offers only model exchange, which cosim runs for FMI 2.0 only, but this is "
                 f"FMI {md.fmiVersion} (expected a <CoSimulation> interface)")
+    if getattr(md, "scheduledExecution", None) is not None:
+        return (f"{label}: the FMU offers only scheduled execution (FMI {md.fmiVersion} <ScheduledExecution>), "
+                "which cosim cannot run (expected a <CoSimulation> or <ModelExchange> interface)")
     return (f"{label}: the FMU offers neither co-simulation nor model exchange (its modelDescription.xml has "
             "no <CoSimulation> and no <ModelExchange> element)")
 

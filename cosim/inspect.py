@@ -244,7 +244,7 @@ def plant_toml(ins: Inspection) -> str:
         lines.append(f"# per-channel ILC learns one output per ILC input: keep {len(ilc)} of the measured outputs")
     de = md.defaultExperiment
     if de is not None and de.stepSize:
-        lines.append(f"# step = {float(de.stepSize)!r}   # s, the FMU's default experiment")
+        lines.append(f"step = {float(de.stepSize)!r}   # s, the FMU's default experiment")
     else:
         lines.append("# step = ...   # s, REQUIRED: the FMU declares no default step size")
     units = {n: _unit(v) for v in md.modelVariables for n in _elements(v) if n in {*ilc, *measured, *controlled}

@@ -32,6 +32,10 @@ class SisoModel:
     C: np.ndarray
     D: float
     dt: float
+    #: an FIR model's Markov parameters g(0..order), when the model is one (``impulse``): its state is a
+    #: shift register of length ``order``, and reading g directly keeps markov() and frequency_response()
+    #: O(N) and O(N log N) instead of O(order^2 N) and O(order^3) per frequency (minutes at order 1600)
+    fir: np.ndarray | None = field(default=None, compare=False, repr=False)
 
     @classmethod
     def from_control(cls, system, dt: float | None = None) -> SisoModel:
@@ -54,6 +58,10 @@ class SisoModel:
 
     def markov(self, n: int) -> np.ndarray:
         """Impulse response g(0), ..., g(n-1): g(0) = D, g(t) = C A^(t-1) B."""
+        if self.fir is not None:
+            g = np.zeros(n)
+            g[:min(n, len(self.fir))] = self.fir[:n]
+            return g
         g = np.empty(n)
         g[0] = self.D
         x = self.B.copy()
@@ -77,6 +85,9 @@ class SisoModel:
 
     def frequency_response(self, w: np.ndarray) -> np.ndarray:
         """T(e^{i w}) at normalized frequencies w (rad/sample)."""
+        if self.fir is not None:
+            # sum_k g(k) e^{-i w k}, Horner in e^{-i w}
+            return np.polyval(self.fir[::-1], np.exp(-1j * np.atleast_1d(w))).astype(complex)
         n = self.order
         out = np.empty(len(w), dtype=complex)
         for i, wi in enumerate(np.atleast_1d(w)):
@@ -258,7 +269,7 @@ class ImpulseSpec:
         B = np.zeros(n)
         if n:
             B[0] = 1.0
-        return SisoModel(A=A, B=B, C=g[1:].copy(), D=float(g[0]), dt=dt)
+        return SisoModel(A=A, B=B, C=g[1:].copy(), D=float(g[0]), dt=dt, fir=np.array(g, dtype=float))
 
 
 #: The longest identification experiment (samples) a [model] may ask the plant for.

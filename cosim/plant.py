@@ -90,6 +90,22 @@ class _Fmi2:
             pass
         self.fmu.instantiate(callbacks=self._callbacks)
         self.c = self.fmu.component
+        self._log_errors(md)
+
+    def _log_errors(self, md) -> None:
+        """Switch on debug logging of an FMU cosim did not build.
+
+        An FMU may stay silent while debug logging is off: PythonFMU then drops the text of a Python
+        exception in do_step (it logs it with an empty category, so no category filter lets it
+        through), and a failure would read only "status 4 (fatal)".  cosim's log keeps the first and
+        last lines of each trial only (cosim.fmulog), so a chatty vendor FMU costs time, not memory;
+        cosim's own FMUs log nothing per step and keep logging off."""
+        if md.generationTool == "cosim":
+            return
+        try:
+            self.fmu.setDebugLogging(True, [])
+        except Exception:   # an FMU that refuses keeps its default logging; the run goes on
+            pass
 
     def _load(self, md, unzipdir: str, instance_name: str):
         from fmpy.fmi2 import FMU2Slave
@@ -374,7 +390,8 @@ class FmuPlant:
         self.step = float(step) if step is not None else default_step
         if self.step is None or not self.step > 0:
             raise PlantError(f"{self.label}: the FMU declares no default step size; give the communication step "
-                             f"explicitly (expected a number > 0 but was {step!r})")
+                             f"as [plant] step (expected a number > 0 but was "
+                             f"{'not given' if step is None else repr(step)})")
         self.start_time = float(de.startTime) if de is not None and de.startTime else 0.0
         self._check_step(md, default_step)
         self._check_units(units or {})
@@ -416,12 +433,21 @@ class FmuPlant:
                              f"{default_step:g} s, but the step asked for is {self.step:g} s")
 
     def _check_units(self, units: Mapping[str, str]) -> None:
+        """Check the recipe's ``units`` against the FMU's and keep them in ``self.units`` (for summary.json).
+
+        A variable the FMU gives no unit cannot contradict the recipe: the recipe's unit is taken as
+        the user's statement and recorded as such (``declared_by_fmu`` false), rather than refusing a
+        vendor FMU that simply leaves units out."""
+        self.units = {}
         for name, expected in units.items():
             v = self.variables.get(name) or self._element(name)[0]
             if v is None:
                 raise PlantError(f"{self.label}: units: no variable '{name}'{did_you_mean(name, self.variables)}")
             if v.unit is None:
-                raise PlantError(f"{self.label}: variable '{name}' declares no unit, but '{expected}' is expected")
+                self.units[name] = {"unit": expected, "declared_by_fmu": False,
+                                    "note": "the FMU declares no unit for this variable; the unit is the recipe's"}
+                continue
+            self.units[name] = {"unit": expected, "declared_by_fmu": True}
             if v.unit != expected:
                 raise PlantError(f"{self.label}: variable '{name}' has unit '{v.unit}' but '{expected}' is "
                                  "expected (cosim never rescales silently)")
@@ -716,7 +742,8 @@ class FmuPlant:
 
     def _last_log(self) -> str:
         error = self.log.last_error()
-        return f"; the FMU says: {error}" if error else ""
+        # one line: an exporter's message may span several (PythonFMU's call, then the exception)
+        return f"; the FMU says: {' '.join(part.strip() for part in error.splitlines())}" if error else ""
 
     def close(self) -> None:
         fmi = getattr(self, "_fmi", None)

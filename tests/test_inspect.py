@@ -79,8 +79,9 @@ def test_inspect_a_bundled_plant_shows_its_description_and_variables(capsys):
 
 def test_the_plant_table_parses_and_its_parameters_are_the_start_values(capsys):
     table = plant_part(inspect(capsys, "lti")[1])
+    # the FMU's default step is written out, so a pasted table names the key it needs
     assert tomllib.loads(table) == {"plant": {"fmu": "lti", "ilc_input": ["u"], "measured": ["y"],
-                                              "controlled": ["y"]}}
+                                              "controlled": ["y"], "step": 0.1}}
     params = tomllib.loads(uncommented(table))["plant"]["parameters"]
     table_vars = {v.name: v.start for v in fmu_build.load_table("lti").variables if v.causality == "parameter"}
     assert params == table_vars
@@ -111,7 +112,8 @@ def test_inspect_an_fmi3_file_by_path_with_units(capsys, tmp_path):
     assert "FMI version         3.0" in out and "  event mode                              no" in out
     plant = tomllib.loads(plant_part(out))["plant"]
     outputs = ["motor_angle", "arm_angle", "arm_acceleration", "motor_torque"]
-    assert plant == {"fmu": str(path.resolve()), "ilc_input": ["r"], "measured": outputs, "controlled": outputs}
+    assert plant == {"fmu": str(path.resolve()), "ilc_input": ["r"], "measured": outputs, "controlled": outputs,
+                     "step": 0.001}
     lines = plant_part(out).splitlines()
     assert '# units = { r = "rad", motor_angle = "rad", arm_angle = "rad", arm_acceleration = "rad/s2", ' \
            'motor_torque = "N.m" }   # a mismatch with the FMU is an error' in lines

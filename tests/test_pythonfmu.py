@@ -109,3 +109,71 @@ def test_a_wrong_dotted_name_gets_did_you_mean(axis_fmu, tmp_path, capsys):
     assert err == (f"cosim: error: {recipe}: [plant] Axis.fmu: no variable 'sensor_y' to use as measured output "
                    "(did you mean 'sensor.y'?); output/local variables are: sensor.y\n")
     assert not (tmp_path / "run").exists()
+
+
+def test_a_bare_parameter_name_gets_its_dotted_path(axis_fmu, tmp_path, capsys):
+    recipe = recipe_with(f'[plant]\nfmu = "{axis_fmu}"\nstep = 0.1\nparameters = {{ gain = 2.0 }}',
+                         tmp_path / "bare.toml")
+    assert main(["run", str(recipe), "--output", str(tmp_path / "run"), "-q"]) == 2
+    assert "(did you mean 'axis.gain'?)" in capsys.readouterr().err
+
+
+def test_the_pasted_table_without_a_step_names_the_key(axis_fmu, tmp_path, capsys):
+    main(["inspect", str(axis_fmu)])
+    table = capsys.readouterr().out.split("# paste into a recipe:\n", 1)[1]
+    assert main(["run", str(recipe_with(table, tmp_path / "nostep.toml")), "--output", str(tmp_path / "r"), "-q"]) == 2
+    err = capsys.readouterr().err
+    assert err.endswith("Axis.fmu: the FMU declares no default step size; give the communication step as "
+                        "[plant] step (expected a number > 0 but was not given)\n"), err
+
+
+def test_a_unit_the_fmu_does_not_declare_is_taken_from_the_recipe(axis_fmu, tmp_path):
+    recipe = recipe_with(f'[plant]\nfmu = "{axis_fmu}"\nstep = 0.1\nilc_enters = "input"\n'
+                         'units = { "sensor.y" = "mm" }', tmp_path / "units.toml")
+    result = run_recipe(load_recipe(recipe), output=tmp_path / "units")
+    assert result.status == "completed"
+    import json
+
+    plant = json.loads((tmp_path / "units" / "summary.json").read_text())["plant"]
+    assert plant["units"] == {"sensor.y": {"unit": "mm", "declared_by_fmu": False, "note": "the FMU declares no unit "
+                                           "for this variable; the unit is the recipe's"}}
+
+
+BOOM = '''
+from pythonfmu import Fmi2Causality, Fmi2Slave, Real
+
+
+class Boom(Fmi2Slave):
+    """y = u, until do_step raises past t = 0.5 s."""
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.u, self.y = 0.0, 0.0
+        self.register_variable(Real("u", causality=Fmi2Causality.input, getter=lambda: self.u,
+                                    setter=lambda v: setattr(self, "u", v)))
+        self.register_variable(Real("y", causality=Fmi2Causality.output, getter=lambda: self.y))
+
+    def do_step(self, current_time, step_size):
+        if current_time >= 0.5:
+            raise ValueError("the bearing table ends at t = %.2f" % current_time)
+        self.y = self.u
+        return True
+'''
+
+
+@pytest.mark.parametrize("isolate", ["always", "never"])
+def test_a_python_exception_in_the_fmu_is_in_the_error(tmp_path, capsys, isolate):
+    (tmp_path / "Boom.py").write_text(BOOM)
+    exe = shutil.which("pythonfmu") or str(Path(sys.executable).parent / "pythonfmu")
+    built = subprocess.run([exe, "build", "-f", "Boom.py"], cwd=tmp_path, capture_output=True, text=True)
+    assert built.returncode == 0, built.stderr
+    recipe = recipe_with(f'[plant]\nfmu = "{tmp_path / "Boom.fmu"}"\nstep = 0.1\nisolate = "{isolate}"',
+                         tmp_path / "boom.toml")
+    # in-process, the FMU's crash at exit (PythonFMU after a fatal status) must not end the test run
+    result = subprocess.run([sys.executable, "-m", "cosim", "run", str(recipe), "--output", str(tmp_path / "run"),
+                             "-q"], capture_output=True, text=True)
+    assert result.returncode == 4, result.stderr
+    line = [x for x in result.stderr.splitlines() if x.startswith("cosim: ")][0]
+    assert "fmi2DoStep failed with status 4 (fatal)" in line
+    assert "the FMU says: Fatal py exception encountered: [doStep] PyObject_CallMethod " \
+           "ValueError('the bearing table ends at t = 0.50')" in line, line

@@ -45,6 +45,23 @@ class _LiftedQuadratic:
             nxt[:, ch] = cho_solve(self.factor[ch], rhs)
         return nxt
 
+    def linear_maps(self, ch: int) -> tuple[np.ndarray, np.ndarray]:
+        """A_u and A_e of ``u_{k+1} = A_u u_k + A_e e_k`` for channel ``ch`` (dense, N x N).
+
+        The same factor and products as :meth:`update`, applied to all N unit vectors at once (one
+        matrix solve instead of 2N vector solves), so :func:`cosim.analysis.linear_maps` gets the
+        operator of the code that runs in O(N^3) BLAS time rather than 2N separate updates.
+
+        Returns
+        -------
+        A_u, A_e : numpy.ndarray
+            N x N matrices with ``update(u, e)[:, ch] == A_u @ u[:, ch] + A_e @ e[:, ch]``.
+        """
+        T, n = self.T[ch], self.T[ch].shape[0]
+        A_u = cho_solve(self.factor[ch], self.lam[ch] * np.eye(n) + self.w_e[ch] * (T.T @ T))
+        A_e = cho_solve(self.factor[ch], self.w_e[ch] * T.T)
+        return A_u, A_e
+
     def lifted_operators(self, ch: int) -> tuple[np.ndarray, np.ndarray]:
         """The matrices Q and L of eqs. (18)-(19) for channel ``ch`` (dense, N x N)."""
         T, n = self.T[ch], self.T[ch].shape[0]
@@ -124,3 +141,9 @@ class NormOptimal(_LiftedQuadratic):
         for ch in range(u.shape[1]):
             nxt[:, ch] = u[:, ch] + cho_solve(self.factor[ch], self.w_e[ch] * (self.T[ch].T @ e[:, ch]))
         return nxt
+
+    def linear_maps(self, ch: int) -> tuple[np.ndarray, np.ndarray]:
+        """A_u = I and A_e = (r I + q T'T)^-1 q T' of :meth:`update`, formed in one solve (see
+        :meth:`_LiftedQuadratic.linear_maps`)."""
+        T, n = self.T[ch], self.T[ch].shape[0]
+        return np.eye(n), cho_solve(self.factor[ch], self.w_e[ch] * T.T)
