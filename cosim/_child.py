@@ -86,7 +86,8 @@ def _serve(conn) -> None:
         return
     plant.log.ring = LogRing(ring_path)      # survives a crash or a hang: the parent reads it
     attributes = ("path", "label", "fmi_version", "variables", "input_names", "measured_names",
-                  "controlled_names", "recorded_names", "parameters", "step", "start_time", "units")
+                  "controlled_names", "recorded_names", "parameters", "step", "start_time", "units",
+                  "step_warnings")
     _send(conn, ("ok", {name: getattr(plant, name) for name in attributes}))
     try:
         while True:

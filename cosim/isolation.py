@@ -47,6 +47,7 @@ import sys
 import tempfile
 import threading
 import time
+import warnings
 from collections import deque
 from multiprocessing.connection import Connection
 from pathlib import Path
@@ -170,6 +171,8 @@ class IsolatedPlant:
             raise (FmuFailure if reply[2] == "FmuFailure" else PlantError)(reply[1])
         for name, value in reply[1].items():
             setattr(self, name, value)
+        for text in getattr(self, "step_warnings", ()):   # warned in the child, whose stderr no one reads
+            warnings.warn(text, stacklevel=3)
         self.native = True
 
     # -- what FmuPlant offers ----------------------------------------------------------------

@@ -188,7 +188,7 @@ def open_recipe_plant(recipe: Recipe) -> FmuPlant:
     try:
         return open_plant(fmu, fmi_version=spec.fmi_version, inputs=spec.ilc_input, measured=spec.measured,
                           controlled=spec.controlled, parameters=spec.parameters, step=spec.step, units=spec.units,
-                          isolate=spec.isolate, timeout=spec.timeout)
+                          isolate=spec.isolate, timeout=spec.timeout, accept_step=spec.accept_step)
     except CosimError as exc:
         raise type(exc)(f"{recipe.path}: [plant] {exc}") from None
 

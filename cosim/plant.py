@@ -28,6 +28,7 @@ import ctypes
 import functools
 import shutil
 import tempfile
+import warnings
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -342,14 +343,18 @@ class FmuPlant:
     label : str, optional
         How messages name this plant (default: the file name).
     units : mapping of str to str, optional
-        The unit the caller expects of a variable, by name; a different or missing declared unit is
-        an error (a unit mismatch is never silently scaled).
+        The unit the caller expects of a variable, by name; a different declared unit is an error (a
+        unit mismatch is never silently scaled), a variable without one takes the caller's.
+    accept_step : bool, optional
+        Run at ``step`` even where the FMU's description advises against it (no warning for a step
+        off its fixed internal step, no refusal of a step other than its only one).
     """
 
     def __init__(self, fmu: str | Path, *, inputs: Sequence[str] | None = None,
                  measured: Sequence[str] | None = None, controlled: Sequence[str] | None = None,
                  parameters: Mapping[str, object] | None = None, step: float | None = None,
-                 label: str | None = None, instance_name: str = "cosim", units: Mapping[str, str] | None = None):
+                 label: str | None = None, instance_name: str = "cosim", units: Mapping[str, str] | None = None,
+                 accept_step: bool = False):
         from .fmu_archive import check_binary, interface_refusal, read_description, safe_extract
 
         self.path = Path(fmu)
@@ -393,7 +398,7 @@ class FmuPlant:
                              f"as [plant] step (expected a number > 0 but was "
                              f"{'not given' if step is None else repr(step)})")
         self.start_time = float(de.startTime) if de is not None and de.startTime else 0.0
-        self._check_step(md, default_step)
+        self._check_step(md, default_step, accept_step)
         self._check_units(units or {})
 
         self._plan_transfers()
@@ -415,8 +420,17 @@ class FmuPlant:
 
     # -- configuration -----------------------------------------------------------------------
 
-    def _check_step(self, md, default_step: float | None) -> None:
-        """The communication step must be one the FMU can take (a model-exchange FMU takes any)."""
+    def _check_step(self, md, default_step: float | None, accept: bool = False) -> None:
+        """The communication step must be one the FMU can take (a model-exchange FMU takes any).
+
+        ``fixedInternalStepSize`` (FMI 3.0, <CoSimulation>) is information for the importer: the FMU
+        steps internally at that size, and an importer *can* use it to place its communication points
+        on the FMU's grid; the standard does not make a whole multiple a condition of fmi3DoStep (how
+        an FMU treats another step is its own business, modelica/fmi-standard#2156).  So a step off
+        that grid is run with a warning (kept in ``step_warnings`` for an isolated plant to repeat),
+        and ``accept`` silences it.  ``canHandleVariableCommunicationStepSize = false`` with a default
+        step is the FMU's own statement that it takes no other: refused unless ``accept``."""
+        self.step_warnings: list[str] = []
         cs = md.coSimulation
         if cs is None:
             return
@@ -424,13 +438,18 @@ class FmuPlant:
         if fixed:
             fixed = float(fixed)
             ratio = self.step / fixed
-            if abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio) or round(ratio) < 1:
-                raise PlantError(f"{self.label}: communication step {self.step:g} s is not a whole multiple of the "
-                                 f"FMU's fixed internal step {fixed:g} s")
+            if (abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio) or round(ratio) < 1) and not accept:
+                text = (f"cosim: {self.label}: communication step {self.step:g} s is not a whole multiple of the "
+                        f"FMU's fixed internal step {fixed:g} s; FMI 3.0 makes fixedInternalStepSize advice to the "
+                        "importer, not a condition of doStep, so the FMU decides how it steps (check its outputs, "
+                        "or set [plant] accept_step = true to run this step without this warning)")
+                self.step_warnings.append(text)
+                warnings.warn(text, stacklevel=3)
         if not getattr(cs, "canHandleVariableCommunicationStepSize", True) and default_step is not None \
-                and abs(self.step - default_step) > 1e-12 * default_step:
+                and abs(self.step - default_step) > 1e-12 * default_step and not accept:
             raise PlantError(f"{self.label}: the FMU cannot handle a variable communication step and declares "
-                             f"{default_step:g} s, but the step asked for is {self.step:g} s")
+                             f"{default_step:g} s, but the step asked for is {self.step:g} s (set [plant] "
+                             "accept_step = true to run it anyway)")
 
     def _check_units(self, units: Mapping[str, str]) -> None:
         """Check the recipe's ``units`` against the FMU's and keep them in ``self.units`` (for summary.json).
@@ -862,7 +881,7 @@ def open_plant(plant: str | Path, *, fmi_version: int | None = None, inputs: Seq
                measured: Sequence[str] | None = None, controlled: Sequence[str] | None = None,
                parameters: Mapping[str, object] | None = None, step: float | None = None,
                units: Mapping[str, str] | None = None, isolate: str = "auto",
-               timeout: float | None = None) -> FmuPlant:
+               timeout: float | None = None, accept_step: bool = False) -> FmuPlant:
     """Open a bundled plant by name (building its FMU on first use) or any ``.fmu`` by path.
 
     A bundled plant's inputs, measured and controlled outputs default to the ``[io]`` table of its
@@ -882,15 +901,17 @@ def open_plant(plant: str | Path, *, fmi_version: int | None = None, inputs: Seq
             from .isolation import IsolatedPlant
 
             return IsolatedPlant(fmu=text, inputs=inputs, measured=measured, controlled=controlled,
-                                 parameters=parameters, step=step, units=units, timeout=timeout)
+                                 parameters=parameters, step=step, units=units, timeout=timeout,
+                                 accept_step=accept_step)
         return FmuPlant(fmu=text, inputs=inputs, measured=measured, controlled=controlled, parameters=parameters,
-                        step=step, units=units)
+                        step=step, units=units, accept_step=accept_step)
     fmu_build.check_plant_name(text)
     table = fmu_build.load_table(text)
     built = fmu_build.build_fmu(text, fmi_version or 2)
     kwargs = dict(fmu=built.path, inputs=inputs or table.io.get("ilc_input"),
                   measured=measured or table.io.get("measured"), controlled=controlled or table.io.get("controlled"),
-                  parameters=parameters, step=step, label=f"plant '{text}' (FMI {built.fmi_version}.0)", units=units)
+                  parameters=parameters, step=step, label=f"plant '{text}' (FMI {built.fmi_version}.0)", units=units,
+                  accept_step=accept_step)
     if isolate == "always":
         from .isolation import IsolatedPlant
 

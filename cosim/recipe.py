@@ -238,6 +238,10 @@ class PlantSection:
             "by cosim"))
     units: dict[str, str] = field(default_factory=dict, metadata=_meta(
         doc="the unit expected of a variable, by name (e.g. { arm_angle = \"rad\" }); a mismatch is an error"))
+    accept_step: bool = field(default=False, metadata=_meta(
+        doc="run at [plant] step even where the FMU advises against it: no warning for a step off its "
+            "fixedInternalStepSize grid (FMI 3.0 makes that grid advice), no refusal of a step other than the "
+            "only one an FMU without variable steps declares"))
     timeout: float | None = field(default=None, metadata=_meta(
         unit="s", doc="wall-clock limit of opening an isolated FMU and of each of its trials; past it the FMU's "
                       "process is killed and the run fails (exit 4). Default: 60 s for opening and the first trial, "

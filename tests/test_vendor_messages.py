@@ -76,3 +76,64 @@ def test_differing_duplicate_members_are_refused_saying_they_differ(tmp_path):
     assert str(info.value) == (f"dup2.fmu: archive member 'resources/notes.txt' appears twice (also as the same "
                                f"name) with different contents (5 and 7 bytes, CRC-32 {crc[0]} and {crc[1]}); "
                                "expected one file per name")
+
+
+# --- the communication step against fixedInternalStepSize (FMI 3.0: advice to the importer) -------
+
+def _coarse(tmp_path) -> Path:
+    """two_mass (FMI 3) declaring fixedInternalStepSize = 1 s, though it steps correctly at any step."""
+    src = fmu_build.build_fmu("two_mass", 3).path
+    return _with_description(src, tmp_path / "coarse.fmu",
+                             lambda x: re.sub(r"<CoSimulation\b", '<CoSimulation fixedInternalStepSize="1"', x,
+                                              count=1))
+
+
+@pytest.mark.parametrize("isolate", [False, True])
+def test_a_finer_step_than_the_declared_fixed_internal_step_runs_with_a_warning(tmp_path, isolate):
+    from cosim.plant import open_plant
+
+    fmu = _coarse(tmp_path)
+    u = np.sin(np.linspace(0, 3, 200))
+    with open_plant(fmu_build.build_fmu("two_mass", 3).path, step=0.01, isolate="never") as plain:
+        expected = plain.run_trial(u).measured
+    message = (r"^cosim: coarse\.fmu: communication step 0\.01 s is not a whole multiple of the FMU's fixed internal "
+               r"step 1 s; FMI 3\.0 makes fixedInternalStepSize advice to the importer, not a condition of doStep, so "
+               r"the FMU decides how it steps \(check its outputs, or set \[plant\] accept_step = true to run this "
+               r"step without this warning\)$")
+    with pytest.warns(UserWarning, match=message):
+        plant = open_plant(fmu, step=0.01, isolate="always" if isolate else "never")
+    with plant:
+        assert np.array_equal(plant.run_trial(u).measured, expected)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with open_plant(fmu, step=0.01, isolate="never", accept_step=True) as accepted:
+            assert np.array_equal(accepted.run_trial(u).measured, expected)
+
+
+def test_accept_step_is_a_recipe_key(tmp_path):
+    from cosim.loop import run_recipe
+    from cosim.recipe import load_recipe
+
+    fmu = _coarse(tmp_path)
+    recipe = tmp_path / "coarse.toml"
+    recipe.write_text(f'[run]\ntrials = 2\n[plant]\nfmu = "{fmu}"\nstep = 0.01\naccept_step = true\n'
+                      'measured = ["motor_angle"]\ncontrolled = ["arm_angle"]\n'
+                      '[reference]\nduration = 1.0\nkind = "point_to_point"\n[learner]\nkind = "heuristic"\n'
+                      '[log]\nrerun = false\nplot = false\n')
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)
+        result = run_recipe(load_recipe(recipe), output=tmp_path / "out")
+    assert result.status == "completed"
+
+
+def test_a_step_other_than_the_only_one_is_refused_unless_accepted(tmp_path):
+    src = fmu_build.build_fmu("two_mass", 3).path
+    fmu = _with_description(src, tmp_path / "fixed.fmu",
+                            lambda x: re.sub(r'canHandleVariableCommunicationStepSize="true"',
+                                             'canHandleVariableCommunicationStepSize="false"', x))
+    with pytest.raises(PlantError) as info:
+        FmuPlant(fmu, step=0.002)
+    assert str(info.value) == ("fixed.fmu: the FMU cannot handle a variable communication step and declares 0.001 s, "
+                               "but the step asked for is 0.002 s (set [plant] accept_step = true to run it anyway)")
+    with FmuPlant(fmu, step=0.002, accept_step=True) as plant:
+        assert plant.step == 0.002
