@@ -237,7 +237,8 @@ class PlantSection:
         doc="run the FMU in a child process, so a native crash ends the run cleanly: 'auto' for FMUs not built "
             "by cosim"))
     units: dict[str, str] = field(default_factory=dict, metadata=_meta(
-        doc="the unit expected of a variable, by name (e.g. { arm_angle = \"rad\" }); a mismatch is an error"))
+        doc="the unit expected of a variable, by name (e.g. { arm_angle = \"rad\" }); a mismatch is an error, a "
+            "variable the FMU gives no unit takes this one (noted in summary.json)"))
     accept_step: bool = field(default=False, metadata=_meta(
         doc="run at [plant] step even where the FMU advises against it: no warning for a step off its "
             "fixedInternalStepSize grid (FMI 3.0 makes that grid advice), no refusal of a step other than the "
