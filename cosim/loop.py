@@ -188,7 +188,7 @@ def open_recipe_plant(recipe: Recipe) -> FmuPlant:
     try:
         return open_plant(fmu, fmi_version=spec.fmi_version, inputs=spec.ilc_input, measured=spec.measured,
                           controlled=spec.controlled, parameters=spec.parameters, step=spec.step, units=spec.units,
-                          isolate=spec.isolate, timeout=spec.timeout)
+                          isolate=spec.isolate, timeout=spec.timeout, accept_step=spec.accept_step)
     except CosimError as exc:
         raise type(exc)(f"{recipe.path}: [plant] {exc}") from None
 
@@ -528,7 +528,8 @@ class _FileSink:
             "plant": {"fmu": str(plant.path), "label": plant.label, "fmi_version": plant.fmi_version,
                       "step": plant.step, "inputs": plant.input_names, "measured": plant.measured_names,
                       "controlled": plant.controlled_names, "parameters": plant.parameters,
-                      "ilc_enters": recipe.plant.ilc_enters, "learn_from": recipe.plant.learn_from},
+                      "ilc_enters": recipe.plant.ilc_enters, "learn_from": recipe.plant.learn_from,
+                      "units": getattr(plant, "units", {})},
             "learner": {"kind": recipe.learner.kind, "params": _params_dict(recipe.learner.params)},
             "samples": len(t), "trials_planned": n_trials,
             "provenance": {"fingerprint": folder.manifest["fingerprint"], "manifest": "cosim-manifest.json"},

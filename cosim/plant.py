@@ -28,6 +28,7 @@ import ctypes
 import functools
 import shutil
 import tempfile
+import warnings
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -90,6 +91,22 @@ class _Fmi2:
             pass
         self.fmu.instantiate(callbacks=self._callbacks)
         self.c = self.fmu.component
+        self._log_errors(md)
+
+    def _log_errors(self, md) -> None:
+        """Switch on debug logging of an FMU cosim did not build.
+
+        An FMU may stay silent while debug logging is off: PythonFMU then drops the text of a Python
+        exception in do_step (it logs it with an empty category, so no category filter lets it
+        through), and a failure would read only "status 4 (fatal)".  cosim's log keeps the first and
+        last lines of each trial only (cosim.fmulog), so a chatty vendor FMU costs time, not memory;
+        cosim's own FMUs log nothing per step and keep logging off."""
+        if md.generationTool == "cosim":
+            return
+        try:
+            self.fmu.setDebugLogging(True, [])
+        except Exception:   # an FMU that refuses keeps its default logging; the run goes on
+            pass
 
     def _load(self, md, unzipdir: str, instance_name: str):
         from fmpy.fmi2 import FMU2Slave
@@ -326,14 +343,18 @@ class FmuPlant:
     label : str, optional
         How messages name this plant (default: the file name).
     units : mapping of str to str, optional
-        The unit the caller expects of a variable, by name; a different or missing declared unit is
-        an error (a unit mismatch is never silently scaled).
+        The unit the caller expects of a variable, by name; a different declared unit is an error (a
+        unit mismatch is never silently scaled), a variable without one takes the caller's.
+    accept_step : bool, optional
+        Run at ``step`` even where the FMU's description advises against it (no warning for a step
+        off its fixed internal step, no refusal of a step other than its only one).
     """
 
     def __init__(self, fmu: str | Path, *, inputs: Sequence[str] | None = None,
                  measured: Sequence[str] | None = None, controlled: Sequence[str] | None = None,
                  parameters: Mapping[str, object] | None = None, step: float | None = None,
-                 label: str | None = None, instance_name: str = "cosim", units: Mapping[str, str] | None = None):
+                 label: str | None = None, instance_name: str = "cosim", units: Mapping[str, str] | None = None,
+                 accept_step: bool = False):
         from .fmu_archive import check_binary, interface_refusal, read_description, safe_extract
 
         self.path = Path(fmu)
@@ -374,9 +395,10 @@ class FmuPlant:
         self.step = float(step) if step is not None else default_step
         if self.step is None or not self.step > 0:
             raise PlantError(f"{self.label}: the FMU declares no default step size; give the communication step "
-                             f"explicitly (expected a number > 0 but was {step!r})")
+                             f"as [plant] step (expected a number > 0 but was "
+                             f"{'not given' if step is None else repr(step)})")
         self.start_time = float(de.startTime) if de is not None and de.startTime else 0.0
-        self._check_step(md, default_step)
+        self._check_step(md, default_step, accept_step)
         self._check_units(units or {})
 
         self._plan_transfers()
@@ -398,8 +420,17 @@ class FmuPlant:
 
     # -- configuration -----------------------------------------------------------------------
 
-    def _check_step(self, md, default_step: float | None) -> None:
-        """The communication step must be one the FMU can take (a model-exchange FMU takes any)."""
+    def _check_step(self, md, default_step: float | None, accept: bool = False) -> None:
+        """The communication step must be one the FMU can take (a model-exchange FMU takes any).
+
+        ``fixedInternalStepSize`` (FMI 3.0, <CoSimulation>) is information for the importer: the FMU
+        steps internally at that size, and an importer *can* use it to place its communication points
+        on the FMU's grid; the standard does not make a whole multiple a condition of fmi3DoStep (how
+        an FMU treats another step is its own business, modelica/fmi-standard#2156).  So a step off
+        that grid is run with a warning (kept in ``step_warnings`` for an isolated plant to repeat),
+        and ``accept`` silences it.  ``canHandleVariableCommunicationStepSize = false`` with a default
+        step is the FMU's own statement that it takes no other: refused unless ``accept``."""
+        self.step_warnings: list[str] = []
         cs = md.coSimulation
         if cs is None:
             return
@@ -407,21 +438,35 @@ class FmuPlant:
         if fixed:
             fixed = float(fixed)
             ratio = self.step / fixed
-            if abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio) or round(ratio) < 1:
-                raise PlantError(f"{self.label}: communication step {self.step:g} s is not a whole multiple of the "
-                                 f"FMU's fixed internal step {fixed:g} s")
+            if (abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio) or round(ratio) < 1) and not accept:
+                text = (f"cosim: {self.label}: communication step {self.step:g} s is not a whole multiple of the "
+                        f"FMU's fixed internal step {fixed:g} s; FMI 3.0 makes fixedInternalStepSize advice to the "
+                        "importer, not a condition of doStep, so the FMU decides how it steps (check its outputs, "
+                        "or set [plant] accept_step = true to run this step without this warning)")
+                self.step_warnings.append(text)
+                warnings.warn(text, stacklevel=3)
         if not getattr(cs, "canHandleVariableCommunicationStepSize", True) and default_step is not None \
-                and abs(self.step - default_step) > 1e-12 * default_step:
+                and abs(self.step - default_step) > 1e-12 * default_step and not accept:
             raise PlantError(f"{self.label}: the FMU cannot handle a variable communication step and declares "
-                             f"{default_step:g} s, but the step asked for is {self.step:g} s")
+                             f"{default_step:g} s, but the step asked for is {self.step:g} s (set [plant] "
+                             "accept_step = true to run it anyway)")
 
     def _check_units(self, units: Mapping[str, str]) -> None:
+        """Check the recipe's ``units`` against the FMU's and keep them in ``self.units`` (for summary.json).
+
+        A variable the FMU gives no unit cannot contradict the recipe: the recipe's unit is taken as
+        the user's statement and recorded as such (``declared_by_fmu`` false), rather than refusing a
+        vendor FMU that simply leaves units out."""
+        self.units = {}
         for name, expected in units.items():
             v = self.variables.get(name) or self._element(name)[0]
             if v is None:
                 raise PlantError(f"{self.label}: units: no variable '{name}'{did_you_mean(name, self.variables)}")
             if v.unit is None:
-                raise PlantError(f"{self.label}: variable '{name}' declares no unit, but '{expected}' is expected")
+                self.units[name] = {"unit": expected, "declared_by_fmu": False,
+                                    "note": "the FMU declares no unit for this variable; the unit is the recipe's"}
+                continue
+            self.units[name] = {"unit": expected, "declared_by_fmu": True}
             if v.unit != expected:
                 raise PlantError(f"{self.label}: variable '{name}' has unit '{v.unit}' but '{expected}' is "
                                  "expected (cosim never rescales silently)")
@@ -716,7 +761,8 @@ class FmuPlant:
 
     def _last_log(self) -> str:
         error = self.log.last_error()
-        return f"; the FMU says: {error}" if error else ""
+        # one line: an exporter's message may span several (PythonFMU's call, then the exception)
+        return f"; the FMU says: {' '.join(part.strip() for part in error.splitlines())}" if error else ""
 
     def close(self) -> None:
         fmi = getattr(self, "_fmi", None)
@@ -835,7 +881,7 @@ def open_plant(plant: str | Path, *, fmi_version: int | None = None, inputs: Seq
                measured: Sequence[str] | None = None, controlled: Sequence[str] | None = None,
                parameters: Mapping[str, object] | None = None, step: float | None = None,
                units: Mapping[str, str] | None = None, isolate: str = "auto",
-               timeout: float | None = None) -> FmuPlant:
+               timeout: float | None = None, accept_step: bool = False) -> FmuPlant:
     """Open a bundled plant by name (building its FMU on first use) or any ``.fmu`` by path.
 
     A bundled plant's inputs, measured and controlled outputs default to the ``[io]`` table of its
@@ -855,15 +901,17 @@ def open_plant(plant: str | Path, *, fmi_version: int | None = None, inputs: Seq
             from .isolation import IsolatedPlant
 
             return IsolatedPlant(fmu=text, inputs=inputs, measured=measured, controlled=controlled,
-                                 parameters=parameters, step=step, units=units, timeout=timeout)
+                                 parameters=parameters, step=step, units=units, timeout=timeout,
+                                 accept_step=accept_step)
         return FmuPlant(fmu=text, inputs=inputs, measured=measured, controlled=controlled, parameters=parameters,
-                        step=step, units=units)
+                        step=step, units=units, accept_step=accept_step)
     fmu_build.check_plant_name(text)
     table = fmu_build.load_table(text)
     built = fmu_build.build_fmu(text, fmi_version or 2)
     kwargs = dict(fmu=built.path, inputs=inputs or table.io.get("ilc_input"),
                   measured=measured or table.io.get("measured"), controlled=controlled or table.io.get("controlled"),
-                  parameters=parameters, step=step, label=f"plant '{text}' (FMI {built.fmi_version}.0)", units=units)
+                  parameters=parameters, step=step, label=f"plant '{text}' (FMI {built.fmi_version}.0)", units=units,
+                  accept_step=accept_step)
     if isolate == "always":
         from .isolation import IsolatedPlant
 
