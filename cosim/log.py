@@ -294,7 +294,6 @@ class RerunLog:
     def _start(self, time: np.ndarray, r: np.ndarray, z_desired: np.ndarray | None, first: dict) -> None:
         """Declare the blueprint and log the static data.  Done at the first trial: the error panels'
         units (mm or µm?) follow from the first trial's error, and the titles carry them."""
-        rr = self._rr
         self._started = True
         self._time = np.asarray(time, dtype=float)
         r = np.asarray(r, dtype=float)

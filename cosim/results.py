@@ -140,20 +140,3 @@ def plot_png(metrics: list[dict], title: str) -> bytes:
         buffer = io.BytesIO()
         fig.savefig(buffer, format="png")
     return buffer.getvalue()
-
-
-def read_trial(run_dir: Path, k: int) -> dict:
-    """A trial file back as {signal: (N, channels)} plus ``outputs`` {name: (N,)} and ``time``."""
-    table = pq.read_table(run_dir / "trials" / f"trial_{k:05d}.parquet").to_pydict()
-    signals: dict = {}
-    outputs = {}
-    for column, values in table.items():
-        if column.startswith("out:"):
-            outputs[column[4:]] = np.asarray(values, dtype=float)
-        elif "[" in column:
-            name, c = column[:-1].split("[")
-            signals.setdefault(name, {})[int(c)] = np.asarray(values, dtype=float)
-    out = {name: np.column_stack([cols[c] for c in sorted(cols)]) for name, cols in signals.items()}
-    out["outputs"] = outputs
-    out["time"] = np.asarray(table["time"], dtype=float)
-    return out

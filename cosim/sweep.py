@@ -23,8 +23,6 @@ import math
 import os
 import re
 import sys
-import tomllib
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 

@@ -1,6 +1,5 @@
 """Issue 13, messages: what a vendor FMU's user reads when something does not fit, each one line."""
 
-import json
 import re
 import warnings
 import zipfile
