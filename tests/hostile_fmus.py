@@ -25,6 +25,7 @@ def hostile_sources(tmp_path: Path) -> Path:
     root = Path(tmp_path) / "hostile-sources"
     if not root.exists():
         shutil.copytree(fmu_build.source_root() / "common", root / "common")
+        shutil.copy(HOSTILE_SOURCES / "step_fault.h", root / "common")   # what the doStep faults share
         for name in HOSTILE:
             shutil.copytree(HOSTILE_SOURCES / name, root / name)
     return root

@@ -1,37 +1,14 @@
 /* log_flood: a first-order plant whose doStep logs flood_lines lines at step fault_step of trial fault_trial */
 #define _GNU_SOURCE
-#include <math.h>
-#include <signal.h>
-#include <stdint.h>
-#include <stdlib.h>
-#include <unistd.h>
+#include <stdio.h>
 
-#include "cosim_fmu.h"
+#include "step_fault.h"
 
-/* Trials this library has started in this process: reset clears an instance, this survives it. */
-static long trials_seen = 0;
-
-int model_initialize(Instance *m) {
-    m->d.s.x = 0.0;
-    m->d.s.steps = 0;
-    m->d.s.trial = -1;
-    return ST_OK;
-}
-
-void model_outputs(Instance *m) { m->d.y = m->d.s.x; }
-
-int model_step(Instance *m, double h) {
-    ModelData *p = &m->d;
-    ModelState *s = &p->s;
-    (void)h;
-    if (s->steps == 0) s->trial = trials_seen++;   /* the first doStep after an initialization */
-    if (s->trial == p->fault_trial && s->steps == p->fault_step) {
-        inst_log(m, ST_WARNING, "logStatusWarning", "injected fault: %ld log lines at doStep %ld of trial %ld (from t = %g s)",
-                 p->flood_lines, s->steps, s->trial, m->time);
-        for (long i = 0; i < p->flood_lines; i++)
-            inst_log(m, ST_WARNING, "logStatusWarning", "flood line %ld of %ld", i + 1, p->flood_lines);
-    }
-    s->x = p->a * s->x + p->b * p->u;
-    s->steps++;
+static int fault(Instance *m) {
+    char what[64];
+    snprintf(what, sizeof what, "%ld log lines", m->d.flood_lines);
+    FAULT_LOG(m, what);
+    for (long i = 0; i < m->d.flood_lines; i++)
+        inst_log(m, ST_WARNING, "logStatusWarning", "flood line %ld of %ld", i + 1, m->d.flood_lines);
     return ST_OK;
 }
