@@ -492,16 +492,22 @@ def test_a_sweep_into_the_users_folder_is_refused(tmp_path):
 # --- a full disk -------------------------------------------------------------------------------------
 
 
-@pytest.fixture
-def small_disk(tmp_path):
-    """A 160 KiB tmpfs: room for a few small trials and not for more (root only; skipped elsewhere)."""
-    mount = tmp_path / "disk"
+def _tmpfs(tmp_path: Path, size: str, options: str = ""):
+    """A tmpfs of ``size`` mounted under tmp_path, unmounted after the test (root only; else skipped)."""
+    mount = tmp_path / f"tmpfs-{size}"
     mount.mkdir()
-    made = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=160k", "tmpfs", str(mount)], capture_output=True)
+    made = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}{options}", "tmpfs", str(mount)],
+                          capture_output=True)
     if made.returncode != 0:
         pytest.skip(f"cannot mount a tmpfs here: {made.stderr.decode().strip()}")
     yield mount
     subprocess.run(["umount", "-l", str(mount)], capture_output=True)
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """160 KiB: room for a few small trials and not for more."""
+    yield from _tmpfs(tmp_path, "160k")
 
 
 def test_a_disk_too_small_for_the_run_is_refused_before_the_first_trial(small_disk, tmp_path):
@@ -512,14 +518,7 @@ def test_a_disk_too_small_for_the_run_is_refused_before_the_first_trial(small_di
 
 @pytest.fixture
 def disk(tmp_path):
-    """A 4 MiB tmpfs (root only; skipped elsewhere)."""
-    mount = tmp_path / "disk4m"
-    mount.mkdir()
-    made = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=4m", "tmpfs", str(mount)], capture_output=True)
-    if made.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here: {made.stderr.decode().strip()}")
-    yield mount
-    subprocess.run(["umount", "-l", str(mount)], capture_output=True)
+    yield from _tmpfs(tmp_path, "4m")
 
 
 def test_a_disk_that_fills_during_the_run_ends_it_with_one_line_and_counts_only_landed_trials(disk, tmp_path):
@@ -566,17 +565,14 @@ def test_a_full_disk_ends_a_sweep_with_one_line(small_disk, tmp_path):
 
 
 def test_a_read_only_file_system_is_one_line(tmp_path):
-    mount = tmp_path / "ro"
-    mount.mkdir()
-    made = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k,ro", "tmpfs", str(mount)], capture_output=True)
-    if made.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here: {made.stderr.decode().strip()}")
+    mounted = _tmpfs(tmp_path, "64k", ",ro")
+    mount = next(mounted)
+    recipe = small(tmp_path)
     try:
-        recipe = small(tmp_path)
         run = cli(["run", recipe, "--output", mount / "run", "-q"], cwd=tmp_path)
         sweep = cli(["sweep", recipe, "--runs", "2", "--output", mount / "sw", "-q"], cwd=tmp_path)
     finally:
-        subprocess.run(["umount", "-l", str(mount)], capture_output=True)
+        next(mounted, None)
     assert_refused(run, 2, r"cannot create the run folder: Read-only file system")
     assert_refused(sweep, 2, r"cannot create the sweep folder: Read-only file system")
 
