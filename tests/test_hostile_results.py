@@ -367,7 +367,7 @@ def test_a_folder_held_by_another_process_is_refused_naming_its_pid(tmp_path):
 
 
 def test_two_real_runs_into_one_folder_one_runs_the_other_is_refused(tmp_path):
-    recipe = small(tmp_path, trials=400)
+    recipe = small(tmp_path, trials=1500)   # a few seconds: the second run starts well within them
     out = tmp_path / "shared"
     first = subprocess.Popen([sys.executable, "-m", "cosim", "run", str(recipe), "--output", str(out), "-q"],
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -380,9 +380,9 @@ def test_two_real_runs_into_one_folder_one_runs_the_other_is_refused(tmp_path):
         pytest.skip("the first run ended before the second started")
     assert_refused(second, 2, rf"in use by cosim process {first.pid}")
     assert first.returncode == 0, err
-    assert_trials_intact(out, 400)
+    assert_trials_intact(out, 1500)
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["status"] == "completed" and summary["trials_done"] == 400
+    assert summary["status"] == "completed" and summary["trials_done"] == 1500
 
 
 def test_two_sweeps_into_one_folder(tmp_path):
