@@ -13,8 +13,8 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
-from scipy import signal
 
+from . import iir
 from .errors import RecipeError
 
 _STREAMS = {"load": 1, "measurement": 2, "repeating": 3}
@@ -39,13 +39,13 @@ class NoiseSpec:
         if not self.cutoff_hz < nyquist:
             raise RecipeError(f"[disturbance] cutoff_hz must be below the Nyquist frequency {nyquist:g} Hz but was "
                               f"{self.cutoff_hz:g}")
-        return signal.sosfilt(_butterworth(self.order, self.cutoff_hz / nyquist, self.filter[:-4]), x)
+        return iir.sosfilt(_butterworth(self.order, self.cutoff_hz / nyquist, self.filter[:-4]), x)
 
 
 @lru_cache(maxsize=64)
 def _butterworth(order: int, cutoff: float, btype: str) -> np.ndarray:
     """Designed once per shape: a sweep draws thousands of realizations through the same filter."""
-    return signal.butter(order, cutoff, btype=btype, output="sos")
+    return iir.butter_sos(order, cutoff, btype)
 
 
 @dataclass(frozen=True)

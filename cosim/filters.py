@@ -1,6 +1,9 @@
 """Q filters and L operators of classical ILC, applied to whole trials (non-causal in time).
 
-Arrays are shaped ``(N, channels)``; every operation acts per channel along axis 0.
+Arrays are shaped ``(N, channels)``; every operation acts per channel along axis 0.  The Butterworth
+designs and the forward-backward passes a run uses come from :mod:`cosim.iir` (NumPy, scipy.signal's
+numbers without its import time); scipy.signal is imported only for reflection padding and the
+stable inverse.
 """
 
 from __future__ import annotations
@@ -8,7 +11,8 @@ from __future__ import annotations
 from functools import lru_cache
 
 import numpy as np
-from scipy import signal
+
+from . import iir
 
 
 def shift_ahead(e: np.ndarray, delta: int) -> np.ndarray:
@@ -57,14 +61,14 @@ def _checked_design(order: int, cutoff: float, btype: str) -> np.ndarray:
     if not 1 <= order <= MAX_FILTER_ORDER:
         raise ValueError(f"order must lie in [1, {MAX_FILTER_ORDER}] but was {order}")
     with np.errstate(all="ignore"):
-        sos = signal.butter(order, cutoff, btype=btype, output="sos")
+        sos = iir.butter_sos(order, cutoff, btype)
         problem = None
         if not np.isfinite(sos).all():
             problem = "its coefficients are not finite"
         else:
             radius = max(float(np.max(np.abs(np.roots([1.0, s[4], s[5]])))) for s in sos)
             where = 0.0 if btype == "low" else np.pi
-            gain = float(np.abs(signal.sosfreqz(sos, worN=[where])[1][0]))
+            gain = iir.sos_gain(sos, where)
             if not radius < 1.0:
                 problem = f"a pole has radius {radius:.12g} (expected < 1: it is unstable)"
             elif not abs(gain - 1.0) <= FILTER_GAIN_TOLERANCE:
@@ -72,7 +76,7 @@ def _checked_design(order: int, cutoff: float, btype: str) -> np.ndarray:
                            "ill-conditioned)")
             else:
                 try:
-                    if not np.isfinite(signal.sosfilt_zi(sos)).all():
+                    if not np.isfinite(iir.sosfilt_zi(sos)).all():
                         problem = "its steady state is not finite (ill-conditioned)"
                 except np.linalg.LinAlgError:
                     problem = "its steady state is singular (ill-conditioned)"
@@ -126,14 +130,15 @@ def zero_phase_lowpass(x: np.ndarray, order: int, cutoff: float, edges: str = "s
         x = x[:, None]
     sos = butterworth_sos(order, cutoff)
     if edges in ("even", "odd"):
+        from scipy import signal
+
         out = signal.sosfiltfilt(sos, x, axis=0, padtype=edges)
     elif edges == "zero":
-        out = signal.sosfilt(sos, signal.sosfilt(sos, x, axis=0)[::-1], axis=0)[::-1]
+        out = iir.sosfilt(sos, iir.sosfilt(sos, x)[::-1])[::-1]
     elif edges == "steady":
-        zi = signal.sosfilt_zi(sos)[:, :, None]           # (sections, 2, 1): steady state for a unit input
-        forward, _ = signal.sosfilt(sos, x, axis=0, zi=zi * x[0])
-        backward, _ = signal.sosfilt(sos, forward[::-1], axis=0, zi=zi * forward[-1])
-        out = backward[::-1]
+        zi = iir.sosfilt_zi(sos)[:, :, None]              # (sections, 2, 1): steady state for a unit input
+        forward = iir.sosfilt(sos, x, zi=zi * x[0])
+        out = iir.sosfilt(sos, forward[::-1], zi=zi * forward[-1])[::-1]
     else:
         raise ValueError(f"edges must be one of {', '.join(EDGES)} but was {edges!r}")
     return out[:, 0] if squeeze else out
@@ -168,6 +173,8 @@ class StableInverse:
         self.gain = num[0] / den[0]
 
     def __call__(self, e: np.ndarray) -> np.ndarray:
+        from scipy import signal
+
         x = shift_ahead(np.asarray(e, dtype=float), self.delay)
         y = signal.lfilter(self.causal_num, self.causal_den, x)
         if len(self.unstable):

@@ -16,8 +16,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy import signal
 
+from . import iir
 from .errors import RecipeError
 from .filters import MAX_FILTER_ORDER, checked_butterworth
 
@@ -77,7 +77,7 @@ class FilteredSteps:
         except ValueError as exc:
             raise RecipeError(f"filtered_steps: cutoff_hz = {self.cutoff_hz:g} Hz with order = {self.order}: {exc}") \
                 from None
-        return signal.sosfilt(sos, raw)
+        return iir.sosfilt(sos, raw)
 
 
 @dataclass(frozen=True)

@@ -35,18 +35,27 @@ def trial_file(k: int) -> str:
     return f"trials/trial_{k:05d}.parquet"
 
 
+def arrow_array(values: np.ndarray):
+    """A 1-D NumPy array as a pyarrow array sharing its memory.  ``pa.array`` would do, but for a NumPy
+    argument it imports pandas to ask whether it is a pandas object: 0.2 s of a short run."""
+    values = np.ascontiguousarray(values)
+    if values.ndim != 1:
+        raise ValueError(f"expected a 1-D array but found shape {values.shape}")
+    return pa.Array.from_buffers(pa.from_numpy_dtype(values.dtype), len(values), [None, pa.py_buffer(values)])
+
+
 def encode_trial(k: int, time: np.ndarray, signals: dict[str, np.ndarray],
                  outputs: dict[str, np.ndarray] | None = None) -> bytes:
     """One trial's signals (each ``(N, channels)``) and the FMU's raw outputs (each ``(N,)``, as
     columns ``out:<name>``) as the bytes of ``trials/trial_<k>.parquet``."""
     n = len(time)
-    columns = {"trial": pa.array(np.full(n, k, dtype=np.int32)), "sample": pa.array(np.arange(n, dtype=np.int32)),
-               "time": pa.array(time)}
+    columns = {"trial": arrow_array(np.full(n, k, dtype=np.int32)),
+               "sample": arrow_array(np.arange(n, dtype=np.int32)), "time": arrow_array(np.asarray(time, dtype=float))}
     for name, values in signals.items():
         for c in range(values.shape[1]):
-            columns[f"{name}[{c}]"] = pa.array(values[:, c])
+            columns[f"{name}[{c}]"] = arrow_array(np.asarray(values[:, c], dtype=float))
     for name, values in (outputs or {}).items():
-        columns[f"out:{name}"] = pa.array(values)
+        columns[f"out:{name}"] = arrow_array(np.asarray(values, dtype=float))
     sink = pa.BufferOutputStream()
     pq.write_table(pa.table(columns), sink)
     return sink.getvalue().to_pybytes()
@@ -94,9 +103,34 @@ def read_trial(run_dir: Path, k: int) -> dict:
         folder.release()
 
 
+def _metric_column(values: list):
+    """One metrics column (a key's values over the trials, None where a trial lacks it) as the pyarrow
+    array ``pa.Table.from_pylist`` would give, built from NumPy for numbers (see :func:`arrow_array`)."""
+    present = [v is not None for v in values]
+    known = [v for v in values if v is not None]
+    if all(isinstance(v, bool) for v in known):
+        kind, dtype = pa.bool_(), np.uint8
+    elif all(isinstance(v, int) and not isinstance(v, bool) for v in known):
+        kind, dtype = pa.int64(), np.int64
+    elif all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in known):
+        kind, dtype = pa.float64(), np.float64
+    else:
+        return pa.array(values)          # text or mixed: pyarrow's own conversion
+    data = np.array([v if v is not None else 0 for v in values], dtype=dtype)
+    validity = None if all(present) else pa.py_buffer(np.packbits(np.array(present), bitorder="little"))
+    if kind == pa.bool_():
+        data = pa.py_buffer(np.packbits(data.astype(bool), bitorder="little"))
+    else:
+        data = pa.py_buffer(data)
+    return pa.Array.from_buffers(kind, len(values), [validity, data])
+
+
 def encode_metrics(metrics: list[dict]) -> bytes:
+    """metrics.parquet: one row per trial, a column per key in the order keys first appear."""
+    keys = list(dict.fromkeys(key for row in metrics for key in row))
+    table = pa.table({key: _metric_column([row.get(key) for row in metrics]) for key in keys})
     sink = pa.BufferOutputStream()
-    pq.write_table(pa.Table.from_pylist(metrics), sink)
+    pq.write_table(table, sink)
     return sink.getvalue().to_pybytes()
 
 

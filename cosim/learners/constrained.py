@@ -6,7 +6,6 @@ import typing
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.sparse as sp
 
 from ..errors import CosimError, RecipeError
 from . import Problem, initial_input, per_channel, register
@@ -55,6 +54,8 @@ class _ChannelQP:
 
     def __init__(self, model, n: int, q: float, r: float, s: float, lo: np.ndarray, hi: np.ndarray,
                  du_max: float | None, y_lo: np.ndarray, y_hi: np.ndarray):
+        import scipy.sparse as sp   # here, not at import: 0.2 s that runs of other learners do not need
+
         A, B, C, D = (np.atleast_2d(model.A), np.ravel(model.B), np.ravel(model.C), float(model.D))
         nx = A.shape[0] if model.order else 0
         if nx:   # each state scaled to the largest value its impulse response reaches within the trial
@@ -155,6 +156,8 @@ class _ChannelQP:
         None unless it is confirmed: every other inequality met, and every active one's multiplier of
         the right sign (the KKT conditions, so for a convex QP the optimum).  One sparse LU of the
         KKT matrix [P A_act'; A_act 0]."""
+        import scipy.sparse as sp   # here, not at import: 0.2 s that runs of other learners do not need
+
         from scipy.sparse.linalg import splu
 
         if result.info.status_val != _osqp().SolverStatus.OSQP_SOLVED:

@@ -6,7 +6,6 @@ import typing
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.linalg import solve_discrete_are
 
 from .. import native
 from ..errors import RecipeError
@@ -29,6 +28,8 @@ class _Channel:
         else:
             self.beta, self.gamma, self.lam = riccati_pass(A, B, C, q, r, n)
         # a stationary Kalman predictor: x+ = A x + B u + Lo (y - C x)
+        from scipy.linalg import solve_discrete_are   # here, not at import: runs of other learners skip it
+
         P = solve_discrete_are(A.T, C.T, obs_q * B @ B.T + 1e-12 * np.eye(nx), np.array([[obs_r]]))
         self.Lo = (A @ P @ C.T / (C @ P @ C.T + obs_r)).ravel()
         self.x_prev = np.zeros((n, nx))                # x_k(t), the estimate of the previous trial

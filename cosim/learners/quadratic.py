@@ -6,9 +6,21 @@ import typing
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.linalg import cho_factor, cho_solve
 
 from ..errors import RecipeError
+
+
+def cho_factor(a):
+    """scipy.linalg's Cholesky factor, imported on first use (0.2 s a run of another learner skips)."""
+    from scipy.linalg import cho_factor as factor
+
+    return factor(a)
+
+
+def cho_solve(factor, b):
+    from scipy.linalg import cho_solve as solve
+
+    return solve(factor, b)
 from . import Problem, initial_input, per_channel, register
 
 

@@ -1,0 +1,201 @@
+"""Butterworth design and second-order-section filtering in NumPy, for the run's own path.
+
+A run filters every trial (Q filters), shapes references and disturbances, and checks the designs
+its recipe asks for.  ``scipy.signal`` does all of that, but importing it costs about 0.8 s on this
+project's machines (SciPy 1.17 parses the docstrings of every function it exposes at import), which
+is most of a short run's wall time.  This module is the few functions a run needs, written against
+SciPy's definitions so that they give its numbers to rounding: the Butterworth prototype, its
+bilinear transform and SciPy's "nearest" pairing into sections, the steady state of a cascade, and
+the cascade itself.  ``tests/test_iir.py`` checks each against ``scipy.signal``, which stays the
+library for everything else (analysis, identification, inverse filters, reflection padding).
+
+Filtering runs the exact linear recursion of each section (transposed direct form II, as
+``scipy.signal.sosfilt``) in blocks of :data:`BLOCK` samples: within a block the output is the
+block's input through the section's impulse response (one matrix product for all blocks and
+channels) plus the response to the state the block starts in, and only the states are carried from
+block to block in Python.  A 2000-sample trial takes 32 small steps instead of 2000.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+
+#: Samples per block of :func:`sosfilt`: the state is carried in Python once per block.
+BLOCK = 64
+
+
+def butter_sos(order: int, cutoff: float, btype: str = "low") -> np.ndarray:
+    """A digital Butterworth low- or high-pass as second-order sections, as
+    ``scipy.signal.butter(order, cutoff, btype, output="sos")``.
+
+    Parameters
+    ----------
+    order : int
+        Filter order (>= 1).
+    cutoff : float
+        The -3 dB frequency as a fraction of the Nyquist frequency, in (0, 1).
+    btype : {"low", "high"}
+
+    Returns
+    -------
+    ndarray, shape (ceil(order / 2), 6)
+        Rows ``[b0, b1, b2, 1, a1, a2]``; the gain sits in the first section and the poles nearest
+        the unit circle in the last (SciPy's ordering).
+    """
+    if btype not in ("low", "high"):
+        raise ValueError(f"btype must be 'low' or 'high' but was {btype!r}")
+    if not 0 < cutoff < 1:
+        raise ValueError(f"cutoff must lie in (0, 1) as a fraction of the Nyquist frequency but was {cutoff}")
+    order = int(order)
+    if order < 1:
+        raise ValueError(f"order must be >= 1 but was {order}")
+    # analog prototype: poles on the left half of the unit circle, no zeros, unit gain
+    prototype = -np.exp(1j * np.pi * np.arange(-order + 1, order, 2) / (2 * order))
+    fs2 = 4.0                                            # 2 fs with the Nyquist frequency normalised to 1
+    warped = fs2 * np.tan(np.pi * cutoff / 2.0)          # pre-warped analog cut-off
+    if btype == "low":
+        analog_poles = prototype * warped
+        gain = warped ** order
+        zeros = -np.ones(order)                          # the analog zeros at infinity map to z = -1
+    else:
+        analog_poles = warped / prototype
+        gain = np.real(1.0 / np.prod(-prototype))
+        gain *= np.real(fs2 ** order)                    # the analog zeros at s = 0 ...
+        zeros = np.ones(order)                           # ... map to z = 1
+    poles = (fs2 + analog_poles) / (fs2 - analog_poles)
+    gain = gain * np.real(1.0 / np.prod(fs2 - analog_poles))
+    return _pair_sections(zeros, poles, float(gain))
+
+
+def _pair_sections(zeros: np.ndarray, poles: np.ndarray, gain: float) -> np.ndarray:
+    """SciPy's ``zpk2sos(..., pairing="nearest")`` for real zeros and conjugate-paired poles: the pole
+    nearest the unit circle first, with its conjugate (or the next real pole) and the nearest zeros;
+    the sections reversed so that the last holds the poles nearest the circle; the gain in the first."""
+    if len(poles) % 2:          # an odd order: a pole and a zero at the origin make the count even
+        zeros, poles = np.append(zeros, 0.0), np.append(poles, 0.0)
+    zeros = np.sort(np.real(zeros))
+    poles = np.concatenate([np.sort_complex(poles[np.imag(poles) > 0]), np.sort(np.real(poles[np.imag(poles) == 0]))])
+    sections = np.zeros((len(zeros) // 2, 6))
+    for row in range(len(sections)):
+        first = int(np.argmin(np.abs(1 - np.abs(poles))))
+        p1, poles = poles[first], np.delete(poles, first)
+        if np.imag(p1) == 0:
+            reals = np.flatnonzero(np.imag(poles) == 0)
+            second = int(reals[np.argmin(np.abs(np.abs(poles[reals]) - 1))])
+            p2, poles = poles[second], np.delete(poles, second)
+        else:
+            p2 = np.conj(p1)
+        z1 = int(np.argmin(np.abs(zeros - p1)))
+        pair, zeros = [zeros[z1]], np.delete(zeros, z1)
+        z2 = int(np.argmin(np.abs(zeros - p1)))
+        pair, zeros = pair + [zeros[z2]], np.delete(zeros, z2)
+        sections[row, :3] = np.real(np.poly(pair))
+        sections[row, 3:] = np.real(np.poly([p1, p2]))
+    sections = sections[::-1].copy()
+    sections[0, :3] *= gain
+    return sections
+
+
+def sosfilt_zi(sos: np.ndarray) -> np.ndarray:
+    """The cascade's state, shape ``(sections, 2)``, in steady state for a unit constant input: scale
+    it by the first input value to start a signal at rest (``scipy.signal.sosfilt_zi``).
+
+    Raises ``numpy.linalg.LinAlgError`` when a section has a pole at z = 1."""
+    sos = np.asarray(sos, dtype=float)
+    zi = np.empty((len(sos), 2))
+    scale = 1.0
+    for s, (b0, b1, b2, _, a1, a2) in enumerate(sos):
+        state = np.array([[1.0 + a1, -1.0], [a2, 1.0]])          # I - A of the section's state update
+        zi[s] = scale * np.linalg.solve(state, [b1 - a1 * b0, b2 - a2 * b0])
+        scale *= (b0 + b1 + b2) / (1.0 + a1 + a2)
+    return zi
+
+
+def sosfilt(sos: np.ndarray, x: np.ndarray, zi: np.ndarray | None = None) -> np.ndarray:
+    """The cascade of second-order sections applied along axis 0 (``scipy.signal.sosfilt`` on axis 0).
+
+    Parameters
+    ----------
+    sos : ndarray, shape (sections, 6)
+        Rows ``[b0, b1, b2, 1, a1, a2]``.
+    x : ndarray, shape (N,) or (N, channels)
+    zi : ndarray, shape (sections, 2) or (sections, 2, channels), optional
+        The sections' initial states (transposed direct form II); zero when omitted.
+
+    Returns
+    -------
+    ndarray, the shape of ``x``
+    """
+    sos = np.asarray(sos, dtype=float)
+    x = np.asarray(x, dtype=float)
+    squeeze = x.ndim == 1
+    y = x[:, None] if squeeze else x
+    n, channels = y.shape
+    if zi is not None:
+        zi = np.asarray(zi, dtype=float)
+        zi = np.broadcast_to(zi[:, :, None] if zi.ndim == 2 else zi, (len(sos), 2, channels))
+    blocks = -(-n // BLOCK)
+    padded = np.zeros((blocks * BLOCK, channels))
+    for s, row in enumerate(sos):
+        padded[:n] = y
+        y = _section(tuple(float(c) for c in row), padded, None if zi is None else zi[s])[:n]
+    return y[:, 0] if squeeze else y
+
+
+def _section(coefficients: tuple, x: np.ndarray, z0: np.ndarray | None) -> np.ndarray:
+    """One section over ``x`` (a whole number of blocks, shape (blocks * BLOCK, channels))."""
+    response, from_state, state_step, state_from_input = _block_operators(coefficients)
+    blocks, channels = len(x) // BLOCK, x.shape[1]
+    u = x.reshape(blocks, BLOCK, channels)
+    y = np.einsum("ij,bjc->bic", response, u)
+    pushed = np.einsum("kj,bjc->bkc", state_from_input, u)      # what each block's input adds to its end state
+    state = np.zeros((2, channels)) if z0 is None else np.array(z0, dtype=float)
+    starts = np.empty((blocks, 2, channels))
+    for b in range(blocks):
+        starts[b] = state
+        state = state_step @ state + pushed[b]
+    y += np.einsum("ik,bkc->bic", from_state, starts)
+    return y.reshape(-1, channels)
+
+
+@lru_cache(maxsize=256)
+def _block_operators(coefficients: tuple) -> tuple[np.ndarray, ...]:
+    """A section's maps over one block: input -> output (lower-triangular Toeplitz of the impulse
+    response), start state -> output, start state -> end state, input -> end state."""
+    # built in extended precision: with poles near z = 1 the powers of the step lose digits that
+    # the block products would then carry into every sample
+    b0, b1, b2, _, a1, a2 = (np.longdouble(c) for c in coefficients)
+    step = np.array([[-a1, 1], [-a2, 0]], dtype=np.longdouble)   # state update of transposed direct form II
+    drive = np.array([b1 - a1 * b0, b2 - a2 * b0], dtype=np.longdouble)
+    impulse = np.empty(BLOCK, dtype=np.longdouble)
+    from_state = np.empty((BLOCK, 2), dtype=np.longdouble)
+    power = np.eye(2, dtype=np.longdouble)            # step^i
+    impulse[0] = b0
+    for i in range(BLOCK):
+        from_state[i] = power[0]
+        if i + 1 < BLOCK:
+            impulse[i + 1] = power[0] @ drive
+        power = step @ power
+    index = np.arange(BLOCK)
+    lag = index[:, None] - index[None, :]
+    response = np.where(lag >= 0, impulse[np.clip(lag, 0, None)], 0.0)
+    state_from_input = np.empty((2, BLOCK), dtype=np.longdouble)
+    carry = drive.copy()                               # step^(BLOCK - 1 - j) drive, from j = BLOCK - 1 down
+    for j in range(BLOCK - 1, -1, -1):
+        state_from_input[:, j] = carry
+        carry = step @ carry
+    operators = tuple(np.asarray(a, dtype=float) for a in (response, from_state, power, state_from_input))
+    for array in operators:
+        array.flags.writeable = False
+    return operators
+
+
+def sos_gain(sos: np.ndarray, w: float) -> float:
+    """|H(e^{iw})| of the cascade at one normalised angular frequency ``w`` (rad/sample)."""
+    z = np.exp(-1j * w)
+    h = 1.0 + 0j
+    for b0, b1, b2, _, a1, a2 in np.asarray(sos, dtype=float):
+        h *= (b0 + b1 * z + b2 * z * z) / (1.0 + a1 * z + a2 * z * z)
+    return float(abs(h))
