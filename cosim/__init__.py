@@ -54,7 +54,7 @@ _sys.modules[__name__].__class__ = _Package
 
 
 def __getattr__(name):
-    # cosim.learners imports every built-in learner (and SciPy with them): only when asked for
+    # cosim.learners imports every built-in learner: only when asked for
     if name == "learners":
         import importlib
 

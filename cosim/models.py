@@ -25,6 +25,7 @@ import numpy as np
 from scipy.signal import fftconvolve
 
 from .errors import RecipeError
+from .tables import meta
 
 
 @dataclass(frozen=True)
@@ -160,18 +161,14 @@ class NominalModel:
 # --- recipe [model] tables --------------------------------------------------------------------
 
 
-def _meta(unit: str = "", doc: str = "", **checks) -> dict:
-    return {"unit": unit, "doc": doc, **checks}
-
-
 @dataclass(frozen=True)
 class TfSpec:
     """A transfer function num/den, highest power first: in z (``domain = "z"``) or in s, held by
     a zero-order hold at the plant's step (``domain = "s"``)."""
 
-    num: tuple[float, ...] = field(default=(1.0,), metadata=_meta(doc="numerator coefficients, highest power first"))
-    den: tuple[float, ...] = field(default=(1.0,), metadata=_meta(doc="denominator coefficients, highest power first"))
-    domain: typing.Literal["z", "s"] = field(default="z", metadata=_meta(doc="z: discrete; s: continuous, ZOH"))
+    num: tuple[float, ...] = field(default=(1.0,), metadata=meta(doc="numerator coefficients, highest power first"))
+    den: tuple[float, ...] = field(default=(1.0,), metadata=meta(doc="denominator coefficients, highest power first"))
+    domain: typing.Literal["z", "s"] = field(default="z", metadata=meta(doc="z: discrete; s: continuous, ZOH"))
 
     def build(self, dt: float, plant=None, channel: int = 0, base_input=None) -> SisoModel:
         return _tf_model(self, dt)
@@ -203,9 +200,9 @@ class ZpkSpec:
     """Zeros, poles and gain in s, as [re, im] pairs (a complex pair once, with im > 0), realized as
     a cascade of real first- and second-order sections and held by a zero-order hold."""
 
-    zeros: tuple[tuple[float, ...], ...] = field(default=(), metadata=_meta(unit="rad/s", doc="zeros as [re, im]"))
-    poles: tuple[tuple[float, ...], ...] = field(default=(), metadata=_meta(unit="rad/s", doc="poles as [re, im]"))
-    gain: float = field(default=1.0, metadata=_meta(doc="k in k prod(s - z) / prod(s - p)"))
+    zeros: tuple[tuple[float, ...], ...] = field(default=(), metadata=meta(unit="rad/s", doc="zeros as [re, im]"))
+    poles: tuple[tuple[float, ...], ...] = field(default=(), metadata=meta(unit="rad/s", doc="poles as [re, im]"))
+    gain: float = field(default=1.0, metadata=meta(doc="k in k prod(s - z) / prod(s - p)"))
 
     def build(self, dt: float, plant=None, channel: int = 0, base_input=None) -> SisoModel:
         return _zpk_model(self, dt)
@@ -263,13 +260,13 @@ class ArxSpec:
     """ARX(na, nb, nk) identified from the recipe's plant: a PRBS on one input at a time around the
     reference's first sample (each bit held ``hold`` samples), fitted by least squares."""
 
-    na: int = field(default=1, metadata=_meta(doc="poles", ge=0, le=50))
-    nb: int = field(default=1, metadata=_meta(doc="zeros + 1", ge=1, le=50))
-    nk: int = field(default=1, metadata=_meta(doc="input delay in samples", ge=0, le=1000))
-    bits: int = field(default=6, metadata=_meta(doc="PRBS shift-register length", ge=2, le=16))
-    hold: int = field(default=1, metadata=_meta(doc="samples each PRBS bit is held", ge=1, le=10**4))
-    periods: int = field(default=2, metadata=_meta(doc="PRBS repetitions", ge=1, le=1000))
-    amplitude: float = field(default=0.01, metadata=_meta(unit="input unit", doc="PRBS amplitude", gt=0.0))
+    na: int = field(default=1, metadata=meta(doc="poles", ge=0, le=50))
+    nb: int = field(default=1, metadata=meta(doc="zeros + 1", ge=1, le=50))
+    nk: int = field(default=1, metadata=meta(doc="input delay in samples", ge=0, le=1000))
+    bits: int = field(default=6, metadata=meta(doc="PRBS shift-register length", ge=2, le=16))
+    hold: int = field(default=1, metadata=meta(doc="samples each PRBS bit is held", ge=1, le=10**4))
+    periods: int = field(default=2, metadata=meta(doc="PRBS repetitions", ge=1, le=1000))
+    amplitude: float = field(default=0.01, metadata=meta(unit="input unit", doc="PRBS amplitude", gt=0.0))
 
     def build(self, dt: float, plant=None, channel: int = 0, base_input=None) -> SisoModel:
         from .identify import experiment, fit_arx, prbs
@@ -291,9 +288,9 @@ class ArxSpec:
 class ImpulseSpec:
     """The first ``length`` Markov parameters measured on the plant (an FIR model)."""
 
-    length: int = field(default=64, metadata=_meta(doc="number of Markov parameters (a dense state of length - 1)",
+    length: int = field(default=64, metadata=meta(doc="number of Markov parameters (a dense state of length - 1)",
                                                    ge=1, le=4096))
-    amplitude: float = field(default=0.01, metadata=_meta(unit="input unit", doc="impulse height", gt=0.0))
+    amplitude: float = field(default=0.01, metadata=meta(unit="input unit", doc="impulse height", gt=0.0))
 
     def build(self, dt: float, plant=None, channel: int = 0, base_input=None) -> SisoModel:
         from .identify import impulse_response

@@ -9,7 +9,6 @@ what was expected and what was found.  The format is documented key by key in re
 from __future__ import annotations
 
 import dataclasses
-import math
 import tomllib
 import types
 import typing
@@ -17,183 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .errors import RecipeError, did_you_mean
-
-
-def _meta(unit: str = "", doc: str = "", **checks) -> dict:
-    return {"unit": unit, "doc": doc, **checks}
-
-
-# --- generic table checking ---------------------------------------------------------------------
-
-
-#: Every whole number in a recipe fits a signed 64-bit integer (numpy, Parquet and FMI 3's Int64 hold
-#: it); fields bound themselves more tightly with ``le``/``ge`` metadata.
-INT_MIN, INT_MAX = -(2**63), 2**63 - 1
-
-
-def _number_text(value) -> str:
-    """A number as a message shows it: a 400-digit integer as 1e+400, not 400 digits (or a ValueError
-    from Python's limit on converting huge integers to text)."""
-    if isinstance(value, int) and not isinstance(value, bool) and abs(value) >= 10**16:
-        digits = int(value.bit_length() * 0.30103)
-        try:
-            return f"{float(value):.6g}"
-        except OverflowError:
-            return f"{'-' if value < 0 else ''}~1e+{digits}"
-    return repr(value)
-
-
-def _describe(value) -> str:
-    if isinstance(value, str):
-        return f"the string {value!r}"
-    if isinstance(value, bool):
-        return f"the boolean {str(value).lower()}"
-    if isinstance(value, dict):
-        return "a table"
-    if isinstance(value, list):
-        return f"a list of {len(value)}"
-    if isinstance(value, (int, float)):
-        return _number_text(value)
-    return f"{type(value).__name__} {str(value)!r}"
-
-
-def _convert(value, hint, where: str, meta: dict | None = None):
-    """Check ``value`` against the type hint ``hint``; return it converted (lists become tuples).
-
-    Every number is checked here, wherever it sits (a key, a list entry, a table value): a float must
-    be finite unless the field's metadata says ``allow_inf`` (NaN never is), and a whole number must
-    fit 64 bits.  ``meta`` is the field's metadata."""
-    meta = meta or {}
-    origin = typing.get_origin(hint)
-    if origin in (typing.Union, types.UnionType):
-        options = typing.get_args(hint)
-        if value is None and type(None) in options:
-            return None
-        errors = []
-        for option in options:
-            if option is type(None):
-                continue
-            try:
-                return _convert(value, option, where, meta)
-            except RecipeError as exc:
-                errors.append(exc)
-        # a value of the right kind but out of range says so, rather than "expected a number or a list"
-        for option, exc in zip([o for o in options if o is not type(None)], errors):
-            if _kind_matches(value, option):
-                raise exc
-        names = " or ".join(_type_name(o) for o in options if o is not type(None))
-        raise RecipeError(f"{where}: expected {names} but was {_describe(value)}")
-    if origin is typing.Literal:
-        choices = typing.get_args(hint)
-        if isinstance(value, (list, dict)) or value not in choices:
-            hint_text = did_you_mean(str(value), [str(c) for c in choices]) if isinstance(value, str) else ""
-            raise RecipeError(f"{where}: expected one of {', '.join(repr(c) for c in choices)} but was "
-                              f"{_describe(value)}{hint_text}")
-        return value
-    if origin is tuple:
-        inner = typing.get_args(hint)[0]
-        if not isinstance(value, list):
-            raise RecipeError(f"{where}: expected {_type_name(hint)} but was {_describe(value)}")
-        return tuple(_convert(v, inner, f"{where}[{i}]", meta) for i, v in enumerate(value))
-    if hint is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise RecipeError(f"{where}: expected a number but was {_describe(value)}")
-        try:
-            number = float(value)
-        except OverflowError:
-            raise RecipeError(f"{where}: expected a finite number but was {_describe(value)} (beyond the "
-                              "largest double, ~1.8e308)") from None
-        if math.isnan(number) or (math.isinf(number) and not meta.get("allow_inf")):
-            raise RecipeError(f"{where}: expected a finite number but was {number}")
-        return number
-    if hint is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise RecipeError(f"{where}: expected a whole number but was {_describe(value)}")
-        if not INT_MIN <= value <= INT_MAX:
-            raise RecipeError(f"{where}: expected a whole number that fits 64 bits (|n| < 2^63) but was "
-                              f"{_describe(value)}")
-        return value
-    if hint is bool:
-        if not isinstance(value, bool):
-            raise RecipeError(f"{where}: expected true or false but was {_describe(value)}")
-        return value
-    if hint is str:
-        if not isinstance(value, str):
-            raise RecipeError(f"{where}: expected a string but was {_describe(value)}")
-        if "\x00" in value:   # a NUL ends a C string: no file name, variable or label may hold one
-            raise RecipeError(f"{where}: expected a string without NUL characters but was {value!r}")
-        return value
-    if hint is dict or origin is dict:
-        if not isinstance(value, dict):
-            raise RecipeError(f"{where}: expected a table but was {_describe(value)}")
-        args = typing.get_args(hint)
-        if len(args) == 2 and args[1] is not object:
-            return {k: _convert(v, args[1], f"{where}.{k}", meta) for k, v in value.items()}
-        return dict(value)
-    raise TypeError(f"unsupported recipe field type {hint!r}")
-
-
-def _kind_matches(value, hint) -> bool:
-    """Whether ``value`` is of the kind ``hint`` asks for (before any range check)."""
-    if isinstance(value, bool):
-        return hint is bool
-    if hint is float:
-        return isinstance(value, (int, float))
-    if hint is int:
-        return isinstance(value, int)
-    if typing.get_origin(hint) is tuple:
-        return isinstance(value, list)
-    return False
-
-
-def _type_name(hint) -> str:
-    origin = typing.get_origin(hint)
-    if origin is tuple:
-        inner = typing.get_args(hint)[0]
-        return "a list of " + {float: "numbers", int: "whole numbers", str: "strings", bool: "booleans"}.get(
-            inner, _type_name(inner))
-    if origin is typing.Literal:
-        return "one of " + ", ".join(repr(c) for c in typing.get_args(hint))
-    if origin is dict:
-        return "a table"
-    return {float: "a number", int: "a whole number", bool: "true or false", str: "a string",
-            dict: "a table"}.get(hint, str(hint))
-
-
-def _check_bounds(value, meta: dict, where: str) -> None:
-    values = value if isinstance(value, tuple) else (value,)
-    for v in values:
-        if not isinstance(v, (int, float)) or isinstance(v, bool):
-            continue
-        for key, op, ok in (("gt", ">", lambda a, b: a > b), ("ge", ">=", lambda a, b: a >= b),
-                            ("lt", "<", lambda a, b: a < b), ("le", "<=", lambda a, b: a <= b)):
-            if key in meta and not ok(v, meta[key]):
-                raise RecipeError(f"{where}: expected a value {op} {_number_text(meta[key])} but was "
-                                  f"{_number_text(v)}{meta.get('why', '')}")
-
-
-def parse_table(cls, raw: dict, where: str, *, ignore: tuple[str, ...] = ()):
-    """Build the frozen dataclass ``cls`` from the TOML table ``raw``; ``where`` prefixes errors."""
-    if not isinstance(raw, dict):
-        raise RecipeError(f"{where}: expected a table but was {_describe(raw)}")
-    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
-    hints = typing.get_type_hints(cls)
-    for key in raw:
-        if key not in fields and key not in ignore:
-            raise RecipeError(f"{where}: unknown key '{key}'{did_you_mean(key, fields)}; "
-                              f"known keys are: {', '.join(fields)}")
-    values = {}
-    for name, f in fields.items():
-        key_where = f"{where} {name}"
-        if name not in raw:
-            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
-                doc = f.metadata.get("doc")
-                raise RecipeError(f"{where}: missing key '{name}'" + (f" ({doc})" if doc else ""))
-            continue
-        value = _convert(raw[name], hints[name], key_where, f.metadata)
-        _check_bounds(value, f.metadata, key_where)
-        values[name] = value
-    return cls(**values)
+from .tables import check_bounds, convert, describe, meta, type_name, parse_table
 
 
 # --- the sections -------------------------------------------------------------------------------
@@ -201,52 +24,52 @@ def parse_table(cls, raw: dict, where: str, *, ignore: tuple[str, ...] = ()):
 
 @dataclass(frozen=True)
 class RunSection:
-    name: str = field(default="", metadata=_meta(doc="name of the run (default: the recipe's file name)"))
-    trials: int = field(default=10, metadata=_meta(
+    name: str = field(default="", metadata=meta(doc="name of the run (default: the recipe's file name)"))
+    trials: int = field(default=10, metadata=meta(
         doc="number of trials (iterations) k = 0 .. trials-1; a run whose trials x samples x channels would not fit "
             "the memory budget (COSIM_MEMORY_BUDGET, default 4 GiB for one trial's arrays) or the disk budget "
             "(COSIM_DISK_BUDGET, default 20 GiB, and the free space) is refused before it starts", ge=1))
-    seed: int = field(default=0, metadata=_meta(doc="seed of every random choice of the run", ge=0))
-    output: str = field(default="", metadata=_meta(doc="output folder (default: runs/<name>), relative to "
+    seed: int = field(default=0, metadata=meta(doc="seed of every random choice of the run", ge=0))
+    output: str = field(default="", metadata=meta(doc="output folder (default: runs/<name>), relative to "
                                                        "the current directory"))
-    divergence_factor: float = field(default=10.0, metadata=_meta(
+    divergence_factor: float = field(default=10.0, metadata=meta(
         doc="stop when the learning error's RMS exceeds this multiple of trial 0's (inf: never; a non-finite "
             "error always stops)", gt=1.0, allow_inf=True))
-    tolerance: float = field(default=0.0, metadata=_meta(
+    tolerance: float = field(default=0.0, metadata=meta(
         unit="output unit", doc="stop early once the controlled error's RMS is at most this (0: never)", ge=0.0))
 
 
 @dataclass(frozen=True)
 class PlantSection:
-    fmu: str = field(metadata=_meta(doc="a bundled plant name or a path to a .fmu file (relative to the recipe)"))
-    fmi_version: int | None = field(default=None, metadata=_meta(doc="2 or 3: which build of a bundled plant",
+    fmu: str = field(metadata=meta(doc="a bundled plant name or a path to a .fmu file (relative to the recipe)"))
+    fmi_version: int | None = field(default=None, metadata=meta(doc="2 or 3: which build of a bundled plant",
                                                                   ge=2, le=3))
-    step: float | None = field(default=None, metadata=_meta(unit="s", doc="communication step (default: the "
+    step: float | None = field(default=None, metadata=meta(unit="s", doc="communication step (default: the "
                                                                          "FMU's default experiment)", gt=0.0))
-    ilc_input: tuple[str, ...] | None = field(default=None, metadata=_meta(doc="FMU inputs that receive the "
+    ilc_input: tuple[str, ...] | None = field(default=None, metadata=meta(doc="FMU inputs that receive the "
                                                                                "ILC signal"))
-    measured: tuple[str, ...] | None = field(default=None, metadata=_meta(doc="FMU outputs that are measured"))
-    controlled: tuple[str, ...] | None = field(default=None, metadata=_meta(doc="FMU outputs that are "
+    measured: tuple[str, ...] | None = field(default=None, metadata=meta(doc="FMU outputs that are measured"))
+    controlled: tuple[str, ...] | None = field(default=None, metadata=meta(doc="FMU outputs that are "
                                                                                 "controlled"))
-    ilc_enters: typing.Literal["reference", "input"] = field(default="reference", metadata=_meta(
+    ilc_enters: typing.Literal["reference", "input"] = field(default="reference", metadata=meta(
         doc="'reference': the FMU input is r + u_k; 'input': the FMU input is u_k itself"))
-    learn_from: typing.Literal["measured", "controlled"] = field(default="measured", metadata=_meta(
+    learn_from: typing.Literal["measured", "controlled"] = field(default="measured", metadata=meta(
         doc="error the learner sees: r - y (measured) or r - z (controlled, simulation only)"))
-    parameters: dict = field(default_factory=dict, metadata=_meta(
+    parameters: dict = field(default_factory=dict, metadata=meta(
         doc="FMU parameters by name; an FMI 3 array whole, as a flat row-major list or a nested list of its shape "
             "(A = [[0.0, 1.0], [-4.0, -2.0]]), or by element with zero-based indices (\"A[1,0]\" = -4.0); "
             "structural parameters (array sizes) are set first, in configuration mode"))
-    isolate: typing.Literal["auto", "always", "never"] = field(default="auto", metadata=_meta(
+    isolate: typing.Literal["auto", "always", "never"] = field(default="auto", metadata=meta(
         doc="run the FMU in a child process, so a native crash ends the run cleanly: 'auto' for FMUs not built "
             "by cosim"))
-    units: dict[str, str] = field(default_factory=dict, metadata=_meta(
+    units: dict[str, str] = field(default_factory=dict, metadata=meta(
         doc="the unit expected of a variable, by name (e.g. { arm_angle = \"rad\" }); a mismatch is an error, a "
             "variable the FMU gives no unit takes this one (noted in summary.json)"))
-    accept_step: bool = field(default=False, metadata=_meta(
+    accept_step: bool = field(default=False, metadata=meta(
         doc="run at [plant] step even where the FMU advises against it: no warning for a step off its "
             "fixedInternalStepSize grid (FMI 3.0 makes that grid advice), no refusal of a step other than the "
             "only one an FMU without variable steps declares"))
-    timeout: float | None = field(default=None, metadata=_meta(
+    timeout: float | None = field(default=None, metadata=meta(
         unit="s", doc="wall-clock limit of opening an isolated FMU and of each of its trials; past it the FMU's "
                       "process is killed and the run fails (exit 4). Default: 60 s for opening and the first trial, "
                       "then max(10 s, 20 x the first trial's time)", gt=0.0))
@@ -254,8 +77,8 @@ class PlantSection:
 
 @dataclass(frozen=True)
 class ReferenceSection:
-    samples: int | None = field(default=None, metadata=_meta(doc="N, samples per trial", ge=2, le=10**8))
-    duration: float | None = field(default=None, metadata=_meta(unit="s", doc="trial length; N = duration/h + 1 "
+    samples: int | None = field(default=None, metadata=meta(doc="N, samples per trial", ge=2, le=10**8))
+    duration: float | None = field(default=None, metadata=meta(unit="s", doc="trial length; N = duration/h + 1 "
                                                                 "(at most 1e8 samples)", gt=0.0))
     channels: tuple[object, ...] = ()   # one generator per channel, filled by parse_recipe
 
@@ -275,14 +98,14 @@ class LearnerSection:
 
 @dataclass(frozen=True)
 class LogSection:
-    rerun: bool = field(default=True, metadata=_meta(doc="write run.rrd"))
-    signals: tuple[str, ...] = field(default=("r", "y", "z", "u", "e"), metadata=_meta(
+    rerun: bool = field(default=True, metadata=meta(doc="write run.rrd"))
+    signals: tuple[str, ...] = field(default=("r", "y", "z", "u", "e"), metadata=meta(
         doc="per-trial signals to log to rerun: any of r, y, z, u, e"))
-    error_map: bool = field(default=True, metadata=_meta(doc="log log10|e| over (iteration x time)"))
-    path3d: tuple[str, ...] = field(default=(), metadata=_meta(
+    error_map: bool = field(default=True, metadata=meta(doc="log log10|e| over (iteration x time)"))
+    path3d: tuple[str, ...] = field(default=(), metadata=meta(
         doc="three FMU outputs (x, y, z) drawn in rerun as a 3-D path, desired vs trial k; empty: the "
             "controlled (or measured) outputs named *x, *y, *z in m, if any"))
-    plot: bool = field(default=True, metadata=_meta(doc="write errors.png"))
+    plot: bool = field(default=True, metadata=meta(doc="write errors.png"))
 
 
 @dataclass(frozen=True)
@@ -291,9 +114,36 @@ class EvaluateSection:
     learning (cosim.loop.evaluate_transfer)."""
 
     reference: ReferenceSection
-    step: float | None = field(default=None, metadata=_meta(
+    step: float | None = field(default=None, metadata=meta(
         unit="s", doc="the sample time the new reference is meant for; must be the plant's step (the learned "
                       "feedforward is in samples of it)", gt=0.0))
+
+
+#: Monte-Carlo runs per point at most (each is a row per trial in the job files, and a task to schedule).
+MAX_RUNS = 10**6
+
+
+@dataclass(frozen=True)
+class SweepSection:
+    runs: int = field(default=1, metadata=meta(doc="Monte-Carlo runs per point", ge=1, le=MAX_RUNS))
+    time: float | None = field(default=None, metadata={
+        "unit": "s", "doc": "when E{eps(t)} and its variance are evaluated (default: the middle of the trial)",
+        "ge": 0.0})
+    cases: tuple[dict, ...] = field(default=(), metadata={
+        "doc": "named variants: tables of 'label' and dotted recipe keys (or whole sections) to override"})
+    grid: dict = field(default_factory=dict, metadata={"doc": "dotted recipe key = [values]: the Cartesian product"})
+
+
+def parse_sweep(raw: dict, where: str) -> SweepSection:
+    """The ``[sweep]`` table (read by ``cosim sweep``; cosim.sweep runs it)."""
+    section = parse_table(SweepSection, raw, where)
+    for i, case in enumerate(section.cases):
+        if not isinstance(case, dict):
+            raise RecipeError(f"{where} cases[{i}]: expected a table but was {case!r}")
+    for key, values in section.grid.items():
+        if not isinstance(values, list) or not values:
+            raise RecipeError(f"{where} grid.{key}: expected a non-empty list of values but was {values!r}")
+    return section
 
 
 @dataclass(frozen=True)
@@ -307,7 +157,7 @@ class Recipe:
     log: LogSection
     model: ModelSection | None = None
     disturbance: object = None      # a cosim.disturbance.DisturbanceSection, when the recipe has one
-    sweep: object = None            # a cosim.sweep.SweepSection, when the recipe has one
+    sweep: SweepSection | None = None
     evaluate: EvaluateSection | None = None
 
     @property
@@ -323,7 +173,7 @@ def _parse_reference(raw: dict, where: str) -> ReferenceSection:
     from .references import REFERENCES
 
     if not isinstance(raw, dict):
-        raise RecipeError(f"{where}: expected a table but was {_describe(raw)}")
+        raise RecipeError(f"{where}: expected a table but was {describe(raw)}")
     length = {k: raw[k] for k in ("samples", "duration") if k in raw}
     section = parse_table(ReferenceSection, length, where)
     if (section.samples is None) == (section.duration is None):
@@ -336,11 +186,11 @@ def _parse_reference(raw: dict, where: str) -> ReferenceSection:
 def _parse_kinds(raw: dict, where: str, kinds: dict, what: str) -> tuple:
     """One spec, or ``channels = [...]`` of specs, each a ``kind`` from ``kinds`` and its keys."""
     if not isinstance(raw, dict):
-        raise RecipeError(f"{where}: expected a table but was {_describe(raw)}")
+        raise RecipeError(f"{where}: expected a table but was {describe(raw)}")
     if "channels" in raw:
         specs = raw["channels"]
         if not isinstance(specs, list) or not specs or not all(isinstance(s, dict) for s in specs):
-            raise RecipeError(f"{where} channels: expected a non-empty list of tables but was {_describe(specs)}")
+            raise RecipeError(f"{where} channels: expected a non-empty list of tables but was {describe(specs)}")
         if set(raw) - {"channels"}:
             key = sorted(set(raw) - {"channels"})[0]
             raise RecipeError(f"{where}: key '{key}' belongs inside each entry of channels")
@@ -353,7 +203,7 @@ def _parse_kinds(raw: dict, where: str, kinds: dict, what: str) -> tuple:
         if kind is None:
             raise RecipeError(f"{label}: missing key 'kind' (one of {', '.join(kinds)})")
         if not isinstance(kind, str):
-            raise RecipeError(f"{label} kind: expected a string (one of {', '.join(kinds)}) but was {_describe(kind)}")
+            raise RecipeError(f"{label} kind: expected a string (one of {', '.join(kinds)}) but was {describe(kind)}")
         if kind not in kinds:
             raise RecipeError(f"{label} kind: unknown {what} '{kind}'{did_you_mean(str(kind), kinds)}; "
                               f"known kinds are: {', '.join(kinds)}")
@@ -365,11 +215,11 @@ def _parse_learner(raw: dict, where: str) -> LearnerSection:
     from .learners import learner_class
 
     if not isinstance(raw, dict):
-        raise RecipeError(f"{where}: expected a table but was {_describe(raw)}")
+        raise RecipeError(f"{where}: expected a table but was {describe(raw)}")
     kind = raw.get("kind")
     if not isinstance(kind, str):
         raise RecipeError(f"{where}: missing key 'kind' (the learner's registered name)" if kind is None else
-                          f"{where} kind: expected a string but was {_describe(kind)}")
+                          f"{where} kind: expected a string but was {describe(kind)}")
     cls = learner_class(kind, where=f"{where} kind")
     params = parse_table(cls.Params, {k: v for k, v in raw.items() if k != "kind"}, f"{where} ({kind})")
     return LearnerSection(kind=kind, params=params)
@@ -423,8 +273,6 @@ def recipe_from_dict(raw: dict, path: Path) -> Recipe:
     disturbance = _parse_disturbance(raw["disturbance"], f"{label}: [disturbance]") if "disturbance" in raw else None
     sweep = None
     if "sweep" in raw:
-        from .sweep import parse_sweep
-
         sweep = parse_sweep(raw["sweep"], f"{label}: [sweep]")
     evaluate = _parse_evaluate(raw["evaluate"], f"{label}: [evaluate]") if "evaluate" in raw else None
     return Recipe(path=path, raw=raw, run=run, plant=plant, reference=reference, learner=learner, log=log,
@@ -434,11 +282,11 @@ def recipe_from_dict(raw: dict, path: Path) -> Recipe:
 def _parse_evaluate(raw: dict, where: str) -> EvaluateSection:
     """[evaluate]: a reference in the form of [reference], and optionally the ``step`` it is meant for."""
     if not isinstance(raw, dict):
-        raise RecipeError(f"{where}: expected a table but was {_describe(raw)}")
+        raise RecipeError(f"{where}: expected a table but was {describe(raw)}")
     step = None
     if "step" in raw:
-        step = _convert(raw["step"], float, f"{where} step")
-        _check_bounds(step, {"gt": 0.0}, f"{where} step")
+        step = convert(raw["step"], float, f"{where} step")
+        check_bounds(step, {"gt": 0.0}, f"{where} step")
     reference = _parse_reference({k: v for k, v in raw.items() if k != "step"}, where)
     return EvaluateSection(reference=reference, step=step)
 
@@ -447,7 +295,7 @@ def _parse_disturbance(raw: dict, where: str):
     from .disturbance import DisturbanceSection, NoiseSpec
 
     if not isinstance(raw, dict):
-        raise RecipeError(f"{where}: expected a table but was {_describe(raw)}")
+        raise RecipeError(f"{where}: expected a table but was {describe(raw)}")
     known = ("load", "measurement", "repeating", "load_on_measured")
     values = {}
     for key, value in raw.items():
@@ -455,7 +303,7 @@ def _parse_disturbance(raw: dict, where: str):
             raise RecipeError(f"{where}: unknown key '{key}'{did_you_mean(key, known)}; known keys are: "
                               f"{', '.join(known)}")
         if key == "load_on_measured":
-            values[key] = _convert(value, bool, f"{where} {key}")
+            values[key] = convert(value, bool, f"{where} {key}")
         else:
             values[key] = parse_table(NoiseSpec, value, f"{where} {key}")
     return DisturbanceSection(**values)
@@ -538,8 +386,8 @@ def _table(cls) -> list[str]:
     for f in dataclasses.fields(cls):
         if not f.init or f.name in ("channels", "reference"):
             continue
-        kind = " or ".join(_type_name(a) for a in typing.get_args(hints[f.name]) if a is not type(None)) \
-            if typing.get_origin(hints[f.name]) in (typing.Union, types.UnionType) else _type_name(hints[f.name])
+        kind = " or ".join(type_name(a) for a in typing.get_args(hints[f.name]) if a is not type(None)) \
+            if typing.get_origin(hints[f.name]) in (typing.Union, types.UnionType) else type_name(hints[f.name])
         bounds = ", ".join(f"{op} {f.metadata[k]:g}" for k, op in (("gt", ">"), ("ge", "≥"), ("lt", "<"), ("le", "≤"))
                           if k in f.metadata)
         if f.metadata.get("allow_inf"):
@@ -585,8 +433,6 @@ def reference_markdown() -> str:
             "`[reference]` is (`samples` or `duration`, one generator or `channels = [...]`), plus:", "",
             *_table(EvaluateSection), ""]
     out += ["### `[log]`", "", *_table(LogSection), ""]
-    from .sweep import SweepSection
-
     out += ["### `[sweep]`", "", "Read by `cosim sweep` only (see its `--runs`, `--grid`, `--workers`, `--scheduler`).",
             "", *_table(SweepSection), ""]
     return "\n".join(out)

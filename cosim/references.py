@@ -20,16 +20,12 @@ import numpy as np
 from . import iir
 from .errors import RecipeError
 from .filters import MAX_FILTER_ORDER, checked_butterworth
+from .motion import minimum_jerk, minimum_jerk_ramp
+from .robot import MoveL
 
 
 def _doc(unit: str, text: str, **checks) -> dict:
     return {"unit": unit, "doc": text, **checks}
-
-
-def minimum_jerk(s: np.ndarray) -> np.ndarray:
-    """The quintic 10 s^3 - 15 s^4 + 6 s^5 on s in [0, 1]: rest to rest, continuous acceleration."""
-    s = np.clip(s, 0.0, 1.0)
-    return s**3 * (10.0 - 15.0 * s + 6.0 * s**2)
 
 
 @dataclass(frozen=True)
@@ -203,13 +199,6 @@ def read_csv_column(path: Path, column: int) -> np.ndarray:
     return values
 
 
-def _smooth_ramp(s: np.ndarray) -> np.ndarray:
-    """The integral of :func:`minimum_jerk` from 0 to s: 0 before 0, s^4 (2.5 - 3 s + s^2) on [0, 1],
-    s - 1/2 after 1 -- the position of a rest-to-constant-speed start with continuous acceleration."""
-    c = np.clip(s, 0.0, 1.0)
-    return np.where(s > 1.0, s - 0.5, c**4 * (2.5 - 3.0 * c + c**2))
-
-
 @dataclass(frozen=True)
 class PickAndPlace:
     """Ratcliffe et al.'s synchronising pick and place on the gantry (Fig. 2, missing from the text: our design).
@@ -266,7 +255,7 @@ class PickAndPlace:
         T, accel = self.ramp_time, self.sync_start - self.ramp_time
         travel = self.conveyor_speed * (self.ramp_time + self.sync_time)
         back = sync_end + self.ramp_time
-        x = (self.conveyor_speed * T * (_smooth_ramp((t - accel) / T) - _smooth_ramp((t - sync_end) / T))
+        x = (self.conveyor_speed * T * (minimum_jerk_ramp((t - accel) / T) - minimum_jerk_ramp((t - sync_end) / T))
              - travel * minimum_jerk((t - back) / (self.end - back)))
         return np.column_stack([x, y, z])
 
@@ -277,8 +266,5 @@ REFERENCES: dict[str, type] = {
     "point_to_point": PointToPoint,
     "csv": CsvReference,
     "pick_and_place": PickAndPlace,
+    "movel": MoveL,           # the robot's program, with its kinematics (cosim.robot)
 }
-
-from .robot import MoveL  # noqa: E402  (the robot's program needs its kinematics)
-
-REFERENCES["movel"] = MoveL

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import RecipeError
+from .motion import minimum_jerk_ramp
 
 
 @dataclass(frozen=True)
@@ -97,8 +98,6 @@ def _line(a, b, samples_per_metre):
 def path_along_time(path: np.ndarray, t: np.ndarray, speed: float, accel_time: float, start: float) -> np.ndarray:
     """Positions on ``path`` at times ``t``: rest until ``start``, a smooth ramp to ``speed`` over
     ``accel_time``, constant speed, a mirrored ramp down to rest at the end of the path."""
-    from .references import minimum_jerk
-
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
     length = arc[-1]
     ramp_distance = 0.5 * speed * accel_time     # a rest-to-speed minimum-jerk speed ramp covers v T / 2
@@ -110,18 +109,12 @@ def path_along_time(path: np.ndarray, t: np.ndarray, speed: float, accel_time: f
 
     def distance(tau):
         # integral of the speed profile v(tau) = speed * (mj(tau/T) - mj((tau - T - cruise)/T))
-        return speed * (_mj_integral(tau, accel_time) - _mj_integral(tau - accel_time - cruise, accel_time))
+        return speed * accel_time * (minimum_jerk_ramp(tau / accel_time)
+                                     - minimum_jerk_ramp((tau - accel_time - cruise) / accel_time))
 
     tau = np.clip(t - start, 0.0, total)
     s = np.clip(distance(tau), 0.0, length)
     return np.column_stack([np.interp(s, arc, path[:, i]) for i in range(path.shape[1])])
-
-
-def _mj_integral(tau, T):
-    """integral_0^tau of minimum_jerk(s/T) ds."""
-    x = np.clip(tau / T, 0.0, 1.0)
-    inside = T * (2.5 * x**4 - 3 * x**5 + x**6)
-    return np.where(tau > T, 0.5 * T + (tau - T), inside)
 
 
 @dataclass(frozen=True)

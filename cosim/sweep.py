@@ -23,41 +23,16 @@ import math
 import os
 import re
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from .errors import CosimError, FmuFailure, RecipeError, ResultsError
+from .recipe import MAX_RUNS, SweepSection
 
 
-#: Monte-Carlo runs per point at most (each is a row per trial in the job files, and a task to schedule).
-MAX_RUNS = 10**6
 MAX_WORKERS = 1024
-
-
-@dataclass(frozen=True)
-class SweepSection:
-    runs: int = field(default=1, metadata={"doc": "Monte-Carlo runs per point", "ge": 1, "le": MAX_RUNS})
-    time: float | None = field(default=None, metadata={
-        "unit": "s", "doc": "when E{eps(t)} and its variance are evaluated (default: the middle of the trial)",
-        "ge": 0.0})
-    cases: tuple[dict, ...] = field(default=(), metadata={
-        "doc": "named variants: tables of 'label' and dotted recipe keys (or whole sections) to override"})
-    grid: dict = field(default_factory=dict, metadata={"doc": "dotted recipe key = [values]: the Cartesian product"})
-
-
-def parse_sweep(raw: dict, where: str) -> SweepSection:
-    from .recipe import parse_table
-
-    section = parse_table(SweepSection, raw, where)
-    for i, case in enumerate(section.cases):
-        if not isinstance(case, dict):
-            raise RecipeError(f"{where} cases[{i}]: expected a table but was {case!r}")
-    for key, values in section.grid.items():
-        if not isinstance(values, list) or not values:
-            raise RecipeError(f"{where} grid.{key}: expected a non-empty list of values but was {values!r}")
-    return section
 
 
 @dataclass(frozen=True)

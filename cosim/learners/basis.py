@@ -9,7 +9,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import RecipeError
-from . import Problem, register
+from .protocol import Problem
+from .registry import register
 from .gradient import _model
 
 #: the reference's derivatives a basis may use, by name, and their order

@@ -8,7 +8,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import CosimError, RecipeError
-from . import Problem, initial_input, per_channel, register
+from .protocol import Problem, initial_input, per_channel
+from .registry import register
 
 #: OSQP's settings.  ADMM runs to 1e-7; the active set of its iterate is then refined by
 #: primal-dual active-set steps on the sparse KKT system until the KKT conditions hold, which gives the

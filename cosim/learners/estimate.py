@@ -8,7 +8,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import CosimError, RecipeError
-from . import LearningOperator, Problem, initial_input, q_filter, register
+from .operators import LearningOperator, q_filter
+from .protocol import Problem, initial_input
+from .registry import register
 
 
 @register

@@ -15,7 +15,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import RecipeError
-from . import Problem, initial_input, register
+from .protocol import Problem, initial_input
+from .registry import register
 
 
 def _model(problem: Problem, name: str):

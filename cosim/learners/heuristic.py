@@ -8,7 +8,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..filters import shift_ahead, zero_phase_lowpass
-from . import Problem, initial_input, per_channel, q_response, register
+from .operators import q_response
+from .protocol import Problem, initial_input, per_channel
+from .registry import register
 
 
 @register

@@ -7,7 +7,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import LearningOperator, Problem, initial_input, q_filter, q_response, register
+from .operators import LearningOperator, q_filter, q_response
+from .protocol import Problem, initial_input
+from .registry import register
 
 
 @register

@@ -7,7 +7,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import Problem, initial_input, per_channel, q_filter, q_response, register
+from .operators import q_filter, q_response
+from .protocol import Problem, initial_input, per_channel
+from .registry import register
 
 #: What each of an iteration's three trials is (trial k is ``ROLES[k % 3]``).
 ROLES = ("current", "mean", "perturbed")

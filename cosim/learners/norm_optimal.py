@@ -9,7 +9,8 @@ import numpy as np
 
 from .. import native
 from ..errors import RecipeError
-from . import Problem, initial_input, per_channel, register
+from .protocol import Problem, initial_input, per_channel
+from .registry import register
 
 
 class _Channel:

@@ -21,7 +21,8 @@ def cho_solve(factor, b):
     from scipy.linalg import cho_solve as solve
 
     return solve(factor, b)
-from . import Problem, initial_input, per_channel, register
+from .protocol import Problem, initial_input, per_channel
+from .registry import register
 
 
 class _LiftedQuadratic:

@@ -9,7 +9,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import LearningOperator, Problem, initial_input, q_filter, q_response, register
+from .operators import LearningOperator, q_filter, q_response
+from .protocol import Problem, initial_input
+from .registry import register
 
 _EDGES = typing.Literal["steady", "even", "odd", "zero"]
 _EDGES_DOC = ("how the zero-phase Q starts and ends the trial: 'steady' (at rest at the edge values), 'even' or "
