@@ -130,9 +130,7 @@ def zero_phase_lowpass(x: np.ndarray, order: int, cutoff: float, edges: str = "s
         x = x[:, None]
     sos = butterworth_sos(order, cutoff)
     if edges in ("even", "odd"):
-        from scipy import signal
-
-        out = signal.sosfiltfilt(sos, x, axis=0, padtype=edges)
+        out = _reflected_filtfilt(sos, x, edges)
     elif edges == "zero":
         out = iir.sosfilt(sos, iir.sosfilt(sos, x)[::-1])[::-1]
     elif edges == "steady":
@@ -142,6 +140,26 @@ def zero_phase_lowpass(x: np.ndarray, order: int, cutoff: float, edges: str = "s
     else:
         raise ValueError(f"edges must be one of {', '.join(EDGES)} but was {edges!r}")
     return out[:, 0] if squeeze else out
+
+
+def _reflected_filtfilt(sos: np.ndarray, x: np.ndarray, padtype: str) -> np.ndarray:
+    """``scipy.signal.sosfiltfilt(sos, x, axis=0, padtype=padtype)``: the trial extended at both ends by
+    its reflection (``"even"``) or its point reflection about the end values (``"odd"``) over three
+    times the filter's length, each pass started in the steady state of its first value, the
+    extension cut off again."""
+    taps = 2 * len(sos) + 1 - min(int((sos[:, 2] == 0).sum()), int((sos[:, 5] == 0).sum()))
+    pad = 3 * taps
+    if len(x) <= pad:
+        raise ValueError(f"the trial has {len(x)} samples, too few for {padtype} padding of {pad} samples "
+                         f"(a Butterworth of order {2 * len(sos) - int((sos[:, 2] == 0).sum())})")
+    head, tail = x[pad:0:-1], x[-2:-(pad + 2):-1]
+    if padtype == "odd":
+        head, tail = 2 * x[0] - head, 2 * x[-1] - tail
+    extended = np.concatenate([head, x, tail])
+    zi = iir.sosfilt_zi(sos)[:, :, None]
+    forward = iir.sosfilt(sos, extended, zi=zi * extended[0])
+    backward = iir.sosfilt(sos, forward[::-1], zi=zi * forward[-1])[::-1]
+    return backward[pad:-pad]
 
 
 def stable_inverse(e: np.ndarray, model) -> np.ndarray:
@@ -173,9 +191,12 @@ class StableInverse:
         self.gain = num[0] / den[0]
 
     def __call__(self, e: np.ndarray) -> np.ndarray:
+        x = shift_ahead(np.asarray(e, dtype=float), self.delay)
+        if len(self.causal_den) == 1 and not len(self.unstable):
+            # a model without zeros has an FIR inverse (its denominator): a convolution, no recursion
+            return np.convolve(x, self.causal_num / self.causal_den[0])[:len(x)] / self.gain
         from scipy import signal
 
-        x = shift_ahead(np.asarray(e, dtype=float), self.delay)
         y = signal.lfilter(self.causal_num, self.causal_den, x)
         if len(self.unstable):
             y = y.astype(complex)
@@ -185,10 +206,17 @@ class StableInverse:
 
 
 def _polynomials(model) -> tuple[np.ndarray, np.ndarray]:
-    """num, den in z (highest power first) of a SisoModel, leading zeros of num removed."""
-    tf = model.transfer_function()
-    num = np.atleast_1d(np.squeeze(tf.num[0][0])).astype(float)
-    den = np.atleast_1d(np.squeeze(tf.den[0][0])).astype(float)
+    """num, den in z (highest power first) of a SisoModel, leading zeros of num removed: den = det(zI - A),
+    num = det(zI - A + B C) + (D - 1) den, the SISO state-space-to-transfer-function formula
+    (``scipy.signal.ss2tf``, which python-control uses; the same numbers without their imports)."""
+    A = np.atleast_2d(np.asarray(model.A, dtype=float))
+    B, C = np.ravel(np.asarray(model.B, dtype=float)), np.ravel(np.asarray(model.C, dtype=float))
+    D = float(np.asarray(model.D, dtype=float).ravel()[0])
+    if A.size == 0:
+        num, den = np.array([D]), np.array([1.0])
+    else:
+        den = np.poly(A)
+        num = np.poly(A - np.outer(B, C)) + (D - 1.0) * den
     scale = np.max(np.abs(num)) if len(num) else 0.0
     if scale == 0.0:
         raise ValueError("the model is zero: it has no inverse")

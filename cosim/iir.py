@@ -9,10 +9,10 @@ bilinear transform and SciPy's "nearest" pairing into sections, the steady state
 the cascade itself.  ``tests/test_iir.py`` checks each against ``scipy.signal``, which stays the
 library for everything else (analysis, identification, inverse filters, reflection padding).
 
-Filtering runs the exact linear recursion of each section (transposed direct form II, as
+Filtering runs the cascade's exact linear recursion (transposed direct form II per section, as
 ``scipy.signal.sosfilt``) in blocks of :data:`BLOCK` samples: within a block the output is the
-block's input through the section's impulse response (one matrix product for all blocks and
-channels) plus the response to the state the block starts in, and only the states are carried from
+block's input through the cascade's impulse response (one matrix product for all blocks and
+channels) plus the response to the state the block starts in, and only the state is carried from
 block to block in Python.  A 2000-sample trial takes 32 small steps instead of 2000.
 """
 
@@ -128,68 +128,75 @@ def sosfilt(sos: np.ndarray, x: np.ndarray, zi: np.ndarray | None = None) -> np.
     -------
     ndarray, the shape of ``x``
     """
-    sos = np.asarray(sos, dtype=float)
     x = np.asarray(x, dtype=float)
     squeeze = x.ndim == 1
-    y = x[:, None] if squeeze else x
-    n, channels = y.shape
-    if zi is not None:
-        zi = np.asarray(zi, dtype=float)
-        zi = np.broadcast_to(zi[:, :, None] if zi.ndim == 2 else zi, (len(sos), 2, channels))
+    u = x[:, None] if squeeze else x
+    n, channels = u.shape
+    response, from_state, state_step, state_from_input = _block_operators(
+        tuple(float(c) for c in np.asarray(sos, dtype=float).ravel()))
     blocks = -(-n // BLOCK)
     padded = np.zeros((blocks * BLOCK, channels))
-    for s, row in enumerate(sos):
-        padded[:n] = y
-        y = _section(tuple(float(c) for c in row), padded, None if zi is None else zi[s])[:n]
-    return y[:, 0] if squeeze else y
-
-
-def _section(coefficients: tuple, x: np.ndarray, z0: np.ndarray | None) -> np.ndarray:
-    """One section over ``x`` (a whole number of blocks, shape (blocks * BLOCK, channels))."""
-    response, from_state, state_step, state_from_input = _block_operators(coefficients)
-    blocks, channels = len(x) // BLOCK, x.shape[1]
-    u = x.reshape(blocks, BLOCK, channels)
-    y = np.einsum("ij,bjc->bic", response, u)
-    pushed = np.einsum("kj,bjc->bkc", state_from_input, u)      # what each block's input adds to its end state
-    state = np.zeros((2, channels)) if z0 is None else np.array(z0, dtype=float)
-    starts = np.empty((blocks, 2, channels))
+    padded[:n] = u
+    u = padded.reshape(blocks, BLOCK, channels)
+    y = response @ u                                   # each block's own input through the impulse response
+    pushed = state_from_input @ u                      # what each block's input adds to the state at its end
+    state = np.zeros((len(state_step), channels))
+    if zi is not None:
+        zi = np.asarray(zi, dtype=float)
+        state += (zi[:, :, None] if zi.ndim == 2 else zi).reshape(len(state_step), -1)
+    starts = np.empty((blocks, len(state_step), channels))
     for b in range(blocks):
         starts[b] = state
         state = state_step @ state + pushed[b]
-    y += np.einsum("ik,bkc->bic", from_state, starts)
-    return y.reshape(-1, channels)
+    y += from_state @ starts
+    y = y.reshape(-1, channels)[:n]
+    return y[:, 0] if squeeze else y
 
 
 @lru_cache(maxsize=256)
-def _block_operators(coefficients: tuple) -> tuple[np.ndarray, ...]:
-    """A section's maps over one block: input -> output (lower-triangular Toeplitz of the impulse
-    response), start state -> output, start state -> end state, input -> end state."""
-    # built in extended precision: with poles near z = 1 the powers of the step lose digits that
-    # the block products would then carry into every sample
-    b0, b1, b2, _, a1, a2 = (np.longdouble(c) for c in coefficients)
-    step = np.array([[-a1, 1], [-a2, 0]], dtype=np.longdouble)   # state update of transposed direct form II
-    drive = np.array([b1 - a1 * b0, b2 - a2 * b0], dtype=np.longdouble)
+def _block_operators(flat_sos: tuple) -> tuple[np.ndarray, ...]:
+    """The cascade's maps over one block of :data:`BLOCK` samples, its state being every section's two
+    (section 0's first): input -> output (the lower-triangular Toeplitz matrix of the impulse
+    response), start state -> output, start state -> end state and input -> end state.  Found by
+    running the recursion itself on a unit impulse and on each unit start state, in extended
+    precision: with poles near z = 1 the block maps would otherwise carry the rounding of 64 steps
+    into every sample."""
+    sos = np.array(flat_sos, dtype=np.longdouble).reshape(-1, 6)
+    width = 2 * len(sos)
     impulse = np.empty(BLOCK, dtype=np.longdouble)
-    from_state = np.empty((BLOCK, 2), dtype=np.longdouble)
-    power = np.eye(2, dtype=np.longdouble)            # step^i
-    impulse[0] = b0
+    trajectory = np.empty((width, BLOCK), dtype=np.longdouble)     # the state after each sample of the impulse
+    state = np.zeros(width, dtype=np.longdouble)
     for i in range(BLOCK):
-        from_state[i] = power[0]
-        if i + 1 < BLOCK:
-            impulse[i + 1] = power[0] @ drive
-        power = step @ power
+        impulse[i], state = _advance(sos, state, 1.0 if i == 0 else 0.0)
+        trajectory[:, i] = state
+    from_state = np.empty((BLOCK, width), dtype=np.longdouble)
+    state_step = np.empty((width, width), dtype=np.longdouble)
+    for j in range(width):
+        state = np.zeros(width, dtype=np.longdouble)
+        state[j] = 1
+        for i in range(BLOCK):
+            from_state[i, j], state = _advance(sos, state, 0.0)
+        state_step[:, j] = state
+    # an input at sample j of a block leaves at its end the state an impulse leaves after BLOCK - j samples
+    state_from_input = trajectory[:, ::-1]
     index = np.arange(BLOCK)
     lag = index[:, None] - index[None, :]
     response = np.where(lag >= 0, impulse[np.clip(lag, 0, None)], 0.0)
-    state_from_input = np.empty((2, BLOCK), dtype=np.longdouble)
-    carry = drive.copy()                               # step^(BLOCK - 1 - j) drive, from j = BLOCK - 1 down
-    for j in range(BLOCK - 1, -1, -1):
-        state_from_input[:, j] = carry
-        carry = step @ carry
-    operators = tuple(np.asarray(a, dtype=float) for a in (response, from_state, power, state_from_input))
+    operators = tuple(np.ascontiguousarray(a, dtype=float) for a in (response, from_state, state_step, state_from_input))
     for array in operators:
         array.flags.writeable = False
     return operators
+
+
+def _advance(sos: np.ndarray, state: np.ndarray, u: float) -> tuple[np.longdouble, np.ndarray]:
+    """One sample of the cascade (transposed direct form II per section): its output and next state."""
+    state = state.copy()
+    v = np.longdouble(u)
+    for s, (b0, b1, b2, _, a1, a2) in enumerate(sos):
+        y = b0 * v + state[2 * s]
+        state[2 * s], state[2 * s + 1] = b1 * v - a1 * y + state[2 * s + 1], b2 * v - a2 * y
+        v = y
+    return v, state
 
 
 def sos_gain(sos: np.ndarray, w: float) -> float:

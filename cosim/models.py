@@ -22,7 +22,6 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
-from scipy.signal import fftconvolve
 
 from .errors import RecipeError
 from .tables import meta
@@ -77,6 +76,8 @@ class SisoModel:
 
     def apply(self, u: np.ndarray, g: np.ndarray | None = None) -> np.ndarray:
         """T u for one channel (the trial starts at rest), by FFT convolution with the Markov parameters."""
+        from scipy.signal import fftconvolve
+
         u = np.asarray(u, dtype=float)
         g = self.markov(len(u)) if g is None else g
         return fftconvolve(g, u)[: len(u)]
@@ -174,25 +175,55 @@ class TfSpec:
         return _tf_model(self, dt)
 
     def _build(self, dt: float) -> SisoModel:
-        import control as ct
-
         if len(self.num) > len(self.den):
             raise RecipeError(f"[model] tf: num has {len(self.num)} coefficients but den {len(self.den)}: "
                               "expected a proper model (len(num) <= len(den))")
         if self.den[0] == 0:
             raise RecipeError("[model] tf: den[0] must be non-zero")
-        import warnings
+        try:
+            A, B, C, D = tf_state_space(self.num, self.den)
+        except ValueError as exc:
+            raise RecipeError(f"[model] tf: num = {list(self.num)}, den = {list(self.den)}: {exc}") from None
+        if self.domain == "s":
+            A, B = zero_order_hold(A, B, dt)
+        return SisoModel(A=A, B=B, C=C, D=D, dt=float(dt))
 
-        from scipy.signal import BadCoefficients
 
-        with warnings.catch_warnings():
-            # scipy only warns about coefficients that make its results meaningless: here that is an error
-            warnings.simplefilter("error", BadCoefficients)
-            try:
-                system = ct.tf(list(self.num), list(self.den), dt if self.domain == "z" else 0)
-                return SisoModel.from_control(system, dt)
-            except BadCoefficients as exc:
-                raise RecipeError(f"[model] tf: num = {list(self.num)}, den = {list(self.den)}: {exc}") from None
+def tf_state_space(num, den) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """A SISO num/den (highest power first) in controllable canonical form: the realization
+    ``scipy.signal.tf2ss`` and python-control give, to the bit, without importing either (1.2 s
+    for python-control, which imports matplotlib).  A static gain has no state.
+
+    Raises ValueError when the numerator's leading coefficients vanish next to the denominator's
+    (SciPy's "badly conditioned" warning: the realization would be meaningless)."""
+    num = np.atleast_1d(np.asarray(num, dtype=float))
+    den = np.trim_zeros(np.atleast_1d(np.asarray(den, dtype=float)), "f")
+    num, den = num / den[0], den / den[0]
+    if np.allclose(num[0], 0.0, atol=1e-14):
+        raise ValueError("Badly conditioned filter coefficients (numerator): the results may be meaningless")
+    n = len(den) - 1
+    num = np.concatenate([np.zeros(len(den) - len(num)), num])
+    if n == 0:
+        return np.zeros((0, 0)), np.zeros(0), np.zeros(0), float(num[0])
+    A = np.vstack([-den[1:][None, :], np.eye(n - 1, n)])
+    B = np.eye(n, 1).ravel()
+    C = num[1:] - num[0] * den[1:]
+    return A, B, C, float(num[0])
+
+
+def zero_order_hold(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """The continuous x' = A x + B u sampled with its input held over ``dt`` (the matrix exponential
+    of the augmented system, as python-control's and SciPy's ZOH compute it)."""
+    from scipy.linalg import expm
+
+    n = A.shape[0]
+    if n == 0:
+        return A.copy(), B.copy()
+    augmented = np.zeros((n + 1, n + 1))
+    augmented[:n, :n] = A * dt
+    augmented[:n, n] = B * dt
+    held = expm(augmented)
+    return held[:n, :n], held[:n, n].copy()
 
 
 @dataclass(frozen=True)

@@ -26,6 +26,7 @@ import signal
 import subprocess
 import sys
 import threading
+import typing
 
 import numpy as np
 
@@ -189,6 +190,33 @@ class RecordingProcess:
             raise RuntimeError(f"rerun logging failed: {failure}")
 
 
+class PointLabel(typing.NamedTuple):
+    """What a sweep's recording shows of a point (cosim.sweep.Point holds its whole recipe)."""
+
+    index: int
+    label: str
+
+
+def record_sweep(path, application: str, points, stats: list[dict]) -> None:
+    """Write a sweep's ``sweep.rrd`` (:func:`cosim.log.log_sweep`) in the recording process: one
+    prestarted when the sweep began has imported rerun while the runs ran.  Raises RuntimeError
+    with the child's one-line reason if it fails."""
+    proc = _take()
+    try:
+        message = ("sweep", path, application, [PointLabel(p.index, p.label) for p in points], stats)
+        proc.stdin.write(pickle.dumps(message, protocol=5))
+        proc.stdin.close()
+        proc.wait(timeout=_FINISH_TIMEOUT)
+    except (OSError, subprocess.TimeoutExpired):
+        proc.kill()
+        proc.wait()
+    reply = _reply(proc.stdout.read())
+    proc.stdout.close()
+    if reply is None or reply[0] != "ok":
+        why = reply[1] if reply is not None else f"the recording process ended with exit code {proc.returncode}"
+        raise RuntimeError(f"rerun logging failed: {why}")
+
+
 def _reply(out: bytes | None):
     try:
         return pickle.loads(out) if out else None
@@ -218,6 +246,11 @@ def _serve(source, sink) -> int:
                 log.log_reference_signal(*args)
             elif kind == "trial":
                 log.log_trial(*args)
+            elif kind == "sweep":       # a sweep's whole recording in one message, and done
+                from .log import log_sweep
+
+                log_sweep(*args)
+                break
             elif kind == "close":
                 break
         if log is not None:

@@ -103,11 +103,20 @@ def read_trial(run_dir: Path, k: int) -> dict:
         folder.release()
 
 
-def _metric_column(values: list):
-    """One metrics column (a key's values over the trials, None where a trial lacks it) as the pyarrow
-    array ``pa.Table.from_pylist`` would give, built from NumPy for numbers (see :func:`arrow_array`)."""
+def arrow_column(values: list):
+    """A column of Python values (None where missing) as the pyarrow array ``pa.array(values)`` gives
+    for bools, whole numbers, numbers and text, built from NumPy and bytes (see :func:`arrow_array`)."""
     present = [v is not None for v in values]
     known = [v for v in values if v is not None]
+    if not known:
+        return pa.nulls(len(values))
+    validity = None if all(present) else pa.py_buffer(np.packbits(np.array(present), bitorder="little"))
+    if all(isinstance(v, str) for v in known):
+        encoded = [v.encode() if v is not None else b"" for v in values]
+        offsets = np.zeros(len(values) + 1, dtype=np.int32)
+        np.cumsum([len(b) for b in encoded], out=offsets[1:])
+        return pa.Array.from_buffers(pa.string(), len(values), [validity, pa.py_buffer(offsets),
+                                                                pa.py_buffer(b"".join(encoded))])
     if all(isinstance(v, bool) for v in known):
         kind, dtype = pa.bool_(), np.uint8
     elif all(isinstance(v, int) and not isinstance(v, bool) for v in known):
@@ -115,20 +124,22 @@ def _metric_column(values: list):
     elif all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in known):
         kind, dtype = pa.float64(), np.float64
     else:
-        return pa.array(values)          # text or mixed: pyarrow's own conversion
+        return pa.array(values)          # anything else: pyarrow's own conversion
     data = np.array([v if v is not None else 0 for v in values], dtype=dtype)
-    validity = None if all(present) else pa.py_buffer(np.packbits(np.array(present), bitorder="little"))
     if kind == pa.bool_():
-        data = pa.py_buffer(np.packbits(data.astype(bool), bitorder="little"))
-    else:
-        data = pa.py_buffer(data)
-    return pa.Array.from_buffers(kind, len(values), [validity, data])
+        data = np.packbits(data.astype(bool), bitorder="little")
+    return pa.Array.from_buffers(kind, len(values), [validity, pa.py_buffer(data)])
+
+
+def arrow_table(columns: dict):
+    """{name: list of values} as a pyarrow Table, column by column with :func:`arrow_column`."""
+    return pa.table({name: arrow_column(list(values)) for name, values in columns.items()})
 
 
 def encode_metrics(metrics: list[dict]) -> bytes:
     """metrics.parquet: one row per trial, a column per key in the order keys first appear."""
     keys = list(dict.fromkeys(key for row in metrics for key in row))
-    table = pa.table({key: _metric_column([row.get(key) for row in metrics]) for key in keys})
+    table = arrow_table({key: [row.get(key) for row in metrics] for key in keys})
     sink = pa.BufferOutputStream()
     pq.write_table(table, sink)
     return sink.getvalue().to_pybytes()

@@ -282,8 +282,10 @@ def _job_file(records: list[dict]) -> tuple[str, bytes]:
     tables = [_record_table(r) for r in records]
     merged = {column: sum((t[column] for t in tables), []) for column in tables[0]}
     first, last = records[0], records[-1]
+    from .results import arrow_table
+
     sink = pa.BufferOutputStream()
-    pq.write_table(pa.table(merged), sink)
+    pq.write_table(arrow_table(merged), sink)
     return (f"jobs/p{first['point']:03d}_r{first['run']:05d}-{last['run']:05d}.parquet",
             sink.getvalue().to_pybytes())
 
@@ -378,6 +380,10 @@ def run_sweep(recipe, *, runs: int | None = None, grid: dict | None = None, work
         raise RecipeError(f"--trials: expected a whole number >= 1 but was {trials}")
     points = sweep_points(recipe, grid)
     path = check_output_path(output or Path("runs") / f"{recipe.run.name}-sweep", "--output")
+    if write_outputs:
+        from .recording import prestart
+
+        prestart()      # sweep.rrd's writer: rerun loads in its own process while the runs run
     # validate every point before any run: a typo in a case is an error, not a failed run
     point_recipes = [recipe_from_dict(apply_overrides(recipe.raw, p.overrides), recipe.path) for p in points]
     _check_points(recipe, points, trials, section.time)
@@ -797,8 +803,10 @@ def _write_outputs(folder, stats: list[dict], points: list[Point], recipe) -> No
     writer.writeheader()
     writer.writerows(good)
     folder.write("stats.csv", text.getvalue().encode(), save=False)
+    from .results import arrow_table
+
     sink = pa.BufferOutputStream()
-    pq.write_table(pa.Table.from_pylist(good), sink)
+    pq.write_table(arrow_table({key: [row.get(key) for row in good] for key in good[0]}), sink)
     folder.write("stats.parquet", sink.getvalue().to_pybytes(), save=False)
 
     fig = Figure(figsize=(7, 4.2), dpi=100)
@@ -817,7 +825,8 @@ def _write_outputs(folder, stats: list[dict], points: list[Point], recipe) -> No
     png = io.BytesIO()
     fig.savefig(png, format="png")
     folder.write("sweep.png", png.getvalue(), checksum=False, save=False, sync=False)
-    from .log import log_sweep
+    from .recording import record_sweep
 
     folder.record("sweep.rrd", None, save=False)
-    log_sweep(folder.path / "sweep.rrd", recipe.run.name, points, good)
+    # written by the recording process, prestarted with the sweep: rerun's import ran beside the runs
+    record_sweep(folder.path / "sweep.rrd", recipe.run.name, points, good)

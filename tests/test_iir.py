@@ -113,3 +113,39 @@ def test_a_run_of_two_mass_heuristic_imports_neither_scipy_signal_nor_pandas(tmp
     out = subprocess.run([sys.executable, "-c", probe], cwd=root, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip().splitlines()[-1] == "[]"
+
+
+@pytest.mark.parametrize("edges", ["even", "odd"])
+def test_reflection_padded_passes_equal_scipys_sosfiltfilt(edges):
+    x = np.cumsum(np.random.default_rng(5).standard_normal((151, 2)), axis=0)
+    for order, cutoff in ((1, 0.3), (2, 0.04), (3, 0.06), (5, 0.2)):
+        expected = signal.sosfiltfilt(signal.butter(order, cutoff, output="sos"), x, axis=0, padtype=edges)
+        np.testing.assert_allclose(zero_phase_lowpass(x, order, cutoff, edges), expected, rtol=0,
+                                   atol=64 * np.finfo(float).eps * float(np.max(np.abs(expected))))
+
+
+def test_tf_models_and_their_polynomials_equal_python_controls():
+    """cosim.models realizes a [model] tf without python-control (1.2 s to import): the same
+    controllable canonical form and zero-order hold, bit for bit, and the inverse's polynomials."""
+    import control as ct
+
+    from cosim.filters import _polynomials
+    from cosim.models import SisoModel, TfSpec
+
+    rng = np.random.default_rng(11)
+    for _ in range(60):
+        k = int(rng.integers(1, 6))
+        den = np.concatenate([[rng.uniform(0.5, 2.0)], rng.standard_normal(k - 1)])
+        num = rng.standard_normal(int(rng.integers(1, k + 1)))
+        for domain in ("z", "s"):
+            ours = TfSpec(num=tuple(num), den=tuple(den), domain=domain)._build(0.01)
+            theirs = SisoModel.from_control(ct.tf(list(num), list(den), 0.01 if domain == "z" else 0), 0.01)
+            for a, b in ((ours.A, theirs.A), (ours.B, theirs.B), (ours.C, theirs.C), (ours.D, theirs.D)):
+                np.testing.assert_array_equal(a, b)
+            tf = theirs.transfer_function()
+            expected_num = np.atleast_1d(np.squeeze(tf.num[0][0])).astype(float)
+            while len(expected_num) > 1 and abs(expected_num[0]) <= 1e-12 * np.max(np.abs(expected_num)):
+                expected_num = expected_num[1:]       # rounding residue of the vanished leading terms
+            got_num, got_den = _polynomials(ours)
+            np.testing.assert_allclose(got_den, np.atleast_1d(np.squeeze(tf.den[0][0])), rtol=1e-13, atol=1e-15)
+            np.testing.assert_allclose(got_num, expected_num, rtol=1e-12, atol=1e-15 * float(np.max(np.abs(got_num))))
