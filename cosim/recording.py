@@ -269,11 +269,26 @@ def _say(sink, reply: tuple, code: int) -> int:
     return code
 
 
+class _WithoutPandas:
+    """An import hook that says pandas is not installed.  pyarrow imports pandas (0.17 s of CPU, a
+    third of this process's start) on its first conversion of a Python or NumPy value, only to ask
+    whether the value is a pandas object; rerun's logging converts every value that way, and this
+    process holds nothing but NumPy arrays and numbers.  Without pandas, pyarrow says "no"."""
+
+    @staticmethod
+    def find_spec(name, path=None, target=None):
+        if name == "pandas" or name.startswith("pandas."):
+            raise ModuleNotFoundError(f"No module named {name!r} (the recording process does without it)",
+                                      name=name)
+        return None
+
+
 def _main() -> int:
     # Ctrl-C and kill reach the whole process group; the run decides when to stop, and closes the
     # pipe, after which this process writes what it has and exits
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    sys.meta_path.insert(0, _WithoutPandas())
     try:
         import rerun  # noqa: F401  - loaded before the first message, while the run starts up
     except Exception:  # noqa: BLE001 - RerunLog meets the same failure and says it to the run
