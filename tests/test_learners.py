@@ -221,3 +221,22 @@ def test_butcher_closed_form_variances(kind, params, expected, equation):
     measured = monte_carlo_variance(kind, params)
     # 200 runs x 261 samples: the standard error of the mean variance is well under 1 %
     assert measured == pytest.approx(expected, rel=0.10)
+
+
+def test_the_registry_table_names_each_built_in_learner_where_it_is_defined():
+    """The run imports only its own learner's module, found through this table: every learner the
+    package defines is in it, under its own name and module."""
+    import importlib
+    import pkgutil
+
+    import cosim.learners as package
+    from cosim.learners.registry import BUILT_IN
+
+    defined = {}
+    for info in pkgutil.iter_modules(package.__path__):
+        module = importlib.import_module(f"cosim.learners.{info.name}")
+        for value in vars(module).values():
+            if isinstance(value, type) and value.__module__ == module.__name__ and "name" in vars(value) \
+                    and hasattr(value, "Params"):
+                defined[value.name] = info.name
+    assert defined == BUILT_IN

@@ -31,9 +31,5 @@ from .operators import LearningOperator, q_filter, q_response
 from .protocol import Learner, Problem, initial_input, per_channel
 from .registry import learner_class, make, register, registered_learners
 
-# the built-in learners register themselves on import
-from . import constrained, estimate, heuristic, inverse, model_free, norm_optimal, quadratic, stochastic  # noqa: E402,F401,I001
-from . import basis, gradient  # noqa: E402,F401  (the Jacobian learners: a linear or an FMU [model])
-
 __all__ = ["Learner", "LearningOperator", "Problem", "initial_input", "learner_class", "make", "per_channel",
            "q_filter", "q_response", "register", "registered_learners"]

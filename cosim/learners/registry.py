@@ -1,13 +1,23 @@
-"""The learner registry: the built-in learners register on import of cosim.learners, plug-ins through
-the entry-point group ``cosim.learners``; an unknown name gets a "did you mean"."""
+"""The learner registry: a built-in learner's module is imported (and registers its classes) when its
+name is first asked for, plug-ins register through the entry-point group ``cosim.learners`` (read
+when a name is not a built-in one, or when all are listed); an unknown name gets a "did you mean".
+
+A run imports only its own learner: every module of them costs start-up time, and a plug-in scan
+reads the metadata of every installed distribution.  A plug-in cannot take a built-in's name.
+"""
 
 from __future__ import annotations
 
-from importlib import metadata
+import importlib
 
 from ..errors import RecipeError, did_you_mean
 from .protocol import Problem
 
+#: Each built-in learner's name and the module of cosim.learners that defines it.
+BUILT_IN = {"basis": "basis", "constrained": "constrained", "decreasing_gain": "stochastic", "estimate": "estimate",
+            "filtered": "stochastic", "fnoilc": "norm_optimal", "forgetting": "stochastic", "gauss_newton": "gradient",
+            "gradient": "gradient", "heuristic": "heuristic", "inverse": "inverse", "model_free": "model_free",
+            "noilc": "quadratic", "quadratic": "quadratic"}
 
 _REGISTRY: dict[str, type] = {}
 _entry_points_loaded = False
@@ -34,14 +44,28 @@ def register(cls: type) -> type:
     return cls
 
 
+def _built_in(name: str) -> type | None:
+    module = BUILT_IN.get(name)
+    if module is None:
+        return None
+    if name not in _REGISTRY:
+        importlib.import_module(f"{__package__}.{module}")    # registers its classes
+    return _REGISTRY.get(name)
+
+
 def _load_entry_points() -> None:
     global _entry_points_loaded
     if _entry_points_loaded:
         return
     _entry_points_loaded = True
+    from importlib import metadata
+
     for ep in metadata.entry_points(group="cosim.learners"):
         try:
-            register(ep.load())
+            cls = ep.load()
+            if getattr(cls, "name", None) in BUILT_IN:
+                raise TypeError(f"'{cls.name}' is a built-in learner's name")
+            register(cls)
         except Exception as exc:  # a broken plug-in must not take the built-in learners down
             import warnings
 
@@ -50,12 +74,17 @@ def _load_entry_points() -> None:
 
 def registered_learners() -> list[str]:
     """The names of every registered learner (built-in and plug-ins), sorted."""
+    for name in BUILT_IN:
+        _built_in(name)
     _load_entry_points()
     return sorted(_REGISTRY)
 
 
 def learner_class(name: str, where: str = "learner") -> type:
     """The learner class registered as ``name``; a close name gets a "did you mean"."""
+    cls = _REGISTRY.get(name) or _built_in(name)
+    if cls is not None:
+        return cls
     _load_entry_points()
     if name not in _REGISTRY:
         known = registered_learners()
