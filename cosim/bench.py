@@ -426,7 +426,8 @@ def bench_logging(quick: bool) -> list[str]:
 def bench_sweep(quick: bool) -> list[str]:
     import importlib.util
 
-    header = "## Butcher Table 1 sweep (200 runs per case; targets: < 10 s on 2 cores, >= 1.8x from 1 to 2 workers)"
+    header = ("## Butcher Table 1 sweep (200 runs per case; targets: < 10 s on 2 cores, >= 1.8x from 1 to 2 "
+              "workers, serial part < 0.5 s)")
     if importlib.util.find_spec("cosim.sweep") is None:
         return [header, "not available yet: cosim.sweep does not exist"]
     from . import sweep
@@ -440,18 +441,21 @@ def bench_sweep(quick: bool) -> list[str]:
     path = Path(__file__).resolve().parent.parent / "recipes" / "butcher_table1.toml"
     if not path.exists():
         return [header, "not available yet: no recipes/butcher_table1.toml"]
-    times = {}
+    times, serial = {}, {}
     try:
         recipe = load_recipe(path)
         for workers in (1, 2):
             with tempfile.TemporaryDirectory(prefix="cosim-bench-") as tmp:
                 started = time.perf_counter()
-                sweep.run_sweep(recipe, workers=workers, output=Path(tmp) / "sweep", quiet=True)
+                result = sweep.run_sweep(recipe, workers=workers, output=Path(tmp) / "sweep", quiet=True)
                 times[workers] = time.perf_counter() - started
+                serial[workers] = result.phases["before"] + result.phases["after"]
     except Exception as exc:  # a module still in the works: say so rather than fail the whole bench
         return [header, f"not available: run_sweep({path.name}, workers=...) failed: {type(exc).__name__}: {exc}"]
     return [header, f"{path.name}: 1 worker {times[1]:.2f} s, 2 workers {times[2]:.2f} s: "
-                    f"{times[1] / times[2]:.2f}x from 1 to 2 workers"]
+                    f"{times[1] / times[2]:.2f}x from 1 to 2 workers",
+            f"serial part (the parent before the first run and after the last; target < 0.5 s): "
+            f"{serial[1]:.2f} s with 1 worker, {serial[2]:.2f} s with 2"]
 
 
 def run(quick: bool = False, out=print) -> int:

@@ -197,24 +197,42 @@ class PointLabel(typing.NamedTuple):
     label: str
 
 
-def record_sweep(path, application: str, points, stats: list[dict]) -> None:
-    """Write a sweep's ``sweep.rrd`` (:func:`cosim.log.log_sweep`) in the recording process: one
-    prestarted when the sweep began has imported rerun while the runs ran.  Raises RuntimeError
-    with the child's one-line reason if it fails."""
-    proc = _take()
-    try:
-        message = ("sweep", path, application, [PointLabel(p.index, p.label) for p in points], stats)
-        proc.stdin.write(pickle.dumps(message, protocol=5))
-        proc.stdin.close()
-        proc.wait(timeout=_FINISH_TIMEOUT)
-    except (OSError, subprocess.TimeoutExpired):
-        proc.kill()
-        proc.wait()
-    reply = _reply(proc.stdout.read())
-    proc.stdout.close()
-    if reply is None or reply[0] != "ok":
-        why = reply[1] if reply is not None else f"the recording process ended with exit code {proc.returncode}"
-        raise RuntimeError(f"rerun logging failed: {why}")
+class SweepOutputs:
+    """A sweep's ``sweep.rrd`` (:func:`cosim.log.log_sweep`) and ``sweep.png``
+    (:func:`cosim.results.sweep_png`), made by the recording process.  Started with the sweep, it
+    imports rerun and matplotlib while the runs run, so that the sweep's end waits only for the
+    drawing itself."""
+
+    def __init__(self):
+        self._proc = _take()
+        try:
+            self._proc.stdin.write(pickle.dumps(("expect_sweep",), protocol=5))
+            self._proc.stdin.flush()
+        except OSError:
+            pass        # a child that is gone says so in finish
+
+    def finish(self, path, application: str, points, stats: list[dict], title: str) -> bytes:
+        """Write ``path`` (the recording) and return the plot's PNG bytes.  Raises RuntimeError with
+        the child's one-line reason if it fails."""
+        proc = self._proc
+        message = ("sweep", path, application, [PointLabel(p.index, p.label) for p in points], stats, title)
+        try:
+            # the reply holds the PNG, more than a pipe buffers: read it while waiting for the child
+            out, _ = proc.communicate(pickle.dumps(message, protocol=5), timeout=_FINISH_TIMEOUT)
+        except (OSError, ValueError, subprocess.TimeoutExpired):
+            proc.kill()
+            out, _ = proc.communicate()
+        reply = _reply(out)
+        if reply is None or reply[0] != "ok":
+            why = reply[1] if reply is not None else f"the recording process ended with exit code {proc.returncode}"
+            raise RuntimeError(f"rerun logging failed: {why}")
+        return reply[1]
+
+    def abandon(self) -> None:
+        """The sweep ended without outputs (a failure, Ctrl-C): end the child."""
+        if self._proc.poll() is None:
+            self._proc.kill()
+        self._proc.wait()
 
 
 def _reply(out: bytes | None):
@@ -231,7 +249,7 @@ def _serve(source, sink) -> int:
     """Read messages until ``close`` or end of file; write the recording; reply on ``sink``."""
     from .log import RerunLog
 
-    log = None
+    log, reply = None, ("ok",)
     try:
         while True:
             try:
@@ -246,10 +264,16 @@ def _serve(source, sink) -> int:
                 log.log_reference_signal(*args)
             elif kind == "trial":
                 log.log_trial(*args)
-            elif kind == "sweep":       # a sweep's whole recording in one message, and done
+            elif kind == "expect_sweep":    # loaded while the sweep's runs run, not after them
+                from matplotlib.backends import backend_agg  # noqa: F401
+                from matplotlib import figure  # noqa: F401
+            elif kind == "sweep":       # a sweep's whole recording and plot in one message, and done
                 from .log import log_sweep
+                from .results import sweep_png
 
-                log_sweep(*args)
+                path, application, points, stats, title = args
+                log_sweep(path, application, points, stats)
+                reply = ("ok", sweep_png(points, stats, title))
                 break
             elif kind == "close":
                 break
@@ -257,7 +281,7 @@ def _serve(source, sink) -> int:
             log.close()
     except Exception as exc:  # noqa: BLE001 - said to the run in one line
         return _say(sink, ("error", f"{type(exc).__name__}: {exc}"), 1)
-    return _say(sink, ("ok",), 0)
+    return _say(sink, reply, 0)
 
 
 def _say(sink, reply: tuple, code: int) -> int:

@@ -23,7 +23,7 @@ import math
 import os
 import re
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -304,6 +304,9 @@ class SweepResult:
     stats: object          # pandas-free: a list of dict rows
     failures: list[str]
     table: str
+    #: wall seconds of the parent's phases: "before" the runs (checks, folder, workers' start is not
+    #: in it), "runs" (until the last result landed) and "after" (statistics and outputs)
+    phases: dict = field(default_factory=dict)
 
 
 def sweep_provenance(recipe, points: list[Point], point_recipes: list, trials: int | None,
@@ -370,6 +373,9 @@ def run_sweep(recipe, *, runs: int | None = None, grid: dict | None = None, work
     from .loop import PROVENANCE_LABELS
     from .recipe import recipe_from_dict
 
+    import time
+
+    started = time.perf_counter()
     section = recipe.sweep or SweepSection()
     runs = runs if runs is not None else section.runs
     if not 1 <= runs <= MAX_RUNS:
@@ -380,70 +386,79 @@ def run_sweep(recipe, *, runs: int | None = None, grid: dict | None = None, work
         raise RecipeError(f"--trials: expected a whole number >= 1 but was {trials}")
     points = sweep_points(recipe, grid)
     path = check_output_path(output or Path("runs") / f"{recipe.run.name}-sweep", "--output")
+    outputs = None
     if write_outputs:
-        from .recording import prestart
+        from .recording import SweepOutputs
 
-        prestart()      # sweep.rrd's writer: rerun loads in its own process while the runs run
-    # validate every point before any run: a typo in a case is an error, not a failed run
-    point_recipes = [recipe_from_dict(apply_overrides(recipe.raw, p.overrides), recipe.path) for p in points]
-    _check_points(recipe, points, trials, section.time)
-    provenance = sweep_provenance(recipe, points, point_recipes, trials, section.time)
-    hint = f"start it afresh with --fresh, or choose another --output than {path}"
-
-    def reuse(earlier) -> None:
-        changed = _points_change(earlier.provenance.get("points", []), points)
-        if changed:
-            raise ResultsError(f"{path}: {changed} since its runs were computed; {hint}")
-        earlier.check_provenance(provenance, hint, PROVENANCE_LABELS | {"trials": "--trials / [run] trials",
-                                                                         "eval_time": "[sweep] time",
-                                                                         "fmu.": "the SHA-256 of the FMU "})
-
-    folder = Folder.claim(path, "sweep", provenance, reuse=None if fresh else reuse)
+        # sweep.rrd's and sweep.png's writer: rerun and matplotlib load in their own process while the runs run
+        outputs = SweepOutputs()
     try:
-        folder.subfolder("jobs")
-        moments = Statistics(points, runs)
-        done_keys = set()
-        for key, table in _jobs_done(folder, len(points)):
-            if key[1] < runs and key not in done_keys:
-                done_keys.add(key)
-                moments.add(table)
-        todo = list(_chunks(points, runs, done_keys, chunk))
-        total = len(points) * runs
-        done = total - sum(len(c[1]) for c in todo)
-        args = (recipe.raw, str(recipe.path))
-        progress = _Progress(total, done, quiet)
-        shipping = _shipment(point_recipes) if scheduler else None
-        import time
+        # validate every point before any run: a typo in a case is an error, not a failed run
+        point_recipes = [recipe_from_dict(apply_overrides(recipe.raw, p.overrides), recipe.path) for p in points]
+        _check_points(recipe, points, trials, section.time)
+        provenance = sweep_provenance(recipe, points, point_recipes, trials, section.time)
+        hint = f"start it afresh with --fresh, or choose another --output than {path}"
 
-        saved = time.monotonic()
-        for result in _execute(todo, args, trials, section.time, workers, scheduler, str(folder.path), shipping):
-            if result.get("error"):
-                raise ResultsError(result["error"])
-            if result["file"] is None:
-                relative, data = _job_file(result["records"])
-                folder.write(relative, data, sync=False, save=False)
-            else:
-                folder.record(result["file"], result["sha256"], save=False)
-            # The manifest lists every job file: saved at most twice a second, not after each of a
-            # 10^5-run sweep's thousands of chunks.  One that lags lists fewer files than landed,
-            # never more, and the unlisted chunks run again when the sweep is resumed.
-            if time.monotonic() - saved >= 0.5:
-                folder.save(sync=False)
-                saved = time.monotonic()
-            for record in result["records"]:
-                moments.add(_record_table(record))
-                progress.advance(record)
-        folder.save(sync=False)
-        progress.close()
-        stats, failures = moments.rows()
-        table = format_table(stats, points, recipe)
-        if write_outputs:
-            _write_outputs(folder, stats, points, recipe)
-        folder.manifest["status"] = "failed runs" if failures else "done"
-        folder.save()
+        def reuse(earlier) -> None:
+            changed = _points_change(earlier.provenance.get("points", []), points)
+            if changed:
+                raise ResultsError(f"{path}: {changed} since its runs were computed; {hint}")
+            earlier.check_provenance(provenance, hint, PROVENANCE_LABELS | {"trials": "--trials / [run] trials",
+                                                                             "eval_time": "[sweep] time",
+                                                                             "fmu.": "the SHA-256 of the FMU "})
+
+        folder = Folder.claim(path, "sweep", provenance, reuse=None if fresh else reuse)
+        try:
+            folder.subfolder("jobs")
+            moments = Statistics(points, runs)
+            done_keys = set()
+            for key, table in _jobs_done(folder, len(points)):
+                if key[1] < runs and key not in done_keys:
+                    done_keys.add(key)
+                    moments.add(table)
+            todo = list(_chunks(points, runs, done_keys, chunk))
+            total = len(points) * runs
+            done = total - sum(len(c[1]) for c in todo)
+            args = (recipe.raw, str(recipe.path))
+            progress = _Progress(total, done, quiet)
+            shipping = _shipment(point_recipes) if scheduler else None
+            saved = time.monotonic()
+            runs_started = time.perf_counter()
+            for result in _execute(todo, args, trials, section.time, workers, scheduler, str(folder.path), shipping):
+                if result.get("error"):
+                    raise ResultsError(result["error"])
+                if result["file"] is None:
+                    relative, data = _job_file(result["records"])
+                    folder.write(relative, data, sync=False, save=False)
+                else:
+                    folder.record(result["file"], result["sha256"], save=False)
+                # The manifest lists every job file: saved at most twice a second, not after each of a
+                # 10^5-run sweep's thousands of chunks.  One that lags lists fewer files than landed,
+                # never more, and the unlisted chunks run again when the sweep is resumed.
+                if time.monotonic() - saved >= 0.5:
+                    folder.save(sync=False)
+                    saved = time.monotonic()
+                for record in result["records"]:
+                    moments.add(_record_table(record))
+                    progress.advance(record)
+            folder.save(sync=False)
+            progress.close()
+            runs_ended = time.perf_counter()
+            stats, failures = moments.rows()
+            table = format_table(stats, points, recipe)
+            if write_outputs:
+                _write_outputs(folder, stats, points, recipe, outputs)
+            folder.manifest["status"] = "failed runs" if failures else "done"
+            folder.save()
+        finally:
+            folder.release()
+        phases = {"before": runs_started - started, "runs": runs_ended - runs_started,
+                  "after": time.perf_counter() - runs_ended}
+        return SweepResult(output=folder.path, points=points, stats=stats, failures=failures, table=table,
+                           phases=phases)
     finally:
-        folder.release()
-    return SweepResult(output=folder.path, points=points, stats=stats, failures=failures, table=table)
+        if outputs is not None:
+            outputs.abandon()       # ends its process unless it finished its files
 
 
 #: seconds to connect to a Dask scheduler, all in (a port that accepts but never answers included)
@@ -786,17 +801,15 @@ def format_table(stats: list[dict], points: list[Point], recipe) -> str:
     return "\n".join(lines)
 
 
-def _write_outputs(folder, stats: list[dict], points: list[Point], recipe) -> None:
+def _write_outputs(folder, stats: list[dict], points: list[Point], recipe, outputs) -> None:
     import csv
     import io
 
     import pyarrow as pa
     import pyarrow.parquet as pq
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
     good = [row for row in stats if row["trial"] is not None]
     if not good:
+        outputs.abandon()
         return
     text = io.StringIO(newline="")
     writer = csv.DictWriter(text, fieldnames=list(good[0]))
@@ -809,24 +822,15 @@ def _write_outputs(folder, stats: list[dict], points: list[Point], recipe) -> No
     pq.write_table(arrow_table({key: [row.get(key) for row in good] for key in good[0]}), sink)
     folder.write("stats.parquet", sink.getvalue().to_pybytes(), save=False)
 
-    fig = Figure(figsize=(7, 4.2), dpi=100)
-    FigureCanvasAgg(fig)
-    ax = fig.add_subplot()
-    for p in points:
-        rows = [row for row in good if row["point"] == p.index]
-        if rows:
-            ax.semilogy([row["trial"] for row in rows], [row["norm2"] for row in rows], "o-", ms=3, label=p.label)
-    ax.set_xlabel("iteration k")
-    ax.set_ylabel("||eps_k||_2 (eq. 31)")
-    ax.set_title(f"{recipe.run.name}: {good[0]['runs']} runs per point")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    png = io.BytesIO()
-    fig.savefig(png, format="png")
-    folder.write("sweep.png", png.getvalue(), checksum=False, save=False, sync=False)
-    from .recording import record_sweep
-
+    title = f"{recipe.run.name}: {good[0]['runs']} runs per point"
     folder.record("sweep.rrd", None, save=False)
-    # written by the recording process, prestarted with the sweep: rerun's import ran beside the runs
-    record_sweep(folder.path / "sweep.rrd", recipe.run.name, points, good)
+    try:
+        png = outputs.finish(folder.path / "sweep.rrd", recipe.run.name, points, good, title)
+    except RuntimeError as exc:
+        import warnings
+
+        from .results import sweep_png
+
+        warnings.warn(f"cosim: {folder.path / 'sweep.rrd'}: {exc}; the statistics are in stats.csv", stacklevel=2)
+        png = sweep_png(points, good, title)
+    folder.write("sweep.png", png, checksum=False, save=False, sync=False)

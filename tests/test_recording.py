@@ -137,3 +137,24 @@ def _in_group(pgid: int) -> list[int]:
         except (psutil.Error, ProcessLookupError):
             pass
     return left
+
+
+def test_a_sweeps_outputs_come_back_whole_from_the_recording_process(tmp_path):
+    """sweep.rrd and sweep.png are made by the recording process; the PNG comes back through its pipe,
+    so one larger than a pipe's buffer (64 KiB) must arrive whole, not deadlock the sweep's end."""
+    import io
+
+    from matplotlib.image import imread
+
+    from cosim.recording import PointLabel, SweepOutputs
+
+    points = [PointLabel(i, f"case {i} with a long label") for i in range(12)]
+    rng = np.random.default_rng(0)
+    stats = [{"point": p.index, "trial": k, "runs": 5, "mean_eps": float(rng.normal()), "var_eps": 0.01 * (k + 1),
+              "norm2": float(np.exp(-0.1 * k - 0.01 * p.index + 0.5 * rng.normal()))}
+             for p in points for k in range(60)]
+    png = SweepOutputs().finish(tmp_path / "sweep.rrd", "test", points, stats, "a title")
+    assert len(png) > 1 << 16, "the test needs a PNG larger than a pipe buffer"
+    image = imread(io.BytesIO(png), format="png")
+    assert image.shape[:2] == (420, 700)            # 7 x 4.2 in at 100 dpi
+    assert (tmp_path / "sweep.rrd").stat().st_size > 0
