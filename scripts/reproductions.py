@@ -83,6 +83,7 @@ class LiftedButcher:
         self.G = signal.lfilter(np.r_[0.0, num], den, np.eye(self.n), axis=0)
         self.a = np.exp(-self.h)
         self.disturbance, self.seed = recipe.disturbance, recipe.run.seed
+        self._moments: dict = {}
 
     def inverse(self, e):
         ahead = np.r_[e[1:], 0.0]
@@ -110,6 +111,90 @@ class LiftedButcher:
             out[r] = eps
         return out
 
+    def moments(self, case: dict, u0: str = "reference", trials: int = 10, k0: int = 1, edges: str = "steady",
+                noise: str = "recipe", lead: str = "zero", held: tuple[str, ...] = ()) -> dict:
+        """The exact mean and covariance of eps, trial by trial, with no Monte-Carlo error.
+
+        Every learner here is affine, u_{k+1} = F u_k + K e_k with e_k = y_d - G u_k - d_k - n_k, so
+        u_{k+1} = (F - K G) u_k + K (y_d - d_k - n_k): the mean goes through the recursion and the
+        covariance of the part drawn afresh every trial as P S P^T + K (s_d^2 I + s_n^2 H H^T) K^T,
+        H the lifted measurement-noise filter.  A disturbance in ``held`` ("load", "measurement") is
+        drawn once per run instead and carried as its coefficient matrix.  ``noise`` picks how n_k is
+        shaped ("recipe": the recipe's causal high-pass from rest, as the sweep draws it; "stationary":
+        the filter already running before the trial; "zero-phase": filtered forward and backward;
+        "white": unfiltered, of the measured variance 0.0015; "1 Hz": the cut-off read as 2 Hz / fs);
+        ``lead`` how L' treats the sample past the trial ("zero": e(N) = 0 as the learner; "hold":
+        e(N) = e(N-1); "none": L' without its one-sample lead).  Returns the last trial's ``mean``,
+        ``cov`` and, per trial, the mean square E{eps^2} of every sample (``ms``); cached per arguments."""
+        key = (repr(sorted(case.items())), u0, trials, k0, edges, noise, lead, held)
+        if key not in self._moments:
+            self._moments[key] = self._propagate(case, u0, trials, k0, edges, noise, lead, held)
+        return self._moments[key]
+
+    def _propagate(self, case, u0, trials, k0, edges, noise, lead, held) -> dict:
+        from scipy import signal
+
+        from cosim.filters import zero_phase_lowpass
+
+        n, eye = self.n, np.eye(self.n)
+        load, meas = self.disturbance.load, self.disturbance.measurement
+        sd2, sn2 = load.variance, meas.variance
+        sos = signal.butter(meas.order, meas.cutoff_hz * 2 * self.h, btype=meas.filter[:-4], output="sos")
+        H = {"recipe": lambda: signal.sosfilt(sos, eye, axis=0),
+             "stationary": lambda: signal.sosfilt(sos, np.eye(n + 500), axis=0)[500:],
+             "zero-phase": lambda: signal.sosfiltfilt(sos, eye, axis=0),
+             "white": lambda: eye * np.sqrt(0.0015 / sn2),
+             "1 Hz": lambda: signal.sosfilt(signal.butter(meas.order, meas.cutoff_hz * self.h, btype="highpass",
+                                                          output="sos"), eye, axis=0)}[noise]()
+        noise_cov = sn2 * H @ H.T
+        ahead = {"zero": np.vstack([eye[1:], np.zeros((1, n))]), "hold": np.vstack([eye[1:], eye[-1:]]),
+                 "none": eye}[lead]
+        L = (ahead - self.a * np.vstack([np.zeros((1, n)), ahead[:-1]])) / (1 - self.a)
+        kind, alpha, variant = case["kind"], case.get("alpha", 0.0), case.get("variant", "input")
+        Q = zero_phase_lowpass(eye, case.get("q_order", 5), case.get("q_cutoff", 0.06), edges) \
+            if kind == "filtered" else None
+        mean_u = self.yd.copy() if u0 == "reference" else np.zeros(n)
+        S = np.zeros((n, n))                                  # covariance of u's fresh-every-trial part
+        A = {"load": np.zeros((n, n)), "measurement": np.zeros((n, n))}   # coefficients of held parts
+        fresh = ((0 if "load" in held else sd2) * eye + (0 if "measurement" in held else 1) * noise_cov)
+        ms = []
+
+        def eps_moments(full: bool):
+            """The mean of eps and its covariance (``full``) or only its diagonal (the earlier trials)."""
+            mean = self.yd - self.G @ mean_u
+            parts = [(self.G @ S, self.G)]
+            if "load" in held:
+                parts.append((sd2 * (self.G @ A["load"] + eye), self.G @ A["load"] + eye))
+            if "measurement" in held:
+                M = self.G @ A["measurement"]
+                parts.append((M @ noise_cov, M))
+            own = 0 if "load" in held else sd2
+            if full:
+                return mean, sum(a @ b.T for a, b in parts) + own * eye
+            return mean, sum(np.sum(a * b, axis=1) for a, b in parts) + own
+
+        gains = {}
+        for k in range(trials):
+            last = k == trials - 1
+            mean, cov = eps_moments(last)
+            ms.append(mean**2 + (np.diag(cov) if last else cov))
+            if last:
+                break
+            if kind == "forgetting":
+                F, K, gain = (1 - alpha) * eye, (L if variant == "input" else (1 - alpha) * L), None
+            elif kind == "decreasing_gain":
+                F, K, gain = eye, L / (k + k0 + 1), k
+            else:
+                F, K, gain = Q, Q @ L, None
+            if gain not in gains:                          # P and K fresh K^T: once, unless the gain changes
+                gains = {gain: (F - K @ self.G, K @ fresh @ K.T)}
+            P, KfK = gains[gain]
+            mean_u = P @ mean_u + K @ self.yd
+            S = P @ S @ P.T + KfK
+            for which in held:
+                A[which] = P @ A[which] - K
+        return {"mean": mean, "cov": cov, "ms": ms, "noise_var": np.diag(noise_cov).copy()}
+
 
 READINGS = {  # label: (u0, trials, first index of the gain, what it is)
     "A": ("zero", 11, 0, "u₀ = 0, trials k = 0..10, table at k = 10, gain 1/(k+1) from 1 (the recipe before)"),
@@ -118,10 +203,12 @@ READINGS = {  # label: (u0, trials, first index of the gain, what it is)
 }
 
 
-def butcher_readings(recipe, runs: int, final: dict) -> list[str]:
+def butcher_readings(model: LiftedButcher, recipe, runs: int, final: dict) -> list[str]:
     cases = {c["label"]: c["learner"] for c in recipe.raw["sweep"]["cases"]}
-    model = LiftedButcher(recipe)
     results, lines = {}, []
+    at149, at150 = ({label: exact_mean_z(model, cases[label], label, sample) for label in TABLE_1
+                     if label.startswith("forgetting")} for sample in (149, 150))
+    worst149 = max(map(abs, at149.values()))
     for key, (u0, trials, k0, _) in READINGS.items():
         for label in TABLE_1:
             eps = model.run(cases[label], runs, u0, trials, k0)
@@ -167,24 +254,178 @@ def butcher_readings(recipe, runs: int, final: dict) -> list[str]:
                   f"{TABLE_1[label][0] - results['B', label][0]:+.4f}" for label in TABLE_1
                   if label.startswith("forgetting")) + "), as y_d's slope (−0.31 per s at 15 s) times α/(1+α) or α "
               "would make it. The text says t = 15 s; the recipe keeps it, and the rows it leaves outside three "
-              "standard errors are listed in the table above with this as their reason.", ""]
+              "standard errors are listed in the table above with this as their reason.",
+              "- The same without Monte-Carlo error: the exact |E{ε₁₀}| of reading B (`LiftedButcher.moments`, "
+              "next section) against the paper, z = (exact − paper) / the paper's standard error √(var/200), at "
+              "14.9 s: "
+              + ", ".join(f"{SHORT[label]} {z:+.1f}" for label, z in at149.items()) + "; at 15.0 s: "
+              + ", ".join(f"{SHORT[label]} {z:+.1f}" for label, z in at150.items()) + ". At 14.9 s "
+              + (f"every forgetting row is within 3 of the printed mean (the largest |z| {worst149:.1f})"
+                 if worst149 <= 3 else "not every forgetting row is within 3 of the printed mean")
+              + (", the paper's means all above the expectation (one draw shared by every row)"
+                 if max(at149.values()) < 0 else "") + f"; at 15.0 s {sum(abs(z) > 3 for z in at150.values())} of "
+              f"the {len(at150)} are outside 3, the gap growing with α.", ""]
     return lines
 
 
-def butcher_edges(recipe, runs: int, final: dict) -> list[str]:
+def exact_var(model: "LiftedButcher", recipe, label: str) -> float:
+    """The exact variance of eps_10(15) under reading B."""
+    case = next(c["learner"] for c in recipe.raw["sweep"]["cases"] if c["label"] == label)
+    return float(np.diag(model.moments(case)["cov"])[150])
+
+
+def exact_mean_z(model: "LiftedButcher", case: dict, label: str, sample: int) -> float:
+    """(|E eps_10(t)| exact, reading B - the paper's) / the paper's standard error sqrt(var/200)."""
+    mean_p, var_p, _ = TABLE_1[label]
+    return (abs(float(model.moments(case)["mean"][sample])) - mean_p) / np.sqrt(var_p / PAPER_RUNS)
+
+
+SHORT = {"standard": "std", "forgetting 0.1, L = L'/(1-a)": "ff.1a", "forgetting 0.1, L = L'": "ff.1",
+         "forgetting 0.5, L = L'/(1-a)": "ff.5a", "forgetting 0.5, L = L'": "ff.5",
+         "forgetting 0.9, L = L'/(1-a)": "ff.9a", "forgetting 0.9, L = L'": "ff.9", "decreasing gain": "dg",
+         "low-pass filter 0.3 Hz": "lp"}
+
+
+def _x_stats(mean: np.ndarray, cov: np.ndarray) -> tuple[float, float]:
+    """E and Var of one run's mean square X = ||eps||^2 / N for eps ~ N(mean, cov) (Gaussian: every
+    disturbance is, and the loop is linear): Var X = (2 tr(C^2) + 4 m^T C m) / N^2."""
+    n = len(mean)
+    return (float((mean**2).sum() + np.trace(cov)) / n,
+            float(2 * np.sum(cov * cov) + 4 * mean @ cov @ mean) / n**2)
+
+
+#: The readings of ||eps_10||_2 computed exactly: (label, LiftedButcher.moments keywords, the norm
+#: taken from its moments).  Each is a way the paper's text could have been implemented.
+def _norm_readings():
+    def eq31(r):                                   # (1/N sum_t E{eps^2})^(1/2), t = 0..N-1
+        return np.sqrt(r["ms"][-1].mean())
+
+    def se31(r, runs):                             # the Monte-Carlo standard error of eq31 over ``runs``
+        mu, var = _x_stats(r["mean"], r["cov"])
+        return np.sqrt(var / runs) / (2 * np.sqrt(mu))
+
+    n = 301
+    return [
+        ("B: eq. (31) as printed, 1/N over t = 0..N−1 (the recipe)", {}, eq31),
+        ("A: u₀ = 0, k = 0..10, gain from 1", {"u0": "zero", "trials": 11, "k0": 0}, eq31),
+        ("C: u₀ = y_d, k = 0..10, gain from 1", {"trials": 11, "k0": 0}, eq31),
+        ("1/(N−1) in place of 1/N", {}, lambda r: np.sqrt(r["ms"][-1].sum() / (n - 1))),
+        ("t = 1..N−1 (ε(0) = −d(0), which no input reaches, left out)", {},
+         lambda r: np.sqrt(r["ms"][-1][1:].mean())),
+        ("t = 0..N−2 (the last sample, which L' cannot learn, left out)", {},
+         lambda r: np.sqrt(r["ms"][-1][:-1].mean())),
+        ("eq. (31)'s second line with the variance over Nₑ − 1 (MATLAB's var)", {},
+         lambda r: np.sqrt((r["mean"]**2 + np.diag(r["cov"]) * PAPER_RUNS / (PAPER_RUNS - 1)).mean())),
+        ("mean over runs of each run's RMS, E{‖ε‖} (to second order)", {},
+         lambda r: np.sqrt(_x_stats(r["mean"], r["cov"])[0]) - _x_stats(r["mean"], r["cov"])[1]
+         / (8 * _x_stats(r["mean"], r["cov"])[0] ** 1.5)),
+        ("the measured error e = ε − n", {}, lambda r: np.sqrt((r["ms"][-1] + r["noise_var"]).mean())),
+        ("the deterministic part only, ‖E{ε}‖", {}, lambda r: np.sqrt((r["mean"]**2).mean())),
+        ("the mean of the ten trials' norms", {}, lambda r: np.mean([np.sqrt(m.mean()) for m in r["ms"]])),
+        ("n: the high-pass already running before the trial", {"noise": "stationary"}, eq31),
+        ("n: the high-pass run forward and backward (zero phase)", {"noise": "zero-phase"}, eq31),
+        ("n: white, of the measured variance 0.0015", {"noise": "white"}, eq31),
+        ("n: the cut-off read as 2 Hz of fs (1 Hz; measured variance 0.0020)", {"noise": "1 Hz"}, eq31),
+        ("d held for the whole run (the same in every trial)", {"held": ("load",)}, eq31),
+        ("n held for the whole run", {"held": ("measurement",)}, eq31),
+        ("L' holding the last error, e(N) = e(N−1)", {"lead": "hold"}, eq31),
+        ("L' without its one-sample lead", {"lead": "none"}, eq31),
+    ], se31
+
+
+def butcher_norm_readings(model: "LiftedButcher", recipe, runs: int, final: dict, quick: bool) -> list[str]:
+    """Every reading of ||eps_10||_2 on all nine rows, computed exactly (no Monte-Carlo error).  With
+    ``quick`` the readings that need their own propagation are computed on the standard row only."""
     cases = {c["label"]: c["learner"] for c in recipe.raw["sweep"]["cases"]}
-    model = LiftedButcher(recipe)
-    norms = {}
+    cases["low-pass filter 0.3 Hz"] = cases[EVEN]              # the edges that fit (its own section)
+    readings, se31 = _norm_readings()
+    table, exact, summary = [], {}, {}
+    for name, keywords, norm in readings:
+        cells, fits, z_std, out = [], 0, None, []
+        for label, (_, _, norm_p) in TABLE_1.items():
+            if quick and keywords and label != "standard":
+                cells.append("—")
+                continue
+            edges = cases[label].get("q_edges", "steady")
+            r = model.moments(cases[label], edges=edges, **keywords)
+            value, se_p = float(norm(r)), float(se31(r, PAPER_RUNS))
+            z = (value - norm_p) / se_p
+            fits += abs(z) <= 3
+            out += [SHORT[label]] if abs(z) > 3 else []
+            z_std = z if label == "standard" else z_std
+            if not table:
+                exact[label] = (value, se_p, float(se31(r, runs)))
+            cells.append(f"{100 * (value / norm_p - 1):+.1f} % ({z:+.1f})" if abs(value / norm_p - 1) < 1
+                         else f"{value / norm_p:.2g}×")
+        table.append(f"| {name} | " + " | ".join(cells) + f" | {fits if '—' not in cells else '—'} |")
+        summary[name] = (fits if "—" not in cells else None, z_std, out)
+    std, (ex, se_p, se_ours) = final["standard"], exact["standard"]
+    all_nine = [z for fits, z, _ in summary.values() if fits == len(TABLE_1)]
+    draw = {label: (final[label if label != "low-pass filter 0.3 Hz" else EVEN]["norm2"] - exact[label][0])
+            / exact[label][2] for label in TABLE_1}
+    lines = ["### The standard row's norm: every reading of ‖ε₁₀‖₂, computed exactly", "",
+             "The sweep's norm carries its Monte-Carlo error; so does the paper's. To tell a reading from a draw, "
+             "`LiftedButcher.moments` propagates the exact mean and covariance of ε through the ten trials (every "
+             "learner is linear and every disturbance Gaussian, so they are the whole distribution) and the norm "
+             "of eq. (31), √(1/N Σ E{ε²(t)}), follows with no Monte-Carlo error at all; the paper's own "
+             f"standard error at its {PAPER_RUNS} runs follows from the same covariance (Var of one run's mean "
+             "square = (2 tr C² + 4 mᵀCm)/N², for a Gaussian ε). Each cell: the reading against the paper, "
+             f"and in brackets z = (reading − paper) / the paper's standard error; the low-pass row with even "
+             "edges (its own section). The last column counts the rows within 3.", "",
+             "| reading | " + " | ".join(SHORT[label] for label in TABLE_1) + " | rows within 3 |",
+             "|---|" + "---|" * (len(TABLE_1) + 1)] + table
+    lines += ["", f"- Columns: {', '.join(f'{v} = {k}' for k, v in SHORT.items())}. Without the 1/N, or with h "
+              f"in its place, every row moves by the same factor (√N = {np.sqrt(301):.1f}, √(hN) = "
+              f"{np.sqrt(30.1):.2f}): excluded by every row at once, not listed.",
+              f"- Reading B as printed: the exact expectation of the standard row is {ex:.5f}, the paper's "
+              f"{TABLE_1['standard'][2]} is {(TABLE_1['standard'][2] - ex) / se_p:+.1f} of its own standard errors "
+              f"({se_p:.5f} at {PAPER_RUNS} runs) above it, and our sweep's {std['norm2']:.5f} is "
+              f"{draw['standard']:+.1f} of ours ({se_ours:.5f}) from it"
+              + (" — each a draw its Monte-Carlo error allows" if max(abs(draw['standard']),
+                                                                     abs((TABLE_1['standard'][2] - ex) / se_p)) <= 3
+                 else "") + "; the main table's combined z is the difference of the two draws. The sweep's rows "
+              "are not independent draws (every algorithm saw the same realizations); z of the sweep against the "
+              "exact expectation, row by row: " + ", ".join(f"{SHORT[k]} {draw[k]:+.1f}" for k in TABLE_1) + ".",
+              "- Readings that put all nine rows within 3: " + "; ".join(
+                  f"{name.split(':')[0] if name.startswith('B') else name} (standard z = {z:+.1f})"
+                  for name, (fits, z, _) in summary.items() if fits == len(TABLE_1)) + ". The readings that bring "
+              "the standard row closer to the paper than B does, and the rows each then puts outside 3: " + ("; ".join(
+                  f"{name} (z = {z:+.1f}; " + (("outside: " + ", ".join(out) if out else "none outside") + ")"
+                                              if fits is not None else "the other rows not computed with --quick)")
+                  for name, (fits, z, out) in summary.items()
+                  if abs(z) < abs(summary[readings[0][0]][1]) - 0.05) or "none") + ". The forgetting rows' norms are "
+              "mostly deterministic, so their standard errors are small and any change of the normalization shows "
+              "in them first; the readings that move the standard row further (the measured error, other noise, a "
+              "disturbance held per run, L' without its lead) put several rows far outside. Every reading that fits "
+              f"all nine rows leaves the standard row between z = {min(all_nine):+.1f} and {max(all_nine):+.1f}"
+              ": none moves it by more than its "
+              "Monte-Carlo error, so the printed 0.0682 fits reading B, eq. (31) as printed, within the paper's "
+              "own standard error, and the standard row's miss in the main table is two draws, not a convention.",
+              ""]
+    return lines
+
+
+def butcher_edges(model: LiftedButcher, recipe, runs: int, final: dict) -> list[str]:
+    cases = {c["label"]: c["learner"] for c in recipe.raw["sweep"]["cases"]}
+    norms, exact = {}, {}
+    _, se31 = _norm_readings()
+    norm_p = TABLE_1["low-pass filter 0.3 Hz"][2]
     for edges in ("steady", "even", "zero", "odd"):
         eps = model.run(cases["low-pass filter 0.3 Hz"], runs, "reference", 10, 1, edges)
         norms[edges] = float(np.sqrt(np.mean(eps**2)))
+        r = model.moments(cases["low-pass filter 0.3 Hz"], edges=edges)
+        value = float(np.sqrt(r["ms"][-1].mean()))
+        exact[edges] = (value, (value - norm_p) / float(se31(r, PAPER_RUNS)))
     se = final["low-pass filter 0.3 Hz"]["se_norm2"]
     return ["### The low-pass row and the zero-phase filter's edges", "",
             "The paper says only that Q \"was implemented in a non-causal fashion so as to give zero phase "
             "change\"; a forward-backward filter's edges are not specified by that. The row's 2-norm (reading "
-            "B, the lifted model) with each edge treatment of `cosim.filters.zero_phase_lowpass`:", "",
-            "| edges | ‖ε₁₀‖₂ | paper |", "|---|---|---|"] + [
-            f"| {edges} | {norms[edges]:.4g} | 0.0513 |" for edges in norms] + [
+            f"B) with each edge treatment of `cosim.filters.zero_phase_lowpass`: the lifted model fed the sweep's "
+            f"{runs} realizations, and its exact expectation (no Monte-Carlo error; z against the paper's standard "
+            f"error at {PAPER_RUNS} runs):", "",
+            "| edges | ‖ε₁₀‖₂, realizations | exact | z | paper |", "|---|---|---|---|---|"] + [
+            f"| {edges} | {norms[edges]:.4g} | {exact[edges][0]:.4g} | {exact[edges][1]:+.1f} | {norm_p} |"
+            for edges in norms] + [
             "", f"- Steady-state edges (the project's default, kept by the recipe's row) give {norms['steady']:.4f}, "
             f"{(norms['steady'] - 0.0513) / (np.sqrt(2) * se):.1f} combined standard errors above the paper; even "
             f"padding {norms['even']:.4f} and zero initial states {norms['zero']:.4f} fit it; odd padding — scipy's "
@@ -229,21 +470,34 @@ def butcher_table1(workers: int, sizes: Sizes, out: Path) -> list[str]:
                      f"{z[0]:+.1f} | {paper[1]:.4f} | {row['var_eps']:.4f} ± {row['se_var_eps']:.4f} | {z[1]:+.1f} | "
                      f"{paper[2]:.4f} | {row['norm2']:.4f} ± {row['se_norm2']:.5f} | {z[2]:+.1f} |")
     best = min(TABLE_1, key=lambda k: final[k]["norm2"])
+    model = LiftedButcher(recipe)
+    standard = next(c["learner"] for c in recipe.raw["sweep"]["cases"] if c["label"] == "standard")
+    exact_std = float(np.sqrt(model.moments(standard)["ms"][-1].mean()))
+    std_se = float(_norm_readings()[1](model.moments(standard), PAPER_RUNS))
+    var_z = [(TABLE_1[k][1] - exact_var(model, recipe, k)) / paper_se(*TABLE_1[k][:2], PAPER_RUNS)[1] for k in TABLE_1]
     lines += ["", f"- Outside three combined standard errors: {'; '.join(outside) if outside else 'none'}. The "
               "reasons computed below: the forgetting means fit t = 14.9 s rather than 15.0 s (the readings); the "
-              "low-pass norm depends on the filter's edges (its own section). The standard algorithm's norm is "
-              f"{100 * (final['standard']['norm2'] / TABLE_1['standard'][2] - 1):+.1f} % off under every reading "
-              "below (it has converged, so neither the first input nor the trial matters); we found no reading of "
-              "the text that moves it and leave it unexplained.",
+              "low-pass norm depends on the filter's edges (its own section); the standard algorithm's norm "
+              f"({100 * (final['standard']['norm2'] / TABLE_1['standard'][2] - 1):+.1f} % here) is a Monte-Carlo "
+              f"draw on both sides: its exact expectation under reading B is {exact_std:.5f} "
+              f"({100 * (exact_std / TABLE_1['standard'][2] - 1):+.1f} % from the paper, z = "
+              f"{(exact_std - TABLE_1['standard'][2]) / std_se:+.1f} against the paper's own standard error), "
+              "and the readings of the norm, the noise and the numbering that fit all nine rows leave it there "
+              "(the section \"every reading of ‖ε₁₀‖₂\").",
               f"- The smallest norm is the {best}'s" + (", as in the paper." if best.startswith("low-pass")
                                                          else ", where the paper has the low-pass filter's."),
               "- The paper's variances are all above ours by a similar amount (" + ", ".join(
                   f"{TABLE_1[k][1] - final[k]['var_eps']:+.4f}" for k in TABLE_1) + "): every row saw the same "
               "200 realizations in the paper too, so one draw of d₁₀(15) that happened to be wide moves every row "
               f"together; each is within {max(abs(table1_z(final[k], TABLE_1[k])[1]) for k in TABLE_1):.1f} "
-              "combined standard errors.", ""]
-    lines += butcher_readings(recipe, runs, final)
-    lines += butcher_edges(recipe, runs, final)
+              "combined standard errors. Against the exact variance of reading B at 15 s the paper's lie at z = "
+              + ", ".join(f"{z:+.1f}" for z in var_z) + " of their own standard errors"
+              + (": all on the wide side" if min(var_z) > 0 else "")
+              + (", none beyond 3." if max(map(abs, var_z)) <= 3 else f", the largest {max(var_z, key=abs):+.1f}."),
+              ""]
+    lines += butcher_readings(model, recipe, runs, final)
+    lines += butcher_norm_readings(model, recipe, runs, final, sizes.quick)
+    lines += butcher_edges(model, recipe, runs, final)
     return lines
 
 

@@ -15,8 +15,8 @@ def test_reproductions_script_runs_and_writes_every_section(tmp_path):
                            "--output", str(output)], capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
     text = output.read_text()
-    for heading in ("Butcher et al., Table 1", "The paper's numbering", "zero-phase filter's edges",
-                    "Tables 2 and 3", "Fig. 4", "Norrlöf & Gunnarsson, Example 1", "designs 1, 2, 3a, 3b",
+    for heading in ("Butcher et al., Table 1", "The paper's numbering", "every reading of ‖ε₁₀‖₂",
+                    "zero-phase filter's edges", "Tables 2 and 3", "Fig. 4", "Norrlöf & Gunnarsson, Example 1", "designs 1, 2, 3a, 3b",
                     "cases A–D", "NOILC and F-NOILC", "Fig. 7"):
         assert heading in text, heading
     for image in re.findall(r"\]\((images/[^)]+\.png)\)", text):
@@ -29,3 +29,14 @@ def test_reproductions_script_runs_and_writes_every_section(tmp_path):
     # Fig. 4's crossing is computed, near the paper's 424 Hz (model (57) is printed to 4 digits)
     crossing = float(re.search(r"first reaches 1 at ([\d.]+) Hz", text).group(1))
     assert 415 < crossing < 435
+    # The standard row's documented reason, computed without Monte-Carlo error (so the same at --quick):
+    # reading B's exact expectation puts all nine rows' norms within 3 of the paper's own standard error
+    reading_b = re.search(r"^\| B: eq\. \(31\) as printed[^|]*\|(.*)\| (\d+) \|$", text, re.M)
+    assert reading_b and reading_b.group(2) == "9", reading_b and reading_b.group(0)
+    zs = [float(z) for z in re.findall(r"\(([+-]\d+\.\d)\)", reading_b.group(1))]
+    assert len(zs) == 9 and max(map(abs, zs)) <= 3, zs
+    # and the exact moments are those of the sweep: every row of the quick sweep within 3 of its own
+    # standard error of the exact expectation (an independent check of LiftedButcher.moments on the FMU)
+    draws = re.search(r"exact expectation, row by row: (.+?)\.$", text, re.M).group(1)
+    sweep_z = [float(z) for z in re.findall(r" ([+-]\d+\.\d)", draws)]
+    assert len(sweep_z) == 9 and max(map(abs, sweep_z)) <= 3, draws

@@ -110,6 +110,10 @@ EXPLAINED = {
     ("forgetting 0.9, L = L'/(1-a)", "mean"): "time", ("forgetting 0.9, L = L'", "mean"): "time",
     # the low-pass norm depends on the zero-phase filter's edges: the even-padded row fits the paper
     ("low-pass filter 0.3 Hz", "norm"): "edges",
+    # Not exempt: the standard algorithm's norm.  At 200 runs it misses the paper by more than 3 combined
+    # standard errors; docs/reproductions.md ("every reading of ||eps_10||_2") computes its exact
+    # expectation under the recipe's reading and finds the paper's value and our 200-run draw each within
+    # 3 of their own standard errors of it, on opposite sides.  Here it is held to 3 like every row.
 }
 EVEN = "low-pass filter 0.3 Hz, even edges"
 
