@@ -18,6 +18,11 @@ makes the FMI 3 build declare one array variable (the value reference of element
 values are packed row-major from element 0 at the current sizes.  The C side then also gets
 ``MODEL_FMI3_ARRAYS`` and the glue moves the product of the dimensions' values per array value reference.
 
+An output may declare its direct feedthrough, ``depends_on = ["<input>", ...]`` (``[]``: none, its
+value at a communication point follows from the state alone); the ModelStructure then lists those
+inputs as its ``dependencies``, which an importer connecting several FMUs uses to order them.  Without
+it FMI reads the output as depending on every input.
+
 Model exchange (``interface="me"``, FMI 2.0 and 3.0) is opt-in per plant: ``[model] model_exchange =
 true`` with its ``states``; ``event_indicators = N`` adds N event indicators and the
 ``model_event_indicators``/``model_event_update`` hooks (state and time events, FMI 3.0 only).
@@ -44,7 +49,7 @@ FMI_VERSIONS = (2, 3)
 _CAUSALITIES = ("parameter", "input", "output")
 _TYPES = ("Real", "Integer", "Boolean")
 _VAR_KEYS = {"causality", "type", "start", "unit", "min", "max", "description", "size", "structural", "fmi3_array",
-             "dimension"}
+             "dimension", "depends_on"}
 
 
 def source_root() -> Path:
@@ -90,6 +95,8 @@ class Variable:
     structural: bool = False     # FMI 3: a structural parameter (set in configuration mode); FMI 2: a parameter
     dimension: tuple | None = None  # FMI 3: an element of an array variable; per dimension a structural
                                     # parameter's name or a fixed size (row-major, the last index fastest)
+    depends_on: tuple | None = None  # an output's direct feedthrough: the inputs it depends on within a step
+                                     # (None: undeclared, i.e. on every input, as FMI reads a missing list)
 
 
 @dataclass(frozen=True)
@@ -194,6 +201,13 @@ def load_table(name: str, root: Path | None = None) -> PlantTable:
             dimension = tuple(dimension)
         elif "dimension" in spec:
             raise BuildError(f"{where}.dimension: only for fmi3_array = true")
+        depends_on = spec.get("depends_on")
+        if depends_on is not None:
+            if causality != "output" or not isinstance(depends_on, list) or not all(
+                    isinstance(d, str) for d in depends_on):
+                raise BuildError(f"{where}.depends_on: only an output has one, a list of the inputs it depends on "
+                                 f"within a step (expected a list of names but was {depends_on!r})")
+            depends_on = tuple(depends_on)
         starts = spec.get("start")
         if size is None:
             elements = [(field, None, starts)]
@@ -206,8 +220,14 @@ def load_table(name: str, root: Path | None = None) -> PlantTable:
                 name=fmu_name, field=field, index=index, causality=causality, type=vtype,
                 start=None if causality == "output" else start, unit=spec.get("unit"),
                 min=spec.get("min"), max=spec.get("max"), description=spec.get("description", ""),
-                structural=structural, dimension=dimension))
+                structural=structural, dimension=dimension, depends_on=depends_on))
     by_name = {v.name: v for v in variables}
+    for v in variables:
+        for d in v.depends_on or ():
+            if by_name.get(d) is None or by_name[d].causality != "input":
+                inputs = [x.name for x in variables if x.causality == "input"]
+                raise BuildError(f"{path}: variables.{v.field}.depends_on: '{d}' is not an input"
+                                 f"{did_you_mean(d, inputs)}; inputs are: {', '.join(inputs) or 'none'}")
     for v in variables:
         if v.dimension is None:
             continue
@@ -355,6 +375,16 @@ def _load_units(root: Path) -> dict[str, dict[str, int]]:
     return tomllib.loads((root / "common" / "units.toml").read_text())
 
 
+def _dependencies(table: PlantTable, vr: int, offset: int) -> dict[str, str]:
+    """The ``dependencies`` attribute of an output's ModelStructure entry, when its table declares
+    ``depends_on``: the inputs by value reference plus ``offset`` (FMI 2.0 numbers them by their 1-based
+    position in ModelVariables, FMI 3.0 by value reference).  Empty: no direct feedthrough."""
+    depends_on = table.variables[vr - 1].depends_on
+    if depends_on is None:
+        return {}
+    return {"dependencies": " ".join(str(table.value_reference(d) + offset) for d in depends_on)}
+
+
 def generate_model_description(table: PlantTable, fmi_version: int, token: str, root: Path,
                                interface: str = "cs") -> str:
     """The ``modelDescription.xml`` of the FMI 2.0 or 3.0 build (``interface="me"``: the
@@ -471,8 +501,8 @@ def generate_model_description(table: PlantTable, fmi_version: int, token: str, 
     ms = ET.SubElement(root_el, "ModelStructure")
     if fmi2:
         out_el = ET.SubElement(ms, "Outputs")
-        for vr in outputs:
-            ET.SubElement(out_el, "Unknown", {"index": str(vr + 1)})  # 1-based position in ModelVariables
+        for vr in outputs:   # index: 1-based position in ModelVariables
+            ET.SubElement(out_el, "Unknown", {"index": str(vr + 1)} | _dependencies(table, vr, 1))
         if me:
             der_el = ET.SubElement(ms, "Derivatives")
             for vr in derivatives:
@@ -482,7 +512,7 @@ def generate_model_description(table: PlantTable, fmi_version: int, token: str, 
             ET.SubElement(init_el, "Unknown", {"index": str(vr + 1)})
     else:
         for vr in outputs:
-            ET.SubElement(ms, "Output", {"valueReference": str(vr)})
+            ET.SubElement(ms, "Output", {"valueReference": str(vr)} | _dependencies(table, vr, 0))
         for vr in derivatives:
             ET.SubElement(ms, "ContinuousStateDerivative", {"valueReference": str(vr)})
         for vr in [*outputs, *states, *derivatives]:
