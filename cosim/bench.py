@@ -14,6 +14,10 @@ issue-8 target it is judged against:
 - start-up: whole-process wall time of ``cosim --help`` and ``cosim run`` against ``python -c pass``;
 - what the rerun recording adds to ``cosim run`` (every bundled recipe with and without ``--no-rerun``);
 - the Butcher Table 1 sweep with 1 and 2 workers, when cosim.sweep is there.
+
+Not a section of ``cosim bench`` yet: :func:`bench_split_components`, the own compute of each
+component of the split two_mass (issue 17) timed alone by the C driver (:func:`c_driver` takes any FMU
+file), the budget the two-FMU system's trial is judged against once there is a system to time.
 """
 
 from __future__ import annotations
@@ -113,25 +117,40 @@ def _fmpy_loop(plant, u: np.ndarray):
 
 
 def _c_driver(plant, u: np.ndarray, repeats: int) -> tuple[float, np.ndarray]:
+    return c_driver(plant.path, plant.input_names, plant.recorded_names, u, plant.step, repeats,
+                    unzipdir=plant._unzipdir)
+
+
+def c_driver(fmu: str | Path, inputs: list[str], outputs: list[str], u: np.ndarray, step: float, repeats: int,
+             unzipdir: str | Path | None = None) -> tuple[float, np.ndarray]:
+    """Time one FMU's own compute: the C driver (cosim/_native/driver.c) runs whole trials of it,
+    ``u[n]`` set on ``inputs`` at sample n, and returns the best seconds per trial and the last
+    trial's ``outputs`` (N x len(outputs)).  ``unzipdir``: the FMU already extracted there."""
     import fmpy
+    from fmpy import read_model_description
 
     from . import native
 
-    md = plant.model_description
-    folder = fmpy.platform if plant.fmi_version == 2 else fmpy.platform_tuple
-    lib = Path(plant._unzipdir) / "binaries" / folder / (md.coSimulation.modelIdentifier + fmpy.sharedLibraryExtension)
-    vr_in = ",".join(str(plant.variables[n].vr) for n in plant.input_names)
-    vr_out = ",".join(str(plant.variables[n].vr) for n in plant.recorded_names)
+    md = read_model_description(str(fmu))
+    version = 2 if md.fmiVersion == "2.0" else 3
+    vrs = {v.name: v.valueReference for v in md.modelVariables}
+    u = np.asarray(u, dtype=np.float64).reshape(len(u), -1)
     with tempfile.TemporaryDirectory(prefix="cosim-bench-") as tmp:
+        if unzipdir is None:
+            unzipdir = Path(tmp) / "fmu"
+            fmpy.extract(str(fmu), str(unzipdir))
+        folder = fmpy.platform if version == 2 else fmpy.platform_tuple
+        lib = Path(unzipdir) / "binaries" / folder / (md.coSimulation.modelIdentifier + fmpy.sharedLibraryExtension)
         u_file, y_file = Path(tmp) / "u.bin", Path(tmp) / "y.bin"
-        np.ascontiguousarray(u, dtype=np.float64).tofile(u_file)
-        cmd = [str(native.driver()), str(lib), str(plant.fmi_version), md.guid, str(len(u)), "0", repr(plant.step),
-               str(repeats), vr_in, vr_out, str(u_file), str(y_file)]
+        np.ascontiguousarray(u).tofile(u_file)
+        cmd = [str(native.driver()), str(lib), str(version), md.guid, str(len(u)), "0", repr(step),
+               str(repeats), ",".join(str(vrs[n]) for n in inputs), ",".join(str(vrs[n]) for n in outputs),
+               str(u_file), str(y_file)]
         result = subprocess.run(cmd, capture_output=True, text=True)
         if result.returncode != 0:
             raise RuntimeError(f"C driver failed: {result.stderr.strip()[:300]}")
         seconds = float(result.stdout.split()[-1])
-        y = np.fromfile(y_file).reshape(len(u), len(plant.recorded_names))
+        y = np.fromfile(y_file).reshape(len(u), len(outputs))
     return seconds, y
 
 
@@ -329,6 +348,54 @@ def bench_trial_overhead(quick: bool) -> list[str]:
                 lines.append(f"{name:13s}{n:7d}{t_harness * 1e6:12.1f}{t_c * 1e6:10.1f}{t_harness / t_c:7.2f}x")
         finally:
             plant.close()
+    return lines
+
+
+SPLIT = {"ctrl": ("two_mass_controller", ["r", "motor_angle"], ["torque"]),
+         "mech": ("two_mass_mechanics", ["torque"], ["motor_angle", "arm_angle", "arm_acceleration"])}
+"""The split two_mass (issue 17): per component its bundled plant, the inputs and the outputs it has
+in the system ``ctrl.torque -> mech.torque``, ``mech.motor_angle -> ctrl.motor_angle``."""
+
+
+def split_components(n_samples: int = 2000, repeats: int = 3, fmi_version: int = 2) -> dict:
+    """The own compute of each component of the split two_mass, timed alone by the C driver.
+
+    Each component is driven by the signals it sees in the closed loop (from a trial of the monolithic
+    two_mass on a point-to-point move: r and the motor angle for the controller, the torque for the
+    mechanics), so it computes what it would compute in the system.  Returns the best seconds per
+    trial of ``ctrl``, ``mech``, their ``sum`` and the ``monolithic`` two_mass, and ``identical``: the
+    components' outputs equal the monolithic trial's (the split is exact)."""
+    from . import fmu_build
+    from .plant import open_plant
+
+    t = np.arange(n_samples) / n_samples
+    r = 0.5 - 0.5 * np.cos(2 * np.pi * t)
+    with open_plant("two_mass", fmi_version=fmi_version, isolate="never") as plant:
+        mono = plant.run_trial(r).outputs
+        t_mono, _ = _c_driver(plant, r[:, None], repeats)
+    seen = {"r": r, "motor_angle": mono["motor_angle"], "torque": mono["motor_torque"]}
+    expected = {"torque": mono["motor_torque"], "motor_angle": mono["motor_angle"], "arm_angle": mono["arm_angle"],
+                "arm_acceleration": mono["arm_acceleration"]}
+    times, identical = {}, True
+    for key, (name, inputs, outputs) in SPLIT.items():
+        built = fmu_build.build_fmu(name, fmi_version)
+        u = np.column_stack([seen[n] for n in inputs])
+        times[key], y = c_driver(built.path, inputs, outputs, u, fmu_build.load_table(name).step, repeats)
+        identical &= all(np.array_equal(y[:, j], expected[n]) for j, n in enumerate(outputs))
+    return {**times, "sum": times["ctrl"] + times["mech"], "monolithic": t_mono, "identical": identical}
+
+
+def bench_split_components(quick: bool) -> list[str]:
+    """Lines for the split two_mass's components' own compute (the denominator of issue 17's target:
+    the two-FMU system's trial <= 1.5x the sum), at N = 2000 and 20 000 samples."""
+    repeats = 3 if quick else 7
+    lines = [f"## split two_mass, each component alone in the C driver, best of {repeats} (FMI 2; the sum is "
+             "the two-FMU system's compute budget: its trial <= 1.5x the sum)",
+             f"{'N':>7s}{'ctrl µs':>10s}{'mech µs':>10s}{'sum µs':>10s}{'two_mass µs':>13s}  outputs"]
+    for n in (2000,) if quick else (2000, 20_000):
+        f = split_components(n, repeats)
+        lines.append(f"{n:7d}{f['ctrl'] * 1e6:10.1f}{f['mech'] * 1e6:10.1f}{f['sum'] * 1e6:10.1f}"
+                     f"{f['monolithic'] * 1e6:13.1f}  {'identical to two_mass' if f['identical'] else 'DIFFER'}")
     return lines
 
 

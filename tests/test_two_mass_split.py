@@ -117,3 +117,13 @@ def test_the_split_halves_share_the_monolithic_plants_variables():
             twin = whole.get(name) or whole["motor_torque"]
             assert (v.unit, v.start if v.causality == "parameter" else None) == \
                    (twin.unit, twin.start if v.causality == "parameter" else None), name
+
+
+def test_each_component_alone_in_the_c_driver_computes_its_part_of_the_monolithic_trial():
+    """cosim.bench times each half alone in the C driver, driven by the signals it sees in the closed
+    loop; what it computes there is the monolithic trial's (a benchmark figure, no time asserted)."""
+    from cosim.bench import split_components
+
+    figures = split_components(n_samples=300, repeats=1)
+    assert figures["identical"]
+    assert figures["ctrl"] > 0 and figures["mech"] > 0 and figures["sum"] == figures["ctrl"] + figures["mech"]
