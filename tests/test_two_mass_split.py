@@ -2,6 +2,9 @@
 Gauss-Seidel, controller first) the two FMUs give the monolithic two_mass's trial to 1e-12, for both FMI
 versions, because the split is exact at the controller's sample instants (fmus/two_mass/README.md)."""
 
+import tomllib
+from pathlib import Path
+
 import numpy as np
 import pytest
 from fmpy import read_model_description
@@ -127,3 +130,35 @@ def test_each_component_alone_in_the_c_driver_computes_its_part_of_the_monolithi
     figures = split_components(n_samples=300, repeats=1)
     assert figures["identical"]
     assert figures["ctrl"] > 0 and figures["mech"] > 0 and figures["sum"] == figures["ctrl"] + figures["mech"]
+
+
+DRAFTS = Path(__file__).resolve().parent.parent / "recipes" / "drafts"
+
+
+def draft(name: str) -> dict:
+    return tomllib.loads((DRAFTS / name).read_text())
+
+
+def check_system(recipe: dict, variables_of) -> None:
+    """Every connection goes from a component's output to another's input, and the recipe's ILC input,
+    measured and controlled signals are the system's free input and its outputs."""
+    system = recipe["plant"]["system"]
+    kinds = {name: variables_of(spec["fmu"]) for name, spec in system["components"].items()}
+
+    def causality(signal):
+        component, variable = signal.split(".", 1)
+        return kinds[component][variable]
+    assert all(causality(a) == "output" and causality(b) == "input" for a, b in system["connections"])
+    connected = {b for _, b in system["connections"]}
+    free = {f"{c}.{v}" for c, vs in kinds.items() for v, k in vs.items() if k == "input"} - connected
+    assert set(recipe["plant"]["ilc_input"]) == free == {"ctrl.r"}
+    assert all(causality(s) == "output" for s in recipe["plant"]["measured"] + recipe["plant"]["controlled"])
+
+
+def test_the_draft_split_recipe_is_two_mass_heuristic_on_the_two_fmu_system():
+    split, whole = draft("two_mass_split.toml"), tomllib.loads((DRAFTS.parent / "two_mass_heuristic.toml").read_text())
+    assert {k: v for k, v in split.items() if k != "plant"} == {k: v for k, v in whole.items() if k != "plant"}
+    assert split["plant"]["ilc_enters"] == whole["plant"]["ilc_enters"]
+    assert [s.split(".", 1)[1] for s in split["plant"]["measured"] + split["plant"]["controlled"]] == \
+        whole["plant"]["measured"] + whole["plant"]["controlled"]
+    check_system(split, lambda fmu: {v.name: v.causality for v in fmu_build.load_table(fmu).variables})

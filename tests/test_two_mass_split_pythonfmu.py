@@ -114,3 +114,20 @@ def test_a_one_percent_stiffer_python_gearbox_is_far_outside_that_bound(python_m
     stiffer = run_split(2, r, parameters={"k": 505.0}, mechanics=python_mechanics)
     diff = np.max(np.abs(ours["mech.arm_angle"] - stiffer["mech.arm_angle"]))
     assert diff > 1e3 * rounding_bound(r)["arm_angle"]
+
+
+def test_the_draft_swap_recipe_keeps_the_c_controller_and_takes_this_fmu(python_mechanics):
+    from test_two_mass_split import check_system, draft
+
+    split, swap = draft("two_mass_split.toml"), draft("two_mass_split_pythonfmu.toml")
+    assert {k: v for k, v in swap.items() if k != "plant"} == {k: v for k, v in split.items() if k != "plant"}
+    components = swap["plant"]["system"]["components"]
+    assert components["ctrl"] == split["plant"]["system"]["components"]["ctrl"]
+    assert components["mech"]["fmu"] == python_mechanics.name
+    assert swap["plant"]["system"]["connections"] == split["plant"]["system"]["connections"]
+
+    def variables_of(fmu):
+        if fmu.endswith(".fmu"):
+            return {v.name: v.causality for v in read_model_description(str(python_mechanics)).modelVariables}
+        return {v.name: v.causality for v in fmu_build.load_table(fmu).variables}
+    check_system(swap, variables_of)
