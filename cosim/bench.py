@@ -123,9 +123,30 @@ def _c_driver(plant, u: np.ndarray, repeats: int) -> tuple[float, np.ndarray]:
 
 def c_driver(fmu: str | Path, inputs: list[str], outputs: list[str], u: np.ndarray, step: float, repeats: int,
              unzipdir: str | Path | None = None) -> tuple[float, np.ndarray]:
-    """Time one FMU's own compute: the C driver (cosim/_native/driver.c) runs whole trials of it,
-    ``u[n]`` set on ``inputs`` at sample n, and returns the best seconds per trial and the last
-    trial's ``outputs`` (N x len(outputs)).  ``unzipdir``: the FMU already extracted there."""
+    """Time one FMU's own compute: the C driver (cosim/_native/driver.c) runs whole trials of it.
+
+    Parameters
+    ----------
+    fmu : str or Path
+        A co-simulation FMU (FMI 2.0 or 3.0).
+    inputs, outputs : list of str
+        The Real variables set at each sample (from ``u``) and read at each sample.
+    u : ndarray
+        Inputs, shape (N,) or (N, len(inputs)); row n is set at sample n, as in cosim's trials.
+    step : float
+        Communication step h in seconds.
+    repeats : int
+        Trials run; the best is reported.
+    unzipdir : str or Path, optional
+        Where the FMU is already extracted (default: extract it to a temporary folder).
+
+    Returns
+    -------
+    seconds : float
+        The best wall time of one trial.
+    y : ndarray
+        The outputs of the last trial, shape (N, len(outputs)).
+    """
     import fmpy
     from fmpy import read_model_description
 
@@ -160,9 +181,10 @@ def bench_stepping(quick: bool) -> list[str]:
 
     n_samples, repeats = (2000, 3) if quick else (20000, 5)
     versions = (2,) if quick else (2, 3)
+    width = max(13, 1 + max(map(len, fmu_build.bundled_plants())))   # the plant column fits every name
     lines = [f"## trial stepping: {n_samples} samples per trial, best of {repeats}; µs per sample "
              "(target: harness <= 1.5x the C driver)",
-             f"{'plant':13s}{'FMI':>4s}{'native':>9s}{'python':>9s}{'fmpy':>9s}{'C drv':>9s}"
+             f"{'plant':{width}s}{'FMI':>4s}{'native':>9s}{'python':>9s}{'fmpy':>9s}{'C drv':>9s}"
              f"{'native/C':>10s}{'python/C':>10s}{'fmpy/C':>9s}  outputs"]
     if native.library() is None:
         lines.append(f"(the native stepper is unavailable: {native._REASON}; 'native' below is the Python loop)")
@@ -192,7 +214,7 @@ def bench_stepping(quick: bool) -> list[str]:
             same = (np.array_equal(out, out_py, equal_nan=True) and np.array_equal(out, y_c, equal_nan=True)
                     and np.array_equal(out, out_fmpy, equal_nan=True))
             us = [t / n_samples * 1e6 for t in (t_native, t_python, t_fmpy, t_c)]
-            lines.append(f"{name:13s}{version:>4d}{us[0]:9.3f}{us[1]:9.3f}{us[2]:9.3f}{us[3]:9.3f}"
+            lines.append(f"{name:{width}s}{version:>4d}{us[0]:9.3f}{us[1]:9.3f}{us[2]:9.3f}{us[3]:9.3f}"
                          f"{t_native / t_c:9.2f}x{t_python / t_c:9.2f}x{t_fmpy / t_c:8.2f}x  "
                          f"{'identical' if same else 'DIFFER'}")
     return lines
@@ -361,10 +383,24 @@ def split_components(n_samples: int = 2000, repeats: int = 3, fmi_version: int =
     """The own compute of each component of the split two_mass, timed alone by the C driver.
 
     Each component is driven by the signals it sees in the closed loop (from a trial of the monolithic
-    two_mass on a point-to-point move: r and the motor angle for the controller, the torque for the
-    mechanics), so it computes what it would compute in the system.  Returns the best seconds per
-    trial of ``ctrl``, ``mech``, their ``sum`` and the ``monolithic`` two_mass, and ``identical``: the
-    components' outputs equal the monolithic trial's (the split is exact)."""
+    two_mass on a 1 - cos move of 1 rad: r and the motor angle for the controller, the torque for the
+    mechanics), so it computes what it would compute in the system.
+
+    Parameters
+    ----------
+    n_samples : int
+        Samples per trial.
+    repeats : int
+        Trials timed per FMU; the best counts.
+    fmi_version : int
+        Which build (2 or 3) of the three plants.
+
+    Returns
+    -------
+    dict
+        Best seconds per trial of ``ctrl``, ``mech``, their ``sum`` and the ``monolithic`` two_mass, and
+        ``identical``: whether the components' outputs equal the monolithic trial's (the split is exact).
+    """
     from . import fmu_build
     from .plant import open_plant
 
