@@ -2,6 +2,7 @@
 Gauss-Seidel, controller first) the two FMUs give the monolithic two_mass's trial to 1e-12, for both FMI
 versions, because the split is exact at the controller's sample instants (fmus/two_mass/README.md)."""
 
+import shutil
 import tomllib
 from pathlib import Path
 
@@ -10,6 +11,7 @@ import pytest
 from fmpy import read_model_description
 
 from cosim import fmu_build
+from cosim.errors import BuildError
 from cosim.plant import open_plant
 from cosim.references import PointToPoint
 
@@ -162,3 +164,21 @@ def test_the_draft_split_recipe_is_two_mass_heuristic_on_the_two_fmu_system():
     assert [s.split(".", 1)[1] for s in split["plant"]["measured"] + split["plant"]["controlled"]] == \
         whole["plant"]["measured"] + whole["plant"]["controlled"]
     check_system(split, lambda fmu: {v.name: v.causality for v in fmu_build.load_table(fmu).variables})
+
+
+@pytest.mark.parametrize("spec, message", [
+    ('depends_on = ["torqe"]', "variables.motor_angle.depends_on: 'torqe' is not an input (did you mean 'torque'?); "
+                               "inputs are: torque"),
+    ('depends_on = "torque"', "variables.motor_angle.depends_on: only an output has one, a list of the inputs it "
+                              "depends on within a step (expected a list of names but was 'torque')"),
+])
+def test_a_wrong_depends_on_names_the_table_and_key(tmp_path, monkeypatch, spec, message):
+    sources = tmp_path / "fmus"
+    for folder in ("common", "two_mass_mechanics"):
+        shutil.copytree(fmu_build.source_root() / folder, sources / folder)
+    table = sources / "two_mass_mechanics" / "variables.toml"
+    table.write_text(table.read_text().replace('motor_angle = { causality = "output", unit = "rad", depends_on = []',
+                                               f'motor_angle = {{ causality = "output", unit = "rad", {spec}'))
+    with pytest.raises(BuildError) as info:
+        fmu_build.load_table("two_mass_mechanics", sources)
+    assert str(info.value) == f"{table}: {message}"
