@@ -46,11 +46,11 @@ def _run(args) -> int:
     from pathlib import Path
 
     from . import recording
-    from .folders import Folder
-    from .recipe import load_recipe
 
     folder = None
     if args.resume:
+        from .folders import Folder
+
         if args.recipe or args.output:
             raise CosimError("cosim run --resume RUN_DIR: the run's recipe and folder are the ones it ran with; "
                              "expected no RECIPE or --output beside it")
@@ -66,6 +66,8 @@ def _run(args) -> int:
     elif args.recipe:
         if args.spawn or args.connect or (not args.no_rerun and recording.wanted(args.recipe)):
             recording.prestart()    # rerun loads in the recording process while this one loads the rest
+        from .recipe import load_recipe
+
         recipe, trials, output = load_recipe(args.recipe), args.trials, args.output
     else:
         raise CosimError("cosim run: expected a RECIPE file, or --resume RUN_DIR")

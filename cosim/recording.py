@@ -28,7 +28,9 @@ import sys
 import threading
 import typing
 
-import numpy as np
+if typing.TYPE_CHECKING:
+    import numpy as np
+
 
 _BACKLOG = 16                # trials the run may be ahead of the recording process
 _FINISH_TIMEOUT = 120.0      # s the run waits for the child to write the last trials and close the file
@@ -102,6 +104,7 @@ class RecordingProcess:
         # than holding every trial in memory (and a Ctrl-C then waits for a few trials, not thousands).
         self._queue: queue.Queue = queue.Queue(maxsize=_BACKLOG)
         self._failure: str | None = None
+        self._ended = False
         self._thread = threading.Thread(target=self._pump, name="cosim-recording", daemon=True)
         self._thread.start()
         self._send(("open", application, options))
@@ -111,22 +114,28 @@ class RecordingProcess:
 
     def log_trial(self, k: int, time: np.ndarray, signals: dict, metrics: dict, error_for_map: np.ndarray) -> None:
         self._raise_failure()
+        import numpy as np
+
         arrays = {name: v for name, v in signals.items() if isinstance(v, np.ndarray)}
         self._send(("trial", k, time, arrays, dict(metrics), error_for_map))
 
     def end(self) -> None:
-        """Send what is left and tell the child to close the file, without waiting for it: the run
-        writes its summary and plot meanwhile, then calls :meth:`close`."""
-        if self._thread is None:
+        """Tell the child to close the file once it has the trials still queued, without waiting for
+        either: the run writes its summary and plot meanwhile (a child still importing rerun reads
+        its pipe only then), then calls :meth:`close`."""
+        if self._ended:
             return
+        self._ended = True
         self._send(("close",))
         self._queue.put(None)
-        self._thread.join()
-        self._thread = None
 
     def close(self) -> None:
-        """:meth:`end`, then wait for the child to finish the file (at most two minutes)."""
+        """:meth:`end`, then wait for the child to have everything and finish the file (at most two
+        minutes)."""
         self.end()
+        if self._thread is not None:
+            self._thread.join()
+            self._thread = None
         try:
             self._proc.wait(timeout=_FINISH_TIMEOUT)    # its reply is a few bytes: the pipe cannot fill
         except subprocess.TimeoutExpired:
