@@ -349,3 +349,27 @@ def main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":
     raise SystemExit(main())
+
+
+def console() -> None:
+    """The ``cosim`` command: :func:`main`, then an exit that skips the interpreter's teardown.
+
+    Every file a command writes is closed (and synced) before :func:`main` returns, and every
+    process it started has been waited for; what remains at exit is freeing the modules of numpy,
+    pyarrow, matplotlib and fmpy, 0.1-0.2 s that a short run would otherwise spend after its work
+    is done.  The exit handlers still run, then the streams are flushed and the process ends with
+    main's code.  ``python -m cosim`` ends the same way; tests call :func:`main` itself."""
+    import atexit
+    import os
+
+    code = main()
+    run_exit_handlers = getattr(atexit, "_run_exitfuncs", None)
+    if run_exit_handlers is None:        # not CPython: the ordinary exit
+        raise SystemExit(code)
+    run_exit_handlers()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):   # a closed or broken pipe: nothing more can be said on it
+            pass
+    os._exit(code if isinstance(code, int) else 1)
