@@ -197,6 +197,7 @@ def tf_state_space(num, den) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]
     Raises ValueError when the numerator's leading coefficients vanish next to the denominator's
     (SciPy's "badly conditioned" warning: the realization would be meaningless)."""
     num = np.atleast_1d(np.asarray(num, dtype=float))
+    num = np.trim_zeros(num, "f") if np.any(num) else num[-1:]    # python-control drops exact leading zeros
     den = np.trim_zeros(np.atleast_1d(np.asarray(den, dtype=float)), "f")
     num, den = num / den[0], den / den[0]
     if np.allclose(num[0], 0.0, atol=1e-14):

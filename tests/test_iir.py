@@ -102,11 +102,11 @@ def test_steady_edges_forward_backward_equal_scipys_passes():
 
 def test_a_run_of_two_mass_heuristic_imports_neither_scipy_signal_nor_pandas(tmp_path):
     """The start-up budget: a run whose recipe needs no SciPy signal tools never imports them."""
-    probe = ("import runpy, sys\n"
-             f"sys.argv = ['cosim', 'run', 'recipes/two_mass_heuristic.toml', '--no-rerun', '-q', '--output', "
-             f"{str(tmp_path / 'out')!r}]\n"
-             "try:\n    runpy.run_module('cosim', run_name='__main__')\nexcept SystemExit as e:\n    code = e.code\n"
-             "print(sorted(m for m in ('scipy.signal', 'pandas', 'control', 'scipy.sparse', 'dask') if m in sys.modules))\n")
+    probe = ("import sys\nfrom cosim.cli import main\n"
+             f"code = main(['run', 'recipes/two_mass_heuristic.toml', '--no-rerun', '-q', '--output', "
+             f"{str(tmp_path / 'out')!r}])\n"
+             "print(sorted(m for m in ('scipy.signal', 'pandas', 'control', 'scipy.sparse', 'dask') if m in sys.modules))\n"
+             "sys.exit(code)\n")
     from pathlib import Path
 
     root = Path(__file__).resolve().parent.parent
@@ -149,3 +149,16 @@ def test_tf_models_and_their_polynomials_equal_python_controls():
             got_num, got_den = _polynomials(ours)
             np.testing.assert_allclose(got_den, np.atleast_1d(np.squeeze(tf.den[0][0])), rtol=1e-13, atol=1e-15)
             np.testing.assert_allclose(got_num, expected_num, rtol=1e-12, atol=1e-15 * float(np.max(np.abs(got_num))))
+
+
+def test_tf_models_with_leading_zeros_in_num_equal_python_controls():
+    import control as ct
+
+    from cosim.models import SisoModel, TfSpec
+
+    for num, den in (((0.0, 1.0), (1.0, -0.5)), ((0.0, 0.0, 2.0), (1.0, 0.3, 0.1)), ((0.0, 1.0, 0.5), (2.0, 1.0, 0.2))):
+        for domain in ("z", "s"):
+            ours = TfSpec(num=num, den=den, domain=domain)._build(0.01)
+            theirs = SisoModel.from_control(ct.tf(list(num), list(den), 0.01 if domain == "z" else 0), 0.01)
+            for a, b in ((ours.A, theirs.A), (ours.B, theirs.B), (ours.C, theirs.C), (ours.D, theirs.D)):
+                np.testing.assert_array_equal(a, b)
