@@ -5,7 +5,7 @@ issue-8 target it is judged against:
 
 - trial stepping on each bundled plant: the harness's native path, its Python loop, fmpy's own
   high-level loop (FMU2Slave/FMU3Slave setReal/doStep/getReal) and a C driver that dlopens the same
-  shared library from the extracted FMU (cosim/_native/driver.c); µs per sample, harness / C driver;
+  shared library from the extracted FMU (cosim/fmu/_native/driver.c); µs per sample, harness / C driver;
 - learner update per trial: F-NOILC vs lifted NOILC on the gantry X axis (7 states), each (learner,
   N) in its own subprocess with tracemalloc's peak; lifted skipped where its N×N matrices do not fit;
 - an F-NOILC trial with its in-trial state feedback and observer (gantry, N = 2000, 3 channels):
@@ -150,7 +150,7 @@ def c_driver(fmu: str | Path, inputs: list[str], outputs: list[str], u: np.ndarr
     import fmpy
     from fmpy import read_model_description
 
-    from . import native
+    from .fmu import native
 
     md = read_model_description(str(fmu))
     version = 2 if md.fmiVersion == "2.0" else 3
@@ -176,7 +176,7 @@ def c_driver(fmu: str | Path, inputs: list[str], outputs: list[str], u: np.ndarr
 
 
 def bench_stepping(quick: bool) -> list[str]:
-    from . import fmu_build, native
+    from .fmu import build as fmu_build, native
     from .plant import open_plant
 
     n_samples, repeats = (2000, 3) if quick else (20000, 5)
@@ -349,7 +349,7 @@ def bench_trial_overhead(quick: bool) -> list[str]:
     """A whole trial through ``FmuPlant.run_trial`` (native) against the C driver stepping the same
     library, at two trial lengths: at N = 2000 the harness's fixed cost per trial shows, at 20 000
     the per-sample cost."""
-    from . import fmu_build, native
+    from .fmu import build as fmu_build, native
     from .plant import open_plant
 
     repeats = 3 if quick else 7

@@ -17,7 +17,7 @@ from .errors import EXIT_INTERRUPTED, EXIT_TERMINATED, CosimError
 
 
 def _fmus_build(args) -> int:
-    from . import fmu_build
+    from .fmu import build as fmu_build
 
     names = args.names or fmu_build.bundled_plants()
     for name in names:
@@ -32,7 +32,7 @@ def _fmus_build(args) -> int:
 
 
 def _fmus_list(args) -> int:
-    from . import fmu_build
+    from .fmu import build as fmu_build
 
     print(f"{'plant':12s} {'FMI':8s} {'FMI 2.0':10s} {'FMI 3.0':10s} description")
     for name in fmu_build.bundled_plants():
@@ -206,7 +206,7 @@ def _view(args) -> int:
 
 
 def _inspect(args) -> int:
-    from .inspect import format_inspection, inspect_fmu
+    from .fmu.inspect import format_inspection, inspect_fmu
 
     print(format_inspection(inspect_fmu(args.fmu, fmi_version=args.fmi)))
     return 0

@@ -8,7 +8,7 @@ interface every Jacobian learner (cosim.learners.gradient, cosim.learners.basis)
 
 - ``linearize(u)``: the point the products below are taken at (one model trial, F(u));
 - ``jvp(v)``: H v, a directional central finite difference on the model FMU,
-  (F(u + h v) - F(u - h v)) / (2 h): two model trials, each one native call (cosim.native);
+  (F(u + h v) - F(u - h v)) / (2 h): two model trials, each one native call (cosim.fmu.native);
 - ``vjp(w)``: H' w, from the lifted Jacobian H at the linearization point;
 - ``lifted()``: H itself, (N c) x (N c), formed column by column by central differences (two model
   trials per column; ``columns = "forward"``: one).
@@ -278,7 +278,7 @@ def open_fmu_model(spec: FmuSpec, recipe, plant, reference: np.ndarray) -> FmuMo
     except CosimError as exc:
         raise type(exc)(f"{where} fmu = '{spec.fmu}': {exc}") from None
     try:
-        from .plant import _REAL_TYPES
+        from .fmu.plant import _REAL_TYPES
 
         has_in = model._names(_REAL_TYPES, ("input",))
         has_out = model._names(_REAL_TYPES, ("output", "local"))

@@ -127,7 +127,7 @@ def cosim_identity() -> dict:
     if _SOURCE_DIGEST is None:
         package = Path(__file__).resolve().parent
         digest = hashlib.sha256()
-        files = sorted(p for pattern in ("*.py", "learners/*.py", "_native/*.c") for p in package.glob(pattern))
+        files = sorted(p for pattern in ("*.py", "learners/*.py", "fmu/*.py", "fmu/_native/*.c") for p in package.glob(pattern))
         for path in files:
             digest.update(path.relative_to(package).as_posix().encode() + b"\0" + path.read_bytes() + b"\0")
         _SOURCE_DIGEST = digest.hexdigest()

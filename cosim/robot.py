@@ -56,7 +56,7 @@ class ArmGeometry:
 
 @lru_cache(maxsize=1)
 def default_geometry() -> ArmGeometry:
-    from .fmu_build import load_table
+    from .fmu.build import load_table
 
     table = load_table("robot_joints")
     start = {v.name: v.start for v in table.variables}

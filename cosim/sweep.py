@@ -132,7 +132,7 @@ def _materialise(sha: str, name: str, data: bytes) -> Path:
 
     if sha256_bytes(data) != sha:
         raise CosimError(f"{name}: the bytes received do not match their SHA-256 {sha[:12]}")
-    from .fmu_build import cache_root
+    from .fmu.build import cache_root
 
     cache = cache_root() / "shipped" / sha
     path = cache / Path(name).name
@@ -335,7 +335,7 @@ def sweep_provenance(recipe, points: list[Point], point_recipes: list, trials: i
 
 def _fmu_file(recipe) -> Path:
     """The FMU file a recipe's plant runs (a bundled plant is built, or found in the cache)."""
-    from . import fmu_build
+    from .fmu import build as fmu_build
 
     fmu = recipe.plant.fmu
     if fmu.endswith(".fmu") or Path(fmu).is_file():

@@ -4,7 +4,7 @@
 
 - the run-time faults of ``tests/faulty_fmus/<name>/`` (``error_step``, ``nan_output``,
   ``silent_nan``, ``native_crash``; their parameters choose the trial and step or time), compiled by
-  :mod:`cosim.fmu_build` from a temporary copy of ``fmus/common`` plus those folders;
+  :mod:`cosim.fmu.build` from a temporary copy of ``fmus/common`` plus those folders;
 - the archive-level faults of :data:`ARCHIVE_FAULTS`, made by rewriting the zip of the bundled
   ``lti`` FMU (FMI 2.0 by default).
 
@@ -21,7 +21,7 @@ import stat
 import zipfile
 from pathlib import Path
 
-from cosim import fmu_build
+from cosim.fmu import build as fmu_build
 
 FAULTY_SOURCES = Path(__file__).resolve().parent / "faulty_fmus"
 SOURCE_FAULTS = ("error_step", "nan_output", "silent_nan", "native_crash")

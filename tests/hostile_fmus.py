@@ -1,7 +1,7 @@
 """The hostile FMU corpus (tests/hostile_fmus), built from our own sources — import it from any test.
 
 ``build_hostile(name, tmp_path) -> Path`` returns a fresh ``.fmu`` in ``tmp_path``, compiled by
-:mod:`cosim.fmu_build` from a temporary copy of ``fmus/common`` plus the folders of
+:mod:`cosim.fmu.build` from a temporary copy of ``fmus/common`` plus the folders of
 ``tests/hostile_fmus/`` (the ``COSIM_FMU_SOURCES`` trick of :mod:`faulty`); the build cache makes
 every build after the first a copy.  Every one of these plants hangs, stops, forks or damages the
 process that steps it: step them only in a child process.
@@ -12,7 +12,7 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
-from cosim import fmu_build
+from cosim.fmu import build as fmu_build
 
 from faulty import _env
 

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from cosim.fmu_build import build_fmu
+from cosim.fmu.build import build_fmu
 from cosim.folders import sha256_file
 from cosim.recipe import load_recipe
 from cosim.sweep import run_sweep

@@ -21,7 +21,7 @@ import control
 import numpy as np
 import pytest
 
-from cosim import fmu_build
+from cosim.fmu import build as fmu_build
 from cosim.cli import main
 from cosim.errors import PlantError
 from cosim.loop import run_recipe

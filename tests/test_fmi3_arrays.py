@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from cosim import fmu_build
+from cosim.fmu import build as fmu_build
 from cosim.cli import main
 from cosim.errors import PlantError
 from cosim.loop import run_recipe

@@ -1,5 +1,5 @@
 """FMI 3.0 model exchange: cosim integrates it with the held-input CVode scheme of FMI 2.0
-(cosim.plant._ModelExchange) and handles its events as FMI 3.0 says.
+(cosim.fmu.model_exchange.ModelExchange) and handles its events as FMI 3.0 says.
 
 Two FMUs of our own:
 
@@ -27,11 +27,11 @@ import pytest
 from fmpy import read_model_description
 from fmpy.validation import validate_fmu
 
-from cosim import fmu_build
+from cosim.fmu import build as fmu_build
 from cosim.errors import PlantError
-from cosim.fmu_archive import interface_refusal
+from cosim.fmu.archive import interface_refusal
 from cosim.loop import run_recipe
-from cosim.plant import FmuPlant, _Fmi3ME
+from cosim.fmu.plant import FmuPlant, _Fmi3ME
 from cosim.recipe import load_recipe
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))

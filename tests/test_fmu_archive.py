@@ -10,9 +10,9 @@ from pathlib import Path
 
 import pytest
 
-from cosim import fmu_build
+from cosim.fmu import build as fmu_build
 from cosim.errors import PlantError
-from cosim.fmu_archive import check_binary, read_description, safe_extract
+from cosim.fmu.archive import check_binary, read_description, safe_extract
 from cosim.plant import FmuPlant
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))

@@ -10,7 +10,7 @@ import pytest
 from fmpy import read_model_description
 from fmpy.validation import validate_fmu
 
-from cosim import fmu_build
+from cosim.fmu import build as fmu_build
 from cosim.errors import BuildError
 
 PLANTS = fmu_build.bundled_plants()

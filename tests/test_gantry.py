@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from fmpy.validation import validate_fmu
 
-from cosim import fmu_build
+from cosim.fmu import build as fmu_build
 from cosim.errors import PlantError, RecipeError
 from cosim.plant import check_plant, open_plant
 

@@ -31,8 +31,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from hostile import Outcome, assert_refused, assert_trials_intact  # noqa: E402
 from hostile_fmus import build_hostile  # noqa: E402
 
-from cosim import fmulog  # noqa: E402
-from cosim.isolation import FACTOR, FIRST_LIMIT, FLOOR, IsolatedPlant, trial_limit  # noqa: E402
+from cosim.fmu import log as fmulog  # noqa: E402
+from cosim.fmu.isolation import FACTOR, FIRST_LIMIT, FLOOR, IsolatedPlant, trial_limit  # noqa: E402
 
 TIMEOUT = 2.0          # [plant] timeout of the hang cases: small, so the file stays fast
 SLACK = 2.0            # from the limit (or the signal) to the end of the run, see the module docstring

@@ -677,7 +677,7 @@ FMI_TYPES = [("Int8", -(2**7), 2**7 - 1), ("Int16", -(2**15), 2**15 - 1), ("Int3
 @pytest.mark.parametrize("vtype, low, high", FMI_TYPES, ids=[t[0] for t in FMI_TYPES])
 def test_every_fmi_integer_type_takes_exactly_its_range(vtype, low, high):
     from cosim.errors import PlantError
-    from cosim.plant import _coerce
+    from cosim.fmu.plant import _coerce
 
     assert _coerce("fmu", "p", vtype, low) == low and _coerce("fmu", "p", vtype, high) == high
     for outside in (low - 1, high + 1):
@@ -687,7 +687,7 @@ def test_every_fmi_integer_type_takes_exactly_its_range(vtype, low, high):
 
 def test_a_float32_parameter_must_fit_a_float32_and_every_real_must_be_finite():
     from cosim.errors import PlantError
-    from cosim.plant import _coerce
+    from cosim.fmu.plant import _coerce
 
     assert _coerce("fmu", "p", "Float32", 3.4e38) == 3.4e38
     with pytest.raises(PlantError, match=r"is a Float32: expected a number of magnitude at most 3.4028235e\+38"):

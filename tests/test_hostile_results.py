@@ -259,7 +259,7 @@ def test_a_damaged_summary_does_not_matter_the_manifest_is_the_record(finished, 
 def test_resume_refuses_a_changed_fmu(tmp_path, monkeypatch):
     """The plant's sources edited (other dynamics: a pole moved) after the run: the FMU rebuilt from
     them has other bytes, and the run is not continued on it."""
-    from cosim import fmu_build
+    from cosim.fmu import build as fmu_build
 
     sources = tmp_path / "sources"
     shutil.copytree(fmu_build.source_root(), sources, ignore=shutil.ignore_patterns("__pycache__"))
@@ -581,7 +581,7 @@ def test_a_damaged_fmu_or_native_library_in_the_cache_is_built_again_not_run(tmp
     """The cache is checked against the SHA-256 recorded when each file was built: a flipped byte in the
     cached FMU or in the native stepper is rebuilt, and the run gives the numbers of an intact cache.
     (The runs are processes of their own: this one must not map the library that the test damages.)"""
-    from cosim import fmu_build, native
+    from cosim.fmu import build as fmu_build, native
 
     cache = tmp_path / "cache"
     monkeypatch.setenv("COSIM_CACHE_DIR", str(cache))

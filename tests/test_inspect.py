@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from cosim import fmu_build
+from cosim.fmu import build as fmu_build
 from cosim.cli import main
 from cosim.loop import run_recipe
 from cosim.recipe import load_recipe

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from scipy.linalg import toeplitz
 
-from cosim.fmu_build import load_table
+from cosim.fmu.build import load_table
 from cosim.fmu_model import FmuModel, dot_test
 from cosim.learners import Problem, learner_class
 from cosim.loop import prepare, run_recipe

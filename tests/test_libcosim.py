@@ -11,7 +11,7 @@ direct feed-through (two_mass's controller output) too."""
 import numpy as np
 import pytest
 
-from cosim import fmu_build
+from cosim.fmu import build as fmu_build
 from cosim.plant import open_plant
 
 libcosim = pytest.importorskip("libcosimpy.CosimExecution", reason="libcosimpy (pip install libcosimpy) is not "

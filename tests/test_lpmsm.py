@@ -15,7 +15,7 @@ import pytest
 from fmpy.validation import validate_fmu
 from scipy import signal
 
-from cosim import fmu_build
+from cosim.fmu import build as fmu_build
 from cosim.errors import PlantError
 from cosim.identify import experiment, fit_arx, fit_output_error, prbs
 from cosim.plant import check_plant, open_plant

@@ -1,6 +1,6 @@
 """Model-exchange FMUs run like co-simulation ones: the FMI 2.0 model-exchange build of our ``lti``
 sources (FMI 3.0: tests/test_fmi3_model_exchange.py), integrated between communication points by
-fmpy's CVode (cosim.plant._Fmi2ME), gives the co-simulation build's trial (an exact ZOH by matrix
+fmpy's CVode (cosim.fmu.fmi2.Fmi2ME), gives the co-simulation build's trial (an exact ZOH by matrix
 exponential) within the solver's tolerance.
 
 Tolerance: CVode runs at rtol = 1e-10 (abstol = rtol x nominal 1) and is restarted at every
@@ -17,10 +17,10 @@ import pytest
 from fmpy import read_model_description
 from fmpy.validation import validate_fmu
 
-from cosim import fmu_build
+from cosim.fmu import build as fmu_build
 from cosim.errors import BuildError, PlantError
 from cosim.loop import run_recipe
-from cosim.plant import FmuPlant, _Fmi2ME
+from cosim.fmu.plant import FmuPlant, _Fmi2ME
 from cosim.recipe import load_recipe
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -99,7 +99,7 @@ def test_model_exchange_builds_need_declared_states():
 def test_fmi2_and_fmi3_model_exchange_only_fmus_are_accepted():
     """FMI 3.0 model exchange runs too (tests/test_fmi3_model_exchange.py); only an FMU with neither
     interface, or with scheduled execution only, is refused."""
-    from cosim.fmu_archive import interface_refusal
+    from cosim.fmu.archive import interface_refusal
 
     for version in (2, 3):
         md = read_model_description(str(fmu_build.build_fmu("lti", version).path))

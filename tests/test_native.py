@@ -1,4 +1,4 @@
-"""The native paths (cosim.native) against their Python counterparts: same numbers, same errors."""
+"""The native paths (cosim.fmu.native) against their Python counterparts: same numbers, same errors."""
 
 import subprocess
 import sys
@@ -6,7 +6,7 @@ import sys
 import numpy as np
 import pytest
 
-from cosim import fmu_build, native
+from cosim.fmu import build as fmu_build, native
 from cosim.errors import BuildError, PlantError
 from cosim.learners import norm_optimal
 from cosim.models import ZpkSpec

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from fmpy.fmi1 import FMICallException
 
-from cosim import fmu_build
+from cosim.fmu import build as fmu_build
 from cosim.errors import PlantError
 from cosim.plant import FmuPlant, check_plant, open_plant
 

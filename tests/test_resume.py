@@ -13,8 +13,8 @@ import pandas as pd
 import pytest
 
 from cosim.errors import PlantError
-from cosim.fmu_build import build_fmu
-from cosim.isolation import IsolatedPlant
+from cosim.fmu.build import build_fmu
+from cosim.fmu.isolation import IsolatedPlant
 from cosim.plant import FmuPlant, open_plant
 
 RECIPES = Path(__file__).resolve().parent.parent / "recipes"

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from fmpy.validation import validate_fmu
 
-from cosim import fmu_build
+from cosim.fmu import build as fmu_build
 from cosim.identify import experiment, fit_arx, prbs
 from cosim.plant import check_plant, open_plant
 from cosim.recipe import load_recipe

@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cosim import fmu_build
+from cosim.fmu import build as fmu_build
 from cosim.errors import PlantError, did_you_mean
-from cosim.fmu_archive import check_archive, safe_extract
+from cosim.fmu.archive import check_archive, safe_extract
 from cosim.plant import FmuPlant
 
 

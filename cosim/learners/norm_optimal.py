@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .. import native
+from ..fmu import native
 from ..errors import RecipeError
 from .protocol import Problem, initial_input, per_channel
 from .registry import register
@@ -50,7 +50,7 @@ def riccati_pass(A, B, C, q: float, r: float, n: int):
     Only K(t) is sequential (with M = [A B], one product K M and one M'(K M) per sample give
     A'KA, A'KB, B'KA and s = B'KB + R at once); alpha, beta, gamma and lambda then follow for all t in
     batched array operations, with alpha = (I + K B B'/R)^-1 = I - K B B' / s (Sherman-Morrison).
-    Returns beta (n, nx, nx), gamma (n, nx), lambda (n, nx).  cosim/_native/stepper.c does the same in C.
+    Returns beta (n, nx, nx), gamma (n, nx), lambda (n, nx).  cosim/fmu/_native/stepper.c does the same in C.
     """
     nx = A.shape[0]
     b, c = np.ravel(B), np.ravel(C)
@@ -75,7 +75,7 @@ def riccati_pass(A, B, C, q: float, r: float, n: int):
 
 def xi_recursion(beta: np.ndarray, gamma: np.ndarray, e: np.ndarray, xi: np.ndarray) -> None:
     """xi(t) = beta(t) xi(t+1) + gamma(t) e(t+1) backwards from xi(n-1) = 0, into ``xi`` (the numpy
-    fallback of cosim/_native/stepper.c: a loop of one small product per sample)."""
+    fallback of cosim/fmu/_native/stepper.c: a loop of one small product per sample)."""
     n = len(e)
     g = gamma[:-1] * np.asarray(e, float)[1:, None]
     xi[n - 1] = 0.0
@@ -88,7 +88,7 @@ class _Policy:
 
     Sample by sample from Python through :meth:`input` and :meth:`observe`, or, being linear
     time-varying, as a whole in compiled code: :meth:`native_plan` describes it for the native
-    trial loop (cosim.native, used by FmuPlant.run_trial) and :meth:`replay` reruns it over recorded
+    trial loop (cosim.fmu.native, used by FmuPlant.run_trial) and :meth:`replay` reruns it over recorded
     outputs the same way.  The two agree to rounding, not bit for bit (numpy's BLAS sums its dot
     products in another order), so a run and its --resume must take the same path: both use the
     native one whenever the library is there."""

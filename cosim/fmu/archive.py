@@ -23,7 +23,7 @@ import warnings
 import zipfile
 from pathlib import Path, PurePosixPath
 
-from .errors import PlantError
+from ..errors import PlantError
 
 MAX_MEMBERS = 10_000
 """More members than this and the archive is refused."""
@@ -203,7 +203,7 @@ def read_description(fmu_path, label: str | None = None):
 
 def interface_refusal(md, label: str) -> str | None:
     """Why cosim cannot run this FMU's interfaces, or None when it offers co-simulation or model
-    exchange (FMI 2.0 or 3.0, which cosim integrates between communication points, cosim.plant._ModelExchange)."""
+    exchange (FMI 2.0 or 3.0, which cosim integrates between communication points, cosim.fmu.model_exchange.ModelExchange)."""
     if md.coSimulation is not None or md.modelExchange is not None:
         return None
     if getattr(md, "scheduledExecution", None) is not None:

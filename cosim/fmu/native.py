@@ -1,8 +1,8 @@
 """cosim's compiled inner loops: whole trials over an FMU's own function pointers, F-NOILC's recursions,
 and whole trials under F-NOILC's in-trial state feedback (:class:`FnoilcPlan`).
 
-The C sources live in ``cosim/_native/``.  On first use they are compiled with the machine's C
-compiler (:func:`cosim.fmu_build.find_compiler`) into the same cache as the bundled FMUs
+The C sources live in ``cosim/fmu/_native/``.  On first use they are compiled with the machine's C
+compiler (:func:`cosim.fmu.build.find_compiler`) into the same cache as the bundled FMUs
 (``<cache>/native/``), named by a content hash of the source and the compile command, under the
 same file lock as FMU builds — so a fresh install needs no extra step and an edited source is
 rebuilt on next use.  The library is loaded with :mod:`ctypes`.
@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import BuildError
+from ..errors import BuildError
 
 SOURCE_DIR = Path(__file__).resolve().parent / "_native"
 _SUFFIX = ".dll" if sys.platform == "win32" else (".dylib" if sys.platform == "darwin" else ".so")
@@ -42,7 +42,7 @@ _VP = ctypes.c_void_p
 
 def _compile(source: Path, target: Path, shared: bool, libs: tuple[str, ...] = ()) -> Path:
     """Compile one C file into ``target`` (content-addressed by the caller), atomically."""
-    from .fmu_build import _locked, find_compiler, seal, sealed
+    from .build import _locked, find_compiler, seal, sealed
 
     cc = find_compiler()
     flags = ["-std=c99", "-O2", "-Wall"] + (["-fPIC", "-shared"] if shared else [])
@@ -67,13 +67,13 @@ def _compile(source: Path, target: Path, shared: bool, libs: tuple[str, ...] = (
 
 
 def _artifact(stem: str, suffix: str, shared: bool, libs: tuple[str, ...] = ()) -> Path:
-    from .fmu_build import cache_root, find_compiler
+    from .build import cache_root, find_compiler
 
     source = SOURCE_DIR / f"{stem}.c"
     h = hashlib.sha256(source.read_bytes())
     h.update(f"{find_compiler()}|{shared}|{libs}|{sys.platform}".encode())
     target = cache_root() / "native" / f"{stem}-{h.hexdigest()[:16]}{suffix}"
-    from .fmu_build import sealed
+    from .build import sealed
 
     return target if target.exists() and sealed(target) else _compile(source, target, shared, libs)
 

@@ -1,4 +1,4 @@
-/* cosim's native inner loops, compiled on first use by cosim.native (no headers beyond libc).
+/* cosim's native inner loops, compiled on first use by cosim.fmu.native (no headers beyond libc).
  *
  * 1. Trial stepping: one call runs a whole trial over an FMU's own function pointers, exactly as
  *    FmuPlant._samples does from Python: set the inputs of sample n, (n == 0: exit initialization
@@ -16,7 +16,7 @@
  * Chunks: a stepper runs samples n_begin .. n_end - 1 of a trial of n_samples samples (0 and
  * n_samples: the whole trial).  The FMU keeps its state between calls and every sample depends only
  * on its global index n, so consecutive chunks give the unchunked trial bit for bit; the caller
- * (cosim.native.Stepper) returns to Python between chunks, where Ctrl-C and SIGTERM are handled. */
+ * (cosim.fmu.native.Stepper) returns to Python between chunks, where Ctrl-C and SIGTERM are handled. */
 #include <stdbool.h>
 #include <stddef.h>
 #include <stdint.h>

@@ -1,7 +1,7 @@
 """``cosim inspect FMU``: what an FMU offers, and the ``[plant]`` table that runs it.
 
 Reads ``modelDescription.xml`` straight from the archive (nothing is extracted or loaded; the
-archive is checked as :mod:`cosim.fmu_archive` checks it before a run) and prints the FMI version,
+archive is checked as :mod:`cosim.fmu.archive` checks it before a run) and prints the FMI version,
 interfaces, generation tool and date, the platforms it has binaries for, its default experiment,
 its capability flags, and every input, output and parameter (structural parameters too) with
 causality, variability, type, unit, start value and description, as an aligned table.  It ends
@@ -18,8 +18,8 @@ import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
-from .errors import PlantError
-from .fmu_archive import check_archive, read_description
+from ..errors import PlantError
+from .archive import check_archive, read_description
 
 _REAL = ("Real", "Float64", "Float32")
 _SHOWN = ("input", "output", "parameter", "structuralParameter", "calculatedParameter")
@@ -51,7 +51,7 @@ def _platforms(path: Path) -> tuple[str, ...]:
 
 def inspect_fmu(target: str | Path, fmi_version: int | None = None) -> Inspection:
     """Open ``target`` (a ``.fmu`` path or a bundled plant name) for inspection."""
-    from . import fmu_build
+    from . import build as fmu_build
 
     text = str(target)
     io: dict = {}

@@ -1,4 +1,4 @@
-"""The child process of an isolated plant (:mod:`cosim.isolation`): ``python -c`` runs :func:`main`.
+"""The child process of an isolated plant (:mod:`cosim.fmu.isolation`): ``python -c`` runs :func:`main`.
 
 Arguments: the connection's file descriptor, the lifeline's read end, the parent's pid, and "1"
 to arm PR_SET_PDEATHSIG (the parent started us from its main thread) or "0".  Only the
@@ -44,7 +44,7 @@ def _guardian(lifeline: int) -> None:
 
 def main() -> None:
     fd, lifeline, parent, pdeathsig = (int(x) for x in sys.argv[1:5])
-    from .watchdog import die_with_parent
+    from ..watchdog import die_with_parent
 
     die_with_parent(parent, arm=bool(pdeathsig))
     _guardian(lifeline)
@@ -69,8 +69,8 @@ def _send(conn, reply) -> None:
 
 def _serve(conn) -> None:
     """Open the plant, then answer requests until told to stop or the connection closes."""
-    from .errors import CosimError
-    from .fmulog import LogRing
+    from ..errors import CosimError
+    from .log import LogRing
     from .plant import FmuPlant
 
     _send(conn, ("ready",))

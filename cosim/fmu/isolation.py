@@ -2,7 +2,7 @@
 the harness down, stall it or outlive it.
 
 :class:`IsolatedPlant` has the interface of :class:`cosim.plant.FmuPlant`; every trial is one
-request over a socket to a child process (:mod:`cosim._child`) that holds the real plant.  It is
+request over a socket to a child process (:mod:`cosim.fmu.child`) that holds the real plant.  It is
 the default for FMUs not built by this project (``[plant] isolate = "auto"``); the cost is a process
 start per plant (about a second, importing numpy and fmpy) and a copy of the trial's arrays through
 the socket (milliseconds).
@@ -22,7 +22,7 @@ What the parent guarantees, whatever the FMU does:
 - **No process left behind.**  The child is started in a session of its own, so its process group
   holds it and everything the FMU forks; on a timeout, a crash, Ctrl-C or close the parent sends
   SIGKILL to the whole group (which also ends a child that stopped itself with SIGSTOP).  When the
-  parent dies, even by SIGKILL, the child's guardian (:func:`cosim._child._guardian`) sees the
+  parent dies, even by SIGKILL, the child's guardian (:func:`cosim.fmu.child._guardian`) sees the
   lifeline pipe close and kills the group, and the kernel kills the child itself
   (``PR_SET_PDEATHSIG``, armed only when the plant is opened from the main thread: the kernel's
   notice fires when the *thread* that started the child ends, and a Dask worker's task thread may
@@ -32,7 +32,7 @@ What the parent guarantees, whatever the FMU does:
   printf or a closed descriptor cannot break the one-line rule.  Failures come back over the socket
   or as the child's exit status.
 - **A bounded log.**  The child keeps the first and last 100 log lines of each trial
-  (:mod:`cosim.fmulog`), mirrored into a fixed-size memory-mapped file that the parent reads after a
+  (:mod:`cosim.fmu.log`), mirrored into a fixed-size memory-mapped file that the parent reads after a
   crash or hang.
 """
 
@@ -54,10 +54,10 @@ from pathlib import Path
 
 import numpy as np
 
-from . import _child
-from .errors import FmuFailure, PlantError
-from .fmulog import read_ring
-from .watchdog import kill_group
+from . import child as _child
+from ..errors import FmuFailure, PlantError
+from .log import read_ring
+from ..watchdog import kill_group
 
 #: the child's Python start, before any FMU code runs (importing numpy, scipy and fmpy; seconds on a
 #: loaded machine, so a minute is a broken interpreter, not a slow one)
@@ -73,7 +73,7 @@ CLOSE_GRACE = 2.0
 #: lines of the child's stdout/stderr kept for messages
 OUTPUT_LINES = 50
 
-_BOOT = "from cosim._child import main; main()"
+_BOOT = "from cosim.fmu.child import main; main()"
 
 
 def trial_limit(timeout: float | None, first_trial: float | None) -> float:

@@ -6,7 +6,7 @@ the first :data:`HEAD` and the last :data:`TAIL` lines of each trial (``new_tria
 counts the lines in between, which it drops.  Memory and time per line are constant: no list
 grows, no file is written line by line.
 
-An isolated plant (:mod:`cosim.isolation`) also mirrors the log into a :class:`LogRing`, a
+An isolated plant (:mod:`cosim.fmu.isolation`) also mirrors the log into a :class:`LogRing`, a
 fixed-size file the child maps into memory: a line costs a memory copy (no system call), and the
 lines survive the child's crash, hang or SIGKILL, since the kernel owns the mapped pages — the
 parent reads the last line from the file after the child is gone.
