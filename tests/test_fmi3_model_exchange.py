@@ -31,7 +31,8 @@ from cosim.fmu import build as fmu_build
 from cosim.errors import PlantError
 from cosim.fmu.archive import interface_refusal
 from cosim.loop import run_recipe
-from cosim.fmu.plant import FmuPlant, _Fmi3ME
+from cosim.fmu.fmi3 import Fmi3ME
+from cosim.fmu.plant import FmuPlant
 from cosim.recipe import load_recipe
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -200,4 +201,4 @@ def test_a_scheduled_execution_only_fmu_is_still_refused_naming_its_interface():
 
 
 def test_the_fmi3_solver_tolerance_is_the_documented_one():
-    assert _Fmi3ME.rtol == 1e-10
+    assert Fmi3ME.rtol == 1e-10

@@ -677,25 +677,25 @@ FMI_TYPES = [("Int8", -(2**7), 2**7 - 1), ("Int16", -(2**15), 2**15 - 1), ("Int3
 @pytest.mark.parametrize("vtype, low, high", FMI_TYPES, ids=[t[0] for t in FMI_TYPES])
 def test_every_fmi_integer_type_takes_exactly_its_range(vtype, low, high):
     from cosim.errors import PlantError
-    from cosim.fmu.plant import _coerce
+    from cosim.fmu.parameters import coerce
 
-    assert _coerce("fmu", "p", vtype, low) == low and _coerce("fmu", "p", vtype, high) == high
+    assert coerce("fmu", "p", vtype, low) == low and coerce("fmu", "p", vtype, high) == high
     for outside in (low - 1, high + 1):
         with pytest.raises(PlantError, match=rf"expected a whole number in \[{low}, {high}\] but was"):
-            _coerce("fmu", "p", vtype, outside)
+            coerce("fmu", "p", vtype, outside)
 
 
 def test_a_float32_parameter_must_fit_a_float32_and_every_real_must_be_finite():
     from cosim.errors import PlantError
-    from cosim.fmu.plant import _coerce
+    from cosim.fmu.parameters import coerce
 
-    assert _coerce("fmu", "p", "Float32", 3.4e38) == 3.4e38
+    assert coerce("fmu", "p", "Float32", 3.4e38) == 3.4e38
     with pytest.raises(PlantError, match=r"is a Float32: expected a number of magnitude at most 3.4028235e\+38"):
-        _coerce("fmu", "p", "Float32", 3.5e38)
+        coerce("fmu", "p", "Float32", 3.5e38)
     for vtype in ("Real", "Float64", "Float32"):
         for bad in (float("nan"), float("inf"), -float("inf")):
             with pytest.raises(PlantError, match=r"expected a finite number"):
-                _coerce("fmu", "p", vtype, bad)
-    assert _coerce("fmu", "p", "Float64", 1e308) == 1e308
+                coerce("fmu", "p", vtype, bad)
+    assert coerce("fmu", "p", "Float64", 1e308) == 1e308
     with pytest.raises(PlantError, match=r"expected a value in \[0, 1\] \(the FMU's declared min/max\) but was 2"):
-        _coerce("fmu", "p", "Float64", 2, (0.0, 1.0))
+        coerce("fmu", "p", "Float64", 2, (0.0, 1.0))

@@ -20,7 +20,8 @@ from fmpy.validation import validate_fmu
 from cosim.fmu import build as fmu_build
 from cosim.errors import BuildError, PlantError
 from cosim.loop import run_recipe
-from cosim.fmu.plant import FmuPlant, _Fmi2ME
+from cosim.fmu.fmi2 import Fmi2ME
+from cosim.fmu.plant import FmuPlant
 from cosim.recipe import load_recipe
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -147,4 +148,4 @@ def test_a_model_exchange_fmu_through_a_recipe_converges_like_the_co_simulation_
 
 
 def test_the_solver_tolerance_is_the_documented_one():
-    assert _Fmi2ME.rtol == 1e-10
+    assert Fmi2ME.rtol == 1e-10

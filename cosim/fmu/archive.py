@@ -203,7 +203,8 @@ def read_description(fmu_path, label: str | None = None):
 
 def interface_refusal(md, label: str) -> str | None:
     """Why cosim cannot run this FMU's interfaces, or None when it offers co-simulation or model
-    exchange (FMI 2.0 or 3.0, which cosim integrates between communication points, cosim.fmu.model_exchange.ModelExchange)."""
+    exchange (FMI 2.0 or 3.0, which cosim integrates between communication points,
+    cosim.fmu.model_exchange.ModelExchange)."""
     if md.coSimulation is not None or md.modelExchange is not None:
         return None
     if getattr(md, "scheduledExecution", None) is not None:

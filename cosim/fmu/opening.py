@@ -1,0 +1,54 @@
+"""Opening a plant by name or path: a bundled plant built on first use or any ``.fmu``, in this
+process (:class:`~cosim.fmu.plant.FmuPlant`) or in a child process
+(:class:`~cosim.fmu.isolation.IsolatedPlant`).
+
+This module sits above both kinds of plant, so neither imports the other: the isolated plant's
+child process holds an :class:`~cosim.fmu.plant.FmuPlant`, and only :func:`open_plant` chooses.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+from ..errors import PlantError
+from .isolation import IsolatedPlant
+from .plant import FmuPlant
+
+
+def open_plant(plant: str | Path, *, fmi_version: int | None = None, inputs: Sequence[str] | None = None,
+               measured: Sequence[str] | None = None, controlled: Sequence[str] | None = None,
+               parameters: Mapping[str, object] | None = None, step: float | None = None,
+               units: Mapping[str, str] | None = None, isolate: str = "auto",
+               timeout: float | None = None, accept_step: bool = False) -> FmuPlant:
+    """Open a bundled plant by name (building its FMU on first use) or any ``.fmu`` by path.
+
+    A bundled plant's inputs, measured and controlled outputs default to the ``[io]`` table of its
+    ``variables.toml``; ``fmi_version`` (2 or 3, default 2) picks which of its two builds to run.
+    ``isolate``: ``"auto"`` runs FMUs not built by this project in a child process
+    (cosim.fmu.isolation), ``"always"`` every FMU, ``"never"`` none.  ``timeout``: the wall-clock limit in
+    seconds of opening and of each trial of an isolated FMU (default: derived from the first trial,
+    see :func:`cosim.fmu.isolation.trial_limit`); an FMU in this process cannot be stopped, so it has none.
+    """
+    from . import build as fmu_build
+
+    text = str(plant)
+    if text.endswith(".fmu") or Path(text).is_file():
+        if fmi_version is not None:
+            raise PlantError(f"{text}: fmi_version is only for bundled plants; a .fmu file has its own")
+        if isolate in ("auto", "always"):
+            return IsolatedPlant(fmu=text, inputs=inputs, measured=measured, controlled=controlled,
+                                 parameters=parameters, step=step, units=units, timeout=timeout,
+                                 accept_step=accept_step)
+        return FmuPlant(fmu=text, inputs=inputs, measured=measured, controlled=controlled, parameters=parameters,
+                        step=step, units=units, accept_step=accept_step)
+    fmu_build.check_plant_name(text)
+    table = fmu_build.load_table(text)
+    built = fmu_build.build_fmu(text, fmi_version or 2)
+    kwargs = dict(fmu=built.path, inputs=inputs or table.io.get("ilc_input"),
+                  measured=measured or table.io.get("measured"), controlled=controlled or table.io.get("controlled"),
+                  parameters=parameters, step=step, label=f"plant '{text}' (FMI {built.fmi_version}.0)", units=units,
+                  accept_step=accept_step)
+    if isolate == "always":
+        return IsolatedPlant(**kwargs, timeout=timeout)
+    return FmuPlant(**kwargs)
