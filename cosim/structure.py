@@ -226,6 +226,21 @@ def _rotate(circle: list[str]) -> list[str]:
     return ring + [ring[0]]
 
 
+def outside(edges: dict[str, set[str]], allowed: list[str], package: str = PACKAGE) -> list[str]:
+    """The circles of ``edges`` with an import on no ``allowed`` circle, as ``a -> b -> a``.
+
+    Parameters
+    ----------
+    edges : dict
+        An import graph, as :func:`graph` returns it.
+    allowed : list of str
+        Tolerated circles as :func:`format_cycle` writes them (``loop -> recipe -> loop``).
+    """
+    tolerated = {edge for text in allowed
+                 for edge in circle_edges([f"{package}.{name.strip()}" for name in text.split("->")])}
+    return [format_cycle(c, package) for c in cycles(edges) if not circle_edges(c) <= tolerated]
+
+
 def format_cycle(circle: list[str], package: str = PACKAGE) -> str:
     """A circle as ``a -> b -> a``, module names without the package prefix."""
     prefix = package + "."

@@ -13,34 +13,15 @@ import pytest
 
 from cosim import structure
 
-#: The import circles issue #17 leaves to the lead engineer, each with every circle of its strongly
-#: connected group as ``python -m cosim.structure`` prints them.  An import may lie on a circle only
-#: if it lies on one listed here; each entry goes when its circle is broken (the test below then
-#: asks for it to be removed).
-ALLOWED = {
-    # SweepSection/parse_sweep, run_recipe, and recipe.parse_table that the learners and the sweep use
-    "loop -> recipe -> sweep -> loop": [
-        "loop -> recipe -> sweep -> loop",
-        "recipe -> sweep -> recipe",
-        "learners -> recipe -> learners",
-        "learners -> recipe -> sweep -> loop -> learners",
-    ],
-    # MoveL / minimum_jerk
-    "references -> robot -> references": [
-        "references -> robot -> references",
-    ],
-}
+#: Import circles tolerated for now, each as ``python -m cosim.structure`` prints it.  Issue #17 left two
+#: to the lead engineer, loop -> recipe -> sweep -> loop (SweepSection, parse_sweep, run_recipe) and
+#: references -> robot -> references (MoveL, minimum_jerk); both were broken in 0fef4a8 (cosim.tables,
+#: cosim.motion), so the list is empty.  An entry must name a circle that still exists: it goes when
+#: its circle is broken.
+ALLOWED: list[str] = []
 
 #: the run machinery, which steps a plant and must never be imported by the FMU layer
 RUN_MACHINERY = ("cosim.loop", "cosim.recipe", "cosim.sweep", "cosim.learners", "cosim.log")
-
-
-def _parse(text: str) -> list[str]:
-    return [f"{structure.PACKAGE}.{name.strip()}" for name in text.split("->")]
-
-
-def _allowed_edges() -> set[tuple[str, str]]:
-    return {edge for circles in ALLOWED.values() for c in circles for edge in structure.circle_edges(_parse(c))}
 
 
 @pytest.fixture(scope="module")
@@ -48,17 +29,15 @@ def graph():
     return structure.graph()
 
 
+def _parse(text: str) -> list[str]:
+    return [f"{structure.PACKAGE}.{name.strip()}" for name in text.split("->")]
+
+
 def test_no_import_circle_but_the_allowed(graph):
-    allowed = _allowed_edges()
-    found = structure.cycles(graph)
-    unexpected = [c for c in found if not structure.circle_edges(c) <= allowed]
-    assert not unexpected, "import circle(s) outside the allow-list: " + "; ".join(
-        structure.format_cycle(c) for c in unexpected)
-
-
-def test_allowed_circles_still_exist(graph):
+    unexpected = structure.outside(graph, ALLOWED)
+    assert not unexpected, "import circle(s) outside the allow-list: " + "; ".join(unexpected)
     edges = {(a, b) for a, targets in graph.items() for b in targets}
-    gone = [c for circles in ALLOWED.values() for c in circles if not structure.circle_edges(_parse(c)) <= edges]
+    gone = [c for c in ALLOWED if not structure.circle_edges(_parse(c)) <= edges]
     assert not gone, "allowed circle(s) broken, remove them from ALLOWED: " + "; ".join(gone)
 
 
@@ -98,8 +77,20 @@ def test_graph_reads_every_kind_of_import(tmp_path):
     })
     edges = structure.graph(root, "pkg")
     assert edges == {"pkg": {"pkg.a"}, "pkg.a": {"pkg.b"}, "pkg.b": {"pkg.sub.c"},
-                     "pkg.sub": {"pkg.sub.c", "pkg.sub.d"}, "pkg.sub.c": {"pkg.a"}, "pkg.sub.d": {"pkg.sub.c", "pkg.a"}, "pkg.e": {"pkg.sub.d", "pkg.sub"}}
+                     "pkg.sub": {"pkg.sub.c", "pkg.sub.d"}, "pkg.sub.c": {"pkg.a"},
+                     "pkg.sub.d": {"pkg.sub.c", "pkg.a"}, "pkg.e": {"pkg.sub.d", "pkg.sub"}}
     assert [structure.format_cycle(c, "pkg") for c in structure.cycles(edges)] == ["a -> b -> sub.c -> a"]
+
+
+def test_outside_names_the_circles_not_allowed(tmp_path):
+    """What the first test would say of a package with two circles, one of them allowed."""
+    _write(tmp_path / "q", {"__init__.py": "", "a.py": "from . import b\n", "b.py": "def f():\n    from .c import g\n",
+                            "c.py": "import q.a\n", "d.py": "from .e import x\n",
+                            "e.py": "from . import d\n"})
+    edges = structure.graph(tmp_path / "q", "q")
+    assert structure.outside(edges, [], "q") == ["a -> b -> c -> a", "d -> e -> d"]
+    assert structure.outside(edges, ["d -> e -> d"], "q") == ["a -> b -> c -> a"]
+    assert structure.outside(edges, ["a -> b -> c -> a", "d -> e -> d"], "q") == []
 
 
 def test_cycles_name_every_circular_import():
@@ -113,7 +104,8 @@ def test_structure_command_prints_the_graph_and_circles():
     done = subprocess.run([sys.executable, "-m", "cosim.structure"], capture_output=True, text=True, timeout=120)
     lines = done.stdout.splitlines()
     assert "plant: fmu.opening, fmu.plant, fmu.trial" in lines
-    found = [c for circles in ALLOWED.values() for c in circles]
-    assert f"{len(found)} import circles:" in lines
-    assert sorted(line.strip() for line in lines[lines.index(f"{len(found)} import circles:") + 1:]) == sorted(found)
-    assert done.returncode == 1 and done.stderr == ""
+    assert "fmu.opening: errors, fmu.build, fmu.isolation, fmu.plant" in lines
+    heading = next(line for line in lines if line.endswith(("import circles", "import circles:", "import circle:")))
+    assert sorted(line.strip() for line in lines[lines.index(heading) + 1:]) == sorted(ALLOWED)
+    assert heading.split()[0] == str(len(ALLOWED))
+    assert done.returncode == (1 if ALLOWED else 0) and done.stderr == ""
