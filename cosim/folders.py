@@ -34,6 +34,7 @@ import hashlib
 import json
 import math
 import os
+import threading
 import time
 from collections.abc import Mapping
 from pathlib import Path
@@ -207,8 +208,11 @@ def difference(old: dict, new: dict, labels: Mapping[str, str] | None = None) ->
 
 
 def write_atomic(path: Path, data: bytes, *, sync: bool = True) -> None:
-    """Write ``data`` to ``path`` so that ``path`` holds either its old contents or all of ``data``."""
-    partial = path.with_name(path.name + PARTIAL)
+    """Write ``data`` to ``path`` so that ``path`` holds either its old contents or all of ``data``.
+
+    The partial file is named by the writing process and thread: two writers of one path (two Dask
+    workers materialising the same shipped FMU) each replace ``path`` whole, never each other's file."""
+    partial = path.with_name(f"{path.name}.{os.getpid()}-{threading.get_ident()}{PARTIAL}")
     try:
         with open(partial, "wb") as fh:
             fh.write(data)
