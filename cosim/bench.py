@@ -123,7 +123,7 @@ def _c_driver(plant, u: np.ndarray, repeats: int) -> tuple[float, np.ndarray]:
 
 def c_driver(fmu: str | Path, inputs: list[str], outputs: list[str], u: np.ndarray, step: float, repeats: int,
              unzipdir: str | Path | None = None) -> tuple[float, np.ndarray]:
-    """Time one FMU's own compute: the C driver (cosim/_native/driver.c) runs whole trials of it.
+    """Time one FMU's own compute: the C driver (cosim/fmu/_native/driver.c) runs whole trials of it.
 
     Parameters
     ----------
@@ -401,7 +401,7 @@ def split_components(n_samples: int = 2000, repeats: int = 3, fmi_version: int =
         Best seconds per trial of ``ctrl``, ``mech``, their ``sum`` and the ``monolithic`` two_mass, and
         ``identical``: whether the components' outputs equal the monolithic trial's (the split is exact).
     """
-    from . import fmu_build
+    from .fmu import build as fmu_build
     from .plant import open_plant
 
     t = np.arange(n_samples) / n_samples

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from fmpy import read_model_description
 
-from cosim import fmu_build
+from cosim.fmu import build as fmu_build
 from cosim.errors import BuildError
 from cosim.plant import open_plant
 from cosim.references import PointToPoint

@@ -13,7 +13,7 @@ from fmpy import read_model_description
 from fmpy.validation import validate_fmu
 from scipy.linalg import expm
 
-from cosim import fmu_build
+from cosim.fmu import build as fmu_build
 
 from oracles import J_m, K_d, K_p, T_f, Ts, k_u, two_mass_A
 from test_two_mass_split import reference_with_correction, run_split
