@@ -89,6 +89,7 @@ def _serve(conn) -> None:
                   "controlled_names", "recorded_names", "parameters", "step", "start_time", "units",
                   "step_warnings")
     _send(conn, ("ok", {name: getattr(plant, name) for name in attributes}))
+    session: list = []   # the sample-by-sample stepping of cosim.fmu.system, made on first use
     try:
         while True:
             try:
@@ -98,6 +99,10 @@ def _serve(conn) -> None:
             try:
                 if request == "run":
                     result = plant.run_trial(*args)
+                elif request == "system":   # a system's master steps this component sample by sample
+                    from .fmu.system import serve
+
+                    result = serve(plant, session, *args)
                 elif request == "parameters":
                     plant.set_parameters(*args)
                     result = dict(plant.parameters)

@@ -185,6 +185,10 @@ def _kind(generator) -> str:
 
 def open_recipe_plant(recipe: Recipe) -> FmuPlant:
     spec = recipe.plant
+    if spec.system is not None:   # a system of FMUs (cosim.fmu.system)
+        from .fmu.system import open_recipe_system
+
+        return open_recipe_system(recipe)
     fmu = spec.fmu
     if fmu.endswith(".fmu") and not Path(fmu).is_absolute():
         fmu = str(recipe.base / fmu)

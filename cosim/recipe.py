@@ -218,7 +218,12 @@ class RunSection:
 
 @dataclass(frozen=True)
 class PlantSection:
-    fmu: str = field(metadata=_meta(doc="a bundled plant name or a path to a .fmu file (relative to the recipe)"))
+    fmu: str = field(default="", metadata=_meta(doc="a bundled plant name or a path to a .fmu file (relative to the "
+                                                   "recipe); or give system instead"))
+    system: str | dict | None = field(default=None, metadata=_meta(
+        doc="a system of FMUs instead of one (cosim.fmu.ssp): a .ssp or .ssd file (relative to the recipe), or the "
+            "inline table [plant.system] (components, connections \"a.y -> b.u\", inputs, outputs, step, master = "
+            "'gauss-seidel' or 'jacobi'); variables are then named 'component.variable'"))
     fmi_version: int | None = field(default=None, metadata=_meta(doc="2 or 3: which build of a bundled plant",
                                                                   ge=2, le=3))
     step: float | None = field(default=None, metadata=_meta(unit="s", doc="communication step (default: the "
@@ -228,8 +233,9 @@ class PlantSection:
     measured: tuple[str, ...] | None = field(default=None, metadata=_meta(doc="FMU outputs that are measured"))
     controlled: tuple[str, ...] | None = field(default=None, metadata=_meta(doc="FMU outputs that are "
                                                                                 "controlled"))
-    ilc_enters: typing.Literal["reference", "input"] = field(default="reference", metadata=_meta(
-        doc="'reference': the FMU input is r + u_k; 'input': the FMU input is u_k itself"))
+    ilc_enters: typing.Literal["reference", "input", "connection"] = field(default="reference", metadata=_meta(
+        doc="'reference': the FMU input is r + u_k; 'input': the FMU input is u_k itself; 'connection' (a system): "
+            "u_k is added onto the connection whose source or destination ilc_input names"))
     learn_from: typing.Literal["measured", "controlled"] = field(default="measured", metadata=_meta(
         doc="error the learner sees: r - y (measured) or r - z (controlled, simulation only)"))
     parameters: dict = field(default_factory=dict, metadata=_meta(
@@ -406,6 +412,10 @@ def recipe_from_dict(raw: dict, path: Path) -> Recipe:
     if run.output:
         check_output_path(run.output, f"{label}: [run] output")
     plant = parse_table(PlantSection, raw["plant"], f"{label}: [plant]")
+    if plant.system is not None or plant.ilc_enters == "connection" or not plant.fmu:
+        from .fmu.system import check_plant_section
+
+        check_plant_section(plant, f"{label}: [plant]")
     reference = _parse_reference(raw["reference"], f"{label}: [reference]")
     learner = _parse_learner(raw["learner"], f"{label}: [learner]")
     log = parse_table(LogSection, raw.get("log", {}), f"{label}: [log]")

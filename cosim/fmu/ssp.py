@@ -1,0 +1,411 @@
+"""A system of FMUs as data: read from an inline ``[plant.system]`` table, an ``.ssd`` file or an
+``.ssp`` archive (SSP 1.0, System Structure and Parameterization).
+
+Every source gives the same :class:`SystemSpec`: components (an FMU and its parameters, an
+optional own step), connections ``component.variable -> component.variable``, the system's
+inputs (component inputs that system input connectors drive) and outputs (component outputs that
+feed system output connectors), the system step and the master algorithm.  Nothing here opens an
+FMU; :mod:`cosim.fmu.system` does.
+
+The inline table::
+
+    [plant.system]
+    step = 0.001                      # optional: else [plant] step, else the components' smallest default
+    master = "gauss-seidel"           # or "jacobi"
+    connections = ["ctrl.torque -> mech.torque", "mech.motor_angle -> ctrl.y"]
+    inputs = ["ctrl.r"]               # optional: the default ILC inputs
+    outputs = ["mech.motor_angle", "mech.arm_angle"]   # optional: the default measured/controlled
+
+    [plant.system.components.ctrl]
+    fmu = "two_mass_controller"       # a bundled plant name or a .fmu path (relative to the recipe)
+    parameters = { kp = 2.0 }
+    step = 0.002                      # optional: an integer multiple of the system step
+    isolate = "auto"                  # optional: as [plant] isolate, per component
+
+``[plant] system = "file.ssp"`` (or ``.ssd``) reads the same from SSP: ``ssd:Component``
+elements (``source`` a ``.fmu`` inside the archive, or beside the ``.ssd``), their inline
+``ssv:ParameterSet`` bindings, ``ssd:Connection`` elements (a connection from a system input
+connector makes that component input a system input; one to a system output connector makes the
+component output a system output) and the system's ``ssd:SimulationInformation/ssd:FixedStepMaster
+stepSize``.  ``system = { file = "x.ssp", master = "jacobi" }`` gives a file with options.
+"""
+
+from __future__ import annotations
+
+import re
+import shutil
+import tempfile
+import xml.etree.ElementTree as ET
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ..errors import RecipeError, did_you_mean
+
+MASTERS = ("gauss-seidel", "jacobi")
+ISOLATE = ("auto", "always", "never")
+
+_SSD = "http://ssp-standard.org/SSP1/SystemStructureDescription"
+_SSC = "http://ssp-standard.org/SSP1/SystemStructureCommon"
+_SSV = "http://ssp-standard.org/SSP1/SystemStructureParameterValues"
+NS = {"ssd": _SSD, "ssc": _SSC, "ssv": _SSV}
+
+
+@dataclass(frozen=True)
+class ComponentSpec:
+    """One FMU of the system.
+
+    Attributes
+    ----------
+    name : str
+        The component's name, the prefix of its variables (``name.variable``).
+    fmu : str
+        A bundled plant name or the path of a ``.fmu`` file (absolute once read).
+    parameters : dict
+        Parameter values by the FMU's own variable names.
+    step : float or None
+        The component's communication step (an integer multiple of the system's); None: the system's.
+    isolate : str
+        ``auto``, ``always`` or ``never``, as ``[plant] isolate`` for one FMU.
+    fmi_version : int or None
+        2 or 3: which build of a bundled plant (default 2).
+    """
+
+    name: str
+    fmu: str
+    parameters: dict = field(default_factory=dict)
+    step: float | None = None
+    isolate: str = "auto"
+    fmi_version: int | None = None
+
+
+@dataclass(frozen=True)
+class SystemSpec:
+    """A system: components, connections ``(component, variable) -> (component, variable)``, its
+    inputs and outputs (as component variables), its step (None: not given) and master algorithm."""
+
+    components: tuple[ComponentSpec, ...]
+    connections: tuple[tuple[tuple[str, str], tuple[str, str]], ...]
+    inputs: tuple[str, ...] = ()
+    outputs: tuple[str, ...] = ()
+    step: float | None = None
+    master: str = "gauss-seidel"
+    source: str = "[plant.system]"     # how messages name where the system was described
+
+
+def split_name(name: str, where: str) -> tuple[str, str]:
+    """``"ctrl.u"`` -> ``("ctrl", "u")``; the component is what comes before the first dot."""
+    comp, dot, var = str(name).strip().partition(".")
+    if not dot or not comp or not var:
+        raise RecipeError(f"{where}: expected 'component.variable' but was {name!r}")
+    return comp, var
+
+
+_ARROW = re.compile(r"^\s*(\S+)\s*->\s*(\S+)\s*$")
+
+
+def parse_connection(text, where: str) -> tuple[tuple[str, str], tuple[str, str]]:
+    """``"ctrl.y -> mech.u"`` (or a two-element list) as ((ctrl, y), (mech, u))."""
+    if isinstance(text, list) and len(text) == 2 and all(isinstance(x, str) for x in text):
+        start, end = text
+    elif isinstance(text, str) and _ARROW.match(text):
+        start, end = _ARROW.match(text).groups()
+    else:
+        raise RecipeError(f"{where}: expected a connection \"component.output -> component.input\" but was {text!r}")
+    return split_name(start, where), split_name(end, where)
+
+
+_COMPONENT_KEYS = ("fmu", "parameters", "step", "isolate", "fmi_version")
+_SYSTEM_KEYS = ("components", "connections", "inputs", "outputs", "step", "master", "file")
+
+
+def _number(value, where: str, positive: bool = True) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not value == value \
+            or value in (float("inf"), float("-inf")):
+        raise RecipeError(f"{where}: expected a finite number but was {value!r}")
+    if positive and not value > 0:
+        raise RecipeError(f"{where}: expected a value > 0 but was {value!r}")
+    return float(value)
+
+
+def _choice(value, choices, where: str) -> str:
+    if not isinstance(value, str) or value not in choices:
+        hint = did_you_mean(value, choices) if isinstance(value, str) else ""
+        raise RecipeError(f"{where}: expected one of {', '.join(repr(c) for c in choices)} but was {value!r}{hint}")
+    return value
+
+
+def _names(value, where: str) -> tuple[str, ...]:
+    if not isinstance(value, list) or not all(isinstance(x, str) for x in value):
+        raise RecipeError(f"{where}: expected a list of 'component.variable' strings but was {value!r}")
+    for x in value:
+        split_name(x, where)
+    return tuple(value)
+
+
+def system_from_table(raw: dict, where: str, base: Path) -> SystemSpec:
+    """The inline ``[plant.system]`` table (``where`` names it in messages; ``base``: the recipe's folder)."""
+    if not isinstance(raw, dict):
+        raise RecipeError(f"{where}: expected a table but was {raw!r}")
+    for key in raw:
+        if key not in _SYSTEM_KEYS:
+            raise RecipeError(f"{where}: unknown key '{key}'{did_you_mean(key, _SYSTEM_KEYS)}; known keys are: "
+                              f"{', '.join(_SYSTEM_KEYS)}")
+    options = dict(step=_number(raw["step"], f"{where} step") if "step" in raw else None,
+                   master=_choice(raw.get("master", "gauss-seidel"), MASTERS, f"{where} master"))
+    if "file" in raw:
+        extra = sorted(set(raw) - {"file", "step", "master"})
+        if extra:
+            raise RecipeError(f"{where}: key '{extra[0]}' describes an inline system; with 'file' only step and "
+                              "master may be given")
+        if not isinstance(raw["file"], str):
+            raise RecipeError(f"{where} file: expected a string but was {raw['file']!r}")
+        spec = read_system_file(raw["file"], base, f"{where} file")
+        return SystemSpec(**{**spec.__dict__, **{k: v for k, v in options.items() if v is not None}})
+    comps = raw.get("components")
+    if not isinstance(comps, dict) or not comps:
+        raise RecipeError(f"{where}: missing key 'components' (a table of components, each with its fmu)"
+                          if comps is None else f"{where} components: expected a table of components but was {comps!r}")
+    components = []
+    for name, spec in comps.items():
+        cw = f"{where}.components.{name}"
+        if "." in name or not name:
+            raise RecipeError(f"{cw}: a component name may not contain '.' (it separates component and variable)")
+        if not isinstance(spec, dict):
+            raise RecipeError(f"{cw}: expected a table with fmu = ... but was {spec!r}")
+        for key in spec:
+            if key not in _COMPONENT_KEYS:
+                raise RecipeError(f"{cw}: unknown key '{key}'{did_you_mean(key, _COMPONENT_KEYS)}; known keys are: "
+                                  f"{', '.join(_COMPONENT_KEYS)}")
+        fmu = spec.get("fmu")
+        if not isinstance(fmu, str) or not fmu:
+            raise RecipeError(f"{cw}: missing key 'fmu' (a bundled plant name or a .fmu path)" if fmu is None
+                              else f"{cw} fmu: expected a string but was {fmu!r}")
+        if fmu.endswith(".fmu") and not Path(fmu).is_absolute():
+            fmu = str(base / fmu)
+        params = spec.get("parameters", {})
+        if not isinstance(params, dict):
+            raise RecipeError(f"{cw} parameters: expected a table but was {params!r}")
+        version = spec.get("fmi_version")
+        if version is not None and version not in (2, 3):
+            raise RecipeError(f"{cw} fmi_version: expected 2 or 3 but was {version!r}")
+        components.append(ComponentSpec(
+            name=name, fmu=fmu, parameters=dict(params),
+            step=_number(spec["step"], f"{cw} step") if "step" in spec else None,
+            isolate=_choice(spec.get("isolate", "auto"), ISOLATE, f"{cw} isolate"), fmi_version=version))
+    connections = raw.get("connections", [])
+    if not isinstance(connections, list):
+        raise RecipeError(f"{where} connections: expected a list of \"a.y -> b.u\" strings but was {connections!r}")
+    return SystemSpec(components=tuple(components),
+                      connections=tuple(parse_connection(c, f"{where} connections[{i}]")
+                                        for i, c in enumerate(connections)),
+                      inputs=_names(raw.get("inputs", []), f"{where} inputs"),
+                      outputs=_names(raw.get("outputs", []), f"{where} outputs"),
+                      source=where, **options)
+
+
+# --- SSP ------------------------------------------------------------------------------------------
+
+
+class _Extracted:
+    """Folders an .ssp archive was unpacked into, removed at interpreter exit (an FMU path must outlive
+    the reading: the components open their FMUs afterwards)."""
+
+    folders: list[str] = []
+
+    @classmethod
+    def new(cls) -> Path:
+        if not cls.folders:
+            import atexit
+
+            atexit.register(lambda: [shutil.rmtree(f, ignore_errors=True) for f in cls.folders])
+        folder = tempfile.mkdtemp(prefix="cosim-ssp-")
+        cls.folders.append(folder)
+        return Path(folder)
+
+
+def read_system_file(name: str, base: Path, where: str) -> SystemSpec:
+    """An ``.ssp`` archive or a bare ``.ssd`` file (``name`` relative to ``base``)."""
+    path = Path(name) if Path(name).is_absolute() else base / name
+    if not path.is_file():
+        raise RecipeError(f"{where}: no such system file '{path}'")
+    if path.suffix.lower() == ".ssp":
+        try:
+            with zipfile.ZipFile(path) as z:
+                members = z.namelist()
+                if "SystemStructure.ssd" not in members:
+                    raise RecipeError(f"{where}: {path.name} has no SystemStructure.ssd (members: "
+                                      f"{', '.join(members[:8]) or 'none'})")
+                folder = _Extracted.new()
+                from ..fmu_archive import safe_extract
+
+                safe_extract(path, str(folder), str(path))
+        except zipfile.BadZipFile:
+            raise RecipeError(f"{where}: {path} is not a zip archive (an .ssp is one)") from None
+        return read_ssd(folder / "SystemStructure.ssd", f"{where} ({path.name})", folder, str(path))
+    if path.suffix.lower() == ".ssd":
+        return read_ssd(path, f"{where} ({path.name})", path.parent, str(path))
+    raise RecipeError(f"{where}: expected a .ssp or .ssd file but was '{path.name}'")
+
+
+def _parameter_value(p: ET.Element, where: str):
+    for tag, convert in (("Real", float), ("Integer", int),
+                         ("Boolean", lambda v: {"true": True, "false": False, "1": True, "0": False}[v])):
+        e = p.find(f"ssv:{tag}", NS)
+        if e is not None:
+            try:
+                return convert(e.get("value"))
+            except (KeyError, TypeError, ValueError):
+                raise RecipeError(f"{where}: parameter '{p.get('name')}': expected a {tag} value but was "
+                                  f"{e.get('value')!r}") from None
+    raise RecipeError(f"{where}: parameter '{p.get('name')}': cosim reads Real, Integer and Boolean parameters only")
+
+
+def read_ssd(path: Path, where: str, resources: Path, source: str) -> SystemSpec:
+    """Read ``SystemStructure.ssd`` (SSP 1.0); ``resources`` is the folder component sources are relative to."""
+    try:
+        root = ET.parse(path).getroot()
+    except ET.ParseError as exc:
+        raise RecipeError(f"{where}: not a well-formed SSD file: {exc}") from None
+    if root.tag != f"{{{_SSD}}}SystemStructureDescription":
+        raise RecipeError(f"{where}: expected an ssd:SystemStructureDescription (SSP 1.0) root element but was "
+                          f"{root.tag!r}")
+    system = root.find("ssd:System", NS)
+    if system is None:
+        raise RecipeError(f"{where}: no ssd:System element")
+    components = []
+    for c in system.findall("ssd:Elements/ssd:Component", NS):
+        name, src = c.get("name"), c.get("source")
+        kind = c.get("type", "application/x-fmu-sharedlibrary")
+        if kind != "application/x-fmu-sharedlibrary":
+            raise RecipeError(f"{where}: component '{name}' has type '{kind}'; cosim runs FMUs "
+                              "(application/x-fmu-sharedlibrary) only")
+        if not name or not src:
+            raise RecipeError(f"{where}: an ssd:Component needs a name and a source (found name={name!r}, "
+                              f"source={src!r})")
+        fmu = src if src.startswith("cosim:") else str(resources / src)
+        if fmu.startswith("cosim:"):   # cosim's own: a bundled plant by name, built on first use
+            fmu = fmu.removeprefix("cosim:")
+        elif not Path(fmu).is_file():
+            raise RecipeError(f"{where}: component '{name}': no FMU '{src}' in the system's resources")
+        params = {}
+        for p in c.findall("ssd:ParameterBindings/ssd:ParameterBinding/ssd:ParameterValues/ssv:ParameterSet/"
+                           "ssv:Parameters/ssv:Parameter", NS):
+            params[p.get("name")] = _parameter_value(p, f"{where}: component '{name}'")
+        step = None
+        master = c.find("ssd:SimulationInformation/ssd:FixedStepMaster", NS)
+        if master is not None and master.get("stepSize"):
+            step = _number(float(master.get("stepSize")), f"{where}: component '{name}' stepSize")
+        components.append(ComponentSpec(name=name, fmu=fmu, parameters=params, step=step))
+    if not components:
+        raise RecipeError(f"{where}: the system has no ssd:Component")
+    system_inputs = {c.get("name") for c in system.findall("ssd:Connectors/ssd:Connector", NS)
+                     if c.get("kind") in ("input", "parameter")}
+    connections, inputs, outputs = [], [], []
+    for c in system.findall("ssd:Connections/ssd:Connection", NS):
+        start = (c.get("startElement"), c.get("startConnector"))
+        end = (c.get("endElement"), c.get("endConnector"))
+        if c.find("ssd:LinearTransformation", NS) is not None or c.find("ssc:LinearTransformation", NS) is not None:
+            raise RecipeError(f"{where}: connection {'.'.join(filter(None, start))} -> {'.'.join(filter(None, end))} "
+                              "has a transformation; cosim connects values unchanged")
+        if start[0] is None and end[0] is None:
+            raise RecipeError(f"{where}: a connection between two system connectors ({start[1]} -> {end[1]})")
+        if start[0] is None:   # from a system input connector: a system input of the component
+            if start[1] not in system_inputs:
+                raise RecipeError(f"{where}: connection from system connector '{start[1]}', which is not a system "
+                                  f"input{did_you_mean(str(start[1]), system_inputs)}")
+            inputs.append(f"{end[0]}.{end[1]}")
+        elif end[0] is None:
+            outputs.append(f"{start[0]}.{start[1]}")
+        else:
+            connections.append((start, end))
+    step = None
+    master = system.find("ssd:SimulationInformation/ssd:FixedStepMaster", NS)
+    if master is not None and master.get("stepSize"):
+        step = _number(float(master.get("stepSize")), f"{where}: system stepSize")
+    return SystemSpec(components=tuple(components), connections=tuple(connections), inputs=tuple(inputs),
+                      outputs=tuple(outputs), step=step, source=source)
+
+
+# --- writing (tests and examples: a system as an .ssp another importer reads) ---------------------------
+
+
+def write_ssp(path: Path, spec: SystemSpec, name: str = "system") -> Path:
+    """Write ``spec`` as an SSP 1.0 archive: ``SystemStructure.ssd`` plus each component's FMU in
+    ``resources/`` (a bundled component is built and its FMI 2.0 file copied in).  Connector kinds
+    come from the connections (a connection's start is an output, its end an input); system inputs
+    and outputs become system connectors named ``component_variable``.  The step and the master are
+    not written (the SSP 1.0 schema FMPy validates against has no element for them): give them in the
+    recipe."""
+    ET.register_namespace("ssd", _SSD)
+    ET.register_namespace("ssc", _SSC)
+    ET.register_namespace("ssv", _SSV)
+    q = lambda ns, tag: f"{{{ns}}}{tag}"   # noqa: E731
+    root = ET.Element(q(_SSD, "SystemStructureDescription"), {"version": "1.0", "name": name})
+    system = ET.SubElement(root, q(_SSD, "System"), {"name": name})
+    connectors = ET.SubElement(system, q(_SSD, "Connectors"))
+    for kind, names in (("input", spec.inputs), ("output", spec.outputs)):
+        for n in names:
+            c = ET.SubElement(connectors, q(_SSD, "Connector"), {"name": n.replace(".", "_"), "kind": kind})
+            ET.SubElement(c, q(_SSC, "Real"))
+    elements = ET.SubElement(system, q(_SSD, "Elements"))
+    files = {}
+    for comp in spec.components:
+        fmu = Path(comp.fmu)
+        if not fmu.is_file():
+            from .. import fmu_build
+
+            fmu = fmu_build.build_fmu(comp.fmu, comp.fmi_version or 2).path
+        member = f"resources/{comp.name}.fmu"
+        files[member] = fmu
+        e = ET.SubElement(elements, q(_SSD, "Component"), {"name": comp.name, "source": member,
+                                                           "type": "application/x-fmu-sharedlibrary"})
+        kinds = {}
+        for (a, b) in spec.connections:
+            if a[0] == comp.name:
+                kinds.setdefault(a[1], "output")
+            if b[0] == comp.name:
+                kinds.setdefault(b[1], "input")
+        for n in spec.inputs:
+            if n.startswith(comp.name + "."):
+                kinds.setdefault(n.split(".", 1)[1], "input")
+        for n in spec.outputs:
+            if n.startswith(comp.name + "."):
+                kinds.setdefault(n.split(".", 1)[1], "output")
+        if kinds:
+            cs = ET.SubElement(e, q(_SSD, "Connectors"))
+            for var, kind in kinds.items():
+                c = ET.SubElement(cs, q(_SSD, "Connector"), {"name": var, "kind": kind})
+                ET.SubElement(c, q(_SSC, "Real"))
+        if comp.parameters:
+            binding = ET.SubElement(ET.SubElement(e, q(_SSD, "ParameterBindings")), q(_SSD, "ParameterBinding"))
+            pset = ET.SubElement(ET.SubElement(binding, q(_SSD, "ParameterValues")), q(_SSV, "ParameterSet"),
+                                 {"version": "1.0", "name": f"{comp.name}_parameters"})
+            params = ET.SubElement(pset, q(_SSV, "Parameters"))
+            for pname, value in comp.parameters.items():
+                p = ET.SubElement(params, q(_SSV, "Parameter"), {"name": pname})
+                if isinstance(value, bool):
+                    ET.SubElement(p, q(_SSV, "Boolean"), {"value": str(value).lower()})
+                elif isinstance(value, int):
+                    ET.SubElement(p, q(_SSV, "Integer"), {"value": str(value)})
+                else:
+                    ET.SubElement(p, q(_SSV, "Real"), {"value": repr(float(value))})
+    links = ET.SubElement(system, q(_SSD, "Connections"))
+    for n in spec.inputs:
+        comp, var = n.split(".", 1)
+        ET.SubElement(links, q(_SSD, "Connection"), {"startConnector": n.replace(".", "_"), "endElement": comp,
+                                                    "endConnector": var})
+    for (a, b) in spec.connections:
+        ET.SubElement(links, q(_SSD, "Connection"), {"startElement": a[0], "startConnector": a[1],
+                                                    "endElement": b[0], "endConnector": b[1]})
+    for n in spec.outputs:
+        comp, var = n.split(".", 1)
+        ET.SubElement(links, q(_SSD, "Connection"), {"startElement": comp, "startConnector": var,
+                                                    "endConnector": n.replace(".", "_")})
+    ET.indent(root)
+    text = '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as z:
+        z.writestr("SystemStructure.ssd", text)
+        for member, fmu in files.items():
+            z.write(fmu, member)
+    return path

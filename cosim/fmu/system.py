@@ -1,0 +1,604 @@
+"""A system of FMUs as one plant: :class:`SystemPlant` has the interface the trial loop uses of
+:class:`cosim.plant.FmuPlant` (``run_trial``, the input/measured/controlled names, ``step``,
+``set_parameters``, ``time_vector``, ``close``), over components that are each an ``FmuPlant``
+(in this process) or an :class:`cosim.isolation.IsolatedPlant` (in a child process of its own).
+
+Variables are named ``component.variable``.  The trial input's columns go to the system inputs
+(free component inputs), or are **added onto connections** (``ilc_enters = "connection"``: the ILC
+input names a connection's source output or destination input, and its column is added to the
+value the connection carries).  The master algorithm is :mod:`cosim.fmu.master`'s.
+
+A trial's ``outputs`` hold every output of every component, by ``component.variable``; an output
+of a component with a slower step holds its last value between that component's steps.
+"""
+
+from __future__ import annotations
+
+import ctypes
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import PlantError, did_you_mean
+from . import master as _master
+from .ssp import SystemSpec, split_name
+
+_REAL = ("Real", "Float64")
+
+
+class _Local:
+    """Sample-by-sample stepping of an in-process :class:`~cosim.plant.FmuPlant`: the few FMI calls
+    a master makes (set some inputs, read some outputs, step), through the plant's own adapter."""
+
+    def __init__(self, plant):
+        if getattr(plant, "_arrays", False):
+            raise PlantError(f"{plant.label}: a system steps its components sample by sample, which cosim does "
+                             "not do yet for FMUs with FMI 3 array variables")
+        self.plant = plant
+        self._t = 0.0
+        self._vrs = {}
+
+    def _buffers(self, key, names_vr):
+        got = self._vrs.get(key)
+        if got is None:
+            got = self._vrs[key] = ((ctypes.c_uint * len(names_vr))(*names_vr), (ctypes.c_double * len(names_vr))())
+        return got
+
+    def _call(self, fn, *args):
+        try:
+            return fn(*args)
+        except PlantError:
+            raise
+        except Exception as exc:
+            raise self.plant._fault(exc, self._t) from None
+
+    def begin(self, t0: float) -> None:
+        self._t = t0
+        self.plant._begin(t0)
+
+    def set(self, idx: tuple, values) -> None:
+        plant = self.plant
+        vrs, buf = self._buffers(("in", idx), [plant._vr_in[j] for j in idx])
+        buf[:] = values
+        self._call(plant._fmi.set_real, vrs, buf)
+
+    def exit_init(self) -> None:
+        self._call(self.plant._fmi.exit_init)
+
+    def get(self, idx: tuple) -> np.ndarray:
+        plant = self.plant
+        vrs, buf = self._buffers(("out", idx), [plant._vr_out[i] for i in idx])
+        self._call(plant._fmi.get_real, vrs, buf)
+        return np.frombuffer(buf, dtype=float).copy()
+
+    def step(self, t: float, h: float) -> None:
+        self._t = t
+        self._call(self.plant._fmi.do_step, t, h)
+
+    def flush(self) -> None:
+        pass
+
+
+class _Remote:
+    """The same calls for an :class:`~cosim.isolation.IsolatedPlant`: queued, and sent in one request
+    when a value must come back (one round trip per sample and component, Gauss–Seidel)."""
+
+    def __init__(self, plant):
+        self.plant = plant
+        self._queue: list = []
+
+    def begin(self, t0):
+        self._queue.append(("begin", t0))
+
+    def set(self, idx, values):
+        self._queue.append(("set", idx, [float(v) for v in values]))
+
+    def exit_init(self):
+        self._queue.append(("exit_init",))
+
+    def step(self, t, h):
+        self._queue.append(("step", t, h))
+
+    def get(self, idx):
+        self._queue.append(("get", idx))
+        return np.asarray(self.flush()[-1], dtype=float)
+
+    def flush(self):
+        if not self._queue:
+            return []
+        ops, self._queue = self._queue, []
+        plant = self.plant
+        return plant._request(("system", ops), plant.next_limit(), "a system step")
+
+
+def serve(plant, session_box: list, ops: list) -> list:
+    """Run ``ops`` (from :class:`_Remote`) on an in-process plant (the child's side); the results of
+    the ``get`` steps, in order."""
+    if not session_box:
+        session_box.append(_Local(plant))
+    s = session_box[0]
+    out = []
+    for op, *args in ops:
+        if op == "get":
+            out.append(s.get(tuple(args[0])).tolist())
+        else:
+            getattr(s, op)(*[tuple(a) if isinstance(a, list) and op == "set" and i == 0 else a
+                             for i, a in enumerate(args)])
+    return out
+
+
+class _Var:
+    """What the loop's logger reads of a system variable: its unit."""
+
+    def __init__(self, unit):
+        self.unit = unit
+
+
+class SystemPlant:
+    """A system of FMUs that runs trials like one FMU.
+
+    Parameters
+    ----------
+    spec : SystemSpec
+        Components, connections, system inputs/outputs, step and master (cosim.fmu.ssp).
+    inputs : sequence of str, optional
+        The ``component.variable`` names the trial input's columns go to (the recipe's ilc_input);
+        default: the system's inputs.
+    measured, controlled : sequence of str, optional
+        Component outputs, ``component.variable``; default: the system's outputs.
+    parameters : mapping, optional
+        ``component.parameter`` values, applied over the components' own.
+    step : float, optional
+        The system step h (default: the spec's, else the smallest component step).
+    units : mapping, optional
+        Expected units by ``component.variable`` (checked by each component).
+    isolate : str
+        The default of the components' own ``isolate`` (``auto``: FMUs cosim did not build run in a
+        child process).
+    timeout : float, optional
+        Per isolated component, as ``[plant] timeout``.
+    ilc_enters : str
+        ``"connection"``: each ILC input names a connection endpoint and its column is added onto it.
+    path : Path, optional
+        The file that describes the system (provenance); default: the first component's FMU.
+    """
+
+    def __init__(self, spec: SystemSpec, *, inputs: Sequence[str] | None = None,
+                 measured: Sequence[str] | None = None, controlled: Sequence[str] | None = None,
+                 parameters: Mapping[str, object] | None = None, step: float | None = None,
+                 units: Mapping[str, str] | None = None, isolate: str = "auto", timeout: float | None = None,
+                 accept_step: bool = False, ilc_enters: str = "reference", label: str | None = None,
+                 path: str | Path | None = None):
+        self.spec = spec
+        self.label = label or f"system {spec.source}"
+        self.master = spec.master
+        self.ilc_enters = ilc_enters
+        self.native = True
+        self.components: dict = {}
+        names = [c.name for c in spec.components]
+        if len(set(names)) != len(names):
+            twice = next(n for n in names if names.count(n) > 1)
+            raise PlantError(f"{self.label}: two components are named '{twice}'")
+        by_comp: dict[str, dict] = {c.name: {} for c in spec.components}
+        for key, value in (parameters or {}).items():
+            comp, var = self._split(key, "parameter")
+            by_comp[comp][var] = value
+        unit_by: dict[str, dict] = {c.name: {} for c in spec.components}
+        for key, value in (units or {}).items():
+            comp, var = self._split(key, "units")
+            unit_by[comp][var] = value
+        try:
+            self._open(spec, step, by_comp, unit_by, isolate, timeout, accept_step)
+            self._wire(spec, inputs, measured, controlled)
+        except BaseException:
+            self.close()
+            raise
+        first = self.components[spec.components[0].name]
+        self.path = Path(path) if path is not None else Path(first.path)
+        self.fmi_version = first.fmi_version
+        self.start_time = 0.0
+        self._times: dict = {}
+
+    # -- building ------------------------------------------------------------------------------
+
+    def _split(self, name: str, what: str) -> tuple[str, str]:
+        try:
+            comp, var = split_name(name, f"{self.label}: {what} '{name}'")
+        except Exception as exc:
+            raise PlantError(str(exc)) from None
+        known = [c.name for c in self.spec.components]
+        if comp not in known:
+            raise PlantError(f"{self.label}: {what} '{name}': no component '{comp}'{did_you_mean(comp, known)}; "
+                             f"components are: {', '.join(known)}")
+        return comp, var
+
+    def _open(self, spec: SystemSpec, step, by_comp, unit_by, isolate, timeout, accept_step) -> None:
+        from .. import fmu_build
+        from ..fmu_archive import read_description
+        from ..plant import open_plant
+
+        h = step if step is not None else spec.step
+        for c in spec.components:
+            own = c.step if c.step is not None else h
+            mode = c.isolate if c.isolate != "auto" else isolate
+            label = f"component '{c.name}'"
+            try:
+                bundled = not (c.fmu.endswith(".fmu") or Path(c.fmu).is_file())
+                if bundled:
+                    fmu_build.check_plant_name(c.fmu)
+                    file = fmu_build.build_fmu(c.fmu, c.fmi_version or 2).path
+                else:
+                    if c.fmi_version is not None:
+                        raise PlantError(f"{c.fmu}: fmi_version is only for bundled plants; a .fmu file has its own")
+                    file = Path(c.fmu)
+                    if not file.is_file():
+                        raise PlantError(f"{file}: no such FMU file")
+                md = read_description(file, c.name)
+                real_in = [v.name for v in md.modelVariables if v.causality == "input" and v.type in _REAL
+                           and not getattr(v, "dimensions", None)]
+                real_out = [v.name for v in md.modelVariables if v.causality == "output" and v.type in _REAL
+                            and not getattr(v, "dimensions", None)]
+                plant = open_plant(c.fmu, fmi_version=c.fmi_version, inputs=real_in or None,
+                                   measured=real_out or None, controlled=real_out or None,
+                                   parameters={**c.parameters, **by_comp[c.name]}, step=own,
+                                   units=unit_by[c.name] or None, isolate=mode, timeout=timeout,
+                                   accept_step=accept_step)
+            except PlantError as exc:
+                raise type(exc)(f"{self.label}: {label}: {exc}") from None
+            plant._system_md = md
+            self.components[c.name] = plant
+        steps = {name: p.step for name, p in self.components.items()}
+        self.step = float(h) if h is not None else min(steps.values())
+        self._factor = {}
+        for name, s in steps.items():
+            ratio = s / self.step
+            if round(ratio) < 1 or abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio):
+                raise PlantError(f"{self.label}: component '{name}' steps at {s:g} s, which is not an integer "
+                                 f"multiple of the system step {self.step:g} s (expected {self.step:g} s x m, m = 1, "
+                                 f"2, ...; e.g. {self.step * max(1, round(ratio)):g} s)")
+            self._factor[name] = int(round(ratio))
+
+    def _variable(self, name: str, what: str, causality: str):
+        comp, var = self._split(name, what)
+        plant = self.components[comp]
+        v = plant.variables.get(var)
+        if v is None:
+            pool = [n for n, x in plant.variables.items() if x.causality == causality]
+            raise PlantError(f"{self.label}: {what} '{name}': component '{comp}' has no variable '{var}'"
+                             f"{did_you_mean(var, pool)}; its {causality}s are: {', '.join(pool) or '(none)'}")
+        if v.causality != causality:
+            raise PlantError(f"{self.label}: {what} '{name}': expected an {causality} but '{var}' of component "
+                             f"'{comp}' has causality {v.causality}")
+        return comp, var, v
+
+    def _wire(self, spec: SystemSpec, inputs, measured, controlled) -> None:
+        names = [c.name for c in spec.components]
+        index = {n: i for i, n in enumerate(names)}
+        members = []
+        for n in names:
+            p = self.components[n]
+            md = p._system_md
+            deps = {}
+            for o in md.outputs:
+                if o.dependencies is None:
+                    deps[o.variable.name] = set(p.input_names)
+                else:
+                    deps[o.variable.name] = {d.name for d in o.dependencies}
+            for o in p.recorded_names:
+                deps.setdefault(o, set(p.input_names))
+            members.append(_master.Member(name=n, factor=self._factor[n], inputs=list(p.input_names),
+                                          outputs=list(p.recorded_names), depends=deps))
+        for m in members:
+            p = self.components[m.name]
+            for inp in m.inputs:
+                v = p.variables[inp]
+                start = float(v.start) if getattr(v, "start", None) not in (None, "") else self._start(p, inp)
+                m.routes.append(("const", start))
+                m.added.append([])
+        sources: dict[tuple, list] = {}
+        for (a, b) in spec.connections:
+            text = f"connection {a[0]}.{a[1]} -> {b[0]}.{b[1]}"
+            ca, va, xa = self._variable(f"{a[0]}.{a[1]}", text + ": source", "output")
+            cb, vb, xb = self._variable(f"{b[0]}.{b[1]}", text + ": destination", "input")
+            if xa.type not in _REAL or xb.type not in _REAL:
+                raise PlantError(f"{self.label}: {text}: incompatible types: {ca}.{va} is {_a(xa.type)} but {cb}.{vb} "
+                                 f"is {_a(xb.type)} (cosim connects Real variables)" if xa.type != xb.type else
+                                 f"{self.label}: {text}: both ends are {xa.type}; cosim connects Real variables only")
+            if xa.unit and xb.unit and xa.unit != xb.unit:
+                raise PlantError(f"{self.label}: {text}: incompatible units: {ca}.{va} is in '{xa.unit}' but {cb}.{vb} "
+                                 f"expects '{xb.unit}' (cosim never rescales silently)")
+            mb = members[index[cb]]
+            j = mb.inputs.index(vb)
+            if mb.routes[j][0] == "out":
+                prev = members[mb.routes[j][1]]
+                raise PlantError(f"{self.label}: {text}: {cb}.{vb} is already driven by "
+                                 f"{prev.name}.{prev.outputs[mb.routes[j][2]]}")
+            ma = members[index[ca]]
+            mb.routes[j] = ("out", index[ca], ma.outputs.index(va))
+            sources.setdefault((ca, va), []).append((index[cb], j))
+        chosen = list(inputs) if inputs is not None else list(spec.inputs)
+        if not chosen:
+            raise PlantError(f"{self.label}: no ILC input: name one as [plant] ilc_input = [\"component.input\"] (the "
+                             "system declares no inputs)")
+        for col, name in enumerate(chosen):
+            if self.ilc_enters == "connection":
+                comp, var = self._split(name, "ilc_input")
+                targets = sources.get((comp, var))
+                if targets is None:
+                    cm = members[index[comp]]
+                    if var in cm.inputs and cm.routes[cm.inputs.index(var)][0] == "out":
+                        targets = [(index[comp], cm.inputs.index(var))]
+                if not targets:
+                    ends = [f"{a[0]}.{a[1]}" for a, _ in spec.connections] + \
+                           [f"{b[0]}.{b[1]}" for _, b in spec.connections]
+                    raise PlantError(f"{self.label}: ilc_input '{name}': with ilc_enters = \"connection\" it must name "
+                                     f"a connection's source or destination{did_you_mean(name, ends)}; connection "
+                                     f"ends are: {', '.join(ends) or '(no connections)'}")
+                for c, j in targets:
+                    members[c].added[j].append(col)
+            else:
+                comp, var, _ = self._variable(name, "ilc_input", "input")
+                m = members[index[comp]]
+                j = m.inputs.index(var)
+                if m.routes[j][0] == "out":
+                    src = members[m.routes[j][1]]
+                    raise PlantError(f"{self.label}: ilc_input '{name}' is driven by the connection "
+                                     f"{src.name}.{src.outputs[m.routes[j][2]]} -> {name}; to add the ILC signal onto "
+                                     "it set [plant] ilc_enters = \"connection\"")
+                if m.routes[j][0] == "ilc":
+                    raise PlantError(f"{self.label}: ilc_input '{name}' is named twice")
+                m.routes[j] = ("ilc", col)
+        self.input_names = chosen
+        outs = [f"{m.name}.{o}" for m in members for o in m.outputs]
+        for what, given in (("measured", measured), ("controlled", controlled)):
+            picked = list(given) if given is not None else list(spec.outputs)
+            if not picked:
+                raise PlantError(f"{self.label}: no {what} output: name them as [plant] {what} = "
+                                 "[\"component.output\"] (the system declares no outputs)")
+            for name in picked:
+                self._variable(name, what, "output")
+                if name not in outs:
+                    raise PlantError(f"{self.label}: {what} '{name}' is not a Real output{did_you_mean(name, outs)}")
+            setattr(self, f"{what}_names", picked)
+        self.recorded_names = outs
+        self.members = members
+        self._schedule = _master.schedule(members, self.label)   # also the algebraic-loop check, for Jacobi too
+        self._order = _master.component_order(members)
+        self.variables = {f"{m.name}.{v}": _Var(x.unit) for m in members
+                          for v, x in self.components[m.name].variables.items()}
+        self.parameters = {f"{n}.{k}": v for n, p in self.components.items() for k, v in p.parameters.items()}
+        self.units = {f"{n}.{k}": v for n, p in self.components.items() for k, v in getattr(p, "units", {}).items()}
+        self.step_warnings = [w for p in self.components.values() for w in getattr(p, "step_warnings", [])]
+
+    @staticmethod
+    def _start(plant, name) -> float:
+        md = plant._system_md
+        for v in md.modelVariables:
+            if v.name == name and v.start not in (None, ""):
+                try:
+                    return float(v.start)
+                except (TypeError, ValueError):
+                    return 0.0
+        return 0.0
+
+    # -- what the loop uses --------------------------------------------------------------------
+
+    @property
+    def n_inputs(self) -> int:
+        return len(self.input_names)
+
+    def time_vector(self, n_samples: int, t0: float | None = None) -> np.ndarray:
+        t0 = self.start_time if t0 is None else t0
+        return t0 + np.arange(n_samples) * self.step
+
+    def set_parameters(self, values: Mapping[str, object]) -> None:
+        """Set ``component.parameter`` values; they take effect from the next trial on."""
+        grouped: dict[str, dict] = {}
+        for key, value in values.items():
+            comp, var = self._split(key, "parameter")
+            grouped.setdefault(comp, {})[var] = value
+        for comp, vals in grouped.items():
+            self.components[comp].set_parameters(vals)
+            self.parameters.update({f"{comp}.{k}": v for k, v in self.components[comp].parameters.items()})
+
+    def _as_input(self, u) -> np.ndarray:
+        u = np.asarray(u, dtype=float)
+        if u.ndim == 1:
+            u = u[:, None]
+        if u.ndim != 2 or u.shape[1] != self.n_inputs or u.shape[0] < 1:
+            raise PlantError(f"{self.label}: trial input has shape {u.shape} but the system has {self.n_inputs} "
+                             f"input(s) ({', '.join(self.input_names)}): expected (N, {self.n_inputs}) with N >= 1")
+        return u
+
+    def run_trial(self, u, t0: float | None = None, feedback=None):
+        """One trial of the whole system from the input array ``u`` (shape (N,) or (N, n_inputs)).
+
+        ``feedback`` as for :meth:`cosim.plant.FmuPlant.run_trial` (the system is then stepped sample
+        by sample).  Gauss–Seidel on a system without feedback between components runs each
+        component's whole trial in one call, in topological order; otherwise sample by sample."""
+        from ..plant import Trial
+
+        u = self._as_input(u).copy()
+        t0 = self.start_time if t0 is None else float(t0)
+        if feedback is None and self.master == "gauss-seidel" and self._order is not None \
+                and getattr(self, "blockwise", True):
+            out = self._run_blocks(u, t0)
+        else:
+            out = self._run_samples(u, t0, feedback)
+        key = (len(u), t0)
+        time = self._times.get(key)
+        if time is None:
+            time = self.time_vector(len(u), t0)
+            time.flags.writeable = False
+            self._times = {key: time}
+        col = {name: i for i, name in enumerate(self.recorded_names)}
+        return Trial(time=time, inputs=u, measured=out[:, [col[n] for n in self.measured_names]],
+                     controlled=out[:, [col[n] for n in self.controlled_names]],
+                     outputs={name: out[:, i] for name, i in col.items()})
+
+    # -- the two ways of stepping -----------------------------------------------------------------
+
+    def _columns(self):
+        at, spans = 0, []
+        for m in self.members:
+            spans.append(slice(at, at + len(m.outputs)))
+            at += len(m.outputs)
+        return spans, at
+
+    def _run_blocks(self, u: np.ndarray, t0: float) -> np.ndarray:
+        """Gauss–Seidel without feedback between components: each component's whole trial, in order."""
+        n = len(u)
+        spans, width = self._columns()
+        out = np.empty((n, width))
+        for c in self._order:
+            m = self.members[c]
+            at = np.arange(0, n, m.factor)          # the component's samples
+            uc = np.empty((len(at), len(m.inputs)))
+            for j, route in enumerate(m.routes):
+                if route[0] == "out":
+                    uc[:, j] = out[at, spans[route[1]].start + route[2]]
+                elif route[0] == "ilc":
+                    uc[:, j] = u[at, route[1]]
+                else:
+                    uc[:, j] = route[1]
+                for col in m.added[j]:
+                    uc[:, j] += u[at, col]
+            trial = self.components[m.name].run_trial(uc, t0=t0)
+            values = np.column_stack([trial.outputs[o] for o in m.outputs])
+            out[:, spans[c]] = np.repeat(values, m.factor, axis=0)[:n] if m.factor > 1 else values
+        return out
+
+    def _sessions(self) -> list:
+        from ..isolation import IsolatedPlant
+
+        got = getattr(self, "_session_list", None)
+        if got is None:
+            got = self._session_list = [_Remote(p) if isinstance(p, IsolatedPlant) else _Local(p)
+                                        for p in (self.components[m.name] for m in self.members)]
+        return got
+
+    def _run_samples(self, u: np.ndarray, t0: float, feedback=None) -> np.ndarray:
+        """Sample by sample: the Gauss–Seidel schedule (every sample, or sample 0 of Jacobi) or Jacobi."""
+        n_samples, h = len(u), self.step
+        members, sessions, steps = self.members, self._sessions(), self._schedule
+        spans, width = self._columns()
+        out = np.empty((n_samples, width))
+        values = [np.zeros(len(m.outputs)) for m in members]
+        jacobi = self.master == "jacobi"
+        measured = [self.recorded_names.index(x) for x in self.measured_names] if feedback is not None else None
+        last_set = {}
+        for k, (kind, c, _) in enumerate(steps):
+            if kind == "set":
+                last_set[c] = k
+        for s in sessions:
+            s.begin(t0)
+        for c, s in enumerate(sessions):
+            if c not in last_set:
+                s.exit_init()
+        for n in range(n_samples):
+            if feedback is not None:
+                u[n] = feedback.input(n)
+            row = u[n]
+            active = [n % m.factor == 0 for m in members]
+            if n == 0 or not jacobi:
+                for k, (kind, c, idx) in enumerate(steps):
+                    if not active[c]:
+                        continue
+                    m = members[c]
+                    if kind == "set":
+                        sessions[c].set(tuple(idx), [_master.input_value(m, j, values, row) for j in idx])
+                        if n == 0 and last_set[c] == k:
+                            sessions[c].exit_init()
+                    else:
+                        values[c][idx] = sessions[c].get(tuple(idx))
+            else:
+                for c, m in enumerate(members):          # the exchange: every value as it was at t_n
+                    if active[c]:
+                        values[c] = sessions[c].get(tuple(range(len(m.outputs))))
+                frozen = [v.copy() for v in values]
+                for c, m in enumerate(members):
+                    if active[c] and m.inputs:
+                        sessions[c].set(tuple(range(len(m.inputs))),
+                                        [_master.input_value(m, j, frozen, row) for j in range(len(m.inputs))])
+                for c, m in enumerate(members):          # the record: outputs after sample n's inputs
+                    if active[c]:
+                        values[c] = sessions[c].get(tuple(range(len(m.outputs))))
+            for c in range(len(members)):
+                out[n, spans[c]] = values[c]
+            if feedback is not None:
+                feedback.observe(n, out[n, measured])
+            for c, m in enumerate(members):
+                if active[c] and n + m.factor <= n_samples - 1:
+                    sessions[c].step(t0 + n * h, m.factor * h)
+        for s in sessions:
+            s.flush()
+        return out
+
+    # -- life cycle ----------------------------------------------------------------------------
+
+    def close(self) -> None:
+        for plant in getattr(self, "components", {}).values():
+            try:
+                plant.close()
+            except Exception:
+                pass
+
+    def __enter__(self) -> SystemPlant:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _a(vtype: str) -> str:
+    return f"an {vtype}" if vtype[0] in "AEIOU" else f"a {vtype}"
+
+
+def check_plant_section(plant, where: str) -> None:
+    """The [plant] keys of a system: exactly one of fmu and system; ilc_enters = "connection" only with
+    a system; keys of one FMU (fmi_version) not with one."""
+    from ..errors import RecipeError
+
+    if plant.system is None and not plant.fmu:
+        raise RecipeError(f"{where}: missing key 'fmu' (a bundled plant name or a .fmu path) or 'system' (a .ssp/.ssd "
+                          "file or a [plant.system] table)")
+    if plant.system is not None and plant.fmu:
+        raise RecipeError(f"{where}: expected one of 'fmu' and 'system' but found both")
+    if plant.system is None and plant.ilc_enters == "connection":
+        raise RecipeError(f"{where} ilc_enters: 'connection' adds the ILC signal onto a connection of a system of "
+                          "FMUs: expected [plant] system, or ilc_enters = 'reference' or 'input' for one FMU")
+    if plant.system is not None and plant.fmi_version is not None:
+        raise RecipeError(f"{where} fmi_version: give it per component ([plant.system.components.<name>] fmi_version)")
+
+
+def system_spec(recipe) -> SystemSpec:
+    """The recipe's system, read from its [plant] system file or inline table."""
+    from .ssp import read_system_file, system_from_table
+
+    where = f"{recipe.path}: [plant] system"
+    raw = recipe.plant.system
+    if isinstance(raw, str):
+        return read_system_file(raw, recipe.base, where)
+    return system_from_table(raw, f"{recipe.path}: [plant.system]", recipe.base)
+
+
+def open_recipe_system(recipe) -> SystemPlant:
+    """The recipe's system as a plant (cosim.loop.open_recipe_plant's branch for [plant] system)."""
+    from ..errors import CosimError
+
+    spec_ = recipe.plant
+    system = system_spec(recipe)
+    path = None
+    if isinstance(spec_.system, str):
+        path = Path(spec_.system) if Path(spec_.system).is_absolute() else recipe.base / spec_.system
+    elif "file" in spec_.system:
+        path = Path(spec_.system["file"]) if Path(spec_.system["file"]).is_absolute() \
+            else recipe.base / spec_.system["file"]
+    try:
+        return SystemPlant(system, inputs=spec_.ilc_input, measured=spec_.measured, controlled=spec_.controlled,
+                           parameters=spec_.parameters, step=spec_.step, units=spec_.units, isolate=spec_.isolate,
+                           timeout=spec_.timeout, accept_step=spec_.accept_step, ilc_enters=spec_.ilc_enters,
+                           label="system", path=path)
+    except CosimError as exc:
+        raise type(exc)(f"{recipe.path}: [plant] {exc}") from None
