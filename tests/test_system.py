@@ -1,0 +1,217 @@
+"""A system of FMUs as a plant (cosim.fmu.system, master, ssp): the master algorithms against
+independent computations (scipy's dlsim of the same difference equations), the ILC signal at a
+system input and on a connection, multirate hold, SSP against the inline table, and the loop
+running a system recipe."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy import signal
+
+from cosim.errors import PlantError
+from cosim.fmu.ssp import SystemSpec, read_system_file, system_from_table, write_ssp
+from cosim.fmu.system import SystemPlant
+
+from system_fmus import integer_output, strictly_proper
+
+HERE = Path(__file__).resolve().parent
+# a: first order with direct feedthrough, y = (0.5 + 0.1 q^-1) / (1 - 0.8 q^-1) u;  b: lti's default
+# 0.09516 q^-1 / (1 - 0.9048 q^-1) (strictly proper), both at the lti step of 0.1 s
+A = {"num[0]": 0.5, "num[1]": 0.1, "den[1]": -0.8}
+A_TF = (np.array([0.5, 0.1]), np.array([1.0, -0.8]))
+B_TF = (np.array([0.09516]), np.array([1.0, -0.9048]))   # = 0.09516 / (z - 0.9048)
+N = 80
+U = np.random.default_rng(3).normal(size=N)
+
+
+def dlsim(tf, u):
+    return signal.dlsim((*tf, 1.0), u)[1][:, 0]
+
+
+def series(master="gauss-seidel", **b):
+    return system_from_table({"components": {"a": {"fmu": "lti", "parameters": A}, "b": {"fmu": "lti", **b}},
+                              "connections": ["a.y -> b.u"], "inputs": ["a.u"], "outputs": ["b.y"],
+                              "master": master}, "[plant.system]", HERE)
+
+
+def test_gauss_seidel_series_is_the_product_of_the_transfer_functions_and_blockwise_equals_samplewise():
+    with SystemPlant(series()) as plant:
+        assert plant.input_names == ["a.u"] and plant.measured_names == ["b.y"] and plant.step == 0.1
+        whole = plant.run_trial(U)
+        plant.blockwise = False
+        by_sample = plant.run_trial(U)
+    expected = dlsim(B_TF, dlsim(A_TF, U))
+    assert np.max(np.abs(whole.measured[:, 0] - expected)) <= 1e-14
+    assert np.max(np.abs(whole.outputs["a.y"] - dlsim(A_TF, U))) <= 1e-14
+    for name in whole.outputs:   # one native call per component = the master's own sample loop, bit for bit
+        assert np.array_equal(whole.outputs[name], by_sample.outputs[name]), name
+
+
+def test_jacobi_passes_the_value_a_source_had_before_this_samples_input():
+    """Jacobi: b.u[n] = a's output at t_n with a's input of sample n - 1 still applied."""
+    with SystemPlant(series("jacobi")) as plant:
+        trial = plant.run_trial(U)
+    ya = dlsim(A_TF, U)
+    exchanged = ya.copy()
+    exchanged[1:] += 0.5 * (U[:-1] - U[1:])          # a's feedthrough 0.5 u, one sample old
+    assert np.max(np.abs(trial.outputs["a.y"] - ya)) <= 1e-14
+    assert np.max(np.abs(trial.measured[:, 0] - dlsim(B_TF, exchanged))) <= 1e-14
+    with SystemPlant(series("gauss-seidel")) as plant:   # and Gauss–Seidel differs by exactly that
+        gs = plant.run_trial(U)
+    assert np.max(np.abs(gs.measured[:, 0] - trial.measured[:, 0])) > 1e-3
+
+
+def closed_loop(plant_fmu, gain=2.0, **extra):
+    """P (strictly proper lti) under the feedback u_P = -K y + w, the ILC signal w added onto c.y -> p.u."""
+    return system_from_table({
+        "components": {"p": {"fmu": str(plant_fmu), "isolate": "never", **extra},
+                       "c": {"fmu": "lti", "parameters": {"num[0]": -gain, "num[1]": 0.0, "den[1]": 0.0}}},
+        "connections": ["p.y -> c.u", "c.y -> p.u"], "outputs": ["p.y"]}, "[plant.system]", HERE)
+
+
+def test_a_feedback_loop_through_a_component_without_feedthrough_is_ordered_and_exact(tmp_path):
+    fmu = strictly_proper(tmp_path)
+    with SystemPlant(closed_loop(fmu), inputs=["c.y"], ilc_enters="connection") as plant:
+        assert plant._order is None          # a loop between components: stepped sample by sample
+        trial = plant.run_trial(U)
+    # y[n+1] = 0.9048 y[n] + 0.09516 (-2 y[n] + w[n])
+    expected = dlsim((np.array([0.09516]), np.array([1.0, -(0.9048 - 2 * 0.09516)])), U)
+    assert np.max(np.abs(trial.measured[:, 0] - expected)) <= 1e-14
+    assert np.max(np.abs(trial.outputs["c.y"] - (-2.0 * expected))) <= 1e-14   # c.y carries -K y, w added after
+
+
+def test_the_same_loop_without_declared_dependencies_is_an_algebraic_loop():
+    # lti's modelDescription declares no dependencies: by FMI, y depends on u, so p.y -> c.u -> c.y -> p.u closes
+    with pytest.raises(PlantError) as caught:
+        SystemPlant(closed_loop("lti"), inputs=["c.y"], ilc_enters="connection")
+    message = str(caught.value)
+    assert "\n" not in message
+    assert "algebraic loop: " in message
+    loop = message.split("algebraic loop: ")[1].split(" (")[0].split(" -> ")
+    assert loop[0] == loop[-1] and set(loop) == {"p.y", "c.u", "c.y", "p.u"}, message
+
+
+def test_a_slower_component_holds_its_input_over_its_step():
+    """b steps at 0.2 s (two lti steps of Ts = 0.1 s inside one communication step, input held)."""
+    with SystemPlant(series(step=0.2)) as plant:
+        assert plant._factor == {"a": 1, "b": 2}
+        whole = plant.run_trial(U)
+        plant.blockwise = False
+        by_sample = plant.run_trial(U)
+    ya = dlsim(A_TF, U)
+    held = np.repeat(ya[::2], 2)[:N]                  # b reads a at its own instants 0, 2, 4 ...
+    yb = dlsim(B_TF, held)
+    expected = np.repeat(yb[::2], 2)[:N]              # and its output is held between them
+    assert np.max(np.abs(whole.measured[:, 0] - expected)) <= 1e-14
+    assert np.array_equal(whole.measured, by_sample.measured)
+
+
+def test_the_ilc_signal_added_onto_a_connection_equals_it_at_the_destination_input():
+    """w added onto a.y -> b.u is the same as b driven by a.y + w (computed independently)."""
+    with SystemPlant(series(), inputs=["b.u"], ilc_enters="connection") as plant:
+        w = np.cos(np.arange(N) * 0.3)
+        trial = plant.run_trial(w)     # a's input keeps its start value 0, so a.y = 0
+    assert np.max(np.abs(trial.measured[:, 0] - dlsim(B_TF, w))) <= 1e-14
+
+
+def test_system_errors_are_one_line_each(tmp_path):
+    def error(spec, **kw):
+        with pytest.raises(PlantError) as caught:
+            SystemPlant(spec, **kw)
+        assert "\n" not in str(caught.value)
+        return str(caught.value)
+
+    base = {"components": {"a": {"fmu": "lti"}, "b": {"fmu": "lti"}}, "inputs": ["a.u"], "outputs": ["b.y"]}
+
+    def spec(**kw):
+        return system_from_table({**base, **kw}, "[plant.system]", HERE)
+
+    assert "no component 'bb' (did you mean 'b'?)" in error(spec(connections=["a.y -> bb.u"]))
+    assert "component 'b' has no variable 'uu' (did you mean 'u'?)" in error(spec(connections=["a.y -> b.uu"]))
+    assert "expected an input but 'y' of component 'b' has causality output" in error(spec(connections=["a.y -> b.y"]))
+    assert ("component 'b' steps at 0.25 s, which is not an integer multiple of the system step 0.1 s"
+            in error(system_from_table({**base, "connections": ["a.y -> b.u"],
+                                        "components": {"a": {"fmu": "lti"}, "b": {"fmu": "lti", "step": 0.25}}},
+                                       "[plant.system]", HERE)))
+    two = system_from_table({"components": {"m": {"fmu": "two_mass"}, "n": {"fmu": "two_mass"}},
+                             "connections": ["m.motor_torque -> n.r"], "inputs": ["m.r"], "outputs": ["n.arm_angle"]},
+                            "[plant.system]", HERE)
+    assert "incompatible units: m.motor_torque is in 'N.m' but n.r expects 'rad'" in error(two)
+    ints = system_from_table({"components": {"a": {"fmu": str(integer_output(tmp_path)), "isolate": "never"},
+                                             "b": {"fmu": "lti"}},
+                              "connections": ["a.mode -> b.u"], "inputs": ["a.u"], "outputs": ["b.y"]},
+                             "[plant.system]", HERE)
+    assert "incompatible types: a.mode is an Integer but b.u is a Real" in error(ints)
+    assert "set [plant] ilc_enters = \"connection\"" in error(spec(connections=["a.y -> b.u"]), inputs=["b.u"])
+
+
+def test_an_ssp_archive_and_the_inline_table_give_identical_trials_and_fmpy_reads_the_archive(tmp_path):
+    from fmpy.ssp.ssd import read_ssd
+
+    inline = series()
+    archive = write_ssp(tmp_path / "series.ssp", inline, name="series")
+    ssd = read_ssd(str(archive))            # FMPy's reader validates against the SSP 1.0 schema
+    assert [e.name for e in ssd.system.elements] == ["a", "b"]
+    assert [(c.startElement, c.startConnector, c.endElement, c.endConnector) for c in ssd.system.connections] == \
+        [(None, "a_u", "a", "u"), ("a", "y", "b", "u"), ("b", "y", None, "b_y")]
+    read = read_system_file(str(archive), tmp_path, "[plant] system")
+    assert read.inputs == ("a.u",) and read.outputs == ("b.y",) and read.connections == ((("a", "y"), ("b", "u")),)
+    assert dict(read.components[0].parameters) == A
+    with SystemPlant(inline) as one, SystemPlant(read, step=0.1, isolate="never") as other:
+        x, y = one.run_trial(U), other.run_trial(U)
+    for name in x.outputs:
+        assert np.array_equal(x.outputs[name], y.outputs[name]), name
+
+
+RECIPE = """[run]
+trials = 3
+[plant]
+{system}
+ilc_input = ["a.u"]
+ilc_enters = "input"
+isolate = "never"
+step = 0.1
+[reference]
+samples = 40
+kind = "point_to_point"
+[learner]
+kind = "heuristic"
+"""
+
+INLINE = """[plant.system]
+connections = ["a.y -> b.u"]
+outputs = ["b.y"]
+[plant.system.components.a]
+fmu = "lti"
+parameters = { "num[0]" = 0.5, "num[1]" = 0.1, "den[1]" = -0.8 }
+[plant.system.components.b]
+fmu = "lti"
+"""
+
+
+def test_cosim_run_on_the_ssp_and_on_the_inline_recipe_gives_the_same_trials(tmp_path):
+    import pandas as pd
+
+    write_ssp(tmp_path / "series.ssp", series())
+    (tmp_path / "inline.toml").write_text(RECIPE.format(system="").replace("[plant]\n\n", "[plant]\n")
+                                          .replace("[reference]", INLINE + "[reference]"))
+    (tmp_path / "ssp.toml").write_text(RECIPE.format(system='system = "series.ssp"'))
+    runs = {}
+    for name in ("inline", "ssp"):
+        result = subprocess.run([sys.executable, "-m", "cosim", "run", str(tmp_path / f"{name}.toml"), "--output",
+                                 str(tmp_path / name), "-q"], capture_output=True, text=True)
+        assert result.returncode == 0, result.stderr
+        runs[name] = pd.read_parquet(tmp_path / name / "trials")
+        summary = json.loads((tmp_path / name / "summary.json").read_text())
+        assert summary["plant"]["measured"] == ["b.y"] and summary["trials_done"] == 3
+    assert runs["inline"].columns.tolist() == runs["ssp"].columns.tolist()
+    for column in runs["inline"].columns:
+        assert np.array_equal(runs["inline"][column].to_numpy(), runs["ssp"][column].to_numpy()), column
+    trial0 = runs["inline"][runs["inline"].trial == 0]
+    assert np.max(np.abs(trial0["y[0]"].to_numpy() - dlsim(B_TF, dlsim(A_TF, trial0["u[0]"].to_numpy())))) <= 1e-14
