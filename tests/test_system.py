@@ -6,8 +6,6 @@ running a system recipe."""
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -198,15 +196,15 @@ fmu = "lti"
 def test_cosim_run_on_the_ssp_and_on_the_inline_recipe_gives_the_same_trials(tmp_path):
     import pandas as pd
 
+    from cosim.cli import main
+
     write_ssp(tmp_path / "series.ssp", series())
     (tmp_path / "inline.toml").write_text(RECIPE.format(system="").replace("[plant]\n\n", "[plant]\n")
                                           .replace("[reference]", INLINE + "[reference]"))
     (tmp_path / "ssp.toml").write_text(RECIPE.format(system='system = "series.ssp"'))
     runs = {}
     for name in ("inline", "ssp"):
-        result = subprocess.run([sys.executable, "-m", "cosim", "run", str(tmp_path / f"{name}.toml"), "--output",
-                                 str(tmp_path / name), "-q"], capture_output=True, text=True)
-        assert result.returncode == 0, result.stderr
+        assert main(["run", str(tmp_path / f"{name}.toml"), "--output", str(tmp_path / name), "--no-rerun", "-q"]) == 0
         runs[name] = pd.read_parquet(tmp_path / name / "trials")
         summary = json.loads((tmp_path / name / "summary.json").read_text())
         assert summary["plant"]["measured"] == ["b.y"] and summary["trials_done"] == 3
