@@ -15,6 +15,7 @@ of a component with a slower step holds its last value between that component's 
 from __future__ import annotations
 
 import ctypes
+import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -255,8 +256,9 @@ class SystemPlant:
             ratio = s / self.step
             if round(ratio) < 1 or abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio):
                 raise PlantError(f"{self.label}: component '{name}' steps at {s:g} s, which is not an integer "
-                                 f"multiple of the system step {self.step:g} s (expected {self.step:g} s x m, m = 1, "
-                                 f"2, ...; e.g. {self.step * max(1, round(ratio)):g} s)")
+                                 f"multiple of the system step {self.step:g} s (expected m x {self.step:g} s with m = 1, "
+                                 f"2, ...: the nearest are {self.step * max(1, math.floor(ratio)):g} s and "
+                                 f"{self.step * max(2, math.ceil(ratio)):g} s)")
             self._factor[name] = int(round(ratio))
 
     def _variable(self, name: str, what: str, causality: str):
