@@ -456,7 +456,9 @@ def bench_sweep(quick: bool) -> list[str]:
 
 def run(quick: bool = False, out=print) -> int:
     out(f"cosim bench{' --quick' if quick else ''}: {machine()}")
-    for section in (bench_stepping, bench_trial_overhead, bench_learners, bench_in_trial, bench_startup,
+    from .fmu.system_bench import bench_system
+
+    for section in (bench_stepping, bench_system, bench_trial_overhead, bench_learners, bench_in_trial, bench_startup,
                     bench_logging, bench_sweep):
         out("")
         for line in section(quick):

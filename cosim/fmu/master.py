@@ -23,10 +23,11 @@ values as sample by sample.
 at ``t_n`` *before* any input of sample ``n`` was set: each component's outputs are read right after
 its step to ``t_n`` (with the inputs of the previous sample still applied), all connections are then
 evaluated at once, the inputs set, and the outputs read again for the record.  This is the order of a
-fixed-step master that exchanges values at communication points (libcosim's): each connection
-carries its source's value from one exchange to the next, so a signal passing through ``k``
-connections lags by up to ``k`` samples relative to Gauss–Seidel (exactly ``k`` for sources without
-feedthrough).  Sample 0 is resolved in Gauss–Seidel order, as an importer's initialization
+fixed-step master that exchanges values at communication points (libcosim's).  It differs from
+Gauss–Seidel only where a source feeds through: a source without direct feedthrough has the same
+output at ``t_n`` before and after its input of sample ``n`` is set, so both masters pass the same
+value; a source ``y = D u + (state part)`` passes ``D u[n-1]`` instead of ``D u[n]``, i.e. its
+feedthrough part arrives one sample late.  Sample 0 is resolved in Gauss–Seidel order, as an importer's initialization
 iterates the initial values to their fixed point.
 """
 

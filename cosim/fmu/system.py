@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import PlantError, did_you_mean
+from ..plant import Trial
 from . import master as _master
 from .ssp import SystemSpec, split_name
 
@@ -419,8 +420,6 @@ class SystemPlant:
         ``feedback`` as for :meth:`cosim.plant.FmuPlant.run_trial` (the system is then stepped sample
         by sample).  Gauss–Seidel on a system without feedback between components runs each
         component's whole trial in one call, in topological order; otherwise sample by sample."""
-        from ..plant import Trial
-
         u = self._as_input(u).copy()
         t0 = self.start_time if t0 is None else float(t0)
         if feedback is None and self.master == "gauss-seidel" and self._order is not None \
@@ -455,8 +454,8 @@ class SystemPlant:
         out = np.empty((n, width))
         for c in self._order:
             m = self.members[c]
-            at = np.arange(0, n, m.factor)          # the component's samples
-            uc = np.empty((len(at), len(m.inputs)))
+            at = slice(0, n, m.factor)              # the component's samples (a view, not a copy)
+            uc = np.empty((len(range(0, n, m.factor)), len(m.inputs)))
             for j, route in enumerate(m.routes):
                 if route[0] == "out":
                     uc[:, j] = out[at, spans[route[1]].start + route[2]]
@@ -467,8 +466,9 @@ class SystemPlant:
                 for col in m.added[j]:
                     uc[:, j] += u[at, col]
             trial = self.components[m.name].run_trial(uc, t0=t0)
-            values = np.column_stack([trial.outputs[o] for o in m.outputs])
-            out[:, spans[c]] = np.repeat(values, m.factor, axis=0)[:n] if m.factor > 1 else values
+            block = out[:, spans[c]]
+            for i, o in enumerate(m.outputs):
+                block[:, i] = np.repeat(trial.outputs[o], m.factor)[:n] if m.factor > 1 else trial.outputs[o]
         return out
 
     def _sessions(self) -> list:
