@@ -239,6 +239,9 @@ def prepare(recipe: Recipe, plant: FmuPlant | None = None, *, trials: int | None
                               f"controlled output(s) ({', '.join(plant.controlled_names)})")
         _check_filters(recipe, plant.step)
         _check_evaluate(recipe, plant.step, plant)
+        feed = getattr(plant, "use_reference", None)   # a system whose ILC signal enters on a connection
+        if feed is not None:   # identification experiments hold the start, as operating_input does
+            feed(np.repeat(r[:1], len(r), axis=0))
         model = None
         from .fmu_model import FmuSpec
 
@@ -256,6 +259,8 @@ def prepare(recipe: Recipe, plant: FmuPlant | None = None, *, trials: int | None
                 raise RecipeError(f"{recipe.path}: {exc}") from None
             except CosimError as exc:   # the plant failed during an identification experiment
                 raise type(exc)(f"{recipe.path}: [model] identifying the model on the plant: {exc}") from None
+        if feed is not None:
+            feed(r)
         problem = Problem(reference=r, time=t, step=plant.step, ilc_enters=recipe.plant.ilc_enters, model=model)
         try:
             learner = learner_class(recipe.learner.kind)(problem, recipe.learner.params)
@@ -851,11 +856,18 @@ def evaluate_transfer(recipe: Recipe, prepared: Prepared, u_last: np.ndarray) ->
     entering = recipe.plant.ilc_enters == "reference"
     offset = r if entering else np.zeros_like(r)
     out: dict = {"samples": n, "feedforward": "learned" if feedforward is not None else "replayed"}
-    for suffix, u in (("", learned), ("_without", np.zeros_like(r) if entering else r), ("_reused", reused)):
+    feed = getattr(plant, "use_reference", None)   # a system takes r* at its inputs (ilc_enters = "connection")
+    for suffix, u in (("", learned), ("_without", r if recipe.plant.ilc_enters == "input" else np.zeros_like(r)),
+                      ("_reused", reused)):
         try:
+            if feed is not None:
+                feed(r)
             trial = plant.run_trial(offset + u, t0=0.0)
         except PlantError as exc:
             raise type(exc)(f"the [evaluate] trial: {exc}") from None
+        finally:
+            if feed is not None:
+                feed(prepared.reference)
         e = r - trial.measured if recipe.plant.learn_from == "measured" else z_desired - trial.controlled
         out[f"e_rms{suffix}"] = float(np.sqrt(np.mean(e**2)))
         out[f"z_rms{suffix}"] = float(np.sqrt(np.mean((z_desired - trial.controlled) ** 2)))

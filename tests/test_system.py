@@ -213,3 +213,45 @@ def test_cosim_run_on_the_ssp_and_on_the_inline_recipe_gives_the_same_trials(tmp
         assert np.array_equal(runs["inline"][column].to_numpy(), runs["ssp"][column].to_numpy()), column
     trial0 = runs["inline"][runs["inline"].trial == 0]
     assert np.max(np.abs(trial0["y[0]"].to_numpy() - dlsim(B_TF, dlsim(A_TF, trial0["u[0]"].to_numpy())))) <= 1e-14
+
+
+CONNECTION = """[run]
+trials = 3
+[plant]
+ilc_input = ["b.u"]
+ilc_enters = "connection"
+[plant.system]
+connections = ["a.y -> b.u"]
+inputs = ["a.u"]
+outputs = ["b.y"]
+[plant.system.components.a]
+fmu = "lti"
+parameters = { "num[0]" = 0.5, "num[1]" = 0.1, "den[1]" = -0.8 }
+[plant.system.components.b]
+fmu = "lti"
+[reference]
+samples = 40
+kind = "point_to_point"
+[learner]
+kind = "heuristic"
+"""
+
+
+def test_with_ilc_on_a_connection_the_loop_feeds_r_to_the_system_input_and_u_onto_the_connection(tmp_path):
+    """y_k = B (A r + u_k): r enters at a.u, the learner's u_k is added onto a.y -> b.u."""
+    import pandas as pd
+
+    from cosim.cli import main
+
+    (tmp_path / "c.toml").write_text(CONNECTION)
+    assert main(["run", str(tmp_path / "c.toml"), "--output", str(tmp_path / "run"), "--no-rerun", "-q"]) == 0
+    trials = pd.read_parquet(tmp_path / "run" / "trials")
+    assert sorted(set(trials.trial)) == [0, 1, 2]
+    for k in range(3):
+        t = trials[trials.trial == k]
+        r, u, y = (t[c].to_numpy() for c in ("r[0]", "u[0]", "y[0]"))
+        if k == 0:
+            assert np.all(u == 0)                      # trial 0: no ILC signal; the reference alone moves the system
+        else:
+            assert np.max(np.abs(u)) > 0
+        assert np.max(np.abs(y - dlsim(B_TF, dlsim(A_TF, r) + u))) <= 1e-14

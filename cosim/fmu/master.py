@@ -58,8 +58,9 @@ class Member:
     depends : dict of str to set of str
         For each output, the inputs among ``inputs`` it depends on directly.
     routes : list
-        For each input: ``("out", member, output index)`` (a connection), ``("ilc", column)`` (a
-        system input) or ``("const", value)``; see :class:`System`.
+        For each input: ``("out", member, output index)`` (a connection), ``("ilc", column)`` (an
+        ILC input), ``("ref", channel)`` (a system input taking the reference, ``ilc_enters =
+        "connection"``) or ``("const", value)`` (an undriven input at its start value).
     added : list of list of int
         For each input: the ILC columns added onto it (``ilc_enters = "connection"``).
     """
@@ -171,10 +172,14 @@ def component_order(members: list[Member]) -> list[int] | None:
     return order
 
 
-def input_value(m: Member, j: int, values: list[np.ndarray], u_row: np.ndarray) -> float:
-    """Input ``j`` of member ``m`` from the current output ``values`` of every member and the ILC row."""
+def input_value(m: Member, j: int, values: list[np.ndarray], rows: tuple) -> float:
+    """Input ``j`` of member ``m`` from the current output ``values`` of every member and ``rows``: the
+    sample's (ILC input row, reference row)."""
     route = m.routes[j]
-    v = values[route[1]][route[2]] if route[0] == "out" else u_row[route[1]] if route[0] == "ilc" else route[1]
+    u_row, r_row = rows
+    kind = route[0]
+    v = values[route[1]][route[2]] if kind == "out" else u_row[route[1]] if kind == "ilc" else \
+        r_row[route[1]] if kind == "ref" else route[1]
     for col in m.added[j]:
         v = v + u_row[col]
     return float(v)

@@ -353,6 +353,17 @@ class SystemPlant:
                     raise PlantError(f"{self.label}: ilc_input '{name}' is named twice")
                 m.routes[j] = ("ilc", col)
         self.input_names = chosen
+        self.reference_names = []
+        if self.ilc_enters == "connection":   # the system's inputs take the reference r (cosim.loop feeds it)
+            for i, name in enumerate(spec.inputs):
+                comp, var, _ = self._variable(name, "system input", "input")
+                m = members[index[comp]]
+                j = m.inputs.index(var)
+                if m.routes[j][0] == "out":
+                    raise PlantError(f"{self.label}: system input '{name}' is also driven by a connection")
+                m.routes[j] = ("ref", i)
+                self.reference_names.append(name)
+        self.reference = None
         outs = [f"{m.name}.{o}" for m in members for o in m.outputs]
         for what, given in (("measured", measured), ("controlled", controlled)):
             picked = list(given) if given is not None else list(spec.outputs)
@@ -386,6 +397,29 @@ class SystemPlant:
         return 0.0
 
     # -- what the loop uses --------------------------------------------------------------------
+
+    def use_reference(self, r) -> None:
+        """With ``ilc_enters = "connection"``: the reference ``r`` (shape (N, channels)) the system's
+        inputs take in the following trials, one channel per system input (the trial input is then
+        the ILC signal alone, added onto its connections).  Without system inputs, or in the other
+        modes (where the trial input carries r), nothing is stored."""
+        if not self.reference_names:
+            return
+        r = np.asarray(r, dtype=float)
+        r = r[:, None] if r.ndim == 1 else r
+        if r.shape[1] != len(self.reference_names):
+            raise PlantError(f"{self.label}: the reference has {r.shape[1]} channel(s) but the system has "
+                             f"{len(self.reference_names)} input(s) to take it ({', '.join(self.reference_names)})")
+        self.reference = r
+
+    def _reference_for(self, n: int) -> np.ndarray:
+        r = self.reference
+        if r is None:
+            return np.zeros((n, len(self.reference_names)))
+        if len(r) < n:
+            raise PlantError(f"{self.label}: the trial has {n} samples but the reference the system inputs take has "
+                             f"{len(r)}")
+        return r[:n]
 
     @property
     def n_inputs(self) -> int:
@@ -452,6 +486,7 @@ class SystemPlant:
         n = len(u)
         spans, width = self._columns()
         out = np.empty((n, width))
+        ref = self._reference_for(n)
         for c in self._order:
             m = self.members[c]
             at = slice(0, n, m.factor)              # the component's samples (a view, not a copy)
@@ -461,6 +496,8 @@ class SystemPlant:
                     uc[:, j] = out[at, spans[route[1]].start + route[2]]
                 elif route[0] == "ilc":
                     uc[:, j] = u[at, route[1]]
+                elif route[0] == "ref":
+                    uc[:, j] = ref[at, route[1]]
                 else:
                     uc[:, j] = route[1]
                 for col in m.added[j]:
@@ -498,10 +535,11 @@ class SystemPlant:
         for c, s in enumerate(sessions):
             if c not in last_set:
                 s.exit_init()
+        ref = self._reference_for(n_samples)
         for n in range(n_samples):
             if feedback is not None:
                 u[n] = feedback.input(n)
-            row = u[n]
+            row = (u[n], ref[n])
             active = [n % m.factor == 0 for m in members]
             if n == 0 or not jacobi:
                 for k, (kind, c, idx) in enumerate(steps):
@@ -598,9 +636,11 @@ def open_recipe_system(recipe) -> SystemPlant:
         path = Path(spec_.system["file"]) if Path(spec_.system["file"]).is_absolute() \
             else recipe.base / spec_.system["file"]
     try:
-        return SystemPlant(system, inputs=spec_.ilc_input, measured=spec_.measured, controlled=spec_.controlled,
-                           parameters=spec_.parameters, step=spec_.step, units=spec_.units, isolate=spec_.isolate,
-                           timeout=spec_.timeout, accept_step=spec_.accept_step, ilc_enters=spec_.ilc_enters,
-                           label="system", path=path)
+        plant = SystemPlant(system, inputs=spec_.ilc_input, measured=spec_.measured, controlled=spec_.controlled,
+                            parameters=spec_.parameters, step=spec_.step, units=spec_.units, isolate=spec_.isolate,
+                            timeout=spec_.timeout, accept_step=spec_.accept_step, ilc_enters=spec_.ilc_enters,
+                            label="system", path=path)
     except CosimError as exc:
         raise type(exc)(f"{recipe.path}: [plant] {exc}") from None
+    plant.label = f"{recipe.path}: [plant] system"   # later messages (the reference's channels) name the recipe
+    return plant
