@@ -174,7 +174,7 @@ def _shipment(point_recipes) -> dict[int, dict[str, Path]]:
 
     out = {}
     for index, recipe in enumerate(point_recipes):
-        files = {"plant.fmu": _fmu_file(recipe)}
+        files = {"plant.fmu": _fmu_file(recipe)} if recipe.plant.system is None else {}
         for key in named_files(recipe.raw, recipe.base):
             if "[" not in key:
                 value = _dotted(recipe.raw, key)
@@ -357,6 +357,10 @@ def _fmu_file(recipe) -> Path:
     """The FMU file a recipe's plant runs (a bundled plant is built, or found in the cache)."""
     from . import fmu_build
 
+    if recipe.plant.system is not None:   # a system of FMUs: the file describing it (cosim.fmu.system)
+        from .fmu.system import system_file
+
+        return system_file(recipe)
     fmu = recipe.plant.fmu
     if fmu.endswith(".fmu") or Path(fmu).is_file():
         path = Path(fmu) if Path(fmu).is_absolute() else recipe.base / fmu

@@ -644,3 +644,21 @@ def open_recipe_system(recipe) -> SystemPlant:
         raise type(exc)(f"{recipe.path}: [plant] {exc}") from None
     plant.label = f"{recipe.path}: [plant] system"   # later messages (the reference's channels) name the recipe
     return plant
+
+
+def system_file(recipe) -> Path:
+    """The file that stands for the recipe's system in a provenance: its .ssp/.ssd, or for an inline
+    table the first component's FMU (a bundled one built); the other components' files are hashed as
+    files the recipe names (cosim.folders.named_files)."""
+    from .. import fmu_build
+
+    raw = recipe.plant.system
+    name = raw if isinstance(raw, str) else raw.get("file")
+    if isinstance(name, str):
+        return Path(name) if Path(name).is_absolute() else recipe.base / name
+    spec = system_spec(recipe)
+    first = spec.components[0]
+    if Path(first.fmu).is_file():
+        return Path(first.fmu)
+    fmu_build.check_plant_name(first.fmu)
+    return fmu_build.build_fmu(first.fmu, first.fmi_version or 2).path
