@@ -6,6 +6,7 @@ running a system recipe."""
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -255,3 +256,45 @@ def test_with_ilc_on_a_connection_the_loop_feeds_r_to_the_system_input_and_u_ont
         else:
             assert np.max(np.abs(u)) > 0
         assert np.max(np.abs(y - dlsim(B_TF, dlsim(A_TF, r) + u))) <= 1e-14
+
+
+@pytest.mark.parametrize("case", ["loop", "loop_multirate", "jacobi", "jacobi_multirate"])
+def test_the_native_system_loop_gives_the_python_masters_values_bit_for_bit(case, tmp_path):
+    """One C call per trial over both components (cosim.fmu.system_native) = the Python master."""
+    if "loop" in case:
+        spec = closed_loop(strictly_proper(tmp_path), **({"step": 0.2} if "multirate" in case else {}))
+        kw = dict(inputs=["c.y"], ilc_enters="connection")
+    else:
+        spec, kw = series("jacobi", **({"step": 0.2} if "multirate" in case else {})), {}
+    with SystemPlant(spec, **kw) as plant:
+        if plant._native() is None:
+            pytest.skip("the native library is unavailable (no C compiler)")
+        fast = plant.run_trial(U)
+        plant.native = False
+        slow = plant.run_trial(U)
+    assert np.max(np.abs(slow.measured)) > 0.1
+    for name in fast.outputs:
+        assert np.array_equal(fast.outputs[name], slow.outputs[name]), name
+
+
+def test_a_failing_component_in_the_native_system_loop_is_named_as_in_the_python_master(tmp_path):
+    sys.path.insert(0, str(HERE))
+    from faulty import build_faulty
+
+    fmu = build_faulty("error_step", tmp_path)
+    spec = system_from_table({"components": {"a": {"fmu": str(fmu), "isolate": "never",
+                                                   "parameters": {"fail_trial": 1, "fail_step": 20, "fail_status": 3}},
+                                             "b": {"fmu": "lti"}},
+                              "connections": ["a.y -> b.u"], "inputs": ["a.u"], "outputs": ["b.y"],
+                              "master": "jacobi"}, "[plant.system]", HERE)
+    messages = []
+    for native in (True, False):
+        with SystemPlant(spec) as plant:
+            plant.native = native
+            plant.run_trial(U[:50])     # trial 0 of this extraction's library: no fault
+            with pytest.raises(PlantError) as caught:
+                plant.run_trial(U[:50])  # trial 1: doStep 20, from t = 2 s, fails
+        messages.append(str(caught.value))
+    assert messages[0] == messages[1], messages
+    assert messages[0].startswith("error_step.fmu: fmi2DoStep failed with status 3 (error) (in the step from t = 2 s "
+                                  "to 2.1 s)"), messages[0]

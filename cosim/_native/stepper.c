@@ -265,3 +265,98 @@ void cosim_fnoilc_replay(const double *measured, size_t n_meas, int64_t n_sample
         fnoilc_observe(chs, c, n, u, measured + n * (int64_t)n_meas);
     }
 }
+
+/* 4. A system of FMUs (cosim.fmu.system_native, the master of cosim.fmu.master): samples n_begin ..
+ *    n_end - 1 of a trial over every component's function pointers, with the master's tables.
+ *    Per component c: fmi[c] (2 or 3), its four FMI calls and instance, factor[c] (its step in system
+ *    steps).  Op tables (5 int64 each: kind 0 set / 1 get, component, first entry, entry count, 1 when
+ *    it is the component's last set of the sample, after which sample 0 exits initialization mode):
+ *    gs (the Gauss-Seidel order) and jac (per component one set of all its inputs and one get of all
+ *    its outputs).  A set entry k: e_vr[k] and where its value comes from, e_kind[k] = 0 e_const[k],
+ *    1 values[e_a[k]] (a connection), 2 u[n, e_a[k]] (an ILC input), 3 r[n, e_a[k]] (the reference),
+ *    plus u[n, add_cols[i]] for i in e_add0[k] .. e_add0[k] + e_addn[k] - 1 (ILC added onto it).  A
+ *    get entry k: g_vr[k] into values[g_slot[k]].  values (n_values) holds every output, held between
+ *    a slower component's steps; frozen and buf are work space of n_values doubles.  Row n of y is
+ *    values after sample n.  Status: the first FMI status > 1; *fail_comp, *fail_sample, *fail_call
+ *    (0 set, 1 exitInit, 2 get, 3 doStep) say where. */
+static double sys_input(int64_t k, const int64_t *e_kind, const int64_t *e_a, const double *e_const,
+                        const int64_t *e_add0, const int64_t *e_addn, const int64_t *add_cols,
+                        const double *src, const double *urow, const double *rrow) {
+    double v;
+    switch (e_kind[k]) {
+        case 1: v = src[e_a[k]]; break;
+        case 2: v = urow[e_a[k]]; break;
+        case 3: v = rrow[e_a[k]]; break;
+        default: v = e_const[k];
+    }
+    for (int64_t i = e_add0[k]; i < e_add0[k] + e_addn[k]; i++) v = v + urow[add_cols[i]];
+    return v;
+}
+
+static int sys_set(int fmi, void *fn, void *c, const uint32_t *vr, size_t n, const double *v) {
+    if (fmi == 2) return ((fmi2SetRealT)fn)(c, (const unsigned int *)vr, n, v);
+    return ((fmi3SetFloat64T)fn)(c, vr, n, v, n);
+}
+
+static int sys_get(int fmi, void *fn, void *c, const uint32_t *vr, size_t n, double *v) {
+    if (fmi == 2) return ((fmi2GetRealT)fn)(c, (const unsigned int *)vr, n, v);
+    return ((fmi3GetFloat64T)fn)(c, vr, n, v, n);
+}
+
+#define SFAIL(comp, call) do { *fail_comp = (comp); *fail_sample = n; *fail_call = (call); return status; } while (0)
+
+int cosim_system_run(int64_t n_comp, const int64_t *fmi, void **set_fn, void **get_fn, void **step_fn,
+                     void **exit_fn, void **inst, const int64_t *factor,
+                     const int64_t *gs, int64_t n_gs, const int64_t *jac, int64_t n_jac, int jacobi,
+                     const uint32_t *e_vr, const int64_t *e_kind, const int64_t *e_a, const double *e_const,
+                     const int64_t *e_add0, const int64_t *e_addn, const int64_t *add_cols,
+                     const uint32_t *g_vr, const int64_t *g_slot, double *values, int64_t n_values,
+                     double *frozen, double *buf, const double *u, int64_t n_u, const double *r, int64_t n_r,
+                     double *y, int64_t n_samples, double t0, double h, int64_t n_begin, int64_t n_end,
+                     int64_t *fail_comp, int64_t *fail_sample, int *fail_call) {
+    int status;
+    for (int64_t n = n_begin; n < n_end; n++) {
+        const double *urow = u + n * n_u, *rrow = r + n * n_r;
+        const int64_t *ops = (n == 0 || !jacobi) ? gs : jac;
+        int64_t n_ops = (n == 0 || !jacobi) ? n_gs : n_jac;
+        int phases = (n == 0 || !jacobi) ? 1 : 3;
+        for (int phase = 0; phase < phases; phase++) {
+            /* Gauss-Seidel: one pass in order.  Jacobi: 0 gets (the exchange), 1 sets from the
+             * values frozen after it, 2 gets (the record). */
+            if (phases == 3 && phase == 1)
+                for (int64_t i = 0; i < n_values; i++) frozen[i] = values[i];
+            const double *src = phases == 3 ? frozen : values;
+            for (int64_t o = 0; o < n_ops; o++) {
+                const int64_t *op = ops + 5 * o;
+                int64_t c = op[1], first = op[2], count = op[3];
+                if (n % factor[c] != 0 || count == 0) continue;
+                if (op[0] == 0) {
+                    if (phases == 3 && phase != 1) continue;
+                    for (int64_t k = 0; k < count; k++)
+                        buf[k] = sys_input(first + k, e_kind, e_a, e_const, e_add0, e_addn, add_cols, src, urow, rrow);
+                    if ((status = sys_set((int)fmi[c], set_fn[c], inst[c], e_vr + first, (size_t)count, buf)) > 1)
+                        SFAIL(c, 0);
+                    if (n == 0 && op[4] && (status = ((fmiExitInitT)exit_fn[c])(inst[c])) > 1) SFAIL(c, 1);
+                } else {
+                    if (phases == 3 && phase == 1) continue;
+                    if ((status = sys_get((int)fmi[c], get_fn[c], inst[c], g_vr + first, (size_t)count, buf)) > 1)
+                        SFAIL(c, 2);
+                    for (int64_t k = 0; k < count; k++) values[g_slot[first + k]] = buf[k];
+                }
+            }
+        }
+        for (int64_t i = 0; i < n_values; i++) y[n * n_values + i] = values[i];
+        for (int64_t c = 0; c < n_comp; c++) {
+            if (n % factor[c] != 0 || n + factor[c] > n_samples - 1) continue;
+            double t = t0 + (double)n * h, hc = (double)factor[c] * h;
+            if (fmi[c] == 2) status = ((fmi2DoStepT)step_fn[c])(inst[c], t, hc, 1);
+            else {
+                bool event = false, terminate = false, early = false;
+                double last = 0.0;
+                status = ((fmi3DoStepT)step_fn[c])(inst[c], t, hc, true, &event, &terminate, &early, &last);
+            }
+            if (status > 1) SFAIL(c, 3);
+        }
+    }
+    return 0;
+}

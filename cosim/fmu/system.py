@@ -459,6 +459,8 @@ class SystemPlant:
         if feedback is None and self.master == "gauss-seidel" and self._order is not None \
                 and getattr(self, "blockwise", True):
             out = self._run_blocks(u, t0)
+        elif feedback is None and self.native and self._native() is not None:
+            out = self._native().run(u, self._reference_for(len(u)), t0, self.master == "jacobi")
         else:
             out = self._run_samples(u, t0, feedback)
         key = (len(u), t0)
@@ -507,6 +509,14 @@ class SystemPlant:
             for i, o in enumerate(m.outputs):
                 block[:, i] = np.repeat(trial.outputs[o], m.factor)[:n] if m.factor > 1 else trial.outputs[o]
         return out
+
+    def _native(self):
+        """The whole-trial C loop of this system (cosim.fmu.system_native), or None: the Python master."""
+        if not hasattr(self, "_native_system"):
+            from .system_native import NativeSystem
+
+            self._native_system = NativeSystem.make(self)
+        return self._native_system
 
     def _sessions(self) -> list:
         from ..isolation import IsolatedPlant
