@@ -10,6 +10,16 @@ value the connection carries).  The master algorithm is :mod:`cosim.fmu.master`'
 
 A trial's ``outputs`` hold every output of every component, by ``component.variable``; an output
 of a component with a slower step holds its last value between that component's steps.
+
+How a trial is stepped (the same values every way):
+
+- Gauss–Seidel without feedback between components: each component's whole trial in order, one
+  native call each (isolated components too, in their child);
+- otherwise, with every component in this process: the whole system in one C call
+  (:mod:`cosim.fmu.system_native`);
+- otherwise (an isolated component, an in-trial ``feedback``, ``native = False``, no compiler): the
+  Python master, sample by sample (an isolated component over its socket, one round trip per sample
+  for Gauss–Seidel, two for Jacobi).
 """
 
 from __future__ import annotations

@@ -62,12 +62,18 @@ def bench_system(quick: bool, table: dict | None = None) -> list[str]:
         t_block = _best(lambda: plant.run_trial(u), repeats)
         ref = plant.run_trial(u)
         plant.blockwise = False
+        native = plant._native() is not None
+        t_gs_c = _best(lambda: plant.run_trial(u), repeats)
+        same_c = all(np.array_equal(ref.outputs[k], plant.run_trial(u).outputs[k]) for k in ref.outputs)
+        plant.master = "jacobi"
+        t_jacobi_c = _best(lambda: plant.run_trial(u), repeats)
+        jac = plant.run_trial(u)
+        plant.native, plant.master = False, "gauss-seidel"
         t_gs = _best(lambda: plant.run_trial(u), repeats)
         same = all(np.array_equal(ref.outputs[k], plant.run_trial(u).outputs[k]) for k in ref.outputs)
         plant.master = "jacobi"
         t_jacobi = _best(lambda: plant.run_trial(u), repeats)
-        jac = plant.run_trial(u)
-        plant.master, plant.blockwise = "gauss-seidel", True
+        plant.master, plant.blockwise, plant.native = "gauss-seidel", True, True
         t_c = 0.0
         for m in plant.members:   # each component's own trial, with the inputs the system gave it
             comp = plant.components[m.name]
@@ -78,7 +84,12 @@ def bench_system(quick: bool, table: dict | None = None) -> list[str]:
             t_c += seconds
         t_lib = _libcosim_seconds(plant, u, repeats)
     us = lambda t: t / n * 1e6   # noqa: E731
-    lines += [f"{'cosim gauss-seidel, one native call per component':52s}{us(t_block):9.3f}  {t_block / t_c:5.2f}x C",
+    lines += [f"{'cosim gauss-seidel, one native call per component':52s}{us(t_block):9.3f}  {t_block / t_c:5.2f}x C"]
+    if native:
+        lines += [f"{'cosim gauss-seidel, one native call for the system':52s}{us(t_gs_c):9.3f}  {t_gs_c / t_c:5.2f}x C  "
+                  f"{'identical' if same_c else 'DIFFER'} to the calls per component",
+                  f"{'cosim jacobi, one native call for the system':52s}{us(t_jacobi_c):9.3f}  {t_jacobi_c / t_c:5.2f}x C"]
+    lines += [
               f"{'cosim gauss-seidel, sample by sample (Python master)':52s}{us(t_gs):9.3f}  {t_gs / t_c:5.2f}x C  "
               f"{'identical' if same else 'DIFFER'} to the native calls",
               f"{'cosim jacobi, sample by sample (Python master)':52s}{us(t_jacobi):9.3f}  {t_jacobi / t_c:5.2f}x C",
