@@ -162,10 +162,30 @@ def test_an_ssp_archive_and_the_inline_table_give_identical_trials_and_fmpy_read
     read = read_system_file(str(archive), tmp_path, "[plant] system")
     assert read.inputs == ("a.u",) and read.outputs == ("b.y",) and read.connections == ((("a", "y"), ("b", "u")),)
     assert dict(read.components[0].parameters) == A
-    with SystemPlant(inline) as one, SystemPlant(read, step=0.1, isolate="never") as other:
-        x, y = one.run_trial(U), other.run_trial(U)
+    # the same description as a bare .ssd beside its resources folder
+    import zipfile
+
+    folder = tmp_path / "unpacked"
+    zipfile.ZipFile(archive).extractall(folder)
+    (folder / "SystemStructure.ssd").rename(folder / "series.ssd")
+    bare = read_system_file("unpacked/series.ssd", tmp_path, "[plant] system")
+    assert bare.connections == read.connections and bare.components[1].fmu == str(folder / "resources" / "b.fmu")
+    with SystemPlant(inline) as one, SystemPlant(read, step=0.1, isolate="never") as other, \
+            SystemPlant(bare, step=0.1, isolate="never") as third:
+        x, y, z = one.run_trial(U), other.run_trial(U), third.run_trial(U)
     for name in x.outputs:
-        assert np.array_equal(x.outputs[name], y.outputs[name]), name
+        assert np.array_equal(x.outputs[name], y.outputs[name]) and np.array_equal(x.outputs[name], z.outputs[name])
+
+
+def test_ssp_parameters_keep_their_types(tmp_path):
+    spec = series()
+    typed = SystemSpec(components=(spec.components[0].__class__(name="a", fmu="lti", parameters={
+        **A, "order": 1, "discrete": True}), spec.components[1]), connections=spec.connections, inputs=spec.inputs,
+        outputs=spec.outputs)
+    read = read_system_file(str(write_ssp(tmp_path / "typed.ssp", typed)), tmp_path, "[plant] system")
+    params = read.components[0].parameters
+    assert params == {**A, "order": 1, "discrete": True}
+    assert type(params["order"]) is int and type(params["discrete"]) is bool and type(params["num[0]"]) is float
 
 
 RECIPE = """[run]

@@ -24,10 +24,13 @@ The inline table::
 
 ``[plant] system = "file.ssp"`` (or ``.ssd``) reads the same from SSP: ``ssd:Component``
 elements (``source`` a ``.fmu`` inside the archive, or beside the ``.ssd``), their inline
-``ssv:ParameterSet`` bindings, ``ssd:Connection`` elements (a connection from a system input
+``ssv:ParameterSet`` bindings (Real, Integer, Boolean), ``ssd:Connection`` elements (a connection from a system input
 connector makes that component input a system input; one to a system output connector makes the
 component output a system output) and the system's ``ssd:SimulationInformation/ssd:FixedStepMaster
-stepSize``.  ``system = { file = "x.ssp", master = "jacobi" }`` gives a file with options.
+stepSize`` (SSP 1.1; the step can always be given as ``[plant] step``).  A component ``source =
+"cosim:two_mass"`` names a bundled plant (cosim's own convention, built on first use).  ``system = {
+file = "x.ssp", master = "jacobi" }`` gives a file with options.  Connections with a transformation
+and nested systems are refused (one line), not approximated.
 """
 
 from __future__ import annotations
