@@ -276,6 +276,11 @@ def read_ssd(path: Path, where: str, resources: Path, source: str) -> SystemSpec
     system = root.find("ssd:System", NS)
     if system is None:
         raise RecipeError(f"{where}: no ssd:System element")
+    for tag, what in (("System", "a nested system"), ("SignalDictionaryReference", "a signal dictionary reference")):
+        found = system.find(f"ssd:Elements/ssd:{tag}", NS)
+        if found is not None:
+            raise RecipeError(f"{where}: element '{found.get('name')}' is {what}, which cosim does not run yet "
+                              "(expected ssd:Component elements only)")
     components = []
     for c in system.findall("ssd:Elements/ssd:Component", NS):
         name, src = c.get("name"), c.get("source")
