@@ -113,10 +113,11 @@ def test_a_slower_component_holds_its_input_over_its_step():
 
 def test_the_ilc_signal_added_onto_a_connection_equals_it_at_the_destination_input():
     """w added onto a.y -> b.u is the same as b driven by a.y + w (computed independently)."""
-    with SystemPlant(series(), inputs=["b.u"], ilc_enters="connection") as plant:
-        w = np.cos(np.arange(N) * 0.3)
-        trial = plant.run_trial(w)     # a's input keeps its start value 0, so a.y = 0
-    assert np.max(np.abs(trial.measured[:, 0] - dlsim(B_TF, w))) <= 1e-14
+    w = np.cos(np.arange(N) * 0.3)
+    for end in ("b.u", "a.y"):         # the connection's destination or its source names it
+        with SystemPlant(series(), inputs=[end], ilc_enters="connection") as plant:
+            trial = plant.run_trial(w)     # no reference given: a.u takes 0, so a.y = 0
+        assert np.max(np.abs(trial.measured[:, 0] - dlsim(B_TF, w))) <= 1e-14, end
 
 
 def test_system_errors_are_one_line_each(tmp_path):

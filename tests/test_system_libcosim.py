@@ -37,7 +37,10 @@ from libcosimpy.CosimSlave import CosimLocalSlave  # noqa: E402
 N = 400
 
 #: name -> (the [plant.system] table, system inputs, outputs compared at every sample, outputs compared where
-#: the input is held; the scale of the random input)
+#: the input is held; the scale of the random input).  Outputs "at every sample" must not feed through
+#: (a mechanics FMU's angles); "where held" ones may, but only from the system input itself.  The split
+#: two_mass goes in as e.g. ({"components": {"ctrl": {"fmu": "two_mass_controller"}, "mech": {"fmu":
+#: "two_mass_mechanics"}}, "connections": [...]}, ["ctrl.r"], ["mech.motor_angle", "mech.arm_angle"], [], 0.05).
 PAIRS = {
     "lti_feedthrough_into_lti": (
         {"components": {"a": {"fmu": "lti", "parameters": {"num[0]": 0.5, "num[1]": 0.1, "den[1]": -0.8}},
