@@ -319,3 +319,27 @@ def test_a_failing_component_in_the_native_system_loop_is_named_as_in_the_python
     assert messages[0] == messages[1], messages
     assert messages[0].startswith("error_step.fmu: fmi2DoStep failed with status 3 (error) (in the step from t = 2 s "
                                   "to 2.1 s)"), messages[0]
+
+
+def test_an_in_trial_policy_drives_the_system_sample_by_sample():
+    """feedback.input(n) / observe(n, y) as for one FMU: u[n] = U[n] - 0.3 y[n-1], checked by recursion."""
+    class Policy:
+        def __init__(self):
+            self.last = 0.0
+
+        def input(self, n):
+            return np.array([U[n] - 0.3 * self.last])
+
+        def observe(self, n, y):
+            self.last = float(y[0])
+
+    with SystemPlant(series()) as plant:
+        trial = plant.run_trial(np.zeros(N), feedback=Policy())
+    u, ya, yb = np.zeros(N), np.zeros(N), np.zeros(N)
+    for n in range(N):
+        if n > 0:
+            yb[n] = 0.9048 * yb[n - 1] + 0.09516 * ya[n - 1]
+        u[n] = U[n] - 0.3 * (yb[n - 1] if n > 0 else 0.0)
+        ya[n] = (0.8 * ya[n - 1] + 0.1 * u[n - 1] if n > 0 else 0.0) + 0.5 * u[n]
+    assert np.max(np.abs(trial.inputs[:, 0] - u)) <= 1e-14
+    assert np.max(np.abs(trial.measured[:, 0] - yb)) <= 1e-14
