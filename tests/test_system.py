@@ -343,3 +343,13 @@ def test_an_in_trial_policy_drives_the_system_sample_by_sample():
         ya[n] = (0.8 * ya[n - 1] + 0.1 * u[n - 1] if n > 0 else 0.0) + 0.5 * u[n]
     assert np.max(np.abs(trial.inputs[:, 0] - u)) <= 1e-14
     assert np.max(np.abs(trial.measured[:, 0] - yb)) <= 1e-14
+
+
+def test_no_feedthrough_states_what_the_modelDescription_leaves_out(tmp_path):
+    """The loop refused above runs once p.y is declared free of feedthrough, as the patched FMU does."""
+    with SystemPlant(closed_loop("lti", no_feedthrough=["y"]), inputs=["c.y"], ilc_enters="connection") as stated, \
+            SystemPlant(closed_loop(strictly_proper(tmp_path)), inputs=["c.y"], ilc_enters="connection") as declared:
+        a, b = stated.run_trial(U), declared.run_trial(U)
+    assert np.array_equal(a.measured, b.measured)
+    with pytest.raises(PlantError, match=r"no_feedthrough: 'yy' is not one of its Real outputs \(did you mean 'y'\?\)"):
+        SystemPlant(closed_loop("lti", no_feedthrough=["yy"]), inputs=["c.y"], ilc_enters="connection")

@@ -116,8 +116,8 @@ def schedule(members: list[Member], label: str) -> list[tuple[str, int, list[int
     if len(order) < len(nodes):
         raise PlantError(f"{label}: algebraic loop: {_loop_text(members, edges, set(order))} (each output depends "
                          "directly on the input before it, so no order of the components resolves it; break it with "
-                         "a component whose output does not feed through, or declare the real dependencies in the "
-                         "FMU's ModelStructure)")
+                         "a component whose output does not feed through; if one does not but its FMU declares no "
+                         "dependencies, list it in that component's no_feedthrough)")
     steps: list[tuple[str, int, list[int]]] = []
     for kind, c, k in order:
         if steps and steps[-1][0] == kind and steps[-1][1] == c:

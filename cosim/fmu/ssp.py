@@ -21,6 +21,8 @@ The inline table::
     parameters = { kp = 2.0 }
     step = 0.002                      # optional: an integer multiple of the system step
     isolate = "auto"                  # optional: as [plant] isolate, per component
+    no_feedthrough = ["y"]            # optional: outputs that depend on no input within a step (your statement,
+                                      # for an FMU whose modelDescription declares no dependencies)
 
 ``[plant] system = "file.ssp"`` (or ``.ssd``) reads the same from SSP: ``ssd:Component``
 elements (``source`` a ``.fmu`` inside the archive, or beside the ``.ssd``), their inline
@@ -72,6 +74,9 @@ class ComponentSpec:
         ``auto``, ``always`` or ``never``, as ``[plant] isolate`` for one FMU.
     fmi_version : int or None
         2 or 3: which build of a bundled plant (default 2).
+    no_feedthrough : tuple of str
+        Outputs the user states depend on no input within a step (for an FMU whose modelDescription
+        declares no dependencies, which by FMI means every input); inline tables only.
     """
 
     name: str
@@ -80,6 +85,7 @@ class ComponentSpec:
     step: float | None = None
     isolate: str = "auto"
     fmi_version: int | None = None
+    no_feedthrough: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -118,7 +124,7 @@ def parse_connection(text, where: str) -> tuple[tuple[str, str], tuple[str, str]
     return split_name(start, where), split_name(end, where)
 
 
-_COMPONENT_KEYS = ("fmu", "parameters", "step", "isolate", "fmi_version")
+_COMPONENT_KEYS = ("fmu", "parameters", "step", "isolate", "fmi_version", "no_feedthrough")
 _SYSTEM_KEYS = ("components", "connections", "inputs", "outputs", "step", "master", "file")
 
 
@@ -143,6 +149,12 @@ def _names(value, where: str) -> tuple[str, ...]:
         raise RecipeError(f"{where}: expected a list of 'component.variable' strings but was {value!r}")
     for x in value:
         split_name(x, where)
+    return tuple(value)
+
+
+def _plain_names(value, where: str) -> tuple[str, ...]:
+    if not isinstance(value, list) or not all(isinstance(x, str) for x in value):
+        raise RecipeError(f"{where}: expected a list of the component's output names but was {value!r}")
     return tuple(value)
 
 
@@ -195,7 +207,8 @@ def system_from_table(raw: dict, where: str, base: Path) -> SystemSpec:
         components.append(ComponentSpec(
             name=name, fmu=fmu, parameters=dict(params),
             step=_number(spec["step"], f"{cw} step") if "step" in spec else None,
-            isolate=_choice(spec.get("isolate", "auto"), ISOLATE, f"{cw} isolate"), fmi_version=version))
+            isolate=_choice(spec.get("isolate", "auto"), ISOLATE, f"{cw} isolate"), fmi_version=version,
+            no_feedthrough=_plain_names(spec.get("no_feedthrough", []), f"{cw} no_feedthrough")))
     connections = raw.get("connections", [])
     if not isinstance(connections, list):
         raise RecipeError(f"{where} connections: expected a list of \"a.y -> b.u\" strings but was {connections!r}")

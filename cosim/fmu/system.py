@@ -300,6 +300,12 @@ class SystemPlant:
                     deps[o.variable.name] = {d.name for d in o.dependencies}
             for o in p.recorded_names:
                 deps.setdefault(o, set(p.input_names))
+            comp_spec = spec.components[index[n]]
+            for o in comp_spec.no_feedthrough:   # the user's statement over the modelDescription's
+                if o not in deps:
+                    raise PlantError(f"{self.label}: component '{n}' no_feedthrough: '{o}' is not one of its Real "
+                                     f"outputs{did_you_mean(o, list(deps))}; they are: {', '.join(deps)}")
+                deps[o] = set()
             members.append(_master.Member(name=n, factor=self._factor[n], inputs=list(p.input_names),
                                           outputs=list(p.recorded_names), depends=deps))
         for m in members:
