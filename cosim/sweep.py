@@ -23,41 +23,16 @@ import math
 import os
 import re
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from .errors import CosimError, FmuFailure, RecipeError, ResultsError
+from .recipe import MAX_RUNS, SweepSection
 
 
-#: Monte-Carlo runs per point at most (each is a row per trial in the job files, and a task to schedule).
-MAX_RUNS = 10**6
 MAX_WORKERS = 1024
-
-
-@dataclass(frozen=True)
-class SweepSection:
-    runs: int = field(default=1, metadata={"doc": "Monte-Carlo runs per point", "ge": 1, "le": MAX_RUNS})
-    time: float | None = field(default=None, metadata={
-        "unit": "s", "doc": "when E{eps(t)} and its variance are evaluated (default: the middle of the trial)",
-        "ge": 0.0})
-    cases: tuple[dict, ...] = field(default=(), metadata={
-        "doc": "named variants: tables of 'label' and dotted recipe keys (or whole sections) to override"})
-    grid: dict = field(default_factory=dict, metadata={"doc": "dotted recipe key = [values]: the Cartesian product"})
-
-
-def parse_sweep(raw: dict, where: str) -> SweepSection:
-    from .recipe import parse_table
-
-    section = parse_table(SweepSection, raw, where)
-    for i, case in enumerate(section.cases):
-        if not isinstance(case, dict):
-            raise RecipeError(f"{where} cases[{i}]: expected a table but was {case!r}")
-    for key, values in section.grid.items():
-        if not isinstance(values, list) or not values:
-            raise RecipeError(f"{where} grid.{key}: expected a non-empty list of values but was {values!r}")
-    return section
 
 
 @dataclass(frozen=True)
@@ -307,8 +282,10 @@ def _job_file(records: list[dict]) -> tuple[str, bytes]:
     tables = [_record_table(r) for r in records]
     merged = {column: sum((t[column] for t in tables), []) for column in tables[0]}
     first, last = records[0], records[-1]
+    from .results import arrow_table
+
     sink = pa.BufferOutputStream()
-    pq.write_table(pa.table(merged), sink)
+    pq.write_table(arrow_table(merged), sink)
     return (f"jobs/p{first['point']:03d}_r{first['run']:05d}-{last['run']:05d}.parquet",
             sink.getvalue().to_pybytes())
 
@@ -407,6 +384,10 @@ def run_sweep(recipe, *, runs: int | None = None, grid: dict | None = None, work
         raise RecipeError(f"--trials: expected a whole number >= 1 but was {trials}")
     points = sweep_points(recipe, grid)
     path = check_output_path(output or Path("runs") / f"{recipe.run.name}-sweep", "--output")
+    if write_outputs:
+        from .recording import prestart
+
+        prestart()      # sweep.rrd's writer: rerun loads in its own process while the runs run
     # validate every point before any run: a typo in a case is an error, not a failed run
     point_recipes = [recipe_from_dict(apply_overrides(recipe.raw, p.overrides), recipe.path) for p in points]
     _check_points(recipe, points, trials, section.time)
@@ -826,8 +807,10 @@ def _write_outputs(folder, stats: list[dict], points: list[Point], recipe) -> No
     writer.writeheader()
     writer.writerows(good)
     folder.write("stats.csv", text.getvalue().encode(), save=False)
+    from .results import arrow_table
+
     sink = pa.BufferOutputStream()
-    pq.write_table(pa.Table.from_pylist(good), sink)
+    pq.write_table(arrow_table({key: [row.get(key) for row in good] for key in good[0]}), sink)
     folder.write("stats.parquet", sink.getvalue().to_pybytes(), save=False)
 
     fig = Figure(figsize=(7, 4.2), dpi=100)
@@ -846,7 +829,8 @@ def _write_outputs(folder, stats: list[dict], points: list[Point], recipe) -> No
     png = io.BytesIO()
     fig.savefig(png, format="png")
     folder.write("sweep.png", png.getvalue(), checksum=False, save=False, sync=False)
-    from .log import log_sweep
+    from .recording import record_sweep
 
     folder.record("sweep.rrd", None, save=False)
-    log_sweep(folder.path / "sweep.rrd", recipe.run.name, points, good)
+    # written by the recording process, prestarted with the sweep: rerun's import ran beside the runs
+    record_sweep(folder.path / "sweep.rrd", recipe.run.name, points, good)

@@ -6,10 +6,10 @@ import typing
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.sparse as sp
 
 from ..errors import CosimError, RecipeError
-from . import Problem, initial_input, per_channel, register
+from .protocol import Problem, initial_input, per_channel
+from .registry import register
 
 #: OSQP's settings.  ADMM runs to 1e-7; the active set of its iterate is then refined by
 #: primal-dual active-set steps on the sparse KKT system until the KKT conditions hold, which gives the
@@ -55,6 +55,8 @@ class _ChannelQP:
 
     def __init__(self, model, n: int, q: float, r: float, s: float, lo: np.ndarray, hi: np.ndarray,
                  du_max: float | None, y_lo: np.ndarray, y_hi: np.ndarray):
+        import scipy.sparse as sp   # here, not at import: 0.2 s that runs of other learners do not need
+
         A, B, C, D = (np.atleast_2d(model.A), np.ravel(model.B), np.ravel(model.C), float(model.D))
         nx = A.shape[0] if model.order else 0
         if nx:   # each state scaled to the largest value its impulse response reaches within the trial
@@ -155,6 +157,8 @@ class _ChannelQP:
         None unless it is confirmed: every other inequality met, and every active one's multiplier of
         the right sign (the KKT conditions, so for a convex QP the optimum).  One sparse LU of the
         KKT matrix [P A_act'; A_act 0]."""
+        import scipy.sparse as sp   # here, not at import: 0.2 s that runs of other learners do not need
+
         from scipy.sparse.linalg import splu
 
         if result.info.status_val != _osqp().SolverStatus.OSQP_SOLVED:
