@@ -12,8 +12,8 @@ compared at every sample, and an output with feedthrough from a system input is 
 samples where that input is held from the previous one (the input is held over pairs of samples,
 as tests/test_libcosim.py does for one FMU).
 
-The pair is a parameter (``PAIRS``): two ``lti`` FMUs in series until the split ``two_mass``
-controller and mechanics FMUs exist, which then take the same test.
+The pair is a parameter (``PAIRS``): two ``lti`` FMUs in series (one feeding through), and two_mass
+split into its controller and mechanics FMUs (a feedback loop).
 """
 
 from __future__ import annotations
@@ -38,15 +38,19 @@ N = 400
 
 #: name -> (the [plant.system] table, system inputs, outputs compared at every sample, outputs compared where
 #: the input is held; the scale of the random input).  Outputs "at every sample" must not feed through
-#: (a mechanics FMU's angles); "where held" ones may, but only from the system input itself.  The split
-#: two_mass goes in as e.g. ({"components": {"ctrl": {"fmu": "two_mass_controller"}, "mech": {"fmu":
-#: "two_mass_mechanics"}}, "connections": [...]}, ["ctrl.r"], ["mech.motor_angle", "mech.arm_angle"], [], 0.05).
+#: (a mechanics FMU's angles); "where held" ones may, but only from the system input itself.
 PAIRS = {
     "lti_feedthrough_into_lti": (
         {"components": {"a": {"fmu": "lti", "parameters": {"num[0]": 0.5, "num[1]": 0.1, "den[1]": -0.8}},
                         "b": {"fmu": "lti"}},
          "connections": ["a.y -> b.u"]},
         ["a.u"], ["b.y"], ["a.y"], 1.0),
+    # two_mass split into its controller (torque feeds through from the motor angle and r) and its
+    # mechanics (angles without feedthrough): a feedback loop, stepped sample by sample
+    "two_mass_split": (
+        {"components": {"ctrl": {"fmu": "two_mass_controller"}, "mech": {"fmu": "two_mass_mechanics"}},
+         "connections": ["ctrl.torque -> mech.torque", "mech.motor_angle -> ctrl.motor_angle"]},
+        ["ctrl.r"], ["mech.motor_angle", "mech.arm_angle"], [], 0.05),
 }
 
 

@@ -315,6 +315,8 @@ int cosim_system_run(int64_t n_comp, const int64_t *fmi, void **set_fn, void **g
                      double *y, int64_t n_samples, double t0, double h, int64_t n_begin, int64_t n_end,
                      int64_t *fail_comp, int64_t *fail_sample, int *fail_call) {
     int status;
+    int64_t due[n_comp > 0 ? n_comp : 1];   /* n % factor[c], kept without a division per call */
+    for (int64_t c = 0; c < n_comp; c++) due[c] = n_begin % factor[c];
     for (int64_t n = n_begin; n < n_end; n++) {
         const double *urow = u + n * n_u, *rrow = r + n * n_r;
         const int64_t *ops = (n == 0 || !jacobi) ? gs : jac;
@@ -329,7 +331,7 @@ int cosim_system_run(int64_t n_comp, const int64_t *fmi, void **set_fn, void **g
             for (int64_t o = 0; o < n_ops; o++) {
                 const int64_t *op = ops + 5 * o;
                 int64_t c = op[1], first = op[2], count = op[3];
-                if (n % factor[c] != 0 || count == 0) continue;
+                if (due[c] != 0 || count == 0) continue;
                 if (op[0] == 0) {
                     if (phases == 3 && phase != 1) continue;
                     for (int64_t k = 0; k < count; k++)
@@ -347,7 +349,9 @@ int cosim_system_run(int64_t n_comp, const int64_t *fmi, void **set_fn, void **g
         }
         for (int64_t i = 0; i < n_values; i++) y[n * n_values + i] = values[i];
         for (int64_t c = 0; c < n_comp; c++) {
-            if (n % factor[c] != 0 || n + factor[c] > n_samples - 1) continue;
+            int64_t active = due[c] == 0;
+            due[c] = due[c] + 1 == factor[c] ? 0 : due[c] + 1;
+            if (!active || n + factor[c] > n_samples - 1) continue;
             double t = t0 + (double)n * h, hc = (double)factor[c] * h;
             if (fmi[c] == 2) status = ((fmi2DoStepT)step_fn[c])(inst[c], t, hc, 1);
             else {

@@ -2,8 +2,9 @@
 fixed-step algorithm on the same system, and of the components' own compute (each component's
 trial, with the inputs the system gave it, stepped by the C driver of :mod:`cosim.bench`).
 
-The system is :data:`SYSTEM` (two ``two_mass`` joints in series, at 1 ms) unless the caller passes
-another table (with default parameters: the C driver sets none).
+The system is :data:`SYSTEM` (``two_mass`` split into its controller and mechanics FMUs, a feedback
+loop) unless the caller passes another table (with default parameters: the C driver sets none).  A
+system with a feedback loop cannot run as whole trials per component, so that line is left out.
 """
 
 from __future__ import annotations
@@ -12,10 +13,11 @@ from pathlib import Path
 
 import numpy as np
 
-#: two two_mass joints at their default 1 ms, the first one's arm angle the second one's reference (default
-#: parameters only: the C driver sets none)
-SYSTEM = {"components": {"lead": {"fmu": "two_mass"}, "follow": {"fmu": "two_mass"}},
-          "connections": ["lead.arm_angle -> follow.r"], "inputs": ["lead.r"], "outputs": ["follow.arm_angle"]}
+#: two_mass split into its controller and its mechanics (a feedback loop at 1 ms; default parameters only:
+#: the C driver sets none)
+SYSTEM = {"components": {"ctrl": {"fmu": "two_mass_controller"}, "mech": {"fmu": "two_mass_mechanics"}},
+          "connections": ["ctrl.torque -> mech.torque", "mech.motor_angle -> ctrl.motor_angle"],
+          "inputs": ["ctrl.r"], "outputs": ["mech.arm_angle"]}
 
 
 def _libcosim_seconds(plant, u: np.ndarray, repeats: int) -> float | None:
@@ -59,18 +61,19 @@ def bench_system(quick: bool, table: dict | None = None) -> list[str]:
              f"best of {repeats}; µs per system step (target: cosim <= 1.5x the components' C drivers)"]
     with SystemPlant(spec, isolate="never") as plant:
         u = 0.05 * np.sin(2 * np.pi * np.arange(n) / n)
-        t_block = _best(lambda: plant.run_trial(u), repeats)
-        ref = plant.run_trial(u)
+        blockwise = plant._order is not None
+        t_block = _best(lambda: plant.run_trial(u), repeats) if blockwise else None
         plant.blockwise = False
+        ref = plant.run_trial(u)
         native = plant._native() is not None
         t_gs_c = _best(lambda: plant.run_trial(u), repeats)
-        same_c = all(np.array_equal(ref.outputs[k], plant.run_trial(u).outputs[k]) for k in ref.outputs)
         plant.master = "jacobi"
         t_jacobi_c = _best(lambda: plant.run_trial(u), repeats)
         jac = plant.run_trial(u)
         plant.native, plant.master = False, "gauss-seidel"
         t_gs = _best(lambda: plant.run_trial(u), repeats)
-        same = all(np.array_equal(ref.outputs[k], plant.run_trial(u).outputs[k]) for k in ref.outputs)
+        slow = plant.run_trial(u)
+        same = all(np.array_equal(ref.outputs[k], slow.outputs[k]) for k in ref.outputs)
         plant.master = "jacobi"
         t_jacobi = _best(lambda: plant.run_trial(u), repeats)
         plant.master, plant.blockwise, plant.native = "gauss-seidel", True, True
@@ -84,14 +87,16 @@ def bench_system(quick: bool, table: dict | None = None) -> list[str]:
             t_c += seconds
         t_lib = _libcosim_seconds(plant, u, repeats)
     us = lambda t: t / n * 1e6   # noqa: E731
-    lines += [f"{'cosim gauss-seidel, one native call per component':52s}{us(t_block):9.3f}  {t_block / t_c:5.2f}x C"]
+    if blockwise:
+        lines += [f"{'cosim gauss-seidel, one native call per component':52s}{us(t_block):9.3f}  "
+                  f"{t_block / t_c:5.2f}x C"]
     if native:
         lines += [f"{'cosim gauss-seidel, one native call for the system':52s}{us(t_gs_c):9.3f}  {t_gs_c / t_c:5.2f}x C  "
-                  f"{'identical' if same_c else 'DIFFER'} to the calls per component",
+                  f"(= the Python master below)",
                   f"{'cosim jacobi, one native call for the system':52s}{us(t_jacobi_c):9.3f}  {t_jacobi_c / t_c:5.2f}x C"]
     lines += [
               f"{'cosim gauss-seidel, sample by sample (Python master)':52s}{us(t_gs):9.3f}  {t_gs / t_c:5.2f}x C  "
-              f"{'identical' if same else 'DIFFER'} to the native calls",
+              f"{'identical' if same else 'DIFFER'} to the native loop",
               f"{'cosim jacobi, sample by sample (Python master)':52s}{us(t_jacobi):9.3f}  {t_jacobi / t_c:5.2f}x C",
               f"{'components in the C driver, summed':52s}{us(t_c):9.3f}"]
     if t_lib is not None:
@@ -100,7 +105,8 @@ def bench_system(quick: bool, table: dict | None = None) -> list[str]:
         lines.append("libcosim: not installed (pip install libcosimpy)")
     diff = np.max(np.abs(ref.controlled - jac.controlled))
     lines.append(f"jacobi vs gauss-seidel on {', '.join(plant.controlled_names)}: max |difference| {diff:.3g} "
-                 "(an arm angle does not feed through, so the masters pass the same values)")
+                 "(Jacobi passes each value from one exchange to the next: the controller's torque, which feeds "
+                 "through, reaches the mechanics one sample late)")
     return lines
 
 
