@@ -309,6 +309,11 @@ def read_ssd(path: Path, where: str, resources: Path, source: str) -> SystemSpec
             fmu = fmu.removeprefix("cosim:")
         elif not Path(fmu).is_file():
             raise RecipeError(f"{where}: component '{name}': no FMU '{src}' in the system's resources")
+        for binding in c.findall("ssd:ParameterBindings/ssd:ParameterBinding", NS):
+            if binding.get("source") or binding.find("ssd:ParameterMapping", NS) is not None:
+                raise RecipeError(f"{where}: component '{name}': a parameter binding from a file (source="
+                                  f"{binding.get('source')!r}) or with a parameter mapping, which cosim does not read "
+                                  "yet (expected inline ssv:ParameterSet values)")
         params = {}
         for p in c.findall("ssd:ParameterBindings/ssd:ParameterBinding/ssd:ParameterValues/ssv:ParameterSet/"
                            "ssv:Parameters/ssv:Parameter", NS):
