@@ -911,7 +911,7 @@ class _Offset:
         self.policy.observe(n, y)
 
     def native_plan(self):
-        """The policy's description for the native trial loop (cosim.native), with the offset, or None."""
+        """The policy's description for the native trial loop (cosim.fmu.native), with the offset, or None."""
         plan = getattr(self.policy, "native_plan", None)
         return plan(self.offset) if plan is not None else None
 

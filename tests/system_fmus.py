@@ -13,7 +13,7 @@ import re
 import zipfile
 from pathlib import Path
 
-from cosim import fmu_build
+from cosim.fmu import build as fmu_build
 
 
 def _rewrite(tmp: Path, name: str, change) -> Path:

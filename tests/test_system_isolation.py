@@ -17,7 +17,7 @@ import pytest
 
 from cosim.fmu.ssp import system_from_table
 from cosim.fmu.system import SystemPlant
-from cosim.isolation import IsolatedPlant
+from cosim.fmu.isolation import IsolatedPlant
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from faulty import build_faulty  # noqa: E402

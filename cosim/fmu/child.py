@@ -100,7 +100,7 @@ def _serve(conn) -> None:
                 if request == "run":
                     result = plant.run_trial(*args)
                 elif request == "system":   # a system's master steps this component sample by sample
-                    from .fmu.system import serve
+                    from .component import serve
 
                     result = serve(plant, session, *args)
                 elif request == "parameters":

@@ -253,7 +253,7 @@ def read_system_file(name: str, base: Path, where: str) -> SystemSpec:
                     raise RecipeError(f"{where}: {path.name} has no SystemStructure.ssd (members: "
                                       f"{', '.join(members[:8]) or 'none'})")
                 folder = _Extracted.new()
-                from ..fmu_archive import safe_extract
+                from .archive import safe_extract
 
                 safe_extract(path, str(folder), str(path))
         except zipfile.BadZipFile:
@@ -379,7 +379,7 @@ def write_ssp(path: Path, spec: SystemSpec, name: str = "system") -> Path:
     for comp in spec.components:
         fmu = Path(comp.fmu)
         if not fmu.is_file():
-            from .. import fmu_build
+            from . import build as fmu_build
 
             fmu = fmu_build.build_fmu(comp.fmu, comp.fmi_version or 2).path
         member = f"resources/{comp.name}.fmu"

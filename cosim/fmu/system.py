@@ -1,7 +1,7 @@
 """A system of FMUs as one plant: :class:`SystemPlant` has the interface the trial loop uses of
 :class:`cosim.plant.FmuPlant` (``run_trial``, the input/measured/controlled names, ``step``,
 ``set_parameters``, ``time_vector``, ``close``), over components that are each an ``FmuPlant``
-(in this process) or an :class:`cosim.isolation.IsolatedPlant` (in a child process of its own).
+(in this process) or an :class:`cosim.fmu.isolation.IsolatedPlant` (in a child process of its own).
 
 Variables are named ``component.variable``.  The trial input's columns go to the system inputs
 (free component inputs), or are **added onto connections** (``ilc_enters = "connection"``: the ILC
@@ -24,7 +24,6 @@ How a trial is stepped (the same values every way):
 
 from __future__ import annotations
 
-import ctypes
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -32,112 +31,12 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import PlantError, did_you_mean
-from ..plant import Trial
+from .trial import Trial
 from . import master as _master
+from .component import LocalComponent, RemoteComponent
 from .ssp import SystemSpec, split_name
 
 _REAL = ("Real", "Float64")
-
-
-class _Local:
-    """Sample-by-sample stepping of an in-process :class:`~cosim.plant.FmuPlant`: the few FMI calls
-    a master makes (set some inputs, read some outputs, step), through the plant's own adapter."""
-
-    def __init__(self, plant):
-        if getattr(plant, "_arrays", False):
-            raise PlantError(f"{plant.label}: a system steps its components sample by sample, which cosim does "
-                             "not do yet for FMUs with FMI 3 array variables")
-        self.plant = plant
-        self._t = 0.0
-        self._vrs = {}
-
-    def _buffers(self, key, names_vr):
-        got = self._vrs.get(key)
-        if got is None:
-            got = self._vrs[key] = ((ctypes.c_uint * len(names_vr))(*names_vr), (ctypes.c_double * len(names_vr))())
-        return got
-
-    def _call(self, fn, *args):
-        try:
-            return fn(*args)
-        except PlantError:
-            raise
-        except Exception as exc:
-            raise self.plant._fault(exc, self._t) from None
-
-    def begin(self, t0: float) -> None:
-        self._t = t0
-        self.plant._begin(t0)
-
-    def set(self, idx: tuple, values) -> None:
-        plant = self.plant
-        vrs, buf = self._buffers(("in", idx), [plant._vr_in[j] for j in idx])
-        buf[:] = values
-        self._call(plant._fmi.set_real, vrs, buf)
-
-    def exit_init(self) -> None:
-        self._call(self.plant._fmi.exit_init)
-
-    def get(self, idx: tuple) -> np.ndarray:
-        plant = self.plant
-        vrs, buf = self._buffers(("out", idx), [plant._vr_out[i] for i in idx])
-        self._call(plant._fmi.get_real, vrs, buf)
-        return np.frombuffer(buf, dtype=float).copy()
-
-    def step(self, t: float, h: float) -> None:
-        self._t = t
-        self._call(self.plant._fmi.do_step, t, h)
-
-    def flush(self) -> None:
-        pass
-
-
-class _Remote:
-    """The same calls for an :class:`~cosim.isolation.IsolatedPlant`: queued, and sent in one request
-    when a value must come back (one round trip per sample and component, Gauss–Seidel)."""
-
-    def __init__(self, plant):
-        self.plant = plant
-        self._queue: list = []
-
-    def begin(self, t0):
-        self._queue.append(("begin", t0))
-
-    def set(self, idx, values):
-        self._queue.append(("set", idx, [float(v) for v in values]))
-
-    def exit_init(self):
-        self._queue.append(("exit_init",))
-
-    def step(self, t, h):
-        self._queue.append(("step", t, h))
-
-    def get(self, idx):
-        self._queue.append(("get", idx))
-        return np.asarray(self.flush()[-1], dtype=float)
-
-    def flush(self):
-        if not self._queue:
-            return []
-        ops, self._queue = self._queue, []
-        plant = self.plant
-        return plant._request(("system", ops), plant.next_limit(), "a system step")
-
-
-def serve(plant, session_box: list, ops: list) -> list:
-    """Run ``ops`` (from :class:`_Remote`) on an in-process plant (the child's side); the results of
-    the ``get`` steps, in order."""
-    if not session_box:
-        session_box.append(_Local(plant))
-    s = session_box[0]
-    out = []
-    for op, *args in ops:
-        if op == "get":
-            out.append(s.get(tuple(args[0])).tolist())
-        else:
-            getattr(s, op)(*[tuple(a) if isinstance(a, list) and op == "set" and i == 0 else a
-                             for i, a in enumerate(args)])
-    return out
 
 
 class _Var:
@@ -226,9 +125,9 @@ class SystemPlant:
         return comp, var
 
     def _open(self, spec: SystemSpec, step, by_comp, unit_by, isolate, timeout, accept_step) -> None:
-        from .. import fmu_build
-        from ..fmu_archive import read_description
-        from ..plant import open_plant
+        from . import build as fmu_build
+        from .archive import read_description
+        from .opening import open_plant
 
         h = step if step is not None else spec.step
         for c in spec.components:
@@ -535,11 +434,11 @@ class SystemPlant:
         return self._native_system
 
     def _sessions(self) -> list:
-        from ..isolation import IsolatedPlant
+        from .isolation import IsolatedPlant
 
         got = getattr(self, "_session_list", None)
         if got is None:
-            got = self._session_list = [_Remote(p) if isinstance(p, IsolatedPlant) else _Local(p)
+            got = self._session_list = [RemoteComponent(p) if isinstance(p, IsolatedPlant) else LocalComponent(p)
                                         for p in (self.components[m.name] for m in self.members)]
         return got
 
@@ -676,7 +575,7 @@ def system_file(recipe) -> Path:
     """The file that stands for the recipe's system in a provenance: its .ssp/.ssd, or for an inline
     table the first component's FMU (a bundled one built); the other components' files are hashed as
     files the recipe names (cosim.folders.named_files)."""
-    from .. import fmu_build
+    from . import build as fmu_build
 
     raw = recipe.plant.system
     name = raw if isinstance(raw, str) else raw.get("file")

@@ -45,11 +45,11 @@ class NativeSystem:
 
     @classmethod
     def make(cls, system):
-        from .. import native
-        from ..plant import FmuPlant
+        from . import native
+        from .plant import FmuPlant
 
         plants = [system.components[m.name] for m in system.members]
-        if any(type(p) is not FmuPlant or p.model_exchange or p._arrays for p in plants):
+        if any(type(p) is not FmuPlant or p.model_exchange or p.layout.arrays for p in plants):
             return None
         lib = native.library()
         if lib is None:
@@ -57,7 +57,7 @@ class NativeSystem:
         return cls(system, lib)
 
     def __init__(self, system, lib):
-        from .. import native
+        from . import native
 
         _declare(lib)
         self.lib, self.system = lib, system
@@ -85,7 +85,7 @@ class NativeSystem:
             m, p = members[c], plants[c]
             for j in idx:
                 route = m.routes[j]
-                e_vr.append(p._vr_in[j])
+                e_vr.append(p._transfers.vr_in[j])
                 e_kind.append(kinds[route[0]])
                 e_a.append(spans[route[1]].start + route[2] if route[0] == "out" else
                            route[1] if route[0] in ("ilc", "ref") else 0)
@@ -98,7 +98,7 @@ class NativeSystem:
         def get_entries(c, idx):
             first = len(g_vr)
             for i in idx:
-                g_vr.append(plants[c]._vr_out[i])
+                g_vr.append(plants[c]._transfers.vr_out[i])
                 g_slot.append(spans[c].start + i)
             return first
 
@@ -129,7 +129,7 @@ class NativeSystem:
 
     def run(self, u: np.ndarray, ref: np.ndarray, t0: float, jacobi: bool) -> np.ndarray:
         """One trial: ``u`` (N, n_inputs) and ``ref`` (N, n_reference) C-contiguous float64."""
-        from .. import native
+        from . import native
 
         system, plants = self.system, self.plants
         n = len(u)
