@@ -1,5 +1,5 @@
 """two_mass split into its controller and mechanics FMUs (fmus/two_mass_controller, _mechanics), run by
-cosim's system master: recipes/drafts/two_mass_split.toml gives two_mass_heuristic's trials.
+cosim's system master: recipes/two_mass_split.toml gives two_mass_heuristic's trials.
 
 The split is exact at the controller's samples (fmus/two_mass/README.md): Gauss–Seidel reads the
 mechanics' angles at t_n (no direct feedthrough), sets the controller's measured angle and reference,
@@ -21,7 +21,7 @@ RECIPES = Path(__file__).resolve().parent.parent / "recipes"
 
 def test_the_split_recipe_gives_the_monolithic_trials_to_1e_12(tmp_path):
     runs = {}
-    for name, recipe in (("split", RECIPES / "drafts" / "two_mass_split.toml"),
+    for name, recipe in (("split", RECIPES / "two_mass_split.toml"),
                          ("whole", RECIPES / "two_mass_heuristic.toml")):
         assert main(["run", str(recipe), "--trials", "3", "--output", str(tmp_path / name), "--no-rerun", "-q"]) == 0
         runs[name] = pd.read_parquet(tmp_path / name / "trials")

@@ -134,11 +134,11 @@ def test_each_component_alone_in_the_c_driver_computes_its_part_of_the_monolithi
     assert figures["ctrl"] > 0 and figures["mech"] > 0 and figures["sum"] == figures["ctrl"] + figures["mech"]
 
 
-DRAFTS = Path(__file__).resolve().parent.parent / "recipes" / "drafts"
+RECIPES = Path(__file__).resolve().parent.parent / "recipes"
 
 
-def draft(name: str) -> dict:
-    return tomllib.loads((DRAFTS / name).read_text())
+def recipe_table(name: str) -> dict:
+    return tomllib.loads((RECIPES / name).read_text())
 
 
 def check_system(recipe: dict, variables_of) -> None:
@@ -157,8 +157,8 @@ def check_system(recipe: dict, variables_of) -> None:
     assert all(causality(s) == "output" for s in recipe["plant"]["measured"] + recipe["plant"]["controlled"])
 
 
-def test_the_draft_split_recipe_is_two_mass_heuristic_on_the_two_fmu_system():
-    split, whole = draft("two_mass_split.toml"), tomllib.loads((DRAFTS.parent / "two_mass_heuristic.toml").read_text())
+def test_the_split_recipe_is_two_mass_heuristic_on_the_two_fmu_system():
+    split, whole = recipe_table("two_mass_split.toml"), recipe_table("two_mass_heuristic.toml")
     assert {k: v for k, v in split.items() if k != "plant"} == {k: v for k, v in whole.items() if k != "plant"}
     assert split["plant"]["ilc_enters"] == whole["plant"]["ilc_enters"]
     assert [s.split(".", 1)[1] for s in split["plant"]["measured"] + split["plant"]["controlled"]] == \

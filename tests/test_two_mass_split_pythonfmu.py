@@ -116,10 +116,10 @@ def test_a_one_percent_stiffer_python_gearbox_is_far_outside_that_bound(python_m
     assert diff > 1e3 * rounding_bound(r)["arm_angle"]
 
 
-def test_the_draft_swap_recipe_keeps_the_c_controller_and_takes_this_fmu(python_mechanics):
-    from test_two_mass_split import check_system, draft
+def test_the_swap_recipe_keeps_the_c_controller_and_takes_this_fmu(python_mechanics):
+    from test_two_mass_split import check_system, recipe_table
 
-    split, swap = draft("two_mass_split.toml"), draft("two_mass_split_pythonfmu.toml")
+    split, swap = recipe_table("two_mass_split.toml"), recipe_table("pythonfmu/two_mass_split_pythonfmu.toml")
     assert {k: v for k, v in swap.items() if k != "plant"} == {k: v for k, v in split.items() if k != "plant"}
     components = swap["plant"]["system"]["components"]
     assert components["ctrl"] == split["plant"]["system"]["components"]["ctrl"]
