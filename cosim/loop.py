@@ -324,11 +324,16 @@ def run_provenance(recipe: Recipe, fmu_path: Path) -> dict:
         raw.get("run", {}).pop(key, None)
     raw.pop("log", None)
     raw.pop("sweep", None)
-    return {"recipe": raw, "fmu": {"sha256": sha256_file(fmu_path)}, "files": named_files(recipe.raw, recipe.base),
-            "cosim": cosim_identity()}
+    fmu = {"sha256": sha256_file(fmu_path)}
+    if recipe.plant.system is not None:     # a system: every component's FMU, bundled ones too
+        from .fmu.system import component_files
+
+        fmu["components"] = {name: sha256_file(path) for name, path in component_files(recipe).items()}
+    return {"recipe": raw, "fmu": fmu, "files": named_files(recipe.raw, recipe.base), "cosim": cosim_identity()}
 
 
-PROVENANCE_LABELS = {"recipe.": "", "fmu.sha256": "the FMU file's SHA-256", "files.": "the SHA-256 of the file in ",
+PROVENANCE_LABELS = {"recipe.": "", "fmu.sha256": "the FMU file's SHA-256",
+                     "fmu.components.": "the SHA-256 of the FMU of system component ", "files.": "the SHA-256 of the file in ",
                      "cosim.version": "the cosim version", "cosim.source": "cosim's source code (digest)"}
 
 

@@ -328,6 +328,11 @@ def sweep_provenance(recipe, points: list[Point], point_recipes: list, trials: i
         path = _fmu_file(r)
         fmus.setdefault(str(r.plant.fmu) + (f" (FMI {r.plant.fmi_version})" if r.plant.fmi_version else ""),
                         sha256_file(path))
+        if r.plant.system is not None:      # a system: every component's FMU, bundled ones too
+            from .fmu.system import component_files
+
+            for name, file in component_files(r).items():
+                fmus.setdefault(f"component {name}: {file.name}", sha256_file(file))
     return {"recipe": raw, "points": [{"label": p.label, "overrides": p.overrides} for p in points],
             "trials": trials if trials is not None else recipe.run.trials, "eval_time": eval_time,
             "fmu": fmus, "files": named_files(recipe.raw, recipe.base), "cosim": cosim_identity()}

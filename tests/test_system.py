@@ -353,3 +353,24 @@ def test_no_feedthrough_states_what_the_modelDescription_leaves_out(tmp_path):
     assert np.array_equal(a.measured, b.measured)
     with pytest.raises(PlantError, match=r"no_feedthrough: 'yy' is not one of its Real outputs \(did you mean 'y'\?\)"):
         SystemPlant(closed_loop("lti", no_feedthrough=["yy"]), inputs=["c.y"], ilc_enters="connection")
+
+
+def test_a_system_runs_provenance_holds_every_components_fmu(tmp_path):
+    """A run or sweep folder is reused only when what made it is unchanged: for a system that is every
+    component's FMU, bundled ones too (a changed second component must not pass as the same run)."""
+    from cosim.folders import sha256_file
+    from cosim.fmu import build as fmu_build
+    from cosim.loop import run_provenance
+    from cosim.recipe import load_recipe
+    from cosim.sweep import sweep_provenance, sweep_points
+
+    (tmp_path / "r.toml").write_text(CONNECTION.replace('[plant.system.components.b]\nfmu = "lti"',
+                                                        '[plant.system.components.b]\nfmu = "lti"\nfmi_version = 3'))
+    recipe = load_recipe(tmp_path / "r.toml")
+    expected = {"a": sha256_file(fmu_build.build_fmu("lti", 2).path),
+                "b": sha256_file(fmu_build.build_fmu("lti", 3).path)}
+    assert expected["a"] != expected["b"]
+    assert run_provenance(recipe, fmu_build.build_fmu("lti", 2).path)["fmu"]["components"] == expected
+    points = sweep_points(recipe)
+    fmus = sweep_provenance(recipe, points, [recipe], None, None)["fmu"]
+    assert expected["b"] in fmus.values() and expected["a"] in fmus.values()

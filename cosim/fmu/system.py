@@ -587,3 +587,19 @@ def system_file(recipe) -> Path:
         return Path(first.fmu)
     fmu_build.check_plant_name(first.fmu)
     return fmu_build.build_fmu(first.fmu, first.fmi_version or 2).path
+
+
+def component_files(recipe) -> dict[str, Path]:
+    """Every component's FMU file by component name (a bundled plant built, or found in the cache),
+    for provenances: a changed component must change what a run or sweep folder says it was made of."""
+    from . import build as fmu_build
+
+    files = {}
+    for c in system_spec(recipe).components:
+        if c.fmu.endswith(".fmu") or Path(c.fmu).is_file():
+            files[c.name] = Path(c.fmu)
+        else:
+            fmu_build.check_plant_name(c.fmu)
+            files[c.name] = fmu_build.build_fmu(c.fmu, c.fmi_version or 2).path
+    return files
+
