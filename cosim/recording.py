@@ -21,7 +21,7 @@ from __future__ import annotations
 import atexit
 import os
 import pickle
-import queue
+import collections
 import signal
 import subprocess
 import sys
@@ -32,7 +32,10 @@ if typing.TYPE_CHECKING:
     import numpy as np
 
 
-_BACKLOG = 16                # trials the run may be ahead of the recording process
+#: bytes of pickled trials the run may be ahead of the recording process: enough that a run of short
+#: trials never waits for the child's import of rerun, bounded so that a run of long ones never holds
+#: a backlog of them in memory (one message is always let through, however large)
+_BACKLOG_BYTES = 64 << 20
 _FINISH_TIMEOUT = 120.0      # s the run waits for the child to write the last trials and close the file
 _spare: subprocess.Popen | None = None
 
@@ -90,6 +93,32 @@ def _drop_spare() -> None:
     _spare = None
 
 
+class _ByteQueue:
+    """A FIFO of messages (bytes, or None to end) bounded by the bytes it holds, not their count."""
+
+    def __init__(self, limit: int):
+        self._items: collections.deque = collections.deque()
+        self._held, self._limit = 0, limit
+        self._changed = threading.Condition()
+
+    def put(self, item: bytes | None, timeout: float | None = None) -> None:
+        size = len(item) if item is not None else 0
+        with self._changed:
+            if not self._changed.wait_for(lambda: not self._items or self._held + size <= self._limit, timeout):
+                raise TimeoutError
+            self._items.append(item)
+            self._held += size
+            self._changed.notify_all()
+
+    def get(self) -> bytes | None:
+        with self._changed:
+            self._changed.wait_for(lambda: bool(self._items))
+            item = self._items.popleft()
+            self._held -= len(item) if item is not None else 0
+            self._changed.notify_all()
+            return item
+
+
 class RecordingProcess:
     """:class:`cosim.log.RerunLog`'s calls, carried out by the recording process.
 
@@ -100,9 +129,10 @@ class RecordingProcess:
 
     def __init__(self, application: str, **options):
         self._proc = _take()
-        # Bounded: a run whose trials come faster than the child can encode them waits for it, rather
-        # than holding every trial in memory (and a Ctrl-C then waits for a few trials, not thousands).
-        self._queue: queue.Queue = queue.Queue(maxsize=_BACKLOG)
+        # Bounded in bytes: a run whose trials come faster than the child can encode them waits for it
+        # rather than holding every trial in memory (and a Ctrl-C then waits for at most 64 MiB of
+        # them); short trials still never wait for the child's import of rerun.
+        self._queue = _ByteQueue(_BACKLOG_BYTES)
         self._failure: str | None = None
         self._ended = False
         self._thread = threading.Thread(target=self._pump, name="cosim-recording", daemon=True)
@@ -163,7 +193,7 @@ class RecordingProcess:
         if self._failure is None:
             try:
                 self._queue.put(pickle.dumps(message, protocol=5), timeout=_FINISH_TIMEOUT)
-            except queue.Full:      # the child stopped reading: a hung recording must not hang the run
+            except TimeoutError:    # the child stopped reading: a hung recording must not hang the run
                 self._failure = f"the recording process read nothing for {_FINISH_TIMEOUT:g} s"
                 self._proc.kill()
 
