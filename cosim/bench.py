@@ -13,11 +13,12 @@ issue-8 target it is judged against:
 - a trial's cost through the harness against the C driver at N = 2000 and 20 000;
 - start-up: whole-process wall time of ``cosim --help`` and ``cosim run`` against ``python -c pass``;
 - what the rerun recording adds to ``cosim run`` (every bundled recipe with and without ``--no-rerun``);
-- the Butcher Table 1 sweep with 1 and 2 workers, when cosim.sweep is there.
+- the Butcher Table 1 sweep with 1 and 2 workers, and its serial part;
+- a system of two FMUs (two_mass split into controller and mechanics): time per system step of each
+  master and of libcosim, against the components' own compute in the C driver.
 
-Not a section of ``cosim bench`` yet: :func:`bench_split_components`, the own compute of each
-component of the split two_mass (issue 17) timed alone by the C driver (:func:`c_driver` takes any FMU
-file), the budget the two-FMU system's trial is judged against once there is a system to time.
+:func:`bench_split_components` (each half of the split two_mass timed alone by the C driver, checked
+against the monolithic trial) is not a section of its own: the systems section holds that budget.
 """
 
 from __future__ import annotations
@@ -667,7 +668,6 @@ def bench_system(quick: bool, table: dict | None = None) -> list[str]:
 
 def run(quick: bool = False, out=print) -> int:
     out(f"cosim bench{' --quick' if quick else ''}: {machine()}")
-
     for section in (bench_stepping, bench_system, bench_trial_overhead, bench_learners, bench_in_trial, bench_startup,
                     bench_logging, bench_sweep):
         out("")

@@ -38,10 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import CosimError, RecipeError
-
-
-def _meta(unit: str = "", doc: str = "", **checks) -> dict:
-    return {"unit": unit, "doc": doc, **checks}
+from .tables import meta
 
 
 @dataclass(frozen=True)
@@ -50,14 +47,14 @@ class FmuSpec:
     or a path (relative to the recipe), with its own parameters, on the recipe's [plant] ILC inputs
     and learned outputs. For the gradient, gauss_newton and basis learners."""
 
-    fmu: str = field(metadata=_meta(doc="a bundled plant name or a path to a .fmu file (relative to the recipe)"))
-    parameters: dict = field(default_factory=dict, metadata=_meta(doc="the model FMU's parameters by name (its "
+    fmu: str = field(metadata=meta(doc="a bundled plant name or a path to a .fmu file (relative to the recipe)"))
+    parameters: dict = field(default_factory=dict, metadata=meta(doc="the model FMU's parameters by name (its "
                                                                       "nominal values)"))
-    fmi_version: int | None = field(default=None, metadata=_meta(doc="2 or 3: which build of a bundled plant",
+    fmi_version: int | None = field(default=None, metadata=meta(doc="2 or 3: which build of a bundled plant",
                                                                   ge=2, le=3))
-    fd_step: float = field(default=1e-6, metadata=_meta(
+    fd_step: float = field(default=1e-6, metadata=meta(
         doc="finite-difference step, relative to max(1, the largest |input|)", gt=0.0, le=0.1))
-    columns: typing.Literal["central", "forward"] = field(default="central", metadata=_meta(
+    columns: typing.Literal["central", "forward"] = field(default="central", metadata=meta(
         doc="the lifted Jacobian's columns by central differences (two model trials each, error ~1e-10) or forward "
             "ones (one trial each, error ~fd_step)"))
 
