@@ -134,9 +134,7 @@ def zero_phase_lowpass(x: np.ndarray, order: int, cutoff: float, edges: str = "s
     elif edges == "zero":
         out = iir.sosfilt(sos, iir.sosfilt(sos, x)[::-1])[::-1]
     elif edges == "steady":
-        zi = iir.sosfilt_zi(sos)[:, :, None]              # (sections, 2, 1): steady state for a unit input
-        forward = iir.sosfilt(sos, x, zi=zi * x[0])
-        out = iir.sosfilt(sos, forward[::-1], zi=zi * forward[-1])[::-1]
+        out = _steady_passes(sos, x)
     else:
         raise ValueError(f"edges must be one of {', '.join(EDGES)} but was {edges!r}")
     return out[:, 0] if squeeze else out
@@ -155,11 +153,14 @@ def _reflected_filtfilt(sos: np.ndarray, x: np.ndarray, padtype: str) -> np.ndar
     head, tail = x[pad:0:-1], x[-2:-(pad + 2):-1]
     if padtype == "odd":
         head, tail = 2 * x[0] - head, 2 * x[-1] - tail
-    extended = np.concatenate([head, x, tail])
-    zi = iir.sosfilt_zi(sos)[:, :, None]
-    forward = iir.sosfilt(sos, extended, zi=zi * extended[0])
-    backward = iir.sosfilt(sos, forward[::-1], zi=zi * forward[-1])[::-1]
-    return backward[pad:-pad]
+    return _steady_passes(sos, np.concatenate([head, x, tail]))[pad:-pad]
+
+
+def _steady_passes(sos: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Forward then backward through ``sos``, each pass started in the steady state of its first value."""
+    zi = iir.sosfilt_zi(sos)[:, :, None]              # (sections, 2, 1): steady state for a unit input
+    forward = iir.sosfilt(sos, x, zi=zi * x[0])
+    return iir.sosfilt(sos, forward[::-1], zi=zi * forward[-1])[::-1]
 
 
 def stable_inverse(e: np.ndarray, model) -> np.ndarray:

@@ -21,22 +21,12 @@ import numpy as np
 
 from ..errors import FmuFailure, PlantError
 from .model_exchange import StepFailed
-from .trial import Trial
+from .trial import Trial, TrialClock
 
 
-class TrialStepping:
+class TrialStepping(TrialClock):
     """The trial methods of an FMU plant: run a trial, natively or sample by sample, and report a
     failed FMI call as one line."""
-
-    @property
-    def n_inputs(self) -> int:
-        """The number of ILC input columns."""
-        return len(self.input_names)
-
-    def time_vector(self, n_samples: int, t0: float | None = None) -> np.ndarray:
-        """``t0 + n*h`` for n = 0 .. n_samples - 1."""
-        t0 = self.start_time if t0 is None else t0
-        return t0 + np.arange(n_samples) * self.step
 
     def _as_input(self, u) -> np.ndarray:
         u = np.asarray(u, dtype=float)

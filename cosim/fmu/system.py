@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import PlantError, did_you_mean
-from .trial import Trial
+from .trial import Trial, TrialClock
 from . import master as _master
 from .component import LocalComponent, RemoteComponent
 from .ssp import SystemSpec, split_name
@@ -46,7 +46,7 @@ class _Var:
         self.unit = unit
 
 
-class SystemPlant:
+class SystemPlant(TrialClock):
     """A system of FMUs that runs trials like one FMU.
 
     Parameters
@@ -335,14 +335,6 @@ class SystemPlant:
             raise PlantError(f"{self.label}: the trial has {n} samples but the reference the system inputs take has "
                              f"{len(r)}")
         return r[:n]
-
-    @property
-    def n_inputs(self) -> int:
-        return len(self.input_names)
-
-    def time_vector(self, n_samples: int, t0: float | None = None) -> np.ndarray:
-        t0 = self.start_time if t0 is None else t0
-        return t0 + np.arange(n_samples) * self.step
 
     def set_parameters(self, values: Mapping[str, object]) -> None:
         """Set ``component.parameter`` values; they take effect from the next trial on."""

@@ -35,3 +35,19 @@ class Trial:
     @property
     def n_samples(self) -> int:
         return len(self.time)
+
+
+class TrialClock:
+    """What a plant says of its trials' shape, from its ``input_names``, ``start_time`` and ``step``
+    (FmuPlant's stepping and SystemPlant share it)."""
+
+    @property
+    def n_inputs(self) -> int:
+        """The number of ILC input columns."""
+        return len(self.input_names)
+
+    def time_vector(self, n_samples: int, t0: float | None = None) -> np.ndarray:
+        """``t0 + n*h`` for n = 0 .. n_samples - 1."""
+        t0 = self.start_time if t0 is None else t0
+        return t0 + np.arange(n_samples) * self.step
+
