@@ -76,6 +76,8 @@ def sweep_points(recipe, extra_grid: dict | None = None) -> list[Point]:
 # --- one chunk of runs, executed wherever the executor puts it ----------------------------------
 
 _PLANTS: dict = {}    # per worker process: open plants by their recipe [plant] table
+_RECIPES: dict = {}   # per worker process: each point's checked recipe, by the recipe and the point
+_MAX_RECIPES = 256    # a long-lived cluster worker serves many sweeps: it keeps the newest only
 
 
 def run_chunk(recipe_raw: dict, recipe_path: str, point: Point, runs: list[int], trials: int | None,
@@ -83,8 +85,11 @@ def run_chunk(recipe_raw: dict, recipe_path: str, point: Point, runs: list[int],
     """Run ``runs`` of one point (never raises): ``{"records": [...], "file": ..., "sha256": ...}``,
     each record a dict of per-trial lists.  With ``folder``, the chunk's job file is written by the
     worker as soon as its runs end, and named with its checksum for the parent's manifest."""
+    import time
+
+    started = time.perf_counter()
     records = _run_chunk(recipe_raw, recipe_path, point, runs, trials, eval_time)
-    out = {"records": records, "file": None, "sha256": None}
+    out = {"records": records, "file": None, "sha256": None, "seconds": time.perf_counter() - started}
     if folder is not None:
         from .folders import write_atomic
 
@@ -171,7 +176,9 @@ def _sha(data: bytes) -> str:
 
 
 def close_plants() -> None:
-    """Close the plants this process keeps open for its chunks (the in-process sweep's, at its end)."""
+    """Close the plants this process keeps open for its chunks (the in-process sweep's, at its end),
+    and forget its point recipes."""
+    _RECIPES.clear()
     while _PLANTS:
         _, plant = _PLANTS.popitem()
         try:
@@ -186,7 +193,16 @@ def _run_chunk(recipe_raw, recipe_path, point, runs, trials, eval_time) -> list[
 
     out = []
     try:
-        recipe = recipe_from_dict(apply_overrides(recipe_raw, point.overrides), Path(recipe_path))
+        # a point's recipe is parsed and checked once per process, not once per chunk (3 ms each).  The
+        # key is the whole recipe table and the point's overrides: a file a recipe names is read when
+        # it is parsed, and a shipped file's path names its SHA-256, so a changed file is a new key.
+        cached = repr((recipe_path, recipe_raw, sorted(point.overrides.items())))
+        recipe = _RECIPES.get(cached)
+        if recipe is None:
+            recipe = recipe_from_dict(apply_overrides(recipe_raw, point.overrides), Path(recipe_path))
+            if len(_RECIPES) >= _MAX_RECIPES:
+                _RECIPES.pop(next(iter(_RECIPES)))
+            _RECIPES[cached] = recipe
         key = repr(sorted(recipe.raw.get("plant", {}).items())) + recipe_path
         if key not in _PLANTS:
             _PLANTS[key] = open_recipe_plant(recipe)
@@ -290,11 +306,55 @@ def _job_file(records: list[dict]) -> tuple[str, bytes]:
             sink.getvalue().to_pybytes())
 
 
-def _chunks(points, runs, done, per_chunk):
-    for point in points:
-        missing = [r for r in range(runs) if (point.index, r) not in done]
-        for i in range(0, len(missing), per_chunk):
-            yield point, missing[i:i + per_chunk]
+#: a chunk's planned duration: its fixed cost (the job file, the round trip to a worker, about 3 ms)
+#: stays near 1 %, an interrupted sweep loses at most this much per worker, and the progress line moves
+CHUNK_SECONDS = 0.25
+#: the most runs in one chunk (one job file), however short the runs
+MAX_CHUNK = 4096
+
+
+class ChunkPlan:
+    """Which runs go to a worker next: consecutive missing runs of one point, in point order.
+
+    With a fixed ``size`` every chunk has that many runs.  Otherwise (guided self-scheduling) the
+    first chunks have 2 runs, to measure a run's duration; then a chunk is planned to take
+    CHUNK_SECONDS, but never more than half the remaining runs per worker, so that near the end
+    every worker still has a chunk and none waits for a long last one.  Which runs share a chunk
+    changes only the job files, never the statistics (:class:`Statistics` takes runs in order)."""
+
+    def __init__(self, points, runs: int, done: set, workers: int, size: int | None = None):
+        self._queue = [(p, [r for r in range(runs) if (p.index, r) not in done]) for p in points]
+        self._queue = [(p, missing) for p, missing in reversed(self._queue) if missing]
+        self.remaining = sum(len(missing) for _, missing in self._queue)
+        self._workers, self._size = workers, size
+        self._per_run = None     # seconds, measured by the workers
+
+    def take(self):
+        """The next (point, runs), or None when every run is planned."""
+        if not self._queue:
+            return None
+        point, missing = self._queue[-1]
+        n = min(self._size or self._planned(), len(missing))
+        runs, rest = missing[:n], missing[n:]
+        if rest:
+            self._queue[-1] = (point, rest)
+        else:
+            self._queue.pop()
+        self.remaining -= n
+        return point, runs
+
+    def ran(self, runs: int, seconds: float | None) -> None:
+        """A chunk of ``runs`` took ``seconds`` of its worker's time."""
+        if runs and seconds is not None and seconds >= 0:
+            per_run = seconds / runs
+            self._per_run = per_run if self._per_run is None else 0.5 * (self._per_run + per_run)
+
+    def _planned(self) -> int:
+        if self._per_run is None:
+            return 2
+        n = CHUNK_SECONDS / max(self._per_run, 1e-9)
+        tail = math.ceil(self.remaining / (2 * self._workers))
+        return max(1, min(int(n), tail, MAX_CHUNK))
 
 
 @dataclass
@@ -373,7 +433,7 @@ def _points_change(old: list, new: list[Point]) -> str | None:
 
 def run_sweep(recipe, *, runs: int | None = None, grid: dict | None = None, workers: int = 1,
               scheduler: str | None = None, output: Path | None = None, trials: int | None = None,
-              quiet: bool = True, chunk: int = 8, write_outputs: bool = True, fresh: bool = False) -> SweepResult:
+              quiet: bool = True, chunk: int | None = None, write_outputs: bool = True, fresh: bool = False) -> SweepResult:
     """Run every point ``runs`` times; see the module docstring for what it writes.
 
     The folder's finished runs are reused only when the sweep's provenance is the one its manifest
@@ -425,15 +485,14 @@ def run_sweep(recipe, *, runs: int | None = None, grid: dict | None = None, work
                 if key[1] < runs and key not in done_keys:
                     done_keys.add(key)
                     moments.add(table)
-            todo = list(_chunks(points, runs, done_keys, chunk))
+            plan = ChunkPlan(points, runs, done_keys, workers, chunk)
             total = len(points) * runs
-            done = total - sum(len(c[1]) for c in todo)
             args = (recipe.raw, str(recipe.path))
-            progress = _Progress(total, done, quiet)
+            progress = _Progress(total, total - plan.remaining, quiet)
             shipping = _shipment(point_recipes) if scheduler else None
             saved = time.monotonic()
             runs_started = time.perf_counter()
-            for result in _execute(todo, args, trials, section.time, workers, scheduler, str(folder.path), shipping):
+            for result in _execute(plan, args, trials, section.time, workers, scheduler, str(folder.path), shipping):
                 if result.get("error"):
                     raise ResultsError(result["error"])
                 if result["file"] is None:
@@ -561,79 +620,117 @@ def _check_points(recipe, points, trials, eval_time) -> None:
             plant.close()
 
 
-def _execute(todo, args, trials, eval_time, workers, scheduler, folder, shipping=None):
+def _execute(plan: ChunkPlan, args, trials, eval_time, workers, scheduler, folder, shipping=None):
+    """Each chunk's result as it lands.  Chunks are planned as results come back (``plan`` learns
+    the runs' duration from them), with two in flight per worker: one running, one queued, so that a
+    worker never waits for the parent between chunks."""
     if scheduler:
-        check_scheduler_address(scheduler)
-        try:
-            from distributed import as_completed
-        except ImportError:
-            raise CosimError("--scheduler needs dask.distributed: pip install 'cosim[dask]'") from None
-        from .folders import cosim_identity, sha256_file
-
-        client = _connect(scheduler)
-        try:
-            # A cluster's workers may share no file system with this machine: each distinct file is
-            # sent to the cluster once (scattered; the scheduler moves it to the workers that need it)
-            # and the records come back; the parent writes the job files.  A worker that dies has its
-            # chunks run again elsewhere: a chunk's numbers depend on its (point, run) seeds alone.
-            blobs, files = {}, {}
-            for index, named in (shipping or {}).items():
-                files[index] = []
-                for key, path in named.items():
-                    sha = sha256_file(path)
-                    if sha not in blobs:
-                        blobs[sha] = client.scatter(path.read_bytes(), hash=False)
-                    files[index].append((key, sha, path.name))
-            identity = cosim_identity()
-            futures = []
-            for point, runs in todo:
-                shipped = files.get(point.index, [])
-                keys, shas, names = ([f[i] for f in shipped] for i in range(3))
-                futures.append(client.submit(run_shipped_chunk, *args, point, runs, trials, eval_time, identity,
-                                             keys, shas, names, *(blobs[sha] for sha in shas), pure=False))
-            for future in as_completed(futures):
-                yield future.result()          # the parent writes the job file
-            return
-        finally:
-            client.close()
+        yield from _on_cluster(plan, args, trials, eval_time, scheduler, shipping)
     elif workers > 1:
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor, as_completed
-
-        # fork where it is safe (POSIX, and the parent has started no rerun threads: it has opened no
-        # plant and logged nothing yet), so workers start in milliseconds instead of re-importing
-        # numpy, scipy and fmpy; spawn elsewhere.  One BLAS thread per worker: the workers are the
-        # parallelism, more threads only oversubscribe.
-        single = {name: "1" for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
-        saved = {name: os.environ.get(name) for name in single}
-        os.environ.update(single)
-        try:
-            method = "fork" if "fork" in multiprocessing.get_all_start_methods() and "rerun" not in sys.modules \
-                else "spawn"
-            pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context(method),
-                                       initializer=_worker_start, initargs=(os.getpid(),))
-        finally:
-            for name, value in saved.items():
-                if value is None:
-                    os.environ.pop(name, None)
-                else:
-                    os.environ[name] = value
-        try:
-            futures = [pool.submit(run_chunk, *args, point, runs, trials, eval_time, folder) for point, runs in todo]
-            for future in as_completed(futures):
-                yield future.result()
-        except BaseException:   # Ctrl-C, SIGTERM, a failure: stop the workers now, not after their chunks
-            for process in list((getattr(pool, "_processes", None) or {}).values()):
-                process.kill()
-            pool.shutdown(wait=False, cancel_futures=True)
-            raise
-        pool.shutdown()
+        yield from _on_local_processes(plan, args, trials, eval_time, workers, folder)
     else:
         try:
-            for point, runs in todo:
-                yield run_chunk(*args, point, runs, trials, eval_time, folder)
+            while (chunk := plan.take()) is not None:
+                result = run_chunk(*args, *chunk, trials, eval_time, folder)
+                plan.ran(len(chunk[1]), result.get("seconds"))
+                yield result
         finally:
             close_plants()
+
+
+def _on_cluster(plan, args, trials, eval_time, scheduler, shipping):
+    check_scheduler_address(scheduler)
+    try:
+        from distributed import as_completed
+    except ImportError:
+        raise CosimError("--scheduler needs dask.distributed: pip install 'cosim[dask]'") from None
+    from .folders import cosim_identity, sha256_file
+
+    client = _connect(scheduler)
+    try:
+        # A cluster's workers may share no file system with this machine: each distinct file is
+        # sent to the cluster once (scattered; the scheduler moves it to the workers that need it)
+        # and the records come back; the parent writes the job files.  A worker that dies has its
+        # chunks run again elsewhere: a chunk's numbers depend on its (point, run) seeds alone.
+        blobs, files = {}, {}
+        for index, named in (shipping or {}).items():
+            files[index] = []
+            for key, path in named.items():
+                sha = sha256_file(path)
+                if sha not in blobs:
+                    blobs[sha] = client.scatter(path.read_bytes(), hash=False)
+                files[index].append((key, sha, path.name))
+        identity = cosim_identity()
+
+        def submit(point, runs):
+            shipped = files.get(point.index, [])
+            keys, shas, names = ([f[i] for f in shipped] for i in range(3))
+            return client.submit(run_shipped_chunk, *args, point, runs, trials, eval_time, identity,
+                                 keys, shas, names, *(blobs[sha] for sha in shas), pure=False)
+
+        threads = max(1, sum(client.nthreads().values()))
+        running = as_completed()
+        for _ in range(2 * threads):
+            if (chunk := plan.take()) is None:
+                break
+            running.add(submit(*chunk))
+        for future in running:
+            result = future.result()            # the parent writes the job file
+            plan.ran(len(result["records"]), result.get("seconds"))
+            if (chunk := plan.take()) is not None:
+                running.add(submit(*chunk))
+            yield result
+    finally:
+        client.close()
+
+
+def _on_local_processes(plan, args, trials, eval_time, workers, folder):
+    import multiprocessing
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+    # fork where it is safe (POSIX, and the parent has started no rerun threads: it has opened no
+    # plant and logged nothing yet), so workers start in milliseconds instead of re-importing
+    # numpy, scipy and fmpy; spawn elsewhere.  One BLAS thread per worker: the workers are the
+    # parallelism, more threads only oversubscribe.
+    single = {name: "1" for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
+    saved = {name: os.environ.get(name) for name in single}
+    os.environ.update(single)
+    try:
+        method = "fork" if "fork" in multiprocessing.get_all_start_methods() and "rerun" not in sys.modules \
+            else "spawn"
+        pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context(method),
+                                   initializer=_worker_start, initargs=(os.getpid(),))
+    finally:
+        for name, value in saved.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
+    try:
+        running = set()
+
+        def submit() -> bool:
+            chunk = plan.take()
+            if chunk is not None:
+                running.add(pool.submit(run_chunk, *args, *chunk, trials, eval_time, folder))
+            return chunk is not None
+
+        while len(running) < 2 * workers and submit():
+            pass
+        while running:
+            finished, _ = wait(running, return_when=FIRST_COMPLETED)
+            for future in finished:
+                running.discard(future)
+                result = future.result()
+                plan.ran(len(result["records"]), result.get("seconds"))
+                submit()
+                yield result
+    except BaseException:   # Ctrl-C, SIGTERM, a failure: stop the workers now, not after their chunks
+        for process in list((getattr(pool, "_processes", None) or {}).values()):
+            process.kill()
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown()
 
 
 class _Progress:

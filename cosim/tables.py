@@ -9,6 +9,7 @@ checked by it; it depends on neither.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import types
 import typing
@@ -168,12 +169,18 @@ def check_bounds(value, meta: dict, where: str) -> None:
                                   f"{number_text(v)}{meta.get('why', '')}")
 
 
+@functools.cache
+def _fields(cls) -> tuple[dict, dict]:
+    """A table dataclass's init fields and resolved type hints, once per class (resolving them takes
+    0.2 ms, and every recipe parsed resolves a dozen tables)."""
+    return {f.name: f for f in dataclasses.fields(cls) if f.init}, typing.get_type_hints(cls)
+
+
 def parse_table(cls, raw: dict, where: str, *, ignore: tuple[str, ...] = ()):
     """Build the frozen dataclass ``cls`` from the TOML table ``raw``; ``where`` prefixes errors."""
     if not isinstance(raw, dict):
         raise RecipeError(f"{where}: expected a table but was {describe(raw)}")
-    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
-    hints = typing.get_type_hints(cls)
+    fields, hints = _fields(cls)
     for key in raw:
         if key not in fields and key not in ignore:
             raise RecipeError(f"{where}: unknown key '{key}'{did_you_mean(key, fields)}; "
