@@ -527,6 +527,10 @@ def bench_logging(quick: bool) -> list[str]:
 # --- sweep ----------------------------------------------------------------------------------------
 
 
+#: sweeps of each kind timed, interleaved (the medians are reported)
+SWEEP_REPEATS = 3
+
+
 def bench_sweep(quick: bool) -> list[str]:
     import importlib.util
 
@@ -545,21 +549,30 @@ def bench_sweep(quick: bool) -> list[str]:
     path = Path(__file__).resolve().parent.parent / "recipes" / "butcher_table1.toml"
     if not path.exists():
         return [header, "not available yet: no recipes/butcher_table1.toml"]
-    times, serial = {}, {}
+    import statistics
+
+    times, serial = {1: [], 2: []}, {1: [], 2: []}
     try:
         recipe = load_recipe(path)
-        for workers in (1, 2):
-            with tempfile.TemporaryDirectory(prefix="cosim-bench-") as tmp:
-                started = time.perf_counter()
-                result = sweep.run_sweep(recipe, workers=workers, output=Path(tmp) / "sweep", quiet=True)
-                times[workers] = time.perf_counter() - started
-                serial[workers] = result.phases["before"] + result.phases["after"]
+        with tempfile.TemporaryDirectory(prefix="cosim-bench-") as tmp:
+            # warm: the imports, the FMU build and the caches are the first sweep's, not the compared ones'
+            sweep.run_sweep(recipe, workers=1, runs=2, output=Path(tmp) / "warm", quiet=True)
+        for _ in range(SWEEP_REPEATS):        # interleaved: a slow minute of the machine hits both
+            for workers in (1, 2):
+                with tempfile.TemporaryDirectory(prefix="cosim-bench-") as tmp:
+                    started = time.perf_counter()
+                    result = sweep.run_sweep(recipe, workers=workers, output=Path(tmp) / "sweep", quiet=True)
+                    times[workers].append(time.perf_counter() - started)
+                    serial[workers].append(result.phases["before"] + result.phases["after"])
     except Exception as exc:  # a module still in the works: say so rather than fail the whole bench
         return [header, f"not available: run_sweep({path.name}, workers=...) failed: {type(exc).__name__}: {exc}"]
-    return [header, f"{path.name}: 1 worker {times[1]:.2f} s, 2 workers {times[2]:.2f} s: "
-                    f"{times[1] / times[2]:.2f}x from 1 to 2 workers",
+    t = {w: statistics.median(v) for w, v in times.items()}
+    s = {w: statistics.median(v) for w, v in serial.items()}
+    pairs = ", ".join(f"{a / b:.2f}x" for a, b in zip(times[1], times[2]))
+    return [header, f"{path.name}, median of {SWEEP_REPEATS} interleaved: 1 worker {t[1]:.2f} s, 2 workers "
+                    f"{t[2]:.2f} s: {t[1] / t[2]:.2f}x from 1 to 2 workers (pairs: {pairs})",
             f"serial part (the parent before the first run and after the last; target < 0.5 s): "
-            f"{serial[1]:.2f} s with 1 worker, {serial[2]:.2f} s with 2"]
+            f"{s[1]:.2f} s with 1 worker, {s[2]:.2f} s with 2"]
 
 
 # --- systems of FMUs --------------------------------------------------------------------------------

@@ -40,6 +40,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .chart import point_color
+
 _MAP_COLUMNS = 512          # the heat map keeps at most this many time columns (max-pooled)
 _SIGNAL_TITLES = {"y": "measured output", "z": "controlled output", "u": "ILC input u", "e": "learning error e"}
 _GREY, _FADED = [150, 150, 150], [150, 150, 160, 150]
@@ -740,13 +742,6 @@ class RerunLog:
 _SPREAD_PANELS = 12         # a sweep of up to this many points gets a spread panel per point
 
 
-def _point_color(i: int, n: int, light: bool = False) -> list[int]:
-    """One hue per sweep point, evenly around the wheel; ``light`` for its ±σ band."""
-    h = (i / max(1, n)) % 1.0
-    r, g, b = colorsys.hls_to_rgb(h, 0.72 if light else 0.5, 0.65 if light else 0.8)
-    return [int(255 * r), int(255 * g), int(255 * b)]
-
-
 def log_sweep(path: Path, application: str, points, stats: list[dict]) -> None:
     """A sweep's recording, on the ``iteration`` timeline: per point, the 2-norm (31) of the
     controlled error in log10, and E{eps_k(t)} with a lighter ±σ band across runs, one colour per
@@ -786,7 +781,7 @@ def log_sweep(path: Path, application: str, points, stats: list[dict]) -> None:
         with np.errstate(divide="ignore", invalid="ignore"):
             rec.send_columns(f"norm2/{name}", indexes=index,
                              columns=rr.Scalars.columns(scalars=np.where(norm2 > 0, np.log10(norm2), np.nan)))
-        dark, light = _point_color(i, n), _point_color(i, n, light=True)
+        dark, light = point_color(i, n), point_color(i, n, light=True)
         rec.log(f"norm2/{name}", rr.SeriesLines(names=[p.label], colors=[dark], widths=[2.0]), static=True)
         for part, values, color, width in (("plus", mean + std, light, 1.0), ("minus", mean - std, light, 1.0),
                                            ("mean", mean, dark, 2.5)):

@@ -239,7 +239,7 @@ class PointLabel(typing.NamedTuple):
 class SweepOutputs:
     """A sweep's ``sweep.rrd`` (:func:`cosim.log.log_sweep`) and ``sweep.png``
     (:func:`cosim.results.sweep_png`), made by the recording process.  Started with the sweep, it
-    imports rerun and matplotlib while the runs run, so that the sweep's end waits only for the
+    imports rerun and Pillow while the runs run, so that the sweep's end waits only for the
     drawing itself."""
 
     def __init__(self):
@@ -304,8 +304,10 @@ def _serve(source, sink) -> int:
             elif kind == "trial":
                 log.log_trial(*args)
             elif kind == "expect_sweep":    # loaded while the sweep's runs run, not after them
-                from matplotlib.backends import backend_agg  # noqa: F401
-                from matplotlib import figure  # noqa: F401
+                from PIL import Image, ImageDraw, ImageFont  # noqa: F401
+
+                from .log import log_sweep  # noqa: F401
+                from .results import sweep_png  # noqa: F401
             elif kind == "sweep":       # a sweep's whole recording and plot in one message, and done
                 from .log import log_sweep
                 from .results import sweep_png
@@ -363,5 +365,14 @@ def _main() -> int:
     return _serve(source, sink)
 
 
+def _exit(code: int) -> None:
+    """End the process once its files are written and its reply sent: the exit handlers run (rerun's
+    flushes its recordings), the interpreter's teardown does not.  Unloading rerun's modules took
+    0.1 s, during which the run or sweep that waits for this process's end was kept waiting."""
+    atexit._run_exitfuncs()
+    sys.stderr.flush()
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(_main())
+    _exit(_main())

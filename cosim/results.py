@@ -191,23 +191,14 @@ def plot_png(metrics: list[dict], title: str) -> bytes:
 
 
 def sweep_png(points, stats: list[dict], title: str) -> bytes:
-    """sweep.png: the 2-norm (31) of the controlled error against iteration, one line per point."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
+    """sweep.png: the 2-norm (31) of the controlled error against iteration, one line per point, in
+    the point's colour in sweep.rrd."""
+    from .chart import Series, point_color, semilog_png
 
-    fig = Figure(figsize=(7, 4.2), dpi=100)
-    FigureCanvasAgg(fig)
-    ax = fig.add_subplot()
-    for p in points:
+    series = []
+    for i, p in enumerate(points):
         rows = [row for row in stats if row["point"] == p.index]
         if rows:
-            ax.semilogy([row["trial"] for row in rows], [row["norm2"] for row in rows], "o-", ms=3, label=p.label)
-    ax.set_xlabel("iteration k")
-    ax.set_ylabel("||eps_k||_2 (eq. 31)")
-    ax.set_title(title)
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    png = io.BytesIO()
-    fig.savefig(png, format="png")
-    return png.getvalue()
+            series.append(Series(p.label, [row["trial"] for row in rows], [row["norm2"] for row in rows],
+                                 tuple(point_color(i, len(points)))))
+    return semilog_png(series, title, "iteration k", "||eps_k||_2 (eq. 31)")

@@ -459,7 +459,7 @@ def run_sweep(recipe, *, runs: int | None = None, grid: dict | None = None, work
     if write_outputs:
         from .recording import SweepOutputs
 
-        # sweep.rrd's and sweep.png's writer: rerun and matplotlib load in their own process while the runs run
+        # sweep.rrd's and sweep.png's writer: rerun and Pillow load in their own process while the runs run
         outputs = SweepOutputs()
     try:
         # validate every point before any run: a typo in a case is an error, not a failed run
@@ -706,6 +706,11 @@ def _on_local_processes(plan, args, trials, eval_time, workers, folder):
                 os.environ.pop(name, None)
             else:
                 os.environ[name] = value
+    # the forked workers share the parent's memory until they write to it, and a garbage collection
+    # writes to every object it scans: frozen, the parent's objects are never scanned there
+    import gc
+
+    gc.freeze()
     try:
         running = set()
 
@@ -730,6 +735,8 @@ def _on_local_processes(plan, args, trials, eval_time, workers, folder):
             process.kill()
         pool.shutdown(wait=False, cancel_futures=True)
         raise
+    finally:
+        gc.unfreeze()
     pool.shutdown()
 
 
