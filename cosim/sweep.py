@@ -2,7 +2,9 @@
 
 A sweep is a set of *points* — the ``cases`` of a ``[sweep]`` table (each a named set of recipe
 overrides, e.g. a whole ``[learner]`` table) times the Cartesian product of its ``grid`` (and of
-``--grid key=v1,v2`` on the command line) — each run ``runs`` times.  Run ``j`` of every point
+``--grid key=v1,v2`` on the command line) — each run ``runs`` times.  A system's component parameter
+is the key ``plant.system.components.<component>.parameters.<name>`` of an inline system, or
+``plant.parameters.<component>.<name>`` of any system.  Run ``j`` of every point
 draws the same disturbance realizations (they are seeded from the recipe's seed, the run index,
 the trial and the channel only), so the points are compared on equal terms, as Butcher et al. did.
 
@@ -28,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import CosimError, FmuFailure, RecipeError, ResultsError
+from .errors import CosimError, FmuFailure, RecipeError, ResultsError, did_you_mean
 from .recipe import MAX_RUNS, SweepSection
 
 
@@ -48,6 +50,7 @@ def apply_overrides(raw: dict, overrides: dict) -> dict:
     out = copy.deepcopy(raw)
     for dotted, value in overrides.items():
         keys = dotted.split(".")
+        _check_system_path(out, dotted, keys)
         table = out
         for key in keys[:-1]:
             table = table.setdefault(key, {})
@@ -55,6 +58,25 @@ def apply_overrides(raw: dict, overrides: dict) -> dict:
                 raise RecipeError(f"sweep override '{dotted}': '{key}' is not a table in the recipe")
         table[keys[-1]] = copy.deepcopy(value)
     return out
+
+
+def _check_system_path(raw: dict, dotted: str, keys: list[str]) -> None:
+    """A key into a system's components (``plant.system.components.<name>...``) names one of them: a
+    misspelt component is an error with a "did you mean", not a new component without an FMU; a
+    system given as a file has no table to set keys in (its parameters are set as
+    ``plant.parameters.<component>.<parameter>``)."""
+    if keys[:2] != ["plant", "system"] or len(keys) < 3:
+        return
+    system = raw.get("plant", {}).get("system") if isinstance(raw.get("plant"), dict) else None
+    file = system if isinstance(system, str) else system.get("file") if isinstance(system, dict) else None
+    if isinstance(file, str) and keys[2] != "file":
+        hint = (f"; set a component's parameter as plant.parameters.{keys[3]}.{keys[-1]}"
+                if len(keys) >= 6 and keys[2] == "components" and keys[4] == "parameters" else "")
+        raise RecipeError(f"sweep override '{dotted}': [plant] system is the file '{file}', not a table{hint}")
+    components = system.get("components") if isinstance(system, dict) else None
+    if keys[2] == "components" and len(keys) > 4 and isinstance(components, dict) and keys[3] not in components:
+        raise RecipeError(f"sweep override '{dotted}': the system has no component '{keys[3]}'"
+                          f"{did_you_mean(keys[3], components)}; its components are: {', '.join(components)}")
 
 
 def sweep_points(recipe, extra_grid: dict | None = None) -> list[Point]:
@@ -403,7 +425,11 @@ def run_sweep(recipe, *, runs: int | None = None, grid: dict | None = None, work
         outputs = SweepOutputs()
     try:
         # validate every point before any run: a typo in a case is an error, not a failed run
-        point_recipes = [recipe_from_dict(apply_overrides(recipe.raw, p.overrides), recipe.path) for p in points]
+        try:
+            point_recipes = [recipe_from_dict(apply_overrides(recipe.raw, p.overrides), recipe.path) for p in points]
+        except RecipeError as exc:
+            text = str(exc)
+            raise RecipeError(text if text.startswith(str(recipe.path)) else f"{recipe.path}: {text}") from None
         _check_points(recipe, points, trials, section.time)
         provenance = sweep_provenance(recipe, points, point_recipes, trials, section.time)
         hint = f"start it afresh with --fresh, or choose another --output than {path}"
@@ -799,15 +825,21 @@ def format_table(stats: list[dict], points: list[Point], recipe) -> str:
     for p in points:
         row = last.get(p.index)
         if row is None:
-            lines.append(f"{p.label[:40]:40s} {0:5d}   every run failed")
+            lines.append(f"{_short(p.label, 40):40s} {0:5d}   every run failed")
             continue
-        lines.append(f"{p.label[:40]:40s} {row['runs']:5d} {abs(row['mean_eps']):10.4g} ± {row['se_mean_eps']:<8.2g} "
+        lines.append(f"{_short(p.label, 40):40s} {row['runs']:5d} {abs(row['mean_eps']):10.4g} ± {row['se_mean_eps']:<8.2g} "
                      f"{row['var_eps']:10.4g} ± {row['se_var_eps']:<8.2g} {row['norm2']:10.4g} ± "
                      f"{row['se_norm2']:<8.2g} {row['norm2_measured']:10.4g}")
     k = max((row["trial"] for row in last.values()), default=0)
     lines.append(f"(trial k = {k}; eps = z_d - z, the controlled error, at the evaluation time; e = r - y, the "
                  "measured one; ± one Monte-Carlo standard error)")
     return "\n".join(lines)
+
+
+def _short(label: str, width: int) -> str:
+    """``label`` in ``width`` characters: a longer one keeps its end, where grid labels differ
+    (``...mech.parameters.J_m=0.05``, not two rows reading ``plant.system.components.mech.para``)."""
+    return label if len(label) <= width else "..." + label[len(label) - width + 3:]
 
 
 def _write_outputs(folder, stats: list[dict], points: list[Point], recipe, outputs) -> None:

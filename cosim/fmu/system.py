@@ -92,7 +92,7 @@ class SystemPlant(TrialClock):
             twice = next(n for n in names if names.count(n) > 1)
             raise PlantError(f"{self.label}: two components are named '{twice}'")
         by_comp: dict[str, dict] = {c.name: {} for c in spec.components}
-        for key, value in (parameters or {}).items():
+        for key, value in flat_parameters(parameters or {}).items():
             comp, var = self._split(key, "parameter")
             by_comp[comp][var] = value
         unit_by: dict[str, dict] = {c.name: {} for c in spec.components}
@@ -339,7 +339,7 @@ class SystemPlant(TrialClock):
     def set_parameters(self, values: Mapping[str, object]) -> None:
         """Set ``component.parameter`` values; they take effect from the next trial on."""
         grouped: dict[str, dict] = {}
-        for key, value in values.items():
+        for key, value in flat_parameters(values).items():
             comp, var = self._split(key, "parameter")
             grouped.setdefault(comp, {})[var] = value
         for comp, vals in grouped.items():
@@ -506,6 +506,19 @@ class SystemPlant(TrialClock):
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def flat_parameters(values: Mapping[str, object]) -> dict:
+    """A system's parameters by ``component.parameter``: a table per component (``{mech = {J_m =
+    0.05}}``, what TOML makes of ``mech.J_m = 0.05`` and a sweep of ``plant.parameters.mech.J_m``)
+    is the same as its flat keys (``{"mech.J_m" = 0.05}``)."""
+    out = {}
+    for key, value in values.items():
+        if isinstance(value, Mapping):
+            out.update({f"{key}.{k}": v for k, v in value.items()})
+        else:
+            out[key] = value
+    return out
 
 
 def _a(vtype: str) -> str:
