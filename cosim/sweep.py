@@ -145,6 +145,10 @@ def run_shipped_chunk(recipe_raw: dict, recipe_path: str, point: Point, runs: li
     if "plant.fmu" in local and "fmi_version" in raw.get("plant", {}):
         raw = copy.deepcopy(raw)
         raw["plant"].pop("fmi_version")      # the shipped file is the build the sweep chose
+    if any(key.startswith("plant.system.") for key in local):
+        from .fmu.system import use_shipped
+
+        raw = use_shipped(raw, local)
     return run_chunk(raw, recipe_path, shipped, runs, trials, eval_time)
 
 
@@ -166,16 +170,23 @@ def _materialise(sha: str, name: str, data: bytes) -> Path:
 
 def _shipment(point_recipes) -> dict[int, dict[str, Path]]:
     """Per point, the files a worker elsewhere needs, by recipe key: the FMU (built here for a bundled
-    plant) and every file the recipe names under a plain dotted key (a CSV reference, say)."""
+    plant), or a system's file or component FMUs (cosim.fmu.system.shipment), and every file the
+    recipe names under a plain dotted key (a CSV reference, say)."""
     from .folders import named_files
 
     out = {}
     for index, recipe in enumerate(point_recipes):
-        files = {"plant.fmu": _fmu_file(recipe)} if recipe.plant.system is None else {}
+        files = {}
         for key in named_files(recipe.raw, recipe.base):
             if "[" not in key:
                 value = _dotted(recipe.raw, key)
                 files[key] = Path(value) if Path(value).is_absolute() else recipe.base / value
+        if recipe.plant.system is None:
+            files["plant.fmu"] = _fmu_file(recipe)
+        else:
+            from .fmu.system import shipment
+
+            files |= shipment(recipe)
         out[index] = files
     return out
 

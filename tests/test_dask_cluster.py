@@ -147,3 +147,81 @@ def test_a_worker_killed_mid_sweep_changes_nothing(cluster, tmp_path):
     assert done == 3 * 8                        # 3 points x 60 runs in chunks of 8: every chunk, once
     assert at_kill <= done - 4, f"the sweep was almost done ({at_kill} of {done} chunks) when the worker died"
     assert (tmp_path / "cluster" / "stats.csv").read_bytes() == (tmp_path / "local" / "stats.csv").read_bytes()
+
+
+SYSTEM = """[run]
+trials = 2
+seed = 5
+[plant]
+{system}
+ilc_input = ["a.u"]
+measured = ["b.y"]
+controlled = ["b.y"]
+ilc_enters = "input"
+step = 0.1
+[reference]
+samples = 101
+kind = "point_to_point"
+positions = [0.0, 1.0, 0.0]
+[learner]
+kind = "heuristic"
+[disturbance]
+load = {{ variance = 1e-4 }}
+measurement = {{ variance = 1e-4 }}
+[log]
+rerun = false
+plot = false
+[sweep]
+runs = 4
+grid = {{ "learner.kappa" = [0.5, 1.0] }}
+"""
+
+INLINE = """[plant.system]
+connections = ["a.y -> b.u"]
+[plant.system.components.a]
+fmu = "lti"
+fmi_version = 2
+parameters = {{ "num[0]" = 0.5, "num[1]" = 0.1, "den[1]" = -0.8 }}
+[plant.system.components.b]
+fmu = "{b}"
+"""
+
+
+def test_a_systems_component_fmus_and_its_ssd_are_shipped_to_the_workers(cluster, tmp_path):
+    """An inline system (a bundled component and one given as a .fmu in a temp folder) and the same
+    system as a bare .ssd with its FMUs beside it: each worker receives what it needs as bytes (the
+    component FMUs; the .ssd packed into an .ssp with them), builds nothing, and the cluster's
+    statistics are byte-identical to the local sweep's."""
+    import zipfile
+
+    from cosim.fmu.ssp import system_from_table, write_ssp
+
+    vendor = tmp_path / "vendor" / "b.fmu"
+    vendor.parent.mkdir()
+    shutil.copy(build_fmu("lti", 2).path, vendor)
+    with open(vendor, "ab") as f:          # other bytes than the bundled build's: its own SHA-256, a file of its own
+        f.write(b"\0")
+    inline = tmp_path / "inline.toml"
+    inline.write_text(SYSTEM.format(system="") + INLINE.format(b=vendor))
+    spec = system_from_table(load_recipe(inline).plant.system, "[plant.system]", tmp_path)
+    write_ssp(tmp_path / "series.ssp", spec)
+    with zipfile.ZipFile(tmp_path / "series.ssp") as z:
+        z.extractall(tmp_path / "ssd")
+    ssd = tmp_path / "ssd.toml"
+    ssd.write_text(SYSTEM.format(system='system = "ssd/SystemStructure.ssd"'))
+    for name, path in (("inline", inline), ("ssd", ssd)):
+        recipe = load_recipe(path)
+        local = run_sweep(recipe, output=tmp_path / f"{name}-local", chunk=2)
+        remote = run_sweep(recipe, output=tmp_path / f"{name}-cluster", scheduler=cluster.address, chunk=2)
+        assert not local.failures and not remote.failures, (local.failures, remote.failures)
+        assert len(local.stats) == 2 * 2
+        assert (tmp_path / f"{name}-cluster" / "stats.csv").read_bytes() == \
+            (tmp_path / f"{name}-local" / "stats.csv").read_bytes()
+    caches = [tmp_path / f"cache-w{i}" for i in range(2)]
+    received = {p.name: sha256_file(p) for c in caches for p in (c / "shipped").glob("*/*")}
+    assert received.get("b.fmu") == sha256_file(vendor)
+    assert received.get(build_fmu("lti", 2).path.name) == sha256_file(build_fmu("lti", 2).path)
+    with zipfile.ZipFile(next(p for c in caches for p in (c / "shipped").glob("*/SystemStructure.ssp"))) as z:
+        assert sorted(z.namelist()) == ["SystemStructure.ssd", "resources/a.fmu", "resources/b.fmu"]
+        assert z.read("resources/b.fmu") == vendor.read_bytes()
+    assert not any((c / "fmus").exists() for c in caches)        # nothing was built on a worker

@@ -353,6 +353,38 @@ def read_ssd(path: Path, where: str, resources: Path, source: str) -> SystemSpec
                       outputs=tuple(outputs), step=step, source=source)
 
 
+def pack_ssd(path: Path, where: str) -> bytes:
+    """A bare ``.ssd`` file and the component FMUs beside it as the bytes of one ``.ssp`` archive
+    (``SystemStructure.ssd`` and every ``source`` at its path relative to the ``.ssd``), for a worker
+    that shares no file system with the sweep.  The archive's bytes depend on the files' alone (fixed
+    member dates), so the same system gives the same archive.  A source outside the ``.ssd``'s folder
+    is a one-line RecipeError (an archive cannot hold it at that path)."""
+    try:
+        root = ET.parse(path).getroot()
+    except (OSError, ET.ParseError) as exc:
+        raise RecipeError(f"{where}: cannot read {path}: {exc}") from None
+    members = {}
+    for c in root.iter(f"{{{_SSD}}}Component"):
+        src = c.get("source") or ""
+        if src.startswith("cosim:"):
+            continue
+        if Path(src).is_absolute() or ".." in Path(src).parts:
+            raise RecipeError(f"{where}: component '{c.get('name')}' source '{src}' is outside the folder of "
+                              f"{path.name}; to ship the system to a cluster give sources relative to it, or an .ssp")
+        file = path.parent / src
+        if not file.is_file():
+            raise RecipeError(f"{where}: component '{c.get('name')}': no FMU '{src}' beside {path.name}")
+        members[Path(src).as_posix()] = file
+    import io
+
+    sink = io.BytesIO()
+    with zipfile.ZipFile(sink, "w", zipfile.ZIP_DEFLATED) as z:
+        for name, file in [("SystemStructure.ssd", path), *sorted(members.items())]:
+            z.writestr(zipfile.ZipInfo(name, date_time=(1980, 1, 1, 0, 0, 0)), file.read_bytes(),
+                       compress_type=zipfile.ZIP_DEFLATED)
+    return sink.getvalue()
+
+
 # --- writing (tests and examples: a system as an .ssp another importer reads) ---------------------------
 
 

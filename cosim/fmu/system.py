@@ -608,3 +608,45 @@ def component_files(recipe) -> dict[str, Path]:
             files[c.name] = fmu_build.build_fmu(c.fmu, c.fmi_version or 2).path
     return files
 
+
+def shipment(recipe) -> dict[str, Path]:
+    """The files a worker on another host needs to open the recipe's system, by the recipe key each
+    stands for (cosim.sweep ships them and points that key at the received copy): an ``.ssp`` as it
+    is; a bare ``.ssd`` packed with the FMUs beside it into an ``.ssp`` (cosim.fmu.ssp.pack_ssd,
+    written once in the cosim cache); for an inline table every component's FMU, a bundled one as
+    built here, so the worker runs the sweep's build and builds nothing."""
+    from . import build as fmu_build
+    from ..folders import sha256_bytes, write_atomic
+    from .ssp import pack_ssd
+
+    raw = recipe.plant.system
+    key = "plant.system" if isinstance(raw, str) else "plant.system.file" if "file" in raw else None
+    if key is None:
+        return {f"plant.system.components.{name}.fmu": file for name, file in component_files(recipe).items()}
+    file = system_file(recipe)
+    if file.suffix.lower() != ".ssd":
+        return {key: file}
+    data = pack_ssd(file, f"{recipe.path}: [plant] system")
+    packed = fmu_build.cache_root() / "packed" / sha256_bytes(data) / f"{file.stem}.ssp"
+    if not packed.is_file():
+        packed.parent.mkdir(parents=True, exist_ok=True)
+        write_atomic(packed, data)
+    return {key: packed}
+
+
+def use_shipped(raw: dict, keys) -> dict:
+    """The recipe table ``raw`` for shipped component FMUs (keys ``plant.system.components.<name>.fmu``):
+    their ``fmi_version`` removed, since the shipped file is the build the sweep chose (a .fmu path
+    takes none).  ``raw`` itself is not changed."""
+    import copy
+
+    names = [k.split(".")[3] for k in keys if k.startswith("plant.system.components.") and k.endswith(".fmu")]
+    components = raw.get("plant", {}).get("system", {})
+    components = components.get("components", {}) if isinstance(components, dict) else {}
+    if not any("fmi_version" in components.get(n, {}) for n in names):
+        return raw
+    raw = copy.deepcopy(raw)
+    for n in names:
+        raw["plant"]["system"]["components"].get(n, {}).pop("fmi_version", None)
+    return raw
+
