@@ -243,7 +243,10 @@ def analyze_recipe(recipe, n_freq: int = 4096) -> dict:
                      "samples", f"{recipe.path}: [reference]")
         base = np.tile(operating_input(recipe, r), (n, 1))
         zero_ilc = r if recipe.plant.ilc_enters == "reference" else np.zeros_like(r)
-        e_bar = r - plant.run_trial(zero_ilc).measured
+        e_bar = r - plant.run_trial(zero_ilc).measured    # a system on a connection takes r at its inputs (prepare)
+        feed = getattr(plant, "use_reference", None)
+        if feed is not None:   # identified around the held start, as prepare's [model] experiments and r(0) are
+            feed(np.repeat(r[:1], n, axis=0))
         report = {"recipe": str(recipe.path), "plant": plant.label, "learner": recipe.learner.kind, "samples": n,
                   "channels": [], "predicted_variance": predicted_variance(learner, recipe.disturbance, plant.step)}
         if recipe.learner.kind in JACOBIAN_LEARNERS:

@@ -12,7 +12,10 @@ The files
 ``next_input.{csv,parquet}``
     One row per sample: ``trial`` (the trial number k the input is for), ``time`` (s) and, per
     ILC input of the recipe's ``[plant]``, a column named as the FMU variable holding what to
-    apply to the machine's input: ``r + u_k`` when ``ilc_enters = "reference"``, else ``u_k``.
+    apply to the machine's input: ``r + u_k`` when ``ilc_enters = "reference"``, else ``u_k``.  For a
+    system with ``ilc_enters = "connection"``, ``u_k`` is what to add onto the connection its column
+    names, and a further column per system input (``[plant.system] inputs``) holds the reference
+    ``r`` that input takes, as in ``cosim run``.
     The CSV's numbers are written with 17 significant digits, so they read back bit for bit.
 measured ``FILE`` (``.csv`` or ``.parquet``)
     One row per sample (N rows, the recipe's trial length), a column per measured output and per
@@ -88,7 +91,12 @@ def _next_input_files(k: int, t: np.ndarray, names: list[str], values: np.ndarra
 
 
 def _write_next(folder, k: int, prepared, recipe, u: np.ndarray) -> None:
-    parquet, csv = _next_input_files(k, prepared.time, list(prepared.plant.input_names), _offset(recipe, prepared) + u)
+    names, values = list(prepared.plant.input_names), _offset(recipe, prepared) + u
+    feeds = list(getattr(prepared.plant, "reference_names", None) or []) if recipe.plant.ilc_enters == "connection" \
+        else []
+    if feeds:     # a system whose ILC signal rides on connections: its inputs take the reference, as in cosim run
+        names, values = names + feeds, np.hstack([values, prepared.reference])
+    parquet, csv = _next_input_files(k, prepared.time, names, values)
     folder.write(NEXT_PARQUET, parquet, save=False)
     folder.write(NEXT_CSV, csv)
 
