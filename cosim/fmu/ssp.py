@@ -25,14 +25,17 @@ The inline table::
                                       # for an FMU whose modelDescription declares no dependencies)
 
 ``[plant] system = "file.ssp"`` (or ``.ssd``) reads the same from SSP: ``ssd:Component``
-elements (``source`` a ``.fmu`` inside the archive, or beside the ``.ssd``), their inline
-``ssv:ParameterSet`` bindings (Real, Integer, Boolean), ``ssd:Connection`` elements (a connection from a system input
-connector makes that component input a system input; one to a system output connector makes the
-component output a system output) and the system's ``ssd:SimulationInformation/ssd:FixedStepMaster
+elements (``source`` a ``.fmu`` inside the archive, or beside the ``.ssd``), their parameter bindings
+(an ``ssv:ParameterSet`` of Real, Integer and Boolean values, inline or in a ``.ssv`` file its
+``source`` names; a ``prefix``; an ``ssd:ParameterMapping`` that renames, inline or in a ``.ssm``
+file; the system's own bindings of ``component.parameter``, which take precedence),
+``ssd:Connection`` elements (a connection from a system input connector makes that component input
+a system input; one to a system output connector makes the component output a system output) and the system's ``ssd:SimulationInformation/ssd:FixedStepMaster
 stepSize`` (SSP 1.1; the step can always be given as ``[plant] step``).  A component ``source =
 "cosim:two_mass"`` names a bundled plant (cosim's own convention, built on first use).  ``system = {
 file = "x.ssp", master = "jacobi" }`` gives a file with options.  Connections with a transformation
-and nested systems are refused (one line), not approximated.
+and nested systems are refused (one line), not approximated; so are a mapping entry with a
+transformation and a parameter source that is not a file in the system's folder.
 """
 
 from __future__ import annotations
@@ -277,6 +280,77 @@ def _parameter_value(p: ET.Element, where: str):
     raise RecipeError(f"{where}: parameter '{p.get('name')}': cosim reads Real, Integer and Boolean parameters only")
 
 
+_SSM = "http://ssp-standard.org/SSP1/SystemStructureParameterMapping"
+_SET = "application/x-ssp-parameter-set"
+_MAP = "application/x-ssp-parameter-mapping"
+
+
+def _referenced(element: ET.Element, what: str, kind: str, where: str, folder: Path) -> ET.Element:
+    """The root element of the file an ssd:ParameterBinding or ssd:ParameterMapping names in its
+    ``source`` (relative to the .ssd; inside an .ssp, a member of the archive), checked to be ``kind``."""
+    src = element.get("source")
+    if element.get("sourceBase", "SSD") != "SSD":
+        raise RecipeError(f"{where}: {what} '{src}' has sourceBase='{element.get('sourceBase')}'; cosim reads "
+                          "sources relative to the .ssd only (expected sourceBase='SSD')")
+    if re.match(r"^[A-Za-z][A-Za-z0-9+.-]*:", src):
+        raise RecipeError(f"{where}: {what} '{src}' is a URI with a scheme; cosim reads files in the system's "
+                          "resources only (expected a relative path such as resources/x.ssv)")
+    if Path(src).is_absolute() or ".." in Path(src).parts:
+        raise RecipeError(f"{where}: {what} '{src}' is outside the system's folder (expected a path relative to "
+                          "the .ssd, without '..')")
+    file = folder / src
+    if not file.is_file():
+        raise RecipeError(f"{where}: {what} '{src}': no such file beside the .ssd or in the archive")
+    try:
+        root = ET.parse(file).getroot()
+    except ET.ParseError as exc:
+        raise RecipeError(f"{where}: {what} '{src}': not a well-formed XML file: {exc}") from None
+    if root.tag != kind:
+        raise RecipeError(f"{where}: {what} '{src}': expected a {kind.split('}')[1]} root element but was "
+                          f"{root.tag!r}")
+    return root
+
+
+def _bindings(element: ET.Element, where: str, folder: Path) -> dict:
+    """The parameter values of an element's ssd:ParameterBindings, in order (a later binding's value
+    wins): each an ssv:ParameterSet inline or in a ``.ssv`` file (``source``), its names with the
+    binding's ``prefix`` prepended and renamed by its ssd:ParameterMapping (inline or a ``.ssm`` file;
+    entries without a transformation only)."""
+    params = {}
+    for binding in element.findall("ssd:ParameterBindings/ssd:ParameterBinding", NS):
+        if binding.get("type", _SET) != _SET:
+            raise RecipeError(f"{where}: a parameter binding of type '{binding.get('type')}'; cosim reads "
+                              f"SSP parameter sets ({_SET}) only")
+        if binding.get("source"):
+            pset = _referenced(binding, "parameter set", f"{{{_SSV}}}ParameterSet", where, folder)
+            label = f"{where}: parameter set '{binding.get('source')}'"
+        else:
+            pset = binding.find("ssd:ParameterValues/ssv:ParameterSet", NS)
+            label = where
+            if pset is None:
+                continue
+        names = {}
+        mapping = binding.find("ssd:ParameterMapping", NS)
+        if mapping is not None:
+            if mapping.get("type", _MAP) != _MAP:
+                raise RecipeError(f"{where}: a parameter mapping of type '{mapping.get('type')}'; cosim reads SSP "
+                                  f"parameter mappings ({_MAP}) only")
+            root = _referenced(mapping, "parameter mapping", f"{{{_SSM}}}ParameterMapping", where, folder) \
+                if mapping.get("source") else mapping.find(f"{{{_SSM}}}ParameterMapping")
+            for entry in [] if root is None else root.findall(f"{{{_SSM}}}MappingEntry"):
+                moved = [child for child in entry if not child.tag.endswith("}Annotations")]
+                if moved:
+                    raise RecipeError(f"{where}: parameter mapping entry {entry.get('source')} -> "
+                                      f"{entry.get('target')} has a {moved[0].tag.split('}')[-1]}; cosim maps names "
+                                      "only and never changes a value")
+                names[entry.get("source")] = entry.get("target")
+        prefix = binding.get("prefix", "")
+        for p in pset.findall("ssv:Parameters/ssv:Parameter", NS):
+            name = prefix + p.get("name")
+            params[names.get(name, name)] = _parameter_value(p, label)
+    return params
+
+
 def read_ssd(path: Path, where: str, resources: Path, source: str) -> SystemSpec:
     """Read ``SystemStructure.ssd`` (SSP 1.0); ``resources`` is the folder component sources are relative to."""
     try:
@@ -309,15 +383,7 @@ def read_ssd(path: Path, where: str, resources: Path, source: str) -> SystemSpec
             fmu = fmu.removeprefix("cosim:")
         elif not Path(fmu).is_file():
             raise RecipeError(f"{where}: component '{name}': no FMU '{src}' in the system's resources")
-        for binding in c.findall("ssd:ParameterBindings/ssd:ParameterBinding", NS):
-            if binding.get("source") or binding.find("ssd:ParameterMapping", NS) is not None:
-                raise RecipeError(f"{where}: component '{name}': a parameter binding from a file (source="
-                                  f"{binding.get('source')!r}) or with a parameter mapping, which cosim does not read "
-                                  "yet (expected inline ssv:ParameterSet values)")
-        params = {}
-        for p in c.findall("ssd:ParameterBindings/ssd:ParameterBinding/ssd:ParameterValues/ssv:ParameterSet/"
-                           "ssv:Parameters/ssv:Parameter", NS):
-            params[p.get("name")] = _parameter_value(p, f"{where}: component '{name}'")
+        params = _bindings(c, f"{where}: component '{name}'", path.parent)
         step = None
         master = c.find("ssd:SimulationInformation/ssd:FixedStepMaster", NS)
         if master is not None and master.get("stepSize"):
@@ -325,6 +391,15 @@ def read_ssd(path: Path, where: str, resources: Path, source: str) -> SystemSpec
         components.append(ComponentSpec(name=name, fmu=fmu, parameters=params, step=step))
     if not components:
         raise RecipeError(f"{where}: the system has no ssd:Component")
+    # the system's own bindings name component.parameter and take precedence over the components' (SSP 1.0)
+    by_name = {c.name: c for c in components}
+    for key, value in _bindings(system, f"{where}: system '{system.get('name')}'", path.parent).items():
+        comp, _, var = key.partition(".")
+        if comp not in by_name or not var:
+            raise RecipeError(f"{where}: system '{system.get('name')}': parameter '{key}': expected "
+                              f"'component.parameter' naming one of the components {', '.join(by_name)}"
+                              f"{did_you_mean(comp, by_name)}")
+        by_name[comp].parameters[var] = value
     system_inputs = {c.get("name") for c in system.findall("ssd:Connectors/ssd:Connector", NS)
                      if c.get("kind") in ("input", "parameter")}
     connections, inputs, outputs = [], [], []
