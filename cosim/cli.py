@@ -23,22 +23,25 @@ def _fmus_build(args) -> int:
     for name in names:
         fmu_build.check_plant_name(name)
     versions = [args.fmi] if args.fmi else list(fmu_build.FMI_VERSIONS)
+    width = max(map(len, names))
     for name in names:
         for version in versions:
             result = fmu_build.build_fmu(name, version, force=args.force)
             state = "built" if result.compiled else "up to date"
-            print(f"{name:12s} FMI {version}.0  {state:10s} {result.path}")
+            print(f"{name:{width}s} FMI {version}.0  {state:10s} {result.path}")
     return 0
 
 
 def _fmus_list(args) -> int:
     from .fmu import build as fmu_build
 
-    print(f"{'plant':12s} {'FMI':8s} {'FMI 2.0':10s} {'FMI 3.0':10s} description")
-    for name in fmu_build.bundled_plants():
+    names = fmu_build.bundled_plants()
+    width = max(len("plant"), *map(len, names))      # the name column as wide as the longest name
+    print(f"{'plant':{width}s} {'FMI':8s} {'FMI 2.0':10s} {'FMI 3.0':10s} description")
+    for name in names:
         table = fmu_build.load_table(name)
         states = [fmu_build.build_status(name, v) for v in fmu_build.FMI_VERSIONS]
-        print(f"{name:12s} {'2.0 3.0':8s} {states[0]:10s} {states[1]:10s} {table.description}")
+        print(f"{name:{width}s} {'2.0 3.0':8s} {states[0]:10s} {states[1]:10s} {table.description}")
     return 0
 
 

@@ -107,3 +107,22 @@ def test_compile_error_is_one_line_naming_the_plant(tmp_path, monkeypatch):
 def test_unknown_plant_name_suggests_the_close_one():
     with pytest.raises(BuildError, match=r"unknown bundled plant 'two_mas' \(did you mean 'two_mass'\?\)"):
         fmu_build.build_fmu("two_mas")
+
+
+def test_the_listing_columns_line_up_for_names_longer_than_twelve(tmp_path):
+    """Every row's state starts under its header, however long the longest plant name
+    (two_mass_controller has 19 characters), in `fmus list` and in `fmus build`."""
+    env = {"COSIM_CACHE_DIR": str(tmp_path)}
+    assert max(map(len, PLANTS)) > 12
+    header, *rows = _cosim("fmus", "list", env=env).stdout.splitlines()
+    at = {column: header.index(column) for column in ("FMI ", "FMI 2.0", "FMI 3.0", "description")}
+    assert header.index("FMI ") == max(map(len, PLANTS)) + 1
+    assert [row[:at["FMI "]].rstrip() for row in rows] == PLANTS
+    for row in rows:
+        assert row[at["FMI "]:at["FMI 2.0"]] == "2.0 3.0  "
+        assert row[at["FMI 2.0"]:at["FMI 3.0"]] == f"{'not built':10s} " and row[at["FMI 2.0"] - 1] == " "
+        assert row[at["description"] - 1] == " " and row[at["description"]] != " "
+    built = _cosim("fmus", "build", "lti", "two_mass_controller", "--fmi", "2", env=env)
+    assert built.returncode == 0, built.stderr
+    lines = built.stdout.splitlines()
+    assert [line.index(" FMI 2.0") for line in lines] == [len("two_mass_controller")] * 2
