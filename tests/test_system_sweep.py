@@ -126,3 +126,35 @@ def test_a_system_file_sweeps_its_components_parameter_as_plant_parameters(tmp_p
     assert not result.failures
     for i, j in enumerate(J_M):
         assert_same(per_point(result, i), plain[j])
+
+
+def test_a_bare_ssd_packs_into_an_ssp_that_runs_the_same_and_a_source_outside_it_is_refused(tmp_path):
+    """What a cluster worker receives for an .ssd (cosim.fmu.ssp.pack_ssd): the same bytes each time,
+    the same trial as the .ssd beside its FMUs; a source outside the .ssd's folder is one line."""
+    import zipfile
+
+    from cosim.errors import RecipeError
+    from cosim.fmu.ssp import pack_ssd, read_system_file, system_from_table, write_ssp
+    from cosim.fmu.system import SystemPlant
+
+    spec = system_from_table(load_recipe(RECIPES / "two_mass_split.toml").plant.system, "[plant.system]", RECIPES)
+    with zipfile.ZipFile(write_ssp(tmp_path / "split.ssp", spec)) as z:
+        z.extractall(tmp_path / "ssd")
+    ssd = tmp_path / "ssd" / "SystemStructure.ssd"
+    data = pack_ssd(ssd, "[plant] system")
+    assert pack_ssd(ssd, "[plant] system") == data
+    (tmp_path / "packed.ssp").write_bytes(data)
+    u = np.sin(np.linspace(0.0, 3.0, 300))
+    trials = []
+    for path in (ssd, tmp_path / "packed.ssp"):
+        with SystemPlant(read_system_file(str(path), tmp_path, "[plant] system"), inputs=["ctrl.r"],
+                         measured=["mech.motor_angle"], controlled=["mech.arm_angle"], isolate="never") as plant:
+            trials.append(plant.run_trial(u).outputs)
+    assert np.max(np.abs(trials[0]["mech.arm_angle"])) > 0.1
+    for name in trials[0]:
+        assert np.array_equal(trials[0][name], trials[1][name]), name
+    (tmp_path / "ssd" / "resources" / "mech.fmu").rename(tmp_path / "mech.fmu")
+    ssd.write_text(ssd.read_text().replace('source="resources/mech.fmu"', 'source="../mech.fmu"'))
+    with pytest.raises(RecipeError, match=r"^\[plant\] system: component 'mech' source '\.\./mech\.fmu' is outside "
+                                          r"the folder of SystemStructure\.ssd; to ship the system to a cluster"):
+        pack_ssd(ssd, "[plant] system")
