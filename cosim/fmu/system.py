@@ -92,7 +92,7 @@ class SystemPlant(TrialClock):
             twice = next(n for n in names if names.count(n) > 1)
             raise PlantError(f"{self.label}: two components are named '{twice}'")
         by_comp: dict[str, dict] = {c.name: {} for c in spec.components}
-        for key, value in (parameters or {}).items():
+        for key, value in flat_parameters(parameters or {}).items():
             comp, var = self._split(key, "parameter")
             by_comp[comp][var] = value
         unit_by: dict[str, dict] = {c.name: {} for c in spec.components}
@@ -339,7 +339,7 @@ class SystemPlant(TrialClock):
     def set_parameters(self, values: Mapping[str, object]) -> None:
         """Set ``component.parameter`` values; they take effect from the next trial on."""
         grouped: dict[str, dict] = {}
-        for key, value in values.items():
+        for key, value in flat_parameters(values).items():
             comp, var = self._split(key, "parameter")
             grouped.setdefault(comp, {})[var] = value
         for comp, vals in grouped.items():
@@ -508,6 +508,19 @@ class SystemPlant(TrialClock):
         self.close()
 
 
+def flat_parameters(values: Mapping[str, object]) -> dict:
+    """A system's parameters by ``component.parameter``: a table per component (``{mech = {J_m =
+    0.05}}``, what TOML makes of ``mech.J_m = 0.05`` and a sweep of ``plant.parameters.mech.J_m``)
+    is the same as its flat keys (``{"mech.J_m" = 0.05}``)."""
+    out = {}
+    for key, value in values.items():
+        if isinstance(value, Mapping):
+            out.update({f"{key}.{k}": v for k, v in value.items()})
+        else:
+            out[key] = value
+    return out
+
+
 def _a(vtype: str) -> str:
     return f"an {vtype}" if vtype[0] in "AEIOU" else f"a {vtype}"
 
@@ -594,4 +607,46 @@ def component_files(recipe) -> dict[str, Path]:
             fmu_build.check_plant_name(c.fmu)
             files[c.name] = fmu_build.build_fmu(c.fmu, c.fmi_version or 2).path
     return files
+
+
+def shipment(recipe) -> dict[str, Path]:
+    """The files a worker on another host needs to open the recipe's system, by the recipe key each
+    stands for (cosim.sweep ships them and points that key at the received copy): an ``.ssp`` as it
+    is; a bare ``.ssd`` packed with the FMUs beside it into an ``.ssp`` (cosim.fmu.ssp.pack_ssd,
+    written once in the cosim cache); for an inline table every component's FMU, a bundled one as
+    built here, so the worker runs the sweep's build and builds nothing."""
+    from . import build as fmu_build
+    from ..folders import sha256_bytes, write_atomic
+    from .ssp import pack_ssd
+
+    raw = recipe.plant.system
+    key = "plant.system" if isinstance(raw, str) else "plant.system.file" if "file" in raw else None
+    if key is None:
+        return {f"plant.system.components.{name}.fmu": file for name, file in component_files(recipe).items()}
+    file = system_file(recipe)
+    if file.suffix.lower() != ".ssd":
+        return {key: file}
+    data = pack_ssd(file, f"{recipe.path}: [plant] system")
+    packed = fmu_build.cache_root() / "packed" / sha256_bytes(data) / f"{file.stem}.ssp"
+    if not packed.is_file():
+        packed.parent.mkdir(parents=True, exist_ok=True)
+        write_atomic(packed, data)
+    return {key: packed}
+
+
+def use_shipped(raw: dict, keys) -> dict:
+    """The recipe table ``raw`` for shipped component FMUs (keys ``plant.system.components.<name>.fmu``):
+    their ``fmi_version`` removed, since the shipped file is the build the sweep chose (a .fmu path
+    takes none).  ``raw`` itself is not changed."""
+    import copy
+
+    names = [k.split(".")[3] for k in keys if k.startswith("plant.system.components.") and k.endswith(".fmu")]
+    components = raw.get("plant", {}).get("system", {})
+    components = components.get("components", {}) if isinstance(components, dict) else {}
+    if not any("fmi_version" in components.get(n, {}) for n in names):
+        return raw
+    raw = copy.deepcopy(raw)
+    for n in names:
+        raw["plant"]["system"]["components"].get(n, {}).pop("fmi_version", None)
+    return raw
 
