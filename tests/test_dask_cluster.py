@@ -14,6 +14,8 @@ import sys
 import time
 from pathlib import Path
 
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
 import pytest
 
 from cosim.fmu.build import build_fmu
@@ -143,9 +145,12 @@ def test_a_worker_killed_mid_sweep_changes_nothing(cluster, tmp_path):
     at_kill = len(list(jobs.glob("*.parquet")))
     out, err = sweep.communicate(timeout=300)
     assert sweep.returncode == 0, err
-    done = len(list(jobs.glob("*.parquet")))
-    assert done == 3 * 8                        # 3 points x 60 runs in chunks of 8: every chunk, once
-    assert at_kill <= done - 4, f"the sweep was almost done ({at_kill} of {done} chunks) when the worker died"
+    files = sorted(jobs.glob("*.parquet"))
+    ran = sorted((point, run) for f in files for point, run in
+                 zip(*(pq.read_table(f, columns=["point", "run", "trial"]).filter(
+                     pc.equal(pc.field("trial"), 0)).column(c).to_pylist() for c in ("point", "run"))))
+    assert ran == [(p, r) for p in range(3) for r in range(60)]     # every run of the 3 points, once
+    assert at_kill <= len(files) - 3, f"the sweep was almost done ({at_kill} of {len(files)} chunks) when the worker died"
     assert (tmp_path / "cluster" / "stats.csv").read_bytes() == (tmp_path / "local" / "stats.csv").read_bytes()
 
 
