@@ -34,6 +34,10 @@ def _declare(lib) -> None:
     fn._cosim_declared = True
 
 
+#: the reference of a system that takes none (its column count, 0, is the C loop's row stride)
+_NO_REFERENCE = np.zeros((1, 0))
+
+
 def _array(ctype, values):
     return (ctype * max(1, len(values)))(*values)
 
@@ -136,7 +140,7 @@ class NativeSystem:
         u = np.ascontiguousarray(u, dtype=np.float64)
         ref = np.ascontiguousarray(ref, dtype=np.float64)
         if ref.shape[1] == 0:
-            ref = np.zeros((n, 1))
+            ref = _NO_REFERENCE     # row n at ref + n * 0: one element serves every sample
         y = np.empty((n, self.width))
         values = np.zeros(max(1, self.width))
         for c, p in enumerate(plants):

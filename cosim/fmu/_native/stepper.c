@@ -279,19 +279,15 @@ void cosim_fnoilc_replay(const double *measured, size_t n_meas, int64_t n_sample
  *    a slower component's steps; frozen and buf are work space of n_values doubles.  Row n of y is
  *    values after sample n.  Status: the first FMI status > 1; *fail_comp, *fail_sample, *fail_call
  *    (0 set, 1 exitInit, 2 get, 3 doStep) say where. */
-static double sys_input(int64_t k, const int64_t *e_kind, const int64_t *e_a, const double *e_const,
-                        const int64_t *e_add0, const int64_t *e_addn, const int64_t *add_cols,
-                        const double *src, const double *urow, const double *rrow) {
-    double v;
-    switch (e_kind[k]) {
-        case 1: v = src[e_a[k]]; break;
-        case 2: v = urow[e_a[k]]; break;
-        case 3: v = rrow[e_a[k]]; break;
-        default: v = e_const[k];
-    }
-    for (int64_t i = e_add0[k]; i < e_add0[k] + e_addn[k]; i++) v = v + urow[add_cols[i]];
-    return v;
-}
+/* One op of a pass, resolved once per call: the component's FMI call and instance, its entries, and
+ * whether the entries allow the short path (a set with nothing added onto any entry; a get whose
+ * values land in consecutive slots, read straight into them). */
+typedef struct {
+    int set, fmi, exits, plain;
+    int64_t comp, first, count;
+    void *fn, *inst;
+    double *direct;     /* a get into consecutive slots: values + its first slot, else NULL */
+} sys_op;
 
 static int sys_set(int fmi, void *fn, void *c, const uint32_t *vr, size_t n, const double *v) {
     if (fmi == 2) return ((fmi2SetRealT)fn)(c, (const unsigned int *)vr, n, v);
@@ -301,6 +297,33 @@ static int sys_set(int fmi, void *fn, void *c, const uint32_t *vr, size_t n, con
 static int sys_get(int fmi, void *fn, void *c, const uint32_t *vr, size_t n, double *v) {
     if (fmi == 2) return ((fmi2GetRealT)fn)(c, (const unsigned int *)vr, n, v);
     return ((fmi3GetFloat64T)fn)(c, vr, n, v, n);
+}
+
+static void sys_resolve(const int64_t *table, int64_t n_ops, sys_op *out, const int64_t *fmi, void **set_fn,
+                        void **get_fn, void **inst, const int64_t *e_addn, const int64_t *g_slot, double *values) {
+    for (int64_t o = 0; o < n_ops; o++) {
+        const int64_t *op = table + 5 * o;
+        sys_op *r = out + o;
+        r->set = op[0] == 0;
+        r->comp = op[1];
+        r->first = op[2];
+        r->count = op[3];
+        r->exits = (int)op[4];
+        r->fmi = (int)fmi[op[1]];
+        r->fn = r->set ? set_fn[op[1]] : get_fn[op[1]];
+        r->inst = inst[op[1]];
+        r->plain = 1;
+        r->direct = NULL;
+        if (r->set) {
+            for (int64_t k = r->first; k < r->first + r->count; k++)
+                if (e_addn[k] != 0) r->plain = 0;
+        } else if (r->count > 0) {
+            int consecutive = 1;
+            for (int64_t k = 1; k < r->count; k++)
+                if (g_slot[r->first + k] != g_slot[r->first] + k) consecutive = 0;
+            if (consecutive) r->direct = values + g_slot[r->first];
+        }
+    }
 }
 
 #define SFAIL(comp, call) do { *fail_comp = (comp); *fail_sample = n; *fail_call = (call); return status; } while (0)
@@ -315,49 +338,82 @@ int cosim_system_run(int64_t n_comp, const int64_t *fmi, void **set_fn, void **g
                      double *y, int64_t n_samples, double t0, double h, int64_t n_begin, int64_t n_end,
                      int64_t *fail_comp, int64_t *fail_sample, int *fail_call) {
     int status;
+    int64_t n = n_begin;
     int64_t due[n_comp > 0 ? n_comp : 1];   /* n % factor[c], kept without a division per call */
-    for (int64_t c = 0; c < n_comp; c++) due[c] = n_begin % factor[c];
-    for (int64_t n = n_begin; n < n_end; n++) {
+    int64_t last[n_comp > 0 ? n_comp : 1];  /* the last sample after which component c steps */
+    for (int64_t c = 0; c < n_comp; c++) {
+        due[c] = n_begin % factor[c];
+        last[c] = n_samples - 1 - factor[c];
+    }
+    sys_op gs_ops[n_gs > 0 ? n_gs : 1], jac_ops[n_jac > 0 ? n_jac : 1];
+    sys_resolve(gs, n_gs, gs_ops, fmi, set_fn, get_fn, inst, e_addn, g_slot, values);
+    sys_resolve(jac, n_jac, jac_ops, fmi, set_fn, get_fn, inst, e_addn, g_slot, values);
+    /* a set entry's value is base[kind][index]: kind 0 a constant (its own entry), 1 a connection
+     * (values, or the frozen copy under Jacobi), 2 the ILC input row, 3 the reference row */
+    int64_t n_entries = 0;
+    for (int64_t o = 0; o < n_gs; o++)
+        if (gs_ops[o].set && gs_ops[o].first + gs_ops[o].count > n_entries) n_entries = gs_ops[o].first + gs_ops[o].count;
+    for (int64_t o = 0; o < n_jac; o++)
+        if (jac_ops[o].set && jac_ops[o].first + jac_ops[o].count > n_entries) n_entries = jac_ops[o].first + jac_ops[o].count;
+    int kind[n_entries > 0 ? n_entries : 1];
+    int64_t index[n_entries > 0 ? n_entries : 1];
+    for (int64_t k = 0; k < n_entries; k++) {
+        kind[k] = (int)e_kind[k];
+        index[k] = (kind[k] >= 1 && kind[k] <= 3) ? e_a[k] : k;
+        if (kind[k] < 0 || kind[k] > 3) kind[k] = 0;
+    }
+    for (; n < n_end; n++) {
         const double *urow = u + n * n_u, *rrow = r + n * n_r;
-        const int64_t *ops = (n == 0 || !jacobi) ? gs : jac;
-        int64_t n_ops = (n == 0 || !jacobi) ? n_gs : n_jac;
-        int phases = (n == 0 || !jacobi) ? 1 : 3;
+        int gauss = n == 0 || !jacobi;
+        const sys_op *ops = gauss ? gs_ops : jac_ops;
+        int64_t n_ops = gauss ? n_gs : n_jac;
+        int phases = gauss ? 1 : 3;
         for (int phase = 0; phase < phases; phase++) {
             /* Gauss-Seidel: one pass in order.  Jacobi: 0 gets (the exchange), 1 sets from the
              * values frozen after it, 2 gets (the record). */
             if (phases == 3 && phase == 1)
                 for (int64_t i = 0; i < n_values; i++) frozen[i] = values[i];
-            const double *src = phases == 3 ? frozen : values;
+            const double *base[4] = {e_const, phases == 3 ? frozen : values, urow, rrow};
             for (int64_t o = 0; o < n_ops; o++) {
-                const int64_t *op = ops + 5 * o;
-                int64_t c = op[1], first = op[2], count = op[3];
+                const sys_op *op = ops + o;
+                int64_t c = op->comp, first = op->first, count = op->count;
                 if (due[c] != 0 || count == 0) continue;
-                if (op[0] == 0) {
+                if (op->set) {
                     if (phases == 3 && phase != 1) continue;
-                    for (int64_t k = 0; k < count; k++)
-                        buf[k] = sys_input(first + k, e_kind, e_a, e_const, e_add0, e_addn, add_cols, src, urow, rrow);
-                    if ((status = sys_set((int)fmi[c], set_fn[c], inst[c], e_vr + first, (size_t)count, buf)) > 1)
+                    for (int64_t k = 0; k < count; k++) buf[k] = base[kind[first + k]][index[first + k]];
+                    if (!op->plain)
+                        for (int64_t k = 0; k < count; k++)
+                            for (int64_t i = e_add0[first + k]; i < e_add0[first + k] + e_addn[first + k]; i++)
+                                buf[k] += urow[add_cols[i]];
+                    if ((status = sys_set(op->fmi, op->fn, op->inst, e_vr + first, (size_t)count, buf)) > 1)
                         SFAIL(c, 0);
-                    if (n == 0 && op[4] && (status = ((fmiExitInitT)exit_fn[c])(inst[c])) > 1) SFAIL(c, 1);
+                    if (n == 0 && op->exits && (status = ((fmiExitInitT)exit_fn[c])(op->inst)) > 1) SFAIL(c, 1);
                 } else {
                     if (phases == 3 && phase == 1) continue;
-                    if ((status = sys_get((int)fmi[c], get_fn[c], inst[c], g_vr + first, (size_t)count, buf)) > 1)
-                        SFAIL(c, 2);
-                    for (int64_t k = 0; k < count; k++) values[g_slot[first + k]] = buf[k];
+                    if (op->direct) {
+                        if ((status = sys_get(op->fmi, op->fn, op->inst, g_vr + first, (size_t)count, op->direct)) > 1)
+                            SFAIL(c, 2);
+                    } else {
+                        if ((status = sys_get(op->fmi, op->fn, op->inst, g_vr + first, (size_t)count, buf)) > 1)
+                            SFAIL(c, 2);
+                        for (int64_t k = 0; k < count; k++) values[g_slot[first + k]] = buf[k];
+                    }
                 }
             }
         }
-        for (int64_t i = 0; i < n_values; i++) y[n * n_values + i] = values[i];
+        double *row = y + n * n_values;
+        for (int64_t i = 0; i < n_values; i++) row[i] = values[i];
+        double t = t0 + (double)n * h;
         for (int64_t c = 0; c < n_comp; c++) {
             int64_t active = due[c] == 0;
             due[c] = due[c] + 1 == factor[c] ? 0 : due[c] + 1;
-            if (!active || n + factor[c] > n_samples - 1) continue;
-            double t = t0 + (double)n * h, hc = (double)factor[c] * h;
+            if (!active || n > last[c]) continue;
+            double hc = (double)factor[c] * h;
             if (fmi[c] == 2) status = ((fmi2DoStepT)step_fn[c])(inst[c], t, hc, 1);
             else {
                 bool event = false, terminate = false, early = false;
-                double last = 0.0;
-                status = ((fmi3DoStepT)step_fn[c])(inst[c], t, hc, true, &event, &terminate, &early, &last);
+                double stopped = 0.0;
+                status = ((fmi3DoStepT)step_fn[c])(inst[c], t, hc, true, &event, &terminate, &early, &stopped);
             }
             if (status > 1) SFAIL(c, 3);
         }
