@@ -8,9 +8,11 @@ is the key ``plant.system.components.<component>.parameters.<name>`` of an inlin
 draws the same disturbance realizations (they are seeded from the recipe's seed, the run index,
 the trial and the channel only), so the points are compared on equal terms, as Butcher et al. did.
 
-Every finished chunk of runs is written at once to ``jobs/p<point>_r<first>-<last>.parquet`` (one
-row per run and trial), so an interrupted sweep keeps what it did and the next call with the same
-output folder only runs what is missing.  A run that fails (an exception, or a diverging ILC) is recorded and reported; the
+The runs go to the workers in chunks (consecutive runs of one point), sized as the sweep goes from
+the runs' measured duration (:class:`ChunkPlan`: about CHUNK_SECONDS each, smaller near the end so
+that no worker idles).  Every finished chunk is written at once to
+``jobs/p<point>_r<first>-<last>.parquet`` (one row per run and trial), so an interrupted sweep keeps
+what it did and the next call with the same output folder only runs what is missing.  A run that fails (an exception, or a diverging ILC) is recorded and reported; the
 sweep carries on.  The statistics per point and iteration — mean and variance of the controlled
 error at the evaluation time, and Butcher's 2-norm (31) ``(1/N sum_t E{eps_k(t)^2})^(1/2)``, each
 with its Monte-Carlo standard error — go to ``stats.csv``/``stats.parquet``, a table like
