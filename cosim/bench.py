@@ -620,6 +620,10 @@ def _libcosim_seconds(plant, u: np.ndarray, repeats: int) -> float | None:
     return best
 
 
+#: alternating rounds of the system's native loop and its components' C drivers
+ROUNDS = 5
+
+
 def bench_system(quick: bool, table: dict | None = None) -> list[str]:
     from .fmu.ssp import system_from_table
     from .fmu.system import SystemPlant
@@ -646,14 +650,20 @@ def bench_system(quick: bool, table: dict | None = None) -> list[str]:
         plant.master = "jacobi"
         t_jacobi = _best(lambda: plant.run_trial(u), repeats)
         plant.master, plant.blockwise, plant.native = "gauss-seidel", True, True
-        t_c = 0.0
+        inputs = {}
         for m in plant.members:   # each component's own trial, with the inputs the system gave it
-            comp = plant.components[m.name]
-            uc = np.column_stack([ref.outputs[f"{src.name}.{src.outputs[r[2]]}"] if r[0] == "out" else
-                                  (u if r[0] == "ilc" else np.full(n, r[1]))
-                                  for r in m.routes for src in [plant.members[r[1]] if r[0] == "out" else m]])
-            seconds, _ = _c_driver(comp, uc, repeats)
-            t_c += seconds
+            inputs[m.name] = np.column_stack([ref.outputs[f"{src.name}.{src.outputs[r[2]]}"] if r[0] == "out" else
+                                              (u if r[0] == "ilc" else np.full(n, r[1]))
+                                              for r in m.routes
+                                              for src in [plant.members[r[1]] if r[0] == "out" else m]])
+        # the native system and the C drivers in alternating rounds, each at its best: a busy second on
+        # a shared machine slows one round of each, not one side of the ratio
+        t_c = float("inf")
+        plant.blockwise = False
+        for _ in range(ROUNDS):
+            t_c = min(t_c, sum(_c_driver(plant.components[name], uc, repeats)[0] for name, uc in inputs.items()))
+            t_gs_c = min(t_gs_c, _best(lambda: plant.run_trial(u), repeats))
+        plant.blockwise = True
         t_lib = _libcosim_seconds(plant, u, repeats)
     us = lambda t: t / n * 1e6   # noqa: E731
     if blockwise:
