@@ -40,12 +40,16 @@ _INTP = ctypes.POINTER(ctypes.c_int)
 _VP = ctypes.c_void_p
 
 
+#: the compiler flags (part of a compiled file's content hash: other flags, another file)
+FLAGS = ("-std=c99", "-O2")
+
+
 def _compile(source: Path, target: Path, shared: bool, libs: tuple[str, ...] = ()) -> Path:
     """Compile one C file into ``target`` (content-addressed by the caller), atomically."""
     from .build import _locked, find_compiler, seal, sealed
 
     cc = find_compiler()
-    flags = ["-std=c99", "-O2", "-Wall"] + (["-fPIC", "-shared"] if shared else [])
+    flags = [*FLAGS, "-Wall"] + (["-fPIC", "-shared"] if shared else [])
     with _locked(target.parent / f".{target.stem}.lock"):
         if target.exists() and sealed(target):
             return target
@@ -71,7 +75,7 @@ def _artifact(stem: str, suffix: str, shared: bool, libs: tuple[str, ...] = ()) 
 
     source = SOURCE_DIR / f"{stem}.c"
     h = hashlib.sha256(source.read_bytes())
-    h.update(f"{find_compiler()}|{shared}|{libs}|{sys.platform}".encode())
+    h.update(f"{find_compiler()}|{FLAGS}|{shared}|{libs}|{sys.platform}".encode())
     target = cache_root() / "native" / f"{stem}-{h.hexdigest()[:16]}{suffix}"
     from .build import sealed
 
