@@ -57,8 +57,9 @@ class Frame:
         return self.left + fx * (self.right - self.left), self.bottom - fy * (self.bottom - self.top)
 
 
-def frame(series: list[Series], width: int, height: int) -> Frame:
-    """The frame a chart of ``series`` gets in a ``width`` x ``height`` PNG."""
+def frame(series: list[Series], width: int, height: int, right: float | None = None) -> Frame:
+    """The frame a chart of ``series`` gets in a ``width`` x ``height`` PNG (its plot box ends at
+    ``right``, when the legend goes beside it)."""
     xs = [x for s in series for x, y in zip(s.x, s.y) if _shown(y)]
     logs = [math.log10(y) for s in series for y in s.y if _shown(y)]
     x_min, x_max = (min(xs), max(xs)) if xs else (0.0, 1.0)
@@ -69,7 +70,8 @@ def frame(series: list[Series], width: int, height: int) -> Frame:
     if hi - lo < 0.3:                   # a flat line: show a third of a decade around it
         lo, hi = (lo + hi) / 2 - 0.15, (lo + hi) / 2 + 0.15
     span = hi - lo
-    return Frame(left=0.11 * width, top=0.09 * height, right=width - 0.025 * width, bottom=height - 0.12 * height,
+    return Frame(left=0.11 * width, top=0.09 * height, right=width - 0.025 * width if right is None else right,
+                 bottom=height - 0.12 * height,
                  x_min=x_min - pad, x_max=x_max + pad, log_min=lo - 0.05 * span, log_max=hi + 0.05 * span)
 
 
@@ -118,18 +120,50 @@ def _number(x: float) -> str:
     return f"{x:g}"
 
 
+def _free_corner(series: list[Series], f: Frame, w: float, h: float) -> tuple[float, float] | None:
+    """The top-left pixel of a ``w`` x ``h`` legend in a corner of the plot box that no line or
+    marker crosses (upper right first), or None when each corner covers some."""
+    pad = 6
+    corners = [(f.right - pad - w, f.top + pad), (f.right - pad - w, f.bottom - pad - h),
+               (f.left + pad, f.top + pad), (f.left + pad, f.bottom - pad - h)]
+    import numpy as np
+
+    paths = [np.zeros((0, 2))]
+    for line in series:
+        points = np.array([f.pixel(x, y) for x, y in zip(line.x, line.y) if _shown(y)]).reshape(-1, 2)
+        for a, b in zip(points, points[1:]):
+            steps = max(1, int(np.hypot(*(b - a)) / 2))
+            paths.append(a + np.outer(np.linspace(0.0, 1.0, steps + 1), b - a))
+        paths.append(points)
+    c, r = np.concatenate(paths).T
+    margin = 4      # a line's width and a marker's radius
+    for x0, y0 in corners:
+        if not np.any((c >= x0 - margin) & (c <= x0 + w + margin) & (r >= y0 - margin) & (r <= y0 + h + margin)):
+            return x0, y0
+    return None
+
+
 def semilog_png(series: list[Series], title: str, x_label: str, y_label: str,
                 width: int = 700, height: int = 420) -> bytes:
     """The PNG bytes of ``series`` on a log y axis, with grid, ticks, labels, title and legend."""
     from PIL import Image, ImageDraw, ImageFont
 
     s = SUPERSAMPLE
-    f = frame(series, width, height)
     image = Image.new("RGB", (width * s, height * s), "white")
     draw = ImageDraw.Draw(image)
     font = ImageFont.load_default(size=11 * s)
     small = ImageFont.load_default(size=9 * s)
     big = ImageFont.load_default(size=13 * s)
+    rows = [(line.label, tuple(line.color)) for line in series[:LEGEND_ROWS]]
+    if len(series) > LEGEND_ROWS:
+        rows.append((f"... and {len(series) - LEGEND_ROWS} more", None))
+    legend_w = (max((draw.textlength(text, font=small) for text, _ in rows), default=0) / s + 30)
+    legend_h = 13 * len(rows) + 6
+    f = frame(series, width, height)
+    corner = _free_corner(series, f, legend_w, legend_h) if rows else None
+    if rows and corner is None:     # every corner covers data: the legend goes beside the plot
+        f = frame(series, width, height, right=width - legend_w - 14)
+        corner = (f.right + 8, f.top)
 
     def px(x, y):
         c, r = f.pixel(x, y)
@@ -169,16 +203,10 @@ def semilog_png(series: list[Series], title: str, x_label: str, y_label: str,
     side = side.rotate(90, expand=True)
     image.paste(side, (2 * s, int(box[1])))
 
-    shown = series[:LEGEND_ROWS]
-    if shown:
-        rows = [(line.label, tuple(line.color)) for line in shown]
-        if len(series) > LEGEND_ROWS:
-            rows.append((f"... and {len(series) - LEGEND_ROWS} more", None))
+    if rows:
         row_h = 13 * s
-        text_w = max(draw.textlength(text, font=small) for text, _ in rows)
-        legend_w, legend_h = text_w + 30 * s, row_h * len(rows) + 6 * s
-        x0, y0 = box[2] - legend_w - 6 * s, box[1] + 6 * s
-        draw.rectangle([x0, y0, x0 + legend_w, y0 + legend_h], fill="white", outline=grid, width=s)
+        x0, y0 = corner[0] * s, corner[1] * s
+        draw.rectangle([x0, y0, x0 + legend_w * s, y0 + legend_h * s], fill="white", outline=grid, width=s)
         for i, (text, color) in enumerate(rows):
             row = y0 + 3 * s + row_h * (i + 0.5)
             if color is not None:

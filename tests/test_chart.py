@@ -84,3 +84,42 @@ def test_the_points_colours_are_the_recordings():
     assert log.point_color is point_color
     assert point_color(0, 3) == [229, 25, 25]
     assert point_color(1, 3, light=True) != point_color(1, 3)
+
+
+def _markers_intact(series, f, image):
+    for s in series:
+        for x, y in zip(s.x, s.y):
+            col, row = f.pixel(x, y)
+            assert _near(image[round(row), round(col)], s.color), (s.label, x, y)
+
+
+def test_the_legend_covers_no_data_a_free_corner_or_beside_the_plot():
+    """matplotlib's 'best' legend, in kind: the first corner that no line or marker crosses (upper
+    right first); with none free, the plot narrows and the legend stands beside it."""
+    falling = Series("falling", [0, 1, 2, 3, 4, 5], [1.0, 0.5, 0.2, 0.1, 0.05, 0.02], RED)
+    image = _pixels(semilog_png([falling], "t", "x", "y"))
+    f = frame([falling], 700, 420)
+    _markers_intact([falling], f, image)
+    # the upper right is free (the line falls from the upper left): the legend's swatch is there
+    swatch = image[round(f.top):round(f.top) + 30, round(f.right) - 120:round(f.right)]
+    assert np.any(np.all(np.abs(swatch.reshape(-1, 3) - np.asarray(RED)) <= 12, axis=1))
+
+    # lines along the top and the bottom of the box, from edge to edge: no corner is free
+    top = Series("top", [0, 1, 2, 3, 4, 5], [1.0] * 6, RED)
+    bottom = Series("bottom", [0, 1, 2, 3, 4, 5], [1e-3] * 6, BLUE)
+    image = _pixels(semilog_png([top, bottom], "t", "x", "y"))
+    wide = frame([top, bottom], 700, 420)
+    narrowed = [f for f in (frame([top, bottom], 700, 420, right=r) for r in range(300, 690))
+                if _markers_all_at(image, [top, bottom], f)]
+    assert narrowed, "the markers are where a narrowed frame puts them"
+    assert all(f.right < wide.right for f in narrowed)
+    # the legend stands beside the plot box: its swatches lie right of the last marker
+    last = max(f.pixel(5, 1.0)[0] for f in narrowed)
+    beside = image[:, round(last) + 15:]
+    for s in (top, bottom):
+        assert np.any(np.all(np.abs(beside.reshape(-1, 3) - np.asarray(s.color)) <= 12, axis=1)), s.label
+
+
+def _markers_all_at(image, series, f) -> bool:
+    return all(_near(image[round(f.pixel(x, y)[1]), round(f.pixel(x, y)[0])], s.color)
+               for s in series for x, y in zip(s.x, s.y))
