@@ -412,13 +412,15 @@ class Session:
         return np.asarray(self._next()["time"])
 
     def next_input(self):
-        """What to apply to the machine in the next trial, shape (N, n_inputs).
+        """What to apply to the machine in the next trial, a column per name in :attr:`input_names`.
 
         Returns
         -------
-        ndarray, shape (N, n_inputs)
+        ndarray, shape (N, len(input_names))
             Column i for the FMU input ``input_names[i]``: ``r + u_k`` when the recipe's ILC signal
-            enters at the reference, else ``u_k``.
+            enters at the reference, else ``u_k``.  For a system with ``ilc_enters = "connection"``
+            the ILC columns hold ``u_k`` (added onto the connections they name) and a further column
+            per system input holds the reference ``r`` it takes.
         """
         import numpy as np
 
@@ -438,7 +440,8 @@ class Session:
         -------
         dict
             ``trial`` (k), ``status`` (``waiting``, ``completed``, ``converged``, ``diverged``),
-            ``message``, ``metrics`` (trial k's row) and ``next_input`` ((N, n_inputs) or None).
+            ``message``, ``metrics`` (trial k's row) and ``next_input`` (as :meth:`next_input`
+            returns it, or None when the run is over).
 
         Raises
         ------

@@ -90,15 +90,23 @@ def _next_input_files(k: int, t: np.ndarray, names: list[str], values: np.ndarra
     return sink.getvalue().to_pybytes(), text.getvalue().encode()
 
 
-def _write_next(folder, k: int, prepared, recipe, u: np.ndarray) -> None:
+def _next_columns(prepared, recipe, u: np.ndarray) -> tuple[list[str], np.ndarray]:
+    """The next input's columns: what to apply at each ILC input and, for a system whose ILC signal
+    rides on connections, the reference each system input takes (as in ``cosim run``)."""
     names, values = list(prepared.plant.input_names), _offset(recipe, prepared) + u
     feeds = list(getattr(prepared.plant, "reference_names", None) or []) if recipe.plant.ilc_enters == "connection" \
         else []
-    if feeds:     # a system whose ILC signal rides on connections: its inputs take the reference, as in cosim run
+    if feeds:
         names, values = names + feeds, np.hstack([values, prepared.reference])
+    return names, values
+
+
+def _write_next(folder, k: int, prepared, recipe, u: np.ndarray) -> np.ndarray:
+    names, values = _next_columns(prepared, recipe, u)
     parquet, csv = _next_input_files(k, prepared.time, names, values)
     folder.write(NEXT_PARQUET, parquet, save=False)
     folder.write(NEXT_CSV, csv)
+    return values
 
 
 def _drop_next(folder) -> None:
@@ -303,7 +311,7 @@ def step(run_dir: str | Path, measured, *, rerun: bool | None = None, trial: int
                                                  stand_in.plant.run_trial(_offset(recipe, prepared) + seen["u"]))
             _check_shape(u_next, prepared.reference, recipe)
             message = f"{done + 1} of {planned} trials recorded; waiting for measured trial {done + 1}"
-            _write_next(folder, done + 1, prepared, recipe, u_next)
+            applied = _write_next(folder, done + 1, prepared, recipe, u_next)
             folder.manifest["status"] = "waiting"
             summary = results_summary(folder)
             summary.update(status="waiting", message=message)
@@ -312,9 +320,9 @@ def step(run_dir: str | Path, measured, *, rerun: bool | None = None, trial: int
             status, message = "waiting", message
         else:
             _drop_next(folder)
-            status, message = result.status, result.message
+            status, message, applied = result.status, result.message, None
         return {"trial": done, "status": status, "message": message, "metrics": result.metrics[-1],
-                "next_input": None if u_next is None else _offset(recipe, prepared) + u_next}
+                "next_input": applied}
     finally:
         folder.release()
 

@@ -118,3 +118,31 @@ def test_manual_iterations_on_a_connection_feed_the_reference_and_equal_cosim_ru
         # the FMUs (cosim run) and dlsim (the machine) agree to rounding, and so do the learners they drive
         for column in ("u[0]", "y[0]", "e[0]"):
             assert np.max(np.abs(a[column].to_numpy() - b[column].to_numpy())) <= 1e-13, (k, column)
+
+
+def test_a_session_on_a_connection_returns_what_the_next_input_file_holds(recipe_path, tmp_path):
+    """Session.next_input and record()'s next_input have the file's columns: u_k for the connection
+    (b.u) and the reference the system input takes (a.u), in input_names' order."""
+    from cosim.api import Session
+
+    session = Session(str(recipe_path), tmp_path / "session", rerun=False)
+    assert session.input_names == ["b.u", "a.u"]
+    for k in range(3):
+        table = pq.read_table(tmp_path / "session" / "next_input.parquet").to_pydict()
+        from_file = np.column_stack([np.asarray(table[name], dtype=float) for name in session.input_names])
+        given = session.next_input()
+        assert np.array_equal(given, from_file)
+        u, r = given[:, 0], given[:, 1]
+        out = session.record({"b.y": dlsim(B_TF, dlsim(A_TF, r) + u)})
+        if out["next_input"] is not None:
+            assert np.array_equal(out["next_input"], session.next_input())
+    assert np.max(np.abs(session.next_input()[:, 0])) > 1e-3      # the learner moved u_k on the connection
+    assert np.array_equal(session.next_input()[:, 1], prepare_reference(recipe_path))      # r, every trial
+
+
+def prepare_reference(path) -> np.ndarray:
+    prepared = prepare(load_recipe(path))
+    try:
+        return prepared.reference[:, 0]
+    finally:
+        prepared.plant.close()
