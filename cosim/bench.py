@@ -69,6 +69,11 @@ def _meminfo(key: str) -> int | None:
     return None
 
 
+#: rounds of a timed pair (cosim's loop and the C driver, say) run in alternation, each side's best
+#: kept: a busy second on a shared machine slows one round of both, not one side of the ratio
+ROUNDS = 5
+
+
 def _best(fn, repeats: int) -> float:
     best = float("inf")
     for _ in range(repeats):
@@ -354,7 +359,8 @@ def bench_trial_overhead(quick: bool) -> list[str]:
     from .plant import open_plant
 
     repeats = 3 if quick else 7
-    lines = [f"## trial cost, harness / C driver, best of {repeats} (target: <= 1.5x at N = 2000)",
+    lines = [f"## trial cost, harness / C driver, best of {repeats} in each of {ROUNDS if not quick else 1} "
+             "alternating rounds (target: <= 1.5x at N = 2000)",
              f"{'plant':13s}{'N':>7s}{'harness µs':>12s}{'C µs':>10s}{'ratio':>8s}"]
     if native.library() is None:
         return lines + [f"the native stepper is unavailable: {native._REASON}"]
@@ -366,8 +372,10 @@ def bench_trial_overhead(quick: bool) -> list[str]:
             for n in (2000, 20_000):
                 u = 0.05 * np.sin(2 * np.pi * np.arange(n)[:, None] / n) * np.ones((1, plant.n_inputs))
                 plant.run_trial(u)
-                t_harness = _best(lambda: plant.run_trial(u), repeats)
-                t_c, _ = _c_driver(plant, u, repeats)
+                t_harness = t_c = float("inf")
+                for _ in range(ROUNDS if not quick else 1):     # alternating, each at its best (see ROUNDS)
+                    t_harness = min(t_harness, _best(lambda: plant.run_trial(u), repeats))
+                    t_c = min(t_c, _c_driver(plant, u, repeats)[0])
                 lines.append(f"{name:13s}{n:7d}{t_harness * 1e6:12.1f}{t_c * 1e6:10.1f}{t_harness / t_c:7.2f}x")
         finally:
             plant.close()
@@ -620,10 +628,6 @@ def _libcosim_seconds(plant, u: np.ndarray, repeats: int) -> float | None:
     return best
 
 
-#: alternating rounds of the system's native loop and its components' C drivers
-ROUNDS = 5
-
-
 def bench_system(quick: bool, table: dict | None = None) -> list[str]:
     from .fmu.ssp import system_from_table
     from .fmu.system import SystemPlant
@@ -656,11 +660,9 @@ def bench_system(quick: bool, table: dict | None = None) -> list[str]:
                                               (u if r[0] == "ilc" else np.full(n, r[1]))
                                               for r in m.routes
                                               for src in [plant.members[r[1]] if r[0] == "out" else m]])
-        # the native system and the C drivers in alternating rounds, each at its best: a busy second on
-        # a shared machine slows one round of each, not one side of the ratio
-        t_c = float("inf")
+        t_c = float("inf")      # the native system and the C drivers in alternating ROUNDS
         plant.blockwise = False
-        for _ in range(ROUNDS):
+        for _ in range(ROUNDS if not quick else 1):
             t_c = min(t_c, sum(_c_driver(plant.components[name], uc, repeats)[0] for name, uc in inputs.items()))
             t_gs_c = min(t_gs_c, _best(lambda: plant.run_trial(u), repeats))
         plant.blockwise = True
