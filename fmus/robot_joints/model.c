@@ -1,179 +1,35 @@
 /* robot_joints: rigid three-axis arm (base, shoulder, elbow) with geared motors and friction,
- * under a per-axis P position / PI velocity cascade sampled every Ts.  See README.md. */
-#include <math.h>
+ * under a per-axis P position / PI velocity cascade sampled every Ts.  See README.md.  The physics
+ * and the controller are fmus/common/robot_joints_physics.h, shared with the split plants
+ * robot_joints_controller and robot_joints_mechanics. */
 #include <string.h>
 
 #include "cosim_fmu.h"
+#include "robot_joints_physics.h"
 
-typedef struct { double v[3]; } V3;
-
-static V3 v3(double x, double y, double z) { V3 r = {{x, y, z}}; return r; }
-static V3 add(V3 a, V3 b) { return v3(a.v[0] + b.v[0], a.v[1] + b.v[1], a.v[2] + b.v[2]); }
-static V3 sub(V3 a, V3 b) { return v3(a.v[0] - b.v[0], a.v[1] - b.v[1], a.v[2] - b.v[2]); }
-static V3 scale(V3 a, double s) { return v3(a.v[0] * s, a.v[1] * s, a.v[2] * s); }
-static double dot(V3 a, V3 b) { return a.v[0] * b.v[0] + a.v[1] * b.v[1] + a.v[2] * b.v[2]; }
-static V3 cross(V3 a, V3 b) {
-    return v3(a.v[1] * b.v[2] - a.v[2] * b.v[1], a.v[2] * b.v[0] - a.v[0] * b.v[2], a.v[0] * b.v[1] - a.v[1] * b.v[0]);
+static RobotArm arm_of(const ModelData *p) {
+    RobotArm a = {p->d1, p->a1, p->a2, p->a3, p->J1, p->m2, p->m3, p->c3, p->g, {0}, {0}, {0}, {0}, {0}, p->coulomb};
+    memcpy(a.n, p->n, sizeof a.n);
+    memcpy(a.J_m, p->J_m, sizeof a.J_m);
+    memcpy(a.f_v, p->f_v, sizeof a.f_v);
+    memcpy(a.f_c, p->f_c, sizeof a.f_c);
+    memcpy(a.w_c, p->w_c, sizeof a.w_c);
+    return a;
 }
 
-/* The arm's geometry at q: joint axes k, joint points o, centres of mass c, link inertia
- * tensors in the world frame I (row-major 3x3), and the tool centre point. */
-typedef struct {
-    V3 k[3], o[3], c[3], tcp;
-    double I[3][9];
-    double m[3];
-} Geometry;
-
-/* Inertia R diag(d) R^T of a link whose local axes are (e_rho, e_t, e_z) rotated by beta about e_t. */
-static void world_inertia(double *I, V3 ex, V3 ey, V3 ez, const double d[3]) {
-    V3 axes[3] = {ex, ey, ez};
-    for (int i = 0; i < 3; i++)
-        for (int j = 0; j < 3; j++) {
-            double s = 0.0;
-            for (int a = 0; a < 3; a++) s += axes[a].v[i] * d[a] * axes[a].v[j];
-            I[i * 3 + j] = s;
-        }
-}
-
-static void geometry(const ModelData *p, const double *q, Geometry *G) {
-    double c1 = cos(q[0]), s1 = sin(q[0]);
-    double c2 = cos(q[1]), s2 = sin(q[1]);
-    double c23 = cos(q[1] + q[2]), s23 = sin(q[1] + q[2]);
-    V3 ez = v3(0, 0, 1), er = v3(c1, s1, 0), et = v3(-s1, c1, 0);
-    V3 upper = add(scale(er, s2), scale(ez, c2));     /* local z of link 2 */
-    V3 upper_x = sub(scale(er, c2), scale(ez, s2));   /* local x of link 2 */
-    V3 fore = sub(scale(er, c23), scale(ez, s23));    /* local x of link 3 */
-    V3 fore_z = add(scale(er, s23), scale(ez, c23));  /* local z of link 3 */
-    G->k[0] = ez;
-    G->k[1] = et;
-    G->k[2] = et;
-    G->o[0] = v3(0, 0, 0);
-    G->o[1] = add(scale(er, p->a1), scale(ez, p->d1));
-    G->o[2] = add(G->o[1], scale(upper, p->a2));
-    G->tcp = add(G->o[2], scale(fore, p->a3));
-    G->c[0] = v3(0, 0, 0.5 * p->d1);
-    G->c[1] = add(G->o[1], scale(upper, 0.5 * p->a2));
-    G->c[2] = add(G->o[2], scale(fore, p->c3));
-    G->m[0] = 0.0; /* the base's mass never moves vertically or sideways: only J1 matters */
-    G->m[1] = p->m2;
-    G->m[2] = p->m3;
-    double d1[3] = {0.0, 0.0, p->J1};
-    double rod2 = p->m2 * p->a2 * p->a2 / 12.0, rod3 = p->m3 * p->a3 * p->a3 / 12.0;
-    double d2[3] = {rod2, rod2, 0.0};   /* rod along its local z */
-    double d3[3] = {0.0, rod3, rod3};   /* rod along its local x */
-    world_inertia(G->I[0], er, et, ez, d1);
-    world_inertia(G->I[1], upper_x, et, upper, d2);
-    world_inertia(G->I[2], fore, et, fore_z, d3);
-}
-
-static V3 mat_vec(const double *I, V3 w) {
-    return v3(I[0] * w.v[0] + I[1] * w.v[1] + I[2] * w.v[2], I[3] * w.v[0] + I[4] * w.v[1] + I[5] * w.v[2],
-              I[6] * w.v[0] + I[7] * w.v[1] + I[8] * w.v[2]);
-}
-
-/* Recursive Newton-Euler in the world frame: the joint torques (arm side, links only) that give
- * accelerations qdd at (q, qd) under gravity g. */
-static void rnea(const Geometry *G, const double *qd, const double *qdd, double g, double *tau) {
-    V3 w[3], alpha[3], a_o[3], a_c[3];
-    V3 w_prev = v3(0, 0, 0), alpha_prev = v3(0, 0, 0), a_prev = v3(0, 0, g), o_prev = G->o[0];
-    for (int i = 0; i < 3; i++) {
-        V3 r = sub(G->o[i], o_prev);
-        a_o[i] = add(a_prev, add(cross(alpha_prev, r), cross(w_prev, cross(w_prev, r))));
-        w[i] = add(w_prev, scale(G->k[i], qd[i]));
-        alpha[i] = add(alpha_prev, add(scale(G->k[i], qdd[i]), cross(w_prev, scale(G->k[i], qd[i]))));
-        V3 rc = sub(G->c[i], G->o[i]);
-        a_c[i] = add(a_o[i], add(cross(alpha[i], rc), cross(w[i], cross(w[i], rc))));
-        w_prev = w[i];
-        alpha_prev = alpha[i];
-        a_prev = a_o[i];
-        o_prev = G->o[i];
-    }
-    V3 f_next = v3(0, 0, 0), n_next = v3(0, 0, 0);
-    for (int i = 2; i >= 0; i--) {
-        V3 f = add(scale(a_c[i], G->m[i]), f_next);
-        V3 lever_next = i < 2 ? sub(G->o[i + 1], G->o[i]) : v3(0, 0, 0);
-        V3 n = add(add(mat_vec(G->I[i], alpha[i]), cross(w[i], mat_vec(G->I[i], w[i]))),
-                   add(cross(sub(G->c[i], G->o[i]), scale(a_c[i], G->m[i])),
-                       add(n_next, cross(lever_next, f_next))));
-        tau[i] = dot(G->k[i], n);
-        f_next = f;
-        n_next = n;
-    }
-}
-
-/* Solve the 3x3 system A x = b by Gaussian elimination with partial pivoting. */
-static int solve3(double A[3][3], double *b, double *x) {
-    for (int c = 0; c < 3; c++) {
-        int piv = c;
-        for (int r = c + 1; r < 3; r++)
-            if (fabs(A[r][c]) > fabs(A[piv][c])) piv = r;
-        if (fabs(A[piv][c]) < 1e-300) return -1;
-        if (piv != c) {
-            for (int j = 0; j < 3; j++) {
-                double t = A[c][j];
-                A[c][j] = A[piv][j];
-                A[piv][j] = t;
-            }
-            double t = b[c];
-            b[c] = b[piv];
-            b[piv] = t;
-        }
-        for (int r = c + 1; r < 3; r++) {
-            double f = A[r][c] / A[c][c];
-            for (int j = c; j < 3; j++) A[r][j] -= f * A[c][j];
-            b[r] -= f * b[c];
-        }
-    }
-    for (int r = 2; r >= 0; r--) {
-        double s = b[r];
-        for (int j = r + 1; j < 3; j++) s -= A[r][j] * x[j];
-        x[r] = s / A[r][r];
-    }
-    return 0;
-}
-
-/* Arm-side friction torque of axis i at joint rate qd (motor side f_v, f_c through the gear). */
-static double friction(const ModelData *p, int i, double qd) {
-    double w = p->n[i] * qd;
-    double motor = p->f_v[i] * w + (p->coulomb ? p->f_c[i] * tanh(w / p->w_c[i]) : 0.0);
-    return p->n[i] * motor;
-}
-
-/* dx/dt of the arm driven by the motor torques tau_m (motor side). */
-static int derivative(const ModelData *p, const double *x, const double *tau_m, double *dx) {
-    Geometry G;
-    double zero[3] = {0, 0, 0}, bias[3], M[3][3], rhs[3], qdd[3];
-    geometry(p, x, &G);
-    rnea(&G, x + 3, zero, p->g, bias);
-    for (int j = 0; j < 3; j++) {
-        double e[3] = {0, 0, 0}, col[3];
-        e[j] = 1.0;
-        rnea(&G, zero, e, 0.0, col);
-        for (int i = 0; i < 3; i++) M[i][j] = col[i];
-    }
-    for (int i = 0; i < 3; i++) {
-        M[i][i] += p->n[i] * p->n[i] * p->J_m[i];
-        rhs[i] = p->n[i] * tau_m[i] - bias[i] - friction(p, i, x[3 + i]);
-    }
-    if (solve3(M, rhs, qdd)) return -1;
-    for (int i = 0; i < 3; i++) {
-        dx[i] = x[3 + i];
-        dx[3 + i] = qdd[i];
-    }
-    return 0;
-}
-
-/* Gravity torques at rest (arm side), to start the velocity integrators in equilibrium. */
-static void gravity(const ModelData *p, const double *q, double *tau) {
-    Geometry G;
-    double zero[3] = {0, 0, 0};
-    geometry(p, q, &G);
-    rnea(&G, zero, zero, p->g, tau);
+static RobotServo servo_of(const ModelData *p) {
+    RobotServo c = {{0}, {0}, {0}, {0}, p->Ts, p->gravity_compensation};
+    memcpy(c.Kp, p->Kp, sizeof c.Kp);
+    memcpy(c.Kv, p->Kv, sizeof c.Kv);
+    memcpy(c.Ki, p->Ki, sizeof c.Ki);
+    memcpy(c.n, p->n, sizeof c.n);
+    return c;
 }
 
 int model_initialize(Instance *m) {
     ModelData *p = &m->d;
     ModelState *s = &p->s;
+    RobotArm arm = arm_of(p);
     /* The arm starts at rest at the first reference, its integrators holding it against gravity. */
     double hold[3];
     for (int i = 0; i < 3; i++) {
@@ -181,63 +37,41 @@ int model_initialize(Instance *m) {
         s->x[3 + i] = 0.0;
         s->q_prev[i] = p->q_ref[i];
     }
-    gravity(p, s->x, hold);
+    robot_gravity(&arm, s->x, hold);
     for (int i = 0; i < 3; i++) s->integral[i] = p->gravity_compensation ? 0.0 : hold[i];
     return ST_OK;
 }
 
 /* Controller output (motor torques) for the current sample; `commit` advances its memory. */
-static void controller(ModelData *p, int commit, double *tau_m) {
-    ModelState *s = &p->s;
-    double hold[3] = {0.0, 0.0, 0.0};
-    if (p->gravity_compensation) gravity(p, s->x, hold);
-    for (int i = 0; i < 3; i++) {
-        double q_meas = s->x[i];
-        double v_meas = (q_meas - s->q_prev[i]) / p->Ts;
-        double e_v = p->Kp[i] * (p->q_ref[i] - q_meas) - v_meas;
-        double integral = s->integral[i] + p->Ki[i] * p->Ts * e_v;
-        tau_m[i] = (p->Kv[i] * e_v + integral + hold[i]) / p->n[i];
-        if (commit) {
-            s->integral[i] = integral;
-            s->q_prev[i] = q_meas;
-        }
-    }
+static void controller(ModelData *p, const RobotArm *arm, int commit, double *tau_m) {
+    RobotServo servo = servo_of(p);
+    robot_controller(&servo, arm, p->q_ref, p->s.x, p->s.q_prev, p->s.integral, commit, tau_m);
 }
 
 void model_outputs(Instance *m) {
     ModelData *p = &m->d;
-    Geometry G;
-    geometry(p, p->s.x, &G);
+    RobotArm arm = arm_of(p);
+    double tcp[3];
+    robot_tcp(&arm, p->s.x, tcp);
     for (int i = 0; i < 3; i++) p->q[i] = p->s.x[i];
-    p->tcp_x = G.tcp.v[0];
-    p->tcp_y = G.tcp.v[1];
-    p->tcp_z = G.tcp.v[2];
-    controller(p, 0, p->torque);
+    p->tcp_x = tcp[0];
+    p->tcp_y = tcp[1];
+    p->tcp_z = tcp[2];
+    controller(p, &arm, 0, p->torque);
 }
 
 int model_step(Instance *m, double h) {
     ModelData *p = &m->d;
-    ModelState *s = &p->s;
+    RobotArm arm = arm_of(p);
     long count = inst_samples_per_step(m, h, p->Ts);
     if (count < 0) return ST_ERROR;
-    double dt = p->Ts / p->substeps;
+    /* The controller samples the state at each Ts and holds its torques while the arm integrates. */
     for (long j = 0; j < count; j++) {
         double tau[3];
-        controller(p, 1, tau);
-        for (int k = 0; k < p->substeps; k++) {
-            double k1[6], k2[6], k3[6], k4[6], xt[6];
-            int bad = derivative(p, s->x, tau, k1);
-            for (int i = 0; i < 6; i++) xt[i] = s->x[i] + 0.5 * dt * k1[i];
-            bad |= derivative(p, xt, tau, k2);
-            for (int i = 0; i < 6; i++) xt[i] = s->x[i] + 0.5 * dt * k2[i];
-            bad |= derivative(p, xt, tau, k3);
-            for (int i = 0; i < 6; i++) xt[i] = s->x[i] + dt * k3[i];
-            bad |= derivative(p, xt, tau, k4);
-            if (bad) {
-                inst_log(m, ST_ERROR, "logStatusError", "singular mass matrix at t = %.6g s", m->time);
-                return ST_ERROR;
-            }
-            for (int i = 0; i < 6; i++) s->x[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+        controller(p, &arm, 1, tau);
+        if (robot_advance(&arm, p->s.x, tau, p->Ts, p->substeps)) {
+            inst_log(m, ST_ERROR, "logStatusError", "singular mass matrix at t = %.6g s", m->time);
+            return ST_ERROR;
         }
     }
     return ST_OK;
