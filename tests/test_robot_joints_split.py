@@ -6,6 +6,7 @@ recipes/robot_joints_split.toml gives robot_joints_heuristic's trials to 1e-12."
 
 from __future__ import annotations
 
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +21,7 @@ from cosim.fmu.system import SystemPlant, open_recipe_system
 from cosim.loop import run_recipe
 from cosim.plant import open_plant
 from cosim.recipe import load_recipe
+from cosim.robot import default_geometry
 
 HERE = Path(__file__).resolve().parent
 RECIPES = HERE.parent / "recipes"
@@ -45,9 +47,9 @@ def split_parameters(parameters: dict) -> tuple[dict, dict]:
     """robot_joints's parameters shared out between the halves, by their variable tables."""
     ctrl = {v.name for v in fmu_build.load_table("robot_joints_controller").variables}
     mech = {v.name for v in fmu_build.load_table("robot_joints_mechanics").variables}
-    field = lambda k: k.partition("[")[0]    # noqa: E731 - "n[1]" belongs where "n" does
-    return ({k: v for k, v in parameters.items() if any(field(k) == field(c) for c in ctrl)},
-            {k: v for k, v in parameters.items() if any(field(k) == field(m) for m in mech)})
+    ctrl, mech = ({name.partition("[")[0] for name in half} for half in (ctrl, mech))   # "n[1]" goes where "n" does
+    return ({k: v for k, v in parameters.items() if k.partition("[")[0] in ctrl},
+            {k: v for k, v in parameters.items() if k.partition("[")[0] in mech})
 
 
 def split_system(version: int, r0: np.ndarray, parameters: dict) -> SystemPlant:
@@ -175,6 +177,17 @@ def test_the_split_halves_share_the_monolithic_plants_variables():
             twin = whole[name]   # ctrl.q and mech.torque: robot_joints's outputs, inputs of a half now
             assert (v.unit, v.start if v.causality == "parameter" else None) == \
                    (twin.unit, twin.start if v.causality == "parameter" else None), name
-    parameters = lambda t: {n for n, v in t.items() if v.causality == "parameter"}   # noqa: E731
+    def parameters(table):
+        return {n for n, v in table.items() if v.causality == "parameter"}
     assert parameters(ctrl) | parameters(mech) == parameters(whole) | {f"q0[{i}]" for i in AXES}
     assert {"J1", "J_m[0]", "f_c[0]", "substeps"}.isdisjoint(ctrl)      # the controller models gravity only
+
+
+def test_the_split_recipe_starts_the_mechanics_at_its_first_reference_sample():
+    """The recipe's q0 literals are the inverse kinematics of its start point to the last bit (what
+    robot_joints_heuristic starts its arm at in trial 0), so a change of the arm's default geometry
+    cannot leave the split recipe starting somewhere else unnoticed."""
+    raw = tomllib.loads((RECIPES / "robot_joints_split.toml").read_text())
+    q0 = raw["plant"]["system"]["components"]["mech"]["parameters"]
+    first = default_geometry().inverse(np.array(raw["reference"]["start_point"]))
+    assert [q0[f"q0[{i}]"] for i in AXES] == [float(x) for x in first]
