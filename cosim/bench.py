@@ -536,7 +536,7 @@ def bench_logging(quick: bool) -> list[str]:
 
 
 #: sweeps of each kind timed, interleaved (the medians are reported)
-SWEEP_REPEATS = 3
+SWEEP_REPEATS = 5
 
 
 def bench_sweep(quick: bool) -> list[str]:
