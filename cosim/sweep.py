@@ -707,17 +707,22 @@ def _on_cluster(plan, args, trials, eval_time, scheduler, shipping):
             return client.submit(run_shipped_chunk, *args, point, runs, trials, eval_time, identity,
                                  keys, shas, names, *(blobs[sha] for sha in shas), pure=False)
 
-        threads = max(1, sum(client.nthreads().values()))
-        running = as_completed()
-        for _ in range(2 * threads):
-            if (chunk := plan.take()) is None:
-                break
-            running.add(submit(*chunk))
+        running, in_flight = as_completed(), 0
+
+        def top_up() -> None:
+            # two chunks per worker thread the cluster has now: workers that join mid-sweep get work
+            nonlocal in_flight
+            wanted = 2 * max(1, sum(client.nthreads().values()))
+            while in_flight < wanted and (chunk := plan.take()) is not None:
+                running.add(submit(*chunk))
+                in_flight += 1
+
+        top_up()
         for future in running:
+            in_flight -= 1
             result = future.result()            # the parent writes the job file
             plan.ran(len(result["records"]), result.get("seconds"))
-            if (chunk := plan.take()) is not None:
-                running.add(submit(*chunk))
+            top_up()
             yield result
     finally:
         client.close()

@@ -230,3 +230,36 @@ def test_a_systems_component_fmus_and_its_ssd_are_shipped_to_the_workers(cluster
         assert sorted(z.namelist()) == ["SystemStructure.ssd", "resources/a.fmu", "resources/b.fmu"]
         assert z.read("resources/b.fmu") == vendor.read_bytes()
     assert not any((c / "fmus").exists() for c in caches)        # nothing was built on a worker
+
+
+def test_a_worker_that_joins_mid_sweep_gets_chunks(tmp_path):
+    """Chunks are handed out as results land (two per worker thread the cluster has then): a worker
+    started after the sweep began computes some of them (its cache receives the FMU), and the
+    statistics are the local sweep's, byte for byte."""
+    cluster = Cluster(tmp_path, n=1)
+    try:
+        path = _recipe(tmp_path, trials=8, samples=2001, runs=60)
+        sweep = subprocess.Popen([sys.executable, "-m", "cosim", "sweep", str(path), "--scheduler", cluster.address,
+                                  "--output", str(tmp_path / "cluster"), "-q"], stdout=subprocess.PIPE,
+                                 stderr=subprocess.PIPE, text=True)
+        jobs = tmp_path / "cluster" / "jobs"
+        deadline = time.monotonic() + 120
+        while not (jobs.is_dir() and any(jobs.glob("*.parquet"))):
+            assert sweep.poll() is None, sweep.communicate()
+            assert time.monotonic() < deadline, "no job finished"
+            time.sleep(0.02)
+        late = cluster._start(["worker", cluster.address, "--nthreads", "1", "--no-nanny", "--no-dashboard",
+                               "--host", "127.0.0.1", "--name", "late"], "worker-late",
+                              COSIM_CACHE_DIR=str(tmp_path / "cache-late"))
+        cluster.workers.append(late)
+        out, err = sweep.communicate(timeout=300)
+        assert sweep.returncode == 0, err
+        assert at_least_one_file(tmp_path / "cache-late"), cluster.log("worker-late")
+        local = run_sweep(load_recipe(path), output=tmp_path / "local", workers=1)
+        assert (tmp_path / "cluster" / "stats.csv").read_bytes() == (tmp_path / "local" / "stats.csv").read_bytes()
+    finally:
+        cluster.close()
+
+
+def at_least_one_file(folder: Path) -> bool:
+    return folder.is_dir() and any(p.is_file() for p in folder.rglob("*"))
