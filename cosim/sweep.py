@@ -488,6 +488,9 @@ def run_sweep(recipe, *, runs: int | None = None, grid: dict | None = None, work
         raise RecipeError(f"--workers: expected a whole number in [1, {MAX_WORKERS}] but was {workers}")
     if trials is not None and trials < 1:
         raise RecipeError(f"--trials: expected a whole number >= 1 but was {trials}")
+    if chunk is not None and (isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1):
+        raise RecipeError(f"chunk: expected a whole number >= 1 (runs per job file) or None (sized from the runs' "
+                          f"duration) but was {chunk!r}")
     points = sweep_points(recipe, grid)
     path = check_output_path(output or Path("runs") / f"{recipe.run.name}-sweep", "--output")
     outputs = None
