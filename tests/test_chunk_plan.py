@@ -25,7 +25,6 @@ def test_every_missing_run_is_planned_once_in_point_order():
     chunks = _drain(ChunkPlan(_points(3), 50, done, workers=2), 0.004)
     ran = [(p.index, r) for p, runs in chunks for r in runs]
     assert ran == [(p, r) for p in range(3) for r in range(50) if (p, r) not in done]
-    assert all(len({p.index for p, _ in [c]}) == 1 for c in chunks)     # a chunk holds one point
 
 
 def test_chunks_last_about_chunk_seconds_and_shrink_near_the_end():

@@ -69,13 +69,19 @@ class Cluster:
 
         time.sleep(0.2)
         self.address = json.loads(self.file.read_text())["address"]
-        self.workers = [self._start(["worker", self.address, "--nthreads", "1", "--no-nanny", "--no-dashboard",
-                                     "--host", "127.0.0.1", "--name", f"w{i}"], f"worker{i}",
-                                    COSIM_CACHE_DIR=str(tmp / f"cache-w{i}")) for i in range(n)]
+        self.workers = []
+        for i in range(n):
+            self.add_worker(f"w{i}", tmp / f"cache-w{i}")
         from distributed import Client
 
         with Client(self.address, timeout="30s") as client:
             client.wait_for_workers(n, timeout=60)
+
+    def add_worker(self, name: str, cache: Path) -> None:
+        """One more single-threaded worker, logging to ``worker-<name>.log``, its FMU cache ``cache``."""
+        self.workers.append(self._start(["worker", self.address, "--nthreads", "1", "--no-nanny", "--no-dashboard",
+                                         "--host", "127.0.0.1", "--name", name], f"worker-{name}",
+                                        COSIM_CACHE_DIR=str(cache)))
 
     def _start(self, argv, name, **env):
         log = open(self.tmp / f"{name}.log", "w")
@@ -248,10 +254,7 @@ def test_a_worker_that_joins_mid_sweep_gets_chunks(tmp_path):
             assert sweep.poll() is None, sweep.communicate()
             assert time.monotonic() < deadline, "no job finished"
             time.sleep(0.02)
-        late = cluster._start(["worker", cluster.address, "--nthreads", "1", "--no-nanny", "--no-dashboard",
-                               "--host", "127.0.0.1", "--name", "late"], "worker-late",
-                              COSIM_CACHE_DIR=str(tmp_path / "cache-late"))
-        cluster.workers.append(late)
+        cluster.add_worker("late", tmp_path / "cache-late")
         out, err = sweep.communicate(timeout=300)
         assert sweep.returncode == 0, err
         assert at_least_one_file(tmp_path / "cache-late"), cluster.log("worker-late")

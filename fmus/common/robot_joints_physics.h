@@ -11,6 +11,7 @@
 #define ROBOT_JOINTS_PHYSICS_H
 
 #include <math.h>
+#include <string.h>
 
 /* The arm and its drive trains, named as in the plants' variable tables. */
 typedef struct {
@@ -26,6 +27,28 @@ typedef struct {
     double Ts;
     int gravity_compensation;
 } RobotServo;
+
+/* A RobotArm / RobotServo from a plant's parameters: each plant's ModelData is generated from its own
+ * variable table, so these take any struct with the fields named as above. */
+#define ROBOT_ARM_OF(p, a) do {                                                                    \
+        RobotArm robot_arm_ = {(p)->d1, (p)->a1, (p)->a2, (p)->a3, (p)->J1, (p)->m2, (p)->m3, (p)->c3, \
+                               (p)->g, {0}, {0}, {0}, {0}, {0}, (p)->coulomb};                       \
+        memcpy(robot_arm_.n, (p)->n, sizeof robot_arm_.n);                                          \
+        memcpy(robot_arm_.J_m, (p)->J_m, sizeof robot_arm_.J_m);                                    \
+        memcpy(robot_arm_.f_v, (p)->f_v, sizeof robot_arm_.f_v);                                    \
+        memcpy(robot_arm_.f_c, (p)->f_c, sizeof robot_arm_.f_c);                                    \
+        memcpy(robot_arm_.w_c, (p)->w_c, sizeof robot_arm_.w_c);                                    \
+        (a) = robot_arm_;                                                                           \
+    } while (0)
+
+#define ROBOT_SERVO_OF(p, c) do {                                                                  \
+        RobotServo robot_servo_ = {{0}, {0}, {0}, {0}, (p)->Ts, (p)->gravity_compensation};         \
+        memcpy(robot_servo_.Kp, (p)->Kp, sizeof robot_servo_.Kp);                                   \
+        memcpy(robot_servo_.Kv, (p)->Kv, sizeof robot_servo_.Kv);                                   \
+        memcpy(robot_servo_.Ki, (p)->Ki, sizeof robot_servo_.Ki);                                   \
+        memcpy(robot_servo_.n, (p)->n, sizeof robot_servo_.n);                                      \
+        (c) = robot_servo_;                                                                         \
+    } while (0)
 
 typedef struct { double v[3]; } V3;
 

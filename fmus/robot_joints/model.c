@@ -8,21 +8,14 @@
 #include "robot_joints_physics.h"
 
 static RobotArm arm_of(const ModelData *p) {
-    RobotArm a = {p->d1, p->a1, p->a2, p->a3, p->J1, p->m2, p->m3, p->c3, p->g, {0}, {0}, {0}, {0}, {0}, p->coulomb};
-    memcpy(a.n, p->n, sizeof a.n);
-    memcpy(a.J_m, p->J_m, sizeof a.J_m);
-    memcpy(a.f_v, p->f_v, sizeof a.f_v);
-    memcpy(a.f_c, p->f_c, sizeof a.f_c);
-    memcpy(a.w_c, p->w_c, sizeof a.w_c);
+    RobotArm a;
+    ROBOT_ARM_OF(p, a);
     return a;
 }
 
 static RobotServo servo_of(const ModelData *p) {
-    RobotServo c = {{0}, {0}, {0}, {0}, p->Ts, p->gravity_compensation};
-    memcpy(c.Kp, p->Kp, sizeof c.Kp);
-    memcpy(c.Kv, p->Kv, sizeof c.Kv);
-    memcpy(c.Ki, p->Ki, sizeof c.Ki);
-    memcpy(c.n, p->n, sizeof c.n);
+    RobotServo c;
+    ROBOT_SERVO_OF(p, c);
     return c;
 }
 

@@ -25,11 +25,8 @@ static RobotArm arm_model(const ModelData *p) {
 }
 
 static RobotServo servo_of(const ModelData *p) {
-    RobotServo c = {{0}, {0}, {0}, {0}, p->Ts, p->gravity_compensation};
-    memcpy(c.Kp, p->Kp, sizeof c.Kp);
-    memcpy(c.Kv, p->Kv, sizeof c.Kv);
-    memcpy(c.Ki, p->Ki, sizeof c.Ki);
-    memcpy(c.n, p->n, sizeof c.n);
+    RobotServo c;
+    ROBOT_SERVO_OF(p, c);
     return c;
 }
 

@@ -7,12 +7,8 @@
 #include "robot_joints_physics.h"
 
 static RobotArm arm_of(const ModelData *p) {
-    RobotArm a = {p->d1, p->a1, p->a2, p->a3, p->J1, p->m2, p->m3, p->c3, p->g, {0}, {0}, {0}, {0}, {0}, p->coulomb};
-    memcpy(a.n, p->n, sizeof a.n);
-    memcpy(a.J_m, p->J_m, sizeof a.J_m);
-    memcpy(a.f_v, p->f_v, sizeof a.f_v);
-    memcpy(a.f_c, p->f_c, sizeof a.f_c);
-    memcpy(a.w_c, p->w_c, sizeof a.w_c);
+    RobotArm a;
+    ROBOT_ARM_OF(p, a);
     return a;
 }
 
