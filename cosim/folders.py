@@ -8,9 +8,11 @@ folder removes only the files its manifest lists.
 The manifest records
 
 - ``provenance``: everything that determines the folder's numbers — the recipe as it ran (after the
-  command line's overrides), the SHA-256 of the FMU file and of every other file the recipe names
-  (a CSV reference, say), the cosim version and a digest of its source — and ``fingerprint``, the
-  SHA-256 of that provenance in canonical JSON;
+  command line's overrides), the SHA-256 of every input file read to make its plant and task (the
+  FMU, a system's files, a CSV reference: what :mod:`cosim.reader` recorded), the cosim version and
+  a digest of its source — and ``fingerprint``, the SHA-256 of that provenance in canonical JSON;
+- ``inputs``: every file read for the folder, with its path, role and SHA-256 (the recipe's own and
+  a manual run's measured files included);
 - ``files``: every file cosim wrote there, with the SHA-256 of the result files (trials, sweep jobs)
   whose numbers are read back.
 
@@ -139,30 +141,6 @@ def cosim_identity() -> dict:
     except Exception:   # noqa: BLE001 - running from a source tree that was never installed
         release = "unknown"
     return {"version": release, "source": _SOURCE_DIGEST}
-
-
-def named_files(raw: dict, base: Path, skip: tuple[str, ...] = ("plant.fmu",)) -> dict[str, str]:
-    """SHA-256 of every file a recipe names (a string value that is the path of an existing file,
-    relative to the recipe's folder or absolute), by dotted key — what a CSV reference reads, say."""
-    out: dict[str, str] = {}
-
-    def walk(value, key):
-        if isinstance(value, dict):
-            for k, v in value.items():
-                walk(v, f"{key}.{k}" if key else str(k))
-        elif isinstance(value, (list, tuple)):
-            for i, v in enumerate(value):
-                walk(v, f"{key}[{i}]")
-        elif isinstance(value, str) and key not in skip and value and "\x00" not in value and len(value) < 4096:
-            try:
-                path = Path(value) if Path(value).is_absolute() else base / value
-                if path.is_file():
-                    out[key] = sha256_file(path)
-            except OSError:
-                pass
-
-    walk(raw, "")
-    return out
 
 
 # --- telling two provenances apart ------------------------------------------------------------------

@@ -184,6 +184,17 @@ def _kind(generator) -> str:
 
 
 def open_recipe_plant(recipe: Recipe) -> FmuPlant:
+    """The recipe's plant, opened; ``plant.reads`` holds the input files opening it read
+    (cosim.reader: the FMU, a system's files), which a run's provenance names."""
+    from . import reader
+
+    with reader.recording() as ledger:
+        plant = _open_recipe_plant(recipe)
+    plant.reads = ledger
+    return plant
+
+
+def _open_recipe_plant(recipe: Recipe) -> FmuPlant:
     spec = recipe.plant
     if spec.system is not None:   # a system of FMUs (cosim.fmu.system)
         from .fmu.system import open_recipe_system
@@ -210,6 +221,8 @@ class Prepared:
     z_desired: np.ndarray
     problem: Problem
     learner: object
+    #: every input file the plant, the reference, the model and the learner were made of (cosim.reader)
+    reads: object = None
 
 
 def prepare(recipe: Recipe, plant: FmuPlant | None = None, *, trials: int | None = None,
@@ -220,8 +233,16 @@ def prepare(recipe: Recipe, plant: FmuPlant | None = None, *, trials: int | None
     is used as it is — a sweep reuses one per worker instead of extracting the FMU for every run.
     ``trials`` (default ``[run] trials``) and ``output`` (the run folder, None: nothing is written)
     size the memory and disk budget checks (cosim.budget), made before the first big allocation."""
+    from . import reader
+
+    with reader.recording() as ledger:
+        return _prepare(recipe, plant, trials, output, ledger)
+
+
+def _prepare(recipe: Recipe, plant: FmuPlant | None, trials: int | None, output: Path | None, ledger) -> Prepared:
     owned = plant is None
     plant = open_recipe_plant(recipe) if owned else plant
+    ledger.merge(getattr(plant, "reads", None))     # a plant opened before (a sweep's) read its files then
     try:
         t, r, z_desired = _reference(recipe, plant, trials, output)
         channels = r.shape[1]
@@ -273,7 +294,8 @@ def prepare(recipe: Recipe, plant: FmuPlant | None = None, *, trials: int | None
         if owned:
             plant.close()
         raise
-    return Prepared(plant=plant, time=t, reference=r, z_desired=z_desired, problem=problem, learner=learner)
+    return Prepared(plant=plant, time=t, reference=r, z_desired=z_desired, problem=problem, learner=learner,
+                    reads=ledger)
 
 
 def _check_filters(recipe: Recipe, step: float) -> None:
@@ -311,29 +333,44 @@ def operating_input(recipe: Recipe, r: np.ndarray) -> np.ndarray:
     return r[0] if recipe.plant.ilc_enters == "reference" else np.zeros(r.shape[1])
 
 
-def run_provenance(recipe: Recipe, fmu_path: Path) -> dict:
+def run_provenance(recipe: Recipe, prepared: Prepared) -> dict:
     """What determines a run's trials: the recipe as it runs (less its name, output folder, trial
-    count and logging, which change no trial's numbers), the FMU's bytes, every other file the
-    recipe names, and cosim itself (see cosim.folders)."""
+    count and logging, which change no trial's numbers), the SHA-256 of every input file its plant,
+    reference, model and learner were made of (``prepared.reads``, cosim.reader: the FMU, a
+    system's files, a CSV reference ...), and cosim itself (see cosim.folders)."""
     import copy
 
-    from .folders import cosim_identity, named_files, sha256_file
+    from .folders import cosim_identity
 
     raw = copy.deepcopy(recipe.raw)
     for key in ("name", "output", "trials"):
         raw.get("run", {}).pop(key, None)
     raw.pop("log", None)
     raw.pop("sweep", None)
-    fmu = {"sha256": sha256_file(fmu_path)}
-    if recipe.plant.system is not None:     # a system: every component's FMU, bundled ones too
-        from .fmu.system import component_files
-
-        fmu["components"] = {name: sha256_file(path) for name, path in component_files(recipe).items()}
-    return {"recipe": raw, "fmu": fmu, "files": named_files(recipe.raw, recipe.base), "cosim": cosim_identity()}
+    return {"recipe": raw, "inputs": input_digests(prepared.reads, recipe.base), "cosim": cosim_identity()}
 
 
-PROVENANCE_LABELS = {"recipe.": "", "fmu.sha256": "the FMU file's SHA-256",
-                     "fmu.components.": "the SHA-256 of the FMU of system component ", "files.": "the SHA-256 of the file in ",
+def input_digests(ledger, base: Path) -> dict[str, str]:
+    """{name: SHA-256} of a ledger's files, as a provenance names them (cosim.reader.Ledger.names)."""
+    return {name: entry.sha256 for name, entry in sorted(ledger.names(base).items())}
+
+
+def input_listing(recipe: Recipe, prepared: Prepared) -> list[dict]:
+    """The manifest's ``inputs``: every file this command read for the run, the recipe's own included."""
+    from .reader import Ledger
+
+    return Ledger().merge(recipe.reads).merge(prepared.reads).listing(recipe.base)
+
+
+def note_inputs(folder, listing: list[dict]) -> None:
+    """Add ``listing`` to the folder manifest's ``inputs`` (saved with it next): every file read for
+    the folder by any command that wrote into it, by path (a resume's reads join the first run's)."""
+    known = {entry["path"]: entry for entry in folder.manifest.get("inputs", [])}
+    known.update({entry["path"]: entry for entry in listing})
+    folder.manifest["inputs"] = list(known.values())
+
+
+PROVENANCE_LABELS = {"recipe.": "", "inputs.": "the SHA-256 of the ",
                      "cosim.version": "the cosim version", "cosim.source": "cosim's source code (digest)"}
 
 
@@ -402,7 +439,7 @@ def run_recipe(recipe: Recipe, *, trials: int | None = None, output: Path | None
                                   f"measured but {len(prepared.plant.controlled_names)} controlled outputs: expected "
                                   "the same number, since d_k acts on both")
             if store:
-                provenance = run_provenance(recipe, prepared.plant.path)
+                provenance = run_provenance(recipe, prepared)
                 if resume:
                     folder = folder or Folder.reopen(run_dir, "run")
                     folder.check_provenance(provenance, "start it afresh with cosim run RECIPE --output "
@@ -411,6 +448,7 @@ def run_recipe(recipe: Recipe, *, trials: int | None = None, output: Path | None
                     folder.remove_unlisted()
                 else:
                     folder = Folder.claim(run_dir, "run", provenance)
+                note_inputs(folder, input_listing(recipe, prepared))
                 sink = _FileSink(recipe, prepared, folder, n_trials, spawn, connect, keep=state.k if state else 0,
                                  kept_rows=state.metrics if state else None)
                 if state is not None:

@@ -119,6 +119,17 @@ def _drop_next(folder) -> None:
     folder.save()
 
 
+def _read_input_bytes(path: Path) -> bytes:
+    """The measured file's bytes, through the one reader (hashed and listed in the manifest)."""
+    from . import reader
+
+    return reader.read(path, "measured file", limit=MAX_MEASURED_BYTES, error=ResultsError)
+
+
+#: a measured trial of 10^6 samples and a few channels as CSV is ~100 MB
+MAX_MEASURED_BYTES = 1 << 30
+
+
 def read_measured(source, where: str | None = None) -> dict[str, np.ndarray]:
     """A measured trial as {column: float array}: a CSV or Parquet file, or a mapping of arrays
     (a dict, a pandas DataFrame).  ResultsError in one line when it cannot be read."""
@@ -130,13 +141,15 @@ def read_measured(source, where: str | None = None) -> dict[str, np.ndarray]:
         suffix = path.suffix.lower()
         try:
             if suffix == ".parquet":
+                import pyarrow as pa
                 import pyarrow.parquet as pq
 
-                table = pq.read_table(path)
+                table = pq.read_table(pa.BufferReader(_read_input_bytes(path)))
             elif suffix == ".csv":
+                import pyarrow as pa
                 import pyarrow.csv as pcsv
 
-                table = pcsv.read_csv(path)
+                table = pcsv.read_csv(pa.BufferReader(_read_input_bytes(path)))
             else:
                 raise ResultsError(f"{path}: expected a measured file ending in .csv or .parquet but found "
                                    f"'{suffix or path.name}'")
@@ -221,7 +234,7 @@ def init(recipe, output: str | Path | None = None, *, trials: int | None = None,
 
     Returns the run folder.  ``trials`` (default ``[run] trials``) is the number of trials planned."""
     from .folders import Folder, check_output_path
-    from .loop import _FileSink, prepare, run_provenance
+    from .loop import _FileSink, input_listing, note_inputs, prepare, run_provenance
 
     if recipe.disturbance is not None:
         warnings.warn(f"cosim: {recipe.path}: [disturbance] is not added to measured trials: the machine's "
@@ -235,7 +248,8 @@ def init(recipe, output: str | Path | None = None, *, trials: int | None = None,
     prepared = prepare(recipe, trials=planned, output=run_dir)
     try:
         _no_in_trial(recipe, prepared.learner)
-        folder = Folder.claim(run_dir, "run", run_provenance(recipe, prepared.plant.path))
+        folder = Folder.claim(run_dir, "run", run_provenance(recipe, prepared))
+        note_inputs(folder, input_listing(recipe, prepared))
         try:
             u = prepared.learner.initial_input()
             sink = _FileSink(recipe, prepared, folder, planned, False, None)
@@ -259,8 +273,8 @@ def step(run_dir: str | Path, measured, *, rerun: bool | None = None, trial: int
     Returns ``{"trial": k, "status": ..., "message": ..., "metrics": row, "next_input": u or None}``,
     ``u`` the (N, inputs) array to apply next.  A bad file raises before anything is written."""
     from .folders import Folder
-    from .loop import (PROVENANCE_LABELS, Progress, _check_shape, _FileSink, _replay, _State, _trials, prepare,
-                       recipe_of_run, run_provenance)
+    from .loop import (PROVENANCE_LABELS, Progress, _check_shape, _FileSink, _replay, _State, _trials,
+                       input_listing, note_inputs, prepare, recipe_of_run, run_provenance)
     from . import results
 
     run_dir = Path(run_dir)
@@ -284,14 +298,18 @@ def step(run_dir: str | Path, measured, *, rerun: bool | None = None, trial: int
             raise ResultsError(f"{run_dir}: all {planned} planned trials are recorded already")
         if trial is not None and trial != done:
             raise ResultsError(f"{where}: given as trial {trial} but the run's next trial is {done}")
-        columns = read_measured(measured, where)
+        from . import reader
+
+        with reader.recording() as measured_reads:
+            columns = read_measured(measured, where)
         prepared = prepare(recipe, trials=planned, output=run_dir)
         try:
             _no_in_trial(recipe, prepared.learner)
-            folder.check_provenance(run_provenance(recipe, prepared.plant.path),
+            folder.check_provenance(run_provenance(recipe, prepared),
                                     f"start it afresh with cosim step --init RECIPE --output {run_dir}",
                                     PROVENANCE_LABELS)
             measured_k = measured_trial(columns, prepared, done, where)
+            note_inputs(folder, input_listing(recipe, prepared) + measured_reads.listing(recipe.base))
             state = _replay(recipe, prepared, folder, planned) if done else \
                 _State(k=0, u=prepared.learner.initial_input(), metrics=[], first=None)
         finally:

@@ -165,6 +165,8 @@ class Recipe:
     disturbance: object = None      # a cosim.disturbance.DisturbanceSection, when the recipe has one
     sweep: SweepSection | None = None
     evaluate: EvaluateSection | None = None
+    #: the input files read to make it (its own file; see cosim.reader), for the run's manifest
+    reads: object = field(default=None, compare=False, repr=False)
 
     @property
     def base(self) -> Path:
@@ -334,15 +336,14 @@ def read_recipe_text(path: Path) -> str:
         raise RecipeError(f"{path}: expected a regular recipe file (TOML) but it is a device, socket or pipe")
     try:
         size = path.stat().st_size
-        if size > MAX_RECIPE_BYTES:
-            raise RecipeError(f"{path}: the recipe file is {size / 2**20:.1f} MiB: expected at most "
-                              f"{MAX_RECIPE_BYTES // 2**20} MiB of TOML")
-        with open(path, "rb") as fh:
-            data = fh.read(MAX_RECIPE_BYTES + 1)
     except OSError as exc:
         raise RecipeError(f"{path}: cannot read the recipe file: {exc.strerror or exc}") from None
-    if len(data) > MAX_RECIPE_BYTES:
-        raise RecipeError(f"{path}: the recipe file is larger than {MAX_RECIPE_BYTES // 2**20} MiB")
+    if size > MAX_RECIPE_BYTES:
+        raise RecipeError(f"{path}: the recipe file is {size / 2**20:.1f} MiB: expected at most "
+                          f"{MAX_RECIPE_BYTES // 2**20} MiB of TOML")
+    from . import reader
+
+    data = reader.read(path, "recipe file", where=str(path), limit=MAX_RECIPE_BYTES)
     if b"\x00" in data:
         offset = data.index(b"\x00")
         line = data[:offset].count(b"\n") + 1
@@ -362,8 +363,12 @@ def read_recipe_text(path: Path) -> str:
 
 def load_recipe(path: str | Path) -> Recipe:
     """Read and check a recipe file."""
+    from . import reader
+
     path = Path(path)
-    return parse_recipe(read_recipe_text(path), path)
+    with reader.recording() as ledger:
+        recipe = parse_recipe(read_recipe_text(path), path)
+    return dataclasses.replace(recipe, reads=ledger)
 
 
 # --- documentation, generated from the same dataclasses that check the recipe -------------------

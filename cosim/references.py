@@ -143,12 +143,14 @@ def read_csv_column(path: Path, column: int) -> np.ndarray:
         raise RecipeError(f"csv reference: {path} is a device, socket or pipe, expected a regular CSV file")
     try:
         size = path.stat().st_size
-        if size > MAX_CSV_BYTES:
-            raise RecipeError(f"csv reference: {path} is {size / 2**20:.0f} MiB: expected at most "
-                              f"{MAX_CSV_BYTES // 2**20} MiB")
-        data = path.read_bytes()
     except OSError as exc:
         raise RecipeError(f"csv reference: cannot read {path}: {exc.strerror or exc}") from None
+    if size > MAX_CSV_BYTES:
+        raise RecipeError(f"csv reference: {path} is {size / 2**20:.0f} MiB: expected at most "
+                          f"{MAX_CSV_BYTES // 2**20} MiB")
+    from . import reader
+
+    data = reader.read(path, "CSV reference", where="csv reference", limit=MAX_CSV_BYTES)
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError as exc:

@@ -175,26 +175,72 @@ def _materialise(sha: str, name: str, data: bytes) -> Path:
     return path
 
 
-def _shipment(point_recipes) -> dict[int, dict[str, Path]]:
-    """Per point, the files a worker elsewhere needs, by recipe key: the FMU (built here for a bundled
-    plant), or a system's file or component FMUs (cosim.fmu.system.shipment), and every file the
-    recipe names under a plain dotted key (a CSV reference, say)."""
-    from .folders import named_files
+def _shipment(point_recipes, ledgers) -> dict[int, dict[str, Path]]:
+    """Per point, the files a worker elsewhere needs, by the recipe key each stands for: the FMU
+    (built here for a bundled plant), or a system's file or component FMUs
+    (cosim.fmu.system.shipment), and every other input file the point read (its cosim.reader
+    ledger: a CSV reference, say) under the plain dotted key that names it.  An input file read
+    that none of these carries is a RecipeError before anything runs: a worker without it would
+    compute other numbers, or fail."""
+    from .fmu.build import cache_root
+    from .reader import Ledger
 
+    cache = str(cache_root().resolve()) + "/"
     out = {}
-    for index, recipe in enumerate(point_recipes):
-        files = {}
-        for key in named_files(recipe.raw, recipe.base):
-            if "[" not in key:
-                value = _dotted(recipe.raw, key)
-                files[key] = Path(value) if Path(value).is_absolute() else recipe.base / value
+    for index, (recipe, ledger) in enumerate(zip(point_recipes, ledgers)):
+        ledger = ledger or Ledger()
         if recipe.plant.system is None:
-            files["plant.fmu"] = _fmu_file(recipe)
+            files = {"plant.fmu": _fmu_file(recipe)}
         else:
             from .fmu.system import shipment
 
-            files |= shipment(recipe)
+            files = dict(shipment(recipe))
+        shipped = {str(path.resolve()) for path in files.values()}
+        packed = [str(path.parent.resolve()) + "/" for key, path in files.items()
+                  if key.startswith("plant.system") and _system_source(recipe).suffix.lower() == ".ssd"]
+        named = _keys_naming(recipe.raw, recipe.base)
+        for entry in ledger.entries.values():
+            inside = ledger.archive_of(entry.path)
+            if entry.path in shipped or (inside and inside[0] in shipped) or \
+                    any(entry.path.startswith(folder) for folder in packed):
+                continue
+            if entry.path in named:
+                files[named[entry.path]] = Path(entry.path)
+            elif entry.path.startswith(cache) and entry.name is not None:
+                continue     # a bundled plant's build (a [model] fmu): the worker's cosim is the sweep's
+            else:
+                raise RecipeError(f"{recipe.path}: cannot send the {entry.role} {entry.path} to the cluster: "
+                                  "the point reads it, but no recipe key names it for a worker to be pointed at "
+                                  "(name it by a plain key of the recipe, or run the sweep locally)")
         out[index] = files
+    return out
+
+
+def _system_source(recipe) -> Path:
+    """The .ssp/.ssd a recipe's system is read from (a path that never exists for an inline table)."""
+    raw = recipe.plant.system
+    name = raw if isinstance(raw, str) else raw.get("file", "") if isinstance(raw, dict) else ""
+    return Path(name) if Path(name).is_absolute() else recipe.base / name
+
+
+def _keys_naming(raw: dict, base: Path) -> dict[str, str]:
+    """The plain dotted recipe keys (no list index: a worker's recipe is pointed at its copies by
+    key) whose string values name an existing file, by that file's resolved path."""
+    out: dict[str, str] = {}
+
+    def walk(value, key):
+        if isinstance(value, dict):
+            for k, v in value.items():
+                walk(v, f"{key}.{k}" if key else str(k))
+        elif isinstance(value, str) and value and "\x00" not in value and len(value) < 4096:
+            try:
+                path = Path(value) if Path(value).is_absolute() else base / value
+                if path.is_file():
+                    out.setdefault(str(path.resolve()), key)
+            except OSError:
+                pass
+
+    walk(raw, "")
     return out
 
 
@@ -404,33 +450,29 @@ class SweepResult:
     phases: dict = field(default_factory=dict)
 
 
-def sweep_provenance(recipe, points: list[Point], point_recipes: list, trials: int | None,
+def sweep_provenance(recipe, points: list[Point], ledgers: list, trials: int | None,
                      eval_time: float | None) -> dict:
     """What determines a sweep's job files (its runs count aside, which only adds or leaves out runs):
     the recipe as it runs (less its name, output and logging), the points, the trial count and the
-    evaluation time, the bytes of every FMU the points use and of every file they name, cosim."""
+    evaluation time, the SHA-256 of every input file any point read (``ledgers``, one
+    cosim.reader.Ledger per point, as :func:`_check_points` returns them), cosim."""
     import copy
 
-    from .folders import cosim_identity, named_files, sha256_file
+    from .folders import cosim_identity
+    from .loop import input_digests
+    from .reader import Ledger
 
     raw = copy.deepcopy(recipe.raw)
     for key in ("name", "output", "trials"):        # the trial count is "trials" below, after --trials
         raw.get("run", {}).pop(key, None)
     raw.pop("log", None)
     raw.get("sweep", {}).pop("runs", None)
-    fmus = {}
-    for p, r in zip(points, point_recipes):
-        path = _fmu_file(r)
-        fmus.setdefault(str(r.plant.fmu) + (f" (FMI {r.plant.fmi_version})" if r.plant.fmi_version else ""),
-                        sha256_file(path))
-        if r.plant.system is not None:      # a system: every component's FMU, bundled ones too
-            from .fmu.system import component_files
-
-            for name, file in component_files(r).items():
-                fmus.setdefault(f"component {name}: {file.name}", sha256_file(file))
+    every = Ledger()
+    for ledger in ledgers:
+        every.merge(ledger)
     return {"recipe": raw, "points": [{"label": p.label, "overrides": p.overrides} for p in points],
             "trials": trials if trials is not None else recipe.run.trials, "eval_time": eval_time,
-            "fmu": fmus, "files": named_files(recipe.raw, recipe.base), "cosim": cosim_identity()}
+            "inputs": input_digests(every, recipe.base), "cosim": cosim_identity()}
 
 
 def _fmu_file(recipe) -> Path:
@@ -506,8 +548,8 @@ def run_sweep(recipe, *, runs: int | None = None, grid: dict | None = None, work
         except RecipeError as exc:
             text = str(exc)
             raise RecipeError(text if text.startswith(str(recipe.path)) else f"{recipe.path}: {text}") from None
-        _check_points(recipe, points, trials, section.time)
-        provenance = sweep_provenance(recipe, points, point_recipes, trials, section.time)
+        ledgers = _check_points(recipe, points, trials, section.time)
+        provenance = sweep_provenance(recipe, points, ledgers, trials, section.time)
         hint = f"start it afresh with --fresh, or choose another --output than {path}"
 
         def reuse(earlier) -> None:
@@ -515,11 +557,17 @@ def run_sweep(recipe, *, runs: int | None = None, grid: dict | None = None, work
             if changed:
                 raise ResultsError(f"{path}: {changed} since its runs were computed; {hint}")
             earlier.check_provenance(provenance, hint, PROVENANCE_LABELS | {"trials": "--trials / [run] trials",
-                                                                             "eval_time": "[sweep] time",
-                                                                             "fmu.": "the SHA-256 of the FMU "})
+                                                                             "eval_time": "[sweep] time"})
 
         folder = Folder.claim(path, "sweep", provenance, reuse=None if fresh else reuse)
         try:
+            from .loop import note_inputs
+            from .reader import Ledger
+
+            every = Ledger().merge(recipe.reads)
+            for ledger in ledgers:
+                every.merge(ledger)
+            note_inputs(folder, every.listing(recipe.base))
             folder.subfolder("jobs")
             moments = Statistics(points, runs)
             done_keys = set()
@@ -531,7 +579,7 @@ def run_sweep(recipe, *, runs: int | None = None, grid: dict | None = None, work
             total = len(points) * runs
             args = (recipe.raw, str(recipe.path))
             progress = _Progress(total, total - plan.remaining, quiet)
-            shipping = _shipment(point_recipes) if scheduler else None
+            shipping = _shipment(point_recipes, ledgers) if scheduler else None
             saved = time.monotonic()
             runs_started = time.perf_counter()
             for result in _execute(plan, args, trials, section.time, workers, scheduler, str(folder.path), shipping):
@@ -638,14 +686,15 @@ def _worker_start(parent: int) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def _check_points(recipe, points, trials, eval_time) -> None:
+def _check_points(recipe, points, trials, eval_time) -> list:
     """Every point made concrete once before any run (its recipe checked, plant opened, reference,
     model and learner built): a user error in a case or grid value is the sweep's error (exit 2), not
-    a failed run per Monte-Carlo repetition."""
+    a failed run per Monte-Carlo repetition.  Returns each point's input files (cosim.reader ledgers),
+    what the sweep's provenance names and what a cluster is sent."""
     from .loop import open_recipe_plant, prepare
     from .recipe import recipe_from_dict
 
-    plants = {}
+    plants, ledgers = {}, []
     try:
         for p in points:
             point_recipe = recipe_from_dict(apply_overrides(recipe.raw, p.overrides), recipe.path)
@@ -653,6 +702,7 @@ def _check_points(recipe, points, trials, eval_time) -> None:
             if key not in plants:
                 plants[key] = open_recipe_plant(point_recipe)
             prepared = prepare(point_recipe, plants[key], trials=trials)
+            ledgers.append(prepared.reads)
             end = float(prepared.time[-1])
             if eval_time is not None and eval_time > end + 1e-12 * max(1.0, end):
                 raise RecipeError(f"{recipe.path}: [sweep] time: expected a time within the trial (at most {end:g} s) "
@@ -660,6 +710,7 @@ def _check_points(recipe, points, trials, eval_time) -> None:
     finally:
         for plant in plants.values():
             plant.close()
+    return ledgers
 
 
 def _execute(plan: ChunkPlan, args, trials, eval_time, workers, scheduler, folder, shipping=None):

@@ -272,7 +272,8 @@ def test_resume_refuses_a_changed_fmu(tmp_path, monkeypatch):
     table.write_text(text.replace("start = [1.0, -0.9048]", "start = [1.0, -0.95]", 1))
     with TreeGuard(tmp_path, allowed=[tmp_path / "sources"]) as guard:
         outcome = cli(["run", "--resume", tmp_path / "cut", "-q"], cwd=tmp_path)
-    assert_refused(outcome, 2, r"the FMU file's SHA-256 changed: \w+… -> \w+… since these results were computed; "
+    assert_refused(outcome, 2, r"the SHA-256 of the FMU bundled plant 'lti' \(FMI 2\.0\) changed: \w+… -> \w+… since these results "
+                               r"were computed; "
                                "start it afresh")
     guard.assert_untouched()
     assert_trials_intact(tmp_path / "cut", 3)
@@ -289,7 +290,7 @@ def test_resume_refuses_a_changed_csv_reference(tmp_path):
     assert_ok(cli(["run", recipe, "--output", tmp_path / "cut", "--trials", "3", "-q"], cwd=tmp_path))
     np.savetxt(folder / "ref.csv", np.cos(np.linspace(0, 3, 101)), delimiter=",")
     outcome = cli(["run", "--resume", tmp_path / "cut", "-q"], cwd=tmp_path)
-    assert_refused(outcome, 2, r"the SHA-256 of the file in reference\.file changed")
+    assert_refused(outcome, 2, r"the SHA-256 of the CSV reference ref\.csv changed")
 
 
 def test_resume_of_a_diverged_run_runs_no_more_trials(tmp_path):

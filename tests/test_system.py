@@ -370,7 +370,13 @@ def test_a_system_runs_provenance_holds_every_components_fmu(tmp_path):
     expected = {"a": sha256_file(fmu_build.build_fmu("lti", 2).path),
                 "b": sha256_file(fmu_build.build_fmu("lti", 3).path)}
     assert expected["a"] != expected["b"]
-    assert run_provenance(recipe, fmu_build.build_fmu("lti", 2).path)["fmu"]["components"] == expected
+    from cosim.loop import prepare
+    from cosim.sweep import _check_points
+
+    prepared = prepare(recipe)
+    prepared.plant.close()
+    digests = run_provenance(recipe, prepared)["inputs"]
+    assert digests == {"FMU bundled plant 'lti' (FMI 2.0)": expected["a"],
+                       "FMU bundled plant 'lti' (FMI 3.0)": expected["b"]}
     points = sweep_points(recipe)
-    fmus = sweep_provenance(recipe, points, [recipe], None, None)["fmu"]
-    assert expected["b"] in fmus.values() and expected["a"] in fmus.values()
+    assert sweep_provenance(recipe, points, _check_points(recipe, points, None, None), None, None)["inputs"] == digests

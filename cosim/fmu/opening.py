@@ -31,11 +31,14 @@ def open_plant(plant: str | Path, *, fmi_version: int | None = None, inputs: Seq
     see :func:`cosim.fmu.isolation.trial_limit`); an FMU in this process cannot be stopped, so it has none.
     """
     from . import build as fmu_build
+    from .. import reader
 
     text = str(plant)
     if text.endswith(".fmu") or Path(text).is_file():
         if fmi_version is not None:
             raise PlantError(f"{text}: fmi_version is only for bundled plants; a .fmu file has its own")
+        if Path(text).is_file():      # else the plant's own refusal names what is wrong with it
+            reader.hash_file(text, "FMU", error=PlantError)
         if isolate in ("auto", "always"):
             return IsolatedPlant(fmu=text, inputs=inputs, measured=measured, controlled=controlled,
                                  parameters=parameters, step=step, units=units, timeout=timeout,
@@ -45,6 +48,8 @@ def open_plant(plant: str | Path, *, fmi_version: int | None = None, inputs: Seq
     fmu_build.check_plant_name(text)
     table = fmu_build.load_table(text)
     built = fmu_build.build_fmu(text, fmi_version or 2)
+    reader.hash_file(built.path, "FMU", name=f"bundled plant '{text}' (FMI {built.fmi_version}.0)",
+                     error=PlantError)
     kwargs = dict(fmu=built.path, inputs=inputs or table.io.get("ilc_input"),
                   measured=measured or table.io.get("measured"), controlled=controlled or table.io.get("controlled"),
                   parameters=parameters, step=step, label=f"plant '{text}' (FMI {built.fmi_version}.0)", units=units,

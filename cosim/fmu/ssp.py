@@ -48,6 +48,7 @@ import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .. import reader
 from ..errors import RecipeError, did_you_mean
 
 MASTERS = ("gauss-seidel", "jacobi")
@@ -249,6 +250,7 @@ def read_system_file(name: str, base: Path, where: str) -> SystemSpec:
     if not path.is_file():
         raise RecipeError(f"{where}: no such system file '{path}'")
     if path.suffix.lower() == ".ssp":
+        reader.hash_file(path, "system archive", where=where)
         try:
             with zipfile.ZipFile(path) as z:
                 members = z.namelist()
@@ -259,6 +261,7 @@ def read_system_file(name: str, base: Path, where: str) -> SystemSpec:
                 from .archive import safe_extract
 
                 safe_extract(path, str(folder), str(path))
+                reader.extracted(folder, path)
         except zipfile.BadZipFile:
             raise RecipeError(f"{where}: {path} is not a zip archive (an .ssp is one)") from None
         return read_ssd(folder / "SystemStructure.ssd", f"{where} ({path.name})", folder, str(path))
@@ -302,7 +305,7 @@ def _referenced(element: ET.Element, what: str, kind: str, where: str, folder: P
     if not file.is_file():
         raise RecipeError(f"{where}: {what} '{src}': no such file beside the .ssd or in the archive")
     try:
-        root = ET.parse(file).getroot()
+        root = ET.fromstring(reader.read(file, what, where=f"{where}: {what} '{src}'"))
     except ET.ParseError as exc:
         raise RecipeError(f"{where}: {what} '{src}': not a well-formed XML file: {exc}") from None
     if root.tag != kind:
@@ -354,7 +357,7 @@ def _bindings(element: ET.Element, where: str, folder: Path) -> dict:
 def read_ssd(path: Path, where: str, resources: Path, source: str) -> SystemSpec:
     """Read ``SystemStructure.ssd`` (SSP 1.0); ``resources`` is the folder component sources are relative to."""
     try:
-        root = ET.parse(path).getroot()
+        root = ET.fromstring(reader.read(path, "system structure file", where=where))
     except ET.ParseError as exc:
         raise RecipeError(f"{where}: not a well-formed SSD file: {exc}") from None
     if root.tag != f"{{{_SSD}}}SystemStructureDescription":
@@ -429,34 +432,34 @@ def read_ssd(path: Path, where: str, resources: Path, source: str) -> SystemSpec
 
 
 def pack_ssd(path: Path, where: str) -> bytes:
-    """A bare ``.ssd`` file and the component FMUs beside it as the bytes of one ``.ssp`` archive
-    (``SystemStructure.ssd`` and every ``source`` at its path relative to the ``.ssd``), for a worker
-    that shares no file system with the sweep.  The archive's bytes depend on the files' alone (fixed
-    member dates), so the same system gives the same archive.  A source outside the ``.ssd``'s folder
-    is a one-line RecipeError (an archive cannot hold it at that path)."""
-    try:
-        root = ET.parse(path).getroot()
-    except (OSError, ET.ParseError) as exc:
-        raise RecipeError(f"{where}: cannot read {path}: {exc}") from None
+    """A bare ``.ssd`` file and every file it draws on as the bytes of one ``.ssp`` archive, for a
+    worker that shares no file system with the sweep: ``SystemStructure.ssd``, every file reading it
+    reads (its ``.ssv`` and ``.ssm`` files, as :mod:`cosim.reader` recorded them) and every
+    component's FMU, each at its path relative to the ``.ssd``.  The archive's bytes depend on the
+    files' alone (fixed member dates), so the same system gives the same archive.  A file outside
+    the ``.ssd``'s folder is a one-line RecipeError (an archive cannot hold it at that path)."""
+    with reader.recording() as ledger:
+        spec = read_ssd(path, where, path.parent, str(path))
+    folder = path.parent.resolve()
+    files = [(Path(e.path), e.role) for e in ledger.entries.values()]
+    files += [(Path(c.fmu).resolve(), "FMU") for c in spec.components if Path(c.fmu).is_absolute()]
     members = {}
-    for c in root.iter(f"{{{_SSD}}}Component"):
-        src = c.get("source") or ""
-        if src.startswith("cosim:"):
-            continue
-        if Path(src).is_absolute() or ".." in Path(src).parts:
-            raise RecipeError(f"{where}: component '{c.get('name')}' source '{src}' is outside the folder of "
-                              f"{path.name}; to ship the system to a cluster give sources relative to it, or an .ssp")
-        file = path.parent / src
-        if not file.is_file():
-            raise RecipeError(f"{where}: component '{c.get('name')}': no FMU '{src}' beside {path.name}")
-        members[Path(src).as_posix()] = file
+    for file, role in files:
+        try:
+            member = file.relative_to(folder).as_posix()
+        except ValueError:
+            raise RecipeError(f"{where}: the {role} {file} is outside the folder of {path.name}; to ship the "
+                              "system to a cluster keep its files beside the .ssd, or give an .ssp") from None
+        members[member] = (file, role)
+    members["SystemStructure.ssd"] = members.pop(path.resolve().relative_to(folder).as_posix())
     import io
 
     sink = io.BytesIO()
     with zipfile.ZipFile(sink, "w", zipfile.ZIP_DEFLATED) as z:
-        for name, file in [("SystemStructure.ssd", path), *sorted(members.items())]:
-            z.writestr(zipfile.ZipInfo(name, date_time=(1980, 1, 1, 0, 0, 0)), file.read_bytes(),
-                       compress_type=zipfile.ZIP_DEFLATED)
+        for name in ["SystemStructure.ssd", *sorted(set(members) - {"SystemStructure.ssd"})]:
+            file, role = members[name]
+            z.writestr(zipfile.ZipInfo(name, date_time=(1980, 1, 1, 0, 0, 0)),
+                       reader.read(file, role, where=where, limit=2**31), compress_type=zipfile.ZIP_DEFLATED)
     return sink.getvalue()
 
 
