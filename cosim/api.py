@@ -101,7 +101,13 @@ class Run:
         """``summary.json`` as a dict: the recipe, plant, learner, status and per-trial metrics."""
         import json
 
-        return json.loads((self.output / "summary.json").read_text())
+        from .folders import Folder
+
+        folder = Folder.reopen(self.output, "run")
+        try:
+            return json.loads(folder.verified("summary.json"))    # checked against the manifest
+        finally:
+            folder.release()
 
     @property
     def trials(self) -> int:

@@ -553,7 +553,7 @@ class _Writer:
             self.folder.write("metrics.parquet", results.encode_metrics(self.rows), checksum=False, save=False)
         summary = {**self.summary, "status": status, "message": message, "trials_done": len(self.rows),
                    "wall_time_s": wall, "metrics": self.rows}
-        self.folder.write("summary.json", results.encode_summary(summary), checksum=False)
+        self.folder.write("summary.json", results.encode_summary(summary))   # read back by cosim step and the API
 
     def _final(self, status: str, message: str, wall: float) -> None:
         if self.error is not None:

@@ -333,7 +333,7 @@ def step(run_dir: str | Path, measured, *, rerun: bool | None = None, trial: int
             folder.manifest["status"] = "waiting"
             summary = results_summary(folder)
             summary.update(status="waiting", message=message)
-            folder.write("summary.json", results.encode_summary(summary), checksum=False, save=False)
+            folder.write("summary.json", results.encode_summary(summary), save=False)
             folder.save()
             status, message = "waiting", message
         else:
@@ -348,4 +348,4 @@ def step(run_dir: str | Path, measured, *, rerun: bool | None = None, trial: int
 def results_summary(folder) -> dict:
     import json
 
-    return json.loads((folder.path / "summary.json").read_text())
+    return json.loads(folder.verified("summary.json"))

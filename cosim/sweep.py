@@ -196,8 +196,8 @@ def _shipment(point_recipes, ledgers) -> dict[int, dict[str, Path]]:
 
             files = dict(shipment(recipe))
         shipped = {str(path.resolve()) for path in files.values()}
-        packed = [str(path.parent.resolve()) + "/" for key, path in files.items()
-                  if key.startswith("plant.system") and _system_source(recipe).suffix.lower() == ".ssd"]
+        source = _system_source(recipe)      # a bare .ssd is packed with every file read beside it
+        packed = [str(source.parent.resolve()) + "/"] if source.suffix.lower() == ".ssd" else []
         named = _keys_naming(recipe.raw, recipe.base)
         for entry in ledger.entries.values():
             inside = ledger.archive_of(entry.path)

@@ -13,6 +13,7 @@ import warnings
 from collections.abc import Callable
 from pathlib import Path
 
+from .. import reader
 from ..errors import PlantError
 from .archive import check_binary, interface_refusal, read_description, safe_extract
 from .fmi2 import Fmi2, Fmi2ME
@@ -97,6 +98,7 @@ def instantiate(md, path: Path, label: str, fmi_version: int, model_exchange: bo
     unzipdir = tempfile.mkdtemp(prefix="cosim-fmu-")
     try:
         safe_extract(path, unzipdir, label)
+        reader.extracted(unzipdir, path)      # what the FMU reads of its own files came from the hashed archive
         check_binary(md, unzipdir, fmi_version, label)
         adapter = ((Fmi2ME if fmi_version == 2 else Fmi3ME) if model_exchange
                    else Fmi2 if fmi_version == 2 else Fmi3)
