@@ -220,7 +220,10 @@ def test_a_systems_component_fmus_and_its_ssd_are_shipped_to_the_workers(cluster
         z.extractall(tmp_path / "ssd")
     ssd = tmp_path / "ssd.toml"
     ssd.write_text(SYSTEM.format(system='system = "ssd/SystemStructure.ssd"'))
-    for name, path in (("inline", inline), ("ssd", ssd)):
+    ssv = tmp_path / "ssv.toml"       # component a's parameters in resources/a.ssv, which the .ssd names
+    ssv.write_text(SYSTEM.format(system='system = "ssv/SystemStructure.ssd"'))
+    _move_parameters_to_an_ssv(tmp_path / "ssd", tmp_path / "ssv", "a")
+    for name, path in (("inline", inline), ("ssd", ssd), ("ssv", ssv)):
         recipe = load_recipe(path)
         local = run_sweep(recipe, output=tmp_path / f"{name}-local", chunk=2)
         remote = run_sweep(recipe, output=tmp_path / f"{name}-cluster", scheduler=cluster.address, chunk=2)
@@ -228,14 +231,37 @@ def test_a_systems_component_fmus_and_its_ssd_are_shipped_to_the_workers(cluster
         assert len(local.stats) == 2 * 2
         assert (tmp_path / f"{name}-cluster" / "stats.csv").read_bytes() == \
             (tmp_path / f"{name}-local" / "stats.csv").read_bytes()
+    # the parameters from the .ssv reached the workers: the same numbers as the inline values
+    assert (tmp_path / "ssv-cluster" / "stats.csv").read_bytes() == (tmp_path / "inline-local" / "stats.csv").read_bytes()
     caches = [tmp_path / f"cache-w{i}" for i in range(2)]
     received = {p.name: sha256_file(p) for c in caches for p in (c / "shipped").glob("*/*")}
     assert received.get("b.fmu") == sha256_file(vendor)
     assert received.get(build_fmu("lti", 2).path.name) == sha256_file(build_fmu("lti", 2).path)
-    with zipfile.ZipFile(next(p for c in caches for p in (c / "shipped").glob("*/SystemStructure.ssp"))) as z:
-        assert sorted(z.namelist()) == ["SystemStructure.ssd", "resources/a.fmu", "resources/b.fmu"]
-        assert z.read("resources/b.fmu") == vendor.read_bytes()
+    packed = {tuple(sorted(zipfile.ZipFile(p).namelist())) for c in caches for p in (c / "shipped").glob("*/*.ssp")}
+    assert packed == {("SystemStructure.ssd", "resources/a.fmu", "resources/b.fmu"),
+                      ("SystemStructure.ssd", "resources/a.fmu", "resources/a.ssv", "resources/b.fmu")}, packed
     assert not any((c / "fmus").exists() for c in caches)        # nothing was built on a worker
+
+
+def _move_parameters_to_an_ssv(source: Path, target: Path, component: str) -> None:
+    """A copy of the bare .ssd folder ``source`` in which ``component``'s inline parameter set is a
+    file, resources/<component>.ssv, that its binding names."""
+    import xml.etree.ElementTree as ET
+
+    ssd_ns, ssv_ns = "http://ssp-standard.org/SSP1/SystemStructureDescription", \
+        "http://ssp-standard.org/SSP1/SystemStructureParameterValues"
+    shutil.copytree(source, target)
+    ET.register_namespace("ssd", ssd_ns)
+    ET.register_namespace("ssv", ssv_ns)
+    tree = ET.parse(target / "SystemStructure.ssd")
+    element = next(c for c in tree.iter(f"{{{ssd_ns}}}Component") if c.get("name") == component)
+    binding = element.find(f"{{{ssd_ns}}}ParameterBindings/{{{ssd_ns}}}ParameterBinding")
+    values = binding.find(f"{{{ssd_ns}}}ParameterValues")
+    binding.remove(values)
+    binding.set("source", f"resources/{component}.ssv")
+    ET.ElementTree(values.find(f"{{{ssv_ns}}}ParameterSet")).write(target / "resources" / f"{component}.ssv",
+                                                                   encoding="utf-8", xml_declaration=True)
+    tree.write(target / "SystemStructure.ssd", encoding="utf-8", xml_declaration=True)
 
 
 def test_a_worker_that_joins_mid_sweep_gets_chunks(tmp_path):
