@@ -323,6 +323,8 @@ class RerunLog:
         # as it lands
         self._batch = min(max((trials + 1) // 2, 1), 25) if path is not None else 1
         self._pooling = 1
+        #: trials whose data went to the sink (to a file: written to disk, see :meth:`flush`)
+        self.trials_flushed = 0
 
     # -- set-up --------------------------------------------------------------------------------
 
@@ -588,6 +590,23 @@ class RerunLog:
                 self._map_rows.append(np.log10(magnitude).astype(np.float32))
         if len(self._pending) >= self._batch:
             self._flush_batches()
+            self._sync()
+
+    def holds_unflushed(self) -> bool:
+        """Whether trials are held for a batch that has not gone to the sink yet."""
+        return bool(self._pending)
+
+    def flush(self) -> None:
+        """Send the trials held for the next batch now, and write them to the file: a recording
+        process whose run is between trials keeps its file current (a kill then loses nothing)."""
+        if self._started and self._pending:
+            self._flush_batches()
+            self._sync()
+
+    def _sync(self) -> None:
+        # to a file, what was sent is on disk when this returns: a recording killed later keeps it
+        if self._sink[0] is not None:
+            self.rec.flush()
 
     def _flush_batches(self, final: bool = False) -> None:
         rr = self._rr
@@ -627,9 +646,11 @@ class RerunLog:
             if paths:
                 self.rec.send_columns("path3d/trial", indexes=index,
                                       columns=rr.LineStrips3D.columns(strips=[[p] for p in paths]))
+            self.trials_flushed += len(pending)
         new = self._metrics[self._metrics_sent:]
-        # the metrics (a dozen entities, in no view of the blueprint) go to a file once, at the end
-        if new and (final or self._batch == 1):
+        # the metrics and the convergence go with each batch (a file cut short keeps those of the
+        # trials it holds); the heat map, an image of the whole run, once at the end
+        if new:
             ks = np.array([k for k, _ in new], dtype=np.int64)
             index = [rr.TimeColumn("iteration", sequence=ks)]
             # every metric as one series of one entity: one call, however many metrics there are
@@ -721,20 +742,22 @@ class RerunLog:
         self.rec.log(path, rr.Points2D(positions, labels=labels, show_labels=True, radii=[0.5],
                                        colors=[[200, 200, 200]]), static=True)
 
-    def close(self) -> None:
-        """Send what is still batched (a run that stopped early shows all it did) and close the file."""
+    def close(self, overviews: bool = True) -> None:
+        """Send what is still batched (a run that stopped early shows all it did) and close the file.
+        ``overviews=False`` leaves out the heat map (an image of the whole run, which takes a while for
+        a long one): a run stopped by Ctrl-C must end within 2 s, and its resumption draws it."""
         if self._thread is not None:
-            self._submit(self._finish)
+            self._submit(self._finish, overviews)
             self._queue.put((None, ()))
             self._thread.join()
             self._thread = None
         else:
-            self._finish()
+            self._finish(overviews)
         self._raise_failure()
 
-    def _finish(self) -> None:
+    def _finish(self, overviews: bool = True) -> None:
         if self._started:
-            self._flush_batches(final=True)
+            self._flush_batches(final=overviews)
             self.rec.flush()
         self.rec.disconnect()
 

@@ -541,11 +541,12 @@ class _FileSink:
         self.recipe, self.folder, self.run_dir = recipe, folder, folder.path
         plant, t = prepared.plant, prepared.time
         self.logger = None
+        self._rrd = None
         if recipe.log.rerun or spawn or connect:
             from .log import PlantNames
             from .recording import RecordingProcess
 
-            path = None if (spawn or connect) else self.run_dir / "run.rrd"
+            path = self._rrd = None if (spawn or connect) else self.run_dir / "run.rrd"
             if path is not None:
                 folder.record("run.rrd", None)       # rerun writes it; listed, so a fresh run replaces it
             # the recording names channels and units as the FMU does
@@ -589,16 +590,26 @@ class _FileSink:
         try:
             self.logger.log_trial(k, *args)
         except RuntimeError as exc:
-            self._drop_logger(f"at trial {k}: {exc}")
+            self._drop_logger(f"at trial {k}", exc)
 
-    def _drop_logger(self, why: str) -> None:
+    def _drop_logger(self, when: str, exc: RuntimeError) -> None:
         import warnings
 
         logger, self.logger = self.logger, None
         logger.abandon()
-        where = self.run_dir / "run.rrd"
-        warnings.warn(f"cosim: the rerun recording stopped {why}; {where} holds what it wrote before; the run "
-                      f"goes on, its results are the trial files", stacklevel=2)
+        why = getattr(exc, "reason", None) or str(exc)
+        flushed = getattr(logger, "flushed", None)
+        if self._rrd is None:
+            kept = "the viewer keeps what it received"
+        elif flushed is None:
+            kept = f"{self._rrd} keeps what it flushed before"
+        elif flushed == 0:
+            kept = f"{self._rrd} holds no trial (none was flushed before)"
+        else:
+            kept = f"{self._rrd} keeps the {flushed} trial{'' if flushed == 1 else 's'} it flushed before"
+        goes_on = "its results" if when == "while closing" else "the run goes on, its results"
+        warnings.warn(f"cosim: the rerun recording stopped {when}: {why}; {kept}; {goes_on} are the trial files",
+                      stacklevel=2)
 
     def trial(self, k: int, t: np.ndarray, signals: dict, metrics: list[dict], outputs: dict | None = None) -> None:
         from . import watchdog
@@ -617,16 +628,18 @@ class _FileSink:
             return
         try:
             if self.logger is not None:
-                self.logger.end()       # the recording process finishes its file while the writer plots
+                # the recording process finishes its file while the writer plots
+                self.logger.end(stopped=status == "interrupted")
         finally:
             try:
                 self.writer.close(status, message, wall)
             finally:
                 if self.logger is not None:
                     try:
-                        self.logger.close()
+                        # a stopped run ends within 2 s: the recording then gets a short deadline
+                        self.logger.close(stopped=status == "interrupted")
                     except RuntimeError as exc:
-                        self._drop_logger(f"while closing: {exc}")
+                        self._drop_logger("while closing", exc)
         if self.writer.error is not None and status not in ("failed", "interrupted"):
             raise self.writer.error
 

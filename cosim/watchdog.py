@@ -105,6 +105,12 @@ def _stop(kind: type) -> None:
     raise kind()
 
 
+def stop_pending() -> bool:
+    """Whether a Ctrl-C or SIGTERM is being held by :func:`deferred` (a wait inside such a section
+    must end at once, or the stop waits for it)."""
+    return _deferred is not None
+
+
 @contextlib.contextmanager
 def deferred():
     """Hold Ctrl-C and SIGTERM for a short section that must happen whole (a trial's file and its
