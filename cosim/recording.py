@@ -279,7 +279,7 @@ class _Channel:
             os.close(fd)
         if behind is not None:
             self.fail(f"the recording process fell more than {BACKLOG_BYTES >> 20} MiB of trials behind the run "
-                      f"and read nothing for {behind:.2g} s (stopped or hung?), so it was killed")
+                      f"and read nothing for {behind:.1f} s (stopped or hung?), so it was killed")
 
     def check(self) -> None:
         """Raise :class:`RecordingFailed` if the child failed, or has left data waiting unread past
@@ -289,7 +289,7 @@ class _Channel:
             limit = STALL_LIMIT if self.ready else STARTUP_LIMIT
             if idle > limit:
                 what = "the recording process" if self.ready else "the recording process, still starting,"
-                self.fail(f"{what} read nothing for {idle:.3g} s (stopped or hung?), so it was killed")
+                self.fail(f"{what} read nothing for {idle:.1f} s (stopped or hung?), so it was killed")
         if self.failure is not None:
             raise RecordingFailed(self.failure)
 
@@ -697,9 +697,10 @@ class _Link:
 
 def _test_hook(point: str, link: _Link | None = None) -> None:
     """Misbehave as ``COSIM_TEST_RECORDER`` says, for the tests: ``ACTION@POINT`` with ACTION one of
-    ``hang`` (an endless loop), ``stop`` (SIGSTOP itself), ``die`` (SIGKILL itself), ``garbage``,
-    ``oversize``, ``badpng`` or ``pickle:PATH`` (a reply of that sort), and POINT ``ready``, ``close``
-    or ``trial:K``.  Unset, it costs one dictionary look-up."""
+    ``hang`` (an endless loop), ``stop`` (SIGSTOP itself), ``die`` (SIGKILL itself), ``exit`` (exit
+    code 3), ``garbage``, ``oversize``, ``badpng`` or ``pickle:PATH`` (a reply of that sort), and
+    POINT ``start`` (before rerun's import), ``ready``, ``trial:K`` or ``close`` (the default).
+    Unset, it costs a comparison."""
     hook = _HOOK
     if hook is None or hook[1] != point:
         return
@@ -711,6 +712,8 @@ def _test_hook(point: str, link: _Link | None = None) -> None:
         os.kill(os.getpid(), signal.SIGSTOP)
     elif action == "die":
         os.kill(os.getpid(), signal.SIGKILL)
+    elif action == "exit":
+        os._exit(3)
     elif link is not None and action == "garbage":
         link.send(b"this is not a frame\n" * 10)
     elif link is not None and action == "oversize":
@@ -753,6 +756,8 @@ def _serve(link: _Link) -> int:
         while True:
             if log is not None and log.holds_unflushed() and not link.pending(IDLE_FLUSH):
                 log.flush()     # the run is between trials: the file gets what arrived so far
+                flushed = log.trials_flushed
+                link.say({"reply": "flushed", "trials": flushed})
             message = link.receive()
             if message is None:
                 break       # the run's process is gone or has closed: finish the file with what arrived
