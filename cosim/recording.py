@@ -433,7 +433,7 @@ class _Channel:
                         partial = partial[-_LINE_LIMIT:]
                         for line in lines:
                             if line.strip():
-                                self._lines.append(line[:_LINE_LIMIT].decode("utf-8", "replace").strip())
+                                self._lines.append(_printable(line.decode("utf-8", "replace"), _LINE_LIMIT))
                 if sock in ready:
                     try:
                         chunk = sock.recv(1 << 20)
@@ -501,7 +501,7 @@ class _Channel:
             message = reply.get("message")
             if not isinstance(message, str):
                 return "an error without a message"
-            self.failure = self.failure or " ".join(message.split())[:500]
+            self.failure = self.failure or _printable(message, 500)
             self.finished.set()
         else:
             self.finished.set()
@@ -523,6 +523,12 @@ class _Channel:
         self.finished.set()
         if code is None:
             self.abandon(self.failure)
+
+
+def _printable(text: str, limit: int) -> str:
+    """``text`` as one line of at most ``limit`` characters that a terminal shows as it is: the
+    child's words end up in a warning, and an escape sequence there would be the child's to use."""
+    return "".join(c if c.isprintable() else "?" for c in " ".join(text.split()))[:limit]
 
 
 class RecordingProcess:

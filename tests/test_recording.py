@@ -451,18 +451,49 @@ def test_a_pickled_reply_is_never_unpickled(recorder_env, tmp_path):
     assert probe.exists()
 
 
-def test_a_pickle_inside_a_well_formed_frame_is_not_json_and_is_refused(recorder_env, tmp_path):
+@pytest.mark.parametrize("payload, failure", [
+    ("pickle", "the recording process sent a reply that is not JSON (it is ignored), so it was killed"),
+    (b"\xff\xfe not utf-8", "the recording process sent a reply that is not JSON (it is ignored), so it was killed"),
+    ([1, 2], "the recording process sent a reply of an unknown kind (it is ignored), so it was killed"),
+    ({"reply": "run_this"}, "the recording process sent a reply of an unknown kind (it is ignored), so it was killed"),
+    ({"reply": "flushed", "trials": -1}, "the recording process sent a flushed-trials count that is not a whole "
+                                         "number (it is ignored), so it was killed"),
+    ({"reply": "flushed", "trials": True}, "the recording process sent a flushed-trials count that is not a whole "
+                                           "number (it is ignored), so it was killed"),
+    ({"reply": "error", "message": 3}, "the recording process sent an error without a message (it is ignored), so "
+                                       "it was killed"),
+    ({"reply": "error", "message": "bad\x1b[2J\n\tthing" + "x" * 1000}, "bad?[2J thing" + "x" * 487),
+], ids=["pickle-in-frame", "not-utf8", "json-list", "unknown-reply", "negative-count", "boolean-count",
+        "error-without-message", "error-with-escapes"])
+def test_a_well_framed_reply_is_checked_before_use(recorder_env, tmp_path, payload, failure):
+    """Each field of a frame is checked; an error's message reaches the warning as one printable line
+    of at most 500 characters (an escape sequence from the child is not passed to the terminal)."""
     from cosim.recording import _Channel, _Planted, _frame, _take
 
     planted = tmp_path / "planted"
+    if payload == "pickle":
+        payload = pickle.dumps(_Planted(str(planted)))
+    elif not isinstance(payload, bytes):
+        payload = json.dumps(payload).encode()
     channel = _Channel(_take())
     try:
-        buffer = bytearray(_frame(b"j", pickle.dumps(_Planted(str(planted)))))
-        assert channel._frames(buffer) is False
-        assert channel.failure == "the recording process sent a reply that is not JSON (it is ignored), so it was killed"
+        channel._frames(bytearray(_frame(b"j", payload)))
+        assert channel.failure == failure
     finally:
         channel.abandon()
     assert not planted.exists()
+
+
+def test_an_error_in_the_recorder_reaches_the_run_as_its_one_line(recorder_env, tmp_path):
+    from cosim.recording import RecordingFailed
+
+    rec = recorder_env(path=tmp_path / "r.rrd")
+    t = np.arange(11) * 0.1
+    rec.log_trial(0, t, {"y": t[:, None]}, {"e_rms": 1.0}, t[:, None])      # no "e": the child cannot draw it
+    until(lambda: rec._channel.failure is not None)
+    with pytest.raises(RecordingFailed) as caught:
+        send_trial(rec, 1)
+    assert caught.value.reason == "KeyError: 'e'"
 
 
 def test_a_recorder_stopped_mid_run_is_dropped_without_waiting(recorder_env, tmp_path, monkeypatch):
