@@ -219,8 +219,10 @@ def flushed_in(line: str) -> int:
     return int(match.group(1))
 
 
-@pytest.mark.parametrize("signum, to_group", [(signal.SIGINT, False), (signal.SIGTERM, False), (signal.SIGINT, True)],
-                         ids=["sigint", "sigterm", "sigint-to-group"])
+@pytest.mark.parametrize("signum, to_group", [
+    (signal.SIGINT, False), (signal.SIGTERM, False),
+    # the recorder leads its own group, so a terminal's Ctrl-C is the run's alone (as above)
+    pytest.param(signal.SIGINT, True, marks=pytest.mark.slow)], ids=["sigint", "sigterm", "sigint-to-group"])
 def test_a_stopped_recorder_never_delays_ctrl_c_or_sigterm(tmp_path, signum, to_group):
     recipe = write_recipe(tmp_path, LONG_RUN)
     run_dir = tmp_path / "run"
@@ -334,6 +336,7 @@ def test_a_recorder_that_hangs_at_the_end_is_killed_after_its_deadline(tmp_path)
     assert_trials_intact(run_dir, 10)
 
 
+@pytest.mark.slow    # the run's one-line warning; the reply itself: test_a_pickled_reply_is_never_unpickled
 def test_a_pickled_reply_mid_run_costs_one_warning_and_is_never_loaded(tmp_path):
     planted = tmp_path / "planted"
     recipe = write_recipe(tmp_path, SMALL_RECIPE.format(trials=8))
