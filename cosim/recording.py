@@ -79,8 +79,10 @@ STARTUP_LIMIT = 30.0
 #: seconds a started child may leave data waiting without reading a byte: encoding a batch of trials
 #: takes well under a second, so this is a stopped or hung child
 STALL_LIMIT = 10.0
-#: seconds the run waits, with its queue full, for a child that reads nothing before dropping it
-FULL_WAIT = 1.0
+#: seconds the run waits, with its queue full, for a child that reads nothing before dropping it: a
+#: child busy writing a batch reads nothing for a moment, one stopped for this long reads nothing at all
+#: (it stopped before the queue filled, or this wait would not happen: the run waits once at most)
+FULL_WAIT = 2.0
 #: a closing child has FINISH_BASE s, plus a second per FINISH_RATE bytes still queued, to finish
 FINISH_BASE = 5.0
 FINISH_RATE = 16 << 20
