@@ -25,8 +25,10 @@ but the view, whatever it does (stops, hangs, dies, answers garbage):
   not reach it: the run decides when it closes); killing it is SIGKILL to that group, which ends a
   stopped child too.  When the run's process dies, even by ``kill -9``, the child's guardian
   (:func:`cosim.fmu.child._guardian`, the isolated FMU's) sees its lifeline pipe close and kills the
-  group, and the kernel kills the child itself (``PR_SET_PDEATHSIG``, armed when it was started from
-  the main thread).
+  group, and the kernel kills the child itself (``PR_SET_PDEATHSIG``, which also covers a child
+  stopped before its guardian was forked).  The kernel's notice fires when the *thread* that started
+  the child ends; that is armed all the same, unlike an isolated FMU's: a recording lives within the
+  call that started it, and a spare whose thread ended is found dead and replaced by :func:`_take`.
 - **The file keeps what was flushed.**  The child flushes the recording to disk after every batch of
   trials and whenever the run has sent nothing for :data:`IDLE_FLUSH` s, and tells the run how many
   trials the file holds; a killed child leaves a file without its footer, which rerun's reader
@@ -122,13 +124,12 @@ class _Child:
         ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
         life_read, self.lifeline = os.pipe()
         output_read, output_write = os.pipe()
-        main = threading.current_thread() is threading.main_thread()
         try:
             # -P: the run's working directory is not put on the child's module path (a stray rerun.py
             # there must not be imported); PYTHONPATH, and so an uninstalled checkout, is still honoured
             self.proc = subprocess.Popen(
                 [sys.executable, "-P", "-m", "cosim.recording", str(theirs.fileno()), str(life_read),
-                 str(os.getpid()), "1" if main else "0"],
+                 str(os.getpid()), "1"],
                 pass_fds=(theirs.fileno(), life_read), stdin=subprocess.DEVNULL, stdout=output_write,
                 stderr=output_write, start_new_session=True, close_fds=True)
         except BaseException:

@@ -273,8 +273,8 @@ def test_kill_9_of_the_run_takes_its_stopped_recorder_along(tmp_path):
 
 
 def test_a_recorder_started_from_another_thread_dies_with_its_parent(tmp_path):
-    """PR_SET_PDEATHSIG is not armed from a thread that may end before the recorder (an API call from a
-    worker thread): the guardian alone must end a stopped recorder when its parent is killed."""
+    """A recorder started from a thread (an API call from a worker thread), stopped, then its parent
+    killed: the guardian and PR_SET_PDEATHSIG both end it."""
     script = ("import threading, time, sys; from cosim.recording import RecordingProcess\n"
               "box = []\n"
               "t = threading.Thread(target=lambda: box.append(RecordingProcess('t', path=sys.argv[1])))\n"
