@@ -248,14 +248,7 @@ def test_a_stopped_recorder_never_delays_ctrl_c_or_sigterm(tmp_path, signum, to_
     assert len(err.splitlines()) == 2, err
     done = assert_trials_intact(run_dir)
     assert done > 20
-    if signum == signal.SIGINT and not to_group:
-        # resumable: the run goes on from its trials (the recording's rebuild on resume is
-        # test_a_stopped_run_resumed_has_its_whole_recording_again)
-        resumed = subprocess.run([sys.executable, "-m", "cosim", "run", "--resume", str(run_dir), "--trials",
-                                  str(done + 2), "-q", "--no-rerun"], capture_output=True, text=True, cwd=tmp_path,
-                                 timeout=120)
-        assert resumed.returncode == 0, resumed.stderr
-        assert_trials_intact(run_dir, done + 2)
+    # resumable, and its recording whole again: test_a_stopped_run_resumed_has_its_whole_recording_again (slow)
 
 
 def test_kill_9_of_the_run_takes_its_stopped_recorder_along(tmp_path):
