@@ -660,7 +660,7 @@ class _Link:
         self.closed = False
 
     def _fill(self) -> bool:
-        data, fds, _, _ = socket.recv_fds(self.sock, 1 << 20, 4)
+        data, fds, _, _ = socket.recv_fds(self.sock, 1 << 18, 4)
         self.fds.extend(fds)
         if not data:
             self.closed = True
