@@ -38,6 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import CosimError, RecipeError
+from .paths import names_fmu_file
 from .tables import meta
 
 
@@ -266,7 +267,7 @@ def open_fmu_model(spec: FmuSpec, recipe, plant, reference: np.ndarray) -> FmuMo
         raise RecipeError(f"{where}: an FMU model covers every channel at once: expected one [model] table but "
                           f"found channels = [...] of {len(recipe.model.channels)}")
     fmu = spec.fmu
-    if fmu.endswith(".fmu") and not Path(fmu).is_absolute():
+    if names_fmu_file(fmu) and not Path(fmu).is_absolute():
         fmu = str(recipe.base / fmu)
     learned = plant.measured_names if recipe.plant.learn_from == "measured" else plant.controlled_names
     try:   # first with its own defaults, to say in one line what it lacks

@@ -25,6 +25,7 @@ import numpy as np
 
 from . import budget, results
 from .errors import EXIT_DIVERGED, EXIT_USER, CosimError, PlantError, RecipeError, ResultsError
+from .paths import names_fmu_file
 from .learners import Problem, learner_class
 from .plant import FmuPlant, open_plant
 from .recipe import Recipe
@@ -190,7 +191,7 @@ def open_recipe_plant(recipe: Recipe) -> FmuPlant:
 
         return open_recipe_system(recipe)
     fmu = spec.fmu
-    if fmu.endswith(".fmu") and not Path(fmu).is_absolute():
+    if names_fmu_file(fmu) and not Path(fmu).is_absolute():
         fmu = str(recipe.base / fmu)
     try:
         return open_plant(fmu, fmi_version=spec.fmi_version, inputs=spec.ilc_input, measured=spec.measured,

@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import CosimError, FmuFailure, RecipeError, ResultsError, did_you_mean
+from .paths import names_fmu_file
 from .recipe import MAX_RUNS, SweepSection
 
 
@@ -442,10 +443,11 @@ def _fmu_file(recipe) -> Path:
 
         return system_file(recipe)
     fmu = recipe.plant.fmu
-    if fmu.endswith(".fmu") or Path(fmu).is_file():
+    if names_fmu_file(fmu):
         path = Path(fmu) if Path(fmu).is_absolute() else recipe.base / fmu
-        if not path.is_file():
-            raise RecipeError(f"{recipe.path}: [plant] fmu: no such FMU file {path}")
+        from .fmu.loading import check_fmu_file
+
+        check_fmu_file(path, f"{recipe.path}: [plant] fmu")
         return path
     fmu_build.check_plant_name(fmu)
     return fmu_build.build_fmu(fmu, recipe.plant.fmi_version or 2).path

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import PlantError
+from ..paths import names_fmu_file
 from .archive import check_archive, read_description
 
 _REAL = ("Real", "Float64", "Float32")
@@ -55,12 +56,12 @@ def inspect_fmu(target: str | Path, fmi_version: int | None = None) -> Inspectio
 
     text = str(target)
     io: dict = {}
-    if text.endswith(".fmu") or Path(text).is_file():
+    if names_fmu_file(text):
         if fmi_version is not None:
             raise PlantError(f"{text}: --fmi is only for bundled plants; a .fmu file has its own FMI version")
-        path = Path(text)
-        if not path.is_file():
-            raise PlantError(f"{path}: no such FMU file")
+        from .loading import check_fmu_file
+
+        path = check_fmu_file(text)
         fmu = str(path.resolve())
     else:
         fmu_build.check_plant_name(text)

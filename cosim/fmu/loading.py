@@ -14,9 +14,17 @@ from collections.abc import Callable
 from pathlib import Path
 
 from ..errors import PlantError
+from ..paths import FMU_FOLDER_HINT, require_file
 from .archive import check_binary, interface_refusal, read_description, safe_extract
 from .fmi2 import Fmi2, Fmi2ME
 from .fmi3 import Fmi3, Fmi3ME
+
+
+def check_fmu_file(path, where: str | None = None) -> Path:
+    """``path`` if it is a regular file, else one PlantError line saying what it is: missing, a
+    folder (an extracted FMU is not run: an FMU is its zip archive), a named pipe, a device, or a
+    path longer than the system allows."""
+    return require_file(path, "FMU file", PlantError, where, folder_hint=FMU_FOLDER_HINT)
 
 
 def read_checked_description(path: Path, label: str):

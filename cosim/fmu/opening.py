@@ -12,7 +12,9 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 from ..errors import PlantError
+from ..paths import names_fmu_file
 from .isolation import IsolatedPlant
+from .loading import check_fmu_file
 from .plant import FmuPlant
 
 
@@ -33,9 +35,10 @@ def open_plant(plant: str | Path, *, fmi_version: int | None = None, inputs: Seq
     from . import build as fmu_build
 
     text = str(plant)
-    if text.endswith(".fmu") or Path(text).is_file():
+    if names_fmu_file(text):
         if fmi_version is not None:
             raise PlantError(f"{text}: fmi_version is only for bundled plants; a .fmu file has its own")
+        check_fmu_file(text)   # here, before a child process is started for it
         if isolate in ("auto", "always"):
             return IsolatedPlant(fmu=text, inputs=inputs, measured=measured, controlled=controlled,
                                  parameters=parameters, step=step, units=units, timeout=timeout,

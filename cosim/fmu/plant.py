@@ -45,7 +45,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import PlantError
-from .loading import check_step, communication_step, instantiate, read_checked_description
+from .loading import check_fmu_file, check_step, communication_step, instantiate, read_checked_description
 from .log import FmuLog
 from .parameters import ParameterTable
 from .stepping import TrialStepping
@@ -85,8 +85,7 @@ class FmuPlant(TrialStepping):
                  accept_step: bool = False):
         self.path = Path(fmu)
         self.label = label or self.path.name
-        if not self.path.is_file():
-            raise PlantError(f"{self.path}: no such FMU file")
+        check_fmu_file(self.path)
         self.log = FmuLog()      # bounded: the first and last lines of each trial (cosim.fmu.log)
         md = read_checked_description(self.path, self.label)
         self.model_description = md

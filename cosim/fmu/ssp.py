@@ -49,6 +49,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..errors import RecipeError, did_you_mean
+from ..paths import names_fmu_file
 
 MASTERS = ("gauss-seidel", "jacobi")
 ISOLATE = ("auto", "always", "never")
@@ -199,7 +200,7 @@ def system_from_table(raw: dict, where: str, base: Path) -> SystemSpec:
         if not isinstance(fmu, str) or not fmu:
             raise RecipeError(f"{cw}: missing key 'fmu' (a bundled plant name or a .fmu path)" if fmu is None
                               else f"{cw} fmu: expected a string but was {fmu!r}")
-        if fmu.endswith(".fmu") and not Path(fmu).is_absolute():
+        if names_fmu_file(fmu) and not Path(fmu).is_absolute():
             fmu = str(base / fmu)
         params = spec.get("parameters", {})
         if not isinstance(params, dict):

@@ -31,6 +31,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import PlantError, did_you_mean
+from ..paths import names_fmu_file
+from .loading import check_fmu_file
 from .trial import Trial, TrialClock
 from . import master as _master
 from .component import LocalComponent, RemoteComponent
@@ -135,16 +137,14 @@ class SystemPlant(TrialClock):
             mode = c.isolate if c.isolate != "auto" else isolate
             label = f"component '{c.name}'"
             try:
-                bundled = not (c.fmu.endswith(".fmu") or Path(c.fmu).is_file())
+                bundled = not names_fmu_file(c.fmu)
                 if bundled:
                     fmu_build.check_plant_name(c.fmu)
                     file = fmu_build.build_fmu(c.fmu, c.fmi_version or 2).path
                 else:
                     if c.fmi_version is not None:
                         raise PlantError(f"{c.fmu}: fmi_version is only for bundled plants; a .fmu file has its own")
-                    file = Path(c.fmu)
-                    if not file.is_file():
-                        raise PlantError(f"{file}: no such FMU file")
+                    file = check_fmu_file(c.fmu)
                 md = read_description(file, c.name)
                 real_in = [v.name for v in md.modelVariables if v.causality == "input" and v.type in _REAL
                            and not getattr(v, "dimensions", None)]
@@ -601,7 +601,7 @@ def component_files(recipe) -> dict[str, Path]:
 
     files = {}
     for c in system_spec(recipe).components:
-        if c.fmu.endswith(".fmu") or Path(c.fmu).is_file():
+        if names_fmu_file(c.fmu):
             files[c.name] = Path(c.fmu)
         else:
             fmu_build.check_plant_name(c.fmu)
