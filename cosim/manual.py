@@ -119,45 +119,130 @@ def _drop_next(folder) -> None:
     folder.save()
 
 
+#: A measured trial is one row per sample; a file this large is not one (and is refused unread).
+MAX_MEASURED_BYTES = 512 * 2**20
+
+
+def _read_input_bytes(path: Path, what: str) -> bytes:
+    """The bytes of the input file ``path`` (checked to be a regular file and at most
+    :data:`MAX_MEASURED_BYTES`; never opened when it is a FIFO or a folder)."""
+    from .paths import read_capped
+
+    return read_capped(path, what, MAX_MEASURED_BYTES, ResultsError)
+
+
+def _describe_arrow_type(kind) -> str:
+    import pyarrow as pa
+
+    if pa.types.is_boolean(kind):
+        return "booleans (true/false)"
+    if pa.types.is_string(kind) or pa.types.is_large_string(kind):
+        return "text"
+    if pa.types.is_null(kind):
+        return "no values (every cell empty)"
+    return f"values of type {kind}"
+
+
+def _parse_measured(data: bytes, suffix: str, where: str) -> dict[str, np.ndarray]:
+    """The columns of a measured file's bytes (``suffix`` ``.csv`` or ``.parquet``), each checked to
+    be integers or floats without an empty cell, with unique names."""
+    import pyarrow as pa
+
+    try:
+        if suffix == ".parquet":
+            import pyarrow.parquet as pq
+
+            table = pq.read_table(pa.BufferReader(data))
+        else:
+            import pyarrow.csv as pcsv
+
+            table = pcsv.read_csv(io.BytesIO(data))
+    except Exception as exc:  # noqa: BLE001 - pyarrow raises several kinds for a bad file
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ResultsError(f"{where}: not a readable {suffix[1:].upper()} file: {first}") from None
+    names = table.column_names
+    _check_unique(names, where)
+    if table.num_rows == 0:
+        raise ResultsError(f"{where}: the file has columns ({', '.join(names[:6])}) but no rows: expected one row "
+                           "per sample of the trial")
+    out = {}
+    for name, column in zip(names, table.columns):
+        if not (pa.types.is_integer(column.type) or pa.types.is_floating(column.type)):
+            raise ResultsError(f"{where}: column '{name}' holds {_describe_arrow_type(column.type)}: expected numbers "
+                               "(integers or floats), one per row")
+        if column.null_count:
+            row = next(i for i, v in enumerate(column.is_null().to_pylist()) if v)
+            raise ResultsError(f"{where}: column '{name}' has an empty cell at row {row}: expected a number on "
+                               "every row")
+        out[name] = column.to_numpy(zero_copy_only=False).astype(float)
+    return out
+
+
+def _check_unique(names, where: str) -> None:
+    seen = set()
+    for name in names:
+        if name in seen:
+            raise ResultsError(f"{where}: the column '{name}' appears {list(names).count(name)} times: expected each "
+                               "column name once (which of them would be the measurement?)")
+        seen.add(name)
+
+
+def _numbers(name, values, where: str) -> np.ndarray:
+    """One column of a mapping source as floats: integers and floats only (booleans and text are
+    refused, never converted)."""
+    array = np.asarray(values)
+    if array.dtype == object:
+        items = array.ravel().tolist()
+        if all(isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
+               for v in items):
+            array = np.asarray(items, dtype=float).reshape(array.shape)
+    if array.dtype.kind not in "iuf":
+        found = {"b": "booleans", "U": "text", "S": "bytes", "O": "text or other objects", "M": "dates",
+                 "m": "durations", "c": "complex numbers"}.get(array.dtype.kind, f"values of type {array.dtype}")
+        raise ResultsError(f"{where}: column '{name}' holds {found}: expected numbers (integers or floats), one "
+                           "per row")
+    if array.ndim != 1:
+        raise ResultsError(f"{where}: column '{name}': expected one value per row but found shape {array.shape}")
+    return array.astype(float)
+
+
 def read_measured(source, where: str | None = None) -> dict[str, np.ndarray]:
     """A measured trial as {column: float array}: a CSV or Parquet file, or a mapping of arrays
-    (a dict, a pandas DataFrame).  ResultsError in one line when it cannot be read."""
-    if isinstance(source, (str, Path)):
+    (a dict, a pandas DataFrame).
+
+    Raises
+    ------
+    cosim.errors.ResultsError
+        One line naming the file and the column: no such file, a folder, a named pipe or a device
+        (never opened), larger than :data:`MAX_MEASURED_BYTES`, not a readable CSV/Parquet file, a
+        column name given twice, a column of booleans, text or another non-numeric type (never
+        converted), an empty cell, a column that is not one value per row.
+    """
+    if isinstance(source, (str, Path)) or hasattr(source, "__fspath__"):
+        from .paths import shorten
+
         path = Path(source)
-        where = where or str(path)
-        if not path.is_file():
-            raise ResultsError(f"{path}: no such measured file (expected a .csv or .parquet file)")
+        where = where or shorten(str(path), 200)
         suffix = path.suffix.lower()
-        try:
-            if suffix == ".parquet":
-                import pyarrow.parquet as pq
+        if suffix not in (".csv", ".parquet"):
+            from .paths import require_file
 
-                table = pq.read_table(path)
-            elif suffix == ".csv":
-                import pyarrow.csv as pcsv
-
-                table = pcsv.read_csv(path)
-            else:
-                raise ResultsError(f"{path}: expected a measured file ending in .csv or .parquet but found "
-                                   f"'{suffix or path.name}'")
-        except ResultsError:
-            raise
-        except Exception as exc:  # noqa: BLE001 - pyarrow raises several kinds for a bad file
-            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-            raise ResultsError(f"{path}: not a readable {suffix[1:].upper()} file: {first}") from None
-        source = {name: table.column(name).to_numpy(zero_copy_only=False) for name in table.column_names}
+            require_file(path, "measured file", ResultsError)
+            raise ResultsError(f"{where}: expected a measured file ending in .csv or .parquet but found "
+                               f"'{suffix or path.name}'")
+        data = _read_input_bytes(path, "measured file")
+        return _parse_measured(data, suffix, where)
     where = where or "measured"
-    out = {}
-    for name in source.keys():
-        try:
-            out[str(name)] = np.asarray(source[name], dtype=float)
-        except (TypeError, ValueError):
-            raise ResultsError(f"{where}: column '{name}': expected numbers but it holds text or other "
-                               "values") from None
-        if out[str(name)].ndim != 1:
-            raise ResultsError(f"{where}: column '{name}': expected one value per row but found shape "
-                               f"{out[str(name)].shape}")
-    return out
+    if not hasattr(source, "keys"):
+        raise ResultsError(f"{where}: expected a CSV or Parquet file, a dict of arrays or a DataFrame but found "
+                           f"{type(source).__name__}")
+    keys = list(source.keys())
+    for name in keys:
+        if not isinstance(name, str):
+            raise ResultsError(f"{where}: column name {name!r} is a {type(name).__name__}: expected the FMU "
+                               "variable's name as a string")
+    _check_unique(keys, where)
+    return {name: _numbers(name, source[name], where) for name in keys}
 
 
 def measured_trial(columns: dict[str, np.ndarray], prepared, k: int, where: str):
