@@ -40,6 +40,7 @@ transformation and a parameter source that is not a file in the system's folder.
 
 from __future__ import annotations
 
+import os
 import re
 import shutil
 import tempfile
@@ -47,6 +48,7 @@ import xml.etree.ElementTree as ET
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
+from xml.parsers import expat
 
 from ..errors import RecipeError, did_you_mean
 from ..paths import names_fmu_file
@@ -185,6 +187,7 @@ def system_from_table(raw: dict, where: str, base: Path) -> SystemSpec:
     if not isinstance(comps, dict) or not comps:
         raise RecipeError(f"{where}: missing key 'components' (a table of components, each with its fmu)"
                           if comps is None else f"{where} components: expected a table of components but was {comps!r}")
+    _check_component_count(len(comps), where)
     components = []
     for name, spec in comps.items():
         cw = f"{where}.components.{name}"
@@ -244,11 +247,89 @@ class _Extracted:
         return Path(folder)
 
 
+#: An SSP XML file (.ssd, .ssv, .ssm) larger than this is not a system description (and is refused unread).
+MAX_XML_BYTES = 16 * 2**20
+#: Components a system may have: each is an FMU opened (and extracted) on its own.
+MAX_COMPONENTS = 256
+
+
+def _check_component_count(count: int, where: str) -> None:
+    if count > MAX_COMPONENTS:
+        raise RecipeError(f"{where}: the system has {count} components: cosim runs at most {MAX_COMPONENTS} "
+                          "(each is an FMU extracted and instantiated on its own)")
+
+
+class _Doctype(Exception):
+    pass
+
+
+def parse_xml(data: bytes, where: str) -> ET.Element:
+    """The root element of an SSP XML file's bytes.  A document type declaration (``<!DOCTYPE``, and
+    with it every entity declaration: the billion-laughs expansion, external entities) is refused
+    before ElementTree sees the text: SSP files declare none."""
+    probe = expat.ParserCreate()
+
+    def refuse(*_):
+        raise _Doctype
+
+    probe.StartDoctypeDeclHandler = refuse
+    probe.EntityDeclHandler = refuse
+    try:
+        probe.Parse(data, True)
+        return ET.fromstring(data)
+    except _Doctype:
+        raise RecipeError(f"{where}: the XML declares a document type (<!DOCTYPE ...>); SSP files declare none, "
+                          "and cosim expands no entities") from None
+    except (expat.ExpatError, ET.ParseError) as exc:
+        raise RecipeError(f"{where}: not a well-formed XML file: {exc}") from None
+    except (ValueError, RecursionError) as exc:
+        raise RecipeError(f"{where}: not a readable XML file: {type(exc).__name__}") from None
+
+
+def read_xml(path: Path, what: str, where: str) -> ET.Element:
+    """The root element of the SSP XML file ``path`` (a ``what``: "system file", "parameter set"...),
+    refused in one line when it is not a regular file or is larger than :data:`MAX_XML_BYTES` (unread)."""
+    from ..paths import read_capped
+
+    return parse_xml(read_capped(path, what, MAX_XML_BYTES, RecipeError, where), f"{where} ({path.name})")
+
+
+_SCHEME = re.compile(r"^[A-Za-z][A-Za-z0-9+.-]*:")
+
+
+def resolve_source(src: str | None, folder: Path, what: str, where: str) -> Path:
+    """The file a ``source`` attribute names, inside ``folder`` (the .ssd's folder, or the archive it
+    was extracted into); the one rule for component FMUs and parameter files alike.  Refused in one
+    line, naming the source and the rule: a URI with a scheme, an absolute path, a path climbing out
+    with ``..``, and a path whose symbolic links lead out of the folder."""
+    if not src:
+        raise RecipeError(f"{where}: {what} has no source (expected a path relative to the .ssd)")
+    rule = "sources must be paths inside the system's folder or archive, relative to the .ssd, without '..'"
+    if "\x00" in src:
+        raise RecipeError(f"{where}: {what} source holds a NUL character; {rule}")
+    if _SCHEME.match(src):
+        raise RecipeError(f"{where}: {what} '{src}' is a URI with a scheme; cosim reads files in the system's "
+                          f"resources only ({rule}, such as resources/x.fmu)")
+    if src.startswith(("/", "\\")) or Path(src).is_absolute() or re.match(r"^[A-Za-z]:", src):
+        raise RecipeError(f"{where}: {what} '{src}' is an absolute path; {rule}")
+    parts = src.replace("\\", "/").split("/")
+    if ".." in parts:
+        raise RecipeError(f"{where}: {what} '{src}' climbs out with '..'; {rule}")
+    file = folder / src
+    root = os.path.realpath(folder)
+    real = os.path.realpath(file)
+    if os.path.commonpath([root, real]) != root:
+        raise RecipeError(f"{where}: {what} '{src}' is a symbolic link leading out of the system's folder (to "
+                          f"{real}); {rule}")
+    return file
+
+
 def read_system_file(name: str, base: Path, where: str) -> SystemSpec:
     """An ``.ssp`` archive or a bare ``.ssd`` file (``name`` relative to ``base``)."""
+    from ..paths import require_file
+
     path = Path(name) if Path(name).is_absolute() else base / name
-    if not path.is_file():
-        raise RecipeError(f"{where}: no such system file '{path}'")
+    require_file(path, "system file", RecipeError, where)
     if path.suffix.lower() == ".ssp":
         try:
             with zipfile.ZipFile(path) as z:
@@ -256,12 +337,23 @@ def read_system_file(name: str, base: Path, where: str) -> SystemSpec:
                 if "SystemStructure.ssd" not in members:
                     raise RecipeError(f"{where}: {path.name} has no SystemStructure.ssd (members: "
                                       f"{', '.join(members[:8]) or 'none'})")
+                info = z.getinfo("SystemStructure.ssd")
+                if info.file_size > MAX_XML_BYTES:
+                    raise RecipeError(f"{where}: {path.name}: SystemStructure.ssd is {info.file_size / 2**20:.1f} MiB: "
+                                      f"expected at most {MAX_XML_BYTES // 2**20} MiB")
+                with z.open(info) as fh:
+                    text = fh.read(MAX_XML_BYTES + 1)
+                # the components are counted before anything is extracted
+                root = parse_xml(text, f"{where} ({path.name})")
+                _check_component_count(len(root.findall(".//{%s}Component" % _SSD)), f"{where} ({path.name})")
                 folder = _Extracted.new()
                 from .archive import safe_extract
 
                 safe_extract(path, str(folder), str(path))
         except zipfile.BadZipFile:
             raise RecipeError(f"{where}: {path} is not a zip archive (an .ssp is one)") from None
+        except OSError as exc:
+            raise RecipeError(f"{where}: cannot read {path}: {exc.strerror or exc}") from None
         return read_ssd(folder / "SystemStructure.ssd", f"{where} ({path.name})", folder, str(path))
     if path.suffix.lower() == ".ssd":
         return read_ssd(path, f"{where} ({path.name})", path.parent, str(path))
@@ -293,19 +385,10 @@ def _referenced(element: ET.Element, what: str, kind: str, where: str, folder: P
     if element.get("sourceBase", "SSD") != "SSD":
         raise RecipeError(f"{where}: {what} '{src}' has sourceBase='{element.get('sourceBase')}'; cosim reads "
                           "sources relative to the .ssd only (expected sourceBase='SSD')")
-    if re.match(r"^[A-Za-z][A-Za-z0-9+.-]*:", src):
-        raise RecipeError(f"{where}: {what} '{src}' is a URI with a scheme; cosim reads files in the system's "
-                          "resources only (expected a relative path such as resources/x.ssv)")
-    if Path(src).is_absolute() or ".." in Path(src).parts:
-        raise RecipeError(f"{where}: {what} '{src}' is outside the system's folder (expected a path relative to "
-                          "the .ssd, without '..')")
-    file = folder / src
-    if not file.is_file():
+    file = resolve_source(src, folder, what, where)
+    if not file.exists():
         raise RecipeError(f"{where}: {what} '{src}': no such file beside the .ssd or in the archive")
-    try:
-        root = ET.parse(file).getroot()
-    except ET.ParseError as exc:
-        raise RecipeError(f"{where}: {what} '{src}': not a well-formed XML file: {exc}") from None
+    root = read_xml(file, what, f"{where}: {what} '{src}'")
     if root.tag != kind:
         raise RecipeError(f"{where}: {what} '{src}': expected a {kind.split('}')[1]} root element but was "
                           f"{root.tag!r}")
@@ -354,10 +437,7 @@ def _bindings(element: ET.Element, where: str, folder: Path) -> dict:
 
 def read_ssd(path: Path, where: str, resources: Path, source: str) -> SystemSpec:
     """Read ``SystemStructure.ssd`` (SSP 1.0); ``resources`` is the folder component sources are relative to."""
-    try:
-        root = ET.parse(path).getroot()
-    except ET.ParseError as exc:
-        raise RecipeError(f"{where}: not a well-formed SSD file: {exc}") from None
+    root = read_xml(path, "system file", where)
     if root.tag != f"{{{_SSD}}}SystemStructureDescription":
         raise RecipeError(f"{where}: expected an ssd:SystemStructureDescription (SSP 1.0) root element but was "
                           f"{root.tag!r}")
@@ -369,6 +449,7 @@ def read_ssd(path: Path, where: str, resources: Path, source: str) -> SystemSpec
         if found is not None:
             raise RecipeError(f"{where}: element '{found.get('name')}' is {what}, which cosim does not run yet "
                               "(expected ssd:Component elements only)")
+    _check_component_count(len(system.findall("ssd:Elements/ssd:Component", NS)), where)
     components = []
     for c in system.findall("ssd:Elements/ssd:Component", NS):
         name, src = c.get("name"), c.get("source")
@@ -379,11 +460,15 @@ def read_ssd(path: Path, where: str, resources: Path, source: str) -> SystemSpec
         if not name or not src:
             raise RecipeError(f"{where}: an ssd:Component needs a name and a source (found name={name!r}, "
                               f"source={src!r})")
-        fmu = src if src.startswith("cosim:") else str(resources / src)
-        if fmu.startswith("cosim:"):   # cosim's own: a bundled plant by name, built on first use
-            fmu = fmu.removeprefix("cosim:")
-        elif not Path(fmu).is_file():
-            raise RecipeError(f"{where}: component '{name}': no FMU '{src}' in the system's resources")
+        if src.startswith("cosim:"):   # cosim's own: a bundled plant by name, built on first use
+            fmu = src.removeprefix("cosim:")
+        else:
+            file = resolve_source(src, resources, f"component '{name}' source", where)
+            if not file.exists():
+                raise RecipeError(f"{where}: component '{name}': no FMU '{src}' in the system's resources")
+            from .loading import check_fmu_file
+
+            fmu = str(check_fmu_file(file, f"{where}: component '{name}'"))
         params = _bindings(c, f"{where}: component '{name}'", path.parent)
         step = None
         master = c.find("ssd:SimulationInformation/ssd:FixedStepMaster", NS)
@@ -435,19 +520,13 @@ def pack_ssd(path: Path, where: str) -> bytes:
     that shares no file system with the sweep.  The archive's bytes depend on the files' alone (fixed
     member dates), so the same system gives the same archive.  A source outside the ``.ssd``'s folder
     is a one-line RecipeError (an archive cannot hold it at that path)."""
-    try:
-        root = ET.parse(path).getroot()
-    except (OSError, ET.ParseError) as exc:
-        raise RecipeError(f"{where}: cannot read {path}: {exc}") from None
+    root = read_xml(path, "system file", where)
     members = {}
     for c in root.iter(f"{{{_SSD}}}Component"):
         src = c.get("source") or ""
         if src.startswith("cosim:"):
             continue
-        if Path(src).is_absolute() or ".." in Path(src).parts:
-            raise RecipeError(f"{where}: component '{c.get('name')}' source '{src}' is outside the folder of "
-                              f"{path.name}; to ship the system to a cluster give sources relative to it, or an .ssp")
-        file = path.parent / src
+        file = resolve_source(src, path.parent, f"component '{c.get('name')}' source", where)
         if not file.is_file():
             raise RecipeError(f"{where}: component '{c.get('name')}': no FMU '{src}' beside {path.name}")
         members[Path(src).as_posix()] = file
