@@ -12,6 +12,104 @@ from pathlib import Path
 __all__ = ["load_recipe", "run", "sweep", "analyze", "open_plant", "Run", "Sweep", "Session"]
 
 
+# --- argument checks: every public function checks its arguments up front, before it reads a file or
+# creates a folder, and refuses a wrong one with a one-line cosim.errors.RecipeError
+
+def _whole(value, name: str, low: int = 1, high: int | None = None, optional: bool = True):
+    """``value`` if it is a whole number (an int, not a bool) in [low, high] (or None when optional)."""
+    from .errors import RecipeError
+
+    if value is None and optional:
+        return None
+    import numbers
+
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise RecipeError(f"{name}: expected a whole number (an int) but was {_shown(value)}")
+    value = int(value)
+    if value < low or (high is not None and value > high):
+        bound = f"in [{low}, {high}]" if high is not None else f">= {low}"
+        raise RecipeError(f"{name}: expected a whole number {bound} but was {value}")
+    return value
+
+
+def _flag(value, name: str, optional: bool = True):
+    from .errors import RecipeError
+
+    if value is None and optional:
+        return None
+    if not isinstance(value, bool):
+        raise RecipeError(f"{name}: expected True or False but was {_shown(value)}")
+    return value
+
+
+def _text(value, name: str, optional: bool = True):
+    from .errors import RecipeError
+
+    if value is None and optional:
+        return None
+    if not isinstance(value, str):
+        raise RecipeError(f"{name}: expected a string but was {_shown(value)}")
+    return value
+
+
+def _folder(value, name: str):
+    """An output folder argument: None, a str or an os.PathLike, within the system's path limits."""
+    from .errors import RecipeError
+
+    if value is None:
+        return None
+    import os
+
+    if isinstance(value, bytes) or not isinstance(value, (str, os.PathLike)):
+        raise RecipeError(f"{name}: expected a folder path (a str or os.PathLike) but was {_shown(value)}")
+    from .folders import check_output_path
+
+    return check_output_path(os.fspath(value), name)
+
+
+def _shown(value) -> str:
+    text = repr(value)
+    text = text if len(text) <= 60 else text[:57] + "..."
+    return f"{text} ({type(value).__name__})"
+
+
+def _check_keys(table, where: str) -> None:
+    """Every key of a recipe dict, at any depth, is a string (as in TOML): an int key would be
+    neither matched nor reported by the sections' checks."""
+    from .errors import RecipeError
+
+    if isinstance(table, dict):
+        for key, value in table.items():
+            if not isinstance(key, str):
+                raise RecipeError(f"{where}: key {_shown(key)}: expected a string key (a recipe's keys are TOML "
+                                  "names)")
+            _check_keys(value, f"{where}.{key}" if where != "<dict>" else f"<dict>: [{key}]")
+    elif isinstance(table, (list, tuple)):
+        for i, value in enumerate(table):
+            _check_keys(value, f"{where}[{i}]")
+
+
+def _check_grid(grid) -> dict | None:
+    """A sweep's extra grid: {dotted recipe key (str): non-empty list of values}."""
+    from .errors import RecipeError
+
+    if grid is None:
+        return None
+    if not isinstance(grid, dict):
+        raise RecipeError(f"grid: expected a dict {{'section.key': [values]}} but was {_shown(grid)}")
+    out = {}
+    for key, values in grid.items():
+        if not isinstance(key, str) or not key:
+            raise RecipeError(f"grid: key {_shown(key)}: expected a dotted recipe key such as 'learner.kappa'")
+        if not isinstance(values, (list, tuple)):
+            raise RecipeError(f"grid['{key}']: expected a non-empty list of values but was {_shown(values)} (a "
+                              f"single value: give [{values!r}])")
+        if not values:
+            raise RecipeError(f"grid['{key}']: expected a non-empty list of values but the list is empty")
+        out[key] = list(values)
+    return out
+
+
 def load_recipe(recipe, *, base=None):
     """Read and check a recipe.
 
@@ -34,14 +132,18 @@ def load_recipe(recipe, *, base=None):
     Raises
     ------
     cosim.errors.RecipeError
-        One line naming the file (or ``<dict>``), the section and key, expected against found.
+        One line naming the file (or ``<dict>``), the section and key, expected against found; a
+        key that is not a string, at any depth of a dict, names its place (``<dict>: [plant]: key 1``).
     """
     from .errors import RecipeError
     from .recipe import Recipe, load_recipe as _load, recipe_from_dict
 
     if isinstance(recipe, Recipe):
         return recipe
+    if base is not None:
+        _folder(base, "base")
     if isinstance(recipe, dict):
+        _check_keys(recipe, "<dict>")
         raw = copy.deepcopy(recipe)
         run = raw.get("run") if isinstance(raw.get("run"), dict) else {}
         name = run.get("name") if isinstance(run.get("name"), str) and run.get("name") else "recipe"
@@ -192,6 +294,9 @@ def run(recipe, trials: int | None = None, output=None, *, quiet: bool = True, r
 
     Raises
     ------
+    cosim.errors.RecipeError
+        An argument of the wrong type or range (``trials`` not a whole number >= 1, ``output`` not a
+        path, a flag not a bool): one line, raised before anything is read or created.
     cosim.errors.CosimError
         A bad recipe, a plant that fails, results that cannot be written: one line.
     """
@@ -199,6 +304,12 @@ def run(recipe, trials: int | None = None, output=None, *, quiet: bool = True, r
 
     from .loop import run_recipe
 
+    trials = _whole(trials, "trials")
+    output = _folder(output, "output")
+    _flag(quiet, "quiet", optional=False)
+    _flag(rerun, "rerun")
+    _flag(spawn, "spawn", optional=False)
+    _text(connect, "connect")
     recipe = load_recipe(recipe)
     if rerun is not None:
         recipe = dataclasses.replace(recipe, log=dataclasses.replace(recipe.log, rerun=rerun))
@@ -278,9 +389,27 @@ def sweep(recipe, *, runs: int | None = None, grid: dict | None = None, workers:
     -------
     Sweep
         ``stats`` (DataFrame), ``table``, ``failures``, ``output``.
-    """
-    from .sweep import check_scheduler_address, run_sweep
 
+    Raises
+    ------
+    cosim.errors.RecipeError
+        An argument of the wrong type or range (``runs``/``workers``/``trials`` not whole numbers in
+        range, a ``grid`` that is not ``{str: non-empty list}``, ``output`` not a path): one line,
+        raised before anything is read or created.
+    cosim.errors.CosimError
+        A bad recipe, a sweep folder that cannot be used: one line.
+    """
+    from .recipe import MAX_RUNS
+    from .sweep import MAX_WORKERS, check_scheduler_address, run_sweep
+
+    runs = _whole(runs, "runs", 1, MAX_RUNS)
+    grid = _check_grid(grid)
+    workers = _whole(workers, "workers", 1, MAX_WORKERS, optional=False)
+    _text(scheduler, "scheduler")
+    output = _folder(output, "output")
+    trials = _whole(trials, "trials")
+    _flag(quiet, "quiet", optional=False)
+    _flag(fresh, "fresh", optional=False)
     if scheduler is not None:
         check_scheduler_address(scheduler)
     result = run_sweep(load_recipe(recipe), runs=runs, grid=grid, workers=workers, scheduler=scheduler,
@@ -308,6 +437,7 @@ def analyze(recipe, n_freq: int = 4096) -> dict:
     """
     from .analysis import analyze_recipe
 
+    n_freq = _whole(n_freq, "n_freq", 2, 2**24, optional=False)
     return analyze_recipe(load_recipe(recipe), n_freq=n_freq)
 
 
@@ -344,9 +474,36 @@ def open_plant(plant, *, fmi_version: int | None = None, inputs=None, measured=N
         ``plant.run_trial(u)`` steps one trial: ``u`` of shape (N, n_inputs) in, a
         :class:`cosim.plant.Trial` (``time`` (N,), ``measured`` (N, n_measured), ``controlled``,
         ``outputs``) out.  Close it with ``plant.close()`` or use it in a ``with`` block.
+
+    Raises
+    ------
+    cosim.errors.RecipeError
+        An argument of the wrong type or range (checked before the FMU is opened): one line.
+    cosim.errors.PlantError
+        An FMU that cannot be opened or configured as asked: one line.
     """
+    from .errors import RecipeError
     from .plant import open_plant as _open
 
+    import os
+
+    if isinstance(plant, bytes) or not isinstance(plant, (str, os.PathLike)):
+        raise RecipeError(f"plant: expected a bundled plant's name or a .fmu path but was {_shown(plant)}")
+    if fmi_version is not None and (isinstance(fmi_version, bool) or fmi_version not in (2, 3)):
+        raise RecipeError(f"fmi_version: expected 2 or 3 but was {_shown(fmi_version)}")
+    for name, value in (("inputs", inputs), ("measured", measured), ("controlled", controlled)):
+        if value is not None and (isinstance(value, str) or not all(isinstance(v, str) for v in value)):
+            raise RecipeError(f"{name}: expected a list of FMU variable names (strings) but was {_shown(value)}")
+    for name, value in (("parameters", parameters), ("units", units)):
+        if value is not None and (not hasattr(value, "items") or not all(isinstance(k, str) for k in value)):
+            raise RecipeError(f"{name}: expected a mapping of FMU variable names (strings) but was {_shown(value)}")
+    for name, value in (("step", step), ("timeout", timeout)):
+        if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float))
+                                  or not 0 < value < float("inf")):
+            raise RecipeError(f"{name}: expected a finite number > 0 (seconds) but was {_shown(value)}")
+    if isolate not in ("auto", "always", "never"):
+        raise RecipeError(f"isolate: expected 'auto', 'always' or 'never' but was {_shown(isolate)}")
+    _flag(accept_step, "accept_step", optional=False)
     return _open(plant, fmi_version=fmi_version, inputs=inputs, measured=measured, controlled=controlled,
                  parameters=parameters, step=step, units=units, isolate=isolate, timeout=timeout,
                  accept_step=accept_step)
@@ -369,11 +526,20 @@ class Session:
         Trials planned (default ``[run] trials``).
     rerun : bool, optional
         Override ``[log] rerun``.
+
+    Raises
+    ------
+    cosim.errors.RecipeError
+        ``trials`` not a whole number >= 1, ``output`` not a path, ``rerun`` not a bool: one line,
+        before anything is created.
     """
 
     def __init__(self, recipe, output=None, *, trials: int | None = None, rerun: bool | None = None):
         from . import manual
 
+        trials = _whole(trials, "trials")
+        _flag(rerun, "rerun")
+        output = _folder(output, "output")
         self.rerun = rerun
         if output is None and isinstance(recipe, (str, Path)) and Path(recipe).is_dir():
             self.output = Path(recipe)

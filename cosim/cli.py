@@ -314,6 +314,22 @@ def _show_warning(message, category, filename, lineno, file=None, line=None) -> 
     print(f"cosim: warning: {_one_line(text)}", file=file or sys.stderr)
 
 
+#: The arguments that name files or folders, checked against the system's path limits before any is used.
+_PATH_ARGUMENTS = {"recipe": "RECIPE", "output": "--output", "run_dir": "RUN_DIR", "measured": "--measured",
+                   "init": "--init", "run": "RUN", "fmu": "FMU", "resume": "--resume"}
+
+
+def _check_path_arguments(args) -> None:
+    """A path argument longer than the system allows is one line naming the limit (never ``[Errno 36]``
+    with the whole path echoed)."""
+    from .paths import check_length
+
+    for name, shown in _PATH_ARGUMENTS.items():
+        value = getattr(args, name, None)
+        if isinstance(value, str) and value:
+            check_length(value, shown, CosimError)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -322,6 +338,7 @@ def main(argv: list[str] | None = None) -> int:
     import warnings
 
     try:
+        _check_path_arguments(args)
         with stop_signals(), warnings.catch_warnings():
             warnings.showwarning = _show_warning
             return args.func(args)

@@ -53,6 +53,8 @@ MAX_NAME = 100
 
 def check_name(name: str, where: str) -> str:
     """``name`` if it is one safe path component (a run's folder under ``runs/``), else RecipeError."""
+    from . import paths as _paths
+
     problem = None
     if not name:
         problem = "it is empty"
@@ -66,6 +68,9 @@ def check_name(name: str, where: str) -> str:
         problem = "it holds a control character"
     elif len(name) > MAX_NAME:
         problem = f"it has {len(name)} characters"
+    elif len(name.encode("utf-8", "surrogateescape")) > _paths.RUN_NAME_MAX_BYTES:
+        problem = (f"it is {len(name.encode('utf-8', 'surrogateescape'))} bytes in UTF-8 (at most "
+                   f"{_paths.RUN_NAME_MAX_BYTES}, so that with cosim's suffixes it fits NAME_MAX = {_paths.NAME_MAX})")
     elif name != name.strip():
         problem = "it starts or ends with white space"
     if problem:
@@ -76,11 +81,26 @@ def check_name(name: str, where: str) -> str:
 
 
 def check_output_path(path: str | os.PathLike, where: str) -> Path:
+    """``path`` as a Path if it can name an output folder: not empty, no NUL, and within the system's
+    limits (:data:`cosim.paths.NAME_MAX` bytes per component, :data:`cosim.paths.PATH_MAX` bytes in
+    all, counted with the files cosim writes inside it), else one RecipeError line naming the limit
+    and showing only the path's start and end."""
+    from .paths import INNER_PATH_RESERVE, PATH_MAX, length_problem, shorten
+
     text = os.fspath(path)
     if "\x00" in text:
         raise RecipeError(f"{where}: expected a folder path but it holds a NUL character")
     if not text.strip():
         raise RecipeError(f"{where}: expected a folder path but it is empty")
+    problem = length_problem(text)
+    if problem is None:
+        # the longest path cosim writes inside a run or sweep folder must fit too
+        inner = len(os.fsencode(os.path.abspath(text))) + INNER_PATH_RESERVE
+        if inner >= PATH_MAX:
+            problem = (f"with the files cosim writes inside it the path would be {inner} bytes long; the system's "
+                       f"limit is PATH_MAX = {PATH_MAX} bytes")
+    if problem:
+        raise RecipeError(f"{where}: {shorten(text)}: {problem}")
     return Path(text)
 
 

@@ -119,14 +119,14 @@ def _samples(recipe: Recipe, plant: FmuPlant) -> int:
                               f"gives {ratio:.4g} samples: expected at most {budget.MAX_SAMPLES:.0e} (shorten the "
                               "duration or lengthen [plant] step)")
         n = int(round(ratio)) + 1
-        if abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio):   # never a silently shorter or longer trial
-            below, above = math.floor(ratio) * step, math.ceil(ratio) * step
-            raise RecipeError(f"{recipe.path}: [reference] duration: {spec.duration:g} s is not a whole number of "
-                              f"steps h = {step:g} s ({ratio:.6g} steps): expected a multiple of the step, such as "
-                              f"{below:.10g} s or {above:.10g} s")
         if n < 2:
             raise RecipeError(f"{recipe.path}: [reference] duration: {spec.duration:g} s at the step h = {step:g} s "
                               f"gives {n} sample: expected at least 2 (a duration of at least one step)")
+        if abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio):   # never a silently shorter or longer trial
+            below, above = max(1, math.floor(ratio)) * step, (max(1, math.floor(ratio)) + 1) * step
+            raise RecipeError(f"{recipe.path}: [reference] duration: {spec.duration:g} s is not a whole number of "
+                              f"steps h = {step:g} s ({ratio:.6g} steps): expected a multiple of the step, such as "
+                              f"{below:.10g} s or {above:.10g} s")
     budget.check_samples(n, f"{recipe.path}: [reference] samples")
     if not math.isfinite(plant.start_time + (n - 1) * step):
         raise RecipeError(f"{recipe.path}: [plant] step: {n} samples of {step:g} s end past the largest time a "

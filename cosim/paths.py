@@ -27,6 +27,12 @@ NAME_MAX = 255
 #: Bytes per whole path, terminating NUL included (Linux's ``PATH_MAX``): a path of 4096 bytes is one too many.
 PATH_MAX = 4096
 
+#: UTF-8 bytes of a run's name at most: with the suffixes cosim adds (``-sweep``, a temporary's) within NAME_MAX.
+RUN_NAME_MAX_BYTES = 200
+#: Bytes a run or sweep folder's path must leave below PATH_MAX for the files cosim writes inside it
+#: (e.g. ``/runs/<point>/trials/trial_00000.parquet.tmp``): a folder path leaving less room is refused up front.
+INNER_PATH_RESERVE = 200
+
 MISSING, FOLDER, FIFO, DEVICE, SOCKET, FILE = "missing", "folder", "fifo", "device", "socket", "file"
 
 
@@ -45,12 +51,15 @@ def length_problem(path: str | os.PathLike) -> str | None:
     raw = os.fsencode(os.fspath(path))
     if len(raw) >= PATH_MAX:
         return f"the path is {len(raw)} bytes long; the system's limit is PATH_MAX = {PATH_MAX} bytes"
-    for part in raw.split(b"/"):
+    for i, part in enumerate(p for p in raw.split(b"/") if p):
         if len(part) > NAME_MAX:
-            name = os.fsdecode(part)
-            return (f"the path component {shorten(name, 40)!r} is {len(part)} bytes long; the system's limit is "
+            return (f"its {_ordinal(i + 1)} component is {len(part)} bytes long; the system's limit is "
                     f"NAME_MAX = {NAME_MAX} bytes per file or folder name")
     return None
+
+
+def _ordinal(n: int) -> str:
+    return f"{n}{'th' if 10 <= n % 100 <= 20 else {1: 'st', 2: 'nd', 3: 'rd'}.get(n % 10, 'th')}"
 
 
 def check_length(path: str | os.PathLike, where: str, error: type[CosimError] = RecipeError) -> None:

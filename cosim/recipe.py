@@ -325,24 +325,12 @@ MAX_RECIPE_BYTES = 4 * 2**20
 
 def read_recipe_text(path: Path) -> str:
     """The text of the recipe file ``path``: a readable regular file of UTF-8 text, at most
-    :data:`MAX_RECIPE_BYTES`, with no NUL byte (a binary file); a leading byte-order mark is dropped."""
-    if path.is_dir():
-        raise RecipeError(f"{path}: is a directory, expected a recipe file (TOML)")
-    if not path.exists():
-        raise RecipeError(f"{path}: no such recipe file")
-    if not path.is_file():
-        raise RecipeError(f"{path}: expected a regular recipe file (TOML) but it is a device, socket or pipe")
-    try:
-        size = path.stat().st_size
-        if size > MAX_RECIPE_BYTES:
-            raise RecipeError(f"{path}: the recipe file is {size / 2**20:.1f} MiB: expected at most "
-                              f"{MAX_RECIPE_BYTES // 2**20} MiB of TOML")
-        with open(path, "rb") as fh:
-            data = fh.read(MAX_RECIPE_BYTES + 1)
-    except OSError as exc:
-        raise RecipeError(f"{path}: cannot read the recipe file: {exc.strerror or exc}") from None
-    if len(data) > MAX_RECIPE_BYTES:
-        raise RecipeError(f"{path}: the recipe file is larger than {MAX_RECIPE_BYTES // 2**20} MiB")
+    :data:`MAX_RECIPE_BYTES` (larger: refused unread), with no NUL byte (a binary file); a leading
+    byte-order mark is dropped.  A folder, a named pipe (never opened) or a device is called what it
+    is (:func:`cosim.paths.require_file`)."""
+    from .paths import read_capped
+
+    data = read_capped(path, "recipe file", MAX_RECIPE_BYTES, RecipeError)
     if b"\x00" in data:
         offset = data.index(b"\x00")
         line = data[:offset].count(b"\n") + 1

@@ -135,20 +135,9 @@ def read_csv_column(path: Path, column: int) -> np.ndarray:
     """Column ``column`` of the CSV file ``path`` as floats, parsed as :class:`CsvReference` says."""
     import csv
 
-    if path.is_dir():
-        raise RecipeError(f"csv reference: {path} is a directory, expected a CSV file")
-    if not path.exists():
-        raise RecipeError(f"csv reference: file {path} does not exist")
-    if not path.is_file():
-        raise RecipeError(f"csv reference: {path} is a device, socket or pipe, expected a regular CSV file")
-    try:
-        size = path.stat().st_size
-        if size > MAX_CSV_BYTES:
-            raise RecipeError(f"csv reference: {path} is {size / 2**20:.0f} MiB: expected at most "
-                              f"{MAX_CSV_BYTES // 2**20} MiB")
-        data = path.read_bytes()
-    except OSError as exc:
-        raise RecipeError(f"csv reference: cannot read {path}: {exc.strerror or exc}") from None
+    from .paths import read_capped
+
+    data = read_capped(path, "CSV file", MAX_CSV_BYTES, RecipeError, "csv reference")
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError as exc:

@@ -104,6 +104,11 @@ BAD_NUMBERS = [
     ("samples-float", {"reference": {"samples": "100.0"}}, r"\[reference\] samples: expected a whole number"),
     ("samples-nan", {"reference": {"samples": NAN}}, r"\[reference\] samples: expected a whole number"),
     ("duration-zero", {"reference": {"samples": None, "duration": "0.0"}}, r"\[reference\] duration: expected a value > 0"),
+    ("duration-not-a-multiple", {"reference": {"samples": None, "duration": "10.04"}},
+     r"\[reference\] duration: 10.04 s is not a whole number of steps h = 0.1 s \(100.4 steps\): expected a multiple "
+     r"of the step, such as 10 s or 10.1 s"),
+    ("duration-half-step-over", {"reference": {"samples": None, "duration": "1.05"}},
+     r"duration: 1.05 s is not a whole number of steps h = 0.1 s \(10.5 steps\).*such as 1 s or 1.1 s"),
     ("duration-negative", {"reference": {"samples": None, "duration": "-2.0"}}, r"\[reference\] duration: expected a value > 0"),
     ("duration-nan", {"reference": {"samples": None, "duration": NAN}}, r"\[reference\] duration: expected a finite number"),
     ("duration-inf", {"reference": {"samples": None, "duration": INF}}, r"\[reference\] duration: expected a finite number but was inf"),
@@ -430,10 +435,10 @@ def test_a_binary_csv_reference_is_refused(tmp_path, content, match):
 
 def test_a_csv_reference_that_is_a_directory_or_missing_is_refused(tmp_path):
     (tmp_path / "work" / "ref.csv").mkdir(parents=True)
-    _refuse(tmp_path, _csv_recipe(), r"ref.csv is a directory, expected a CSV file")
-    _refuse(tmp_path, _csv_recipe(file="nope.csv"), r"file .*nope.csv does not exist")
+    _refuse(tmp_path, _csv_recipe(), r"ref.csv: is a folder, expected a CSV file")
+    _refuse(tmp_path, _csv_recipe(file="nope.csv"), r"csv reference: .*nope.csv: no such CSV file")
     _refuse(tmp_path, _csv_recipe(file=""), r"csv reference: file: expected the path of a CSV file but was empty")
-    _refuse(tmp_path, _csv_recipe(file="/dev/null"), r"/dev/null is a device, socket or pipe, expected a regular CSV")
+    _refuse(tmp_path, _csv_recipe(file="/dev/null"), r"/dev/null: is a device, expected a regular CSV file")
 
 
 # --- recipe files that are not recipes ----------------------------------------------------------
@@ -467,9 +472,9 @@ def test_a_recipe_file_that_is_not_a_recipe_is_refused_in_one_line(tmp_path, nam
 def test_a_recipe_path_that_is_a_directory_a_pipe_or_missing_is_refused(tmp_path):
     folder = tmp_path / "work"
     (folder / "recipe.toml").mkdir(parents=True)
-    _refuse_path(tmp_path, folder / "recipe.toml", r"is a directory, expected a recipe file")
+    _refuse_path(tmp_path, folder / "recipe.toml", r"is a folder, expected a recipe file")
     os.mkfifo(folder / "pipe.toml")
-    _refuse_path(tmp_path, folder / "pipe.toml", r"expected a regular recipe file \(TOML\) but it is a device, socket or pipe")
+    _refuse_path(tmp_path, folder / "pipe.toml", r"pipe.toml: is a named pipe \(FIFO\), expected a regular recipe file")
     (folder / "dangling.toml").symlink_to(folder / "nowhere.toml")
     _refuse_path(tmp_path, folder / "dangling.toml", r"no such recipe file")
 
@@ -530,7 +535,6 @@ def test_the_trials_option_is_held_to_the_disk_budget_too(tmp_path):
 ACCEPTED = [
     ("samples-two", {"reference": {"samples": "2"}}),
     ("duration-one-step", {"reference": {"samples": None, "duration": "0.1"}}),
-    ("duration-not-a-multiple", {"reference": {"samples": None, "duration": "10.04"}}),
     ("trials-one", {"run": {"trials": "1"}}),
     ("seed-largest", {"run": {"seed": "9223372036854775807"}}),
     ("divergence-inf", {"run": {"divergence_factor": INF}}),
