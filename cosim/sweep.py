@@ -628,14 +628,19 @@ def _connect(scheduler: str):
     return outcome["client"]
 
 
-def _worker_start(parent: int) -> None:
+def _worker_start(parent: int, tmp: str | None = None) -> None:
     """Each local worker dies with the sweep (SIGKILL when its parent dies: a ``kill -9`` of the sweep
     leaves no worker computing for nobody), and ignores Ctrl-C: the parent handles it and shuts the
-    pool down."""
+    pool down.  Its temporary files (FMU extractions) go to ``tmp``, a folder the parent removes: a
+    worker ends without running exit handlers."""
     import signal
 
     from .watchdog import die_with_parent
 
+    if tmp is not None:
+        from . import scratch
+
+        scratch.use_for_children(tmp)
     die_with_parent(parent)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
@@ -747,8 +752,11 @@ def _on_local_processes(plan, args, trials, eval_time, workers, folder):
     try:
         method = "fork" if "fork" in multiprocessing.get_all_start_methods() and "rerun" not in sys.modules \
             else "spawn"
+        from . import scratch
+
+        workers_tmp = scratch.make("cosim-sweep-")
         pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context(method),
-                                   initializer=_worker_start, initargs=(os.getpid(),))
+                                   initializer=_worker_start, initargs=(os.getpid(), workers_tmp))
     finally:
         for name, value in saved.items():
             if value is None:
@@ -783,10 +791,12 @@ def _on_local_processes(plan, args, trials, eval_time, workers, folder):
         for process in list((getattr(pool, "_processes", None) or {}).values()):
             process.kill()
         pool.shutdown(wait=False, cancel_futures=True)
+        scratch.remove(workers_tmp)
         raise
     finally:
         gc.unfreeze()
     pool.shutdown()
+    scratch.remove(workers_tmp)
 
 
 class _Progress:

@@ -308,6 +308,7 @@ def test_a_signal_ends_a_long_native_trial_in_process(sig, code, word, tmp_path)
     assert took <= 2.0, f"{took:.2f} s after the signal"
     done = int(re.search(r"the (\d+) completed", line).group(1))
     assert done >= 1 and assert_trials_intact(run.run_dir) == done
+    assert list(run.tmpdir.iterdir()) == []          # the extraction folder is gone after the clean stop
 
 
 @pytest.mark.parametrize("sig, code, word", SIGNALS, ids=["SIGINT", "SIGTERM"])
@@ -321,6 +322,7 @@ def test_a_signal_ends_a_run_stuck_in_one_fmi_call_in_process(sig, code, word, t
     assert took <= 2.0 + 0.5, f"{took:.2f} s after the signal"   # the 1.5 s grace, then the exit
     assert_trials_intact(run.run_dir, 2)
     assert_no_process_left(run.tag)
+    assert list(run.tmpdir.iterdir()) == []          # the hard exit removed the FMU's extraction folder too
     import json
 
     listed = json.loads((run.run_dir / "cosim-manifest.json").read_text())["files"]

@@ -39,12 +39,10 @@ What the parent guarantees, whatever the FMU does:
 from __future__ import annotations
 
 import os
-import shutil
 import signal
 import socket
 import subprocess
 import sys
-import tempfile
 import threading
 import time
 import warnings
@@ -55,6 +53,7 @@ from pathlib import Path
 import numpy as np
 
 from . import child as _child
+from .. import scratch
 from ..errors import FmuFailure, PlantError
 from .log import read_ring
 from ..watchdog import kill_group
@@ -134,7 +133,7 @@ class IsolatedPlant:
         self._closed = False
         # The parent owns the child's temporary folder (its FMU extraction and log), so nothing is left
         # behind when the child dies without cleaning up.
-        self._workdir = tempfile.mkdtemp(prefix="cosim-isolated-")
+        self._workdir = scratch.make("cosim-isolated-")
         self._ring_path = os.path.join(self._workdir, "fmu.log")
         ours, theirs = socket.socketpair()
         life_read, self._lifeline = os.pipe()
@@ -150,7 +149,7 @@ class IsolatedPlant:
         except OSError as exc:
             os.close(self._lifeline)
             ours.close()
-            shutil.rmtree(self._workdir, ignore_errors=True)
+            scratch.remove(self._workdir)
             raise PlantError(f"{self._label}: cannot start the process to isolate the FMU in: {exc}") from None
         finally:
             theirs.close()
@@ -245,7 +244,7 @@ class IsolatedPlant:
         if not sys.is_finalizing():
             # at interpreter exit the drain thread may hold the pipe's lock: closing it then is a fatal error
             self.output.close()
-        shutil.rmtree(self._workdir, ignore_errors=True)
+        scratch.remove(self._workdir)
 
     def __enter__(self):
         return self

@@ -7,12 +7,11 @@ themselves are :mod:`cosim.fmu.archive`'s.
 
 from __future__ import annotations
 
-import shutil
-import tempfile
 import warnings
 from collections.abc import Callable
 from pathlib import Path
 
+from .. import scratch
 from ..errors import PlantError
 from ..paths import FMU_FOLDER_HINT, require_file
 from .archive import check_binary, interface_refusal, read_description, safe_extract
@@ -102,7 +101,7 @@ def instantiate(md, path: Path, label: str, fmi_version: int, model_exchange: bo
         messages.  On failure the folder is removed and a PlantError (with the FMU's last message,
         ``last_log()``) is raised.
     """
-    unzipdir = tempfile.mkdtemp(prefix="cosim-fmu-")
+    unzipdir = scratch.make("cosim-fmu-")   # removed at exit, also on the watchdog's hard exit
     try:
         safe_extract(path, unzipdir, label)
         check_binary(md, unzipdir, fmi_version, label)
@@ -110,8 +109,8 @@ def instantiate(md, path: Path, label: str, fmi_version: int, model_exchange: bo
                    else Fmi2 if fmi_version == 2 else Fmi3)
         return unzipdir, adapter(md, unzipdir, instance_name, log)
     except PlantError:
-        shutil.rmtree(unzipdir, ignore_errors=True)
+        scratch.remove(unzipdir)
         raise
     except Exception as exc:
-        shutil.rmtree(unzipdir, ignore_errors=True)
+        scratch.remove(unzipdir)
         raise PlantError(f"{label}: cannot instantiate: {exc}{last_log()}") from None

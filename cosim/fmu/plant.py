@@ -38,12 +38,12 @@ samples therefore makes N - 1 communication steps.  With this convention the ``l
 
 from __future__ import annotations
 
-import shutil
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 
+from .. import scratch
 from ..errors import PlantError
 from .loading import check_fmu_file, check_step, communication_step, instantiate, read_checked_description
 from .log import FmuLog
@@ -148,7 +148,7 @@ class FmuPlant(TrialStepping):
                 fmi.close()
             finally:
                 self._fmi = None
-                shutil.rmtree(self._unzipdir, ignore_errors=True)
+                scratch.remove(self._unzipdir)
 
     def __enter__(self) -> FmuPlant:
         return self

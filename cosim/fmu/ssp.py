@@ -42,8 +42,6 @@ from __future__ import annotations
 
 import os
 import re
-import shutil
-import tempfile
 import xml.etree.ElementTree as ET
 import zipfile
 from dataclasses import dataclass, field
@@ -231,20 +229,34 @@ def system_from_table(raw: dict, where: str, base: Path) -> SystemSpec:
 
 
 class _Extracted:
-    """Folders an .ssp archive was unpacked into, removed at interpreter exit (an FMU path must outlive
-    the reading: the components open their FMUs afterwards)."""
+    """Folders an .ssp archive was unpacked into, removed when the process ends, also on the
+    watchdog's hard exit (an FMU path must outlive the reading: the components open their FMUs
+    afterwards).  An archive is unpacked once per process while its file stays the same (a sweep
+    reads its system for every point)."""
 
-    folders: list[str] = []
+    folders: dict[tuple, Path] = {}
 
     @classmethod
-    def new(cls) -> Path:
-        if not cls.folders:
-            import atexit
+    def of(cls, path: Path, unpack) -> Path:
+        """The folder ``path`` is unpacked in: an earlier one if the file is unchanged (same inode,
+        size and modification time) and the folder still there, else a new one ``unpack(folder)`` fills."""
+        import os
 
-            atexit.register(lambda: [shutil.rmtree(f, ignore_errors=True) for f in cls.folders])
-        folder = tempfile.mkdtemp(prefix="cosim-ssp-")
-        cls.folders.append(folder)
-        return Path(folder)
+        from .. import scratch
+
+        st = os.stat(path)
+        key = (os.path.realpath(path), st.st_ino, st.st_size, st.st_mtime_ns)
+        known = cls.folders.get(key)
+        if known is not None and (known / "SystemStructure.ssd").is_file():
+            return known
+        folder = Path(scratch.make("cosim-ssp-"))
+        try:
+            unpack(folder)
+        except BaseException:
+            scratch.remove(folder)
+            raise
+        cls.folders[key] = folder
+        return folder
 
 
 #: An SSP XML file (.ssd, .ssv, .ssm) larger than this is not a system description (and is refused unread).
@@ -346,10 +358,9 @@ def read_system_file(name: str, base: Path, where: str) -> SystemSpec:
                 # the components are counted before anything is extracted
                 root = parse_xml(text, f"{where} ({path.name})")
                 _check_component_count(len(root.findall(".//{%s}Component" % _SSD)), f"{where} ({path.name})")
-                folder = _Extracted.new()
                 from .archive import safe_extract
 
-                safe_extract(path, str(folder), str(path))
+                folder = _Extracted.of(path, lambda into: safe_extract(path, str(into), str(path)))
         except zipfile.BadZipFile:
             raise RecipeError(f"{where}: {path} is not a zip archive (an .ssp is one)") from None
         except OSError as exc:
