@@ -652,6 +652,7 @@ class _State:
     metrics: list
     first: dict | None
     signals: list = field(default_factory=list)   # per completed trial, for re-logging
+    verdict: tuple | None = None                  # (status, message) when a replayed trial ended the run
 
 
 def _replay(recipe: Recipe, prepared: Prepared, folder, n_trials: int) -> _State:
@@ -674,8 +675,9 @@ def _replay(recipe: Recipe, prepared: Prepared, folder, n_trials: int) -> _State
         done += 1
     if done == 0:
         raise ResultsError(f"{run_dir}: no completed trial to resume from (its manifest lists none)")
-    if done >= n_trials:
+    if done > n_trials or (done == n_trials and status == "completed"):
         raise ResultsError(f"{run_dir}: all {done} trials are done already (--trials to run more)")
+    # done == n_trials of a run stopped after its last trial landed: replayed, the run is just finished
     learner, r, t = prepared.learner, prepared.reference, prepared.time
     offset = r if recipe.plant.ilc_enters == "reference" else np.zeros_like(r)
     plant = prepared.plant
@@ -710,9 +712,26 @@ def _replay(recipe: Recipe, prepared: Prepared, folder, n_trials: int) -> _State
         metrics.append({"trial": k, **{key: v for key, v in m.items() if not key.startswith("_")},
                         **_role_columns(learner, k, metrics)})
         kept.append(stored)
+        verdict = _verdict(recipe, k, stored["e"], metrics[-1], metrics, trial, plant)
+        if verdict is not None:     # the run was stopped after this trial landed, before it ended the run
+            return _State(k=k + 1, u=u, metrics=metrics, first=first, signals=kept, verdict=verdict)
         if k < n_trials - 1:
             u = learner.update(k, u, stored["e"], trial)
     return _State(k=done, u=u, metrics=metrics, first=first, signals=kept)
+
+
+def _verdict(recipe: Recipe, k: int, e: np.ndarray, row: dict, metrics: list, trial, plant) -> tuple | None:
+    """("diverged" or "converged", message) when trial k ends the run, else None."""
+    if not np.isfinite(e).all():
+        return "diverged", f"trial {k}: the learning error is not finite{_first_nonfinite(trial, plant)}: stopped"
+    current = row.get("is_current_input", True)   # an auxiliary experiment is judged by no tolerance
+    if k > 0 and current and row["e_rms"] > recipe.run.divergence_factor * metrics[0]["e_rms"]:
+        return "diverged", (f"trial {k}: the learning error's RMS {row['e_rms']:.4g} is "
+                            f"{row['e_rms'] / metrics[0]['e_rms']:.3g}x trial 0's {metrics[0]['e_rms']:.4g} "
+                            f"(divergence_factor = {recipe.run.divergence_factor:g}): stopped, the ILC diverges")
+    if recipe.run.tolerance > 0 and current and row["z_rms"] <= recipe.run.tolerance:
+        return "converged", f"trial {k}: controlled RMS {row['z_rms']:.4g} <= tolerance {recipe.run.tolerance:g}"
+    return None
 
 
 def _trials(recipe: Recipe, prepared: Prepared, n_trials: int, run_index: int, sink, progress: Progress,
@@ -725,8 +744,10 @@ def _trials(recipe: Recipe, prepared: Prepared, n_trials: int, run_index: int, s
     offset = r if recipe.plant.ilc_enters == "reference" else np.zeros_like(r)
     k = state.k
     evaluation = None
+    if state.verdict is not None:
+        status, message = state.verdict
     try:
-        for k in range(state.k, n_trials):
+        for k in range(state.k, n_trials if state.verdict is None else state.k):
             policy = learner.in_trial(k, u) if hasattr(learner, "in_trial") else None
             try:
                 trial = plant.run_trial(offset + u, t0=0.0, feedback=_Offset(policy, offset) if policy else None)
@@ -755,21 +776,9 @@ def _trials(recipe: Recipe, prepared: Prepared, n_trials: int, run_index: int, s
             if on_trial is not None:
                 on_trial(k, signals)
             progress.update(k, row["e_rms"], row["z_rms"])
-            if not np.isfinite(e).all():
-                status = "diverged"
-                message = (f"trial {k}: the learning error is not finite{_first_nonfinite(trial, plant)}: "
-                           "stopped")
-                break
-            current = row.get("is_current_input", True)   # an auxiliary experiment is judged by no tolerance
-            if k > 0 and current and row["e_rms"] > recipe.run.divergence_factor * metrics[0]["e_rms"]:
-                status = "diverged"
-                message = (f"trial {k}: the learning error's RMS {row['e_rms']:.4g} is "
-                           f"{row['e_rms'] / metrics[0]['e_rms']:.3g}x trial 0's {metrics[0]['e_rms']:.4g} "
-                           f"(divergence_factor = {recipe.run.divergence_factor:g}): stopped, the ILC diverges")
-                break
-            if recipe.run.tolerance > 0 and current and row["z_rms"] <= recipe.run.tolerance:
-                status, message = "converged", (f"trial {k}: controlled RMS {row['z_rms']:.4g} <= tolerance "
-                                                f"{recipe.run.tolerance:g}")
+            verdict = _verdict(recipe, k, e, row, metrics, trial, plant)
+            if verdict is not None:
+                status, message = verdict
                 break
             if k < n_trials - 1:
                 with np.errstate(over="ignore", invalid="ignore"):   # the FMU's status reports what overflows
