@@ -188,7 +188,11 @@ class Run:
 
     def __init__(self, output, status: str | None = None, message: str | None = None, exit_code: int = 0,
                  result=None):
-        self.output = Path(output)
+        self.output = _folder(output, "output")
+        if self.output is None:
+            from .errors import ResultsError
+
+            raise ResultsError("output: expected a run folder but was None")
         summary = self.summary if status is None else None
         self.status = status if status is not None else summary.get("status")
         self.message = message if message is not None else summary.get("message")
@@ -200,10 +204,25 @@ class Run:
 
     @property
     def summary(self) -> dict:
-        """``summary.json`` as a dict: the recipe, plant, learner, status and per-trial metrics."""
+        """``summary.json`` as a dict: the recipe, plant, learner, status and per-trial metrics.
+
+        Raises
+        ------
+        cosim.errors.ResultsError
+            The folder is no run folder (missing, or without a readable ``summary.json``): one line.
+        """
         import json
 
-        return json.loads((self.output / "summary.json").read_text())
+        from .errors import ResultsError
+
+        path = self.output / "summary.json"
+        try:
+            return json.loads(path.read_text())
+        except FileNotFoundError:
+            raise ResultsError(f"{self.output}: no such run folder (no summary.json in it)" if not self.output.is_dir()
+                               else f"{self.output}: not a run folder (no summary.json in it)") from None
+        except (OSError, ValueError) as exc:
+            raise ResultsError(f"{path}: cannot read the run's summary: {exc}") from None
 
     @property
     def trials(self) -> int:

@@ -152,11 +152,16 @@ def _parse_measured(data: bytes, suffix: str, where: str) -> dict[str, np.ndarra
         if suffix == ".parquet":
             import pyarrow.parquet as pq
 
-            table = pq.read_table(pa.BufferReader(data))
+            parquet = pq.ParquetFile(pa.BufferReader(data))
+            _check_unique(parquet.schema_arrow.names, where)   # before reading: the reader refuses them its own way
+            table = parquet.read()
         else:
             import pyarrow.csv as pcsv
 
-            table = pcsv.read_csv(io.BytesIO(data))
+            # only an empty cell is missing: "nan", "NA" or "null" are what they say (a NaN, text), never a gap
+            table = pcsv.read_csv(io.BytesIO(data), convert_options=pcsv.ConvertOptions(null_values=[""]))
+    except ResultsError:
+        raise
     except Exception as exc:  # noqa: BLE001 - pyarrow raises several kinds for a bad file
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise ResultsError(f"{where}: not a readable {suffix[1:].upper()} file: {first}") from None
