@@ -172,12 +172,15 @@ def _parse_measured(data: bytes, suffix: str, where: str) -> dict[str, np.ndarra
                            "per sample of the trial")
     out = {}
     for name, column in zip(names, table.columns):
+        if not name and pa.types.is_null(column.type):
+            raise ResultsError(f"{where}: an unnamed column with no values (a separator at the end of every line?): "
+                               "expected only named columns of numbers")
         if not (pa.types.is_integer(column.type) or pa.types.is_floating(column.type)):
-            raise ResultsError(f"{where}: column '{name}' holds {_describe_arrow_type(column.type)}: expected numbers "
+            raise ResultsError(f"{where}: column {name!r} holds {_describe_arrow_type(column.type)}: expected numbers "
                                "(integers or floats), one per row")
         if column.null_count:
             row = next(i for i, v in enumerate(column.is_null().to_pylist()) if v)
-            raise ResultsError(f"{where}: column '{name}' has an empty cell at row {row}: expected a number on "
+            raise ResultsError(f"{where}: column {name!r} has an empty cell at row {row}: expected a number on "
                                "every row")
         out[name] = column.to_numpy(zero_copy_only=False).astype(float)
     return out
@@ -187,7 +190,7 @@ def _check_unique(names, where: str) -> None:
     seen = set()
     for name in names:
         if name in seen:
-            raise ResultsError(f"{where}: the column '{name}' appears {list(names).count(name)} times: expected each "
+            raise ResultsError(f"{where}: the column {name!r} appears {list(names).count(name)} times: expected each "
                                "column name once (which of them would be the measurement?)")
         seen.add(name)
 
@@ -204,10 +207,10 @@ def _numbers(name, values, where: str) -> np.ndarray:
     if array.dtype.kind not in "iuf":
         found = {"b": "booleans", "U": "text", "S": "bytes", "O": "text or other objects", "M": "dates",
                  "m": "durations", "c": "complex numbers"}.get(array.dtype.kind, f"values of type {array.dtype}")
-        raise ResultsError(f"{where}: column '{name}' holds {found}: expected numbers (integers or floats), one "
+        raise ResultsError(f"{where}: column {name!r} holds {found}: expected numbers (integers or floats), one "
                            "per row")
     if array.ndim != 1:
-        raise ResultsError(f"{where}: column '{name}': expected one value per row but found shape {array.shape}")
+        raise ResultsError(f"{where}: column {name!r}: expected one value per row but found shape {array.shape}")
     return array.astype(float)
 
 
@@ -261,11 +264,11 @@ def measured_trial(columns: dict[str, np.ndarray], prepared, k: int, where: str)
     needed = list(dict.fromkeys([*plant.measured_names, *plant.controlled_names]))
     for name in needed:
         if name not in columns:
-            raise ResultsError(f"{where}: missing the column '{name}'{did_you_mean(name, [c for c in columns if c not in needed])}: expected "
+            raise ResultsError(f"{where}: missing the column {name!r}{did_you_mean(name, [c for c in columns if c not in needed])}: expected "
                                f"the measured and controlled outputs {', '.join(needed)} (FMU variable names)")
     for name, values in columns.items():
         if len(values) != n:
-            raise ResultsError(f"{where}: column '{name}' has {len(values)} rows: expected {n} (one per sample of "
+            raise ResultsError(f"{where}: column {name!r} has {len(values)} rows: expected {n} (one per sample of "
                                f"trial {k}, {t[0]:g} to {t[-1]:g} s)")
     if "trial" in columns:
         found = sorted(set(columns["trial"].tolist()))
@@ -283,7 +286,7 @@ def measured_trial(columns: dict[str, np.ndarray], prepared, k: int, where: str)
     for name in kept:
         bad = np.nonzero(~np.isfinite(columns[name]))[0]
         if len(bad):
-            raise ResultsError(f"{where}: column '{name}' is {columns[name][bad[0]]} at row {bad[0]} (t = "
+            raise ResultsError(f"{where}: column {name!r} is {columns[name][bad[0]]} at row {bad[0]} (t = "
                                f"{t[bad[0]]:g} s): expected finite measurements")
     recorded = [name for name in plant.recorded_names if name in columns] + \
         [name for name in kept if name not in plant.recorded_names]

@@ -446,6 +446,15 @@ def _bindings(element: ET.Element, where: str, folder: Path) -> dict:
     return params
 
 
+def _step_size(text: str, where: str) -> float:
+    """An ssd:FixedStepMaster's stepSize attribute: a number > 0 (xs:double)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise RecipeError(f"{where}: expected a number > 0 (seconds) but was {text!r}") from None
+    return _number(value, where)
+
+
 def read_ssd(path: Path, where: str, resources: Path, source: str) -> SystemSpec:
     """Read ``SystemStructure.ssd`` (SSP 1.0); ``resources`` is the folder component sources are relative to."""
     root = read_xml(path, "system file", where)
@@ -484,7 +493,7 @@ def read_ssd(path: Path, where: str, resources: Path, source: str) -> SystemSpec
         step = None
         master = c.find("ssd:SimulationInformation/ssd:FixedStepMaster", NS)
         if master is not None and master.get("stepSize"):
-            step = _number(float(master.get("stepSize")), f"{where}: component '{name}' stepSize")
+            step = _step_size(master.get("stepSize"), f"{where}: component '{name}' stepSize")
         components.append(ComponentSpec(name=name, fmu=fmu, parameters=params, step=step))
     if not components:
         raise RecipeError(f"{where}: the system has no ssd:Component")
@@ -520,7 +529,7 @@ def read_ssd(path: Path, where: str, resources: Path, source: str) -> SystemSpec
     step = None
     master = system.find("ssd:SimulationInformation/ssd:FixedStepMaster", NS)
     if master is not None and master.get("stepSize"):
-        step = _number(float(master.get("stepSize")), f"{where}: system stepSize")
+        step = _step_size(master.get("stepSize"), f"{where}: system stepSize")
     return SystemSpec(components=tuple(components), connections=tuple(connections), inputs=tuple(inputs),
                       outputs=tuple(outputs), step=step, source=source)
 
