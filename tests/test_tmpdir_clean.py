@@ -68,9 +68,9 @@ CASES = {
 }
 
 
-#: the default run's cases (the others, ~4 s each, under the slow marker): an isolated FMU (its extraction
-#: and the child's folder) and a sweep of an .ssp on two workers (the .ssp's folder, the workers' extractions)
-FAST = ("run-isolated", "sweep-system-workers-2")
+#: the default run's case (the others, ~4 s each, under the slow marker): a sweep of an .ssp on two workers
+#: (the .ssp's folder, the workers' FMU extractions); an isolated child's folder is checked in test_hostile_fmus.py
+FAST = ("sweep-system-workers-2",)
 
 
 @pytest.mark.parametrize("case", [c if c in FAST else pytest.param(c, marks=pytest.mark.slow) for c in sorted(CASES)])
