@@ -155,6 +155,6 @@ def test_a_bare_ssd_packs_into_an_ssp_that_runs_the_same_and_a_source_outside_it
         assert np.array_equal(trials[0][name], trials[1][name]), name
     (tmp_path / "ssd" / "resources" / "mech.fmu").rename(tmp_path / "mech.fmu")
     ssd.write_text(ssd.read_text().replace('source="resources/mech.fmu"', 'source="../mech.fmu"'))
-    with pytest.raises(RecipeError, match=r"^\[plant\] system: component 'mech' source '\.\./mech\.fmu' is outside "
-                                          r"the folder of SystemStructure\.ssd; to ship the system to a cluster"):
+    with pytest.raises(RecipeError, match=r"^\[plant\] system: component 'mech' source '\.\./mech\.fmu' climbs out "
+                                          r"with '\.\.'; sources must be paths inside the system's folder or archive"):
         pack_ssd(ssd, "[plant] system")
