@@ -213,16 +213,13 @@ class Run:
         """
         import json
 
-        from .errors import ResultsError
+        from .folders import Folder
 
-        path = self.output / "summary.json"
+        folder = Folder.reopen(self.output, "run")
         try:
-            return json.loads(path.read_text())
-        except FileNotFoundError:
-            raise ResultsError(f"{self.output}: no such run folder (no summary.json in it)" if not self.output.is_dir()
-                               else f"{self.output}: not a run folder (no summary.json in it)") from None
-        except (OSError, ValueError) as exc:
-            raise ResultsError(f"{path}: cannot read the run's summary: {exc}") from None
+            return json.loads(folder.verified("summary.json"))    # checked against the manifest
+        finally:
+            folder.release()
 
     @property
     def trials(self) -> int:

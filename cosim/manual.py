@@ -119,16 +119,19 @@ def _drop_next(folder) -> None:
     folder.save()
 
 
-#: A measured trial is one row per sample; a file this large is not one (and is refused unread).
-MAX_MEASURED_BYTES = 512 * 2**20
+#: a measured trial of 10^6 samples and a few channels as CSV is ~100 MB; a larger file is refused unread
+MAX_MEASURED_BYTES = 1 << 30
 
 
 def _read_input_bytes(path: Path, what: str) -> bytes:
-    """The bytes of the input file ``path`` (checked to be a regular file and at most
-    :data:`MAX_MEASURED_BYTES`; never opened when it is a FIFO or a folder)."""
-    from .paths import read_capped
+    """The measured file's bytes, through the one reader (hashed and listed in the manifest), after
+    :func:`cosim.paths.require_file` has said what the path is (a folder, a FIFO: never opened) and
+    checked its length."""
+    from . import reader
+    from .paths import require_file
 
-    return read_capped(path, what, MAX_MEASURED_BYTES, ResultsError)
+    require_file(path, what, ResultsError)
+    return reader.read(path, what, limit=MAX_MEASURED_BYTES, error=ResultsError)
 
 
 def _describe_arrow_type(kind) -> str:
@@ -314,7 +317,7 @@ def init(recipe, output: str | Path | None = None, *, trials: int | None = None,
 
     Returns the run folder.  ``trials`` (default ``[run] trials``) is the number of trials planned."""
     from .folders import Folder, check_output_path
-    from .loop import _FileSink, prepare, run_provenance
+    from .loop import _FileSink, input_listing, note_inputs, prepare, run_provenance
 
     if recipe.disturbance is not None:
         warnings.warn(f"cosim: {recipe.path}: [disturbance] is not added to measured trials: the machine's "
@@ -328,7 +331,8 @@ def init(recipe, output: str | Path | None = None, *, trials: int | None = None,
     prepared = prepare(recipe, trials=planned, output=run_dir)
     try:
         _no_in_trial(recipe, prepared.learner)
-        folder = Folder.claim(run_dir, "run", run_provenance(recipe, prepared.plant.path))
+        folder = Folder.claim(run_dir, "run", run_provenance(recipe, prepared))
+        note_inputs(folder, input_listing(recipe, prepared))
         try:
             u = prepared.learner.initial_input()
             sink = _FileSink(recipe, prepared, folder, planned, False, None)
@@ -352,8 +356,8 @@ def step(run_dir: str | Path, measured, *, rerun: bool | None = None, trial: int
     Returns ``{"trial": k, "status": ..., "message": ..., "metrics": row, "next_input": u or None}``,
     ``u`` the (N, inputs) array to apply next.  A bad file raises before anything is written."""
     from .folders import Folder
-    from .loop import (PROVENANCE_LABELS, Progress, _check_shape, _FileSink, _replay, _State, _trials, prepare,
-                       recipe_of_run, run_provenance)
+    from .loop import (PROVENANCE_LABELS, Progress, _check_shape, _FileSink, _replay, _State, _trials,
+                       input_listing, note_inputs, prepare, recipe_of_run, run_provenance)
     from . import results
 
     run_dir = Path(run_dir)
@@ -377,14 +381,18 @@ def step(run_dir: str | Path, measured, *, rerun: bool | None = None, trial: int
             raise ResultsError(f"{run_dir}: all {planned} planned trials are recorded already")
         if trial is not None and trial != done:
             raise ResultsError(f"{where}: given as trial {trial} but the run's next trial is {done}")
-        columns = read_measured(measured, where)
+        from . import reader
+
+        with reader.recording() as measured_reads:
+            columns = read_measured(measured, where)
         prepared = prepare(recipe, trials=planned, output=run_dir)
         try:
             _no_in_trial(recipe, prepared.learner)
-            folder.check_provenance(run_provenance(recipe, prepared.plant.path),
+            folder.check_provenance(run_provenance(recipe, prepared),
                                     f"start it afresh with cosim step --init RECIPE --output {run_dir}",
                                     PROVENANCE_LABELS)
             measured_k = measured_trial(columns, prepared, done, where)
+            note_inputs(folder, input_listing(recipe, prepared) + measured_reads.listing(recipe.base))
             state = _replay(recipe, prepared, folder, planned) if done else \
                 _State(k=0, u=prepared.learner.initial_input(), metrics=[], first=None)
         finally:
@@ -408,7 +416,7 @@ def step(run_dir: str | Path, measured, *, rerun: bool | None = None, trial: int
             folder.manifest["status"] = "waiting"
             summary = results_summary(folder)
             summary.update(status="waiting", message=message)
-            folder.write("summary.json", results.encode_summary(summary), checksum=False, save=False)
+            folder.write("summary.json", results.encode_summary(summary), save=False)
             folder.save()
             status, message = "waiting", message
         else:
@@ -423,4 +431,4 @@ def step(run_dir: str | Path, measured, *, rerun: bool | None = None, trial: int
 def results_summary(folder) -> dict:
     import json
 
-    return json.loads((folder.path / "summary.json").read_text())
+    return json.loads(folder.verified("summary.json"))

@@ -127,24 +127,23 @@ def require_file(path: str | os.PathLike, what: str, error: type[CosimError] = R
 
 
 def read_capped(path: Path, what: str, limit: int, error: type[CosimError] = RecipeError,
-                where: str | None = None) -> bytes:
+                where: str | None = None, role: str | None = None) -> bytes:
     """The bytes of the regular file ``path`` (checked by :func:`require_file`), refused unread when
-    it is larger than ``limit`` bytes (its size from ``stat``; a file growing while read is cut at
-    ``limit + 1`` bytes and refused too), so a huge file is never read into memory to refuse it."""
+    it is larger than ``limit`` bytes (its size from ``stat``), so a huge file is never read into
+    memory to refuse it; read through :func:`cosim.reader.read` (hashed and recorded as ``role``,
+    default ``what``), which also refuses a file that grows past ``limit`` while it is read."""
+    from . import reader
+
     lead = f"{where}: " if where else ""
     require_file(path, what, error, where)
+    shown = shorten(os.fspath(path), 200)
     try:
         size = os.stat(path).st_size
-        if size > limit:
-            raise error(f"{lead}{shorten(os.fspath(path), 200)}: the {what} is {_size(size)}: expected at most "
-                        f"{_size(limit)}")
-        with open(path, "rb") as fh:
-            data = fh.read(limit + 1)
     except OSError as exc:
-        raise error(f"{lead}{shorten(os.fspath(path), 200)}: cannot read the {what}: {exc.strerror or exc}") from None
-    if len(data) > limit:
-        raise error(f"{lead}{shorten(os.fspath(path), 200)}: the {what} is larger than {_size(limit)}")
-    return data
+        raise error(f"{lead}{shown}: cannot read the {what}: {exc.strerror or exc}") from None
+    if size > limit:
+        raise error(f"{lead}{shown}: the {what} is {_size(size)}: expected at most {_size(limit)}")
+    return reader.read(path, role or what, where=f"{lead}{shown}", limit=limit, error=error)
 
 
 def _size(n: int) -> str:

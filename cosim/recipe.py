@@ -165,6 +165,8 @@ class Recipe:
     disturbance: object = None      # a cosim.disturbance.DisturbanceSection, when the recipe has one
     sweep: SweepSection | None = None
     evaluate: EvaluateSection | None = None
+    #: the input files read to make it (its own file; see cosim.reader), for the run's manifest
+    reads: object = field(default=None, compare=False, repr=False)
 
     @property
     def base(self) -> Path:
@@ -350,8 +352,12 @@ def read_recipe_text(path: Path) -> str:
 
 def load_recipe(path: str | Path) -> Recipe:
     """Read and check a recipe file."""
+    from . import reader
+
     path = Path(path)
-    return parse_recipe(read_recipe_text(path), path)
+    with reader.recording() as ledger:
+        recipe = parse_recipe(read_recipe_text(path), path)
+    return dataclasses.replace(recipe, reads=ledger)
 
 
 # --- documentation, generated from the same dataclasses that check the recipe -------------------

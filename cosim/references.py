@@ -137,7 +137,7 @@ def read_csv_column(path: Path, column: int) -> np.ndarray:
 
     from .paths import read_capped
 
-    data = read_capped(path, "CSV file", MAX_CSV_BYTES, RecipeError, "csv reference")
+    data = read_capped(path, "CSV file", MAX_CSV_BYTES, RecipeError, "csv reference", role="CSV reference")
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError as exc:

@@ -12,6 +12,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from .. import scratch
+from .. import reader
 from ..errors import PlantError
 from ..paths import FMU_FOLDER_HINT, require_file
 from .archive import check_binary, interface_refusal, read_description, safe_extract
@@ -104,6 +105,7 @@ def instantiate(md, path: Path, label: str, fmi_version: int, model_exchange: bo
     unzipdir = scratch.make("cosim-fmu-")   # removed at exit, also on the watchdog's hard exit
     try:
         safe_extract(path, unzipdir, label)
+        reader.extracted(unzipdir, path)      # what the FMU reads of its own files came from the hashed archive
         check_binary(md, unzipdir, fmi_version, label)
         adapter = ((Fmi2ME if fmi_version == 2 else Fmi3ME) if model_exchange
                    else Fmi2 if fmi_version == 2 else Fmi3)

@@ -48,6 +48,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from xml.parsers import expat
 
+from .. import reader
 from ..errors import RecipeError, did_you_mean
 from ..paths import names_fmu_file
 
@@ -298,12 +299,13 @@ def parse_xml(data: bytes, where: str) -> ET.Element:
         raise RecipeError(f"{where}: not a readable XML file: {type(exc).__name__}") from None
 
 
-def read_xml(path: Path, what: str, where: str) -> ET.Element:
+def read_xml(path: Path, what: str, where: str, role: str | None = None) -> ET.Element:
     """The root element of the SSP XML file ``path`` (a ``what``: "system file", "parameter set"...),
-    refused in one line when it is not a regular file or is larger than :data:`MAX_XML_BYTES` (unread)."""
+    refused in one line when it is not a regular file or is larger than :data:`MAX_XML_BYTES` (unread);
+    read through :mod:`cosim.reader` as ``role`` (default ``what``)."""
     from ..paths import read_capped
 
-    return parse_xml(read_capped(path, what, MAX_XML_BYTES, RecipeError, where), f"{where} ({path.name})")
+    return parse_xml(read_capped(path, what, MAX_XML_BYTES, RecipeError, where, role=role), f"{where} ({path.name})")
 
 
 _SCHEME = re.compile(r"^[A-Za-z][A-Za-z0-9+.-]*:")
@@ -343,6 +345,7 @@ def read_system_file(name: str, base: Path, where: str) -> SystemSpec:
     path = Path(name) if Path(name).is_absolute() else base / name
     require_file(path, "system file", RecipeError, where)
     if path.suffix.lower() == ".ssp":
+        reader.hash_file(path, "system archive", where=where)
         try:
             with zipfile.ZipFile(path) as z:
                 members = z.namelist()
@@ -361,6 +364,7 @@ def read_system_file(name: str, base: Path, where: str) -> SystemSpec:
                 from .archive import safe_extract
 
                 folder = _Extracted.of(path, lambda into: safe_extract(path, str(into), str(path)))
+                reader.extracted(folder, path)
         except zipfile.BadZipFile:
             raise RecipeError(f"{where}: {path} is not a zip archive (an .ssp is one)") from None
         except OSError as exc:
@@ -457,7 +461,7 @@ def _step_size(text: str, where: str) -> float:
 
 def read_ssd(path: Path, where: str, resources: Path, source: str) -> SystemSpec:
     """Read ``SystemStructure.ssd`` (SSP 1.0); ``resources`` is the folder component sources are relative to."""
-    root = read_xml(path, "system file", where)
+    root = read_xml(path, "system file", where, role="system structure file")
     if root.tag != f"{{{_SSD}}}SystemStructureDescription":
         raise RecipeError(f"{where}: expected an ssd:SystemStructureDescription (SSP 1.0) root element but was "
                           f"{root.tag!r}")
@@ -535,28 +539,34 @@ def read_ssd(path: Path, where: str, resources: Path, source: str) -> SystemSpec
 
 
 def pack_ssd(path: Path, where: str) -> bytes:
-    """A bare ``.ssd`` file and the component FMUs beside it as the bytes of one ``.ssp`` archive
-    (``SystemStructure.ssd`` and every ``source`` at its path relative to the ``.ssd``), for a worker
-    that shares no file system with the sweep.  The archive's bytes depend on the files' alone (fixed
-    member dates), so the same system gives the same archive.  A source outside the ``.ssd``'s folder
-    is a one-line RecipeError (an archive cannot hold it at that path)."""
-    root = read_xml(path, "system file", where)
+    """A bare ``.ssd`` file and every file it draws on as the bytes of one ``.ssp`` archive, for a
+    worker that shares no file system with the sweep: ``SystemStructure.ssd``, every file reading it
+    reads (its ``.ssv`` and ``.ssm`` files, as :mod:`cosim.reader` recorded them) and every
+    component's FMU, each at its path relative to the ``.ssd``.  The archive's bytes depend on the
+    files' alone (fixed member dates), so the same system gives the same archive.  A file outside
+    the ``.ssd``'s folder is a one-line RecipeError (an archive cannot hold it at that path)."""
+    with reader.recording() as ledger:
+        spec = read_ssd(path, where, path.parent, str(path))
+    folder = path.parent.resolve()
+    files = [(Path(e.path), e.role) for e in ledger.entries.values()]
+    files += [(Path(c.fmu).resolve(), "FMU") for c in spec.components if Path(c.fmu).is_absolute()]
     members = {}
-    for c in root.iter(f"{{{_SSD}}}Component"):
-        src = c.get("source") or ""
-        if src.startswith("cosim:"):
-            continue
-        file = resolve_source(src, path.parent, f"component '{c.get('name')}' source", where)
-        if not file.is_file():
-            raise RecipeError(f"{where}: component '{c.get('name')}': no FMU '{src}' beside {path.name}")
-        members[Path(src).as_posix()] = file
+    for file, role in files:
+        try:
+            member = file.relative_to(folder).as_posix()
+        except ValueError:
+            raise RecipeError(f"{where}: the {role} {file} is outside the folder of {path.name}; to ship the "
+                              "system to a cluster keep its files beside the .ssd, or give an .ssp") from None
+        members[member] = (file, role)
+    members["SystemStructure.ssd"] = members.pop(path.resolve().relative_to(folder).as_posix())
     import io
 
     sink = io.BytesIO()
     with zipfile.ZipFile(sink, "w", zipfile.ZIP_DEFLATED) as z:
-        for name, file in [("SystemStructure.ssd", path), *sorted(members.items())]:
-            z.writestr(zipfile.ZipInfo(name, date_time=(1980, 1, 1, 0, 0, 0)), file.read_bytes(),
-                       compress_type=zipfile.ZIP_DEFLATED)
+        for name in ["SystemStructure.ssd", *sorted(set(members) - {"SystemStructure.ssd"})]:
+            file, role = members[name]
+            z.writestr(zipfile.ZipInfo(name, date_time=(1980, 1, 1, 0, 0, 0)),
+                       reader.read(file, role, where=where, limit=2**31), compress_type=zipfile.ZIP_DEFLATED)
     return sink.getvalue()
 
 
