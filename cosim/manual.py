@@ -125,13 +125,11 @@ MAX_MEASURED_BYTES = 1 << 30
 
 def _read_input_bytes(path: Path, what: str) -> bytes:
     """The measured file's bytes, through the one reader (hashed and listed in the manifest), after
-    :func:`cosim.paths.require_file` has said what the path is (a folder, a FIFO: never opened) and
-    checked its length."""
-    from . import reader
-    from .paths import require_file
+    :func:`cosim.paths.read_capped` has said what the path is (a folder, a FIFO: never opened) and
+    checked its length and size."""
+    from .paths import read_capped
 
-    require_file(path, what, ResultsError)
-    return reader.read(path, what, limit=MAX_MEASURED_BYTES, error=ResultsError)
+    return read_capped(path, what, MAX_MEASURED_BYTES, ResultsError)
 
 
 def _describe_arrow_type(kind) -> str:

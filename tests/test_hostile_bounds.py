@@ -103,8 +103,8 @@ def _measured_cases():
 
     def huge(folder, good):
         path = folder / "huge.csv"
-        with open(path, "wb") as fh:        # sparse: 600 MiB on paper, nothing on disk
-            fh.truncate(600 * 2**20)
+        with open(path, "wb") as fh:        # sparse: 1.2 GiB on paper, nothing on disk
+            fh.truncate(1200 * 2**20)
         return path
 
     rows = lambda good: _good_rows(good)   # noqa: E731
@@ -165,7 +165,7 @@ def _measured_cases():
         ("missing", lambda folder, good: folder / "absent.csv", r"absent\.csv: no such measured file"),
         ("device", lambda folder, good: Path("/dev/null"), r"/dev/null: is a device, expected a regular measured file"),
         ("wrong-suffix", text("m.txt", "trial,time,y\n"), r"expected a measured file ending in \.csv or \.parquet but found '\.txt'"),
-        ("huge-sparse", huge, r"huge\.csv: the measured file is 600 MiB: expected at most 512 MiB"),
+        ("huge-sparse", huge, r"huge\.csv: the measured file is 1200 MiB: expected at most 1024 MiB"),
         ("name-too-long", lambda folder, good: folder / ("m" * 300 + ".csv"),
          r"component is 304 bytes long; the system's limit is NAME_MAX = 255 bytes"),
         ("path-too-long", lambda folder, good: folder / "/".join(["d" * 200] * 25) / "m.csv",
