@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import CosimError, FmuFailure, RecipeError, ResultsError, did_you_mean
+from .paths import names_fmu_file
 from .recipe import MAX_RUNS, SweepSection
 
 
@@ -484,10 +485,11 @@ def _fmu_file(recipe) -> Path:
 
         return system_file(recipe)
     fmu = recipe.plant.fmu
-    if fmu.endswith(".fmu") or Path(fmu).is_file():
+    if names_fmu_file(fmu):
         path = Path(fmu) if Path(fmu).is_absolute() else recipe.base / fmu
-        if not path.is_file():
-            raise RecipeError(f"{recipe.path}: [plant] fmu: no such FMU file {path}")
+        from .fmu.loading import check_fmu_file
+
+        check_fmu_file(path, f"{recipe.path}: [plant] fmu")
         return path
     fmu_build.check_plant_name(fmu)
     return fmu_build.build_fmu(fmu, recipe.plant.fmi_version or 2).path
@@ -674,14 +676,19 @@ def _connect(scheduler: str):
     return outcome["client"]
 
 
-def _worker_start(parent: int) -> None:
+def _worker_start(parent: int, tmp: str | None = None) -> None:
     """Each local worker dies with the sweep (SIGKILL when its parent dies: a ``kill -9`` of the sweep
     leaves no worker computing for nobody), and ignores Ctrl-C: the parent handles it and shuts the
-    pool down."""
+    pool down.  Its temporary files (FMU extractions) go to ``tmp``, a folder the parent removes: a
+    worker ends without running exit handlers."""
     import signal
 
     from .watchdog import die_with_parent
 
+    if tmp is not None:
+        from . import scratch
+
+        scratch.use_for_children(tmp)
     die_with_parent(parent)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
@@ -796,8 +803,11 @@ def _on_local_processes(plan, args, trials, eval_time, workers, folder):
     try:
         method = "fork" if "fork" in multiprocessing.get_all_start_methods() and "rerun" not in sys.modules \
             else "spawn"
+        from . import scratch
+
+        workers_tmp = scratch.make("cosim-sweep-")
         pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context(method),
-                                   initializer=_worker_start, initargs=(os.getpid(),))
+                                   initializer=_worker_start, initargs=(os.getpid(), workers_tmp))
     finally:
         for name, value in saved.items():
             if value is None:
@@ -832,10 +842,12 @@ def _on_local_processes(plan, args, trials, eval_time, workers, folder):
         for process in list((getattr(pool, "_processes", None) or {}).values()):
             process.kill()
         pool.shutdown(wait=False, cancel_futures=True)
+        scratch.remove(workers_tmp)
         raise
     finally:
         gc.unfreeze()
     pool.shutdown()
+    scratch.remove(workers_tmp)
 
 
 class _Progress:

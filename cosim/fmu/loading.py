@@ -7,17 +7,24 @@ themselves are :mod:`cosim.fmu.archive`'s.
 
 from __future__ import annotations
 
-import shutil
-import tempfile
 import warnings
 from collections.abc import Callable
 from pathlib import Path
 
+from .. import scratch
 from .. import reader
 from ..errors import PlantError
+from ..paths import FMU_FOLDER_HINT, require_file
 from .archive import check_binary, interface_refusal, read_description, safe_extract
 from .fmi2 import Fmi2, Fmi2ME
 from .fmi3 import Fmi3, Fmi3ME
+
+
+def check_fmu_file(path, where: str | None = None) -> Path:
+    """``path`` if it is a regular file, else one PlantError line saying what it is: missing, a
+    folder (an extracted FMU is not run: an FMU is its zip archive), a named pipe, a device, or a
+    path longer than the system allows."""
+    return require_file(path, "FMU file", PlantError, where, folder_hint=FMU_FOLDER_HINT)
 
 
 def read_checked_description(path: Path, label: str):
@@ -95,7 +102,7 @@ def instantiate(md, path: Path, label: str, fmi_version: int, model_exchange: bo
         messages.  On failure the folder is removed and a PlantError (with the FMU's last message,
         ``last_log()``) is raised.
     """
-    unzipdir = tempfile.mkdtemp(prefix="cosim-fmu-")
+    unzipdir = scratch.make("cosim-fmu-")   # removed at exit, also on the watchdog's hard exit
     try:
         safe_extract(path, unzipdir, label)
         reader.extracted(unzipdir, path)      # what the FMU reads of its own files came from the hashed archive
@@ -104,8 +111,8 @@ def instantiate(md, path: Path, label: str, fmi_version: int, model_exchange: bo
                    else Fmi2 if fmi_version == 2 else Fmi3)
         return unzipdir, adapter(md, unzipdir, instance_name, log)
     except PlantError:
-        shutil.rmtree(unzipdir, ignore_errors=True)
+        scratch.remove(unzipdir)
         raise
     except Exception as exc:
-        shutil.rmtree(unzipdir, ignore_errors=True)
+        scratch.remove(unzipdir)
         raise PlantError(f"{label}: cannot instantiate: {exc}{last_log()}") from None

@@ -12,7 +12,9 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 from ..errors import PlantError
+from ..paths import names_fmu_file
 from .isolation import IsolatedPlant
+from .loading import check_fmu_file
 from .plant import FmuPlant
 
 
@@ -34,11 +36,11 @@ def open_plant(plant: str | Path, *, fmi_version: int | None = None, inputs: Seq
     from .. import reader
 
     text = str(plant)
-    if text.endswith(".fmu") or Path(text).is_file():
+    if names_fmu_file(text):
         if fmi_version is not None:
             raise PlantError(f"{text}: fmi_version is only for bundled plants; a .fmu file has its own")
-        if Path(text).is_file():      # else the plant's own refusal names what is wrong with it
-            reader.hash_file(text, "FMU", error=PlantError)
+        check_fmu_file(text)   # here, before a child process is started for it
+        reader.hash_file(text, "FMU", error=PlantError)
         if isolate in ("auto", "always"):
             return IsolatedPlant(fmu=text, inputs=inputs, measured=measured, controlled=controlled,
                                  parameters=parameters, step=step, units=units, timeout=timeout,
