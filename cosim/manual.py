@@ -124,12 +124,11 @@ MAX_MEASURED_BYTES = 1 << 30
 
 
 def _read_input_bytes(path: Path, what: str) -> bytes:
-    """The measured file's bytes, through the one reader (hashed and listed in the manifest), after
-    :func:`cosim.paths.read_capped` has said what the path is (a folder, a FIFO: never opened) and
-    checked its length and size."""
-    from .paths import read_capped
+    """The measured file's bytes, through the one reader (hashed and listed in the manifest; a folder
+    or a FIFO called what it is and never opened, a file over the cap refused unread)."""
+    from . import reader
 
-    return read_capped(path, what, MAX_MEASURED_BYTES, ResultsError)
+    return reader.read(path, what, limit=MAX_MEASURED_BYTES, error=ResultsError)
 
 
 def _describe_arrow_type(kind) -> str:

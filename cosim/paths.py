@@ -126,32 +126,6 @@ def require_file(path: str | os.PathLike, what: str, error: type[CosimError] = R
     return Path(text)
 
 
-def read_capped(path: Path, what: str, limit: int, error: type[CosimError] = RecipeError,
-                where: str | None = None, role: str | None = None) -> bytes:
-    """The bytes of the regular file ``path`` (checked by :func:`require_file`), refused unread when
-    it is larger than ``limit`` bytes (its size from ``stat``), so a huge file is never read into
-    memory to refuse it; read through :func:`cosim.reader.read` (hashed and recorded as ``role``,
-    default ``what``), which also refuses a file that grows past ``limit`` while it is read."""
-    from . import reader
-
-    lead = f"{where}: " if where else ""
-    require_file(path, what, error, where)
-    shown = shorten(os.fspath(path), 200)
-    try:
-        size = os.stat(path).st_size
-    except OSError as exc:
-        raise error(f"{lead}{shown}: cannot read the {what}: {exc.strerror or exc}") from None
-    if size > limit:
-        raise error(f"{lead}{shown}: the {what} is {_size(size)}: expected at most {_size(limit)}")
-    return reader.read(path, role or what, where=f"{lead}{shown}", limit=limit, error=error)
-
-
-def _size(n: int) -> str:
-    if n >= 2**20:
-        return f"{n / 2**20:.1f} MiB" if n % 2**20 else f"{n // 2**20} MiB"
-    return f"{n} bytes"
-
-
 def names_fmu_file(text: str) -> bool:
     """Whether a plant given as ``text`` names a file rather than a bundled plant: it ends in
     ``.fmu`` in any case (``plant.FMU`` is a file, not a plant name), holds a path separator (no

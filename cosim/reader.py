@@ -160,48 +160,32 @@ def extracted(folder: str | Path, archive: str | Path) -> None:
         ledger.archives[folder] = archive
 
 
-def describe(path: Path) -> str | None:
-    """What ``path`` is when it is not a regular file (``a folder``, ``a named pipe (FIFO)`` ...),
-    ``no such file`` when nothing is there, None for a regular file (links followed)."""
-    try:
-        mode = os.stat(path).st_mode
-    except FileNotFoundError:
-        return "no such file" if not os.path.lexists(path) else "a symbolic link to nothing (its target is missing)"
-    except NotADirectoryError:
-        return "no such file (a parent of it is a file)"
-    except OSError as exc:
-        return f"unreadable ({exc.strerror or exc})"
-    if stat.S_ISREG(mode):
-        return None
-    if stat.S_ISDIR(mode):
-        return "a folder"
-    if stat.S_ISFIFO(mode):
-        return "a named pipe (FIFO)"
-    if stat.S_ISSOCK(mode):
-        return "a socket"
-    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
-        return "a device"
-    return "not a regular file"
+def _open(path: Path, what: str, where: str | None, error: type[CosimError]) -> tuple[int, int]:
+    """A descriptor of the regular file ``path`` and its size.  What the path is comes first
+    (:func:`cosim.paths.require_file`: a folder, a named pipe, a device is called what it is, a path
+    too long for the system names the limit), so a pipe is never opened."""
+    from .paths import require_file, shorten
 
-
-def _open(path: Path, role: str, where: str, error: type[CosimError]) -> tuple[int, int]:
-    """A descriptor of the regular file ``path`` and its size; never blocks on a pipe."""
-    what = describe(path)
-    if what is not None:
-        raise error(f"{where}: expected a {role} (a regular file) but {path} is {what}")
+    require_file(path, what, error, where)
     try:
         fd = os.open(path, os.O_RDONLY | os.O_CLOEXEC | os.O_NONBLOCK)
     except OSError as exc:
-        raise error(f"{where}: cannot read the {role} {path}: {exc.strerror or exc}") from None
+        raise error(f"{_lead(where)}{shorten(os.fspath(path), 200)}: cannot read the {what}: "
+                    f"{exc.strerror or exc}") from None
     info = os.fstat(fd)
     if not stat.S_ISREG(info.st_mode):        # swapped between the look and the open
         os.close(fd)
-        raise error(f"{where}: expected a {role} (a regular file) but {path} is not one")
+        raise error(f"{_lead(where)}{shorten(os.fspath(path), 200)}: expected a regular {what}, but it changed "
+                    "into something else while cosim opened it")
     return fd, info.st_size
 
 
+def _lead(where: str | None) -> str:
+    return f"{where}: " if where else ""
+
+
 def read(path: str | os.PathLike, role: str, *, where: str | None = None, limit: int = MAX_READ_BYTES,
-         error: type[CosimError] = RecipeError) -> bytes:
+         error: type[CosimError] = RecipeError, what: str | None = None) -> bytes:
     """The bytes of the input file ``path``, recorded (see the module docstring).
 
     Parameters
@@ -209,28 +193,33 @@ def read(path: str | os.PathLike, role: str, *, where: str | None = None, limit:
     path : path-like
         The file.
     role : str
-        What it is (named in messages and in the manifest).
+        What it is to the run, as the manifest and provenances name it ("CSV reference").
     where : str, optional
-        What names it in messages (the recipe key, say); default its path.
+        What leads a message (the recipe, a recipe key).
     limit : int
-        The most bytes accepted: a larger file is refused unread.
+        The most bytes accepted: a larger file is refused unread (its size from ``fstat``), and one
+        that grows past it while it is read is refused too.
     error : type
-        The :class:`~cosim.errors.CosimError` raised when it cannot be read.
+        The :class:`~cosim.errors.CosimError` raised, in one line, when it cannot be read.
+    what : str, optional
+        What messages call it, when not ``role`` ("CSV file").
     """
-    path = Path(path)
-    where = where or str(path)
-    fd, size = _open(path, role, where, error)
+    from .paths import shorten
+
+    path, what = Path(path), what or role
+    shown = f"{_lead(where)}{shorten(os.fspath(path), 200)}"
+    fd, size = _open(path, what, where, error)
     try:
         if size > limit:
-            raise error(f"{where}: the {role} is {_size(size)}: expected at most {_size(limit)}")
+            raise error(f"{shown}: the {what} is {_size(size)}: expected at most {_size(limit)}")
         chunks, total = [], 0
         while chunk := os.read(fd, _BLOCK):
             total += len(chunk)
             if total > limit:
-                raise error(f"{where}: the {role} grew past {_size(limit)} while it was read")
+                raise error(f"{shown}: the {what} grew past {_size(limit)} while it was read")
             chunks.append(chunk)
     except OSError as exc:
-        raise error(f"{where}: cannot read the {role} {path}: {exc.strerror or exc}") from None
+        raise error(f"{shown}: cannot read the {what}: {exc.strerror or exc}") from None
     finally:
         os.close(fd)
     data = b"".join(chunks)
@@ -242,8 +231,9 @@ def hash_file(path: str | os.PathLike, role: str, *, where: str | None = None, n
               error: type[CosimError] = RecipeError) -> str:
     """The SHA-256 of the input file ``path``, which a library then opens by its path (an FMU
     archive); recorded like :func:`read`, ``name`` (optional) naming it in provenances."""
+    from .paths import shorten
+
     path = Path(path)
-    where = where or str(path)
     fd, _ = _open(path, role, where, error)
     digest, total = hashlib.sha256(), 0
     try:
@@ -251,7 +241,8 @@ def hash_file(path: str | os.PathLike, role: str, *, where: str | None = None, n
             digest.update(chunk)
             total += len(chunk)
     except OSError as exc:
-        raise error(f"{where}: cannot read the {role} {path}: {exc.strerror or exc}") from None
+        raise error(f"{_lead(where)}{shorten(os.fspath(path), 200)}: cannot read the {role}: "
+                    f"{exc.strerror or exc}") from None
     finally:
         os.close(fd)
     sha = digest.hexdigest()
@@ -260,4 +251,6 @@ def hash_file(path: str | os.PathLike, role: str, *, where: str | None = None, n
 
 
 def _size(n: int) -> str:
-    return f"{n / 2**20:.1f} MiB" if n >= 2**20 else f"{n} bytes"
+    if n >= 2**20:
+        return f"{n / 2**20:.1f} MiB" if n % 2**20 else f"{n // 2**20} MiB"
+    return f"{n} bytes"

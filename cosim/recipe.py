@@ -330,9 +330,9 @@ def read_recipe_text(path: Path) -> str:
     :data:`MAX_RECIPE_BYTES` (larger: refused unread), with no NUL byte (a binary file); a leading
     byte-order mark is dropped.  A folder, a named pipe (never opened) or a device is called what it
     is (:func:`cosim.paths.require_file`)."""
-    from .paths import read_capped
+    from . import reader
 
-    data = read_capped(path, "recipe file", MAX_RECIPE_BYTES, RecipeError)
+    data = reader.read(path, "recipe file", limit=MAX_RECIPE_BYTES)
     if b"\x00" in data:
         offset = data.index(b"\x00")
         line = data[:offset].count(b"\n") + 1

@@ -135,9 +135,9 @@ def read_csv_column(path: Path, column: int) -> np.ndarray:
     """Column ``column`` of the CSV file ``path`` as floats, parsed as :class:`CsvReference` says."""
     import csv
 
-    from .paths import read_capped
+    from . import reader
 
-    data = read_capped(path, "CSV file", MAX_CSV_BYTES, RecipeError, "csv reference", role="CSV reference")
+    data = reader.read(path, "CSV reference", what="CSV file", where="csv reference", limit=MAX_CSV_BYTES)
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError as exc:

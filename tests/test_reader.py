@@ -34,24 +34,24 @@ def test_read_records_the_resolved_path_role_and_digest_in_every_ledger_recordin
 
 
 @pytest.mark.parametrize("make, what", [
-    (lambda p: p.mkdir(), "is a folder"),
-    (lambda p: os.mkfifo(p), r"is a named pipe \(FIFO\)"),
-    (lambda p: None, "is no such file"),
-    (lambda p: os.symlink(p.parent / "gone", p), r"is a symbolic link to nothing \(its target is missing\)"),
+    (lambda p: p.mkdir(), r"is a folder, expected a CSV reference"),
+    (lambda p: os.mkfifo(p), r"is a named pipe \(FIFO\), expected a regular CSV reference"),
+    (lambda p: None, "no such CSV reference"),
+    (lambda p: os.symlink(p.parent / "gone", p), "no such CSV reference"),
 ])
 def test_what_is_not_a_regular_file_is_called_what_it_is_and_a_pipe_is_never_opened(make, what, tmp_path):
     path = tmp_path / "input.csv"
     make(path)
-    with reader.recording() as ledger, pytest.raises(RecipeError, match=rf"^here: expected a CSV reference \(a "
-                                                                        rf"regular file\) but \S+input\.csv {what}$"):
+    with reader.recording() as ledger, pytest.raises(RecipeError, match=rf"^here: \S+input\.csv: {what}$"):
         reader.read(path, "CSV reference", where="here")
     assert not ledger.entries
 
 
 def test_a_file_over_the_limit_is_refused_unread(tmp_path):
     (tmp_path / "big").write_bytes(b"x" * 2049)
-    with pytest.raises(RecipeError, match=r"^big: the measured file is 2049 bytes: expected at most 2048 bytes$"):
-        reader.read(tmp_path / "big", "measured file", where="big", limit=2048)
+    with pytest.raises(RecipeError, match=r"^here: \S+big: the measured file is 2049 bytes: expected at most 2048 "
+                                          r"bytes$"):
+        reader.read(tmp_path / "big", "measured file", where="here", limit=2048)
 
 
 def test_archive_members_are_named_by_the_archive(tmp_path):
@@ -117,6 +117,15 @@ def test_a_bare_ssd_packs_its_ssv_for_a_cluster(tmp_path):
     bare = read_system_file(str(ssd), tmp_path, "[plant] system")
     assert [c.parameters for c in packed.components] == [c.parameters for c in bare.components]
     assert packed.components[0].parameters["num[0]"] == 0.5
+
+
+def test_a_bare_ssd_named_by_a_relative_path_packs_its_fmus(tmp_path, monkeypatch):
+    from cosim.fmu.ssp import pack_ssd
+
+    _ssv_case(tmp_path)
+    monkeypatch.chdir(tmp_path)
+    with zipfile.ZipFile(__import__("io").BytesIO(pack_ssd(Path("bare/SystemStructure.ssd"), "[plant] system"))) as z:
+        assert sorted(z.namelist()) == ["SystemStructure.ssd", "resources/a.fmu", "resources/a.ssv", "resources/b.fmu"]
 
 
 def test_a_cluster_sweep_refuses_an_input_it_cannot_ship(tmp_path):

@@ -303,9 +303,8 @@ def read_xml(path: Path, what: str, where: str, role: str | None = None) -> ET.E
     """The root element of the SSP XML file ``path`` (a ``what``: "system file", "parameter set"...),
     refused in one line when it is not a regular file or is larger than :data:`MAX_XML_BYTES` (unread);
     read through :mod:`cosim.reader` as ``role`` (default ``what``)."""
-    from ..paths import read_capped
-
-    return parse_xml(read_capped(path, what, MAX_XML_BYTES, RecipeError, where, role=role), f"{where} ({path.name})")
+    return parse_xml(reader.read(path, role or what, what=what, where=where, limit=MAX_XML_BYTES),
+                     f"{where} ({path.name})")
 
 
 _SCHEME = re.compile(r"^[A-Za-z][A-Za-z0-9+.-]*:")
@@ -549,7 +548,7 @@ def pack_ssd(path: Path, where: str) -> bytes:
         spec = read_ssd(path, where, path.parent, str(path))
     folder = path.parent.resolve()
     files = [(Path(e.path), e.role) for e in ledger.entries.values()]
-    files += [(Path(c.fmu).resolve(), "FMU") for c in spec.components if Path(c.fmu).is_absolute()]
+    files += [(Path(c.fmu).resolve(), "FMU") for c in spec.components if names_fmu_file(c.fmu)]   # not cosim:<plant>
     members = {}
     for file, role in files:
         try:
