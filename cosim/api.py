@@ -378,7 +378,7 @@ class Session:
         if output is None and isinstance(recipe, (str, Path)) and Path(recipe).is_dir():
             self.output = Path(recipe)
         else:
-            self.output = manual.init(load_recipe(recipe), output, trials=trials, rerun=rerun)
+            self.output = manual.init(load_recipe(recipe), output, trials=trials, rerun=rerun, kind="machine")
 
     def __repr__(self) -> str:
         return f"Session({str(self.output)!r}, next trial {self.trial})"

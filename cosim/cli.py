@@ -57,10 +57,11 @@ def _run(args) -> int:
         if args.recipe or args.output:
             raise CosimError("cosim run --resume RUN_DIR: the run's recipe and folder are the ones it ran with; "
                              "expected no RECIPE or --output beside it")
-        from .loop import recipe_of_run
+        from .loop import check_simulated, recipe_of_run
 
         folder = Folder.reopen(Path(args.resume), "run")
         try:
+            check_simulated(folder)
             recipe, planned = recipe_of_run(folder)
         except BaseException:
             folder.release()

@@ -28,12 +28,16 @@ can make a folder claim a trial that is not there.
 
 from __future__ import annotations
 
+import contextlib
+import copy
 import errno
 import fcntl
+import fnmatch
 import hashlib
 import json
 import math
 import os
+import stat
 import threading
 import time
 from collections.abc import Mapping
@@ -204,28 +208,23 @@ def difference(old: dict, new: dict, labels: Mapping[str, str] | None = None) ->
     return None
 
 
-# --- atomic writes ------------------------------------------------------------------------------------
+# --- atomic writes outside run and sweep folders (cosim's cache) ------------------------------------
 
 
 def write_atomic(path: Path, data: bytes, *, sync: bool = True) -> None:
-    """Write ``data`` to ``path`` so that ``path`` holds either its old contents or all of ``data``.
+    """Write ``data`` to ``path`` (a file in cosim's own cache, never in a run or sweep folder: those
+    are written by :class:`Folder`) so that ``path`` holds either its old contents or all of ``data``."""
+    from . import writer
 
-    The partial file is named by the writing process and thread: two writers of one path (two Dask
-    workers materialising the same shipped FMU) each replace ``path`` whole, never each other's file."""
-    partial = path.with_name(f"{path.name}.{os.getpid()}-{threading.get_ident()}{PARTIAL}")
+    path = Path(path)
     try:
-        with open(partial, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            if sync:
-                os.fdatasync(fh.fileno())
-        os.replace(partial, path)
+        fd = os.open(path.parent, os.O_RDONLY | os.O_DIRECTORY | os.O_CLOEXEC)
     except OSError as exc:
-        try:
-            partial.unlink()
-        except OSError:
-            pass
         raise ResultsError(f"{path}: cannot write: {exc.strerror or exc}") from None
+    try:
+        writer.write_file(fd, path.name, data, path, sync=sync)
+    finally:
+        os.close(fd)
 
 
 def strict_json(value) -> tuple[bytes, list[str]]:
@@ -256,76 +255,145 @@ def strict_json(value) -> tuple[bytes, list[str]]:
 
 # --- the folder ---------------------------------------------------------------------------------------
 
+#: what a run folder's trials come from (the manifest's ``kind``): stepped FMUs, or a machine's
+#: measurements given to ``cosim step`` (``manual``) or to :class:`cosim.Session` (``machine``)
+RUN_KINDS = ("simulated", "manual", "machine")
+MEASURED_KINDS = ("manual", "machine")
+PENDING = ".pending"
+
 
 class Folder:
     """A run or sweep folder held by this process: owned, locked, with its manifest in memory.
 
     Get one with :meth:`claim` (a new run or sweep, or a fresh one over an earlier one of the same
-    kind) or :meth:`reopen` (resume: the manifest must be there and sound); :meth:`release` ends it."""
+    kind) or :meth:`reopen` (resume: the manifest must be there and sound); :meth:`release` ends it.
 
-    def __init__(self, path: Path, kind: str, manifest: dict, lock_fd: int):
+    The folder is held by a descriptor opened once; every file is written, read back and removed
+    relative to it by :mod:`cosim.writer`, and a symbolic link inside the folder is refused.
+
+    ``run_kind`` (the manifest's ``kind``: simulated, manual or machine) is fixed at :meth:`claim`
+    and written by every :meth:`save`, which refuses a manifest whose kind was changed.
+
+    A :meth:`transaction` lands several files as one step (a manual trial and the next input): they
+    are written under pending names, the manifest saved listing them with their checksums (the
+    commit point), then renamed into place and the manifest saved again.  :meth:`reopen` and
+    :meth:`claim` roll a committed transaction forward and remove the files of one that was not, so
+    that every command sees either all of a step or none of it."""
+
+    def __init__(self, path: Path, kind: str, manifest: dict, lock_fd: int | None, dir_fd: int | None = None,
+                 run_kind: str = "simulated"):
         self.path, self.kind, self.manifest, self._lock_fd = path, kind, manifest, lock_fd
+        self._fd, self._run_kind = dir_fd, run_kind
+        self._subfolders: dict[str, int] = {}
+        self._pending: dict[str, str] | None = None      # within a transaction: relative -> SHA-256
+        self._removals: list[str] = []
+        self._saving = threading.Lock()
+
+    @property
+    def run_kind(self) -> str:
+        return self._run_kind
 
     # -- getting hold of a folder ------------------------------------------------------------------
 
     @classmethod
-    def claim(cls, path: Path, kind: str, provenance: dict, *, reuse=None) -> Folder:
-        """Own, lock and start ``path`` for a new run or sweep of ``kind`` with ``provenance``.
+    def claim(cls, path: Path, kind: str, provenance: dict, *, reuse=None, run_kind: str = "simulated") -> Folder:
+        """Own, lock and start ``path`` for a new run or sweep of ``kind`` with ``provenance``;
+        ``run_kind`` is what its trials come from (see :data:`RUN_KINDS`), written in this first save.
 
         ``reuse`` (a sweep that goes on from its finished runs) is called with the earlier folder,
         under the lock, to check it (raising ResultsError when it differs); its results then stay
-        listed.  Without it, what an earlier run or sweep wrote there is removed first."""
+        listed.  Without it, what an earlier run or sweep wrote there is removed first — unless it
+        holds trials measured on a machine, which cosim never deletes."""
+        from . import writer
+
+        if run_kind not in RUN_KINDS:
+            raise ValueError(f"run_kind: expected one of {RUN_KINDS} but was {run_kind!r}")
         path = Path(path)
         _check_writable_place(path, kind)
-        if not (path / MANIFEST).exists():
-            _check_empty(path, kind)       # before the lock file: nothing of cosim's lands in a user's folder
-        fd = _lock(path)
+        dir_fd = writer.open_folder(path)
+        lock_fd = None
         try:
-            earlier = _read_manifest(path, kind) if (path / MANIFEST).exists() else None
+            if not _exists(dir_fd, MANIFEST):
+                _check_empty(dir_fd, path, kind)    # before the lock file: nothing of cosim's lands in a user's folder
+            lock_fd = _lock(dir_fd, path)
+            writer.check_no_links(dir_fd, path)
+            earlier = _read_manifest(dir_fd, path, kind) if _exists(dir_fd, MANIFEST) else None
             if earlier is None:
-                _check_empty(path, kind)
+                _check_empty(dir_fd, path, kind)
+            folder = cls(path, kind, earlier or {"files": {}}, lock_fd, dir_fd,
+                         _kind_of(earlier, path) if earlier else run_kind)
             files = {}
             if earlier is not None and reuse is not None:
-                reuse(cls(path, kind, earlier, None))
+                folder._roll_forward()
+                reuse(folder)
                 files = dict(earlier["files"])
             elif earlier is not None:
-                _remove_listed(path, earlier)
-            _remove_unlisted(path, files)
-            manifest = {"cosim": kind, "format": FORMAT, "created": _now(), "pid": os.getpid(),
-                        "status": "running", "fingerprint": fingerprint(provenance),
-                        "provenance": canonical(provenance), "files": files}
-            folder = cls(path, kind, manifest, fd)
+                measured = [k for k in earlier["files"] if k.startswith("trials/")]
+                if folder.run_kind in MEASURED_KINDS and measured:
+                    raise ResultsError(f"{path}: holds {len(measured)} trial(s) measured on a machine (cosim step); "
+                                       "cosim never deletes measurements: choose another --output (or continue "
+                                       f"it with cosim step {path} --measured FILE)")
+                folder._remove_listed()
+            folder._remove_unlisted(files)
+            folder._run_kind = run_kind
+            folder.manifest = {"cosim": kind, "format": FORMAT, "kind": run_kind, "created": _now(),
+                               "pid": os.getpid(), "status": "running", "fingerprint": fingerprint(provenance),
+                               "provenance": canonical(provenance), "files": files}
             folder.save()
             return folder
         except BaseException:
-            os.close(fd)
+            for fd in (lock_fd, dir_fd):
+                if fd is not None:
+                    os.close(fd)
             raise
 
     @classmethod
     def reopen(cls, path: Path, kind: str) -> Folder:
-        """Lock the existing ``kind`` folder ``path`` and read its manifest (for a resume)."""
+        """Lock the existing ``kind`` folder ``path`` and read its manifest (for a resume, a step or a
+        read), after rolling forward a transaction that was committed but cut short."""
+        from . import writer
+
         path = Path(path)
+        if os.path.islink(path):
+            raise writer.symlink_error(path)
         if not path.is_dir():
             raise ResultsError(f"{path}: no such {kind} folder" if not path.exists() else
                                f"{path}: expected a {kind} folder but it is a file")
-        if not (path / MANIFEST).exists():
-            raise ResultsError(f"{path}: not a cosim {kind} folder (it has no {MANIFEST}; a folder written by a "
-                               f"cosim older than its manifests cannot be resumed: start it afresh)")
-        fd = _lock(path)
+        dir_fd = writer.open_folder(path)
+        lock_fd = None
         try:
-            return cls(path, kind, _read_manifest(path, kind), fd)
+            found = writer._kind_of(dir_fd, MANIFEST)
+            if found is None:
+                raise ResultsError(f"{path}: not a cosim {kind} folder (it has no {MANIFEST}; a folder written by a "
+                                   f"cosim older than its manifests cannot be resumed: start it afresh)")
+            if found == stat.S_IFLNK:
+                raise writer.symlink_error(path / MANIFEST)
+            lock_fd = _lock(dir_fd, path)
+            writer.check_no_links(dir_fd, path)
+            manifest = _read_manifest(dir_fd, path, kind)
+            folder = cls(path, kind, manifest, lock_fd, dir_fd, _kind_of(manifest, path))
+            folder._roll_forward()
+            return folder
         except BaseException:
-            os.close(fd)
+            for fd in (lock_fd, dir_fd):
+                if fd is not None:
+                    os.close(fd)
             raise
 
     def remove_unlisted(self) -> None:
         """Remove result files of cosim's naming that the manifest does not list (see _remove_unlisted)."""
-        _remove_unlisted(self.path, self.manifest["files"])
+        self._remove_unlisted(self.manifest["files"])
 
     def release(self) -> None:
+        for fd in self._subfolders.values():
+            os.close(fd)
+        self._subfolders = {}
         if self._lock_fd is not None:
             os.close(self._lock_fd)      # closing the descriptor drops the flock
             self._lock_fd = None
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
 
     # -- what the manifest says --------------------------------------------------------------------
 
@@ -356,30 +424,85 @@ class Folder:
         return {k: v for k, v in self.manifest["files"].items() if k.startswith(prefix)}
 
     def save(self, *, sync: bool = True) -> None:
-        data, _ = strict_json(self.manifest)
-        write_atomic(self.path / MANIFEST, data, sync=sync)
+        """Write the manifest (within a transaction: at its commit, not now)."""
+        from . import writer
+
+        if self._pending is not None:
+            return
+        if self.manifest.get("kind", self._run_kind) != self._run_kind:
+            raise RuntimeError(f"a run's kind cannot change: {self._run_kind} -> {self.manifest.get('kind')}")
+        self.manifest["kind"] = self._run_kind
+        with self._saving:
+            data, _ = strict_json(self.manifest)
+            writer.write_file(self._fd, MANIFEST, data, self.path / MANIFEST, sync=sync)
 
     # -- files ---------------------------------------------------------------------------------------
 
+    def _place(self, relative: str, *, create: bool) -> tuple[int | None, str]:
+        """The descriptor of the folder that holds ``relative`` and its last name (None: its
+        subfolder is missing).  ResultsError for a name that climbs out or is not cosim's."""
+        from . import writer
+
+        parts = relative.split("/")
+        if any(p in ("", ".", "..") or "\x00" in p for p in parts) or relative.startswith("/"):
+            raise ResultsError(f"{self.path / MANIFEST}: lists '{relative[:80]}', not a file inside the folder (the "
+                               f"manifest was edited or damaged); {self._fresh_hint()}")
+        fd = self._fd
+        for depth in range(len(parts) - 1):
+            key = "/".join(parts[:depth + 1])
+            if key not in self._subfolders:
+                sub = writer.open_subfolder(fd, parts[depth], self.path / key, create=create)
+                if sub is None:
+                    return None, parts[-1]
+                self._subfolders[key] = sub
+            fd = self._subfolders[key]
+        return fd, parts[-1]
+
     def subfolder(self, relative: str) -> Path:
         """A folder inside this one (created), or ResultsError."""
-        target = self.path / relative
-        try:
-            target.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise ResultsError(f"{target}: cannot create the folder: {exc.strerror or exc}") from None
-        return target
+        self._place(relative + "/x", create=True)
+        return self.path / relative
 
     def write(self, relative: str, data: bytes, *, checksum: bool = True, save: bool = True,
               sync: bool = True) -> str:
         """Write a file atomically and enter it in the manifest once it has landed; its SHA-256."""
-        target = self.path / relative
-        if target.parent != self.path and not target.parent.is_dir():
-            self.subfolder(str(Path(relative).parent))
-        write_atomic(target, data, sync=sync)
-        digest = sha256_bytes(data) if checksum else None
-        self.record(relative, digest, save=save)
-        return digest or ""
+        from . import writer
+
+        fd, name = self._place(relative, create=True)
+        digest = sha256_bytes(data) if checksum or self._pending is not None else None
+        if self._pending is not None:
+            writer.write_file(fd, name + PENDING, data, self.path / (relative + PENDING))
+            self._pending[relative] = digest
+            if relative in self._removals:
+                self._removals.remove(relative)
+        else:
+            writer.write_file(fd, name, data, self.path / relative, sync=sync)
+        self.record(relative, digest if checksum else None, save=save)
+        return digest if checksum else ""
+
+    def remove(self, relative: str) -> None:
+        """Remove a file cosim wrote and take it off the manifest (within a transaction: at its commit)."""
+        from . import writer
+
+        self.forget(relative)
+        if self._pending is not None:
+            self._pending.pop(relative, None)
+            self._removals.append(relative)
+            return
+        fd, name = self._place(relative, create=False)
+        if fd is not None:
+            writer.remove(fd, name, self.path / relative)
+
+    def read(self, relative: str) -> bytes:
+        """The bytes of a file cosim wrote here (within a transaction, the newest, still pending)."""
+        from . import writer
+
+        fd, name = self._place(relative, create=False)
+        if fd is None:
+            raise FileNotFoundError(relative)
+        if self._pending is not None and relative in self._pending:
+            name += PENDING
+        return writer.read_file(fd, name, self.path / relative)
 
     def verified(self, relative: str) -> bytes:
         """The bytes of a result file, after checking them against the manifest's checksum."""
@@ -388,7 +511,7 @@ class Folder:
         if expected is None:
             raise ResultsError(f"{target}: not a result file listed in {MANIFEST}")
         try:
-            data = target.read_bytes()
+            data = self.read(relative)
         except FileNotFoundError:
             raise ResultsError(f"{target}: missing, but {MANIFEST} lists it; {self._fresh_hint()}") from None
         except OSError as exc:
@@ -398,16 +521,162 @@ class Folder:
                                f"{self._fresh_hint()}")
         return data
 
+    def open_for_child(self, relative: str) -> int:
+        """A descriptor of the file ``relative``, created anew (``O_NOFOLLOW``, relative to the folder's
+        descriptor; cosim's earlier file of that name removed first) and entered in the manifest as a
+        file without checksum: for a child process (the recording) to write through, handed over with
+        ``subprocess.Popen(pass_fds=...)``.  The caller closes it."""
+        from . import writer
+
+        fd, name = self._place(relative, create=True)
+        out = writer.create_for_child(fd, name, self.path / relative)
+        self.record(relative, None)
+        return out
+
+    def child_path(self, relative: str) -> Path:
+        """The path of ``relative`` for a child process that writes by path (the recording, until it
+        takes :meth:`open_for_child`): refused if a link is planted there; entered in the manifest."""
+        from . import writer
+
+        fd, name = self._place(relative, create=True)
+        if writer._kind_of(fd, name) == stat.S_IFLNK:
+            raise writer.symlink_error(self.path / relative)
+        self.record(relative, None, save=False)
+        return self.path / relative
+
+    # -- one step, landed whole ------------------------------------------------------------------
+
+    @contextlib.contextmanager
+    def transaction(self):
+        """Within it, :meth:`write` and :meth:`remove` take effect together when it ends, or not at all
+        (an error, a kill): see the class docstring."""
+        if self._pending is not None:
+            raise RuntimeError("a transaction is open already")
+        before = copy.deepcopy(self.manifest)
+        self._pending, self._removals = {}, []
+        try:
+            yield self
+        except BaseException:
+            pending, self._pending = self._pending, None
+            self.manifest = before
+            for relative in pending:
+                try:
+                    fd, name = self._place(relative, create=False)
+                    if fd is not None:
+                        from . import writer
+
+                        writer.remove(fd, name + PENDING, self.path / (relative + PENDING))
+                except (OSError, ResultsError):
+                    pass
+            raise
+        pending, removals = self._pending, self._removals
+        self._pending, self._removals = None, []
+        self.manifest["pending"] = {"files": pending, "removed": removals}
+        self.save()                               # the commit point
+        self._roll_forward()
+
+    def _roll_forward(self) -> None:
+        """Finish a committed transaction: its pending files into place, its removals done."""
+        from . import writer
+
+        pending = self.manifest.get("pending")
+        if pending is None:
+            return
+        if not isinstance(pending, dict) or not isinstance(pending.get("files"), dict) or \
+                not isinstance(pending.get("removed"), list):
+            raise ResultsError(f"{self.path / MANIFEST}: its 'pending' entry is not cosim's (the manifest was "
+                               f"edited or damaged); {self._fresh_hint()}")
+        for relative, digest in pending["files"].items():
+            fd, name = self._place(str(relative), create=True)
+            where = self.path / relative
+            try:
+                data = writer.read_file(fd, name + PENDING, where.with_name(name + PENDING))
+            except FileNotFoundError:
+                try:
+                    data = writer.read_file(fd, name, where)     # renamed already, before a kill
+                except FileNotFoundError:
+                    data = None
+                if data is None or sha256_bytes(data) != digest:
+                    raise ResultsError(f"{where}: missing or changed, but {MANIFEST} lists it as landing in the "
+                                       f"folder's last step; {self._fresh_hint()}") from None
+                continue
+            if sha256_bytes(data) != digest:
+                raise ResultsError(f"{where}{PENDING}: its contents changed since cosim wrote it (checksum "
+                                   f"mismatch); {self._fresh_hint()}")
+            writer.rename(fd, name + PENDING, name, where)
+        for relative in pending["removed"]:
+            fd, name = self._place(str(relative), create=False)
+            if fd is not None:
+                writer.remove(fd, name, self.path / relative)
+        del self.manifest["pending"]
+        self.save()
+
     def _fresh_hint(self) -> str:
         return ("start it afresh with cosim run RECIPE --output " + str(self.path) if self.kind == "run" else
                 "start it afresh with cosim sweep RECIPE --fresh --output " + str(self.path))
+
+    # -- cleaning up ---------------------------------------------------------------------------------
+
+    def _remove_listed(self) -> None:
+        """Remove what an earlier run or sweep wrote here (and only that), for a fresh one."""
+        for relative in list(self.manifest.get("files", {})):
+            try:
+                fd, name = self._place(relative, create=False)
+            except ResultsError:
+                continue                 # a hand-edited manifest cannot point outside
+            if fd is not None:
+                from . import writer
+
+                writer.remove(fd, name, self.path / relative)
+
+    def _remove_unlisted(self, listed: dict) -> None:
+        """Remove result files of cosim's own naming that its manifest does not list: one that landed
+        just before a kill, before it was entered, or a .partial or .pending one — never read back."""
+        from . import writer
+
+        for sub, patterns in _OWN_PATTERNS.items():
+            fd = self._fd if sub == "." else self._place(sub + "/x", create=False)[0]
+            if fd is None:
+                continue
+            for name in writer.entries(fd):
+                relative = name if sub == "." else f"{sub}/{name}"
+                if relative not in listed and any(fnmatch.fnmatchcase(name, p) for p in patterns) and \
+                        writer._kind_of(fd, name) == stat.S_IFREG:
+                    writer.remove(fd, name, self.path / relative)
 
 
 def _now() -> str:
     return time.strftime("%Y-%m-%dT%H:%M:%S%z")
 
 
+def _exists(dir_fd: int, name: str) -> bool:
+    from . import writer
+
+    return writer._kind_of(dir_fd, name) is not None
+
+
+def _kind_of(manifest: dict, path: Path) -> str:
+    """The run kind a manifest records; a folder of a cosim before kinds: manual if it says so."""
+    kind = manifest.get("kind")
+    if kind is None:
+        run = manifest.get("run")
+        return "manual" if isinstance(run, dict) and run.get("manual") else "simulated"
+    if kind not in RUN_KINDS:
+        raise ResultsError(f"{path / MANIFEST}: 'kind' is {str(kind)[:40]!r}: expected one of "
+                           f"{', '.join(RUN_KINDS)} (the manifest was edited or damaged); delete the folder or "
+                           "choose another --output")
+    if kind == "simulated" and manifest.get("measured"):
+        raise ResultsError(f"{path / MANIFEST}: 'kind' reads simulated but it records measured trials (the "
+                           "manifest was edited or damaged); cosim never mixes machine and simulated trials: "
+                           "choose another --output")
+    return kind
+
+
 def _check_writable_place(path: Path, kind: str) -> None:
+    from . import writer
+
+    if os.path.islink(path):
+        raise writer.symlink_error(path)
     if path.exists() and not path.is_dir():
         raise ResultsError(f"{path}: expected a folder for the {kind}'s results but it is a file")
     try:
@@ -420,8 +689,10 @@ def _check_writable_place(path: Path, kind: str) -> None:
         raise ResultsError(f"{path}: cannot write into the {kind} folder: permission denied")
 
 
-def _check_empty(path: Path, kind: str) -> None:
-    others = sorted(p.name for p in path.iterdir() if p.name != LOCK)
+def _check_empty(dir_fd: int, path: Path, kind: str) -> None:
+    from . import writer
+
+    others = sorted(name for name in writer.entries(dir_fd) if name != LOCK)
     if others:
         shown = ", ".join(others[:3]) + (f" and {len(others) - 3} more" if len(others) > 3 else "")
         raise ResultsError(f"{path}: expected a new or empty folder, or an earlier cosim {kind}'s, but it holds "
@@ -429,13 +700,12 @@ def _check_empty(path: Path, kind: str) -> None:
                            "them: choose another --output")
 
 
-def _lock(path: Path) -> int:
+def _lock(dir_fd: int, path: Path) -> int:
     """An exclusive flock on ``path/.cosim.lock``, or ResultsError naming the holder's PID."""
+    from . import writer
+
     lock_path = path / LOCK
-    try:
-        fd = os.open(lock_path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
-    except OSError as exc:
-        raise ResultsError(f"{lock_path}: cannot create the folder's lock: {exc.strerror or exc}") from None
+    fd, _ = writer.open_lock(dir_fd, LOCK, lock_path)
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except OSError as exc:
@@ -450,15 +720,20 @@ def _lock(path: Path) -> int:
             raise ResultsError(f"{path}: in use by {who}, which holds its lock; wait for it to finish or "
                                "choose another --output") from None
         raise ResultsError(f"{lock_path}: cannot lock: {exc.strerror or exc}") from None
-    os.ftruncate(fd, 0)
-    os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+    try:
+        writer.stamp_lock(fd, lock_path)
+    except BaseException:
+        os.close(fd)
+        raise
     return fd
 
 
-def _read_manifest(path: Path, kind: str) -> dict:
+def _read_manifest(dir_fd: int, path: Path, kind: str) -> dict:
+    from . import writer
+
     where = path / MANIFEST
     try:
-        manifest = json.loads(where.read_bytes())
+        manifest = json.loads(writer.read_file(dir_fd, MANIFEST, where))
     except (OSError, ValueError) as exc:
         detail = exc.strerror if isinstance(exc, OSError) else "not valid JSON"
         raise ResultsError(f"{where}: cannot read the manifest ({detail}); the folder's results cannot be "
@@ -474,35 +749,8 @@ def _read_manifest(path: Path, kind: str) -> dict:
 
 
 # What cosim writes inside the subfolders of a folder it owns, listed in the manifest or not yet
-# (a file that landed just before a kill, a .partial one being written).
-_OWN_PATTERNS = {"trials": ("trial_*.parquet", "*" + PARTIAL), "jobs": ("p*_r*.parquet", "*" + PARTIAL),
-                 ".": ("*" + PARTIAL,)}
-
-
-def _remove_listed(path: Path, manifest: dict) -> None:
-    """Remove what an earlier run or sweep wrote here (and only that), for a fresh one."""
-    root = path.resolve()
-    for relative in manifest.get("files", {}):
-        target = path / relative
-        try:
-            if root not in target.resolve().parents:    # a hand-edited manifest cannot point outside
-                continue
-            target.unlink()
-        except FileNotFoundError:
-            pass
-        except OSError as exc:
-            raise ResultsError(f"{target}: cannot remove the earlier result: {exc.strerror or exc}") from None
-
-
-def _remove_unlisted(path: Path, listed: dict) -> None:
-    """Remove result files of cosim's own naming that its manifest does not list: one that landed just
-    before a kill, before it was entered, or a .partial one being written — never to be read back."""
-    for sub, patterns in _OWN_PATTERNS.items():
-        for pattern in patterns:
-            for target in (path / sub).glob(pattern):
-                relative = target.relative_to(path).as_posix()
-                if relative not in listed and target.is_file() and not target.is_symlink():
-                    try:
-                        target.unlink()
-                    except OSError:
-                        pass
+# (a file that landed just before a kill, a .partial one being written, a .pending one of a step
+# whose manifest was never committed).
+_OWN_PATTERNS = {"trials": ("trial_*.parquet", "*" + PARTIAL, "*" + PENDING),
+                 "jobs": ("p*_r*.parquet", "*" + PARTIAL, "*" + PENDING),
+                 ".": ("*" + PARTIAL, "*" + PENDING)}

@@ -337,6 +337,17 @@ PROVENANCE_LABELS = {"recipe.": "", "fmu.sha256": "the FMU file's SHA-256",
                      "cosim.version": "the cosim version", "cosim.source": "cosim's source code (digest)"}
 
 
+def check_simulated(folder) -> None:
+    """ResultsError unless the run folder's trials were simulated: a machine's run is never continued
+    on the FMU (its trials would be a mix of measured and simulated ones)."""
+    from .folders import MEASURED_KINDS
+
+    if folder.run_kind in MEASURED_KINDS:
+        raise ResultsError(f"{folder.path}: holds trials measured on a machine (cosim step): continue it with "
+                           f"cosim step {folder.path} --measured FILE; cosim run --resume continues simulated runs "
+                           "only, never a machine's on the FMU")
+
+
 def recipe_of_run(folder) -> tuple[Recipe, int]:
     """The recipe a run folder's manifest recorded (as it ran, not as its file may read now) and the
     number of trials it planned."""
@@ -405,6 +416,7 @@ def run_recipe(recipe: Recipe, *, trials: int | None = None, output: Path | None
                 provenance = run_provenance(recipe, prepared.plant.path)
                 if resume:
                     folder = folder or Folder.reopen(run_dir, "run")
+                    check_simulated(folder)
                     folder.check_provenance(provenance, "start it afresh with cosim run RECIPE --output "
                                             f"{run_dir}", PROVENANCE_LABELS)
                     state = _replay(recipe, prepared, folder, n_trials)
@@ -545,9 +557,8 @@ class _FileSink:
             from .log import PlantNames
             from .recording import RecordingProcess
 
-            path = None if (spawn or connect) else self.run_dir / "run.rrd"
-            if path is not None:
-                folder.record("run.rrd", None)       # rerun writes it; listed, so a fresh run replaces it
+            # rerun writes it; listed, so a fresh run replaces it
+            path = None if (spawn or connect) else folder.child_path("run.rrd")
             # the recording names channels and units as the FMU does
             names = PlantNames.from_plant(plant, recipe.plant.learn_from, recipe.log.path3d or None)
             # written by a process of its own (cosim.recording): rerun's import and encoding stay off the run

@@ -111,12 +111,40 @@ def _write_next(folder, k: int, prepared, recipe, u: np.ndarray) -> np.ndarray:
 
 def _drop_next(folder) -> None:
     for name in (NEXT_CSV, NEXT_PARQUET):
-        folder.forget(name)
-        try:
-            (folder.path / name).unlink()
-        except FileNotFoundError:
-            pass
+        folder.remove(name)
     folder.save()
+
+
+def measurement_digests(measured, columns: dict[str, np.ndarray]) -> dict[str, str]:
+    """What identifies a measurement: the SHA-256 of its file's bytes (a path) and a digest of its
+    numbers (every column but ``trial`` and ``time``, by name, as float64), so that the same numbers
+    saved again, as Parquet instead of CSV say, are the same measurement."""
+    import hashlib
+
+    from .folders import sha256_file
+
+    numbers = hashlib.sha256()
+    for name in sorted(c for c in columns if c not in ("trial", "time")):
+        numbers.update(name.encode() + b"\0" + np.ascontiguousarray(columns[name], dtype="<f8").tobytes() + b"\0")
+    out = {"numbers": numbers.hexdigest()}
+    if isinstance(measured, (str, Path)):
+        try:
+            out["sha256"] = sha256_file(Path(measured))
+        except OSError:
+            pass
+    return out
+
+
+def _already_recorded(folder, digests: dict[str, str], where: str) -> None:
+    """ResultsError when the manifest records this measurement (its file's bytes or its numbers) as a trial."""
+    for trial, seen in sorted((folder.manifest.get("measured") or {}).items(), key=lambda item: int(item[0])):
+        same = [key for key in ("sha256", "numbers") if key in digests and isinstance(seen, dict)
+                and seen.get(key) == digests[key]]
+        if same:
+            how = "the same file" if "sha256" in same else "the same numbers"
+            raise ResultsError(f"{where}: is already recorded as trial {trial} of {folder.path} ({how}); a trial is "
+                               "measured with the input next_input holds now: apply it on the machine and pass "
+                               "that measurement")
 
 
 def read_measured(source, where: str | None = None) -> dict[str, np.ndarray]:
@@ -216,10 +244,12 @@ class _MeasuredPlant:
         return dataclasses.replace(self._trial, inputs=np.asarray(u, dtype=float))
 
 
-def init(recipe, output: str | Path | None = None, *, trials: int | None = None, rerun: bool | None = None) -> Path:
+def init(recipe, output: str | Path | None = None, *, trials: int | None = None, rerun: bool | None = None,
+         kind: str = "manual") -> Path:
     """Start a manual-iterations run folder for ``recipe`` and write ``u_0`` (see the module docstring).
 
-    Returns the run folder.  ``trials`` (default ``[run] trials``) is the number of trials planned."""
+    Returns the run folder.  ``trials`` (default ``[run] trials``) is the number of trials planned;
+    ``kind`` the run kind its manifest records: ``manual`` (cosim step) or ``machine`` (cosim.Session)."""
     from .folders import Folder, check_output_path
     from .loop import _FileSink, prepare, run_provenance
 
@@ -235,15 +265,16 @@ def init(recipe, output: str | Path | None = None, *, trials: int | None = None,
     prepared = prepare(recipe, trials=planned, output=run_dir)
     try:
         _no_in_trial(recipe, prepared.learner)
-        folder = Folder.claim(run_dir, "run", run_provenance(recipe, prepared.plant.path))
+        folder = Folder.claim(run_dir, "run", run_provenance(recipe, prepared.plant.path), run_kind=kind)
         try:
             u = prepared.learner.initial_input()
-            sink = _FileSink(recipe, prepared, folder, planned, False, None)
-            folder.manifest["run"]["manual"] = True
-            sink.finish([], "waiting", "waiting for measured trial 0 (cosim step)", started, final=True)
-            _write_next(folder, 0, prepared, recipe, u)
-            folder.manifest["status"] = "waiting"
-            folder.save()
+            # one step: a kill leaves the folder as claimed (no next input: step refuses it) or ready
+            with folder.transaction():
+                sink = _FileSink(recipe, prepared, folder, planned, False, None)
+                sink.finish([], "waiting", "waiting for measured trial 0 (cosim step)", started, final=True)
+                _write_next(folder, 0, prepared, recipe, u)
+                folder.manifest["status"] = "waiting"
+                folder.manifest["measured"] = {}
         finally:
             folder.release()
     finally:
@@ -258,7 +289,7 @@ def step(run_dir: str | Path, measured, *, rerun: bool | None = None, trial: int
     ``trial``: the trial number the caller means (refused unless it is the run's next).
     Returns ``{"trial": k, "status": ..., "message": ..., "metrics": row, "next_input": u or None}``,
     ``u`` the (N, inputs) array to apply next.  A bad file raises before anything is written."""
-    from .folders import Folder
+    from .folders import MEASURED_KINDS, Folder
     from .loop import (PROVENANCE_LABELS, Progress, _check_shape, _FileSink, _replay, _State, _trials, prepare,
                        recipe_of_run, run_provenance)
     from . import results
@@ -268,9 +299,14 @@ def step(run_dir: str | Path, measured, *, rerun: bool | None = None, trial: int
     started = wallclock.perf_counter()
     folder = Folder.reopen(run_dir, "run")
     try:
-        if not (folder.manifest.get("run") or {}).get("manual"):
-            raise ResultsError(f"{run_dir}: not a manual-iterations run folder (start one with cosim step --init "
-                               "RECIPE --output RUN_DIR)")
+        if folder.run_kind not in MEASURED_KINDS:
+            raise ResultsError(f"{run_dir}: holds simulated trials (cosim run), not a machine's: continue it with "
+                               f"cosim run --resume {run_dir}; cosim step records measurements only in a folder "
+                               "started with cosim step --init RECIPE --output RUN_DIR")
+        if NEXT_CSV not in folder.listed() and folder.manifest.get("status") not in ("diverged", "converged") and \
+                not folder.listed("trials/"):
+            raise ResultsError(f"{run_dir}: its first input was never written (cosim step --init was stopped); "
+                               f"start it again with cosim step --init RECIPE --output {run_dir}")
         recipe, planned = recipe_of_run(folder)
         recipe = _as_run_recipe(recipe, rerun)
         status = folder.manifest.get("status")
@@ -285,6 +321,8 @@ def step(run_dir: str | Path, measured, *, rerun: bool | None = None, trial: int
         if trial is not None and trial != done:
             raise ResultsError(f"{where}: given as trial {trial} but the run's next trial is {done}")
         columns = read_measured(measured, where)
+        digests = measurement_digests(measured, columns)
+        _already_recorded(folder, digests, where)
         prepared = prepare(recipe, trials=planned, output=run_dir)
         try:
             _no_in_trial(recipe, prepared.learner)
@@ -298,29 +336,33 @@ def step(run_dir: str | Path, measured, *, rerun: bool | None = None, trial: int
             prepared.plant.close()
         folder.remove_unlisted()
         stand_in = dataclasses.replace(prepared, plant=_MeasuredPlant(prepared.plant, measured_k))
-        sink = _FileSink(recipe, stand_in, folder, planned, False, None, keep=done, kept_rows=state.metrics)
-        folder.manifest["run"]["manual"] = True
-        sink.relog(state)
-        seen = {}
-        result = _trials(recipe, stand_in, done + 1, 0, sink, Progress(1, enabled=False),
-                         lambda k, signals: seen.update(signals), started, state)
-        u_next = None
-        if result.status == "completed" and done + 1 < planned:
-            with np.errstate(over="ignore", invalid="ignore"):
-                u_next = prepared.learner.update(done, seen["u"], seen["e"],
-                                                 stand_in.plant.run_trial(_offset(recipe, prepared) + seen["u"]))
-            _check_shape(u_next, prepared.reference, recipe)
-            message = f"{done + 1} of {planned} trials recorded; waiting for measured trial {done + 1}"
-            applied = _write_next(folder, done + 1, prepared, recipe, u_next)
-            folder.manifest["status"] = "waiting"
-            summary = results_summary(folder)
-            summary.update(status="waiting", message=message)
-            folder.write("summary.json", results.encode_summary(summary), checksum=False, save=False)
-            folder.save()
-            status, message = "waiting", message
-        else:
-            _drop_next(folder)
-            status, message, applied = result.status, result.message, None
+        # the trial, its metrics and summary, the measurement's digests and u_{k+1} land as one step:
+        # after a kill anywhere, trial k is recorded with u_{k+1} written, or neither (Folder.transaction)
+        with folder.transaction():
+            sink = _FileSink(recipe, stand_in, folder, planned, False, None, keep=done, kept_rows=state.metrics)
+            sink.relog(state)
+            seen = {}
+            result = _trials(recipe, stand_in, done + 1, 0, sink, Progress(1, enabled=False),
+                             lambda k, signals: seen.update(signals), started, state)
+            if not folder.listed(results.trial_file(done)):
+                raise ResultsError(f"{where}: trial {done} was not recorded: {result.message}")
+            folder.manifest.setdefault("measured", {})[str(done)] = digests
+            u_next = None
+            if result.status == "completed" and done + 1 < planned:
+                with np.errstate(over="ignore", invalid="ignore"):
+                    u_next = prepared.learner.update(done, seen["u"], seen["e"],
+                                                     stand_in.plant.run_trial(_offset(recipe, prepared) + seen["u"]))
+                _check_shape(u_next, prepared.reference, recipe)
+                message = f"{done + 1} of {planned} trials recorded; waiting for measured trial {done + 1}"
+                applied = _write_next(folder, done + 1, prepared, recipe, u_next)
+                folder.manifest["status"] = "waiting"
+                summary = results_summary(folder)
+                summary.update(status="waiting", message=message)
+                folder.write("summary.json", results.encode_summary(summary), checksum=False, save=False)
+                status, message = "waiting", message
+            else:
+                _drop_next(folder)
+                status, message, applied = result.status, result.message, None
         return {"trial": done, "status": status, "message": message, "metrics": result.metrics[-1],
                 "next_input": applied}
     finally:
@@ -330,4 +372,4 @@ def step(run_dir: str | Path, measured, *, rerun: bool | None = None, trial: int
 def results_summary(folder) -> dict:
     import json
 
-    return json.loads((folder.path / "summary.json").read_text())
+    return json.loads(folder.read("summary.json"))

@@ -115,11 +115,11 @@ def run_chunk(recipe_raw: dict, recipe_path: str, point: Point, runs: list[int],
     records = _run_chunk(recipe_raw, recipe_path, point, runs, trials, eval_time)
     out = {"records": records, "file": None, "sha256": None, "seconds": time.perf_counter() - started}
     if folder is not None:
-        from .folders import write_atomic
+        from .writer import write_into
 
         relative, data = _job_file(records)
         try:
-            write_atomic(Path(folder) / relative, data)
+            write_into(Path(folder), relative, data)
         except CosimError as exc:
             return {**out, "error": str(exc)}
         out |= {"file": relative, "sha256": _sha(data)}
@@ -989,9 +989,8 @@ def _write_outputs(folder, stats: list[dict], points: list[Point], recipe, outpu
     folder.write("stats.parquet", sink.getvalue().to_pybytes(), save=False)
 
     title = f"{recipe.run.name}: {good[0]['runs']} runs per point"
-    folder.record("sweep.rrd", None, save=False)
     try:
-        png = outputs.finish(folder.path / "sweep.rrd", recipe.run.name, points, good, title)
+        png = outputs.finish(folder.child_path("sweep.rrd"), recipe.run.name, points, good, title)
     except RuntimeError as exc:
         import warnings
 
