@@ -119,8 +119,8 @@ def open_subfolder(dir_fd: int, name: str, where: Path, *, create: bool) -> int 
         except OSError as exc:
             raise _fail(where, exc, "create the folder") from None
     elif found != stat.S_IFDIR:
-        raise ResultsError(f"{where}: expected a folder but it is a file; cosim never overwrites a file it did not "
-                           "write: remove it or choose another --output")
+        raise ResultsError(f"{where}: cannot read or write the folder: Not a directory (it is a file, which cosim "
+                           "never overwrites: remove it or choose another --output)")
     try:
         return os.open(name, os.O_RDONLY | os.O_DIRECTORY | os.O_NOFOLLOW | os.O_CLOEXEC, dir_fd=dir_fd)
     except OSError as exc:
@@ -180,8 +180,7 @@ def write_file(dir_fd: int, name: str, data: bytes, where: Path, *, sync: bool =
     if found == stat.S_IFLNK:
         raise symlink_error(where)
     if found not in (None, stat.S_IFREG):
-        raise ResultsError(f"{where}: expected a file cosim writes but it is {_what(found)}; cosim never removes "
-                           "what it did not write: remove it or choose another --output")
+        raise ResultsError(f"{where}: cannot write: {_strerror(found)}")
     partial = None
     try:
         partial, fd = _temporary(dir_fd, name)
@@ -244,8 +243,8 @@ def remove(dir_fd: int, name: str, where: Path) -> bool:
     if found == stat.S_IFLNK:
         raise symlink_error(where)
     if found != stat.S_IFREG:
-        raise ResultsError(f"{where}: expected a file cosim wrote but it is {_what(found)}; cosim never removes "
-                           "what it did not write")
+        raise ResultsError(f"{where}: cannot remove the earlier result: {_strerror(found)} (cosim removes only the "
+                           "files it wrote: remove it or choose another --output)")
     passing()
     try:
         os.unlink(name, dir_fd=dir_fd)
@@ -269,13 +268,18 @@ def read_file(dir_fd: int, name: str, where: Path) -> bytes:
     try:
         info = os.fstat(fd)
         if not stat.S_ISREG(info.st_mode):
-            raise ResultsError(f"{where}: expected a file cosim wrote but it is {_what(stat.S_IFMT(info.st_mode))}")
+            kind = stat.S_IFMT(info.st_mode)
+            raise OSError(errno.EISDIR if kind == stat.S_IFDIR else errno.EINVAL, _strerror(kind))
         chunks = []
         while block := os.read(fd, 1 << 20):
             chunks.append(block)
         return b"".join(chunks)
     finally:
         os.close(fd)
+
+
+def _strerror(kind: int | None) -> str:
+    return "Is a directory" if kind == stat.S_IFDIR else f"it is {_what(kind)}, not a regular file"
 
 
 def _what(kind: int | None) -> str:
@@ -298,7 +302,7 @@ def open_lock(dir_fd: int, name: str, where: Path) -> tuple[int, bool]:
         except OSError as exc:
             if exc.errno == errno.ELOOP or _is_link(dir_fd, name):
                 raise symlink_error(where) from None
-            raise _fail(where, exc, "open the folder's lock") from None
+            raise _fail(where, exc, "create the folder's lock") from None
         try:
             write_file(dir_fd, name, f"{os.getpid()}\n".encode(), where, replace=False)
         except FileExistsError:

@@ -650,9 +650,9 @@ def test_a_symlink_in_a_run_folder_never_leads_cosim_to_the_users_file(tmp_path)
     (out / "summary.json").symlink_to(victim)
     (out / "metrics.parquet").unlink()
     (out / "metrics.parquet").symlink_to(victim)
-    assert_ok(cli(["run", recipe, "--output", out, "-q"], cwd=tmp_path))
+    # issue #25: a link inside a run folder is refused in one line (cosim writes through none)
+    assert_refused(cli(["run", recipe, "--output", out, "-q"], cwd=tmp_path), 2, "metrics.parquet: is a symbolic link")
     assert victim.read_text() == "mine\n"
-    assert not (out / "summary.json").is_symlink() and json.loads((out / "summary.json").read_text())["trials_done"] == 2
 
 
 def test_a_sweep_whose_jobs_folder_is_a_file_is_one_line(swept, tmp_path):
