@@ -373,6 +373,7 @@ class Folder:
             manifest = _read_manifest(dir_fd, path, kind)
             folder = cls(path, kind, manifest, lock_fd, dir_fd, _kind_of(manifest, path))
             folder._roll_forward()
+            folder._remove_unlisted(manifest["files"], leftovers_only=True)
             return folder
         except BaseException:
             for fd in (lock_fd, dir_fd):
@@ -629,12 +630,15 @@ class Folder:
 
                 writer.remove(fd, name, self.path / relative)
 
-    def _remove_unlisted(self, listed: dict) -> None:
+    def _remove_unlisted(self, listed: dict, *, leftovers_only: bool = False) -> None:
         """Remove result files of cosim's own naming that its manifest does not list: one that landed
-        just before a kill, before it was entered, or a .partial or .pending one — never read back."""
+        just before a kill, before it was entered, or a .partial or .pending one — never read back
+        (``leftovers_only``: only these last two, the files of a write or a step cut short)."""
         from . import writer
 
         for sub, patterns in _OWN_PATTERNS.items():
+            if leftovers_only:
+                patterns = [p for p in patterns if p.endswith((PARTIAL, PENDING))]
             fd = self._fd if sub == "." else self._place(sub + "/x", create=False)[0]
             if fd is None:
                 continue
@@ -692,12 +696,17 @@ def _check_writable_place(path: Path, kind: str) -> None:
 def _check_empty(dir_fd: int, path: Path, kind: str) -> None:
     from . import writer
 
-    others = sorted(name for name in writer.entries(dir_fd) if name != LOCK)
+    others = sorted(name for name in writer.entries(dir_fd) if name != LOCK and not _own_temporary(name))
     if others:
         shown = ", ".join(others[:3]) + (f" and {len(others) - 3} more" if len(others) > 3 else "")
         raise ResultsError(f"{path}: expected a new or empty folder, or an earlier cosim {kind}'s, but it holds "
                            f"files cosim did not write ({shown}) and no {MANIFEST}; cosim never overwrites "
                            "them: choose another --output")
+
+
+def _own_temporary(name: str) -> bool:
+    """A temporary file of cosim's lock or manifest, left by a process killed while it wrote it."""
+    return name.endswith(PARTIAL) and (name.startswith(LOCK + ".") or name.startswith(MANIFEST + "."))
 
 
 def _lock(dir_fd: int, path: Path) -> int:
