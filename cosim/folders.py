@@ -664,7 +664,7 @@ def _kind_of(manifest: dict, path: Path) -> str:
     kind = manifest.get("kind")
     if kind is None:
         run = manifest.get("run")
-        return "manual" if isinstance(run, dict) and run.get("manual") else "simulated"
+        return "manual" if isinstance(run, dict) and run.get("manual") or manifest.get("measured") else "simulated"
     if kind not in RUN_KINDS:
         raise ResultsError(f"{path / MANIFEST}: 'kind' is {str(kind)[:40]!r}: expected one of "
                            f"{', '.join(RUN_KINDS)} (the manifest was edited or damaged); delete the folder or "

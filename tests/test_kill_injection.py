@@ -159,7 +159,7 @@ def test_step_init_killed_at_every_write_is_refused_or_ready(tmp_path):
     assert_ok(cli(["step", "--init", recipe, "--output", ref, "--no-rerun"], cwd=tmp_path))
     measured = tmp_path / "m0.parquet"
     measured_for(ref, measured)
-    for n in each_kill(["step", "--init", recipe, "--output", work, "--no-rerun"], tmp_path, 4,
+    for n in each_kill(["step", "--init", recipe, "--output", work, "--no-rerun"], tmp_path, 5,
                        lambda: shutil.rmtree(work, ignore_errors=True)):
         assert kind_of(work) in (None, "manual"), n
         if (work / "next_input.csv").exists():
