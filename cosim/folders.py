@@ -21,9 +21,23 @@ identical to the recorded one and every file read back matches its checksum; oth
 One process at a time holds a folder: an advisory ``flock`` on ``.cosim.lock``, which also names
 the holder's PID for the refusal a second process gets.
 
-Files are written atomically — to a ``.partial`` sibling, flushed with ``fsync``, then renamed — and
-a result file is entered in the manifest only once it has landed, so neither a full disk nor a kill
-can make a folder claim a trial that is not there.
+Every file is written by :mod:`cosim.writer`, relative to a descriptor of the folder: to a new
+``.partial`` sibling (``O_EXCL | O_NOFOLLOW``), flushed with ``fdatasync``, then renamed; a result
+file is entered in the manifest only once it has landed, so neither a full disk nor a kill can make a
+folder claim a trial that is not there.  A symbolic link inside the folder, or the folder itself a
+link, is refused in one line; nothing is written through one.
+
+The manifest's ``kind`` says where the trials come from: ``simulated`` (cosim run), ``manual``
+(cosim step) or ``machine`` (cosim.Session).  It is written by the first save, :meth:`Folder.claim`,
+and every later save writes the same one: ``cosim run --resume`` never continues a machine's run on
+the FMU, ``cosim step`` never adds a measurement to a simulated run.
+
+A manual step — the trial, its metrics and summary, the measurement's checksums and the next input —
+lands as one :meth:`Folder.transaction`: the new files are written under ``.pending`` names, the
+manifest is saved listing them with their SHA-256 (the commit point), then they are renamed into
+place and the manifest saved again.  :meth:`Folder.reopen` (which every command reading a folder goes
+through) rolls a committed step forward and removes the pending files of one that was not committed,
+so after a kill anywhere a step has either landed whole or not at all.
 """
 
 from __future__ import annotations
@@ -287,7 +301,7 @@ class Folder:
         self._subfolders: dict[str, int] = {}
         self._pending: dict[str, str] | None = None      # within a transaction: relative -> SHA-256
         self._removals: list[str] = []
-        self._saving = threading.Lock()
+        self._saving, self._placing = threading.Lock(), threading.Lock()
 
     @property
     def run_kind(self) -> str:
@@ -448,6 +462,12 @@ class Folder:
         if any(p in ("", ".", "..") or "\x00" in p for p in parts) or relative.startswith("/"):
             raise ResultsError(f"{self.path / MANIFEST}: lists '{relative[:80]}', not a file inside the folder (the "
                                f"manifest was edited or damaged); {self._fresh_hint()}")
+        with self._placing:
+            return self._open_place(parts, create)
+
+    def _open_place(self, parts: list[str], create: bool) -> tuple[int | None, str]:
+        from . import writer
+
         fd = self._fd
         for depth in range(len(parts) - 1):
             key = "/".join(parts[:depth + 1])

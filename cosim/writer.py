@@ -51,6 +51,11 @@ _count_lock = threading.Lock()
 
 def passing() -> None:
     """One more write, sync, rename, mkdir or unlink: the N-th of them kills the process (see above)."""
+    if KILL_AT:
+        _count()
+
+
+def _count() -> None:
     global _passed
     with _count_lock:
         _passed += 1
