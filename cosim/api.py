@@ -101,7 +101,14 @@ class Run:
         """``summary.json`` as a dict: the recipe, plant, learner, status and per-trial metrics."""
         import json
 
-        return json.loads((self.output / "summary.json").read_text())
+        from .errors import ResultsError
+        from .folders import read_settled
+
+        try:
+            return json.loads(read_settled(self.output, "summary.json"))
+        except FileNotFoundError:
+            raise ResultsError(f"{self.output / 'summary.json'}: missing: not a run folder cosim wrote, or one whose "
+                               "run never started") from None
 
     @property
     def trials(self) -> int:
@@ -384,15 +391,18 @@ class Session:
         return f"Session({str(self.output)!r}, next trial {self.trial})"
 
     def _next(self):
+        import pyarrow as pa
         import pyarrow.parquet as pq
 
         from .errors import ResultsError
+        from .folders import read_settled
         from .manual import NEXT_PARQUET
 
-        path = self.output / NEXT_PARQUET
-        if not path.is_file():
-            raise ResultsError(f"{self.output}: no next input: the run is over ({Run(self.output).message})")
-        return pq.read_table(path).to_pydict()
+        try:
+            data = read_settled(self.output, NEXT_PARQUET)
+        except FileNotFoundError:
+            raise ResultsError(f"{self.output}: no next input: the run is over ({Run(self.output).message})") from None
+        return pq.read_table(pa.BufferReader(data)).to_pydict()
 
     @property
     def trial(self) -> int:

@@ -669,6 +669,27 @@ class Folder:
                     writer.remove(fd, name, self.path / relative)
 
 
+def read_settled(path: Path, name: str, kind: str = "run") -> bytes:
+    """The bytes of the file ``name`` at the top of the folder ``path`` (``summary.json``, the next
+    input), read ``O_NOFOLLOW`` without taking the lock — after finishing a step that was committed
+    but cut short (which does take it), so that a reader never sees half of one.  FileNotFoundError
+    when it is not there."""
+    from . import writer
+
+    path = Path(path)
+    fd = writer.open_folder(path)
+    try:
+        try:
+            manifest = json.loads(writer.read_file(fd, MANIFEST, path / MANIFEST))
+        except (FileNotFoundError, ValueError):
+            manifest = None
+        if isinstance(manifest, dict) and manifest.get("pending") is not None:
+            Folder.reopen(path, kind).release()
+        return writer.read_file(fd, name, path / name)
+    finally:
+        os.close(fd)
+
+
 def _now() -> str:
     return time.strftime("%Y-%m-%dT%H:%M:%S%z")
 

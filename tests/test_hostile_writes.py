@@ -406,3 +406,20 @@ def test_a_pending_file_never_committed_is_removed_and_never_read(made, tmp_path
     assert_ok(cli(["step", manual, "--measured", root / "m1.parquet"], cwd=tmp_path))
     assert not list(manual.rglob("*.pending"))
     assert_trials_intact(manual, 2)
+
+
+# --- readers: cosim.Run and cosim.Session read no link either -----------------------------------------
+
+
+@pytest.mark.parametrize("name", ["summary.json", "next_input.parquet", MANIFEST])
+def test_the_python_readers_refuse_a_link(made, name, tmp_path):
+    import cosim
+    from cosim.errors import ResultsError
+
+    manual = copy_of(made, "manual", tmp_path)
+    victim, mine = victims(tmp_path)
+    plant_link(manual, name, "file", victim, mine)
+    with TreeGuard(tmp_path, allowed=[manual]) as guard, pytest.raises(ResultsError, match=LINK):
+        session = cosim.Session(manual)
+        session.trial if name != "next_input.parquet" else session.next_input()
+    guard.assert_untouched()

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pytest
 
+import cosim
 from cosim.folders import MANIFEST, Folder
 from hostile import SMALL_RECIPE, assert_ok, assert_refused, cli, cosim_process, write_recipe
 
@@ -123,10 +124,12 @@ def check_step(tmp_path: Path, stride: int) -> int:
     kills = 0
     for n in each_kill(["step", work, "--measured", measured], tmp_path, stride, fresh):
         kills += 1
-        Folder.reopen(work, "run").release()        # what any cosim command reading the folder sees
+        seen = cosim.Run(work).trials                # what a reader sees (a cut step finished first)
         manifest = json.loads((work / MANIFEST).read_bytes())
         assert manifest["kind"] == "manual", n
         recorded = "trials/trial_00000.parquet" in manifest["files"]
+        assert seen == int(recorded), f"N = {n}: summary.json counts {seen} trial(s), the manifest {int(recorded)}"
+        assert cosim.Session(work).trial == int(recorded), n
         if recorded:
             assert (work / "next_input.csv").read_bytes() == u1, f"N = {n}: trial 0 recorded without u_1"
             same_results(work, ref, ["trials/trial_00000.parquet", "next_input.parquet", "metrics.parquet"])
