@@ -326,6 +326,9 @@ def stamp_lock(fd: int, where: Path) -> None:
     if not stat.S_ISREG(info.st_mode):
         raise ResultsError(f"{where}: expected cosim's lock file but it is {_what(stat.S_IFMT(info.st_mode))}")
     before = os.pread(fd, 64, 0)
+    if info.st_nlink > 1:        # a hard link: its other name may be a user's file
+        raise ResultsError(f"{where}: has {info.st_nlink} names (a hard link); cosim writes its PID only into a lock "
+                           "file of its own: remove it or choose another --output")
     if info.st_size > 32 or not (before.strip() == b"" or before.strip().isdigit()):
         raise ResultsError(f"{where}: holds something other than cosim's lock (a process number); cosim never "
                            "overwrites a file it did not write: remove it or choose another --output")

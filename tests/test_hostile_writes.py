@@ -39,6 +39,7 @@ def made(tmp_path_factory):
     root = tmp_path_factory.mktemp("writes")
     recipe = write_recipe(root, RECIPE)
     assert_ok(cli(["run", recipe, "--output", root / "run", "--trials", "2", "-q"], cwd=root))
+    assert (root / "run" / "run.rrd").is_file() and (root / "run" / "errors.png").is_file()
     assert_ok(cli(["step", "--init", recipe, "--output", root / "manual", "--no-rerun"], cwd=root))
     measured_for(root / "manual", root / "m0.parquet")
     assert_ok(cli(["step", root / "manual", "--measured", root / "m0.parquet"], cwd=root))
