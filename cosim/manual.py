@@ -32,6 +32,15 @@ so manual iterations add nothing to the measured signals (a warning at ``--init`
 stepped run of a recipe with a ``[disturbance]`` therefore equals ``cosim run`` of the same recipe
 without it, when the machine is the FMU.
 
+A step lands whole, once
+------------------------
+The folder's manifest records its kind (``manual``, or ``machine`` for :class:`cosim.Session`) from
+``--init`` on: ``cosim run --resume`` refuses it, and ``cosim step`` refuses a simulated folder.  A
+step's files — the trial, metrics, summary and ``u_{k+1}`` — and the measurement's digests (the
+SHA-256 of its file, a digest of its numbers) land as one :meth:`cosim.folders.Folder.transaction`:
+after a kill anywhere, trial k is recorded and next_input holds ``u_{k+1}``, or neither.  The same
+measurement given again (the same file, or its numbers saved anew) is refused, naming its trial.
+
 What cannot be stepped
 ----------------------
 A learner that acts inside the trial (``in_trial``: F-NOILC's state feedback) needs the plant
