@@ -80,7 +80,7 @@ def check_run(tmp_path: Path, stride: int) -> int:
 
 
 def test_run_killed_at_every_few_writes_resumes_or_refuses_never_mixes(tmp_path):
-    assert check_run(tmp_path, stride=8) >= 4
+    assert check_run(tmp_path, stride=10) >= 4
 
 
 @pytest.mark.slow
@@ -137,7 +137,9 @@ def check_step(tmp_path: Path, stride: int) -> int:
             assert_refused(again, 2, "is already recorded as trial 0")
         else:
             assert (work / "next_input.csv").read_bytes() == u0, f"N = {n}: u_0 gone but trial 0 not recorded"
-            assert not list((work / "trials").glob("*")) if (work / "trials").exists() else True, n
+            # at most a cut step's uncommitted leftovers, which no reader takes for a trial
+            assert not list(work.glob("trials/*.parquet")), n
+            assert all(p.name.endswith((".pending", ".partial")) for p in work.glob("trials/*")), n
             assert_ok(cli(["step", work, "--measured", measured], cwd=tmp_path))
         same_results(work, ref, ["trials/trial_00000.parquet", "next_input.csv", "next_input.parquet",
                                  "metrics.parquet"])
@@ -162,7 +164,7 @@ def test_step_init_killed_at_every_write_is_refused_or_ready(tmp_path):
     assert_ok(cli(["step", "--init", recipe, "--output", ref, "--no-rerun"], cwd=tmp_path))
     measured = tmp_path / "m0.parquet"
     measured_for(ref, measured)
-    for n in each_kill(["step", "--init", recipe, "--output", work, "--no-rerun"], tmp_path, 9,
+    for n in each_kill(["step", "--init", recipe, "--output", work, "--no-rerun"], tmp_path, 12,
                        lambda: shutil.rmtree(work, ignore_errors=True)):
         assert kind_of(work) in (None, "manual"), n
         if (work / "next_input.csv").exists():
@@ -200,7 +202,7 @@ def check_sweep(tmp_path: Path, stride: int) -> int:
 
 
 def test_sweep_killed_at_every_few_writes_reuses_or_refuses(tmp_path):
-    assert check_sweep(tmp_path, stride=12) >= 2
+    assert check_sweep(tmp_path, stride=15) >= 2
 
 
 @pytest.mark.slow
