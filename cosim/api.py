@@ -101,14 +101,13 @@ class Run:
         """``summary.json`` as a dict: the recipe, plant, learner, status and per-trial metrics."""
         import json
 
-        from .errors import ResultsError
-        from .folders import read_settled
+        from .folders import Folder
 
+        folder = Folder.reopen(self.output, "run")
         try:
-            return json.loads(read_settled(self.output, "summary.json"))
-        except FileNotFoundError:
-            raise ResultsError(f"{self.output / 'summary.json'}: missing: not a run folder cosim wrote, or one whose "
-                               "run never started") from None
+            return json.loads(folder.verified("summary.json"))    # checked against the manifest
+        finally:
+            folder.release()
 
     @property
     def trials(self) -> int:

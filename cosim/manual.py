@@ -156,6 +156,17 @@ def _already_recorded(folder, digests: dict[str, str], where: str) -> None:
                                "that measurement")
 
 
+def _read_input_bytes(path: Path) -> bytes:
+    """The measured file's bytes, through the one reader (hashed and listed in the manifest)."""
+    from . import reader
+
+    return reader.read(path, "measured file", limit=MAX_MEASURED_BYTES, error=ResultsError)
+
+
+#: a measured trial of 10^6 samples and a few channels as CSV is ~100 MB
+MAX_MEASURED_BYTES = 1 << 30
+
+
 def read_measured(source, where: str | None = None) -> dict[str, np.ndarray]:
     """A measured trial as {column: float array}: a CSV or Parquet file, or a mapping of arrays
     (a dict, a pandas DataFrame).  ResultsError in one line when it cannot be read."""
@@ -167,13 +178,15 @@ def read_measured(source, where: str | None = None) -> dict[str, np.ndarray]:
         suffix = path.suffix.lower()
         try:
             if suffix == ".parquet":
+                import pyarrow as pa
                 import pyarrow.parquet as pq
 
-                table = pq.read_table(path)
+                table = pq.read_table(pa.BufferReader(_read_input_bytes(path)))
             elif suffix == ".csv":
+                import pyarrow as pa
                 import pyarrow.csv as pcsv
 
-                table = pcsv.read_csv(path)
+                table = pcsv.read_csv(pa.BufferReader(_read_input_bytes(path)))
             else:
                 raise ResultsError(f"{path}: expected a measured file ending in .csv or .parquet but found "
                                    f"'{suffix or path.name}'")
@@ -260,7 +273,7 @@ def init(recipe, output: str | Path | None = None, *, trials: int | None = None,
     Returns the run folder.  ``trials`` (default ``[run] trials``) is the number of trials planned;
     ``kind`` the run kind its manifest records: ``manual`` (cosim step) or ``machine`` (cosim.Session)."""
     from .folders import Folder, check_output_path
-    from .loop import _FileSink, prepare, run_provenance
+    from .loop import _FileSink, input_listing, note_inputs, prepare, run_provenance
 
     if recipe.disturbance is not None:
         warnings.warn(f"cosim: {recipe.path}: [disturbance] is not added to measured trials: the machine's "
@@ -274,7 +287,8 @@ def init(recipe, output: str | Path | None = None, *, trials: int | None = None,
     prepared = prepare(recipe, trials=planned, output=run_dir)
     try:
         _no_in_trial(recipe, prepared.learner)
-        folder = Folder.claim(run_dir, "run", run_provenance(recipe, prepared.plant.path), run_kind=kind)
+        folder = Folder.claim(run_dir, "run", run_provenance(recipe, prepared), run_kind=kind)
+        note_inputs(folder, input_listing(recipe, prepared))
         try:
             u = prepared.learner.initial_input()
             # one step: a kill leaves the folder as claimed (no next input: step refuses it) or ready
@@ -299,8 +313,8 @@ def step(run_dir: str | Path, measured, *, rerun: bool | None = None, trial: int
     Returns ``{"trial": k, "status": ..., "message": ..., "metrics": row, "next_input": u or None}``,
     ``u`` the (N, inputs) array to apply next.  A bad file raises before anything is written."""
     from .folders import MEASURED_KINDS, Folder
-    from .loop import (PROVENANCE_LABELS, Progress, _check_shape, _FileSink, _replay, _State, _trials, prepare,
-                       recipe_of_run, run_provenance)
+    from .loop import (PROVENANCE_LABELS, Progress, _check_shape, _FileSink, _replay, _State, _trials,
+                       input_listing, note_inputs, prepare, recipe_of_run, run_provenance)
     from . import results
 
     run_dir = Path(run_dir)
@@ -329,16 +343,20 @@ def step(run_dir: str | Path, measured, *, rerun: bool | None = None, trial: int
             raise ResultsError(f"{run_dir}: all {planned} planned trials are recorded already")
         if trial is not None and trial != done:
             raise ResultsError(f"{where}: given as trial {trial} but the run's next trial is {done}")
-        columns = read_measured(measured, where)
+        from . import reader
+
+        with reader.recording() as measured_reads:
+            columns = read_measured(measured, where)
         digests = measurement_digests(measured, columns)
         _already_recorded(folder, digests, where)
         prepared = prepare(recipe, trials=planned, output=run_dir)
         try:
             _no_in_trial(recipe, prepared.learner)
-            folder.check_provenance(run_provenance(recipe, prepared.plant.path),
+            folder.check_provenance(run_provenance(recipe, prepared),
                                     f"start it afresh with cosim step --init RECIPE --output {run_dir}",
                                     PROVENANCE_LABELS)
             measured_k = measured_trial(columns, prepared, done, where)
+            note_inputs(folder, input_listing(recipe, prepared) + measured_reads.listing(recipe.base))
             state = _replay(recipe, prepared, folder, planned) if done else \
                 _State(k=0, u=prepared.learner.initial_input(), metrics=[], first=None)
         finally:
@@ -367,7 +385,7 @@ def step(run_dir: str | Path, measured, *, rerun: bool | None = None, trial: int
                 folder.manifest["status"] = "waiting"
                 summary = results_summary(folder)
                 summary.update(status="waiting", message=message)
-                folder.write("summary.json", results.encode_summary(summary), checksum=False, save=False)
+                folder.write("summary.json", results.encode_summary(summary), save=False)
                 status, message = "waiting", message
             else:
                 _drop_next(folder)
@@ -381,4 +399,4 @@ def step(run_dir: str | Path, measured, *, rerun: bool | None = None, trial: int
 def results_summary(folder) -> dict:
     import json
 
-    return json.loads(folder.read("summary.json"))
+    return json.loads(folder.verified("summary.json"))
