@@ -572,10 +572,11 @@ class Folder:
         self._pending, self._removals = None, []
         self.manifest["pending"] = {"files": pending, "removed": removals}
         self.save()                               # the commit point
-        self._roll_forward()
+        self._roll_forward(verify=False)          # written by this process just now
 
-    def _roll_forward(self) -> None:
-        """Finish a committed transaction: its pending files into place, its removals done."""
+    def _roll_forward(self, *, verify: bool = True) -> None:
+        """Finish a committed transaction: its pending files into place (each checked against its
+        SHA-256 first, when ``verify``: after a kill, by another process), its removals done."""
         from . import writer
 
         pending = self.manifest.get("pending")
@@ -588,6 +589,9 @@ class Folder:
         for relative, digest in pending["files"].items():
             fd, name = self._place(str(relative), create=True)
             where = self.path / relative
+            if not verify:
+                writer.rename(fd, name + PENDING, name, where)
+                continue
             try:
                 data = writer.read_file(fd, name + PENDING, where.with_name(name + PENDING))
             except FileNotFoundError:

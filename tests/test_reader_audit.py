@@ -41,8 +41,21 @@ def _hook(event: str, args) -> None:
         reading = (flags or 0) & os.O_ACCMODE == os.O_RDONLY
     if _in_rmtree():
         return                                   # shutil.rmtree opens each folder it empties (by dir_fd)
+    path = os.fsdecode(path)
+    if not os.path.isabs(path):                  # cosim.writer opens relative to a run folder's descriptor
+        path = _writer_where() or path
     with _LOCK:
-        _OPENED.append((os.fsdecode(path), reading))
+        _OPENED.append((path, reading))
+
+
+def _writer_where() -> str | None:
+    """The full path cosim.writer names a file it opens by ``dir_fd`` (its ``where`` argument)."""
+    frame = sys._getframe(1)
+    while frame is not None:
+        if frame.f_code.co_filename.endswith(os.path.join("cosim", "writer.py")) and "where" in frame.f_locals:
+            return os.fspath(frame.f_locals["where"])
+        frame = frame.f_back
+    return None
 
 
 def _in_rmtree() -> bool:
