@@ -560,21 +560,24 @@ class Session:
         if output is None and isinstance(recipe, (str, Path)) and Path(recipe).is_dir():
             self.output = Path(recipe)
         else:
-            self.output = manual.init(load_recipe(recipe), output, trials=trials, rerun=rerun)
+            self.output = manual.init(load_recipe(recipe), output, trials=trials, rerun=rerun, kind="machine")
 
     def __repr__(self) -> str:
         return f"Session({str(self.output)!r}, next trial {self.trial})"
 
     def _next(self):
+        import pyarrow as pa
         import pyarrow.parquet as pq
 
         from .errors import ResultsError
+        from .folders import read_settled
         from .manual import NEXT_PARQUET
 
-        path = self.output / NEXT_PARQUET
-        if not path.is_file():
-            raise ResultsError(f"{self.output}: no next input: the run is over ({Run(self.output).message})")
-        return pq.read_table(path).to_pydict()
+        try:
+            data = read_settled(self.output, NEXT_PARQUET)
+        except FileNotFoundError:
+            raise ResultsError(f"{self.output}: no next input: the run is over ({Run(self.output).message})") from None
+        return pq.read_table(pa.BufferReader(data)).to_pydict()
 
     @property
     def trial(self) -> int:

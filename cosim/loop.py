@@ -380,6 +380,17 @@ PROVENANCE_LABELS = {"recipe.": "", "inputs.": "the SHA-256 of the ",
                      "cosim.version": "the cosim version", "cosim.source": "cosim's source code (digest)"}
 
 
+def check_simulated(folder) -> None:
+    """ResultsError unless the run folder's trials were simulated: a machine's run is never continued
+    on the FMU (its trials would be a mix of measured and simulated ones)."""
+    from .folders import MEASURED_KINDS
+
+    if folder.run_kind in MEASURED_KINDS:
+        raise ResultsError(f"{folder.path}: holds trials measured on a machine (cosim step): continue it with "
+                           f"cosim step {folder.path} --measured FILE; cosim run --resume continues simulated runs "
+                           "only, never a machine's on the FMU")
+
+
 def recipe_of_run(folder) -> tuple[Recipe, int]:
     """The recipe a run folder's manifest recorded (as it ran, not as its file may read now) and the
     number of trials it planned."""
@@ -448,6 +459,7 @@ def run_recipe(recipe: Recipe, *, trials: int | None = None, output: Path | None
                 provenance = run_provenance(recipe, prepared)
                 if resume:
                     folder = folder or Folder.reopen(run_dir, "run")
+                    check_simulated(folder)
                     folder.check_provenance(provenance, "start it afresh with cosim run RECIPE --output "
                                             f"{run_dir}", PROVENANCE_LABELS)
                     state = _replay(recipe, prepared, folder, n_trials)
@@ -590,13 +602,14 @@ class _FileSink:
             from .log import PlantNames
             from .recording import RecordingProcess
 
-            path = self._rrd = None if (spawn or connect) else self.run_dir / "run.rrd"
-            if path is not None:
-                folder.record("run.rrd", None)       # rerun writes it; listed, so a fresh run replaces it
+            # written through a descriptor made here, never followed through a link; listed, so a fresh
+            # run replaces it
+            self._rrd = None if (spawn or connect) else self.run_dir / "run.rrd"
+            fd = None if self._rrd is None else folder.open_for_child("run.rrd")
             # the recording names channels and units as the FMU does
             names = PlantNames.from_plant(plant, recipe.plant.learn_from, recipe.log.path3d or None)
             # written by a process of its own (cosim.recording): rerun's import and encoding stay off the run
-            self.logger = RecordingProcess(recipe.run.name, path=path, spawn=spawn, connect=connect,
+            self.logger = RecordingProcess(recipe.run.name, fd=fd, spawn=spawn, connect=connect,
                                            signals=recipe.log.signals, trials=n_trials,
                                            error_map=recipe.log.error_map, names=names)
             self.logger.log_reference_signal(t, prepared.reference, prepared.z_desired)

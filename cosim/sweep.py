@@ -116,11 +116,11 @@ def run_chunk(recipe_raw: dict, recipe_path: str, point: Point, runs: list[int],
     records = _run_chunk(recipe_raw, recipe_path, point, runs, trials, eval_time)
     out = {"records": records, "file": None, "sha256": None, "seconds": time.perf_counter() - started}
     if folder is not None:
-        from .folders import write_atomic
+        from .writer import write_into
 
         relative, data = _job_file(records)
         try:
-            write_atomic(Path(folder) / relative, data)
+            write_into(Path(folder), relative, data)
         except CosimError as exc:
             return {**out, "error": str(exc)}
         out |= {"file": relative, "sha256": _sha(data)}
@@ -744,7 +744,8 @@ def _on_cluster(plan, args, trials, eval_time, scheduler, shipping):
         from distributed import as_completed
     except ImportError:
         raise CosimError("--scheduler needs dask.distributed: pip install 'cosim[dask]'") from None
-    from .folders import cosim_identity, sha256_file
+    from . import reader
+    from .folders import cosim_identity, sha256_bytes
 
     client = _connect(scheduler)
     try:
@@ -756,9 +757,10 @@ def _on_cluster(plan, args, trials, eval_time, scheduler, shipping):
         for index, named in (shipping or {}).items():
             files[index] = []
             for key, path in named.items():
-                sha = sha256_file(path)
+                data = reader.read(path, "file shipped to the cluster", limit=2**31)
+                sha = sha256_bytes(data)
                 if sha not in blobs:
-                    blobs[sha] = client.scatter(path.read_bytes(), hash=False)
+                    blobs[sha] = client.scatter(data, hash=False)
                 files[index].append((key, sha, path.name))
         identity = cosim_identity()
 
@@ -1052,9 +1054,8 @@ def _write_outputs(folder, stats: list[dict], points: list[Point], recipe, outpu
     folder.write("stats.parquet", sink.getvalue().to_pybytes(), save=False)
 
     title = f"{recipe.run.name}: {good[0]['runs']} runs per point"
-    folder.record("sweep.rrd", None, save=False)
     try:
-        png = outputs.finish(folder.path / "sweep.rrd", recipe.run.name, points, good, title)
+        png = outputs.finish(None, recipe.run.name, points, good, title, fd=folder.open_for_child("sweep.rrd"))
     except RuntimeError as exc:
         import warnings
 
