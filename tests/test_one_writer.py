@@ -29,6 +29,10 @@ IN_MEMORY = "encodes into memory (a BytesIO or pyarrow buffer); the bytes go to 
 #: (module, function) -> why it may write without the writer.  cosim.writer and cosim.folders.Folder
 #: are the writer and are not listed.
 ALLOWED = {
+    ("cosim/scratch.py", "make"): "a temporary folder of cosim's own (an FMU's or .ssp's extraction, an isolated "
+                                  "child's, sweep workers'), never in a run or sweep folder",
+    ("cosim/scratch.py", "remove"): "removes such a temporary folder",
+    ("cosim/scratch.py", "remove_all"): "removes them all at exit and on the watchdog's hard exit",
     ("cosim/folders.py", "_check_writable_place"): "makes the run or sweep folder itself (and its parents) before "
                                                    "the writer opens it O_NOFOLLOW",
     ("cosim/sweep.py", "_materialise"): "a shipped file in cosim's cache on a cluster worker (write_atomic)",
@@ -39,11 +43,6 @@ ALLOWED = {
     ("cosim/fmu/build.py", "build_fmu"): "publishes a built FMU into cosim's cache",
     ("cosim/fmu/native.py", "_compile"): "the native stepping library in cosim's cache",
     ("cosim/fmu/archive.py", "safe_extract"): "extracts an FMU archive into a temporary folder of its own",
-    ("cosim/fmu/isolation.py", "IsolatedPlant.__init__"): "the isolated FMU's temporary working folder",
-    ("cosim/fmu/isolation.py", "IsolatedPlant._kill"): "removes that temporary working folder",
-    ("cosim/fmu/loading.py", "instantiate"): "an FMU's temporary extraction folder",
-    ("cosim/fmu/plant.py", "FmuPlant.close"): "removes the FMU's temporary extraction folder",
-    ("cosim/fmu/ssp.py", "_Extracted.new"): "an .ssp's temporary extraction folder",
     ("cosim/fmu/log.py", "LogRing.__init__"): "the FMU log's memory-mapped ring in the temporary working folder",
     ("cosim/bench.py", "c_driver"): "the benchmark's temporary folder",
     ("cosim/bench.py", "bench_startup"): "the benchmark's temporary folder",

@@ -104,7 +104,7 @@ def test_structure_command_prints_the_graph_and_circles():
     done = subprocess.run([sys.executable, "-m", "cosim.structure"], capture_output=True, text=True, timeout=120)
     lines = done.stdout.splitlines()
     assert "plant: fmu.opening, fmu.plant, fmu.trial" in lines
-    assert "fmu.opening: errors, fmu.build, fmu.isolation, fmu.plant" in lines
+    assert "fmu.opening: errors, fmu.build, fmu.isolation, fmu.loading, fmu.plant, paths, reader" in lines
     heading = next(line for line in lines if line.endswith(("import circles", "import circles:", "import circle:")))
     assert sorted(line.strip() for line in lines[lines.index(heading) + 1:]) == sorted(ALLOWED)
     assert heading.split()[0] == str(len(ALLOWED))
