@@ -50,9 +50,10 @@ def main() -> None:
     _guardian(lifeline)
     os.close(lifeline)
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # Ctrl-C is the parent's business; it kills the group
-    from multiprocessing.connection import Connection
+    import socket
 
-    conn = Connection(fd)
+    conn = socket.socket(fileno=fd)
+    conn.setblocking(True)
     try:
         _serve(conn)
     except BaseException:   # noqa: BLE001 - told by the exit code, never by a traceback
@@ -60,61 +61,92 @@ def main() -> None:
     os._exit(0)
 
 
-def _send(conn, reply) -> None:
+def _send(conn, kind: int, value) -> None:
+    from . import wire
+
     try:
-        conn.send(reply)
+        wire.send(conn, kind, value)
     except OSError:      # EBADF, EPIPE: an FMU closed our descriptors, or the parent went away
         os._exit(EXIT_LOST)
 
 
+def _receive(conn):
+    from . import wire
+
+    try:
+        kind, value = wire.receive(conn)
+    except (EOFError, OSError):
+        return None, None
+    return wire.REQUESTS[kind], value
+
+
 def _serve(conn) -> None:
     """Open the plant, then answer requests until told to stop or the connection closes."""
-    from ..errors import CosimError
-    from .log import LogRing
-    from .plant import FmuPlant
+    import numpy as np
 
-    _send(conn, ("ready",))
-    try:
-        _, kwargs, ring_path = conn.recv()
-    except (EOFError, OSError):
+    from ..errors import CosimError
+    from . import wire
+    from .log import LogRing
+
+    _send(conn, wire.READY, None)
+    request, opening = _receive(conn)
+    if request != "open":
         return
+    kwargs, ring_path = opening["plant"], opening["ring"]
     try:
+        from .plant import FmuPlant
+
         plant = FmuPlant(**kwargs)
     except Exception as exc:  # noqa: BLE001 - every failure goes back as one line
-        _send(conn, ("error", str(exc) if isinstance(exc, CosimError) else f"{type(exc).__name__}: {exc}",
-                     type(exc).__name__))
+        _send(conn, wire.ERROR, {"text": str(exc) if isinstance(exc, CosimError) else f"{type(exc).__name__}: {exc}",
+                                 "kind": type(exc).__name__, "log": []})
         return
     plant.log.ring = LogRing(ring_path)      # survives a crash or a hang: the parent reads it
-    attributes = ("path", "label", "fmi_version", "variables", "input_names", "measured_names",
-                  "controlled_names", "recorded_names", "parameters", "step", "start_time", "units",
-                  "step_warnings")
-    _send(conn, ("ok", {name: getattr(plant, name) for name in attributes}))
+    _send(conn, wire.OK, {"variables": {name: [v.vr, v.type, v.causality, v.unit, [list(d) for d in v.dims],
+                                               v.start] for name, v in plant.variables.items()},
+                          **{name: getattr(plant, name) for name in OPEN_ATTRIBUTES}})
     session: list = []   # the sample-by-sample stepping of cosim.fmu.system, made on first use
     try:
         while True:
-            try:
-                request, *args = conn.recv()
-            except (EOFError, OSError):
+            request, args = _receive(conn)
+            if request is None:
                 return
             try:
                 if request == "run":
-                    result = plant.run_trial(*args)
+                    trial = plant.run_trial(args["u"], args["t0"])
+                    names = plant.recorded_names
+                    result = np.column_stack([trial.outputs[name] for name in names]) if names else \
+                        np.empty((trial.n_samples, 0))
                 elif request == "system":   # a system's master steps this component sample by sample
                     from .component import serve
 
-                    result = serve(plant, session, *args)
+                    result = serve(plant, session, args)
                 elif request == "parameters":
-                    plant.set_parameters(*args)
+                    plant.set_parameters(args)
                     result = dict(plant.parameters)
                 elif request == "close":
-                    _send(conn, ("ok", None, []))
+                    _send(conn, wire.OK, {"result": None, "log": []})
                     return
                 else:
                     raise ValueError(f"unknown request {request!r}")
-                _send(conn, ("ok", result, plant.log.lines()))
+                _send(conn, wire.OK, {"result": result, "log": _log(plant)})
             except CosimError as exc:
-                _send(conn, ("error", str(exc), plant.log.lines(), type(exc).__name__))
+                _send(conn, wire.ERROR, {"text": str(exc), "kind": type(exc).__name__,
+                                         "log": _log(plant)})
             except Exception as exc:  # noqa: BLE001
-                _send(conn, ("error", f"{type(exc).__name__}: {exc}", plant.log.lines(), "PlantError"))
+                _send(conn, wire.ERROR, {"text": f"{type(exc).__name__}: {exc}", "kind": "PlantError",
+                                         "log": _log(plant)})
     finally:
         plant.close()
+
+
+def _log(plant) -> list:
+    """The plant's log lines as the parent takes them: each text capped (the reply's size is bounded)."""
+    from .wire import LINE_CAP
+
+    return [[int(status), str(category)[:100], str(message)[:LINE_CAP]] for status, category, message in plant.log.lines()]
+
+
+#: what the parent takes of the opened plant besides its variables (each checked there)
+OPEN_ATTRIBUTES = ("fmi_version", "input_names", "measured_names", "controlled_names", "recorded_names",
+                   "parameters", "step", "start_time", "units", "step_warnings")

@@ -77,7 +77,7 @@ class RemoteComponent:
         self._queue.append(("begin", t0))
 
     def set(self, idx, values):
-        self._queue.append(("set", idx, [float(v) for v in values]))
+        self._queue.append(("set", list(idx), [float(v) for v in values]))
 
     def exit_init(self):
         self._queue.append(("exit_init",))
@@ -86,15 +86,21 @@ class RemoteComponent:
         self._queue.append(("step", t, h))
 
     def get(self, idx):
-        self._queue.append(("get", idx))
-        return np.asarray(self.flush()[-1], dtype=float)
+        self._queue.append(("get", list(idx)))
+        return self.flush()[-1]
 
     def flush(self):
         if not self._queue:
             return []
         ops, self._queue = self._queue, []
         plant = self.plant
-        return plant._request(("system", ops), plant.next_limit(), "a system step")
+        reply = plant._request("system", ops, plant.next_limit(), "a system step",
+                               bound=64 * (1 + sum(len(op[1]) for op in ops if op[0] == "get")))
+        return check_gets(ops, reply, plant.label)
+
+
+#: the calls a system's master may ask of a component in its child
+_OPS = ("begin", "set", "exit_init", "step", "get")
 
 
 def serve(plant, session_box: list, ops: list) -> list:
@@ -105,9 +111,30 @@ def serve(plant, session_box: list, ops: list) -> list:
     s = session_box[0]
     out = []
     for op, *args in ops:
+        if op not in _OPS:
+            raise ValueError(f"unknown component call {op!r}")
         if op == "get":
-            out.append(s.get(tuple(args[0])).tolist())
+            out.append(s.get(tuple(args[0])))
+        elif op == "set":
+            s.set(tuple(args[0]), args[1])
         else:
-            getattr(s, op)(*[tuple(a) if isinstance(a, list) and op == "set" and i == 0 else a
-                             for i, a in enumerate(args)])
+            getattr(s, op)(*args)
+    return out
+
+
+def check_gets(ops: list, reply, label: str) -> list:
+    """The ``get`` results of ``ops`` from the child's ``reply``, checked (the parent's side): one float64
+    array per ``get``, of as many values as it asked for; anything else is a ProtocolError."""
+    from .wire import ProtocolError
+
+    wanted = [len(op[1]) for op in ops if op[0] == "get"]
+    if not isinstance(reply, list) or len(reply) != len(wanted):
+        raise ProtocolError(f"{len(reply) if isinstance(reply, list) else type(reply).__name__} results for "
+                            f"{len(wanted)} reads of outputs")
+    out = []
+    for n, got in zip(wanted, reply):
+        if not (isinstance(got, np.ndarray) and got.shape == (n,)):
+            raise ProtocolError(f"a read of {n} outputs answered with "
+                                f"{got.shape if isinstance(got, np.ndarray) else type(got).__name__}")
+        out.append(got)
     return out

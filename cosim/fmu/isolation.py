@@ -38,7 +38,9 @@ What the parent guarantees, whatever the FMU does:
 
 from __future__ import annotations
 
+import math
 import os
+import select
 import shutil
 import signal
 import socket
@@ -49,14 +51,16 @@ import threading
 import time
 import warnings
 from collections import deque
-from multiprocessing.connection import Connection
 from pathlib import Path
 
 import numpy as np
 
 from . import child as _child
+from . import wire
 from ..errors import FmuFailure, PlantError
-from .log import read_ring
+from .log import HEAD, TAIL, read_ring
+from .stepping import TrialStepping
+from .variables import Var
 from ..watchdog import kill_group
 
 #: the child's Python start, before any FMU code runs (importing numpy, scipy and fmpy; seconds on a
@@ -74,6 +78,75 @@ CLOSE_GRACE = 2.0
 OUTPUT_LINES = 50
 
 _BOOT = "from cosim.fmu.child import main; main()"
+#: the bytes the opened plant's description (or a parameter table) may take in its reply
+OPEN_BOUND = 64 << 20
+#: variables an FMU may declare, for the checks of its opened description
+MAX_VARIABLES = 1_000_000
+
+
+def _checked_log(value) -> list:
+    """A reply's log lines, checked: at most the head, a marker and the tail of :mod:`cosim.fmu.log`, each
+    ``(status, category, message)`` with its texts cleaned."""
+    if not isinstance(value, list) or len(value) > HEAD + TAIL + 1:
+        raise wire.ProtocolError(f"a log that is not a list of at most {HEAD + TAIL + 1} lines")
+    lines = []
+    for line in value:
+        if not (isinstance(line, list) and len(line) == 3 and type(line[0]) is int and isinstance(line[1], str)
+                and isinstance(line[2], str)):
+            raise wire.ProtocolError("a log line that is not (status, category, message)")
+        lines.append((line[0], wire.clean_text(line[1], 100), wire.clean_text(line[2])))
+    return lines
+
+
+class _Check:
+    """Type and size checks of a value from the child; each failure a ProtocolError naming the field."""
+
+    def __init__(self, value, what: str):
+        if not isinstance(value, dict):
+            raise wire.ProtocolError(f"{what} as a {type(value).__name__}, not a table")
+
+    @staticmethod
+    def text(value, field: str, cap: int = 4096) -> str:
+        if not isinstance(value, str) or len(value) > cap:
+            raise wire.ProtocolError(f"{field}: expected a text of at most {cap} characters")
+        return value
+
+    def strings(self, value, field: str, count: int) -> list:
+        if not isinstance(value, list) or len(value) > count:
+            raise wire.ProtocolError(f"{field}: expected a list of at most {count} texts")
+        return [self.text(v, field) for v in value]
+
+    def mapping(self, value, field: str, count: int) -> dict:
+        if not isinstance(value, dict) or len(value) > count:
+            raise wire.ProtocolError(f"{field}: expected a table of at most {count} entries")
+        for key in value:
+            self.text(key, f"a name in {field}")
+        return value
+
+    @staticmethod
+    def integer(value, field: str, low: int, high: int) -> int:
+        if type(value) is not int or not low <= value <= high:
+            raise wire.ProtocolError(f"{field}: expected an integer in [{low}, {high}]")
+        return value
+
+    @staticmethod
+    def number(value, field: str, positive: bool = False) -> float:
+        if type(value) not in (int, float) or not math.isfinite(value) or (positive and not value > 0):
+            raise wire.ProtocolError(f"{field}: expected a finite number{' > 0' if positive else ''}, "
+                                     f"got {wire.clean_text(repr(value), 40)}")
+        return float(value)
+
+    def parameter_value(self, value, name: str, depth: int = 0) -> None:
+        if isinstance(value, (bool, int, float)) or (isinstance(value, np.ndarray) and depth < 4):
+            return
+        if isinstance(value, str):
+            self.text(value, "a parameter's value", wire.MAX_TEXT)
+            return
+        if isinstance(value, list) and depth < 4:
+            for v in value:
+                self.parameter_value(v, name, depth + 1)
+            return
+        raise wire.ProtocolError(f"parameter {wire.clean_text(name, 80)!r} has a value that no parameter can have")
 
 
 def trial_limit(timeout: float | None, first_trial: float | None) -> float:
@@ -155,27 +228,111 @@ class IsolatedPlant:
         finally:
             theirs.close()
             os.close(life_read)
-        self._conn = Connection(ours.detach())
+        ours.setblocking(False)
+        self._sock = ours
+        self._frames = wire.FrameReader()
+        self._poller = select.poll()
+        self._poller.register(ours.fileno(), select.POLLIN)
         self.output = _Output(self._process.stdout)
+        self.path = Path(str(kwargs["fmu"]))
+        self.label = self._label
+        self._asked = kwargs
         try:
-            self._conn.send(("open", kwargs, self._ring_path))
-            self._wait(STARTUP_LIMIT, "starting Python for it", "the child's start-up limit")
+            opening = {"plant": {**kwargs, "fmu": str(kwargs["fmu"])}, "ring": self._ring_path}
+            self._wait(STARTUP_LIMIT, "starting Python for it", "the child's start-up limit", kinds=(wire.READY,))
+            self._send(wire.OPEN, opening, STARTUP_LIMIT, "starting Python for it")
             limit = trial_limit(self.timeout, None)
-            reply = self._wait(limit, "opening it (extracting, loading and instantiating the FMU)",
-                               self._limit_source(limit))
+            kind, reply = self._wait(limit, "opening it (extracting, loading and instantiating the FMU)",
+                                     self._limit_source(limit), bound=OPEN_BOUND)
+            error = self._error(reply) if kind == wire.ERROR else None
+            if error is None:
+                self._take_opened(reply)
+        except wire.ProtocolError as exc:
+            raise self._garbled("opening it", exc) from None
         except BaseException:
             self._kill()
             raise
-        if reply[0] == "error":
+        if error is not None:
             self._kill()
-            raise (FmuFailure if reply[2] == "FmuFailure" else PlantError)(reply[1])
-        for name, value in reply[1].items():
-            setattr(self, name, value)
-        for text in getattr(self, "step_warnings", ()):   # warned in the child, whose stderr no one reads
+            raise error
+        for text in self.step_warnings:   # warned in the child, whose stderr no one reads
             warnings.warn(text, stacklevel=3)
         self.native = True
+        self._column_cache, self._times = None, {}
+
+    def _take_opened(self, reply) -> None:
+        """Take the opened plant's description from the child's reply, every field checked (ProtocolError)."""
+        need = _Check(reply, "the opened plant")
+        variables = {}
+        for name, fields in need.mapping(reply.get("variables"), "variables", MAX_VARIABLES).items():
+            if not (isinstance(fields, list) and len(fields) == 6):
+                raise wire.ProtocolError(f"variable {wire.clean_text(name, 80)!r} is not described by 6 fields")
+            vr, vtype, causality, unit, dims, start = fields
+            need.integer(vr, "a variable's value reference", 0, 2**32 - 1)
+            need.text(vtype, "a variable's type")
+            need.text(causality, "a variable's causality")
+            if unit is not None:
+                need.text(unit, "a variable's unit")
+            if start is not None:
+                need.text(start, "a variable's start value", wire.MAX_TEXT)
+            if not isinstance(dims, list) or len(dims) > 32 or not all(
+                    isinstance(d, list) and len(d) == 2 and all(x is None or (type(x) is int and 0 <= x < 2**32)
+                                                                for x in d) for d in dims):
+                raise wire.ProtocolError(f"variable {wire.clean_text(name, 80)!r} has malformed dimensions")
+            variables[name] = Var(name, vr, vtype, causality, unit, tuple(tuple(d) for d in dims), start)
+        self.variables = variables
+        version = reply.get("fmi_version")
+        if type(version) is not int or version not in (2, 3):
+            raise wire.ProtocolError(f"FMI version {wire.clean_text(repr(version), 40)}")
+        self.fmi_version = version
+
+        def names(key, asked=None):
+            got = need.strings(reply.get(key), key, 4 * len(variables) + 16)
+            for name in got:
+                if name not in variables and name.split("[", 1)[0] not in variables:
+                    raise wire.ProtocolError(f"{key} names {wire.clean_text(name, 80)!r}, not a variable of the FMU")
+            if asked is not None and list(asked) != got:
+                raise wire.ProtocolError(f"{key} other than those asked for")
+            return got
+        self.input_names = names("input_names", self._asked.get("inputs"))
+        self.measured_names = names("measured_names", self._asked.get("measured"))
+        self.controlled_names = names("controlled_names", self._asked.get("controlled"))
+        self.recorded_names = names("recorded_names")
+        if not set(self.measured_names) | set(self.controlled_names) <= set(self.recorded_names):
+            raise wire.ProtocolError("recorded_names without some of the measured or controlled outputs")
+        self.step = need.number(reply.get("step"), "step", positive=True)
+        asked_step = self._asked.get("step")
+        if asked_step is not None and self.step != float(asked_step):
+            raise wire.ProtocolError(f"step {self.step!r} where {float(asked_step)!r} was asked for")
+        self.start_time = need.number(reply.get("start_time"), "start_time")
+        self.parameters = self._checked_parameters(reply.get("parameters"))
+        asked_units = dict(self._asked.get("units") or {})
+        units = need.mapping(reply.get("units"), "units", len(asked_units))
+        if set(units) != set(asked_units):
+            raise wire.ProtocolError("units of other variables than those the recipe names")
+        for name, entry in units.items():    # the recipe's unit, and whether the FMU declares it
+            if not (isinstance(entry, dict) and entry.get("unit") == asked_units[name]
+                    and type(entry.get("declared_by_fmu")) is bool and set(entry) <= {"unit", "declared_by_fmu", "note"}
+                    and isinstance(entry.get("note", ""), str) and len(entry.get("note", "")) < 200):
+                raise wire.ProtocolError(f"the unit of {wire.clean_text(name, 80)!r} other than the recipe's")
+        self.units = units
+        self.step_warnings = [wire.clean_text(t) for t in need.strings(reply.get("step_warnings"), "step_warnings", 16)]
+
+    def _checked_parameters(self, value) -> dict:
+        need = _Check(value, "the parameters")
+        got = need.mapping(value, "parameters", 4 * len(self.variables) + 16)
+        for name, v in got.items():
+            if name not in self.variables and name.split("[", 1)[0] not in self.variables:
+                raise wire.ProtocolError(f"a parameter {wire.clean_text(name, 80)!r} that is not a variable of the FMU")
+            need.parameter_value(v, name)
+        return got
 
     # -- what FmuPlant offers ----------------------------------------------------------------
+
+    # the input's check and the trial's assembly are FmuPlant's own, so both kinds give the same Trial
+    _as_input = TrialStepping._as_input
+    _trial = TrialStepping._trial
+    _columns = TrialStepping._columns
 
     @property
     def n_inputs(self) -> int:
@@ -192,7 +349,11 @@ class IsolatedPlant:
 
     def set_parameters(self, values) -> None:
         limit = trial_limit(self.timeout, None)
-        self.parameters = self._request(("parameters", dict(values)), limit, "setting parameters")
+        got = self._request("parameters", dict(values), limit, "setting parameters", bound=OPEN_BOUND)
+        try:
+            self.parameters = self._checked_parameters(got)
+        except wire.ProtocolError as exc:
+            raise self._garbled("setting parameters", exc) from None
 
     def next_limit(self) -> float:
         """The wall-clock limit of the next trial (see :func:`trial_limit`)."""
@@ -202,12 +363,19 @@ class IsolatedPlant:
         if feedback is not None:
             raise PlantError(f"{self.label}: a learner that acts inside the trial cannot drive an FMU isolated in a "
                              "child process, sample by sample: set [plant] isolate = \"never\" for this FMU")
+        u = self._as_input(u).copy()
+        t0 = self.start_time if t0 is None else float(t0)
         limit = self.next_limit()
         started = time.monotonic()
-        trial = self._request(("run", np.asarray(u, dtype=float), t0), limit, "the trial")
+        shape = (len(u), len(self.recorded_names))
+        out = self._request("run", {"u": u, "t0": t0}, limit, "the trial", bound=8 * math.prod(shape) + 64)
+        if not (isinstance(out, np.ndarray) and out.shape == shape):
+            got = out.shape if isinstance(out, np.ndarray) else type(out).__name__
+            raise self._garbled("the trial", wire.ProtocolError(f"outputs of shape {got} for the {shape} asked for"))
         if self.first_trial_seconds is None:
             self.first_trial_seconds = time.monotonic() - started
-        return trial
+        # the time grid and the inputs are the parent's own: only the outputs come from the child
+        return self._trial(u, t0, out)
 
     def close(self) -> None:
         if self._closed:
@@ -215,9 +383,9 @@ class IsolatedPlant:
         try:
             if self._process.poll() is None:
                 try:
-                    self._conn.send(("close",))
+                    self._send(wire.CLOSE, None, CLOSE_GRACE, "closing")
                     self._wait(CLOSE_GRACE, "closing", "the close limit", quiet=True)
-                except (PlantError, OSError):
+                except (PlantError, OSError, wire.ProtocolError):
                     pass
                 try:
                     self._process.wait(timeout=CLOSE_GRACE)
@@ -241,7 +409,7 @@ class IsolatedPlant:
             os.close(self._lifeline)
         except OSError:
             pass
-        self._conn.close()
+        self._sock.close()
         if not sys.is_finalizing():
             # at interpreter exit the drain thread may hold the pipe's lock: closing it then is a fatal error
             self.output.close()
@@ -269,53 +437,113 @@ class IsolatedPlant:
         return (f"{FACTOR:g}x the first trial's {self.first_trial_seconds:.3g} s, at least {FLOOR:g} s; "
                 "set [plant] timeout to change it")
 
-    def _request(self, message, limit: float, what: str):
+    def _request(self, request: str, value, limit: float, what: str, bound: int):
+        """Send one request and return the result of its reply (an error reply raised as such).  ``bound``:
+        the bytes the result may take (log lines and text come on top, :data:`wire.REPLY_SLACK`)."""
         if self._closed:
             raise FmuFailure(f"{self._label}: the FMU's process has ended; the plant cannot run anything more")
+        kind = {"run": wire.RUN, "system": wire.SYSTEM, "parameters": wire.PARAMETERS}[request]
         try:
-            self._conn.send(message)
+            self._send(kind, value, limit, what)
+            kind, reply = self._wait(limit, what, self._limit_source(limit), bound=bound + wire.REPLY_SLACK)
+            if not isinstance(reply, dict):
+                raise wire.ProtocolError(f"a reply that is a {type(reply).__name__}, not a table")
+            self.log = _checked_log(reply.get("log"))
+            if kind == wire.ERROR:
+                raise self._error(reply)
+            return reply.get("result")
+        except wire.ProtocolError as exc:
+            raise self._garbled(what, exc) from None
+
+    def _error(self, reply) -> PlantError:
+        """The error a child's error reply tells, its text cleaned (one line, capped, no control characters)."""
+        if not isinstance(reply, dict) or not isinstance(reply.get("text"), str):
+            raise wire.ProtocolError("an error reply without its text")
+        return (FmuFailure if reply.get("kind") == "FmuFailure" else PlantError)(wire.clean_text(reply["text"]))
+
+    def _garbled(self, what: str, exc: wire.ProtocolError) -> FmuFailure:
+        self._kill()
+        return FmuFailure(f"{self._label}: the FMU's process broke cosim's protocol during {what}: it sent "
+                          f"{wire.clean_text(exc, 300)}; it was killed, nothing it sent was used, and the trials "
+                          "already done are intact")
+
+    def _send(self, kind: int, value, limit: float, what: str) -> None:
+        """Write one request, within ``limit`` seconds (a child that stops reading cannot block cosim)."""
+        data = memoryview(wire.frame(kind, value))
+        deadline = time.monotonic() + limit
+        writer = select.poll()
+        writer.register(self._sock.fileno(), select.POLLOUT)
+        try:
+            while data:
+                try:
+                    data = data[self._sock.send(data[:1 << 22]):]
+                    continue
+                except BlockingIOError:
+                    pass
+                writer.poll(100)
+                if self._process.poll() is not None:
+                    raise self._died(f"before {what}")
+                if time.monotonic() >= deadline:
+                    raise self._hung(limit, what, self._limit_source(limit))
         except OSError:
             raise self._died(f"before {what}") from None
-        reply = self._wait(limit, what, self._limit_source(limit))
-        if len(reply) > 2 and isinstance(reply[2], list):
-            self.log = reply[2]
-        if reply[0] == "error":
-            raise (FmuFailure if reply[-1] == "FmuFailure" else PlantError)(reply[1])
-        return reply[1]
 
-    def _wait(self, limit: float, what: str, source: str, quiet: bool = False):
-        """The child's next reply, within ``limit`` seconds.
+    def _wait(self, limit: float, what: str, source: str, quiet: bool = False, kinds=(wire.OK, wire.ERROR),
+              bound: int = 1 << 16):
+        """The child's next message, ``(type, value)``, within ``limit`` seconds and ``bound`` bytes.
 
-        Polls in slices of 0.1 s: a reply is taken the moment it arrives, a dead child is noticed
+        Polls in slices of 0.1 s: a reply is taken the moment it is whole, a dead child is noticed
         within a slice (the FMU's forks may hold the socket open, so end of file cannot be relied
-        on), and Ctrl-C or SIGTERM interrupts the poll at once — the group is killed on the way out."""
+        on), and Ctrl-C or SIGTERM interrupts the poll at once — the group is killed on the way out.
+        A message that cannot be one (wrong magic, unexpected type, longer than ``bound``) raises
+        :class:`~cosim.fmu.wire.ProtocolError` as soon as its header shows it."""
         deadline = time.monotonic() + limit
         try:
             while True:
-                if self._conn.poll(max(0.0, min(0.1, deadline - time.monotonic()))):
-                    return self._conn.recv()
-                if self._process.poll() is not None:
-                    if self._conn.poll(0):
-                        return self._conn.recv()
+                got = self._frames.next(bound)
+                if got is not None:
+                    if got[0] not in kinds:
+                        raise wire.ProtocolError(f"a '{wire.REPLIES[got[0]]}' message where none was expected")
+                    return got
+                if self._poller.poll(max(0, min(100, int(1000 * (deadline - time.monotonic()))))):
+                    if not self._read_some():
+                        raise self._died(f"during {what}")
+                elif self._process.poll() is not None:
+                    while self._read_some() and self._frames.next(bound) is None and self._poller.poll(0):
+                        pass
+                    got = self._frames.next(bound)
+                    if got is not None and got[0] in kinds:
+                        return got
                     raise self._died(f"during {what}")
                 if time.monotonic() >= deadline:
                     raise self._hung(limit, what, source)
-        except (EOFError, OSError):
+        except OSError:
             raise self._died(f"during {what}") from None
-        except PlantError:
+        except (PlantError, wire.ProtocolError):
             raise
         except BaseException:   # KeyboardInterrupt, Terminated: no FMU outlives the run
             self._kill()
             raise
 
+    def _read_some(self) -> bool:
+        """Read what the socket holds into the frame buffer; False at end of file."""
+        try:
+            data = self._sock.recv(1 << 22)
+        except BlockingIOError:
+            return True
+        if not data:
+            return False
+        self._frames.feed(data)
+        return True
+
     def _last_line(self) -> str:
         count, lines = read_ring(self._ring_path)
         if lines:
-            text = lines[-1][1]
+            text = wire.clean_text(lines[-1][1])
             more = f" (line {count:,} of the trial)".replace(",", " ") if count > len(lines) else ""
             return f"; its last log line: {text}{more}"
         if self.output.lines:
-            return f"; its last output: {self.output.lines[-1]}"
+            return f"; its last output: {wire.clean_text(self.output.lines[-1])}"
         return ""
 
     def _hung(self, limit: float, what: str, source: str) -> FmuFailure:
