@@ -104,8 +104,28 @@ def _run(args) -> int:
     line = (f"{recipe.run.name}: {result.status}: {result.message}; controlled RMS {last['z_rms']:.4g} "
             f"(trial 0: {first['z_rms']:.4g}), learning RMS {last['e_rms']:.4g} (trial 0: {first['e_rms']:.4g}); "
             f"results in {result.output}")
+    sandbox = _sandbox_line(result.output)
+    if sandbox and not args.quiet:
+        print(sandbox)
     print(line if not result.exit_code else f"cosim: {line}", file=sys.stderr if result.exit_code else sys.stdout)
     return result.exit_code
+
+
+def _sandbox_line(output) -> str | None:
+    """``plant: sandbox: full (...)``: what an isolated FMU's sandbox got (summary.json's plant.sandbox);
+    None for an FMU in cosim's own process, where no sandbox applies."""
+    import json
+    from pathlib import Path
+
+    from .fmu.sandbox import describe
+
+    try:
+        report = json.loads((Path(output) / "summary.json").read_text())["plant"]["sandbox"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    parts = report.get("components", {"plant": report}) if isinstance(report, dict) else {}
+    lines = [f"{name}: {describe(r)}" for name, r in parts.items() if r.get("mode") in ("auto", "require", "off")]
+    return "; ".join(lines) or None
 
 
 def _stopped_line(terminated: bool, target, done: int) -> str:

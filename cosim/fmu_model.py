@@ -265,13 +265,16 @@ def open_fmu_model(spec: FmuSpec, recipe, plant, reference: np.ndarray) -> FmuMo
     if recipe.model is not None and len(recipe.model.channels) != 1:
         raise RecipeError(f"{where}: an FMU model covers every channel at once: expected one [model] table but "
                           f"found channels = [...] of {len(recipe.model.channels)}")
+    from .fmu.sandbox import policy_of
+
     fmu = spec.fmu
     if fmu.endswith(".fmu") and not Path(fmu).is_absolute():
         fmu = str(recipe.base / fmu)
     learned = plant.measured_names if recipe.plant.learn_from == "measured" else plant.controlled_names
     try:   # first with its own defaults, to say in one line what it lacks
         model = open_plant(fmu, fmi_version=spec.fmi_version, parameters=spec.parameters, step=plant.step,
-                           isolate=recipe.plant.isolate, accept_step=recipe.plant.accept_step)
+                           isolate=recipe.plant.isolate, accept_step=recipe.plant.accept_step,
+                           sandbox=policy_of(recipe))
     except CosimError as exc:
         raise type(exc)(f"{where} fmu = '{spec.fmu}': {exc}") from None
     try:
@@ -297,7 +300,8 @@ def open_fmu_model(spec: FmuSpec, recipe, plant, reference: np.ndarray) -> FmuMo
     try:
         model = open_plant(fmu, fmi_version=spec.fmi_version, inputs=plant.input_names, measured=learned,
                            controlled=learned, parameters=spec.parameters, step=plant.step,
-                           isolate=recipe.plant.isolate, accept_step=recipe.plant.accept_step)
+                           isolate=recipe.plant.isolate, accept_step=recipe.plant.accept_step,
+                           sandbox=policy_of(recipe))
     except CosimError as exc:
         raise type(exc)(f"{where} fmu = '{spec.fmu}': {exc}") from None
     offset = reference if recipe.plant.ilc_enters == "reference" else np.zeros_like(reference)

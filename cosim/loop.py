@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from . import budget, results
+from .fmu.sandbox import policy_of, sandbox_of
 from .errors import EXIT_DIVERGED, EXIT_USER, CosimError, PlantError, RecipeError, ResultsError
 from .learners import Problem, learner_class
 from .plant import FmuPlant, open_plant
@@ -206,7 +207,8 @@ def _open_recipe_plant(recipe: Recipe) -> FmuPlant:
     try:
         return open_plant(fmu, fmi_version=spec.fmi_version, inputs=spec.ilc_input, measured=spec.measured,
                           controlled=spec.controlled, parameters=spec.parameters, step=spec.step, units=spec.units,
-                          isolate=spec.isolate, timeout=spec.timeout, accept_step=spec.accept_step)
+                          isolate=spec.isolate, timeout=spec.timeout, accept_step=spec.accept_step,
+                          sandbox=policy_of(recipe))
     except CosimError as exc:
         raise type(exc)(f"{recipe.path}: [plant] {exc}") from None
 
@@ -599,7 +601,7 @@ class _FileSink:
                       "step": plant.step, "inputs": plant.input_names, "measured": plant.measured_names,
                       "controlled": plant.controlled_names, "parameters": plant.parameters,
                       "ilc_enters": recipe.plant.ilc_enters, "learn_from": recipe.plant.learn_from,
-                      "units": getattr(plant, "units", {})},
+                      "units": getattr(plant, "units", {}), "sandbox": sandbox_of(plant)},
             "learner": {"kind": recipe.learner.kind, "params": _params_dict(recipe.learner.params)},
             "samples": len(t), "trials_planned": n_trials,
             "provenance": {"fingerprint": folder.manifest["fingerprint"], "manifest": "cosim-manifest.json"},

@@ -79,6 +79,15 @@ class PlantSection:
         unit="s", doc="wall-clock limit of opening an isolated FMU and of each of its trials; past it the FMU's "
                       "process is killed and the run fails (exit 4). Default: 60 s for opening and the first trial, "
                       "then max(10 s, 20 x the first trial's time)", gt=0.0))
+    sandbox: typing.Literal["auto", "require", "off"] = field(default="auto", metadata=meta(
+        doc="how an isolated FMU's process is sandboxed (cosim.fmu.sandbox): 'auto' every layer the machine offers, "
+            "the level stated; 'require' refuses to load the FMU below full (exit 2); 'off' isolation only"))
+    env: tuple[str, ...] = field(default=(), metadata=meta(
+        doc="environment variables an isolated FMU may see (its environment is otherwise minimal): NAME passes "
+            "cosim's value, NAME=value sets one"))
+    allow_paths: tuple[str, ...] = field(default=(), metadata=meta(
+        doc="files or folders (relative to the recipe) an isolated FMU may read besides its own archive, for an "
+            "FMU that truly needs data outside it; everything else of the machine's files stays out of its view"))
 
 
 @dataclass(frozen=True)

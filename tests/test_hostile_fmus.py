@@ -44,6 +44,8 @@ trials = {trials}
 fmu = "{fmu}"
 ilc_enters = "input"
 isolate = "{isolate}"
+env = ["COSIM_HOSTILE_TAG"]
+sandbox = "{sandbox}"
 {timeout}parameters = {{ {parameters} }}
 [reference]
 samples = {samples}
@@ -89,14 +91,14 @@ class Run:
     """``python -m cosim run RECIPE`` started in the background, with its own tag and TMPDIR."""
 
     def __init__(self, tmp_path: Path, fmu: Path | str, parameters: str, *, trials: int = 6, samples: int = 50,
-                 isolate: str = "always", timeout: float | None = TIMEOUT):
+                 isolate: str = "always", timeout: float | None = TIMEOUT, sandbox: str = "auto"):
         self.tag = uuid.uuid4().hex
         self.run_dir = tmp_path / "run"
         self.tmpdir = tmp_path / "TMPDIR"
         self.tmpdir.mkdir(exist_ok=True)
         recipe = tmp_path / "recipe.toml"
         recipe.write_text(RECIPE.format(trials=trials, fmu=fmu, isolate=isolate, parameters=parameters,
-                                        samples=samples,
+                                        samples=samples, sandbox=sandbox,
                                         timeout="" if timeout is None else f"timeout = {timeout}\n"))
         env = {**os.environ, TAG: self.tag, "TMPDIR": str(self.tmpdir)}
         self.started = time.time()
@@ -149,7 +151,9 @@ def test_a_hung_isolated_fmu_is_killed_at_its_timeout_and_the_run_fails_with_exi
 
 
 def test_the_fmus_forked_grandchild_dies_with_the_crashed_child(tmp_path, corpus):
-    run = Run(tmp_path, corpus["fork_abort"], "fault_trial = 2, fault_step = 10")
+    """Unsandboxed (a sandboxed FMU cannot fork at all: tests/test_sandbox.py), the process group's kill
+    takes the FMU's own child along."""
+    run = Run(tmp_path, corpus["fork_abort"], "fault_trial = 2, fault_step = 10", sandbox="off")
     line = assert_refused(run.finish(), 4, r"^cosim: error: trial 2: fork_abort\.fmu: the FMU's process killed by "
                                            r"SIGABRT during the trial")
     grandchild = int(re.search(r"forked process (\d+) sleeps forever", line).group(1))

@@ -1,9 +1,12 @@
 """The child process of an isolated plant (:mod:`cosim.fmu.isolation`): ``python -c`` runs :func:`main`.
 
-Arguments: the connection's file descriptor, the lifeline's read end, the parent's pid, and "1"
-to arm PR_SET_PDEATHSIG (the parent started us from its main thread) or "0".  Only the
-standard library is imported before the guardian is forked, so the fork happens in a process
-without threads.  Nothing here prints: every failure goes back over the connection or is told by
+Arguments: the connection's file descriptor, the lifeline's read end, the parent's pid, "1"
+to arm PR_SET_PDEATHSIG (the parent started us from its main thread) or "0", and the sandbox's plan
+(JSON, :func:`cosim.fmu.sandbox.child_plan`).  Only the standard library is imported before the
+guardian and the sandbox's processes are forked, so the forks happen in a process without threads.
+The sandbox is entered in two steps (:mod:`cosim.fmu.sandbox`): its namespaces and filesystem view
+right after the guardian, its lock-down (Landlock, seccomp, rlimits) when the FMU's archive is
+extracted and checked, just before its library is loaded — no FMU code runs before either.  Nothing here prints: every failure goes back over the connection or is told by
 the exit code (the parent captures the child's stdout and stderr and never shows a traceback).
 """
 
@@ -44,19 +47,31 @@ def _guardian(lifeline: int) -> None:
 
 def main() -> None:
     fd, lifeline, parent, pdeathsig = (int(x) for x in sys.argv[1:5])
+    import json
+
+    plan = json.loads(sys.argv[5])
     from ..watchdog import die_with_parent
 
     die_with_parent(parent, arm=bool(pdeathsig))
     _guardian(lifeline)
     os.close(lifeline)
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # Ctrl-C is the parent's business; it kills the group
+    if plan["mode"] != "off":
+        from . import sandbox
+
+        sandbox.enter_namespaces(plan, keep_fds=(fd,))      # returns in the sandbox's server process
     import socket
 
     conn = socket.socket(fileno=fd)
     conn.setblocking(True)
     try:
-        _serve(conn)
+        _serve(conn, plan)
     except BaseException:   # noqa: BLE001 - told by the exit code, never by a traceback
+        if os.environ.get("COSIM_CHILD_TRACEBACK"):     # for cosim's developers: into the captured output
+            import traceback
+
+            traceback.print_exc()
+            sys.stderr.flush()
         os._exit(EXIT_CRASHED)
     os._exit(0)
 
@@ -80,28 +95,56 @@ def _receive(conn):
     return wire.REQUESTS[kind], value
 
 
-def _serve(conn) -> None:
+def _lock_down_before_loading(conn, plan: dict, ring_path: str) -> None:
+    """Have the sandbox locked down between the FMU's extraction and the loading of its library: the last
+    step of opening that is cosim's own code (cosim.fmu.loading's check of the binary) is followed by
+    the lock-down and the report of what the sandbox got, sent before any FMU code runs — so an FMU
+    cannot forge it.  Under ``sandbox = "require"`` below full, the FMU is not loaded at all."""
+    from ..errors import PlantError
+    from . import loading, native, sandbox, wire
+
+    checked = loading.check_binary
+
+    def check_then_lock(md, unzipdir, fmi_version, label):
+        checked(md, unzipdir, fmi_version, label)
+        if plan["mode"] == "off":
+            report = {layer: "missing: [plant] sandbox = \"off\"" for layer in sandbox.LAYERS}
+        else:
+            native.library()          # loaded (never built: the parent did) while exec is allowed
+            sandbox.lock_down(plan, unzipdir, ring_path)
+            report = sandbox.REPORT.as_dict()
+        _send(conn, wire.SANDBOX, report)
+        got, missing = sandbox.level(report)
+        if plan["mode"] == "require" and got != "full":
+            raise PlantError(f"{label}: [plant] sandbox = \"require\", but the sandbox this machine gives is {got} "
+                             f"(missing: {'; '.join(missing)}); the FMU was not loaded")
+
+    loading.check_binary = check_then_lock
+
+
+def _serve(conn, plan: dict) -> None:
     """Open the plant, then answer requests until told to stop or the connection closes."""
     import numpy as np
 
     from ..errors import CosimError
     from . import wire
     from .log import LogRing
+    from .plant import FmuPlant     # numpy, fmpy: the start-up's limit, not the opening's
 
     _send(conn, wire.READY, None)
     request, opening = _receive(conn)
     if request != "open":
         return
     kwargs, ring_path = opening["plant"], opening["ring"]
+    ring = LogRing(ring_path)      # made before the lock-down, which lets the FMU's process only write it
+    _lock_down_before_loading(conn, plan, ring_path)
     try:
-        from .plant import FmuPlant
-
         plant = FmuPlant(**kwargs)
     except Exception as exc:  # noqa: BLE001 - every failure goes back as one line
         _send(conn, wire.ERROR, {"text": str(exc) if isinstance(exc, CosimError) else f"{type(exc).__name__}: {exc}",
                                  "kind": type(exc).__name__, "log": []})
         return
-    plant.log.ring = LogRing(ring_path)      # survives a crash or a hang: the parent reads it
+    plant.log.ring = ring      # survives a crash or a hang: the parent reads it
     _send(conn, wire.OK, {"variables": {name: [v.vr, v.type, v.causality, v.unit, [list(d) for d in v.dims],
                                                v.start] for name, v in plant.variables.items()},
                           **{name: getattr(plant, name) for name in OPEN_ATTRIBUTES}})

@@ -38,6 +38,7 @@ What the parent guarantees, whatever the FMU does:
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import select
@@ -56,6 +57,7 @@ from pathlib import Path
 import numpy as np
 
 from . import child as _child
+from . import sandbox as _sandbox
 from . import wire
 from ..errors import FmuFailure, PlantError
 from .log import HEAD, TAIL, read_ring
@@ -82,6 +84,32 @@ _BOOT = "from cosim.fmu.child import main; main()"
 OPEN_BOUND = 64 << 20
 #: variables an FMU may declare, for the checks of its opened description
 MAX_VARIABLES = 1_000_000
+
+
+def _child_environment(workdir: str) -> dict:
+    """What the child needs of an environment, and nothing else of cosim's (no inherited secrets):
+    ``[plant] env`` adds to it (:meth:`cosim.fmu.sandbox.Policy.child_environment`)."""
+    from . import build as fmu_build
+
+    package_parent = str(Path(__file__).resolve().parent.parent)
+    env = {"PATH": os.environ.get("PATH", "/usr/local/bin:/usr/bin:/bin"), "LANG": "C.UTF-8",
+           "HOME": os.path.join(workdir, "tmp"), "TMPDIR": workdir, "PYTHONNOUSERSITE": "1",
+           "PYTHONDONTWRITEBYTECODE": "1", "COSIM_CACHE_DIR": str(fmu_build.cache_root()),
+           "PYTHONPATH": os.pathsep.join([package_parent, *filter(None, [os.environ.get("PYTHONPATH")])])}
+    for name in ("CC", "LD_LIBRARY_PATH", "VIRTUAL_ENV", "PYTHONHOME"):   # how this Python and compiler run
+        if name in os.environ:
+            env[name] = os.environ[name]
+    return env
+
+
+def _checked_sandbox(value, policy) -> dict:
+    """The child's report of its sandbox (sent before any FMU code ran), checked and levelled."""
+    if not isinstance(value, dict) or len(value) > 16 or not all(
+            isinstance(k, str) and isinstance(v, str) and len(k) < 40 and len(v) < 1000 for k, v in value.items()):
+        raise wire.ProtocolError("a sandbox report that is not a table of layers")
+    layers = {wire.clean_text(k, 40): wire.clean_text(v, 1000) for k, v in value.items()}
+    level, missing = _sandbox.level(layers)
+    return {"level": level, "mode": policy.mode, "layers": layers, "missing": missing}
 
 
 def _checked_log(value) -> list:
@@ -195,31 +223,40 @@ class IsolatedPlant:
     timeout : float, optional
         Wall-clock limit in seconds of opening the FMU and of each trial (``[plant] timeout``);
         default: derived, see :func:`trial_limit`.
+    sandbox : cosim.fmu.sandbox.Policy, optional
+        ``[plant] sandbox``, ``env`` and ``allow_paths`` (default: ``auto``, nothing more allowed).
+        What the sandbox got is :attr:`sandbox` (``{"level", "layers", "missing"}``).
     **kwargs
         Those of :class:`~cosim.plant.FmuPlant`.
     """
 
-    def __init__(self, *, timeout: float | None = None, **kwargs):
+    def __init__(self, *, timeout: float | None = None, sandbox: _sandbox.Policy | None = None, **kwargs):
         self._label = kwargs.get("label") or Path(str(kwargs.get("fmu"))).name
         self.timeout = None if timeout is None else float(timeout)
         self.first_trial_seconds: float | None = None
         self.log: list = []
         self._closed = False
+        self.sandbox = {"level": "none", "layers": {}, "missing": ["the FMU's library was never loaded"]}
         # The parent owns the child's temporary folder (its FMU extraction and log), so nothing is left
         # behind when the child dies without cleaning up.
         self._workdir = tempfile.mkdtemp(prefix="cosim-isolated-")
         self._ring_path = os.path.join(self._workdir, "fmu.log")
         ours, theirs = socket.socketpair()
         life_read, self._lifeline = os.pipe()
-        package_parent = str(Path(__file__).resolve().parent.parent)
-        env = {**os.environ, "TMPDIR": self._workdir,
-               "PYTHONPATH": os.pathsep.join([package_parent, *filter(None, [os.environ.get("PYTHONPATH")])])}
+        policy = sandbox or _sandbox.Policy()
+        self._policy = policy
+        env = policy.child_environment(_child_environment(self._workdir))
+        plan = _sandbox.child_plan(os.path.abspath(str(kwargs.get("fmu"))), self._workdir, policy)
+        if policy.mode != "off":
+            from . import native
+
+            native.library()      # built here if need be: the sandboxed child may load it, not build it
         try:
             self._process = subprocess.Popen(
                 [sys.executable, "-c", _BOOT, str(theirs.fileno()), str(life_read), str(os.getpid()),
-                 "1" if threading.current_thread() is threading.main_thread() else "0"],
+                 "1" if threading.current_thread() is threading.main_thread() else "0", json.dumps(plan)],
                 pass_fds=(theirs.fileno(), life_read), stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                stderr=subprocess.STDOUT, start_new_session=True, env=env, cwd=os.getcwd())
+                stderr=subprocess.STDOUT, start_new_session=True, env=env, cwd=self._workdir)
         except OSError as exc:
             os.close(self._lifeline)
             ours.close()
@@ -238,12 +275,16 @@ class IsolatedPlant:
         self.label = self._label
         self._asked = kwargs
         try:
-            opening = {"plant": {**kwargs, "fmu": str(kwargs["fmu"])}, "ring": self._ring_path}
+            opening = {"plant": {**kwargs, "fmu": os.path.abspath(str(kwargs["fmu"]))}, "ring": self._ring_path}
             self._wait(STARTUP_LIMIT, "starting Python for it", "the child's start-up limit", kinds=(wire.READY,))
             self._send(wire.OPEN, opening, STARTUP_LIMIT, "starting Python for it")
             limit = trial_limit(self.timeout, None)
-            kind, reply = self._wait(limit, "opening it (extracting, loading and instantiating the FMU)",
-                                     self._limit_source(limit), bound=OPEN_BOUND)
+            what = "opening it (extracting, loading and instantiating the FMU)"
+            kind, reply = self._wait(limit, what, self._limit_source(limit), bound=OPEN_BOUND,
+                                     kinds=(wire.SANDBOX, wire.ERROR))
+            if kind == wire.SANDBOX:      # sent before the FMU's library was loaded: none of its code ran yet
+                self.sandbox = _checked_sandbox(reply, policy)
+                kind, reply = self._wait(limit, what, self._limit_source(limit), bound=OPEN_BOUND)
             error = self._error(reply) if kind == wire.ERROR else None
             if error is None:
                 self._take_opened(reply)
@@ -257,6 +298,8 @@ class IsolatedPlant:
             raise error
         for text in self.step_warnings:   # warned in the child, whose stderr no one reads
             warnings.warn(text, stacklevel=3)
+        if self.sandbox["level"] != "full" and policy.mode == "auto":
+            warnings.warn(f"cosim: {self._label}: {_sandbox.describe(self.sandbox)}", stacklevel=3)
         self.native = True
         self._column_cache, self._times = None, {}
 

@@ -20,7 +20,7 @@ def open_plant(plant: str | Path, *, fmi_version: int | None = None, inputs: Seq
                measured: Sequence[str] | None = None, controlled: Sequence[str] | None = None,
                parameters: Mapping[str, object] | None = None, step: float | None = None,
                units: Mapping[str, str] | None = None, isolate: str = "auto",
-               timeout: float | None = None, accept_step: bool = False) -> FmuPlant:
+               timeout: float | None = None, accept_step: bool = False, sandbox=None) -> FmuPlant:
     """Open a bundled plant by name (building its FMU on first use) or any ``.fmu`` by path.
 
     A bundled plant's inputs, measured and controlled outputs default to the ``[io]`` table of its
@@ -29,6 +29,8 @@ def open_plant(plant: str | Path, *, fmi_version: int | None = None, inputs: Seq
     (cosim.fmu.isolation), ``"always"`` every FMU, ``"never"`` none.  ``timeout``: the wall-clock limit in
     seconds of opening and of each trial of an isolated FMU (default: derived from the first trial,
     see :func:`cosim.fmu.isolation.trial_limit`); an FMU in this process cannot be stopped, so it has none.
+    ``sandbox``: the :class:`cosim.fmu.sandbox.Policy` of an isolated FMU (``[plant] sandbox``, ``env``,
+    ``allow_paths``; default ``auto``).
     """
     from . import build as fmu_build
     from .. import reader
@@ -42,7 +44,7 @@ def open_plant(plant: str | Path, *, fmi_version: int | None = None, inputs: Seq
         if isolate in ("auto", "always"):
             return IsolatedPlant(fmu=text, inputs=inputs, measured=measured, controlled=controlled,
                                  parameters=parameters, step=step, units=units, timeout=timeout,
-                                 accept_step=accept_step)
+                                 accept_step=accept_step, sandbox=sandbox)
         return FmuPlant(fmu=text, inputs=inputs, measured=measured, controlled=controlled, parameters=parameters,
                         step=step, units=units, accept_step=accept_step)
     fmu_build.check_plant_name(text)
@@ -55,5 +57,5 @@ def open_plant(plant: str | Path, *, fmi_version: int | None = None, inputs: Seq
                   parameters=parameters, step=step, label=f"plant '{text}' (FMI {built.fmi_version}.0)", units=units,
                   accept_step=accept_step)
     if isolate == "always":
-        return IsolatedPlant(**kwargs, timeout=timeout)
+        return IsolatedPlant(**kwargs, timeout=timeout, sandbox=sandbox)
     return FmuPlant(**kwargs)

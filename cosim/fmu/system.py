@@ -80,7 +80,7 @@ class SystemPlant(TrialClock):
                  parameters: Mapping[str, object] | None = None, step: float | None = None,
                  units: Mapping[str, str] | None = None, isolate: str = "auto", timeout: float | None = None,
                  accept_step: bool = False, ilc_enters: str = "reference", label: str | None = None,
-                 path: str | Path | None = None):
+                 path: str | Path | None = None, sandbox=None):
         self.spec = spec
         self.label = label or f"system {spec.source}"
         self.master = spec.master
@@ -100,7 +100,7 @@ class SystemPlant(TrialClock):
             comp, var = self._split(key, "units")
             unit_by[comp][var] = value
         try:
-            self._open(spec, step, by_comp, unit_by, isolate, timeout, accept_step)
+            self._open(spec, step, by_comp, unit_by, isolate, timeout, accept_step, sandbox)
             self._wire(spec, inputs, measured, controlled)
         except BaseException:
             self.close()
@@ -124,7 +124,7 @@ class SystemPlant(TrialClock):
                              f"components are: {', '.join(known)}")
         return comp, var
 
-    def _open(self, spec: SystemSpec, step, by_comp, unit_by, isolate, timeout, accept_step) -> None:
+    def _open(self, spec: SystemSpec, step, by_comp, unit_by, isolate, timeout, accept_step, sandbox=None) -> None:
         from . import build as fmu_build
         from .archive import read_description
         from .opening import open_plant
@@ -154,7 +154,7 @@ class SystemPlant(TrialClock):
                                    measured=real_out or None, controlled=real_out or None,
                                    parameters={**c.parameters, **by_comp[c.name]}, step=own,
                                    units=unit_by[c.name] or None, isolate=mode, timeout=timeout,
-                                   accept_step=accept_step)
+                                   accept_step=accept_step, sandbox=sandbox)
             except PlantError as exc:
                 raise type(exc)(f"{self.label}: {label}: {exc}") from None
             plant._system_md = md
@@ -557,6 +557,8 @@ def open_recipe_system(recipe) -> SystemPlant:
     """The recipe's system as a plant (cosim.loop.open_recipe_plant's branch for [plant] system)."""
     from ..errors import CosimError
 
+    from .sandbox import policy_of
+
     spec_ = recipe.plant
     system = system_spec(recipe)
     path = None
@@ -569,7 +571,7 @@ def open_recipe_system(recipe) -> SystemPlant:
         plant = SystemPlant(system, inputs=spec_.ilc_input, measured=spec_.measured, controlled=spec_.controlled,
                             parameters=spec_.parameters, step=spec_.step, units=spec_.units, isolate=spec_.isolate,
                             timeout=spec_.timeout, accept_step=spec_.accept_step, ilc_enters=spec_.ilc_enters,
-                            label="system", path=path)
+                            label="system", path=path, sandbox=policy_of(recipe))
     except CosimError as exc:
         raise type(exc)(f"{recipe.path}: [plant] {exc}") from None
     plant.label = f"{recipe.path}: [plant] system"   # later messages (the reference's channels) name the recipe

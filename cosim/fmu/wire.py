@@ -43,8 +43,8 @@ HEADER = struct.Struct("<4sB3xQ")
 OPEN, RUN, SYSTEM, PARAMETERS, CLOSE = 1, 2, 3, 4, 5
 REQUESTS = {OPEN: "open", RUN: "run", SYSTEM: "system", PARAMETERS: "parameters", CLOSE: "close"}
 #: child -> parent
-READY, OK, ERROR = 16, 17, 18
-REPLIES = {READY: "ready", OK: "ok", ERROR: "error"}
+READY, OK, ERROR, SANDBOX = 16, 17, 18, 19
+REPLIES = {READY: "ready", OK: "ok", ERROR: "error", SANDBOX: "sandbox"}
 
 MAX_TEXT = 1 << 20            # one text field, bytes
 MAX_DEPTH = 8
