@@ -47,7 +47,7 @@ class Marker:
 
 @pytest.mark.parametrize("bad, says", [
     (b"", None),
-    (b"garbage that is no header at all", r"not a message of cosim's protocol \(bytes b'garbage "),
+    (b"garbage that is no header at all", r"bytes b'garbage ' where a message's header belongs"),
     (wire.HEADER.pack(wire.MAGIC, 99, 0), r"unknown type 99"),
     (wire.HEADER.pack(wire.MAGIC, wire.OK, 2**40), r"a message of 1099511627776 bytes where at most 1000 are expected"),
     (wire.HEADER.pack(wire.MAGIC, wire.OK, 5) + b"S\xff\xff\xff\xff", r"a text of 4294967295 bytes"),
@@ -76,7 +76,7 @@ def test_a_pickle_is_refused_at_its_first_byte_and_never_unpickled(tmp_path):
     data = pickle.dumps(("ok", Marker(str(marker))))
     reader = wire.FrameReader()
     reader.feed(data[:1])
-    with pytest.raises(wire.ProtocolError, match=r"a Python pickle where its header belongs"):
+    with pytest.raises(wire.ProtocolError, match=r"a Python pickle where a message's header belongs"):
         reader.next(1 << 20)
     reader.feed(data[1:])
     with pytest.raises(wire.ProtocolError):

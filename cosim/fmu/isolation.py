@@ -209,6 +209,10 @@ class _Output:
 
     def close(self) -> None:
         self._thread.join(timeout=1.0)
+        if self._thread.is_alive():
+            # a process the FMU left behind holds the pipe open (a setsid daemon, unsandboxed): closing the
+            # stream under the reading thread would wait for its lock for ever; the thread is a daemon
+            return
         try:
             self._stream.close()
         except OSError:
@@ -506,8 +510,8 @@ class IsolatedPlant:
 
     def _garbled(self, what: str, exc: wire.ProtocolError) -> FmuFailure:
         self._kill()
-        return FmuFailure(f"{self._label}: the FMU's process broke cosim's protocol during {what}: it sent "
-                          f"{wire.clean_text(exc, 300)}; it was killed, nothing it sent was used, and the trials "
+        return FmuFailure(f"{self._label}: the FMU's process broke cosim's protocol during {what} (it sent "
+                          f"{wire.clean_text(exc, 300)}), so it was killed; nothing it sent was used, and the trials "
                           "already done are intact")
 
     def _send(self, kind: int, value, limit: float, what: str) -> None:

@@ -117,7 +117,7 @@ def check_header(data, kinds, limit: int) -> tuple[int, int]:
     magic, kind, length = HEADER.unpack_from(data, 0)
     if magic != MAGIC:
         what = "a Python pickle" if bytes(data[:1]) == b"\x80" else f"bytes {bytes(data[:8])!r}"
-        raise ProtocolError(f"not a message of cosim's protocol ({what} where its header belongs)")
+        raise ProtocolError(f"{what} where a message's header belongs")
     if kind not in kinds:
         raise ProtocolError(f"a message of unknown type {kind}")
     if length > limit:
