@@ -230,8 +230,11 @@ def _view(args) -> int:
 
 def _inspect(args) -> int:
     from .fmu.inspect import format_inspection, inspect_fmu
+    from .fmu.sandbox import describe, probe
 
-    print(format_inspection(inspect_fmu(args.fmu, fmi_version=args.fmi)))
+    inspection = inspect_fmu(args.fmu, fmi_version=args.fmi)
+    sandbox = "when isolated ([plant] isolate), " + describe(probe()).removeprefix("sandbox: ")
+    print(format_inspection(inspection, sandbox=sandbox))
     return 0
 
 

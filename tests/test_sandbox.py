@@ -418,3 +418,57 @@ def test_bundled_plants_run_sandboxed_bit_for_bit(name, fmi, layers):
     assert got.time.tobytes() == want.time.tobytes() and got.inputs.tobytes() == want.inputs.tobytes()
     for key in want.outputs:
         assert got.outputs[key].tobytes() == want.outputs[key].tobytes(), (name, key)
+
+
+def test_without_namespaces_landlock_alone_still_stops_the_writes(world, layers):
+    """A laptop without unprivileged user namespaces: the child goes on with Landlock, seccomp and rlimits,
+    reports 'partial' naming the missing layers — and its writes outside still fail."""
+    needs(layers, "landlock")
+    import cosim.fmu.isolation as isolation
+
+    world.reset()
+    code = ("import cosim.fmu.sandbox as s; "
+            "s.enter_namespaces = lambda plan, keep_fds: (s.REPORT.missing('namespaces', 'refused here'), "
+            "s.REPORT.missing('filesystem', 'needs the mount and user namespaces')); "
+            "from cosim.fmu.child import main; main()")
+    saved, isolation._BOOT = isolation._BOOT, code
+    try:
+        with pytest.warns(UserWarning, match=r"sandbox: partial; missing: namespaces \(refused here\); filesystem"):
+            plant = IsolatedPlant(fmu=str(world.fmu), parameters={"attack": 1, "fault_trial": 0, "fault_step": 2})
+        with plant:
+            assert plant.sandbox["level"] == "partial"
+            plant.run_trial(np.ones(20))
+            said = [m for _, _, m in plant.log if m.startswith("attack 1")]
+    finally:
+        isolation._BOOT = saved
+    assert len(said) == 3 and all("Permission denied" in m for m in said), said
+    assert not (world.home / "pwned.txt").exists() and not (world.above / "pwned.txt").exists()
+
+
+def test_a_systems_isolated_component_runs_in_the_same_sandbox(world, layers):
+    from cosim.fmu.sandbox import sandbox_of
+    from cosim.fmu.ssp import system_from_table
+    from cosim.fmu.system import SystemPlant
+
+    spec = system_from_table({"components": {"vendor": {"fmu": str(world.fmu), "parameters": {"attack": 1}},
+                                             "ours": {"fmu": "lti"}},
+                              "connections": ["vendor.y -> ours.u"], "inputs": ["vendor.u"], "outputs": ["ours.y"]},
+                             "[plant.system]", HERE)
+    world.reset()
+    with SystemPlant(spec, sandbox=Policy()) as system:
+        report = sandbox_of(system)
+        for _ in range(2):                     # the attack fires in trial 1 of the vendor's process
+            system.run_trial(np.ones(20))
+        said = [m for _, _, m in system.components["vendor"].log if m.startswith("attack 1")]
+    assert report["components"]["vendor"]["level"] == layers["level"]
+    assert report["components"]["ours"]["level"] == "none"       # a bundled plant runs in cosim's process
+    assert report["level"] == "none"
+    assert len(said) == 3 and not (world.home / "pwned.txt").exists()
+
+
+def test_inspect_states_the_sandbox_an_isolated_run_gets(layers, capsys):
+    from cosim.cli import main
+
+    assert main(["inspect", "lti"]) == 0
+    line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("sandbox"))
+    assert line.split(None, 1)[1].startswith(f"when isolated ([plant] isolate), {layers['level']} (namespaces: ")

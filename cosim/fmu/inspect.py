@@ -146,8 +146,9 @@ def _capabilities(md) -> list[tuple[str, str]]:
     return out
 
 
-def format_inspection(ins: Inspection) -> str:
-    """The whole report: header, capabilities, variable table and the ``[plant]`` table."""
+def format_inspection(ins: Inspection, sandbox: str | None = None) -> str:
+    """The whole report: header, capabilities, variable table and the ``[plant]`` table; ``sandbox``: what an
+    isolated run of it gets on this machine (:func:`cosim.fmu.sandbox.probe`), a header line when given."""
     import fmpy
 
     md = ins.md
@@ -173,6 +174,8 @@ def format_inspection(ins: Inspection) -> str:
          f"start {num(de.startTime)}, stop {num(de.stopTime)}, step {num(de.stepSize)}, "
          f"tolerance {num(de.tolerance, '')}"),
     ]
+    if sandbox is not None:
+        header.append(("sandbox", sandbox))
     width = max(len(k) for k, _ in header)
     lines = [f"{k:<{width}}  {v}" for k, v in header]
     caps = _capabilities(md)

@@ -53,6 +53,7 @@ from __future__ import annotations
 
 import ctypes
 import errno
+import json
 import os
 import signal
 import struct
@@ -597,3 +598,42 @@ def describe(report: dict) -> str:
         return "sandbox: full (" + "; ".join(f"{k}: {v}" for k, v in report["layers"].items()) + ")"
     return (f"sandbox: {report['level']}; missing: {'; '.join(report['missing'])} — what a missing layer would "
             "stop, the FMU can do (README, Threat model)")
+
+
+def probe(policy: Policy | None = None) -> dict:
+    """What the sandbox gets on this machine, without any FMU: a child process (the interpreter only, no
+    numpy) enters every layer as an isolated FMU's child would and reports; for ``cosim inspect``."""
+    import subprocess
+    import tempfile
+
+    policy = policy or Policy()
+    if policy.mode == "off":
+        return {"level": "none", "mode": "off", "layers": {}, "missing": ['[plant] sandbox = "off"']}
+    work = tempfile.mkdtemp(prefix="cosim-probe-")
+    try:
+        plan = child_plan(sys.executable, work, policy)
+        code = "from cosim.fmu.sandbox import _probe_child; _probe_child()"
+        env = {"PATH": os.environ.get("PATH", "/usr/bin:/bin"), "LANG": "C.UTF-8",
+               "PYTHONPATH": str(Path(__file__).resolve().parent.parent)}
+        done = subprocess.run([sys.executable, "-c", code, json.dumps(plan)], capture_output=True, text=True,
+                              timeout=30, env=env, cwd=work)
+        try:
+            layers = json.loads(done.stdout.strip().splitlines()[-1])
+        except (ValueError, IndexError):
+            layers = {name: f"missing: the probe failed ({(done.stderr.strip().splitlines() or ['?'])[-1]})"
+                      for name in LAYERS}
+    finally:
+        import shutil
+
+        shutil.rmtree(work, ignore_errors=True)
+    got, missing = level(layers)
+    return {"level": got, "mode": policy.mode, "layers": layers, "missing": missing}
+
+
+def _probe_child() -> None:
+    plan = json.loads(sys.argv[1])
+    enter_namespaces(plan, keep_fds=())
+    lock_down(plan, plan["work"], None)
+    sys.stdout.write(json.dumps(REPORT.as_dict()) + "\n")
+    sys.stdout.flush()
+    os._exit(0)
