@@ -177,3 +177,26 @@ def test_a_python_exception_in_the_fmu_is_in_the_error(tmp_path, capsys, isolate
     assert "fmi2DoStep failed with status 4 (fatal)" in line
     assert "the FMU says: Fatal py exception encountered: [doStep] PyObject_CallMethod " \
            "ValueError('the bearing table ends at t = 0.50')" in line, line
+
+
+def test_it_runs_sandboxed_with_its_python_and_the_results_are_bit_for_bit_those_in_process(axis_fmu):
+    """A PythonFMU embeds the Python it was built with: cosim's own, whose files (the interpreter, the
+    standard library, the site-packages with pythonfmu) are in every sandbox's view, read-only — so it
+    needs no allow_paths.  The model's own module comes from the FMU's resources."""
+    import numpy as np
+
+    from cosim.fmu.isolation import IsolatedPlant
+    from cosim.fmu.plant import FmuPlant
+
+    u = np.sin(np.arange(200) * 0.05)
+    with FmuPlant(fmu=str(axis_fmu), step=0.1) as local:
+        want = local.run_trial(u)
+    with IsolatedPlant(fmu=str(axis_fmu), step=0.1) as isolated:
+        sandbox = isolated.sandbox
+        got = isolated.run_trial(u)
+    if sandbox["level"] != "full":
+        pytest.skip(f"this machine's sandbox is {sandbox['level']}: {'; '.join(sandbox['missing'])}")
+    assert got.outputs.keys() == want.outputs.keys()
+    for name in want.outputs:
+        assert got.outputs[name].tobytes() == want.outputs[name].tobytes()
+    assert np.abs(got.outputs["sensor.y"]).max() > 0.1         # it moved

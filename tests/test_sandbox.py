@@ -472,3 +472,30 @@ def test_inspect_states_the_sandbox_an_isolated_run_gets(layers, capsys):
     assert main(["inspect", "lti"]) == 0
     line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("sandbox"))
     assert line.split(None, 1)[1].startswith(f"when isolated ([plant] isolate), {layers['level']} (namespaces: ")
+
+
+def test_allow_paths_and_env_let_through_exactly_what_they_name(world, layers):
+    """What the recipe declares the FMU may see, it sees: the secret file through allow_paths, the variable
+    through env — and the same attack without them reads neither (test_the_secret_file_...)."""
+    needs(layers, "filesystem", "landlock")
+    from cosim.errors import FmuFailure
+
+    world.reset()
+    policy = Policy(env=("COSIM_SECRET",), allow_paths=(str(world.secret_file),))
+    with _env(COSIM_SECRET=ENV_SECRET):
+        plant = IsolatedPlant(fmu=str(world.fmu), parameters={"attack": 2, "fault_trial": 0, "fault_step": 2},
+                              sandbox=policy)
+    with plant, pytest.raises(FmuFailure, match=rf"attack 2: file {SECRET} env {ENV_SECRET}"):
+        plant.run_trial(np.ones(20))
+    assert not (world.home / "other.txt").exists()
+
+
+def test_an_allowed_path_that_does_not_exist_is_one_line(tmp_path):
+    from cosim.errors import PlantError
+    from cosim.fmu.sandbox import policy_of
+    from cosim.recipe import recipe_from_dict
+
+    recipe = recipe_from_dict({"plant": {"fmu": "lti", "allow_paths": ["data/missing.csv"]},
+                               "reference": {"samples": 10, "kind": "point_to_point"}, "learner": {"kind": "heuristic"}}, tmp_path / "r.toml")
+    with pytest.raises(PlantError, match=r"^allow_paths: .*/data/missing\.csv: no such file or folder"):
+        policy_of(recipe)

@@ -136,7 +136,12 @@ def policy_of(recipe) -> Policy:
     paths = []
     for p in spec.allow_paths or ():
         path = Path(p).expanduser()
-        paths.append(os.path.abspath(path if path.is_absolute() or base is None else Path(base) / path))
+        full = os.path.abspath(path if path.is_absolute() or base is None else Path(base) / path)
+        if not os.path.exists(full):
+            from ..errors import PlantError
+
+            raise PlantError(f"allow_paths: {full}: no such file or folder (expected a path the FMU may read)")
+        paths.append(full)
     return Policy(mode=spec.sandbox, env=tuple(spec.env or ()), allow_paths=tuple(paths))
 
 
