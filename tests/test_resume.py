@@ -112,6 +112,11 @@ def test_vendor_fmus_are_isolated_by_default_and_bundled_ones_are_not():
 def test_a_killed_fmu_process_is_one_error_not_a_dead_harness():
     with IsolatedPlant(fmu=build_fmu("lti", 2).path) as plant:
         plant.run_trial(np.zeros(5))
-        plant._process.kill()                         # what a segmentation fault looks like from here
+        import psutil
+
+        # what a segmentation fault looks like from here: the process holding the FMU dies (sandboxed, the
+        # server inside the sandbox's PID namespace: a grandchild of the process cosim started)
+        inner = [p for p in psutil.Process(plant.pid).children(recursive=True) if p.ppid() != plant.pid]
+        (inner[-1] if inner else psutil.Process(plant.pid)).kill()
         with pytest.raises(PlantError, match=r"the FMU's process killed by SIGKILL .* crashed in its native code"):
             plant.run_trial(np.zeros(5))

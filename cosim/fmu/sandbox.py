@@ -327,9 +327,11 @@ def _keep(init: int, ready: int, fds: tuple) -> None:
     if code >= 128 + 1 and code < 128 + 65:         # init's code for the server's signal
         code = -(code - 128)
     if code < 0:
-        signal.signal(-code, signal.SIG_DFL)
+        if -code not in (signal.SIGKILL, signal.SIGSTOP):      # those two have no handler to reset
+            signal.signal(-code, signal.SIG_DFL)
         _c().prctl(_PR_SET_DUMPABLE, 0, 0, 0, 0)
         os.kill(os.getpid(), -code)
+        os.kill(os.getpid(), signal.SIGKILL)     # a signal whose default is not to end a process
     os._exit(code)
 
 
