@@ -350,7 +350,7 @@ def test_control_unsandboxed_the_attacks_succeed(world):
 
 
 @pytest.mark.slow
-def test_control_unsandboxed_the_network_and_fork_attacks_succeed(world):
+def test_control_unsandboxed_the_network_kill_and_daemon_attacks_succeed(world):
     with socket.socket() as listener:
         listener.bind(("127.0.0.1", 0))
         listener.listen(8)
@@ -359,6 +359,10 @@ def test_control_unsandboxed_the_network_and_fork_attacks_succeed(world):
         connection, _ = listener.accept()
         connection.close()
     completed(outcome)
+    outcome, tag = attack(world, 4, sandbox="off")
+    assert outcome.code == -9                                     # kill(getppid(), SIGKILL) killed cosim
+    for proc in tagged(tag):
+        proc.kill()
     outcome, tag = attack(world, 6, sandbox="off", trials=2)       # the daemon is alive until killed by us
     completed(outcome)
     left = tagged(tag)
@@ -393,7 +397,9 @@ def test_require_refuses_below_full_and_runs_at_full(world, layers, tmp_path):
     try:
         with pytest.raises(PlantError) as refused:
             IsolatedPlant(fmu=str(world.fmu), sandbox=Policy(mode="require"))
-        with IsolatedPlant(fmu=str(world.fmu)) as degraded:     # auto: runs, and says what it lacks
+        with pytest.warns(UserWarning, match=r"malicious\.fmu: sandbox: partial; missing: landlock"):
+            degraded = IsolatedPlant(fmu=str(world.fmu))         # auto: runs, and says what it lacks
+        with degraded:
             assert degraded.sandbox["level"] == "partial"
             assert degraded.sandbox["missing"] == ["landlock (the kernel has no Landlock (or it is disabled))"]
     finally:
@@ -499,3 +505,20 @@ def test_an_allowed_path_that_does_not_exist_is_one_line(tmp_path):
                                "reference": {"samples": 10, "kind": "point_to_point"}, "learner": {"kind": "heuristic"}}, tmp_path / "r.toml")
     with pytest.raises(PlantError, match=r"^allow_paths: .*/data/missing\.csv: no such file or folder"):
         policy_of(recipe)
+
+
+def test_the_fmu_itself_is_told_no_by_the_kernel(world, layers):
+    """What the process attacks above hear back, from the FMU's own log: the kernel refuses each call
+    (the parent it sees is the sandbox's init, PID 1, outside its Landlock domain)."""
+    needs(layers, "namespaces", "landlock", "seccomp")
+    said = {}
+    with IsolatedPlant(fmu=str(world.fmu), parameters={"attack": 0, "fault_trial": 0}) as plant:
+        for trial, number in enumerate((4, 5, 6, 7, 8)):
+            plant.set_parameters({"attack": number, "fault_trial": trial, "port": 9})
+            plant.run_trial(np.ones(10))
+            said[number] = [m for _, _, m in plant.log if m.startswith(f"attack {number}")]
+    assert said == {4: ["attack 4: kill(1, SIGKILL) = -1 (Operation not permitted)"],
+                    5: ["attack 5: ptrace(ATTACH, 1) = -1 (Operation not permitted)"],
+                    6: ["attack 6: fork() = -1 (Operation not permitted)"],
+                    7: ["attack 7: 0 processes forked (Operation not permitted)"],
+                    8: ["attack 8: socket: Permission denied"]}

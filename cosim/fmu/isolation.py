@@ -31,6 +31,15 @@ What the parent guarantees, whatever the FMU does:
   kept in :attr:`IsolatedPlant.output`), never to the terminal: a traceback of the child, an FMU's
   printf or a closed descriptor cannot break the one-line rule.  Failures come back over the socket
   or as the child's exit status.
+- **Nothing it sends can run code.**  Requests and replies are frames of :mod:`cosim.fmu.wire`
+  (never pickles), and every reply is checked against what was asked before it is used: a trial's
+  outputs are exactly ``N x len(recorded_names)`` float64 values (the time grid and the inputs are
+  the parent's own), the opened plant's description is type- and size-checked field by field, text
+  is one capped line.  A malformed, oversized or unexpected message kills the child: one
+  FmuFailure line.
+- **A sandbox.**  The child enters :mod:`cosim.fmu.sandbox` (namespaces, a filesystem view of its
+  own, Landlock, seccomp, rlimits, a minimal environment) before any FMU code runs, and reports the
+  level it got (:attr:`IsolatedPlant.sandbox`); ``[plant] sandbox = "require"`` refuses below full.
 - **A bounded log.**  The child keeps the first and last 100 log lines of each trial
   (:mod:`cosim.fmu.log`), mirrored into a fixed-size memory-mapped file that the parent reads after a
   crash or hang.
