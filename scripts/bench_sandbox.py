@@ -16,6 +16,8 @@ import json
 import os
 import shutil
 import statistics
+import subprocess
+import sys
 import tempfile
 import time
 
@@ -25,23 +27,27 @@ from cosim.fmu import build, sandbox
 from cosim.fmu.isolation import IsolatedPlant
 
 
+_SETUP = """
+import json, os, sys, time
+from cosim.fmu import sandbox
+plan = json.loads(sys.argv[1])
+a = time.perf_counter()
+sandbox.enter_namespaces(plan, keep_fds=())
+import resource, tempfile   # imported by the child before its lock-down (numpy, fmpy, the extraction)
+b = time.perf_counter()
+sandbox.lock_down(plan, plan["work"], None)
+c = time.perf_counter()
+print(json.dumps([b - a, c - b]), flush=True)
+os._exit(0)
+"""
+
+
 def setup_once(plan: dict) -> tuple[float, float]:
-    read, write = os.pipe()
-    pid = os.fork()
-    if pid == 0:
-        os.close(read)
-        a = time.perf_counter()
-        sandbox.enter_namespaces(plan, keep_fds=())
-        b = time.perf_counter()
-        sandbox.lock_down(plan, plan["work"], None)
-        c = time.perf_counter()
-        os.write(write, json.dumps([b - a, c - b]).encode())
-        os._exit(0)
-    os.close(write)
-    data = os.read(read, 1000)
-    os.close(read)
-    os.waitpid(pid, 0)
-    return tuple(json.loads(data))
+    """The sandbox's setup in a fresh interpreter that has imported only what the isolated child has by
+    then (the standard library and cosim.fmu.sandbox)."""
+    done = subprocess.run([sys.executable, "-c", _SETUP, json.dumps(plan)], capture_output=True, text=True,
+                          check=True)
+    return tuple(json.loads(done.stdout.strip().splitlines()[-1]))
 
 
 def main() -> None:
@@ -60,20 +66,22 @@ def main() -> None:
           f"lock-down {1e3 * statistics.median(locks):.1f} ms, "
           f"total {1e3 * statistics.median([a + b for a, b in zip(spaces, locks)]):.1f} ms")
     u = np.sin(np.arange(1000) * 0.01)
-    for mode in ("off", "auto"):
-        opens, trials = [], []
-        for _ in range(args.repeat):
+    opens: dict = {"off": [], "auto": []}
+    trials: dict = {"off": [], "auto": []}
+    for _ in range(args.repeat):
+        for mode in ("off", "auto"):          # interleaved: a loaded machine's drift hits both alike
             started = time.perf_counter()
             plant = IsolatedPlant(fmu=fmu, sandbox=sandbox.Policy(mode=mode))
-            opens.append(time.perf_counter() - started)
+            opens[mode].append(time.perf_counter() - started)
             plant.run_trial(u)
             started = time.perf_counter()
             for _ in range(20):
                 plant.run_trial(u)
-            trials.append((time.perf_counter() - started) / 20)
+            trials[mode].append((time.perf_counter() - started) / 20)
             plant.close()
-        print(f"sandbox = {mode!r:6}: opening an isolated plant {1e3 * statistics.median(opens):.0f} ms, "
-              f"a trial of 1000 samples {1e3 * statistics.median(trials):.2f} ms")
+    for mode in ("off", "auto"):
+        print(f"sandbox = {mode!r:6}: opening an isolated plant {1e3 * statistics.median(opens[mode]):.0f} ms, "
+              f"a trial of 1000 samples {1e3 * statistics.median(trials[mode]):.2f} ms")
     print(f"(load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
 
 

@@ -270,18 +270,12 @@ def enter_namespaces(plan: dict, keep_fds: tuple) -> None:
         REPORT.missing("namespaces", "not Linux")
         REPORT.missing("filesystem", "not Linux")
         return
-    uid, gid = os.getuid(), os.getgid()
-    flags = _CLONE_NEWUSER | _CLONE_NEWNS | _CLONE_NEWPID | _CLONE_NEWNET | _CLONE_NEWIPC
-    if _c().unshare(flags) != 0:
-        why = os.strerror(ctypes.get_errno())
-        hint = (" (unprivileged user namespaces are disabled: kernel.unprivileged_userns_clone or "
-                "kernel.apparmor_restrict_unprivileged_userns)")
-        REPORT.missing("namespaces", f"unshare refused: {why}{hint if ctypes.get_errno() == errno.EPERM else ''}")
+    try:
+        _unshare()
+    except OSError as exc:      # refused whole (nothing changed), or the user map refused after it
+        REPORT.missing("namespaces", exc.strerror or str(exc))
         REPORT.missing("filesystem", "needs the mount and user namespaces")
         return
-    _write("/proc/self/setgroups", "deny")
-    _write("/proc/self/uid_map", f"{uid} {uid} 1")
-    _write("/proc/self/gid_map", f"{gid} {gid} 1")
     read_end, write_end = os.pipe()
     init = os.fork()
     if init != 0:
@@ -304,6 +298,25 @@ def enter_namespaces(plan: dict, keep_fds: tuple) -> None:
         REPORT.active("filesystem", "a tmpfs root with the system's libraries, Python, the FMU read-only")
     else:
         REPORT.missing("filesystem", f"the view could not be built: {view}")
+
+
+_FLAGS = _CLONE_NEWUSER | _CLONE_NEWNS | _CLONE_NEWPID | _CLONE_NEWNET | _CLONE_NEWIPC
+
+
+def _unshare() -> None:
+    """Enter the new namespaces, this user mapped to itself (OSError naming the step that was refused)."""
+    uid, gid = os.getuid(), os.getgid()
+    if _c().unshare(_FLAGS) != 0:
+        e = ctypes.get_errno()
+        hint = (" (unprivileged user namespaces are disabled here: sysctl kernel.unprivileged_userns_clone, "
+                "user.max_user_namespaces or kernel.apparmor_restrict_unprivileged_userns)" if e == errno.EPERM else "")
+        raise OSError(e, f"unshare refused: {os.strerror(e)}{hint}")
+    try:
+        _write("/proc/self/setgroups", "deny")
+        _write("/proc/self/uid_map", f"{uid} {uid} 1")
+        _write("/proc/self/gid_map", f"{gid} {gid} 1")
+    except OSError as exc:   # in the new namespaces already, unmapped: no network still, nothing else promised
+        raise OSError(exc.errno, f"the user namespace's id map was refused: {exc.strerror}") from None
 
 
 def _close_except(keep: tuple) -> None:
@@ -531,10 +544,9 @@ def seccomp_program() -> bytes:
 
 
 def _seccomp() -> None:
-    import platform
-
-    if platform.machine() not in ("x86_64", "AMD64"):
-        raise OSError(errno.ENOSYS, f"cosim's filter knows the x86-64 system calls only, not {platform.machine()}'s")
+    machine = os.uname().machine
+    if machine != "x86_64":
+        raise OSError(errno.ENOSYS, f"cosim's filter knows the x86-64 system calls only, not {machine}'s")
     program = seccomp_program()
     filt = ctypes.create_string_buffer(program, len(program))
     fprog = struct.pack("<H6xQ", len(program) // 8, ctypes.addressof(filt))
@@ -559,6 +571,11 @@ def lock_down(plan: dict, extracted: str, ring: str | None) -> None:
     import tempfile
 
     tmp = plan["tmp"]
+    if not sys.platform.startswith("linux"):
+        for layer in ("landlock", "seccomp", "rlimits"):
+            REPORT.missing(layer, "not Linux")
+        REPORT.active("environment", "minimal")
+        return
     os.makedirs(tmp, exist_ok=True)                      # without a mount namespace: a folder of its own
     os.chdir(tmp)
     os.environ["TMPDIR"] = os.environ["HOME"] = tempfile.tempdir = tmp
