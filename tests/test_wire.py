@@ -88,3 +88,74 @@ def test_text_from_the_child_is_one_capped_line_without_control_characters():
     assert wire.clean_text("a\nb\tc\x1b[31mred\x07\u202eevil\x00") == "a b c[31mredevil"
     long = wire.clean_text("x" * 5000)
     assert len(long) == wire.LINE_CAP and long.endswith("…")
+
+
+# --- a child that lies: a Python double of cosim.fmu.child speaking the protocol --------------------
+
+DOUBLE = """
+import socket, sys
+import numpy as np
+from cosim.fmu import wire
+s = socket.socket(fileno=int(sys.argv[1]))
+s.setblocking(True)
+wire.send(s, wire.READY, None)
+wire.receive(s)
+wire.send(s, wire.SANDBOX, {layer: "active" for layer in
+          ("namespaces", "filesystem", "landlock", "seccomp", "rlimits", "environment")})
+opened = {"variables": {"u": [0, "Real", "input", None, [], None], "y": [1, "Real", "output", None, [], None]},
+          "fmi_version": 2, "input_names": ["u"], "measured_names": ["y"], "controlled_names": ["y"],
+          "recorded_names": ["y"], "parameters": {}, "step": 0.1, "start_time": 0.0, "units": {},
+          "step_warnings": []}
+opened.update(FORGED)
+wire.send(s, wire.OK, opened)
+kind, request = wire.receive(s)
+wire.send(s, wire.OK, {"result": np.zeros((len(request["u"]) + EXTRA, 1)), "log": []})
+wire.receive(s)
+"""
+
+
+def _double(forged: dict, extra: int = 0):
+    import cosim.fmu.isolation as isolation
+    from cosim.fmu import build
+
+    code = "nan = float('nan')\n" + DOUBLE.replace("FORGED", repr(forged)).replace("EXTRA", str(extra))
+    saved, isolation._BOOT = isolation._BOOT, code
+    try:
+        return isolation.IsolatedPlant(fmu=str(build.build_fmu("lti", 2).path), sandbox=None)
+    finally:
+        isolation._BOOT = saved
+
+
+@pytest.mark.parametrize("forged, says", [
+    ({"step": float("nan")}, r"step: expected a finite number > 0, got nan"),
+    ({"input_names": ["not_a_variable"]}, r"input_names names 'not_a_variable', not a variable of the FMU"),
+    ({"fmi_version": "2"}, r"FMI version '2'"),
+    ({"variables": {"u": [0, "Real", "input", None, [], None]}, "recorded_names": ["y"]}, r"measured_names names 'y', not a variable"),
+    ({"units": {"y": {"unit": "m"}}}, r"units: expected a table of at most 0 entries"),
+    ({"parameters": {"u": {"nested": "table"}}}, r"parameter 'u' has a value that no parameter can have"),
+    ({"step_warnings": "not a list"}, r"step_warnings: expected a list"),
+], ids=["nan-step", "unknown-input", "version-type", "measured-unknown", "units", "parameter-value", "warnings"])
+def test_a_lying_description_of_the_opened_plant_is_refused(forged, says):
+    from cosim.errors import FmuFailure
+
+    with pytest.raises(FmuFailure, match=r"broke cosim's protocol during opening it \(it sent " + says):
+        _double(forged)
+
+
+def test_a_trial_of_the_wrong_length_is_refused_and_nothing_of_it_used():
+    from cosim.errors import FmuFailure
+
+    plant = _double({}, extra=1)
+    with pytest.raises(FmuFailure, match=r"during the trial \(it sent outputs of shape \(21, 1\) for the \(20, 1\) "
+                                         r"asked for\), so it was killed"):
+        plant.run_trial(np.ones(20))
+
+
+def test_the_sandbox_level_names_what_is_missing():
+    from cosim.fmu.sandbox import LAYERS, level
+
+    full = {name: "active" for name in LAYERS}
+    assert level(full) == ("full", [])
+    assert level({**full, "seccomp": "missing: not x86-64"}) == ("partial", ["seccomp (not x86-64)"])
+    assert level({"environment": "minimal", **{n: "missing: not Linux" for n in LAYERS[:-1]}})[0] == "none"
+    assert level({"namespaces": "active"}) == ("partial", [f"{n} (not reported)" for n in LAYERS[1:]])
