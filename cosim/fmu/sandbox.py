@@ -23,7 +23,9 @@ on purpose.  Each layer is used where the kernel offers it, and the child report
    ``process_vm_*``, ``mount``/``umount2``/``pivot_root``/``chroot`` and the new mount API,
    ``unshare``/``setns``, ``kexec_*``, ``bpf``, ``perf_event_open``, ``keyctl``/``add_key``/
    ``request_key``, module loading, ``reboot``, ``swapon``, ``userfaultfd``, ``open_by_handle_at``,
-   ``pidfd_getfd``, ``execve``/``execveat`` and every new process (``fork``, ``vfork``, ``clone``
+   ``pidfd_getfd``, ``kcmp``, ``process_madvise``, ``io_uring_*`` (whose operations seccomp cannot
+   see), ``setsid``/``setpgid`` (no escape from the process group), ``execve``/``execveat`` and every
+   new process (``fork``, ``vfork``, ``clone``
    without ``CLONE_THREAD`` or with a namespace flag; ``clone3`` answers ENOSYS so that threads
    fall back to ``clone``) fail with EPERM, and ``socket`` of any family but ``AF_UNIX`` with EACCES.
    Threads stay allowed (numpy, an FMU's solver).
@@ -58,7 +60,7 @@ import os
 import signal
 import struct
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 #: the private temporary folder's size (a tmpfs in the child's mount namespace): what the FMU may write
@@ -505,7 +507,9 @@ DENIED_X86_64 = {
     "request_key": 249, "init_module": 175, "finit_module": 313, "delete_module": 176, "reboot": 169,
     "swapon": 167, "swapoff": 168, "userfaultfd": 323, "open_by_handle_at": 304, "name_to_handle_at": 303,
     "pidfd_getfd": 438, "execve": 59, "execveat": 322, "fork": 57, "vfork": 58, "iopl": 172, "ioperm": 173,
-    "acct": 163, "quotactl": 179, "setsid": 112,
+    "acct": 163, "quotactl": 179, "setsid": 112, "setpgid": 109, "kcmp": 312, "process_madvise": 440,
+    # io_uring runs socket and file operations where seccomp does not see them
+    "io_uring_setup": 425, "io_uring_enter": 426, "io_uring_register": 427,
 }
 _NR_CLONE, _NR_CLONE3, _NR_SOCKET, _AF_UNIX = 56, 435, 41, 1
 
