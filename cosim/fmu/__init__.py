@@ -33,7 +33,11 @@ Isolation
 
 - :mod:`cosim.fmu.isolation`: :class:`~cosim.fmu.isolation.IsolatedPlant`, an FMU in a child
   process with time limits;
-- :mod:`cosim.fmu.child`: that child process's side.
+- :mod:`cosim.fmu.child`: that child process's side;
+- :mod:`cosim.fmu.wire`: the framed protocol between them (no pickles: nothing the child sends can
+  run code);
+- :mod:`cosim.fmu.sandbox`: the child's sandbox (namespaces, Landlock, seccomp, rlimits, a minimal
+  environment).
 
 Archives and builds
 
