@@ -57,10 +57,11 @@ def _run(args) -> int:
         if args.recipe or args.output:
             raise CosimError("cosim run --resume RUN_DIR: the run's recipe and folder are the ones it ran with; "
                              "expected no RECIPE or --output beside it")
-        from .loop import recipe_of_run
+        from .loop import check_simulated, recipe_of_run
 
         folder = Folder.reopen(Path(args.resume), "run")
         try:
+            check_simulated(folder)
             recipe, planned = recipe_of_run(folder)
         except BaseException:
             folder.release()
@@ -337,6 +338,22 @@ def _show_warning(message, category, filename, lineno, file=None, line=None) -> 
     print(f"cosim: warning: {_one_line(text)}", file=file or sys.stderr)
 
 
+#: The arguments that name files or folders, checked against the system's path limits before any is used.
+_PATH_ARGUMENTS = {"recipe": "RECIPE", "output": "--output", "run_dir": "RUN_DIR", "measured": "--measured",
+                   "init": "--init", "run": "RUN", "fmu": "FMU", "resume": "--resume"}
+
+
+def _check_path_arguments(args) -> None:
+    """A path argument longer than the system allows is one line naming the limit (never ``[Errno 36]``
+    with the whole path echoed)."""
+    from .paths import check_length
+
+    for name, shown in _PATH_ARGUMENTS.items():
+        value = getattr(args, name, None)
+        if isinstance(value, str) and value:
+            check_length(value, shown, CosimError)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -345,6 +362,7 @@ def main(argv: list[str] | None = None) -> int:
     import warnings
 
     try:
+        _check_path_arguments(args)
         with stop_signals(), warnings.catch_warnings():
             warnings.showwarning = _show_warning
             return args.func(args)

@@ -38,6 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import CosimError, RecipeError
+from .paths import names_fmu_file
 from .tables import meta
 
 
@@ -268,7 +269,7 @@ def open_fmu_model(spec: FmuSpec, recipe, plant, reference: np.ndarray) -> FmuMo
     from .fmu.sandbox import policy_of
 
     fmu = spec.fmu
-    if fmu.endswith(".fmu") and not Path(fmu).is_absolute():
+    if names_fmu_file(fmu) and not Path(fmu).is_absolute():
         fmu = str(recipe.base / fmu)
     learned = plant.measured_names if recipe.plant.learn_from == "measured" else plant.controlled_names
     try:   # first with its own defaults, to say in one line what it lacks

@@ -26,6 +26,7 @@ import numpy as np
 from . import budget, results
 from .fmu.sandbox import policy_of, sandbox_of
 from .errors import EXIT_DIVERGED, EXIT_USER, CosimError, PlantError, RecipeError, ResultsError
+from .paths import names_fmu_file
 from .learners import Problem, learner_class
 from .plant import FmuPlant, open_plant
 from .recipe import Recipe
@@ -122,6 +123,11 @@ def _samples(recipe: Recipe, plant: FmuPlant) -> int:
         if n < 2:
             raise RecipeError(f"{recipe.path}: [reference] duration: {spec.duration:g} s at the step h = {step:g} s "
                               f"gives {n} sample: expected at least 2 (a duration of at least one step)")
+        if abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio):   # never a silently shorter or longer trial
+            below, above = max(1, math.floor(ratio)) * step, (max(1, math.floor(ratio)) + 1) * step
+            raise RecipeError(f"{recipe.path}: [reference] duration: {spec.duration:g} s is not a whole number of "
+                              f"steps h = {step:g} s ({ratio:.6g} steps): expected a multiple of the step, such as "
+                              f"{below:.10g} s or {above:.10g} s")
     budget.check_samples(n, f"{recipe.path}: [reference] samples")
     if not math.isfinite(plant.start_time + (n - 1) * step):
         raise RecipeError(f"{recipe.path}: [plant] step: {n} samples of {step:g} s end past the largest time a "
@@ -202,7 +208,7 @@ def _open_recipe_plant(recipe: Recipe) -> FmuPlant:
 
         return open_recipe_system(recipe)
     fmu = spec.fmu
-    if fmu.endswith(".fmu") and not Path(fmu).is_absolute():
+    if names_fmu_file(fmu) and not Path(fmu).is_absolute():
         fmu = str(recipe.base / fmu)
     try:
         return open_plant(fmu, fmi_version=spec.fmi_version, inputs=spec.ilc_input, measured=spec.measured,
@@ -376,6 +382,17 @@ PROVENANCE_LABELS = {"recipe.": "", "inputs.": "the SHA-256 of the ",
                      "cosim.version": "the cosim version", "cosim.source": "cosim's source code (digest)"}
 
 
+def check_simulated(folder) -> None:
+    """ResultsError unless the run folder's trials were simulated: a machine's run is never continued
+    on the FMU (its trials would be a mix of measured and simulated ones)."""
+    from .folders import MEASURED_KINDS
+
+    if folder.run_kind in MEASURED_KINDS:
+        raise ResultsError(f"{folder.path}: holds trials measured on a machine (cosim step): continue it with "
+                           f"cosim step {folder.path} --measured FILE; cosim run --resume continues simulated runs "
+                           "only, never a machine's on the FMU")
+
+
 def recipe_of_run(folder) -> tuple[Recipe, int]:
     """The recipe a run folder's manifest recorded (as it ran, not as its file may read now) and the
     number of trials it planned."""
@@ -444,6 +461,7 @@ def run_recipe(recipe: Recipe, *, trials: int | None = None, output: Path | None
                 provenance = run_provenance(recipe, prepared)
                 if resume:
                     folder = folder or Folder.reopen(run_dir, "run")
+                    check_simulated(folder)
                     folder.check_provenance(provenance, "start it afresh with cosim run RECIPE --output "
                                             f"{run_dir}", PROVENANCE_LABELS)
                     state = _replay(recipe, prepared, folder, n_trials)
@@ -581,17 +599,19 @@ class _FileSink:
         self.recipe, self.folder, self.run_dir = recipe, folder, folder.path
         plant, t = prepared.plant, prepared.time
         self.logger = None
+        self._rrd = None
         if recipe.log.rerun or spawn or connect:
             from .log import PlantNames
             from .recording import RecordingProcess
 
-            path = None if (spawn or connect) else self.run_dir / "run.rrd"
-            if path is not None:
-                folder.record("run.rrd", None)       # rerun writes it; listed, so a fresh run replaces it
+            # written through a descriptor made here, never followed through a link; listed, so a fresh
+            # run replaces it
+            self._rrd = None if (spawn or connect) else self.run_dir / "run.rrd"
+            fd = None if self._rrd is None else folder.open_for_child("run.rrd")
             # the recording names channels and units as the FMU does
             names = PlantNames.from_plant(plant, recipe.plant.learn_from, recipe.log.path3d or None)
             # written by a process of its own (cosim.recording): rerun's import and encoding stay off the run
-            self.logger = RecordingProcess(recipe.run.name, path=path, spawn=spawn, connect=connect,
+            self.logger = RecordingProcess(recipe.run.name, fd=fd, spawn=spawn, connect=connect,
                                            signals=recipe.log.signals, trials=n_trials,
                                            error_map=recipe.log.error_map, names=names)
             self.logger.log_reference_signal(t, prepared.reference, prepared.z_desired)
@@ -629,16 +649,26 @@ class _FileSink:
         try:
             self.logger.log_trial(k, *args)
         except RuntimeError as exc:
-            self._drop_logger(f"at trial {k}: {exc}")
+            self._drop_logger(f"at trial {k}", exc)
 
-    def _drop_logger(self, why: str) -> None:
+    def _drop_logger(self, when: str, exc: RuntimeError) -> None:
         import warnings
 
         logger, self.logger = self.logger, None
         logger.abandon()
-        where = self.run_dir / "run.rrd"
-        warnings.warn(f"cosim: the rerun recording stopped {why}; {where} holds what it wrote before; the run "
-                      f"goes on, its results are the trial files", stacklevel=2)
+        why = getattr(exc, "reason", None) or str(exc)
+        flushed = getattr(logger, "flushed", None)
+        if self._rrd is None:
+            kept = "the viewer keeps what it received"
+        elif flushed is None:
+            kept = f"{self._rrd} keeps what it flushed before"
+        elif flushed == 0:
+            kept = f"{self._rrd} holds no trial (none was flushed before)"
+        else:
+            kept = f"{self._rrd} keeps the {flushed} trial{'' if flushed == 1 else 's'} it flushed before"
+        goes_on = "its results" if when == "while closing" else "the run goes on, its results"
+        warnings.warn(f"cosim: the rerun recording stopped {when}: {why}; {kept}; {goes_on} are the trial files",
+                      stacklevel=2)
 
     def trial(self, k: int, t: np.ndarray, signals: dict, metrics: list[dict], outputs: dict | None = None) -> None:
         from . import watchdog
@@ -657,16 +687,18 @@ class _FileSink:
             return
         try:
             if self.logger is not None:
-                self.logger.end()       # the recording process finishes its file while the writer plots
+                # the recording process finishes its file while the writer plots
+                self.logger.end(stopped=status == "interrupted")
         finally:
             try:
                 self.writer.close(status, message, wall)
             finally:
                 if self.logger is not None:
                     try:
-                        self.logger.close()
+                        # a stopped run ends within 2 s: the recording then gets a short deadline
+                        self.logger.close(stopped=status == "interrupted")
                     except RuntimeError as exc:
-                        self._drop_logger(f"while closing: {exc}")
+                        self._drop_logger("while closing", exc)
         if self.writer.error is not None and status not in ("failed", "interrupted"):
             raise self.writer.error
 
@@ -686,6 +718,7 @@ class _State:
     metrics: list
     first: dict | None
     signals: list = field(default_factory=list)   # per completed trial, for re-logging
+    verdict: tuple | None = None                  # (status, message) when a replayed trial ended the run
 
 
 def _replay(recipe: Recipe, prepared: Prepared, folder, n_trials: int) -> _State:
@@ -708,8 +741,9 @@ def _replay(recipe: Recipe, prepared: Prepared, folder, n_trials: int) -> _State
         done += 1
     if done == 0:
         raise ResultsError(f"{run_dir}: no completed trial to resume from (its manifest lists none)")
-    if done >= n_trials:
+    if done > n_trials or (done == n_trials and status == "completed"):
         raise ResultsError(f"{run_dir}: all {done} trials are done already (--trials to run more)")
+    # done == n_trials of a run stopped after its last trial landed: replayed, the run is just finished
     learner, r, t = prepared.learner, prepared.reference, prepared.time
     offset = r if recipe.plant.ilc_enters == "reference" else np.zeros_like(r)
     plant = prepared.plant
@@ -744,9 +778,26 @@ def _replay(recipe: Recipe, prepared: Prepared, folder, n_trials: int) -> _State
         metrics.append({"trial": k, **{key: v for key, v in m.items() if not key.startswith("_")},
                         **_role_columns(learner, k, metrics)})
         kept.append(stored)
+        verdict = _verdict(recipe, k, stored["e"], metrics[-1], metrics, trial, plant)
+        if verdict is not None:     # the run was stopped after this trial landed, before it ended the run
+            return _State(k=k + 1, u=u, metrics=metrics, first=first, signals=kept, verdict=verdict)
         if k < n_trials - 1:
             u = learner.update(k, u, stored["e"], trial)
     return _State(k=done, u=u, metrics=metrics, first=first, signals=kept)
+
+
+def _verdict(recipe: Recipe, k: int, e: np.ndarray, row: dict, metrics: list, trial, plant) -> tuple | None:
+    """("diverged" or "converged", message) when trial k ends the run, else None."""
+    if not np.isfinite(e).all():
+        return "diverged", f"trial {k}: the learning error is not finite{_first_nonfinite(trial, plant)}: stopped"
+    current = row.get("is_current_input", True)   # an auxiliary experiment is judged by no tolerance
+    if k > 0 and current and row["e_rms"] > recipe.run.divergence_factor * metrics[0]["e_rms"]:
+        return "diverged", (f"trial {k}: the learning error's RMS {row['e_rms']:.4g} is "
+                            f"{row['e_rms'] / metrics[0]['e_rms']:.3g}x trial 0's {metrics[0]['e_rms']:.4g} "
+                            f"(divergence_factor = {recipe.run.divergence_factor:g}): stopped, the ILC diverges")
+    if recipe.run.tolerance > 0 and current and row["z_rms"] <= recipe.run.tolerance:
+        return "converged", f"trial {k}: controlled RMS {row['z_rms']:.4g} <= tolerance {recipe.run.tolerance:g}"
+    return None
 
 
 def _trials(recipe: Recipe, prepared: Prepared, n_trials: int, run_index: int, sink, progress: Progress,
@@ -759,8 +810,10 @@ def _trials(recipe: Recipe, prepared: Prepared, n_trials: int, run_index: int, s
     offset = r if recipe.plant.ilc_enters == "reference" else np.zeros_like(r)
     k = state.k
     evaluation = None
+    if state.verdict is not None:
+        status, message = state.verdict
     try:
-        for k in range(state.k, n_trials):
+        for k in range(state.k, n_trials if state.verdict is None else state.k):
             policy = learner.in_trial(k, u) if hasattr(learner, "in_trial") else None
             try:
                 trial = plant.run_trial(offset + u, t0=0.0, feedback=_Offset(policy, offset) if policy else None)
@@ -789,21 +842,9 @@ def _trials(recipe: Recipe, prepared: Prepared, n_trials: int, run_index: int, s
             if on_trial is not None:
                 on_trial(k, signals)
             progress.update(k, row["e_rms"], row["z_rms"])
-            if not np.isfinite(e).all():
-                status = "diverged"
-                message = (f"trial {k}: the learning error is not finite{_first_nonfinite(trial, plant)}: "
-                           "stopped")
-                break
-            current = row.get("is_current_input", True)   # an auxiliary experiment is judged by no tolerance
-            if k > 0 and current and row["e_rms"] > recipe.run.divergence_factor * metrics[0]["e_rms"]:
-                status = "diverged"
-                message = (f"trial {k}: the learning error's RMS {row['e_rms']:.4g} is "
-                           f"{row['e_rms'] / metrics[0]['e_rms']:.3g}x trial 0's {metrics[0]['e_rms']:.4g} "
-                           f"(divergence_factor = {recipe.run.divergence_factor:g}): stopped, the ILC diverges")
-                break
-            if recipe.run.tolerance > 0 and current and row["z_rms"] <= recipe.run.tolerance:
-                status, message = "converged", (f"trial {k}: controlled RMS {row['z_rms']:.4g} <= tolerance "
-                                                f"{recipe.run.tolerance:g}")
+            verdict = _verdict(recipe, k, e, row, metrics, trial, plant)
+            if verdict is not None:
+                status, message = verdict
                 break
             if k < n_trials - 1:
                 with np.errstate(over="ignore", invalid="ignore"):   # the FMU's status reports what overflows

@@ -32,6 +32,15 @@ so manual iterations add nothing to the measured signals (a warning at ``--init`
 stepped run of a recipe with a ``[disturbance]`` therefore equals ``cosim run`` of the same recipe
 without it, when the machine is the FMU.
 
+A step lands whole, once
+------------------------
+The folder's manifest records its kind (``manual``, or ``machine`` for :class:`cosim.Session`) from
+``--init`` on: ``cosim run --resume`` refuses it, and ``cosim step`` refuses a simulated folder.  A
+step's files — the trial, metrics, summary and ``u_{k+1}`` — and the measurement's digests (the
+SHA-256 of its file, a digest of its numbers) land as one :meth:`cosim.folders.Folder.transaction`:
+after a kill anywhere, trial k is recorded and next_input holds ``u_{k+1}``, or neither.  The same
+measurement given again (the same file, or its numbers saved anew) is refused, naming its trial.
+
 What cannot be stepped
 ----------------------
 A learner that acts inside the trial (``in_trial``: F-NOILC's state feedback) needs the plant
@@ -111,66 +120,170 @@ def _write_next(folder, k: int, prepared, recipe, u: np.ndarray) -> np.ndarray:
 
 def _drop_next(folder) -> None:
     for name in (NEXT_CSV, NEXT_PARQUET):
-        folder.forget(name)
-        try:
-            (folder.path / name).unlink()
-        except FileNotFoundError:
-            pass
+        folder.remove(name)
     folder.save()
 
 
-def _read_input_bytes(path: Path) -> bytes:
-    """The measured file's bytes, through the one reader (hashed and listed in the manifest)."""
+#: a measured trial of 10^6 samples and a few channels as CSV is ~100 MB; a larger file is refused unread
+MAX_MEASURED_BYTES = 1 << 30
+
+
+def measurement_digests(columns: dict[str, np.ndarray], file_sha256: str | None) -> dict[str, str]:
+    """What identifies a measurement: the SHA-256 of its file's bytes as the one reader read them
+    (None for arrays given in Python) and a digest of its numbers (every column but ``trial`` and
+    ``time``, by name, as float64), so that the same numbers saved again, as Parquet instead of CSV
+    say, are the same measurement."""
+    import hashlib
+
+    numbers = hashlib.sha256()
+    for name in sorted(c for c in columns if c not in ("trial", "time")):
+        numbers.update(name.encode() + b"\0" + np.ascontiguousarray(columns[name], dtype="<f8").tobytes() + b"\0")
+    out = {"numbers": numbers.hexdigest()}
+    if file_sha256 is not None:
+        out["sha256"] = file_sha256
+    return out
+
+
+def _already_recorded(folder, digests: dict[str, str], where: str) -> None:
+    """ResultsError when the manifest records this measurement (its file's bytes or its numbers) as a trial."""
+    for trial, seen in sorted((folder.manifest.get("measured") or {}).items(), key=lambda item: int(item[0])):
+        same = [key for key in ("sha256", "numbers") if key in digests and isinstance(seen, dict)
+                and seen.get(key) == digests[key]]
+        if same:
+            how = "the same file" if "sha256" in same else "the same numbers"
+            raise ResultsError(f"{where}: is already recorded as trial {trial} of {folder.path} ({how}); a trial is "
+                               "measured with the input next_input holds now: apply it on the machine and pass "
+                               "that measurement")
+
+
+def _read_input_bytes(path: Path, what: str) -> bytes:
+    """The measured file's bytes, through the one reader (hashed and listed in the manifest; a folder
+    or a FIFO called what it is and never opened, a file over the cap refused unread)."""
     from . import reader
 
-    return reader.read(path, "measured file", limit=MAX_MEASURED_BYTES, error=ResultsError)
+    return reader.read(path, what, limit=MAX_MEASURED_BYTES, error=ResultsError)
 
 
-#: a measured trial of 10^6 samples and a few channels as CSV is ~100 MB
-MAX_MEASURED_BYTES = 1 << 30
+def _describe_arrow_type(kind) -> str:
+    import pyarrow as pa
+
+    if pa.types.is_boolean(kind):
+        return "booleans (true/false)"
+    if pa.types.is_string(kind) or pa.types.is_large_string(kind):
+        return "text"
+    if pa.types.is_null(kind):
+        return "no values (every cell empty)"
+    return f"values of type {kind}"
+
+
+def _parse_measured(data: bytes, suffix: str, where: str) -> dict[str, np.ndarray]:
+    """The columns of a measured file's bytes (``suffix`` ``.csv`` or ``.parquet``), each checked to
+    be integers or floats without an empty cell, with unique names."""
+    import pyarrow as pa
+
+    try:
+        if suffix == ".parquet":
+            import pyarrow.parquet as pq
+
+            parquet = pq.ParquetFile(pa.BufferReader(data))
+            _check_unique(parquet.schema_arrow.names, where)   # before reading: the reader refuses them its own way
+            table = parquet.read()
+        else:
+            import pyarrow.csv as pcsv
+
+            # only an empty cell is missing: "nan", "NA" or "null" are what they say (a NaN, text), never a gap
+            table = pcsv.read_csv(io.BytesIO(data), convert_options=pcsv.ConvertOptions(null_values=[""]))
+    except ResultsError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - pyarrow raises several kinds for a bad file
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ResultsError(f"{where}: not a readable {suffix[1:].upper()} file: {first}") from None
+    names = table.column_names
+    _check_unique(names, where)
+    if table.num_rows == 0:
+        raise ResultsError(f"{where}: the file has columns ({', '.join(names[:6])}) but no rows: expected one row "
+                           "per sample of the trial")
+    out = {}
+    for name, column in zip(names, table.columns):
+        if not name and pa.types.is_null(column.type):
+            raise ResultsError(f"{where}: an unnamed column with no values (a separator at the end of every line?): "
+                               "expected only named columns of numbers")
+        if not (pa.types.is_integer(column.type) or pa.types.is_floating(column.type)):
+            raise ResultsError(f"{where}: column {name!r} holds {_describe_arrow_type(column.type)}: expected numbers "
+                               "(integers or floats), one per row")
+        if column.null_count:
+            row = next(i for i, v in enumerate(column.is_null().to_pylist()) if v)
+            raise ResultsError(f"{where}: column {name!r} has an empty cell at row {row}: expected a number on "
+                               "every row")
+        out[name] = column.to_numpy(zero_copy_only=False).astype(float)
+    return out
+
+
+def _check_unique(names, where: str) -> None:
+    seen = set()
+    for name in names:
+        if name in seen:
+            raise ResultsError(f"{where}: the column {name!r} appears {list(names).count(name)} times: expected each "
+                               "column name once (which of them would be the measurement?)")
+        seen.add(name)
+
+
+def _numbers(name, values, where: str) -> np.ndarray:
+    """One column of a mapping source as floats: integers and floats only (booleans and text are
+    refused, never converted)."""
+    array = np.asarray(values)
+    if array.dtype == object:
+        items = array.ravel().tolist()
+        if all(isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
+               for v in items):
+            array = np.asarray(items, dtype=float).reshape(array.shape)
+    if array.dtype.kind not in "iuf":
+        found = {"b": "booleans", "U": "text", "S": "bytes", "O": "text or other objects", "M": "dates",
+                 "m": "durations", "c": "complex numbers"}.get(array.dtype.kind, f"values of type {array.dtype}")
+        raise ResultsError(f"{where}: column {name!r} holds {found}: expected numbers (integers or floats), one "
+                           "per row")
+    if array.ndim != 1:
+        raise ResultsError(f"{where}: column {name!r}: expected one value per row but found shape {array.shape}")
+    return array.astype(float)
 
 
 def read_measured(source, where: str | None = None) -> dict[str, np.ndarray]:
     """A measured trial as {column: float array}: a CSV or Parquet file, or a mapping of arrays
-    (a dict, a pandas DataFrame).  ResultsError in one line when it cannot be read."""
-    if isinstance(source, (str, Path)):
+    (a dict, a pandas DataFrame).
+
+    Raises
+    ------
+    cosim.errors.ResultsError
+        One line naming the file and the column: no such file, a folder, a named pipe or a device
+        (never opened), larger than :data:`MAX_MEASURED_BYTES`, not a readable CSV/Parquet file, a
+        column name given twice, a column of booleans, text or another non-numeric type (never
+        converted), an empty cell, a column that is not one value per row.
+    """
+    if isinstance(source, (str, Path)) or hasattr(source, "__fspath__"):
+        from .paths import shorten
+
         path = Path(source)
-        where = where or str(path)
-        if not path.is_file():
-            raise ResultsError(f"{path}: no such measured file (expected a .csv or .parquet file)")
+        where = where or shorten(str(path), 200)
         suffix = path.suffix.lower()
-        try:
-            if suffix == ".parquet":
-                import pyarrow as pa
-                import pyarrow.parquet as pq
+        if suffix not in (".csv", ".parquet"):
+            from .paths import require_file
 
-                table = pq.read_table(pa.BufferReader(_read_input_bytes(path)))
-            elif suffix == ".csv":
-                import pyarrow as pa
-                import pyarrow.csv as pcsv
-
-                table = pcsv.read_csv(pa.BufferReader(_read_input_bytes(path)))
-            else:
-                raise ResultsError(f"{path}: expected a measured file ending in .csv or .parquet but found "
-                                   f"'{suffix or path.name}'")
-        except ResultsError:
-            raise
-        except Exception as exc:  # noqa: BLE001 - pyarrow raises several kinds for a bad file
-            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-            raise ResultsError(f"{path}: not a readable {suffix[1:].upper()} file: {first}") from None
-        source = {name: table.column(name).to_numpy(zero_copy_only=False) for name in table.column_names}
+            require_file(path, "measured file", ResultsError)
+            raise ResultsError(f"{where}: expected a measured file ending in .csv or .parquet but found "
+                               f"'{suffix or path.name}'")
+        data = _read_input_bytes(path, "measured file")
+        return _parse_measured(data, suffix, where)
     where = where or "measured"
-    out = {}
-    for name in source.keys():
-        try:
-            out[str(name)] = np.asarray(source[name], dtype=float)
-        except (TypeError, ValueError):
-            raise ResultsError(f"{where}: column '{name}': expected numbers but it holds text or other "
-                               "values") from None
-        if out[str(name)].ndim != 1:
-            raise ResultsError(f"{where}: column '{name}': expected one value per row but found shape "
-                               f"{out[str(name)].shape}")
-    return out
+    if not hasattr(source, "keys"):
+        raise ResultsError(f"{where}: expected a CSV or Parquet file, a dict of arrays or a DataFrame but found "
+                           f"{type(source).__name__}")
+    keys = list(source.keys())
+    for name in keys:
+        if not isinstance(name, str):
+            raise ResultsError(f"{where}: column name {name!r} is a {type(name).__name__}: expected the FMU "
+                               "variable's name as a string")
+    _check_unique(keys, where)
+    return {name: _numbers(name, source[name], where) for name in keys}
 
 
 def measured_trial(columns: dict[str, np.ndarray], prepared, k: int, where: str):
@@ -184,11 +297,11 @@ def measured_trial(columns: dict[str, np.ndarray], prepared, k: int, where: str)
     needed = list(dict.fromkeys([*plant.measured_names, *plant.controlled_names]))
     for name in needed:
         if name not in columns:
-            raise ResultsError(f"{where}: missing the column '{name}'{did_you_mean(name, [c for c in columns if c not in needed])}: expected "
+            raise ResultsError(f"{where}: missing the column {name!r}{did_you_mean(name, [c for c in columns if c not in needed])}: expected "
                                f"the measured and controlled outputs {', '.join(needed)} (FMU variable names)")
     for name, values in columns.items():
         if len(values) != n:
-            raise ResultsError(f"{where}: column '{name}' has {len(values)} rows: expected {n} (one per sample of "
+            raise ResultsError(f"{where}: column {name!r} has {len(values)} rows: expected {n} (one per sample of "
                                f"trial {k}, {t[0]:g} to {t[-1]:g} s)")
     if "trial" in columns:
         found = sorted(set(columns["trial"].tolist()))
@@ -206,7 +319,7 @@ def measured_trial(columns: dict[str, np.ndarray], prepared, k: int, where: str)
     for name in kept:
         bad = np.nonzero(~np.isfinite(columns[name]))[0]
         if len(bad):
-            raise ResultsError(f"{where}: column '{name}' is {columns[name][bad[0]]} at row {bad[0]} (t = "
+            raise ResultsError(f"{where}: column {name!r} is {columns[name][bad[0]]} at row {bad[0]} (t = "
                                f"{t[bad[0]]:g} s): expected finite measurements")
     recorded = [name for name in plant.recorded_names if name in columns] + \
         [name for name in kept if name not in plant.recorded_names]
@@ -229,10 +342,12 @@ class _MeasuredPlant:
         return dataclasses.replace(self._trial, inputs=np.asarray(u, dtype=float))
 
 
-def init(recipe, output: str | Path | None = None, *, trials: int | None = None, rerun: bool | None = None) -> Path:
+def init(recipe, output: str | Path | None = None, *, trials: int | None = None, rerun: bool | None = None,
+         kind: str = "manual") -> Path:
     """Start a manual-iterations run folder for ``recipe`` and write ``u_0`` (see the module docstring).
 
-    Returns the run folder.  ``trials`` (default ``[run] trials``) is the number of trials planned."""
+    Returns the run folder.  ``trials`` (default ``[run] trials``) is the number of trials planned;
+    ``kind`` the run kind its manifest records: ``manual`` (cosim step) or ``machine`` (cosim.Session)."""
     from .folders import Folder, check_output_path
     from .loop import _FileSink, input_listing, note_inputs, prepare, run_provenance
 
@@ -248,16 +363,17 @@ def init(recipe, output: str | Path | None = None, *, trials: int | None = None,
     prepared = prepare(recipe, trials=planned, output=run_dir)
     try:
         _no_in_trial(recipe, prepared.learner)
-        folder = Folder.claim(run_dir, "run", run_provenance(recipe, prepared))
+        folder = Folder.claim(run_dir, "run", run_provenance(recipe, prepared), run_kind=kind)
         note_inputs(folder, input_listing(recipe, prepared))
         try:
             u = prepared.learner.initial_input()
-            sink = _FileSink(recipe, prepared, folder, planned, False, None)
-            folder.manifest["run"]["manual"] = True
-            sink.finish([], "waiting", "waiting for measured trial 0 (cosim step)", started, final=True)
-            _write_next(folder, 0, prepared, recipe, u)
-            folder.manifest["status"] = "waiting"
-            folder.save()
+            # one step: a kill leaves the folder as claimed (no next input: step refuses it) or ready
+            with folder.transaction():
+                sink = _FileSink(recipe, prepared, folder, planned, False, None)
+                sink.finish([], "waiting", "waiting for measured trial 0 (cosim step)", started, final=True)
+                _write_next(folder, 0, prepared, recipe, u)
+                folder.manifest["status"] = "waiting"
+                folder.manifest["measured"] = {}
         finally:
             folder.release()
     finally:
@@ -272,7 +388,7 @@ def step(run_dir: str | Path, measured, *, rerun: bool | None = None, trial: int
     ``trial``: the trial number the caller means (refused unless it is the run's next).
     Returns ``{"trial": k, "status": ..., "message": ..., "metrics": row, "next_input": u or None}``,
     ``u`` the (N, inputs) array to apply next.  A bad file raises before anything is written."""
-    from .folders import Folder
+    from .folders import MEASURED_KINDS, Folder
     from .loop import (PROVENANCE_LABELS, Progress, _check_shape, _FileSink, _replay, _State, _trials,
                        input_listing, note_inputs, prepare, recipe_of_run, run_provenance)
     from . import results
@@ -282,9 +398,14 @@ def step(run_dir: str | Path, measured, *, rerun: bool | None = None, trial: int
     started = wallclock.perf_counter()
     folder = Folder.reopen(run_dir, "run")
     try:
-        if not (folder.manifest.get("run") or {}).get("manual"):
-            raise ResultsError(f"{run_dir}: not a manual-iterations run folder (start one with cosim step --init "
-                               "RECIPE --output RUN_DIR)")
+        if folder.run_kind not in MEASURED_KINDS:
+            raise ResultsError(f"{run_dir}: holds simulated trials (cosim run), not a machine's: continue it with "
+                               f"cosim run --resume {run_dir}; cosim step records measurements only in a folder "
+                               "started with cosim step --init RECIPE --output RUN_DIR")
+        if NEXT_CSV not in folder.listed() and folder.manifest.get("status") not in ("diverged", "converged") and \
+                not folder.listed("trials/"):
+            raise ResultsError(f"{run_dir}: its first input was never written (cosim step --init was stopped); "
+                               f"start it again with cosim step --init RECIPE --output {run_dir}")
         recipe, planned = recipe_of_run(folder)
         recipe = _as_run_recipe(recipe, rerun)
         status = folder.manifest.get("status")
@@ -302,6 +423,9 @@ def step(run_dir: str | Path, measured, *, rerun: bool | None = None, trial: int
 
         with reader.recording() as measured_reads:
             columns = read_measured(measured, where)
+        read = [e.sha256 for e in measured_reads.entries.values() if e.role == "measured file"]
+        digests = measurement_digests(columns, read[0] if read else None)
+        _already_recorded(folder, digests, where)
         prepared = prepare(recipe, trials=planned, output=run_dir)
         try:
             _no_in_trial(recipe, prepared.learner)
@@ -316,29 +440,33 @@ def step(run_dir: str | Path, measured, *, rerun: bool | None = None, trial: int
             prepared.plant.close()
         folder.remove_unlisted()
         stand_in = dataclasses.replace(prepared, plant=_MeasuredPlant(prepared.plant, measured_k))
-        sink = _FileSink(recipe, stand_in, folder, planned, False, None, keep=done, kept_rows=state.metrics)
-        folder.manifest["run"]["manual"] = True
-        sink.relog(state)
-        seen = {}
-        result = _trials(recipe, stand_in, done + 1, 0, sink, Progress(1, enabled=False),
-                         lambda k, signals: seen.update(signals), started, state)
-        u_next = None
-        if result.status == "completed" and done + 1 < planned:
-            with np.errstate(over="ignore", invalid="ignore"):
-                u_next = prepared.learner.update(done, seen["u"], seen["e"],
-                                                 stand_in.plant.run_trial(_offset(recipe, prepared) + seen["u"]))
-            _check_shape(u_next, prepared.reference, recipe)
-            message = f"{done + 1} of {planned} trials recorded; waiting for measured trial {done + 1}"
-            applied = _write_next(folder, done + 1, prepared, recipe, u_next)
-            folder.manifest["status"] = "waiting"
-            summary = results_summary(folder)
-            summary.update(status="waiting", message=message)
-            folder.write("summary.json", results.encode_summary(summary), save=False)
-            folder.save()
-            status, message = "waiting", message
-        else:
-            _drop_next(folder)
-            status, message, applied = result.status, result.message, None
+        # the trial, its metrics and summary, the measurement's digests and u_{k+1} land as one step:
+        # after a kill anywhere, trial k is recorded with u_{k+1} written, or neither (Folder.transaction)
+        with folder.transaction():
+            sink = _FileSink(recipe, stand_in, folder, planned, False, None, keep=done, kept_rows=state.metrics)
+            sink.relog(state)
+            seen = {}
+            result = _trials(recipe, stand_in, done + 1, 0, sink, Progress(1, enabled=False),
+                             lambda k, signals: seen.update(signals), started, state)
+            if not folder.listed(results.trial_file(done)):
+                raise ResultsError(f"{where}: trial {done} was not recorded: {result.message}")
+            folder.manifest.setdefault("measured", {})[str(done)] = digests
+            u_next = None
+            if result.status == "completed" and done + 1 < planned:
+                with np.errstate(over="ignore", invalid="ignore"):
+                    u_next = prepared.learner.update(done, seen["u"], seen["e"],
+                                                     stand_in.plant.run_trial(_offset(recipe, prepared) + seen["u"]))
+                _check_shape(u_next, prepared.reference, recipe)
+                message = f"{done + 1} of {planned} trials recorded; waiting for measured trial {done + 1}"
+                applied = _write_next(folder, done + 1, prepared, recipe, u_next)
+                folder.manifest["status"] = "waiting"
+                summary = results_summary(folder)
+                summary.update(status="waiting", message=message)
+                folder.write("summary.json", results.encode_summary(summary), save=False)
+                status, message = "waiting", message
+            else:
+                _drop_next(folder)
+                status, message, applied = result.status, result.message, None
         return {"trial": done, "status": status, "message": message, "metrics": result.metrics[-1],
                 "next_input": applied}
     finally:

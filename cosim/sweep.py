@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import CosimError, FmuFailure, RecipeError, ResultsError, did_you_mean
+from .paths import names_fmu_file
 from .recipe import MAX_RUNS, SweepSection
 
 
@@ -115,11 +116,11 @@ def run_chunk(recipe_raw: dict, recipe_path: str, point: Point, runs: list[int],
     records = _run_chunk(recipe_raw, recipe_path, point, runs, trials, eval_time)
     out = {"records": records, "file": None, "sha256": None, "seconds": time.perf_counter() - started}
     if folder is not None:
-        from .folders import write_atomic
+        from .writer import write_into
 
         relative, data = _job_file(records)
         try:
-            write_atomic(Path(folder) / relative, data)
+            write_into(Path(folder), relative, data)
         except CosimError as exc:
             return {**out, "error": str(exc)}
         out |= {"file": relative, "sha256": _sha(data)}
@@ -484,10 +485,11 @@ def _fmu_file(recipe) -> Path:
 
         return system_file(recipe)
     fmu = recipe.plant.fmu
-    if fmu.endswith(".fmu") or Path(fmu).is_file():
+    if names_fmu_file(fmu):
         path = Path(fmu) if Path(fmu).is_absolute() else recipe.base / fmu
-        if not path.is_file():
-            raise RecipeError(f"{recipe.path}: [plant] fmu: no such FMU file {path}")
+        from .fmu.loading import check_fmu_file
+
+        check_fmu_file(path, f"{recipe.path}: [plant] fmu")
         return path
     fmu_build.check_plant_name(fmu)
     return fmu_build.build_fmu(fmu, recipe.plant.fmi_version or 2).path
@@ -674,14 +676,19 @@ def _connect(scheduler: str):
     return outcome["client"]
 
 
-def _worker_start(parent: int) -> None:
+def _worker_start(parent: int, tmp: str | None = None) -> None:
     """Each local worker dies with the sweep (SIGKILL when its parent dies: a ``kill -9`` of the sweep
     leaves no worker computing for nobody), and ignores Ctrl-C: the parent handles it and shuts the
-    pool down."""
+    pool down.  Its temporary files (FMU extractions) go to ``tmp``, a folder the parent removes: a
+    worker ends without running exit handlers."""
     import signal
 
     from .watchdog import die_with_parent
 
+    if tmp is not None:
+        from . import scratch
+
+        scratch.use_for_children(tmp)
     die_with_parent(parent)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
@@ -737,7 +744,8 @@ def _on_cluster(plan, args, trials, eval_time, scheduler, shipping):
         from distributed import as_completed
     except ImportError:
         raise CosimError("--scheduler needs dask.distributed: pip install 'cosim[dask]'") from None
-    from .folders import cosim_identity, sha256_file
+    from . import reader
+    from .folders import cosim_identity, sha256_bytes
 
     client = _connect(scheduler)
     try:
@@ -749,9 +757,10 @@ def _on_cluster(plan, args, trials, eval_time, scheduler, shipping):
         for index, named in (shipping or {}).items():
             files[index] = []
             for key, path in named.items():
-                sha = sha256_file(path)
+                data = reader.read(path, "file shipped to the cluster", limit=2**31)
+                sha = sha256_bytes(data)
                 if sha not in blobs:
-                    blobs[sha] = client.scatter(path.read_bytes(), hash=False)
+                    blobs[sha] = client.scatter(data, hash=False)
                 files[index].append((key, sha, path.name))
         identity = cosim_identity()
 
@@ -796,8 +805,11 @@ def _on_local_processes(plan, args, trials, eval_time, workers, folder):
     try:
         method = "fork" if "fork" in multiprocessing.get_all_start_methods() and "rerun" not in sys.modules \
             else "spawn"
+        from . import scratch
+
+        workers_tmp = scratch.make("cosim-sweep-")
         pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context(method),
-                                   initializer=_worker_start, initargs=(os.getpid(),))
+                                   initializer=_worker_start, initargs=(os.getpid(), workers_tmp))
     finally:
         for name, value in saved.items():
             if value is None:
@@ -832,10 +844,12 @@ def _on_local_processes(plan, args, trials, eval_time, workers, folder):
         for process in list((getattr(pool, "_processes", None) or {}).values()):
             process.kill()
         pool.shutdown(wait=False, cancel_futures=True)
+        scratch.remove(workers_tmp)
         raise
     finally:
         gc.unfreeze()
     pool.shutdown()
+    scratch.remove(workers_tmp)
 
 
 class _Progress:
@@ -1040,9 +1054,8 @@ def _write_outputs(folder, stats: list[dict], points: list[Point], recipe, outpu
     folder.write("stats.parquet", sink.getvalue().to_pybytes(), save=False)
 
     title = f"{recipe.run.name}: {good[0]['runs']} runs per point"
-    folder.record("sweep.rrd", None, save=False)
     try:
-        png = outputs.finish(folder.path / "sweep.rrd", recipe.run.name, points, good, title)
+        png = outputs.finish(None, recipe.run.name, points, good, title, fd=folder.open_for_child("sweep.rrd"))
     except RuntimeError as exc:
         import warnings
 

@@ -51,12 +51,10 @@ import json
 import math
 import os
 import select
-import shutil
 import signal
 import socket
 import subprocess
 import sys
-import tempfile
 import threading
 import time
 import warnings
@@ -66,6 +64,7 @@ from pathlib import Path
 import numpy as np
 
 from . import child as _child
+from .. import scratch
 from . import sandbox as _sandbox
 from . import wire
 from ..errors import FmuFailure, PlantError
@@ -252,7 +251,7 @@ class IsolatedPlant:
         self.sandbox = {"level": "none", "layers": {}, "missing": ["the FMU's library was never loaded"]}
         # The parent owns the child's temporary folder (its FMU extraction and log), so nothing is left
         # behind when the child dies without cleaning up.
-        self._workdir = tempfile.mkdtemp(prefix="cosim-isolated-")
+        self._workdir = scratch.make("cosim-isolated-")
         self._ring_path = os.path.join(self._workdir, "fmu.log")
         ours, theirs = socket.socketpair()
         life_read, self._lifeline = os.pipe()
@@ -273,7 +272,7 @@ class IsolatedPlant:
         except OSError as exc:
             os.close(self._lifeline)
             ours.close()
-            shutil.rmtree(self._workdir, ignore_errors=True)
+            scratch.remove(self._workdir)
             raise PlantError(f"{self._label}: cannot start the process to isolate the FMU in: {exc}") from None
         finally:
             theirs.close()
@@ -469,7 +468,7 @@ class IsolatedPlant:
         if not sys.is_finalizing():
             # at interpreter exit the drain thread may hold the pipe's lock: closing it then is a fatal error
             self.output.close()
-        shutil.rmtree(self._workdir, ignore_errors=True)
+        scratch.remove(self._workdir)
 
     def __enter__(self):
         return self
