@@ -30,7 +30,31 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg
 
-DENSE_LIMIT = 3000
+from .lifted import dense_map
+
+
+#: The largest iteration map (m = N - d samples) whose criteria are computed by dense algebra; above
+#: it by the structure (:mod:`cosim.lifted`): O(N log N) products, Lanczos and Arnoldi iterations.
+DENSE_LIMIT = 400
+
+#: The largest N at which a learner without a structured form is probed by 2N updates for its dense
+#: maps; above it only its forward products are known (rho by Arnoldi iteration, no sigma).
+PROBE_LIMIT = 1200
+
+#: A bound wider than this says the value is not determined (an ill-conditioned eigenvalue), not that it is 1
+WIDE_BOUND = 1e-6
+
+#: The verdicts, each with the criteria that give it (README, "cosim analyze"), in the order they are tried.
+VERDICTS = {
+    "converges monotonically": "sigma met (sigma < 1 beyond its bound, for this trial length N; then rho <= sigma < 1)",
+    "diverges": "sigma not met and rho not met (rho > 1 beyond its bound)",
+    "does not converge (rho = 1 to rounding)": "rho at the limit (within its bound of 1), sigma not met",
+    "converges, with transient growth": "rho met, sigma not met",
+    "converges; monotone at the limit (sigma = 1 to rounding)": "rho met (or unknown), sigma at the limit",
+    "converges; monotone convergence not established": "rho met, sigma not computed",
+    "undetermined": "rho not computed or not determinable (a bound wider than 1e-6), sigma not met or not computed",
+    "not analysed": "no criterion computed (the learner needs the trial itself, or N x channels too large)",
+}
 
 
 @dataclass
@@ -45,35 +69,72 @@ class ChannelAnalysis:
     asymptotic_rms: float | None = None
     notes: list[str] = field(default_factory=list)
     map: str = "Q(I - L T)"                 # the iteration map rho and sigma are of
+    samples: int | None = None              # the m = N - d samples H acts on
+    criteria: dict = field(default_factory=dict)   # name -> cosim.lifted.Criterion
+
+    def set(self, name: str, criterion) -> None:
+        self.criteria[name] = criterion
+        setattr(self, name, criterion.value)
+
+    def status(self, name: str) -> str | None:
+        criterion = self.criteria.get(name)
+        return None if criterion is None else criterion.status
 
     @property
     def verdict(self) -> str:
-        if self.rho is None and self.frequency is None:
-            return "not analysed"
-        if self.rho is not None and self.rho >= 1 - 1e-12:
-            return "diverges" if self.rho > 1 + 1e-9 else "does not converge (rho = 1)"
-        monotone = (self.sigma is not None and self.sigma < 1) or (self.frequency is not None and self.frequency < 1)
-        if monotone:
-            return "converges monotonically"
-        if self.rho is None:
-            return "may diverge (frequency condition fails; N too large for rho)"
-        return "converges, with transient growth (rho < 1 but the monotone conditions fail)"
+        return self.judge()[0]
+
+    def judge(self) -> tuple[str, str]:
+        """The verdict and the criteria that gave it (:data:`VERDICTS`): from rho and sigma of this
+        trial length only; the frequency condition (N -> infinity) never decides it."""
+        from .lifted import AT_LIMIT, MET, NOT_MET
+
+        rho, sigma = self.status("rho"), self.status("sigma")
+        at = f" at N = {self.samples}" if self.samples else ""
+        if rho is None and sigma is None:
+            if "frequency" in self.criteria:
+                return "undetermined", (f"neither rho nor sigma computed; the N -> infinity frequency condition is "
+                                        f"{self.status('frequency')}")
+            return "not analysed", "no criterion computed"
+        if sigma == MET:
+            return "converges monotonically", f"sigma < 1 beyond its bound{at} (so rho <= sigma < 1)"
+        if rho == NOT_MET:
+            return "diverges", "rho > 1 beyond its bound"
+        if rho == AT_LIMIT and self.criteria["rho"].bound <= WIDE_BOUND:
+            return "does not converge (rho = 1 to rounding)", "rho lies within its rounding bound of 1"
+        if rho == AT_LIMIT:
+            return "undetermined", (f"rho = {self.rho:.6g} is ill-conditioned (bound {self.criteria['rho'].bound:.3g}): "
+                                    "this far-from-normal map's eigenvalues are not determined to rounding"
+                                    + (", and sigma > 1" if sigma == NOT_MET else "") + self._frequency_hint())
+        if rho == MET and sigma == NOT_MET:
+            return "converges, with transient growth", f"rho < 1 but sigma > 1{at}"
+        if sigma == AT_LIMIT and rho in (MET, None):
+            return ("converges; monotone at the limit (sigma = 1 to rounding)",
+                    "sigma lies within its rounding bound of 1" + (" and rho < 1" if rho == MET else " (rho <= sigma)"))
+        if rho == MET:
+            return "converges; monotone convergence not established", "rho < 1; sigma not computed"
+        return "undetermined", "rho not computed or not determinable and sigma >= 1" + self._frequency_hint()
+
+    def _frequency_hint(self) -> str:
+        status = self.status("frequency")
+        return "" if status is None else f"; the N -> infinity frequency condition is {status}"
 
     def as_dict(self) -> dict:
         out = {k: getattr(self, k) for k in ("channel", "against", "rho", "sigma", "frequency", "kappa_stable",
-                                             "kappa_monotone", "asymptotic_rms", "notes", "map")}
-        out["verdict"] = self.verdict
+                                             "kappa_monotone", "asymptotic_rms", "notes", "map", "samples")}
+        out["criteria"] = {name: c.as_dict() for name, c in self.criteria.items()}
+        out["verdict"], out["because"] = self.judge()
         return out
 
 
 def linear_maps(learner, channel: int, n: int, n_channels: int) -> tuple[np.ndarray, np.ndarray]:
-    """A_u and A_e of ``u_{k+1} = A_u u_k + A_e e_k`` for one channel.
+    """A_u and A_e of ``u_{k+1} = A_u u_k + A_e e_k`` for one channel, as dense N x N matrices.
 
     A learner whose update is a dense lifted operator (``quadratic``, ``noilc``) exposes it as
-    ``learner.linear_maps(channel)``: probing it with 2N unit vectors would cost 2N O(N^2) updates
-    (minutes at N = 1601).  Those maps are used only after they reproduce ``learner.update`` on a
-    random (u, e) pair, so the analysis stays of the code that runs; any other learner (or one whose
-    maps disagree with its update) is probed unit vector by unit vector.
+    ``learner.linear_maps(channel)``: those maps are used only after they reproduce ``learner.update``
+    on a random (u, e) pair, so the analysis stays of the code that runs; any other learner (or one
+    whose maps disagree with its update) is probed unit vector by unit vector.  :func:`analyze` forms
+    neither above :data:`DENSE_LIMIT`: it uses :func:`structured_maps`.
 
     Parameters
     ----------
@@ -87,20 +148,27 @@ def linear_maps(learner, channel: int, n: int, n_channels: int) -> tuple[np.ndar
     A_u, A_e : numpy.ndarray
         The two N x N matrices.
     """
-    zero = np.zeros((n, n_channels))
-    offset = learner.update(0, zero, zero, None)[:, channel]
     exposed = getattr(learner, "linear_maps", None)
     if exposed is not None:
         A_u, A_e = exposed(channel)
-        rng = np.random.default_rng(0)
-        u, e = zero.copy(), zero.copy()
-        u[:, channel], e[:, channel] = rng.standard_normal((2, n))
-        probed = learner.update(0, u, e, None)[:, channel] - offset
-        scale = np.max(np.abs(probed)) + np.max(np.abs(A_u)) + np.max(np.abs(A_e))
-        if A_u.shape == A_e.shape == (n, n) and np.max(np.abs(A_u @ u[:, channel] + A_e @ e[:, channel] - probed)) \
-                <= 1e-9 * max(scale, 1e-300) * np.sqrt(n):
+        if A_u.shape == A_e.shape == (n, n) and reproduces(learner, dense_map(A_u), dense_map(A_e), channel, n,
+                                                           n_channels):
             return A_u, A_e
     return probe_maps(learner, channel, n, n_channels)
+
+
+def reproduces(learner, A_u, A_e, channel: int, n: int, n_channels: int, amplitude: float = 1.0) -> bool:
+    """Whether the maps A_u, A_e (:class:`cosim.lifted.LinearMap`) give ``learner.update`` on a random
+    (u, e) pair of this channel, to 1e-9 sqrt(N) of the update's scale."""
+    zero = np.zeros((n, n_channels))
+    offset = learner.update(0, zero, zero, None)[:, channel]
+    rng = np.random.default_rng(0)
+    u, e = zero.copy(), zero.copy()
+    u[:, channel], e[:, channel] = amplitude * rng.standard_normal((2, n))
+    probed = learner.update(0, u, e, None)[:, channel] - offset
+    ours = A_u.matvec(u[:, channel]) + A_e.matvec(e[:, channel])
+    scale = max(np.max(np.abs(probed)), np.max(np.abs(ours)), amplitude * 1e-300)
+    return bool(np.all(np.isfinite(ours)) and np.max(np.abs(ours - probed)) <= 1e-9 * scale * np.sqrt(n))
 
 
 def probe_maps(learner, channel: int, n: int, n_channels: int) -> tuple[np.ndarray, np.ndarray]:
@@ -115,6 +183,106 @@ def probe_maps(learner, channel: int, n: int, n_channels: int) -> tuple[np.ndarr
         A_u[:, j] = learner.update(0, probe, zero, None)[:, channel] - offset
         A_e[:, j] = learner.update(0, zero, probe, None)[:, channel] - offset
     return A_u, A_e
+
+
+def structured_maps(learner, channel: int, n: int):
+    """A_u and A_e of a built-in linear learner as :class:`cosim.lifted.LinearMap` (products and their
+    transposes by the learner's own filters, shifts, inverses and factors), or None for a learner
+    without a known structure.  :func:`learner_maps` checks them against the learner's update."""
+    from . import lifted
+
+    name = getattr(learner, "name", "")
+    p = getattr(learner, "params", None)
+
+    def q(cutoff, order, edges="steady"):
+        return lifted.identity(n) if cutoff is None else lifted.zero_phase(n, order, cutoff, edges)
+
+    def ell(op):
+        inner = lifted.shift_ahead(n, op.delta[channel]) if op.kind == "lead" else \
+            lifted.stable_inverse(n, op.inverses[channel])
+        return inner.scaled(op.kappa[channel])
+
+    if name == "heuristic":
+        Q = q(p.q_cutoff, p.q_order)
+        return Q, Q @ lifted.shift_ahead(n, learner.delta[channel]).scaled(learner.kappa[channel])
+    if name == "inverse":
+        Q = q(p.q_cutoff, p.q_order)
+        return Q, Q @ ell(learner.L)
+    if name in ("filtered", "forgetting", "decreasing_gain"):
+        Q = q(p.q_cutoff, p.q_order, p.q_edges)
+        QL = Q @ ell(learner.L)
+        if name == "filtered":
+            return Q, QL
+        if name == "decreasing_gain":
+            return Q, QL.scaled(learner.gain(0))
+        keep = 1.0 - p.alpha
+        return Q.scaled(keep), (QL if p.variant == "input" else QL.scaled(keep))
+    if type(learner).__name__ == "_GradientStep":        # model_free's analysis equivalent
+        Q = q(p.q_cutoff, p.q_order)
+        return Q, (Q @ lifted.LowerToeplitz(learner.g).map().T).scaled(learner.learner.beta[channel])
+    if name in ("quadratic", "noilc") and hasattr(learner, "factor"):
+        return lifted.quadratic_maps(learner, channel)
+    return None
+
+
+def learner_maps(learner, channel: int, n: int, n_channels: int):
+    """A_u, A_e (:class:`cosim.lifted.LinearMap`) and how they were found: ``"structured"`` (checked
+    against the update), ``"dense"`` (probed or the learner's own matrices, N <= :data:`PROBE_LIMIT`)
+    or ``"forward"`` (the learner's update itself: no transpose)."""
+    from . import lifted
+
+    maps = structured_maps(learner, channel, n)
+    if maps is not None:
+        # small inputs: a clipping learner (noilc's u_min/u_max) is analysed within its bounds
+        amplitude = 1e-6 if getattr(learner, "clip", None) is not None else 1.0
+        if reproduces(learner, *maps, channel, n, n_channels, amplitude):
+            return maps[0], maps[1], "structured"
+    if n <= PROBE_LIMIT or getattr(learner, "linear_maps", None) is not None:
+        A_u, A_e = linear_maps(learner, channel, n, n_channels)
+        return lifted.dense_map(A_u, "A_u"), lifted.dense_map(A_e, "A_e"), "dense"
+    zero = np.zeros((n, n_channels))
+    offset = learner.update(0, zero, zero, None)[:, channel]
+
+    def through_update(which):
+        def mv(v):
+            v = np.asarray(v, dtype=float)
+            columns = v[:, None] if v.ndim == 1 else v
+            out = np.empty_like(columns)
+            for j in range(columns.shape[1]):
+                x = zero.copy()
+                x[:, channel] = columns[:, j]
+                args = (x, zero) if which == "u" else (zero, x)
+                out[:, j] = learner.update(0, *args, None)[:, channel] - offset
+            return out[:, 0] if v.ndim == 1 else out
+        return lifted.LinearMap(n, mv, None, None, "A_" + which)
+
+    return through_update("u"), through_update("e"), "forward"
+
+
+def iteration_map(A_u, A_e, T_markov: np.ndarray, d: int):
+    """H = A_u - A_e T on u(0..N-1-d) against e(d..N-1) (:func:`analyze`), a :class:`cosim.lifted.LinearMap`."""
+    from .lifted import LinearMap, LowerToeplitz
+
+    n = len(T_markov)
+    m = n - d
+    T = LowerToeplitz(T_markov[d:])
+
+    def mv(v):
+        v = np.asarray(v, dtype=float)
+        u = np.zeros((n,) + v.shape[1:])
+        u[:m] = v
+        e = np.zeros_like(u)
+        e[d:] = -T.matvec(v)
+        return (A_u.matvec(u) + A_e.matvec(e))[:m]
+
+    def rmv(w):
+        w = np.asarray(w, dtype=float)
+        full = np.zeros((n,) + w.shape[1:])
+        full[:m] = w
+        return A_u.rmatvec(full)[:m] - T.rmatvec(A_e.rmatvec(full)[d:])
+
+    upper = None if A_u.upper is None or A_e.upper is None else max(A_u.upper, A_e.upper - d)
+    return LinearMap(m, mv, None if A_u.rmatvec is None or A_e.rmatvec is None else rmv, upper, "H"), T
 
 
 def lead_kappa_bounds(g: np.ndarray, delta: int, T_freq: np.ndarray, w: np.ndarray) -> tuple[float, float]:
@@ -140,69 +308,80 @@ def plant_delay(g: np.ndarray) -> int:
 
 
 def spectral_radius_matrix_free(learner, T_markov: np.ndarray, channel: int, n_channels: int) -> float:
-    """rho(H) on the reachable inputs without forming H: ARPACK on v -> A_u v - A_e T v, each product one
-    learner update and one FFT convolution (O(N log N))."""
-    from scipy.signal import fftconvolve
-    from scipy.sparse.linalg import LinearOperator, eigs
+    """rho(H) on the reachable inputs from the learner's update alone (Arnoldi iteration on its forward
+    products, each one update and one FFT convolution)."""
+    from .lifted import rho_arnoldi
 
     n = len(T_markov)
     d = plant_delay(T_markov)
-    m = n - d
-    zero = np.zeros((n, n_channels))
-    offset = learner.update(0, zero, zero, None)[:, channel]
-
-    def matvec(v):
-        u = zero.copy()
-        u[:m, channel] = np.real(np.ravel(v))
-        y = fftconvolve(T_markov, u[:, channel])[:n]       # T u, the output d samples later
-        e = zero.copy()
-        e[:, channel] = -y
-        return (learner.update(0, u, e, None)[:, channel] - offset)[:m]
-
-    values = eigs(LinearOperator((m, m), matvec=matvec, dtype=float), k=1, which="LM", return_eigenvectors=False,
-                  maxiter=2000, tol=1e-8)
-    return float(np.max(np.abs(values)))
+    A_u, A_e, _ = learner_maps(learner, channel, n, n_channels)
+    H, _ = iteration_map(A_u, A_e, T_markov, d)
+    return rho_arnoldi(H, None, 1.0).value
 
 
 def analyze(learner, T_markov: np.ndarray, e_bar: np.ndarray, channel: int, n_channels: int, against: str,
-            T_freq=None, w=None, dense_limit: int = DENSE_LIMIT) -> ChannelAnalysis:
-    """Analyse one channel of ``learner`` against a plant with Markov parameters ``T_markov`` (N,)."""
-    from scipy.linalg import toeplitz
+            T_freq=None, w=None, dense_limit: int = DENSE_LIMIT, g_error: float | None = None, T_at=None,
+            maps=None) -> ChannelAnalysis:
+    """Analyse one channel of ``learner`` against a plant with Markov parameters ``T_markov`` (N,).
+
+    Parameters
+    ----------
+    learner
+        The built learner.
+    T_markov : ndarray (N,)
+        The Markov parameters g(0..N-1) of the system analysed against.
+    e_bar : ndarray (N,)
+        This channel's error of a trial with u = 0.
+    channel, n_channels : int
+    against : str
+        What ``T_markov`` is, for the report.
+    T_freq, w : ndarray, optional
+        T(e^{iw}) on the grid w, for the frequency condition.
+    dense_limit : int
+        Iteration maps of at most this many samples are analysed by dense algebra.
+    g_error : float, optional
+        A bound of each Markov parameter's error (an impulse response measured on an FMU carries its
+        outputs' rounding divided by the impulse); default: 4 N eps max |g|, the recursion's own.
+    T_at : callable, optional
+        w -> T(e^{iw}) anywhere, to refine the frequency condition (default: the DTFT of ``T_markov``).
+    maps : tuple, optional
+        (A_u, A_e, how) from :func:`learner_maps`, when the caller has them already.
+    """
+    from . import lifted
 
     n = len(T_markov)
     result = ChannelAnalysis(channel=channel, against=against)
+    scale_g = float(np.max(np.abs(T_markov))) if n else 0.0
+    if g_error is None:
+        g_error = 4.0 * n * lifted.EPS * scale_g
     equivalent = getattr(learner, "analysis_equivalent", None)
     if equivalent is not None:   # a learner analysed through a linear stand-in (see cosim.learners)
         learner, note = equivalent(T_markov, T_freq)
         result.notes.append(note)
+        maps = None
     if hasattr(learner, "frequency_response") and T_freq is not None:
+        T_at = T_at or (lambda x: lifted.dtft(T_markov, x))
+
+        def response(x, T):
+            Q, L = learner.frequency_response(channel, x)
+            return np.abs(Q) * np.abs(1 - L * T)
+
+        criterion = lifted.frequency_sup(response(w, T_freq), w, lambda x: response(x, T_at(x)))
         Q, L = learner.frequency_response(channel, w)
-        result.frequency = float(np.max(np.abs(Q * (1 - L * T_freq))))
+        criterion.bound += float(np.max(np.abs(Q) * np.abs(L))) * n * g_error
+        result.set("frequency", criterion)
         lead = getattr(learner, "lead", lambda ch: None)(channel)
         if lead is not None:
             result.kappa_stable, result.kappa_monotone = lead_kappa_bounds(T_markov, lead, T_freq, w)
     if getattr(learner, "in_trial", None) is not None and hasattr(learner, "lifted_equivalent"):
         learner = learner.lifted_equivalent()
         result.notes.append("analysed through its lifted equivalent (noilc with the same weights)")
-    if n > dense_limit:
-        from scipy.sparse.linalg import ArpackError, ArpackNoConvergence
-
-        try:
-            result.rho = spectral_radius_matrix_free(learner, T_markov, channel, n_channels)
-            result.notes.append(f"N = {n} > {dense_limit}: rho by Arnoldi iteration on H applied matrix-free (FFT "
-                                "convolution for T); sigma and the asymptotic error need the dense matrices and "
-                                "were skipped")
-        except ArpackNoConvergence:
-            result.notes.append(f"N = {n} > {dense_limit}: Arnoldi iteration found no dominant eigenvalue (H is far "
-                                "from normal, e.g. a Toeplitz Jordan block); the frequency condition stands alone")
-        except ArpackError as exc:   # e.g. H's entries near 1e300 overflow the factorization
-            result.notes.append(f"N = {n} > {dense_limit}: Arnoldi iteration failed ({str(exc).split('.')[0]}); the "
-                                "frequency condition stands alone")
-        except TypeError:
-            result.notes.append("this learner needs the trial itself (e.g. estimate-based): not analysed here")
-        return result
+        maps = None
+    if getattr(learner, "clip", None) is not None:
+        result.notes.append("analysed within its clipping bounds (u_min/u_max): clipping voids these criteria "
+                            "once a bound is active")
     try:
-        A_u, A_e = linear_maps(learner, channel, n, n_channels)
+        A_u, A_e, how = maps if maps is not None else learner_maps(learner, channel, n, n_channels)
     except TypeError:
         result.notes.append("this learner needs the trial itself (e.g. estimate-based): not analysed here")
         return result
@@ -212,58 +391,158 @@ def analyze(learner, T_markov: np.ndarray, e_bar: np.ndarray, channel: int, n_ch
     # just keep their value; with a Q filter it neglects their feedback into the rest through Q.)
     d = plant_delay(T_markov)
     m = n - d
-    T = toeplitz(T_markov[d:], np.zeros(m))
-    H = A_u[:m, :m] - A_e[:m, d:] @ T
+    result.samples = m
+    H, T = iteration_map(A_u, A_e, T_markov, d)
     if d:
         result.notes.append(f"plant delay d = {d}: analysed on u(0..N-1-d) against e(d..N-1)")
-    result.rho = float(np.max(np.abs(scipy.linalg.eigvals(H, check_finite=False))))
-    result.sigma = float(np.linalg.norm(H, 2))
-    if result.rho < 1:
-        u_inf = np.linalg.solve(np.eye(m) - H, A_e[:m, d:] @ e_bar[d:] + A_e[:m, :d] @ e_bar[:d])
-        e_inf = np.concatenate([e_bar[:d], e_bar[d:] - T @ u_inf])
-        result.asymptotic_rms = float(np.sqrt(np.mean(e_inf**2)))
+    # ||A_e|| turns the Markov parameters' error into one of H: ||dH|| <= ||A_e|| ||dT|| <= ||A_e|| N g_error
+    dense = m <= dense_limit
+    if dense:
+        M = H.dense()
+        A_e_norm = float(np.linalg.norm(A_e.dense(), 2)) if n <= 2 * dense_limit else None
+    if not dense or A_e_norm is None:
+        A_e_norm = lifted.sigma_lanczos(A_e, tol=1e-3, steps=30, threshold=None).value if A_e.rmatvec is not None else \
+            float(np.linalg.norm(A_e.matvec(np.ones(n)))) / np.sqrt(n) * 10    # a rough scale without a transpose
+    data = A_e_norm * n * g_error
+    method = {"structured": "structured products", "dense": "the learner's dense maps",
+              "forward": "the learner's update (no transpose)"}[how]
+    if dense:
+        sigma = lifted.sigma_dense(M)
+        sigma.bound += data
+        result.set("sigma", sigma)
+        if H.upper is not None and H.upper <= 0:
+            rho = lifted.Criterion(float(np.max(np.abs(np.diag(M)))), lifted.roundoff(m, sigma.value) + data,
+                                   "diagonal of a lower-triangular map")
+        else:
+            rho = lifted.rho_dense(M, sigma.value)
+            rho.bound += data * rho.bound / max(lifted.roundoff(m, sigma.value), 1e-300)
+        result.set("rho", rho)
+    else:
+        result.notes.append(f"m = {m} > {dense_limit}: criteria from {method} (no N x N matrix formed)")
+        if H.rmatvec is not None:
+            result.set("sigma", lifted.sigma_lanczos(H, extra=data))
+        else:
+            result.notes.append("sigma needs the map's transpose, which this learner's update does not give")
+        scale = result.sigma if result.sigma is not None else 1.0
+        rho = lifted.rho_triangular(H, scale) if H.upper is not None and H.upper <= 0 else None
+        if rho is not None:
+            rho.bound += data
+        elif result.status("sigma") == lifted.MET:
+            rho = lifted.Criterion(None, 0.0, "bounded by sigma (rho <= sigma)", upper=result.sigma)
+        else:
+            rho = lifted.rho_arnoldi(H, result.sigma, scale)
+            if np.isfinite(rho.bound):
+                rho.bound += data * rho.bound / max(lifted.roundoff(m, scale), 1e-300)
+        result.set("rho", rho)
+    rho_ok = result.status("rho") == lifted.MET
+    if rho_ok:
+        b = A_e.matvec(e_bar)[:m]
+        if dense:
+            u_inf = np.linalg.solve(np.eye(m) - M, b)
+        else:
+            u_inf = _fixed_point(H, b)
+            if u_inf is None:
+                result.notes.append("the asymptotic error's solve (I - H) u = b did not converge (GMRES)")
+        if u_inf is not None:
+            e_inf = np.concatenate([e_bar[:d], e_bar[d:] - T.matvec(u_inf)])
+            result.asymptotic_rms = float(np.sqrt(np.mean(e_inf**2)))
     return result
 
 
-def analyze_recipe(recipe, n_freq: int = 4096) -> dict:
+def _fixed_point(H, b: np.ndarray):
+    """u = H u + b by GMRES on (I - H) u = b (products only), or None."""
+    from scipy.sparse.linalg import LinearOperator, gmres
+
+    m = H.n
+    op = LinearOperator((m, m), matvec=lambda v: np.ravel(v) - H.matvec(np.ravel(v)), dtype=float)
+    try:
+        u, info = gmres(op, b, rtol=1e-10, atol=0.0, restart=min(m, 60), maxiter=20)
+    except TypeError:    # SciPy < 1.12 names it tol
+        u, info = gmres(op, b, tol=1e-10, atol=0.0, restart=min(m, 60), maxiter=20)
+    return u if info == 0 else None
+
+
+class Progress:
+    """Progress of a long analysis on stderr: silent for its first ``after`` seconds, then one line
+    rewritten in place, cleared at the end (nothing reaches stdout or --json)."""
+
+    def __init__(self, stream=None, after: float = 2.0):
+        import sys
+        import time
+
+        self.stream = stream if stream is not None else sys.stderr
+        self.after, self.started, self.shown, self.clock = after, time.perf_counter(), False, time.perf_counter
+
+    def __call__(self, what: str) -> None:
+        elapsed = self.clock() - self.started
+        if elapsed < self.after:
+            return
+        self.stream.write(f"\rcosim analyze: {what} ({elapsed:.0f} s)\033[K")
+        self.stream.flush()
+        self.shown = True
+
+    def close(self) -> None:
+        if self.shown:
+            self.stream.write("\r\033[K")
+            self.stream.flush()
+            self.shown = False
+
+
+def analyze_recipe(recipe, n_freq: int = 4096, progress=None) -> dict:
     """Analyse a recipe's design per channel against the plant FMU (its impulse response around the
-    operating input) and, when the recipe has a [model], against the nominal model."""
+    operating input) and, when the recipe has a [model], against the nominal model.
+
+    ``progress``, when given, is called with a short description of each step (:class:`Progress`)."""
     from .identify import impulse_response
+    from .lifted import EPS, frequency_grid_response
     from .loop import operating_input, prepare
 
-    from .budget import check_memory
-
+    say = progress or (lambda what: None)
+    say("preparing the learner")
     prepared = prepare(recipe)
     plant, learner, r = prepared.plant, prepared.learner, prepared.reference
     n, channels = r.shape
     w = np.linspace(np.pi / n_freq, np.pi, n_freq)
     try:
-        # the plant's frequency response is a (frequencies x N) complex product: refused before it is formed
-        check_memory(2.0 * 16 * n_freq * n, f"cosim analyze's frequency response at {n_freq} frequencies x N = {n} "
-                     "samples", f"{recipe.path}: [reference]")
         base = np.tile(operating_input(recipe, r), (n, 1))
         zero_ilc = r if recipe.plant.ilc_enters == "reference" else np.zeros_like(r)
-        e_bar = r - plant.run_trial(zero_ilc).measured    # a system on a connection takes r at its inputs (prepare)
+        say("the trial with u = 0")
+        measured = plant.run_trial(zero_ilc).measured
+        e_bar = r - measured    # a system on a connection takes r at its inputs (prepare)
         feed = getattr(plant, "use_reference", None)
         if feed is not None:   # identified around the held start, as prepare's [model] experiments and r(0) are
             feed(np.repeat(r[:1], n, axis=0))
         report = {"recipe": str(recipe.path), "plant": plant.label, "learner": recipe.learner.kind, "samples": n,
-                  "channels": [], "predicted_variance": predicted_variance(learner, recipe.disturbance, plant.step)}
+                  "channels": [], "predicted_variance": predicted_variance(learner, recipe.disturbance, plant.step),
+                  "verdicts": VERDICTS}
         if recipe.learner.kind in JACOBIAN_LEARNERS:
+            say("the lifted Jacobian")
             report["channels"] = [analyze_jacobian(learner, plant, base, r)]
             return report
+        y_scale = float(np.max(np.abs(measured))) + float(np.max(np.abs(base))) if n else 0.0
         for c in range(channels):
             amplitude = 1e-3 * max(1e-6, float(np.max(np.abs(r[:, c]))))
+            say(f"channel {c + 1} of {channels}: the plant's impulse response")
             # at sample 1, not 0: some plants start at rest at their first input (robot_joints)
             g = impulse_response(plant, n, amplitude, channel=c, base_input=base, at=1)[:, c]
-            T_freq = np.exp(-1j * np.outer(w, np.arange(n))) @ g
+            # g is a difference of two trials over the impulse: each output carries rounding eps |y|
+            g_error = 4.0 * EPS * max(y_scale, float(np.max(np.abs(g))) * amplitude) / amplitude
+            maps = None
+            if getattr(learner, "analysis_equivalent", None) is None and getattr(learner, "in_trial", None) is None:
+                try:
+                    maps = learner_maps(learner, c, n, channels)    # the same for plant and model
+                except TypeError:
+                    maps = None
+            say(f"channel {c + 1} of {channels}: against the plant")
             entries = [analyze(learner, g, e_bar[:, c], c, channels, "plant (impulse response from the FMU)",
-                               T_freq, w).as_dict()]
+                               frequency_grid_response(g, n_freq), w, g_error=g_error, maps=maps).as_dict()]
             model = prepared.problem.model
             if model is not None:
+                say(f"channel {c + 1} of {channels}: against the model")
                 gm = model[c].markov(n)
                 entries.append(analyze(learner, gm, e_bar[:, c], c, channels, "nominal model ([model])",
-                                       model[c].frequency_response(w), w).as_dict())
+                                       model[c].frequency_response(w), w, T_at=model[c].frequency_response,
+                                       maps=maps).as_dict())
             report["channels"].append(entries)
     finally:
         close_model = getattr(prepared.problem.model, "close", None)
@@ -271,6 +550,16 @@ def analyze_recipe(recipe, n_freq: int = 4096) -> dict:
             close_model()
         plant.close()
     return report
+
+
+def _dense_criteria(entry: ChannelAnalysis, M: np.ndarray) -> None:
+    """sigma and rho of a small dense map, with their bounds (:mod:`cosim.lifted`)."""
+    from .lifted import rho_dense, sigma_dense
+
+    sigma = sigma_dense(M)
+    entry.set("sigma", sigma)
+    entry.set("rho", rho_dense(M, sigma.value))
+    entry.samples = M.shape[0]
 
 
 #: learners analysed on the lifted Jacobian of their model, all channels at once (:func:`analyze_jacobian`)
@@ -324,8 +613,7 @@ def _analyze_basis(learner, plant, base: np.ndarray, r: np.ndarray) -> list[dict
                         ("model ([model], its H v on each basis function at u_0), all channels at once", G)):
         M = np.eye(m) - K @ Gx
         entry = ChannelAnalysis(channel=0, against=against, map="I - K_theta T Psi")
-        entry.rho = float(np.max(np.abs(scipy.linalg.eigvals(M))))
-        entry.sigma = float(np.linalg.norm(M, 2))
+        _dense_criteria(entry, M)
         entry.notes.append(f"the parameter map theta_k+1 - theta* = (I - K_theta T Psi)(theta_k - theta*) of {m} basis "
                            "function(s), K_theta = (w_e G'G + rho I)^-1 w_e G', G = H Psi")
         results.append(entry.as_dict())
@@ -379,32 +667,37 @@ def analyze_jacobian(learner, plant, base: np.ndarray, r: np.ndarray) -> list[di
         if not keep.all():
             entry.notes.append(f"on the {int(keep.sum())} input directions H' reaches ({int((~keep).sum())} keep "
                                "their value)")
-        entry.rho = float(np.max(np.abs(scipy.linalg.eigvals(M))))
-        entry.sigma = float(np.linalg.norm(M, 2))
+        _dense_criteria(entry, M)
         results.append(entry.as_dict())
     return results
 
 
 def format_report(report: dict) -> str:
+    """The report as text: each criterion with its value, its rounding bound and whether it is met,
+    not met or at the limit (within its bound of 1); the verdict with the criteria that gave it."""
     lines = [f"{report['recipe']}: learner '{report['learner']}' on {report['plant']}, N = {report['samples']}"]
-    # each criterion is printed with whether this design meets it: a bare "< 1: monotone" after a
-    # value of 1.05 reads as a pass
-    rows = [("rho", "spectral radius rho({})", "stable (Theorem 1)", 1 - 1e-12),
-            ("sigma", "max singular value of {}", "monotone (Theorem 2)", 1.0),
-            ("frequency", "sup_w |Q| |1 - L T|", "monotone (condition (11))", 1.0),
-            ("asymptotic_rms", "predicted asymptotic error, RMS", None, None)]
+    rows = [("rho", "spectral radius rho({})", "stable (Theorem 1, this N)"),
+            ("sigma", "max singular value of {}", "monotone (Theorem 2, this N)"),
+            ("frequency", "sup_w |Q| |1 - L T|", "monotone as N -> infinity (condition (11))")]
     for c, entries in enumerate(report["channels"]):
         for entry in entries:
             lines.append(f"  channel {c}, against the {entry['against']}:")
-            for key, label, meaning, bound in rows:
+            criteria = entry.get("criteria", {})
+            for key, label, meaning in rows:
                 label = label.format(entry.get("map", "Q(I - L T)"))
-                if entry[key] is None:
+                criterion = criteria.get(key)
+                if criterion is None:
                     continue
-                text = f"    {label:36s} {entry[key]:.6g}"
-                if meaning is not None:
-                    met = entry[key] < bound
-                    text += f"  {'met' if met else 'not met'}: {meaning} needs < 1"
-                lines.append(text)
+                status = criterion["status"] or "not determined"
+                if criterion["value"] is None and criterion.get("upper") is not None:
+                    value = f"<= {criterion['upper']:.6g} (rho <= sigma)"
+                elif criterion["value"] is None:
+                    value = "not computed"
+                else:
+                    value = f"{criterion['value']:.10g} +- {criterion['bound']:.1e}"
+                lines.append(f"    {label:36s} {value:30s} {status}: {meaning} needs < 1")
+            if entry.get("asymptotic_rms") is not None:
+                lines.append(f"    {'predicted asymptotic error, RMS':36s} {entry['asymptotic_rms']:.6g}")
             if entry["kappa_monotone"] is not None:
                 for label, bound in (("kappa for stability (Theorem 1)", entry["kappa_stable"]),
                                      ("kappa for monotone convergence (11)", entry["kappa_monotone"])):
@@ -413,7 +706,8 @@ def format_report(report: dict) -> str:
                     lines.append(f"    {label:36s} {text}")
             for note in entry["notes"]:
                 lines.append(f"    note: {note}")
-            lines.append(f"    verdict: {entry['verdict']}")
+            because = entry.get("because")
+            lines.append(f"    verdict: {entry['verdict']}" + (f" ({because})" if because else ""))
     variance = report.get("predicted_variance")
     if variance:
         lines.append(f"  converged variance of the controlled error, Butcher et al. eq. {variance['equation']} "

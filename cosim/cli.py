@@ -160,10 +160,16 @@ def _sweep(args) -> int:
 def _analyze(args) -> int:
     import json
 
-    from .analysis import format_report
-    from .api import analyze
+    from .analysis import Progress, analyze_recipe, format_report
+    from .api import load_recipe
 
-    report = analyze(args.recipe)
+    # past 2 s, a line on a terminal's stderr says what is being computed; cleared before the report
+    progress = Progress() if sys.stderr.isatty() else None
+    try:
+        report = analyze_recipe(load_recipe(args.recipe), progress=progress)
+    finally:
+        if progress is not None:
+            progress.close()
     print(json.dumps(report, indent=2) if args.json else format_report(report))
     return 0
 

@@ -140,6 +140,35 @@ def zero_phase_lowpass(x: np.ndarray, order: int, cutoff: float, edges: str = "s
     return out[:, 0] if squeeze else out
 
 
+def zero_phase_lowpass_transpose(w: np.ndarray, order: int, cutoff: float, edges: str = "steady") -> np.ndarray:
+    """The transpose of :func:`zero_phase_lowpass` as a linear map of the trial, applied to ``w``.
+
+    Written with F the causal pass from rest (lower-triangular Toeplitz, so F' = R F R with R the time
+    reversal) and f the pass's response to its steady start alone, ``"steady"`` is
+    Q = (R F R + R f e_last')(F + f e_0'): its transpose is (R F R + e_0 f')(F + e_last (R f)'), two
+    causal passes and two rank-one terms, O(N) like Q itself.  ``"zero"`` (Q = R F R F) is symmetric.
+    :mod:`cosim.analysis` needs it for the singular values of Q (I - L T).  Reflected edges (``"even"``,
+    ``"odd"``) are not offered.
+    """
+    w = np.asarray(w, dtype=float)
+    squeeze = w.ndim == 1
+    if squeeze:
+        w = w[:, None]
+    sos = butterworth_sos(order, cutoff)
+    if edges == "zero":
+        out = iir.sosfilt(sos, iir.sosfilt(sos, w)[::-1])[::-1]
+    elif edges == "steady":
+        zi = iir.sosfilt_zi(sos)
+        f = iir.sosfilt(sos, np.zeros(len(w)), zi=zi)         # the steady start's own response
+        z = iir.sosfilt(sos, w)
+        z[-1] += f[::-1] @ w
+        out = iir.sosfilt(sos, z[::-1])[::-1]
+        out[0] += f @ z
+    else:
+        raise ValueError(f"edges must be 'steady' or 'zero' for the transpose but was {edges!r}")
+    return out[:, 0] if squeeze else out
+
+
 def _reflected_filtfilt(sos: np.ndarray, x: np.ndarray, padtype: str) -> np.ndarray:
     """``scipy.signal.sosfiltfilt(sos, x, axis=0, padtype=padtype)``: the trial extended at both ends by
     its reflection (``"even"``) or its point reflection about the end values (``"odd"``) over three

@@ -96,17 +96,17 @@ def test_the_verdict_is_what_the_run_does(design, tmp_path):
     text = format_report(report)
     if design == "monotone":
         assert np.all(np.diff(e) < 0) and e[-1] < 0.05 * e[0], e
-        assert "max singular value of Q(I - L T)     0.89" in text and "met: monotone (Theorem 2)" in text
+        assert "max singular value of Q(I - L T)     0.89" in text and "met: monotone (Theorem 2, this N)" in text
         assert "not met" not in text.split("against the nominal")[0]
     elif design == "transient":
         assert np.any(np.diff(e) > 0) and e[-1] < 0.2 * e[0], e          # grows first, converges after
         line = next(x for x in text.splitlines() if "max singular value" in x)
-        assert line.endswith("not met: monotone (Theorem 2) needs < 1") and entry["sigma"] > 1, line
-        assert "met: stable (Theorem 1) needs < 1" in text and entry["rho"] < 1
+        assert line.endswith("not met: monotone (Theorem 2, this N) needs < 1") and entry["sigma"] > 1, line
+        assert "met: stable (Theorem 1, this N) needs < 1" in text and entry["rho"] < 1
     else:
         assert e[-1] > 100 * e[0], e
         line = next(x for x in text.splitlines() if "spectral radius" in x)
-        assert line.endswith("not met: stable (Theorem 1) needs < 1"), line
+        assert line.endswith("not met: stable (Theorem 1, this N) needs < 1"), line
 
 
 def test_analyze_of_a_quadratic_design_at_n_1601_answers(tmp_path):

@@ -1,0 +1,387 @@
+"""Lifted ILC operators applied by their structure, and the convergence criteria computed on them with
+the rounding bound of each computation.
+
+A trial of N samples makes every linear ILC element an N x N matrix, but none of them needs to be
+formed: the plant's lifted map T is lower-triangular Toeplitz (an FFT convolution with its Markov
+parameters, O(N log N)), a lead ``q^delta`` is a shift, a zero-phase Q is a forward and a backward
+IIR pass (Toeplitz-plus-low-rank at the edges, O(N)), the stable inverse of a model a cascade of
+causal and anti-causal filters.  Each :class:`LinearMap` here applies such a matrix and its
+transpose; the iteration map H = A_u - A_e T of :mod:`cosim.analysis` is a composition of them.
+
+On H the criteria are computed as
+
+- rho of a lower-triangular H: its diagonal (every factor Toeplitz, so one entry read off serves);
+- rho of any other H: dense eigenvalues where N is small, Arnoldi iteration otherwise; the bound
+  multiplies the backward error by the eigenvalue's condition number (from its left eigenvector);
+- sigma: dense SVD where N is small, Golub-Kahan-Lanczos bidiagonalization with full
+  reorthogonalization otherwise (two products per step); the bound is the Ritz triplet's residual;
+- the frequency condition: on the FFT grid, refined around its peaks (the bound is what the
+  refinement moved it by).
+
+Every bound also carries roundoff of the products, ``c N eps ||H||``.  :class:`Criterion` says
+whether a value meets its threshold, fails it, or lies within its bound of it ("at the limit").
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+EPS = float(np.finfo(float).eps)
+
+#: statuses of a criterion against its threshold
+MET, NOT_MET, AT_LIMIT = "met", "not met", "at the limit"
+
+
+@dataclass
+class Criterion:
+    """One computed criterion: its value, the bound of its computation and where it stands.
+
+    ``value`` may be None with only an ``upper`` bound known (rho <= sigma)."""
+
+    value: float | None
+    bound: float
+    method: str
+    threshold: float = 1.0
+    upper: float | None = None
+
+    @property
+    def status(self) -> str | None:
+        """met (below the threshold by more than the bound), not met (above by more), at the limit."""
+        if self.value is None:
+            if self.upper is not None and self.upper + self.bound < self.threshold:
+                return MET
+            return None
+        if not np.isfinite(self.value) or not np.isfinite(self.bound):
+            return AT_LIMIT if not np.isfinite(self.bound) else (NOT_MET if self.value > 0 else MET)
+        if self.value + self.bound < self.threshold:
+            return MET
+        if self.value - self.bound > self.threshold:
+            return NOT_MET
+        return AT_LIMIT
+
+    def as_dict(self) -> dict:
+        return {"value": self.value, "bound": self.bound, "status": self.status, "method": self.method,
+                **({"upper": self.upper} if self.upper is not None else {})}
+
+
+class LinearMap:
+    """A real n x n matrix applied matrix-free: ``matvec``, ``rmatvec`` (its transpose; None if unknown)
+    and ``upper``, its upper bandwidth when known (0: lower triangular; None: full or unknown).
+
+    ``matvec`` and ``rmatvec`` take and return arrays of shape (n,) or (n, k) (k vectors at once)."""
+
+    def __init__(self, n: int, matvec, rmatvec=None, upper: int | None = None, label: str = ""):
+        self.n, self.matvec, self.rmatvec, self.upper, self.label = n, matvec, rmatvec, upper, label
+
+    @property
+    def T(self) -> LinearMap:
+        if self.rmatvec is None:
+            raise ValueError(f"{self.label or 'this map'}: its transpose is not known")
+        return LinearMap(self.n, self.rmatvec, self.matvec, None, f"{self.label}'")
+
+    def __matmul__(self, other: LinearMap) -> LinearMap:
+        rmv = None if self.rmatvec is None or other.rmatvec is None else (lambda w: other.rmatvec(self.rmatvec(w)))
+        upper = None if self.upper is None or other.upper is None else self.upper + other.upper
+        return LinearMap(self.n, lambda v: self.matvec(other.matvec(v)), rmv, upper, f"{self.label} {other.label}")
+
+    def scaled(self, c: float) -> LinearMap:
+        rmv = None if self.rmatvec is None else (lambda w: c * self.rmatvec(w))
+        return LinearMap(self.n, lambda v: c * self.matvec(v), rmv, self.upper, f"{c:g} {self.label}")
+
+    def dense(self) -> np.ndarray:
+        """The matrix itself (n products at once: only for small n)."""
+        return np.asarray(self.matvec(np.eye(self.n)), dtype=float)
+
+
+def identity(n: int) -> LinearMap:
+    return LinearMap(n, lambda v: np.array(v, dtype=float), lambda w: np.array(w, dtype=float), 0, "I")
+
+
+def dense_map(M: np.ndarray, label: str = "M") -> LinearMap:
+    M = np.asarray(M, dtype=float)
+    upper = 0 if not np.any(np.triu(M, 1)) else None
+    return LinearMap(M.shape[0], lambda v: M @ v, lambda w: M.T @ w, upper, label)
+
+
+def shift_ahead(n: int, delta: int) -> LinearMap:
+    """``(q^delta e)(t) = e(t + delta)``, zero past the end (cosim.filters.shift_ahead); its transpose
+    delays by delta."""
+    def mv(v):
+        out = np.zeros_like(np.asarray(v, dtype=float))
+        if delta < n:
+            out[:n - delta] = v[delta:]
+        return out
+
+    def rmv(w):
+        out = np.zeros_like(np.asarray(w, dtype=float))
+        if delta < n:
+            out[delta:] = w[:n - delta]
+        return out
+
+    return LinearMap(n, mv, rmv, delta, f"q^{delta}")
+
+
+class LowerToeplitz:
+    """The lower-triangular Toeplitz matrix of ``g`` (n,), applied by FFT convolution."""
+
+    def __init__(self, g: np.ndarray):
+        from scipy.fft import next_fast_len, rfft
+
+        self.g = np.asarray(g, dtype=float)
+        self.n = len(self.g)
+        self.size = next_fast_len(2 * self.n, real=True)
+        self.G = rfft(self.g, self.size)
+        self.norm1 = float(np.sum(np.abs(self.g)))      # >= its 2-norm: bounds the products' roundoff
+
+    def matvec(self, v: np.ndarray) -> np.ndarray:
+        from scipy.fft import irfft, rfft
+
+        v = np.asarray(v, dtype=float)
+        G = self.G if v.ndim == 1 else self.G[:, None]
+        return irfft(rfft(v, self.size, axis=0) * G, self.size, axis=0)[:self.n]
+
+    def rmatvec(self, w: np.ndarray) -> np.ndarray:
+        return self.matvec(np.asarray(w, dtype=float)[::-1])[::-1]
+
+    def map(self, label: str = "T") -> LinearMap:
+        return LinearMap(self.n, self.matvec, self.rmatvec, 0, label)
+
+
+def zero_phase(n: int, order: int, cutoff: float, edges: str = "steady") -> LinearMap:
+    """The zero-phase Butterworth Q of cosim.filters.zero_phase_lowpass and its transpose
+    (cosim.filters.zero_phase_lowpass_transpose; reflected edges, "even" and "odd", have none here)."""
+    from .filters import zero_phase_lowpass, zero_phase_lowpass_transpose
+
+    rmv = None if edges not in ("steady", "zero") else \
+        (lambda w: zero_phase_lowpass_transpose(w, order, cutoff, edges))
+    return LinearMap(n, lambda v: zero_phase_lowpass(v, order, cutoff, edges), rmv, None, "Q")
+
+
+def stable_inverse(n: int, inverse) -> LinearMap:
+    """A :class:`cosim.filters.StableInverse` as a map: a lead by the model's delay, its causal filter,
+    one anti-causal pass per zero outside the unit circle.  Each causal factor C with a zero start is
+    lower-triangular Toeplitz, so C' = R C R (R reverses time) and an anti-causal pass R C R has the
+    transpose C."""
+    from scipy import signal
+
+    lead = shift_ahead(n, inverse.delay)
+    fir = len(inverse.causal_den) == 1 and not len(inverse.unstable)
+    taps = inverse.causal_num / inverse.causal_den[0] / inverse.gain if fir else None
+
+    def causal(x):
+        if fir:
+            return LowerToeplitz(np.concatenate([taps, np.zeros(max(0, n - len(taps)))])[:n]).matvec(x)
+        return signal.lfilter(inverse.causal_num, inverse.causal_den, x, axis=0) / inverse.gain
+
+    def anti(z, y, transposed):
+        b, a = [0.0, -1.0 / z], [1.0, -1.0 / z]
+        return signal.lfilter(b, a, y, axis=0) if transposed else signal.lfilter(b, a, y[::-1], axis=0)[::-1]
+
+    def mv(v):
+        y = causal(lead.matvec(np.asarray(v, dtype=float)))
+        if len(inverse.unstable):
+            y = y.astype(complex)
+            for z in inverse.unstable:
+                y = anti(z, y, False)
+        return np.real(y)
+
+    def rmv(w):
+        y = np.asarray(w, dtype=float)
+        if len(inverse.unstable):
+            y = y.astype(complex)
+            for z in inverse.unstable[::-1]:
+                y = anti(z, y, True)
+        y = causal(y[::-1])[::-1]
+        return lead.rmatvec(np.real(y))
+
+    upper = inverse.delay if not len(inverse.unstable) else None
+    return LinearMap(n, mv, rmv, upper, "T^-1")
+
+
+def cholesky_solver(factor):
+    """x = A^-1 b for a scipy.linalg.cho_factor ``factor`` of a symmetric A (LAPACK potrs directly:
+    scipy's cho_solve checks its input on every call, which costs more than the solve at N = 2000)."""
+    from scipy.linalg import lapack
+
+    c, lower = factor
+
+    def solve(b):
+        x, info = lapack.dpotrs(c, np.asarray(b, dtype=float), lower=lower)
+        if info:
+            raise ValueError(f"potrs failed (info = {info})")
+        return x
+
+    return solve
+
+
+def quadratic_maps(learner, ch: int) -> tuple[LinearMap, LinearMap]:
+    """A_u and A_e of the lifted quadratic learners (``quadratic``, ``noilc``) from their own factor
+    of F = (w_u + lam) I + w_e T'T: A_u = F^-1 (lam I + w_e T'T) (noilc: I), A_e = F^-1 w_e T', each
+    product one Cholesky solve and FFT products with the model's T."""
+    T = LowerToeplitz(learner.T[ch][:, 0])
+    solve = cholesky_solver(learner.factor[ch])
+    n, lam, w_e = T.n, learner.lam[ch], learner.w_e[ch]
+    A_e = LinearMap(n, lambda e: solve(w_e * T.rmatvec(e)), lambda w: w_e * T.matvec(solve(w)), None, "F^-1 T'")
+    if learner.name == "noilc":
+        return identity(n), A_e
+
+    def inner(v):
+        return lam * v + w_e * T.rmatvec(T.matvec(v))
+
+    A_u = LinearMap(n, lambda v: solve(inner(v)), lambda w: inner(solve(w)), None, "F^-1 (lam I + T'T)")
+    return A_u, A_e
+
+
+# --- the criteria ------------------------------------------------------------------------------
+
+def roundoff(n: int, scale: float) -> float:
+    """Roundoff of a product by an n x n map of norm ``scale``: a few n eps ||H||."""
+    return 4.0 * n * EPS * max(scale, EPS)
+
+
+def sigma_lanczos(H: LinearMap, tol: float = 1e-12, steps: int = 120, seed: int = 0, extra: float = 0.0,
+                  threshold: float | None = 1.0) -> Criterion:
+    """sigma_max(H) by Golub-Kahan-Lanczos bidiagonalization with full reorthogonalization.
+
+    The top singular triplet (s, u, v) of the bidiagonal B_k gives H v = s u exactly and
+    H' u = s v + beta_k x_k v_k+1: a singular value of H lies within |beta_k x_k| of s (s <= sigma_max
+    always, the Ritz values interlace).  Stops when that residual is below ``tol`` s, when s is farther
+    from ``threshold`` than four times its bound (residual + ``extra`` + roundoff: the status is
+    decided), or after ``steps`` steps.  The bound is the residual plus ``extra`` plus roundoff."""
+    n = H.n
+    rng = np.random.default_rng(seed)
+    steps = min(steps, n)
+    V = np.zeros((steps + 1, n))
+    U = np.zeros((steps, n))
+    alpha = np.zeros(steps)
+    beta = np.zeros(steps)
+    v = rng.standard_normal(n)
+    V[0] = v / np.linalg.norm(v)
+    s, residual, k = 0.0, np.inf, 0
+    for k in range(steps):
+        p = H.matvec(V[k])
+        if k:
+            p -= beta[k - 1] * U[k - 1]
+        p -= U[:k].T @ (U[:k] @ p)
+        alpha[k] = np.linalg.norm(p)
+        if alpha[k] == 0:
+            break
+        U[k] = p / alpha[k]
+        r = H.rmatvec(U[k]) - alpha[k] * V[k]
+        r -= V[:k + 1].T @ (V[:k + 1] @ r)
+        r -= V[:k + 1].T @ (V[:k + 1] @ r)
+        beta[k] = np.linalg.norm(r)
+        if beta[k] > 0:
+            V[k + 1] = r / beta[k]
+        if k < 4 and beta[k] > 0 and k + 1 < steps and k % 2:
+            continue
+        B = np.diag(alpha[:k + 1]) + np.diag(beta[:k], 1)
+        X, S, _ = np.linalg.svd(B)
+        s = float(S[0])
+        residual = abs(beta[k] * X[-1, 0])
+        bound = residual + extra + roundoff(n, s)
+        if residual <= tol * s or beta[k] == 0:
+            break
+        if threshold is not None and abs(s - threshold) > 4 * bound and residual <= 1e-3 * s:
+            break
+    return Criterion(s, residual + extra + roundoff(n, s), f"Lanczos bidiagonalization, {k + 1} steps")
+
+
+def sigma_dense(M: np.ndarray) -> Criterion:
+    s = float(np.linalg.norm(M, 2))
+    return Criterion(s, roundoff(M.shape[0], s), "dense SVD")
+
+
+def rho_triangular(H: LinearMap, scale: float) -> Criterion | None:
+    """rho of a lower-triangular H whose factors are Toeplitz: its diagonal, read at the first, middle
+    and last sample (they agree to rounding when the structure holds; None when they do not)."""
+    n = H.n
+    picks = sorted({0, n // 2, n - 1})
+    E = np.zeros((n, len(picks)))
+    E[picks, range(len(picks))] = 1.0
+    diagonal = np.asarray(H.matvec(E))[picks, range(len(picks))]
+    bound = 16 * EPS * np.log2(max(n, 2)) * max(scale, 1.0)
+    if np.ptp(diagonal) > 2 * bound:
+        return None
+    return Criterion(float(np.max(np.abs(diagonal))), bound, "diagonal of a lower-triangular map")
+
+
+def rho_dense(M: np.ndarray, sigma: float) -> Criterion:
+    """rho by dense eigenvalues; the bound is the dominant eigenvalue's condition number 1/|y'x| times
+    the backward error n eps ||H||."""
+    import scipy.linalg
+
+    values, left, right = scipy.linalg.eig(M, left=True, right=True, check_finite=False)
+    i = int(np.argmax(np.abs(values)))
+    cond = eigen_condition(left[:, i], right[:, i])
+    return Criterion(float(abs(values[i])), cond * roundoff(M.shape[0], sigma), "dense eigenvalues")
+
+
+def eigen_condition(y: np.ndarray, x: np.ndarray) -> float:
+    denominator = abs(np.vdot(y, x))
+    return float(np.linalg.norm(y) * np.linalg.norm(x) / denominator) if denominator > 0 else np.inf
+
+
+#: ARPACK restarts allowed for rho: a far-from-normal H (a lead past the delay, a zero-phase Q) may
+#: not converge at all, and its eigenvalue would then be ill-conditioned anyway
+ARNOLDI_RESTARTS = 15
+
+
+def rho_arnoldi(H: LinearMap, sigma: float | None, scale: float) -> Criterion:
+    """rho by Arnoldi iteration (ARPACK) on H's products, the left eigenvector from H' (when known) for the
+    eigenvalue's condition; the bound is cond x (the Ritz pair's residual + roundoff)."""
+    from scipy.sparse.linalg import ArpackError, ArpackNoConvergence, LinearOperator, eigs
+
+    n = H.n
+    op = LinearOperator((n, n), matvec=lambda v: H.matvec(np.real(np.ravel(v))), dtype=float)
+    v0 = np.random.default_rng(1).standard_normal(n)
+    try:
+        values, vectors = eigs(op, k=1, which="LM", maxiter=ARNOLDI_RESTARTS, tol=1e-10, v0=v0, ncv=min(n - 1, 24))
+    except (ArpackNoConvergence, ArpackError) as exc:
+        return Criterion(None, np.inf, f"Arnoldi iteration failed ({str(exc).split('.')[0]})")
+    value, x = values[0], vectors[:, 0]
+    Hx = H.matvec(np.real(x)) + 1j * H.matvec(np.imag(x))
+    residual = float(np.linalg.norm(Hx - value * x) / np.linalg.norm(x))
+    cond, method = np.inf, "Arnoldi iteration (its eigenvalue's condition unknown: no transpose)"
+    if H.rmatvec is not None:
+        opT = LinearOperator((n, n), matvec=lambda v: H.rmatvec(np.real(np.ravel(v))), dtype=float)
+        try:
+            valuesT, vectorsT = eigs(opT, k=3 if n > 8 else 1, which="LM", maxiter=ARNOLDI_RESTARTS, tol=1e-10,
+                                     v0=v0, ncv=min(n - 1, 24))
+            j = int(np.argmin(np.abs(valuesT - value)))
+            if abs(valuesT[j] - value) <= 1e-6 * max(abs(value), 1e-300):
+                cond = eigen_condition(vectorsT[:, j], x)
+                method = "Arnoldi iteration on H and H'"
+        except (ArpackNoConvergence, ArpackError):
+            pass
+    return Criterion(float(abs(value)), cond * (residual + roundoff(n, scale)), method)
+
+
+def frequency_sup(values: np.ndarray, w: np.ndarray, response, peaks: int = 3, points: int = 33) -> Criterion:
+    """sup_w of a nonnegative function given by its ``values`` on the grid ``w``, refined by
+    ``response(w')`` around its ``peaks`` largest samples on ``points`` points within one grid step each
+    side.  The bound is what the refinement added (the grid's resolution) plus roundoff."""
+    values = np.asarray(values, dtype=float)
+    coarse = float(np.max(values))
+    step = float(np.max(np.diff(w))) if len(w) > 1 else np.pi
+    best = coarse
+    for i in np.argsort(values)[::-1][:peaks]:
+        fine = np.clip(np.linspace(w[i] - step, w[i] + step, points), 1e-12, np.pi)
+        best = max(best, float(np.max(response(fine))))
+    return Criterion(best, (best - coarse) + 64 * EPS * max(best, 1.0), "FFT grid, refined at its peaks")
+
+
+def frequency_grid_response(g: np.ndarray, n_freq: int) -> np.ndarray:
+    """T(e^{iw}) of the Markov parameters ``g`` at w = pi j / n_freq, j = 1..n_freq, by one real FFT
+    (O(N log N), not an n_freq x N product)."""
+    from scipy.fft import rfft
+
+    length = 2 * n_freq * max(1, -(-len(g) // (2 * n_freq)))
+    return rfft(np.asarray(g, dtype=float), length)[length // (2 * n_freq)::length // (2 * n_freq)][:n_freq]
+
+
+def dtft(g: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """sum_k g(k) e^{-i w k} at a few frequencies (O(N) each)."""
+    return np.exp(-1j * np.outer(np.atleast_1d(w), np.arange(len(g)))) @ np.asarray(g, dtype=float)
