@@ -428,12 +428,14 @@ def analyze(learner, T_markov: np.ndarray, e_bar: np.ndarray, channel: int, n_ch
         if rho is not None:
             rho.bound += data
         elif result.status("sigma") == lifted.MET:
-            rho = lifted.Criterion(None, 0.0, "bounded by sigma (rho <= sigma)", upper=result.sigma)
+            rho = lifted.Criterion(None, 0.0, "bounded by sigma (rho <= sigma)")
         else:
             rho = lifted.rho_arnoldi(H, result.sigma, scale)
             if np.isfinite(rho.bound):
                 rho.bound += data * rho.bound / max(lifted.roundoff(m, scale), 1e-300)
         result.set("rho", rho)
+    if "sigma" in result.criteria:    # rho <= sigma: an ill-conditioned eigenvalue is still bounded by it
+        result.criteria["rho"].upper = result.sigma + result.criteria["sigma"].bound
     rho_ok = result.status("rho") == lifted.MET
     if rho_ok:
         b = A_e.matvec(e_bar)[:m]

@@ -38,7 +38,8 @@ MET, NOT_MET, AT_LIMIT = "met", "not met", "at the limit"
 class Criterion:
     """One computed criterion: its value, the bound of its computation and where it stands.
 
-    ``value`` may be None with only an ``upper`` bound known (rho <= sigma)."""
+    ``upper``, when given, is a bound the true value cannot exceed (for rho: sigma plus its bound), so
+    ``value`` may be None with only ``upper`` known."""
 
     value: float | None
     bound: float
@@ -49,9 +50,9 @@ class Criterion:
     @property
     def status(self) -> str | None:
         """met (below the threshold by more than the bound), not met (above by more), at the limit."""
+        if self.upper is not None and self.upper < self.threshold:
+            return MET                       # an upper bound (rho <= sigma + its bound) decides it
         if self.value is None:
-            if self.upper is not None and self.upper + self.bound < self.threshold:
-                return MET
             return None
         if not np.isfinite(self.value) or not np.isfinite(self.bound):
             return AT_LIMIT if not np.isfinite(self.bound) else (NOT_MET if self.value > 0 else MET)
