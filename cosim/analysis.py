@@ -364,6 +364,8 @@ def analyze(learner, T_markov: np.ndarray, e_bar: np.ndarray, channel: int, n_ch
 
         def response(x, T):
             Q, L = learner.frequency_response(channel, x)
+            if np.shape(L) != np.shape(x) or np.shape(Q) != np.shape(x):
+                return np.zeros(np.shape(x))     # a response known on the grid only: no refinement
             return np.abs(Q) * np.abs(1 - L * T)
 
         criterion = lifted.frequency_sup(response(w, T_freq), w, lambda x: response(x, T_at(x)))

@@ -13,6 +13,8 @@ issue-8 target it is judged against:
 - a trial's cost through the harness against the C driver at N = 2000 and 20 000;
 - start-up: whole-process wall time of ``cosim --help`` and ``cosim run`` against ``python -c pass``;
 - what the rerun recording adds to ``cosim run`` (every bundled recipe with and without ``--no-rerun``);
+- ``cosim analyze`` against ``cosim run --no-rerun`` for every bundled recipe (issue 27: analysing a
+  design must cost less than trying it);
 - the Butcher Table 1 sweep with 1 and 2 workers, and its serial part;
 - a system of two FMUs (two_mass split into controller and mechanics): time per system step of each
   master and of libcosim, against the components' own compute in the C driver.
@@ -532,6 +534,54 @@ def bench_logging(quick: bool) -> list[str]:
     return lines
 
 
+def bench_analyze(quick: bool, repeats: int | None = None, names: list[str] | None = None) -> list[str]:
+    """``cosim analyze`` against ``cosim run --no-rerun`` of the same recipe, whole processes timed in
+    alternation (medians), for every bundled run recipe (with ``--quick``: two_mass_heuristic once).
+    Issue 27's target: analysing a design costs less wall time than trying it.  Beside the times,
+    each recipe's verdicts (one per channel and system analysed against)."""
+    import statistics
+    import tomllib
+
+    folder = Path(__file__).resolve().parent.parent / "recipes"
+    if not folder.is_dir():
+        return ["## cosim analyze", "recipes/ not found (not a source checkout): skipped"]
+    repeats = repeats or (1 if quick else 3)
+    if names is None:
+        names = ["two_mass_heuristic.toml"] if quick else sorted(
+            p.name for p in folder.glob("*.toml") if "sweep" not in tomllib.loads(p.read_text()))
+    lines = [f"## cosim analyze against cosim run --no-rerun, whole process, median of {repeats} interleaved "
+             "(target: analyze < run)",
+             f"{'recipe':34s} {'analyze s':>9s} {'run s':>7s} {'ratio':>6s}  verdicts"]
+    within = 0
+    with tempfile.TemporaryDirectory(prefix="cosim-bench-") as tmp:
+        for name in names:
+            times = {"analyze": [], "run": []}
+            verdicts, failed = "", None
+            for i in range(repeats):
+                for what in ("analyze", "run"):
+                    argv = ([sys.executable, "-m", "cosim", "analyze", "--json", str(folder / name)] if what == "analyze"
+                            else [sys.executable, "-m", "cosim", "run", "-q", "--no-rerun", str(folder / name),
+                                  "--output", str(Path(tmp) / f"{name}-{i}")])
+                    started = time.perf_counter()
+                    done = subprocess.run(argv, capture_output=True, text=True)
+                    times[what].append(time.perf_counter() - started)
+                    if done.returncode not in (0, 3):
+                        failed = f"{what}: " + (done.stderr.strip().splitlines() or ["?"])[-1]
+                    elif what == "analyze" and not verdicts:
+                        report = json.loads(done.stdout)
+                        verdicts = "; ".join(sorted({e["verdict"] for entries in report["channels"] for e in entries}))
+                if failed:
+                    break
+            if failed:
+                lines.append(f"{name:34s} failed: {failed[:120]}")
+                continue
+            a, r = statistics.median(times["analyze"]), statistics.median(times["run"])
+            within += a < r
+            lines.append(f"{name:34s} {a:9.2f} {r:7.2f} {a / r:6.2f}  {verdicts}")
+    lines.append(f"{within} of {len(names)} recipe(s) analysed in less wall time than their run")
+    return lines
+
+
 # --- sweep ----------------------------------------------------------------------------------------
 
 
@@ -694,7 +744,7 @@ def bench_system(quick: bool, table: dict | None = None) -> list[str]:
 def run(quick: bool = False, out=print) -> int:
     out(f"cosim bench{' --quick' if quick else ''}: {machine()}")
     for section in (bench_stepping, bench_system, bench_trial_overhead, bench_learners, bench_in_trial, bench_startup,
-                    bench_logging, bench_sweep):
+                    bench_logging, bench_analyze, bench_sweep):
         out("")
         for line in section(quick):
             out(line)
