@@ -48,9 +48,10 @@ WIDE_BOUND = 1e-6
 VERDICTS = {
     "converges monotonically": "sigma met (sigma < 1 beyond its bound, for this trial length N; then rho <= sigma < 1)",
     "diverges": "sigma not met and rho not met (rho > 1 beyond its bound)",
-    "does not converge (rho = 1 to rounding)": "rho at the limit (within its bound of 1), sigma not met",
+    "does not converge geometrically (rho = 1 to rounding)": "rho at the limit (within its bound of 1), sigma not met",
     "converges, with transient growth": "rho met, sigma not met",
-    "converges; monotone at the limit (sigma = 1 to rounding)": "rho met (or unknown), sigma at the limit",
+    "converges; monotone at the limit (sigma = 1 to rounding)": "rho met, sigma at the limit",
+    "at the limit of monotone convergence (sigma = 1 to rounding)": "rho not determined, sigma at the limit",
     "converges; monotone convergence not established": "rho met, sigma not computed",
     "undetermined": "rho not computed or not determinable (a bound wider than 1e-6), sigma not met or not computed",
     "not analysed": "no criterion computed (the learner needs the trial itself, or N x channels too large)",
@@ -101,16 +102,19 @@ class ChannelAnalysis:
         if rho == NOT_MET:
             return "diverges", "rho > 1 beyond its bound"
         if rho == AT_LIMIT and self.criteria["rho"].bound <= WIDE_BOUND:
-            return "does not converge (rho = 1 to rounding)", "rho lies within its rounding bound of 1"
+            return "does not converge geometrically (rho = 1 to rounding)", "rho lies within its rounding bound of 1"
         if rho == AT_LIMIT:
             return "undetermined", (f"rho = {self.rho:.6g} is ill-conditioned (bound {self.criteria['rho'].bound:.3g}): "
                                     "this far-from-normal map's eigenvalues are not determined to rounding"
                                     + (", and sigma > 1" if sigma == NOT_MET else "") + self._frequency_hint())
         if rho == MET and sigma == NOT_MET:
             return "converges, with transient growth", f"rho < 1 but sigma > 1{at}"
-        if sigma == AT_LIMIT and rho in (MET, None):
+        if sigma == AT_LIMIT and rho == MET:
             return ("converges; monotone at the limit (sigma = 1 to rounding)",
-                    "sigma lies within its rounding bound of 1" + (" and rho < 1" if rho == MET else " (rho <= sigma)"))
+                    "sigma lies within its rounding bound of 1 and rho < 1")
+        if sigma == AT_LIMIT and rho is None:
+            return ("at the limit of monotone convergence (sigma = 1 to rounding)",
+                    "sigma lies within its rounding bound of 1, so rho <= 1 + that bound; rho itself not determined")
         if rho == MET:
             return "converges; monotone convergence not established", "rho < 1; sigma not computed"
         return "undetermined", "rho not computed or not determinable and sigma >= 1" + self._frequency_hint()
@@ -429,7 +433,9 @@ def analyze(learner, T_markov: np.ndarray, e_bar: np.ndarray, channel: int, n_ch
         rho = lifted.rho_triangular(H, scale) if H.upper is not None and H.upper <= 0 else None
         if rho is not None:
             rho.bound += data
-        elif result.status("sigma") == lifted.MET:
+        elif result.status("sigma") in (lifted.MET, lifted.AT_LIMIT):
+            # rho <= sigma + its bound decides Theorem 1 (met) or leaves rho within that bound of 1 at
+            # most; Arnoldi iteration on a map this close to the unit circle would not settle it either
             rho = lifted.Criterion(None, 0.0, "bounded by sigma (rho <= sigma)")
         else:
             rho = lifted.rho_arnoldi(H, result.sigma, scale)
@@ -460,9 +466,9 @@ def _fixed_point(H, b: np.ndarray):
     m = H.n
     op = LinearOperator((m, m), matvec=lambda v: np.ravel(v) - H.matvec(np.ravel(v)), dtype=float)
     try:
-        u, info = gmres(op, b, rtol=1e-10, atol=0.0, restart=min(m, 60), maxiter=20)
+        u, info = gmres(op, b, rtol=1e-10, atol=0.0, restart=min(m, 40), maxiter=3)
     except TypeError:    # SciPy < 1.12 names it tol
-        u, info = gmres(op, b, tol=1e-10, atol=0.0, restart=min(m, 60), maxiter=20)
+        u, info = gmres(op, b, tol=1e-10, atol=0.0, restart=min(m, 40), maxiter=3)
     return u if info == 0 else None
 
 
@@ -510,8 +516,8 @@ def analyze_recipe(recipe, n_freq: int = 4096, progress=None) -> dict:
     try:
         from .budget import check_memory
 
-        # the largest arrays: the Lanczos basis (two sets of up to 121 vectors of N) and, at small N, dense maps
-        check_memory(8.0 * (2 * 121 * n + (3 * n * n if n <= 2 * DENSE_LIMIT else 0)),
+        # the largest arrays: the Lanczos basis (two sets of up to 81 vectors of N) and, at small N, dense maps
+        check_memory(8.0 * (2 * 81 * n + (3 * n * n if n <= 2 * DENSE_LIMIT else 0)),
                      f"cosim analyze's Lanczos basis for N = {n} samples", f"{recipe.path}: [reference]")
         base = np.tile(operating_input(recipe, r), (n, 1))
         zero_ilc = r if recipe.plant.ilc_enters == "reference" else np.zeros_like(r)
