@@ -9,5 +9,11 @@ parser.add_argument("names", nargs="*", help="recipe file names in recipes/ (def
 parser.add_argument("--repeats", type=int, default=1)
 args = parser.parse_args()
 print(machine())
-for line in bench_analyze(False, repeats=args.repeats, names=args.names or None):
-    print(line, flush=True)
+if not args.names:
+    for line in bench_analyze(False, repeats=args.repeats):
+        print(line, flush=True)
+else:
+    for i, name in enumerate(args.names):      # one recipe at a time: each row as soon as it is measured
+        lines = bench_analyze(False, repeats=args.repeats, names=[name])
+        for line in (lines[:2] if i == 0 else []) + lines[2:-1]:
+            print(line, flush=True)

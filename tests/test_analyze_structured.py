@@ -57,8 +57,12 @@ def test_the_structured_maps_and_their_transposes_are_the_learners_own(name):
         assert np.max(np.abs(dense.T - transposed)) <= 1e-13 * max(1.0, np.max(np.abs(dense))), name
 
 
+#: the lifted learners' products are Cholesky solves: their Lanczos and Arnoldi runs take seconds
+HEAVY = ("noilc", "quadratic")
+
+
 @pytest.mark.parametrize("n", [200, pytest.param(500, marks=pytest.mark.slow)])
-@pytest.mark.parametrize("name", list(LEARNERS))
+@pytest.mark.parametrize("name", [pytest.param(x, marks=pytest.mark.slow) if x in HEAVY else x for x in LEARNERS])
 def test_structured_criteria_equal_the_dense_ones_to_their_bounds(name, n):
     kind, params, spec = LEARNERS[name]
     learner, g, model = build(kind, params, spec, n)
@@ -113,7 +117,8 @@ DESIGNS = {
 }
 
 
-@pytest.mark.parametrize("design", list(DESIGNS))
+@pytest.mark.parametrize("design", [pytest.param(x, marks=pytest.mark.slow) if x in ("transient", "noilc, rho = 1 - tiny")
+                                    else x for x in DESIGNS])
 @pytest.mark.parametrize("dense_limit", [0, 400])
 def test_one_part_in_1e12_never_flips_a_criterion(design, dense_limit):
     """The plant's (the analysed Markov parameters') and the model's (the learner's) gains times
