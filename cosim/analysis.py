@@ -405,10 +405,11 @@ def analyze(learner, T_markov: np.ndarray, e_bar: np.ndarray, channel: int, n_ch
     dense = m <= dense_limit
     if dense:
         M = H.dense()
-        A_e_norm = float(np.linalg.norm(A_e.dense(), 2)) if n <= 2 * dense_limit else None
-    if not dense or A_e_norm is None:
-        A_e_norm = lifted.sigma_lanczos(A_e, tol=1e-3, steps=30, threshold=None).value if A_e.rmatvec is not None else \
-            float(np.linalg.norm(A_e.matvec(np.ones(n)))) / np.sqrt(n) * 10    # a rough scale without a transpose
+    # a few Lanczos steps: the error term needs ||A_e|| to a few digits only
+    if A_e.rmatvec is not None:
+        A_e_norm = lifted.sigma_lanczos(A_e, tol=1e-3, steps=30, threshold=None).value
+    else:    # a rough scale without a transpose
+        A_e_norm = float(np.linalg.norm(A_e.matvec(np.ones(n)))) / np.sqrt(n) * 10
     data = A_e_norm * n * g_error
     method = {"structured": "structured products", "dense": "the learner's dense maps",
               "forward": "the learner's update (no transpose)"}[how]

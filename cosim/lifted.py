@@ -124,24 +124,35 @@ def shift_ahead(n: int, delta: int) -> LinearMap:
     return LinearMap(n, mv, rmv, delta, f"q^{delta}")
 
 
+def fast_length(n: int) -> int:
+    """The smallest 2^a 3^b 5^c >= n (an FFT length pocketfft handles fast)."""
+    best = 1 << max(0, (n - 1).bit_length())
+    p5 = 1
+    while p5 < best:
+        p35 = p5
+        while p35 < best:
+            length = p35 << max(0, (-(-n // p35) - 1).bit_length())
+            best = min(best, length)
+            p35 *= 3
+        p5 *= 5
+    return best
+
+
 class LowerToeplitz:
     """The lower-triangular Toeplitz matrix of ``g`` (n,), applied by FFT convolution."""
 
     def __init__(self, g: np.ndarray):
-        from scipy.fft import next_fast_len, rfft
-
+        # numpy's FFT: scipy.fft's import (0.4 s, it pulls in scipy.special) would cost more than the products
         self.g = np.asarray(g, dtype=float)
         self.n = len(self.g)
-        self.size = next_fast_len(2 * self.n, real=True)
-        self.G = rfft(self.g, self.size)
+        self.size = fast_length(2 * self.n)
+        self.G = np.fft.rfft(self.g, self.size)
         self.norm1 = float(np.sum(np.abs(self.g)))      # >= its 2-norm: bounds the products' roundoff
 
     def matvec(self, v: np.ndarray) -> np.ndarray:
-        from scipy.fft import irfft, rfft
-
         v = np.asarray(v, dtype=float)
         G = self.G if v.ndim == 1 else self.G[:, None]
-        return irfft(rfft(v, self.size, axis=0) * G, self.size, axis=0)[:self.n]
+        return np.fft.irfft(np.fft.rfft(v, self.size, axis=0) * G, self.size, axis=0)[:self.n]
 
     def rmatvec(self, w: np.ndarray) -> np.ndarray:
         return self.matvec(np.asarray(w, dtype=float)[::-1])[::-1]
@@ -378,10 +389,8 @@ def frequency_sup(values: np.ndarray, w: np.ndarray, response, peaks: int = 3, p
 def frequency_grid_response(g: np.ndarray, n_freq: int) -> np.ndarray:
     """T(e^{iw}) of the Markov parameters ``g`` at w = pi j / n_freq, j = 1..n_freq, by one real FFT
     (O(N log N), not an n_freq x N product)."""
-    from scipy.fft import rfft
-
     length = 2 * n_freq * max(1, -(-len(g) // (2 * n_freq)))
-    return rfft(np.asarray(g, dtype=float), length)[length // (2 * n_freq)::length // (2 * n_freq)][:n_freq]
+    return np.fft.rfft(np.asarray(g, dtype=float), length)[length // (2 * n_freq)::length // (2 * n_freq)][:n_freq]
 
 
 def dtft(g: np.ndarray, w: np.ndarray) -> np.ndarray:
