@@ -288,7 +288,7 @@ def sigma_lanczos(H: LinearMap, tol: float = 1e-12, steps: int = 80, seed: int =
         beta[k] = np.linalg.norm(r)
         if beta[k] > 0:
             V[k + 1] = r / beta[k]
-        if k < 4 and beta[k] > 0 and k + 1 < steps and k % 2:
+        if beta[k] > 0 and k + 1 < steps and k % 4 != 3:     # B's SVD every fourth step (it costs more than a product)
             continue
         B = np.diag(alpha[:k + 1]) + np.diag(beta[:k], 1)
         X, S, _ = np.linalg.svd(B)
