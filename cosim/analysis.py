@@ -517,8 +517,8 @@ def analyze_recipe(recipe, n_freq: int = 4096, progress=None) -> dict:
     try:
         from .budget import check_memory
 
-        # the largest arrays: the Lanczos basis (two sets of up to 81 vectors of N) and, at small N, dense maps
-        check_memory(8.0 * (2 * 81 * n + (3 * n * n if n <= 2 * DENSE_LIMIT else 0)),
+        # the largest arrays: the Lanczos basis (two sets of up to 161 vectors of N) and, at small N, dense maps
+        check_memory(8.0 * (2 * 161 * n + (3 * n * n if n <= 2 * DENSE_LIMIT else 0)),
                      f"cosim analyze's Lanczos basis for N = {n} samples", f"{recipe.path}: [reference]")
         base = np.tile(operating_input(recipe, r), (n, 1))
         zero_ilc = r if recipe.plant.ilc_enters == "reference" else np.zeros_like(r)

@@ -253,10 +253,10 @@ def roundoff(n: int, scale: float) -> float:
     return 4.0 * n * EPS * max(scale, EPS)
 
 
-def sigma_lanczos(H: LinearMap, tol: float = 1e-12, steps: int = 80, seed: int = 0, extra: float = 0.0,
+def sigma_lanczos(H: LinearMap, tol: float = 1e-12, steps: int = 160, seed: int = 0, extra: float = 0.0,
                   threshold: float | None = 1.0) -> Criterion:
     """sigma_max(H) by Golub-Kahan-Lanczos bidiagonalization with full reorthogonalization (the basis:
-    2 x 81 vectors of N).
+    2 x 161 vectors of N).
 
     The top singular triplet (s, u, v) of the bidiagonal B_k gives H v = s u exactly and
     H' u = s v + beta_k x_k v_k+1: a singular value of H lies within |beta_k x_k| of s (s <= sigma_max
@@ -297,7 +297,7 @@ def sigma_lanczos(H: LinearMap, tol: float = 1e-12, steps: int = 80, seed: int =
         bound = residual + extra + roundoff(n, s)
         if residual <= tol * s or beta[k] == 0:
             break
-        if threshold is not None and abs(s - threshold) > 4 * bound and residual <= 1e-3 * s:
+        if threshold is not None and abs(s - threshold) > 4 * bound and residual <= 1e-6 * s:
             break
     return Criterion(s, residual + extra + roundoff(n, s), f"Lanczos bidiagonalization, {k + 1} steps")
 

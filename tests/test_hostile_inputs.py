@@ -309,8 +309,8 @@ ANALYZE = [
     ("duration-inf", {"reference": {"samples": None, "duration": INF}}, r"duration: expected a finite number"),
     ("samples-too-many", {"reference": {"samples": "200000000"}}, r"samples: expected a value <= 100000000"),
     ("noise-variance-inf", {"disturbance": {"load": "{ variance = inf }"}}, r"load variance: expected a finite number"),
-    ("analysis-too-big", {"reference": {"samples": "4000000"}},
-     r"cosim analyze's Lanczos basis for N = 4000000 samples needs ~4.83 GiB of memory"),
+    ("analysis-too-big", {"reference": {"samples": "2000000"}},
+     r"cosim analyze's Lanczos basis for N = 2000000 samples needs ~4.8 GiB of memory"),
 ]
 
 
