@@ -339,7 +339,7 @@ def eigen_condition(y: np.ndarray, x: np.ndarray) -> float:
 
 #: ARPACK restarts allowed for rho: a far-from-normal H (a lead past the delay, a zero-phase Q) may
 #: not converge at all, and its eigenvalue would then be ill-conditioned anyway
-ARNOLDI_RESTARTS = 15
+ARNOLDI_RESTARTS = 5
 
 
 def rho_arnoldi(H: LinearMap, sigma: float | None, scale: float) -> Criterion:
