@@ -20,11 +20,13 @@ def q_response(cutoff: float | None, order: int, w: np.ndarray) -> np.ndarray:
     """|Q(e^{iw})| of q_filter: 1, or |Qbar|^2 for the zero-phase Butterworth."""
     if cutoff is None:
         return np.ones_like(w)
-    from scipy.signal import sosfreqz
-
     from ..filters import butterworth_sos
 
-    _, h = sosfreqz(butterworth_sos(order, cutoff), worN=w)
+    # the sections' product at z^-1 = e^{-iw} (scipy.signal.sosfreqz's numbers without its 2 s import)
+    z = np.exp(-1j * np.asarray(w, dtype=float))
+    h = np.ones_like(z)
+    for b0, b1, b2, _, a1, a2 in butterworth_sos(order, cutoff):
+        h *= (b0 + b1 * z + b2 * z * z) / (1.0 + a1 * z + a2 * z * z)
     return np.abs(h) ** 2
 
 
