@@ -18,7 +18,8 @@ from cosim.errors import RecipeError
 
 RECIPES = Path(__file__).resolve().parent.parent / "recipes"
 # recipes whose point is a [sweep] (Monte-Carlo statistics) are exercised by the sweep tests
-BUNDLED = sorted(p for p in RECIPES.glob("*.toml") if "\n[sweep]" not in "\n" + p.read_text())
+BUNDLED = [pytest.param(p, marks=pytest.mark.slow) if p.stem == "robot_joints_gauss_newton" else p   # 50 s of FMU Jacobians
+           for p in sorted(p for p in RECIPES.glob("*.toml") if "\n[sweep]" not in "\n" + p.read_text())]
 
 
 def _documented_parameters(doc: str, heading: str = "Parameters") -> set[str]:

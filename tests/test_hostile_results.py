@@ -57,13 +57,17 @@ BAD_NAMES = {
 
 @pytest.mark.parametrize("name", list(BAD_NAMES), ids=list(BAD_NAMES))
 def test_a_run_name_that_is_not_one_safe_folder_name_is_refused(name, tmp_path):
-    recipe = small(tmp_path, extra="", **{"[run]\n": f"[run]\nname = {BAD_NAMES[name]}\n"})
-    mine = user_files(tmp_path)
-    with TreeGuard(tmp_path.parent) as guard:
-        outcome = cli(["run", recipe, "-q"], cwd=tmp_path)
+    # the run starts two levels down, so a name climbing out ('../../x') lands in the guarded tree
+    work = tmp_path / "home" / "work"
+    recipe = small(work, extra="", **{"[run]\n": f"[run]\nname = {BAD_NAMES[name]}\n"})
+    mine = user_files(work)
+    outside = Path("/tmp/x").exists()
+    with TreeGuard(tmp_path) as guard:
+        outcome = cli(["run", recipe, "-q"], cwd=work)
     assert_refused(outcome, 2, r"\[run\] name: expected a (folder name|string without NUL characters)")
     guard.assert_untouched()
-    assert_user_files(tmp_path, mine)
+    assert Path("/tmp/x").exists() == outside
+    assert_user_files(work, mine)
 
 
 def test_a_name_of_one_hundred_characters_is_fine(tmp_path):

@@ -161,6 +161,7 @@ def test_fnoilc_recursions_equal_the_sample_by_sample_reference(axis, q):
     assert _rel(channel.beta, ref[0]) < 1e-12 and _rel(channel.xi, xi_ref) < 1e-12
 
 
+@pytest.mark.slow     # a minute of benchmarks: they measure speed, the suite checks behaviour
 def test_bench_quick_runs_and_prints_its_ratios():
     result = subprocess.run([sys.executable, "-m", "cosim", "bench", "--quick"], capture_output=True, text=True,
                             timeout=300)

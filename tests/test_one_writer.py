@@ -29,6 +29,12 @@ IN_MEMORY = "encodes into memory (a BytesIO or pyarrow buffer); the bytes go to 
 #: (module, function) -> why it may write without the writer.  cosim.writer and cosim.folders.Folder
 #: are the writer and are not listed.
 ALLOWED = {
+    ("cosim/fmu/sandbox.py", "_write"): "the child's own uid/gid maps and setgroups in /proc/self, inside its namespaces",
+    ("cosim/fmu/sandbox.py", "_bind"): "mount points of the sandbox's view, in the child's private tmpfs root",
+    ("cosim/fmu/sandbox.py", "_build_view"): "the sandbox's view: folders of the child's private tmpfs root",
+    ("cosim/fmu/sandbox.py", "lock_down"): "the FMU's private temporary folder inside the sandbox",
+    ("cosim/fmu/sandbox.py", "probe"): "a scratch folder for the sandbox probe (cosim inspect), removed after",
+    ("cosim/bench.py", "bench_analyze"): "a benchmark's temporary folder for the runs it times",
     ("cosim/scratch.py", "make"): "a temporary folder of cosim's own (an FMU's or .ssp's extraction, an isolated "
                                   "child's, sweep workers'), never in a run or sweep folder",
     ("cosim/scratch.py", "remove"): "removes such a temporary folder",

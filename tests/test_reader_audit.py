@@ -41,6 +41,8 @@ def _hook(event: str, args) -> None:
         reading = (flags or 0) & os.O_ACCMODE == os.O_RDONLY
     if _in_rmtree():
         return                                   # shutil.rmtree opens each folder it empties (by dir_fd)
+    if os.path.isdir(path):
+        return                                   # opening a folder reads no file's contents
     path = os.fsdecode(path)
     if not os.path.isabs(path):                  # cosim.writer opens relative to a run folder's descriptor
         path = _writer_where() or path

@@ -6,9 +6,12 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parent.parent
 
 
+@pytest.mark.slow     # every paper's numbers again, a minute: each is asserted by its own test too
 def test_reproductions_script_runs_and_writes_every_section(tmp_path):
     output = tmp_path / "docs" / "reproductions.md"
     done = subprocess.run([sys.executable, str(ROOT / "scripts" / "reproductions.py"), "--quick", "--workers", "2",
