@@ -109,6 +109,7 @@ def test_the_verdict_is_what_the_run_does(design, tmp_path):
         assert line.endswith("not met: stable (Theorem 1, this N) needs < 1"), line
 
 
+@pytest.mark.slow     # over 8 s on two cores; run with -m slow
 def test_analyze_of_a_quadratic_design_at_n_1601_answers(tmp_path):
     # the lifted learner on an impulse model of length 1601: its maps are taken whole, the nominal FIR
     # model is read from its Markov parameters, so what remains is the dense eigenvalues and SVD of H

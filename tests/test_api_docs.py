@@ -3,6 +3,7 @@
 import importlib.util
 import sys
 from pathlib import Path
+import pytest
 
 SCRIPT = Path(__file__).resolve().parent.parent / "scripts" / "api_docs.py"
 spec = importlib.util.spec_from_file_location("api_docs", SCRIPT)
@@ -10,6 +11,7 @@ api_docs = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(api_docs)
 
 
+@pytest.mark.slow     # over 8 s on two cores; run with -m slow
 def test_the_api_reference_builds_without_a_broken_reference(tmp_path):
     assert api_docs.build(tmp_path) == []
     page = (tmp_path / "cosim" / "api.html").read_text()

@@ -264,6 +264,7 @@ def _move_parameters_to_an_ssv(source: Path, target: Path, component: str) -> No
     tree.write(target / "SystemStructure.ssd", encoding="utf-8", xml_declaration=True)
 
 
+@pytest.mark.slow     # over 8 s on two cores; run with -m slow
 def test_a_worker_that_joins_mid_sweep_gets_chunks(tmp_path):
     """Chunks are handed out as results land (two per worker thread the cluster has then): a worker
     started after the sweep began computes some of them (its cache receives the FMU), and the

@@ -50,6 +50,7 @@ def _build_all(env_root):
             (fmu_build.build_fmu(n, v) for n in fmu_build.bundled_plants() for v in (2, 3))}
 
 
+@pytest.mark.slow     # over 8 s on two cores; run with -m slow
 def test_cache_compiles_nothing_twice_and_rebuilds_only_the_edited_plant(tmp_path, monkeypatch):
     sources = tmp_path / "fmus"
     shutil.copytree(fmu_build.source_root(), sources)

@@ -425,6 +425,7 @@ def test_a_scheduler_address_that_is_not_one_is_a_user_error(address, tmp_path):
     assert not (tmp_path / "runs").exists()                  # refused before anything was written
 
 
+@pytest.mark.slow     # over 8 s on two cores; run with -m slow
 def test_a_scheduler_port_that_never_answers_gives_up_within_its_deadline(tmp_path):
     """A socket that listens and never accepts: the kernel completes the TCP handshake (backlog), then
     nothing.  Dask's own timeout bounded only the connection (54 s measured); cosim's deadline is

@@ -371,6 +371,7 @@ def test_a_folder_held_by_another_process_is_refused_naming_its_pid(tmp_path):
         Folder.claim(out, "sweep", {})
 
 
+@pytest.mark.slow     # over 8 s on two cores; run with -m slow
 def test_two_real_runs_into_one_folder_one_runs_the_other_is_refused(tmp_path):
     recipe = small(tmp_path, trials=1500)   # a few seconds: the second run starts well within them
     out = tmp_path / "shared"

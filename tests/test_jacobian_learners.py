@@ -276,6 +276,7 @@ def test_analyze_reports_the_gradient_contraction_on_the_model(tmp_path):
     assert model_entry["verdict"] == plant_entry["verdict"] == "converges monotonically"
 
 
+@pytest.mark.slow     # over 8 s on two cores; run with -m slow
 def test_gradient_on_the_robot_falls_monotonically_below_its_step_bound(tmp_path):
     """Gradient ILC with the perturbed robot FMU as model: cosim analyze gives the model's contraction
     max |1 - beta s_i^2|; beta = 0.25 keeps it below 1 and the plant's error falls every trial."""

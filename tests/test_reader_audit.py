@@ -41,6 +41,8 @@ def _hook(event: str, args) -> None:
         reading = (flags or 0) & os.O_ACCMODE == os.O_RDONLY
     if _in_rmtree():
         return                                   # shutil.rmtree opens each folder it empties (by dir_fd)
+    if _importing():
+        return                                   # the import system probing sys.path (code, not input)
     if os.path.isdir(path):
         return                                   # opening a folder reads no file's contents
     path = os.fsdecode(path)
@@ -58,6 +60,20 @@ def _writer_where() -> str | None:
             return os.fspath(frame.f_locals["where"])
         frame = frame.f_back
     return None
+
+
+def _importing() -> bool:
+    """Whether the open is the import system's or importlib.metadata's (cosim's version): they try
+    each sys.path entry as an archive, and a PythonFMU run in an earlier test leaves its resources
+    folder there, removed since."""
+    frame = sys._getframe(2)
+    while frame is not None:
+        name = frame.f_code.co_filename
+        if name in ("<frozen zipimport>", "<frozen importlib._bootstrap_external>", "<frozen importlib._bootstrap>") \
+                or f"importlib{os.sep}metadata{os.sep}" in name:
+            return True
+        frame = frame.f_back
+    return False
 
 
 def _in_rmtree() -> bool:

@@ -191,6 +191,7 @@ def test_design_1_recipe_converges_through_cosim_run(tmp_path):
     assert metrics[-1]["z_rms"] < 0.1 * metrics[0]["z_rms"]   # the tool follows the path too
 
 
+@pytest.mark.slow     # over 8 s on two cores; run with -m slow
 def test_designs_2_3a_3b_on_identified_arx_models_converge_as_the_paper_ranks_them(tmp_path):
     """Models identified from the FMU with ARX(1,1,1) as the paper did; 11 iterations each.  The
     model inverse learns fastest; a larger rho (3b) is more robust but leaves a higher floor."""

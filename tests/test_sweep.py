@@ -79,6 +79,7 @@ def small_recipe(tmp_path, text=SMALL):
     return path
 
 
+@pytest.mark.slow     # over 8 s on two cores; run with -m slow
 def test_dask_local_cluster_gives_exactly_the_local_statistics(tmp_path):
     from distributed import LocalCluster
 

@@ -58,6 +58,7 @@ def _check(tmp_path, runs: int) -> None:
     assert large - small < BOUND_MIB, f"{runs} runs: peak {large:.1f} MiB against {small:.1f} MiB at 50 runs"
 
 
+@pytest.mark.slow     # over 8 s on two cores; run with -m slow
 def test_a_5000_run_sweep_stays_within_the_memory_bound(tmp_path):
     _check(tmp_path, 5000)
 

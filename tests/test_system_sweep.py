@@ -106,6 +106,7 @@ def test_a_misspelt_component_or_parameter_is_one_line_with_did_you_mean(tmp_pat
     assert len(err.splitlines()) == 1 and message in err and str(path) in err, err
 
 
+@pytest.mark.slow     # over 8 s on two cores; run with -m slow
 def test_a_system_file_sweeps_its_components_parameter_as_plant_parameters(tmp_path, capsys, plain):
     from cosim.fmu.ssp import system_from_table, write_ssp
 
