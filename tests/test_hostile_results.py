@@ -5,6 +5,7 @@ outside the run folders, and the completed trials intact (tests/hostile.py)."""
 
 from __future__ import annotations
 
+import errno
 import json
 import shutil
 import subprocess
@@ -538,13 +539,13 @@ def test_a_disk_that_fills_during_the_run_ends_it_with_one_line_and_counts_only_
     while time.monotonic() < deadline and not (out / "trials" / "trial_00005.parquet").exists():
         time.sleep(0.002)
     filler = disk / "filler"
-    with open(filler, "wb") as fh:            # another program takes what is left
-        try:
+    try:
+        with open(filler, "wb") as fh:        # another program takes what is left
             while True:
                 fh.write(bytes(64 * 1024))
                 fh.flush()
-        except OSError:
-            pass
+    except OSError as exc:                    # full: by the filler, or by the run itself already
+        assert exc.errno == errno.ENOSPC, exc
     _, err = process.communicate(timeout=120)
     outcome = Outcome(process.returncode, "", err)
     if outcome.code == 0:

@@ -233,7 +233,8 @@ def test_a_killed_sweep_resumes_to_the_same_table(tmp_path):
 
     # whole files only: the kill may have caught a chunk half-written (its .partial is discarded on resume)
     done = sum(len(set(zip(t.point, t.run))) for t in (pd.read_parquet(f) for f in jobs.glob("*.parquet")))
-    assert 8 <= done < 80, done                        # killed half-way: whole chunks of 8 runs are kept
+    assert 0 < done < 80, done       # killed half-way: the whole chunks that landed are kept (chunks are sized
+    #                                  from the runs' duration, two runs each at first: cosim.sweep.ChunkPlan)
     resumed = subprocess.run(command + ["--output", str(tmp_path / "cut")], capture_output=True, text=True)
     assert resumed.returncode == 0, resumed.stderr
     assert (tmp_path / "cut" / "stats.csv").read_text() == (tmp_path / "whole" / "stats.csv").read_text()
