@@ -118,11 +118,13 @@ def _sandbox_line(output) -> str | None:
     import json
     from pathlib import Path
 
+    from .errors import CosimError
     from .fmu.sandbox import describe
+    from .folders import read_settled
 
-    try:
-        report = json.loads((Path(output) / "summary.json").read_text())["plant"]["sandbox"]
-    except (OSError, ValueError, KeyError, TypeError):
+    try:   # the run's own read-back: no link followed (the run has released its folder)
+        report = json.loads(read_settled(Path(output), "summary.json"))["plant"]["sandbox"]
+    except (OSError, ValueError, KeyError, TypeError, CosimError):
         return None
     parts = report.get("components", {"plant": report}) if isinstance(report, dict) else {}
     lines = [f"{name}: {describe(r)}" for name, r in parts.items() if r.get("mode") in ("auto", "require", "off")]
