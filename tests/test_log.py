@@ -308,7 +308,7 @@ def test_the_real_viewer_draws_the_convergence_panel(two_mass, tmp_path):
     from PIL import Image
 
     png = tmp_path / "shot.png"
-    render(two_mass, png)
+    render(two_mass, png, size="800x500")   # a software renderer's time goes with the pixels: 1600x1000 costs 3x
     image = np.asarray(Image.open(png).convert("L"), dtype=float)
     h, w = image.shape
     # the convergence plot sits in the upper left (2/5 of the width, under the tab bar)

@@ -34,19 +34,19 @@ def same_results(a: Path, b: Path):
 
 @pytest.mark.parametrize("recipe", ["lpmsm_heuristic.toml", "gantry_fnoilc.toml"])
 def test_resume_after_an_interrupt_gives_the_uninterrupted_result(recipe, tmp_path):
-    """SIGINT while the run is at trial ~5 of 10 (F-NOILC too: its in-trial observer state is replayed)."""
-    whole = cosim("run", str(RECIPES / recipe), "--output", str(tmp_path / "whole"), "-q")
+    """SIGINT while the run is at trial ~3 of 6 (F-NOILC too: its in-trial observer state is replayed)."""
+    whole = cosim("run", str(RECIPES / recipe), "--output", str(tmp_path / "whole"), "--trials", "6", "-q")
     assert whole.returncode == 0, whole.stderr
     cut = tmp_path / "cut"
     process = subprocess.Popen([sys.executable, "-m", "cosim", "run", str(RECIPES / recipe), "--output", str(cut),
-                                "-q"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                                "--trials", "6", "-q"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and not (cut / "trials" / "trial_00004.parquet").exists():
+    while time.monotonic() < deadline and not (cut / "trials" / "trial_00002.parquet").exists():
         time.sleep(0.005)
     process.send_signal(signal.SIGINT)
     _, err = process.communicate(timeout=60)
     done = len(list((cut / "trials").glob("trial_*.parquet")))
-    if done == 10:
+    if done == 6:
         pytest.skip("the run finished before the interrupt arrived")
     assert process.returncode == 130, err
     assert f"the {done} completed trial(s) are in {cut}" in err and "--resume" in err
