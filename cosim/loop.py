@@ -600,6 +600,8 @@ class _FileSink:
         plant, t = prepared.plant, prepared.time
         self.logger = None
         self._rrd = None
+        # each trial file names its columns' FMU variables and units in its Arrow metadata
+        self.columns = results.ColumnNames.from_plant(plant, recipe.plant.learn_from)
         if recipe.log.rerun or spawn or connect:
             from .log import PlantNames
             from .recording import RecordingProcess
@@ -673,7 +675,7 @@ class _FileSink:
     def trial(self, k: int, t: np.ndarray, signals: dict, metrics: list[dict], outputs: dict | None = None) -> None:
         from . import watchdog
 
-        data = results.encode_trial(k, t, signals, outputs)
+        data = results.encode_trial(k, t, signals, outputs, names=self.columns)
         with watchdog.deferred():       # a Ctrl-C here lands after both: the trial is on disk and recorded, or neither
             self.writer.trial(k, data, metrics[-1])
             if self.logger is not None:

@@ -8,7 +8,11 @@ leaves its completed trials readable and checkable:
   ``r[c]``, ``u[c]``, ``y[c]``, ``z[c]``, ``e[c]`` (learning error) and ``e_z[c]`` (r - z), the
   disturbances ``d[c]``, ``n[c]`` when there are any, and every raw FMU output as ``out:<name>``
   (what ``cosim run --resume`` replays the learner from).
-  ``pandas.read_parquet(run_dir / "trials")`` reads all of them as one table.
+  ``pandas.read_parquet(run_dir / "trials")`` reads all of them as one table.  Each signal column
+  carries Arrow field metadata naming what it is (:class:`ColumnNames`): ``variable`` (the FMU
+  variable: ``y[0]`` of two_mass is ``motor_angle``), ``unit`` (the FMU's, absent where it declares
+  none) and ``signal`` (``measured output y`` ...).  A trial file of a cosim before these has none;
+  its readers (:func:`decode_trial`, ``cosim export``) work on it all the same.
 - ``metrics.parquet``: one row per trial, the same numbers as ``summary.json``'s ``metrics``.
 - ``summary.json``: the recipe as written, the plant, the learner, metrics per trial, status, wall time;
   strict JSON (a non-finite number is ``null``, its place listed in ``non_finite``), written last.
@@ -44,10 +48,89 @@ def arrow_array(values: np.ndarray):
     return pa.Array.from_buffers(pa.from_numpy_dtype(values.dtype), len(values), [None, pa.py_buffer(values)])
 
 
+#: what each signal of a trial file is, and which of the plant's variable lists names its channels
+#: (``learned``: the measured outputs when the learner learns from y, else the controlled ones)
+SIGNALS = {"r": ("reference", "measured"), "u": ("ILC input", "inputs"), "y": ("measured output", "measured"),
+           "z": ("controlled output", "controlled"), "e": ("learning error", "learned"),
+           "z_d": ("desired controlled output", "controlled"), "e_z": ("controlled error", "controlled"),
+           "d": ("disturbance on z", "controlled"), "n": ("measurement noise on y", "measured")}
+
+
+class ColumnNames:
+    """What the columns of a trial file are: per column its FMU variable, unit and kind of signal.
+
+    Parameters
+    ----------
+    inputs, measured, controlled : sequence of str
+        The plant's ILC inputs, measured outputs y and controlled outputs z (FMU variable names).
+    learn_from : {"measured", "controlled"}
+        What the learning error e is the error of.
+    units : mapping of str to str, optional
+        The FMU's unit per variable (a variable without one is left out).
+    """
+
+    def __init__(self, inputs, measured, controlled, learn_from: str = "measured", units=None):
+        self.groups = {"inputs": list(inputs), "measured": list(measured), "controlled": list(controlled)}
+        self.groups["learned"] = self.groups["controlled" if learn_from == "controlled" else "measured"]
+        self.units = {k: v for k, v in dict(units or {}).items() if v}
+
+    @classmethod
+    def from_plant(cls, plant, learn_from: str = "measured") -> ColumnNames:
+        """The names and units of an open plant (its modelDescription's variables)."""
+        variables = getattr(plant, "variables", None) or {}
+
+        def unit(name):
+            v = variables.get(name) or variables.get(name.split("[", 1)[0])
+            return getattr(v, "unit", None)
+
+        units = {name: unit(name) for name in variables}
+        for name in (*plant.input_names, *plant.measured_names, *plant.controlled_names):
+            units[name] = unit(name)          # array elements (q[1]) by their array's unit
+        return cls(plant.input_names, plant.measured_names, plant.controlled_names, learn_from, units)
+
+    def describe(self, column: str) -> dict[str, str] | None:
+        """``{"variable", "signal"[, "unit"]}`` of a column (``y[0]``, ``out:arm_angle``, ``time``), or
+        None for the bookkeeping columns (``trial``, ``sample``) and a channel the plant does not name."""
+        if column == "time":
+            return {"variable": "time", "unit": "s", "signal": "time"}
+        if column.startswith("out:"):
+            variable, signal = column[4:], "FMU output"
+        elif column.endswith("]") and "[" in column:
+            name, _, index = column[:-1].partition("[")
+            if name not in SIGNALS or not index.isdigit():
+                return None
+            signal, group = SIGNALS[name]
+            names = self.groups[group]
+            if int(index) >= len(names):
+                return None
+            variable = names[int(index)]
+            signal = f"{signal} {name}"
+        else:
+            return None
+        out = {"variable": variable, "signal": signal}
+        if self.units.get(variable):
+            out["unit"] = self.units[variable]
+        return out
+
+
+def column_descriptions(schema) -> dict[str, dict[str, str]]:
+    """The field metadata of a trial file's Arrow schema, by column (empty for a file written before
+    cosim kept it)."""
+    out = {}
+    for field in schema:
+        meta = field.metadata or {}
+        described = {key.decode(): value.decode() for key, value in meta.items()
+                     if key in (b"variable", b"unit", b"signal")}
+        if "variable" in described:
+            out[field.name] = described
+    return out
+
+
 def encode_trial(k: int, time: np.ndarray, signals: dict[str, np.ndarray],
-                 outputs: dict[str, np.ndarray] | None = None) -> bytes:
+                 outputs: dict[str, np.ndarray] | None = None, names: ColumnNames | None = None) -> bytes:
     """One trial's signals (each ``(N, channels)``) and the FMU's raw outputs (each ``(N,)``, as
-    columns ``out:<name>``) as the bytes of ``trials/trial_<k>.parquet``."""
+    columns ``out:<name>``) as the bytes of ``trials/trial_<k>.parquet``; with ``names``, each column
+    it describes carries its variable, unit and signal as Arrow field metadata."""
     n = len(time)
     columns = {"trial": arrow_array(np.full(n, k, dtype=np.int32)),
                "sample": arrow_array(np.arange(n, dtype=np.int32)), "time": arrow_array(np.asarray(time, dtype=float))}
@@ -56,8 +139,16 @@ def encode_trial(k: int, time: np.ndarray, signals: dict[str, np.ndarray],
             columns[f"{name}[{c}]"] = arrow_array(np.asarray(values[:, c], dtype=float))
     for name, values in (outputs or {}).items():
         columns[f"out:{name}"] = arrow_array(np.asarray(values, dtype=float))
+    table = pa.table(columns)
+    if names is not None:
+        fields = []
+        for field in table.schema:
+            described = names.describe(field.name)
+            fields.append(field.with_metadata({key: value.encode() for key, value in described.items()})
+                          if described else field)
+        table = pa.Table.from_arrays(table.columns, schema=pa.schema(fields))   # no copy
     sink = pa.BufferOutputStream()
-    pq.write_table(pa.table(columns), sink)
+    pq.write_table(table, sink)
     return sink.getvalue().to_pybytes()
 
 
