@@ -8,6 +8,9 @@ The Python API mirrors the command line:
 >>> run.metrics[["trial", "e_rms", "z_rms"]]                          # a pandas DataFrame
 >>> run.trial(4)                                                      # trial 4's signals
 >>> cosim.analyze(recipe)["channels"][0][0]["rho"]    # the report as data
+>>> run.plot()                                                        # a matplotlib Figure of its convergence
+>>> cosim.compare("runs/a", "runs/b").table                          # final metrics and differing keys
+>>> cosim.export(run, "mat")                                          # runs/demo-mat/demo.mat
 
 Manual iterations on a machine (:class:`Session`, ``cosim step``): apply
 ``session.next_input()``, then ``session.record(measured)``.  Learners: :mod:`cosim.learners`
@@ -21,33 +24,44 @@ import sys as _sys
 import types as _types
 
 from . import api as _api
-from .api import Run, Session, Sweep, analyze, load_recipe, open_plant, run
+from .api import Run, Session, Sweep, analyze, compare, export, load_recipe, open_plant, run
 
 __version__ = "0.1.0"
 
-__all__ = ["load_recipe", "run", "sweep", "analyze", "open_plant", "Run", "Sweep", "Session", "learners",
+__all__ = ["load_recipe", "run", "sweep", "analyze", "open_plant", "compare", "export", "Run", "Sweep", "Session",
+           "learners",
            "__version__"]
 
 
-class _CallableModule(_types.ModuleType):
-    """The submodule :mod:`cosim.sweep`, callable as the function :func:`cosim.api.sweep`: the package
-    attribute ``cosim.sweep`` is both (the import system binds a submodule to its package's name)."""
+def _callable_module(function):
+    """The class of a submodule that is also callable as the API function of its name: the package
+    attribute ``cosim.sweep`` (``compare``, ``export``) is both, since the import system binds a
+    submodule to its package's name."""
+    return type("_CallableModule", (_types.ModuleType,), {"__call__": staticmethod(function)})
 
-    __call__ = staticmethod(_api.sweep)
+
+_CALLABLE = {"sweep": _callable_module(_api.sweep), "compare": _callable_module(_api.compare),
+             "export": _callable_module(_api.export)}
+
+
+def _callable_submodule(name: str):
+    def get(self):
+        import importlib
+
+        return importlib.import_module(f".{name}", __name__)
+
+    def put(self, module):
+        if isinstance(module, _types.ModuleType) and type(module) is _types.ModuleType:
+            module.__class__ = _CALLABLE[name]
+
+    return property(get, put, doc=f"``cosim.{name}(...)``: :func:`cosim.api.{name}`; its attributes: the module "
+                                  f"cosim.{name}.")
 
 
 class _Package(_types.ModuleType):
-    @property
-    def sweep(self):
-        """``cosim.sweep(recipe, ...)``: :func:`cosim.api.sweep`; its attributes: the module cosim.sweep."""
-        import importlib
-
-        return importlib.import_module(".sweep", __name__)
-
-    @sweep.setter
-    def sweep(self, module):
-        if isinstance(module, _types.ModuleType) and type(module) is _types.ModuleType:
-            module.__class__ = _CallableModule
+    sweep = _callable_submodule("sweep")
+    compare = _callable_submodule("compare")
+    export = _callable_submodule("export")
 
 
 _sys.modules[__name__].__class__ = _Package

@@ -9,7 +9,7 @@ from __future__ import annotations
 import copy
 from pathlib import Path
 
-__all__ = ["load_recipe", "run", "sweep", "analyze", "open_plant", "Run", "Sweep", "Session"]
+__all__ = ["load_recipe", "run", "sweep", "analyze", "open_plant", "compare", "export", "Run", "Sweep", "Session"]
 
 
 # --- argument checks: every public function checks its arguments up front, before it reads a file or
@@ -282,6 +282,41 @@ class Run:
 
         return decode_trial(self._trial_bytes(k), k, str(self.output / trial_file(k)))
 
+    def plot(self, path=None):
+        """The run's convergence: RMS of the learning and controlled errors against iteration (log scale).
+
+        Parameters
+        ----------
+        path : str or os.PathLike, optional
+            Also write the picture there as PNG (a file of that name is replaced; a link is refused).
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+            The figure (``errors.png``'s picture), of its own: no pyplot state is touched.
+
+        Raises
+        ------
+        cosim.errors.ResultsError
+            The folder's summary.json is missing or changed since cosim wrote it, or ``path``
+            cannot be written: one line.
+        """
+        from .results import convergence_figure, plot_png
+
+        target = _folder(path, "path")
+        summary = self.summary
+        figure = convergence_figure(summary.get("metrics") or [], f"{self.output.name}: {self.status}")
+        if target is not None:
+            from .export import write_file
+
+            write_file(target, plot_png([], "", figure=figure))
+        return figure
+
+    def export(self, format: str, output=None):
+        """Export the run as ``csv``, ``mat`` or ``parquet`` files (``cosim export``); see
+        :func:`export`."""
+        return export(self.output, format, output)
+
 
 def run(recipe, trials: int | None = None, output=None, *, quiet: bool = True, rerun: bool | None = None,
         spawn: bool = False, connect: str | None = None) -> Run:
@@ -431,6 +466,82 @@ def sweep(recipe, *, runs: int | None = None, grid: dict | None = None, workers:
     result = run_sweep(load_recipe(recipe), runs=runs, grid=grid, workers=workers, scheduler=scheduler,
                        output=Path(output) if output is not None else None, trials=trials, quiet=quiet, fresh=fresh)
     return Sweep(result)
+
+
+def compare(*runs, output=None):
+    """Compare runs: their convergence, final metrics and verdicts, and the recipe keys that differ
+    (what ``cosim compare`` does).
+
+    Parameters
+    ----------
+    *runs : str, os.PathLike or Run
+        Two or more run folders (a single list of them is taken too).
+    output : str or os.PathLike, optional
+        Write ``compare.png`` and ``compare.rrd`` into this folder (created if missing); default:
+        write nothing.
+
+    Returns
+    -------
+    cosim.compare.Comparison
+        ``rows`` (per run: status, trials, final ``e_rms`` and ``z_rms``, ``verdict``),
+        ``differences`` ({flattened recipe key: value per run, None where unset}), ``curves``,
+        ``table`` (the printed text), ``png`` and ``rrd`` (their paths, or None).
+
+    Raises
+    ------
+    cosim.errors.RecipeError
+        Fewer than two runs, a run given twice, an argument of the wrong type: one line.
+    cosim.errors.ResultsError
+        A folder that is no run folder, or a file in it that is missing or changed since cosim
+        wrote it (checked against the folder's manifest): one line.
+    """
+    from .compare import compare_runs
+    from .errors import RecipeError
+
+    if len(runs) == 1 and isinstance(runs[0], (list, tuple)):
+        runs = tuple(runs[0])
+    folders = []
+    for i, run in enumerate(runs):
+        folder = run.output if isinstance(run, Run) else _folder(run, f"runs[{i}]")
+        if folder is None:
+            raise RecipeError(f"runs[{i}]: expected a run folder but was None")
+        folders.append(folder)
+    return compare_runs(folders, _folder(output, "output"))
+
+
+def export(run, format: str, output=None):
+    """Export a run's trials, metrics and verdict for other tools (what ``cosim export`` does).
+
+    Parameters
+    ----------
+    run : str, os.PathLike or Run
+        The run folder.
+    format : {"csv", "mat", "parquet"}
+        CSV files (a header ``motor_angle [rad]``), one MATLAB ``.mat`` file (a struct with units
+        as fields), or Parquet files with names and units in their Arrow field metadata; see
+        :mod:`cosim.export`.
+    output : str or os.PathLike, optional
+        The folder to write into (default: ``<run>-<format>`` beside the run folder).
+
+    Returns
+    -------
+    cosim.export.Exported
+        ``output``, ``files`` (the paths written) and ``note`` (set for a run folder whose trial
+        files carry no FMU names or units: exported with summary.json's names, without units).
+
+    Raises
+    ------
+    cosim.errors.RecipeError
+        An unknown format, an argument of the wrong type: one line.
+    cosim.errors.ResultsError
+        A file of the run folder that is missing or changed since cosim wrote it, or an output file
+        that cosim did not write: one line.
+    """
+    from .export import export_run
+
+    folder = run.output if isinstance(run, Run) else _folder(run, "run")
+    _text(format, "format", optional=False)
+    return export_run(folder, format, _folder(output, "output"))
 
 
 def analyze(recipe, n_freq: int = 4096) -> dict:

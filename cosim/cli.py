@@ -237,6 +237,28 @@ def _view(args) -> int:
     return subprocess.call([sys.executable, "-m", "rerun", str(rrd)])
 
 
+def _compare(args) -> int:
+    from pathlib import Path
+
+    from .compare import compare_runs, default_output
+
+    output = args.output if args.output is not None else default_output([Path(r) for r in args.runs])
+    comparison = compare_runs(args.runs, output)
+    print(comparison.table)
+    print(f"convergence in {comparison.png} and {comparison.rrd}")
+    return 0
+
+
+def _export(args) -> int:
+    from .export import export_run
+
+    exported = export_run(args.run, args.format, args.output)
+    if exported.note:
+        print(f"cosim: note: {exported.note}", file=sys.stderr)
+    print(f"{args.run}: {len(exported.files)} {args.format} file(s) in {exported.output}")
+    return 0
+
+
 def _inspect(args) -> int:
     from .fmu.inspect import format_inspection, inspect_fmu
     from .fmu.sandbox import describe, probe
@@ -311,6 +333,20 @@ def build_parser() -> argparse.ArgumentParser:
     view = sub.add_parser("view", help="open a run's recording in the rerun viewer")
     view.add_argument("run", help="run folder (or a .rrd file)")
     view.set_defaults(func=_view)
+
+    compare = sub.add_parser("compare", help="runs side by side: convergence chart and recording, final metrics, "
+                             "verdicts, the recipe keys that differ")
+    compare.add_argument("runs", nargs="+", metavar="RUN", help="two or more run folders")
+    compare.add_argument("--output", help="folder for compare.png and compare.rrd (default: compare-A-vs-B beside "
+                         "the first run)")
+    compare.set_defaults(func=_compare)
+
+    export = sub.add_parser("export", help="a run's signals (named by FMU variable, with units), metrics and "
+                            "verdict as CSV, MATLAB .mat or Parquet")
+    export.add_argument("run", metavar="RUN", help="the run folder")
+    export.add_argument("--format", required=True, choices=("csv", "mat", "parquet"), help="the files to write")
+    export.add_argument("--output", help="the folder to write into (default: RUN-FORMAT beside the run)")
+    export.set_defaults(func=_export)
 
     inspect = sub.add_parser("inspect", help="what an FMU offers, and a [plant] table to paste into a recipe")
     inspect.add_argument("fmu", metavar="FMU", help="a .fmu file or a bundled plant name")

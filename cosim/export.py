@@ -184,6 +184,21 @@ def _open_or_create(path: Path) -> int:
     return fd
 
 
+def write_file(path, data: bytes) -> Path:
+    """Land ``data`` as the file ``path`` a user named (``Run.plot(path)``): atomically, its folder
+    made if missing, a link at ``path`` refused, an earlier regular file of that name replaced."""
+    from . import writer
+    from .folders import check_output_path
+
+    path = check_output_path(path, "path")
+    fd = _open_or_create(Path(os.path.abspath(path)).parent)
+    try:
+        writer.write_file(fd, path.name, data, path)
+    finally:
+        os.close(fd)
+    return path
+
+
 # --- a run folder, read back verified --------------------------------------------------------------
 
 

@@ -247,9 +247,9 @@ def encode_summary(summary: dict) -> bytes:
     return data
 
 
-def plot_png(metrics: list[dict], title: str) -> bytes:
-    """errors.png: semilog plot of the learning (y) and controlled (z) error RMS against iteration."""
-    # a Figure of its own, without pyplot's global state: this runs in the run's writer thread
+def convergence_figure(metrics: list[dict], title: str):
+    """A matplotlib Figure (of its own, without pyplot's global state) of the learning (y) and
+    controlled (z) error RMS against iteration, on a log axis: errors.png's picture."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -261,7 +261,7 @@ def plot_png(metrics: list[dict], title: str) -> bytes:
     ax = fig.add_subplot()
     few = len(k) <= 40
     def shown(key):   # matplotlib's log axis overflows near 1e308: a diverged run's huge errors end at 1e300
-        v = np.array([m[key] for m in metrics], dtype=float)
+        v = np.array([m[key] if m.get(key) is not None else np.nan for m in metrics], dtype=float)
         return np.where(np.isfinite(v), np.clip(v, 1e-300, 1e300), np.nan)
 
     ax.semilogy(k, shown("e_rms"), "o-" if few else "-", label="learning error (RMS)")
@@ -276,6 +276,17 @@ def plot_png(metrics: list[dict], title: str) -> bytes:
     with warnings.catch_warnings(), np.errstate(all="ignore"):
         warnings.simplefilter("ignore", RuntimeWarning)   # a diverged run's 1e300 errors still get a plot
         fig.tight_layout()
+    return fig
+
+
+def plot_png(metrics: list[dict], title: str, figure=None) -> bytes:
+    """errors.png: :func:`convergence_figure` of the metrics (or ``figure``, drawn already) as PNG bytes."""
+    # this runs in the run's writer thread: no pyplot
+    fig = convergence_figure(metrics, title) if figure is None else figure
+    import warnings
+
+    with warnings.catch_warnings(), np.errstate(all="ignore"):
+        warnings.simplefilter("ignore", RuntimeWarning)
         buffer = io.BytesIO()
         fig.savefig(buffer, format="png")
     return buffer.getvalue()

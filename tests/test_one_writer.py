@@ -66,6 +66,8 @@ ALLOWED = {
     ("cosim/results.py", "encode_trial"): IN_MEMORY,
     ("cosim/results.py", "encode_metrics"): IN_MEMORY,
     ("cosim/results.py", "plot_png"): IN_MEMORY,
+    ("cosim/export.py", "trial_parquet"): IN_MEMORY + " (cosim export's, via cosim.export.OutputFolder)",
+    ("cosim/export.py", "metrics_parquet"): IN_MEMORY + " (cosim export's, via cosim.export.OutputFolder)",
     ("cosim/manual.py", "_next_input_files"): IN_MEMORY,
     ("cosim/sweep.py", "_job_file"): IN_MEMORY,
     ("cosim/sweep.py", "_write_outputs"): IN_MEMORY,
