@@ -313,8 +313,20 @@ class Run:
         return figure
 
     def export(self, format: str, output=None):
-        """Export the run as ``csv``, ``mat`` or ``parquet`` files (``cosim export``); see
-        :func:`export`."""
+        """Export the run for other tools (``cosim export``): :func:`export` of this run.
+
+        Parameters
+        ----------
+        format : {"csv", "mat", "parquet"}
+            The files to write.
+        output : str or os.PathLike, optional
+            The folder to write into (default: ``<run>-<format>`` beside the run folder).
+
+        Returns
+        -------
+        cosim.export.Exported
+            ``output``, ``files`` and ``note`` (see :func:`export`).
+        """
         return export(self.output, format, output)
 
 

@@ -57,9 +57,9 @@ PUBLIC = [n for n in cosim.__all__ if n not in ("__version__", "learners")]
 @pytest.mark.parametrize("name", PUBLIC)
 def test_every_public_name_has_a_docstring_with_its_parameters(name):
     obj = getattr(cosim, name)
-    if name == "sweep":      # cosim.sweep is the module cosim.sweep, callable as cosim.api.sweep
-        assert type(obj).__call__ is cosim.api.sweep and obj.run_sweep
-        obj = cosim.api.sweep
+    if name in ("sweep", "compare", "export"):   # cosim.sweep is the module cosim.sweep, callable as cosim.api.sweep
+        assert type(obj).__call__ is getattr(cosim.api, name) and obj.__name__ == f"cosim.{name}"
+        obj = getattr(cosim.api, name)
     _check_documented(f"cosim.{name}", obj)
     if inspect.isclass(obj):
         for attr, member in vars(obj).items():
