@@ -69,6 +69,7 @@ class OutputFolder:
         from .folders import check_output_path
 
         self.path = check_output_path(path, "--output")
+        _refuse_run_folders(self.path)
         self._fd = _open_or_create(self.path)
         self._subfolders: dict[str, int] = {}
         try:
@@ -152,6 +153,19 @@ class OutputFolder:
                 self._fd = None
 
 
+def _refuse_run_folders(path: Path) -> None:
+    """ResultsError if ``path`` is, or is inside, a run or sweep folder: those hold only what their
+    manifest lists, written by :class:`cosim.folders.Folder`."""
+    from .folders import MANIFEST
+
+    here = Path(os.path.abspath(path))
+    for folder in (here, *here.parents):
+        if os.path.lexists(folder / MANIFEST):
+            raise ResultsError(f"{path}: {'is' if folder == here else 'is inside'} a cosim run or sweep folder "
+                               f"({folder}), which holds only the files its {MANIFEST} lists: choose an --output "
+                               "outside it")
+
+
 def _open_or_create(path: Path) -> int:
     """A descriptor of the folder ``path`` (not itself a link), made with its missing parents by
     :mod:`cosim.writer` from the deepest existing one (which may be reached through links)."""
@@ -191,6 +205,7 @@ def write_file(path, data: bytes) -> Path:
     from .folders import check_output_path
 
     path = check_output_path(path, "path")
+    _refuse_run_folders(Path(os.path.abspath(path)).parent)
     fd = _open_or_create(Path(os.path.abspath(path)).parent)
     try:
         writer.write_file(fd, path.name, data, path)

@@ -155,3 +155,6 @@ def test_run_plot_is_a_figure_of_the_run_s_numbers(runs, tmp_path):
     assert figure.axes[0].get_yscale() == "log"
     run.plot(tmp_path / "plots" / "slow.png")
     assert Image.open(tmp_path / "plots" / "slow.png").size == (640, 400)
+    with pytest.raises(cosim.errors.ResultsError, match="inside a cosim run or sweep folder"):
+        run.plot(runs[1] / "trials" / "mine.png")      # a run folder holds only what its manifest lists
+    assert not (runs[1] / "trials" / "mine.png").exists()

@@ -217,6 +217,11 @@ def test_an_output_file_cosim_did_not_write_is_never_replaced(run_dir, tmp_path)
     assert_ok(cli(["export", str(run_dir), "--format", "csv", "--output", str(out)]))     # its own: replaced
     assert sorted(json.loads((out / "cosim-outputs.json").read_text())["files"]) == [
         "metrics.csv", "summary.csv", *(f"trials/trial_{k:05d}.csv" for k in range(TRIALS))]
+    # never into a run folder, nor inside one: what is there is what its manifest lists
+    for inside in (run_dir, run_dir / "exported"):
+        assert_refused(cli(["export", str(run_dir), "--format", "csv", "--output", str(inside)]), 2,
+                       "a cosim run or sweep folder")
+    assert not (run_dir / "exported").exists() and not (run_dir / "metrics.csv").exists()
     # the Python API writes the same
     exported = cosim.export(cosim.Run(run_dir), "parquet", output=tmp_path / "api")
     assert [p.name for p in exported.files] == [f"trial_{k:05d}.parquet" for k in range(TRIALS)] + ["metrics.parquet"]
