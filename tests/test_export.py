@@ -21,6 +21,8 @@ from cosim import results
 from hostile import ROOT, TreeGuard, assert_ok, assert_refused, cli
 
 TRIALS = 3
+#: pandas 3 reads a float's shortest repr back exactly by default; pandas 2 needs to be asked
+EXACT = {} if int(pd.__version__.split(".")[0]) >= 3 else {"float_precision": "round_trip"}
 #: the run's columns -> what export calls them (the FMU's variables of two_mass, by role)
 NAMES = {"trial": "trial", "sample": "sample", "time": "time", "r[0]": "r:motor_angle", "u[0]": "u:r",
          "y[0]": "y:motor_angle", "z[0]": "z:arm_angle", "e[0]": "e:motor_angle", "z_d[0]": "z_d:arm_angle",
@@ -103,7 +105,7 @@ def test_csv_round_trips_bit_for_bit_with_units_in_the_header(run_dir, fmu_units
     assert outcome.out == f"{run_dir}: {TRIALS + 2} csv file(s) in {out}\n"
     for k in range(TRIALS):
         trial = _trial(run_dir, k)
-        frame = pd.read_csv(out / "trials" / f"trial_{k:05d}.csv")
+        frame = pd.read_csv(out / "trials" / f"trial_{k:05d}.csv", **EXACT)
         header = [NAMES[c] + (f" [{u}]" if (u := _unit(c, fmu_units)) else "") for c in trial.column_names]
         assert frame.columns.tolist() == header
         assert "motor_angle [rad]" in header and "y:motor_angle [rad]" in header
@@ -112,7 +114,7 @@ def test_csv_round_trips_bit_for_bit_with_units_in_the_header(run_dir, fmu_units
             got = frame[label].to_numpy()
             assert got.dtype == (np.float64 if expected.dtype == np.float64 else np.int64), label
             assert np.array_equal(got, expected), label          # bit for bit, not to a tolerance
-    metrics = pd.read_csv(out / "metrics.csv")
+    metrics = pd.read_csv(out / "metrics.csv", **EXACT)
     summary = json.loads((run_dir / "summary.json").read_text())
     assert metrics.to_dict("records") == summary["metrics"]
     rows = pd.read_csv(out / "summary.csv", keep_default_na=False)
@@ -180,7 +182,7 @@ def test_an_old_run_without_metadata_exports_with_a_note(tmp_path, monkeypatch):
     assert_ok(outcome)
     assert outcome.err == (f"cosim: note: {old}: its trial files carry no FMU names or units (written by an older "
                            "cosim): the columns are named from its summary.json, without units\n")
-    frame = pd.read_csv(tmp_path / "csv" / "trials" / "trial_00001.csv")
+    frame = pd.read_csv(tmp_path / "csv" / "trials" / "trial_00001.csv", **EXACT)
     assert frame.columns.tolist() == [NAMES[c] if c != "time" else "time [s]" for c in NAMES]
     assert np.array_equal(frame["y:motor_angle"].to_numpy(), _trial(old, 1).column("y[0]").to_numpy())
 
