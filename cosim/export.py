@@ -234,39 +234,67 @@ class RunData:
         return list(self.summary.get("metrics") or [])
 
 
+class OpenRun:
+    """A run folder held (its lock taken) while its files are read, each checked against the
+    manifest: :attr:`run` (summary.json), :meth:`check` and :meth:`trial`."""
+
+    def __init__(self, path):
+        from .folders import Folder
+
+        self.path = Path(path)
+        self._folder = Folder.reopen(self.path, "run")
+        try:
+            where = self.path / "summary.json"
+            try:
+                summary = json.loads(self._folder.verified("summary.json"))
+            except ValueError:
+                raise ResultsError(f"{where}: not valid JSON") from None
+            if not isinstance(summary, dict):
+                raise ResultsError(f"{where}: expected a JSON object")
+            done = summary.get("trials_done", 0)
+            if isinstance(done, bool) or not isinstance(done, int) or done < 0:
+                raise ResultsError(f"{where}: 'trials_done' is {str(done)[:40]!r}: expected a whole number")
+        except BaseException:
+            self._folder.release()
+            raise
+        self.run, self.trials = RunData(self.path, summary), done
+
+    def __enter__(self) -> OpenRun:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._folder.release()
+
+    def check(self) -> None:
+        """Every trial file checked against its checksum (read and let go: a long run is not held in
+        memory), so that an export refuses before it writes anything."""
+        from .results import trial_file
+
+        for k in range(self.trials):
+            self._folder.verified(trial_file(k))
+
+    def trial(self, k: int):
+        """Trial ``k``'s file as a pyarrow Table, checked against its checksum."""
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        from .results import trial_file
+
+        data = self._folder.verified(trial_file(k))
+        try:
+            return pq.read_table(pa.BufferReader(data))
+        except Exception as exc:  # noqa: BLE001 - pyarrow raises several kinds for damaged files
+            raise ResultsError(f"{self.path / trial_file(k)}: not a readable Parquet trial file "
+                               f"({type(exc).__name__})") from None
+
+
 def read_run(path, *, trials: bool = True) -> RunData:
     """Read the run folder ``path``: ``summary.json`` and (``trials``) every trial file, each
     checked against the folder's manifest; ResultsError (one line) for anything missing or changed."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
-    from .folders import Folder
-    from .results import trial_file
-
-    path = Path(path)
-    folder = Folder.reopen(path, "run")
-    try:
-        try:
-            summary = json.loads(folder.verified("summary.json"))
-        except ValueError:
-            raise ResultsError(f"{path / 'summary.json'}: not valid JSON") from None
-        if not isinstance(summary, dict):
-            raise ResultsError(f"{path / 'summary.json'}: expected a JSON object")
-        tables = []
+    with OpenRun(path) as opened:
         if trials:
-            done = summary.get("trials_done", 0)
-            if isinstance(done, bool) or not isinstance(done, int) or done < 0:
-                raise ResultsError(f"{path / 'summary.json'}: 'trials_done' is {done!r}: expected a whole number")
-            for k in range(done):
-                where = path / trial_file(k)
-                data = folder.verified(trial_file(k))
-                try:
-                    tables.append(pq.read_table(pa.BufferReader(data)))
-                except Exception as exc:  # noqa: BLE001 - pyarrow raises several kinds for damaged files
-                    raise ResultsError(f"{where}: not a readable Parquet trial file ({type(exc).__name__})") from None
-    finally:
-        folder.release()
-    return RunData(path, summary, tables)
+            opened.run.trials = [opened.trial(k) for k in range(opened.trials)]
+        return opened.run
 
 
 # --- naming ---------------------------------------------------------------------------------------
@@ -516,36 +544,45 @@ def export_run(run_dir, fmt: str, output=None) -> Exported:
 
         raise RecipeError(f"--format: expected one of {', '.join(FORMATS)} but was {fmt!r}"
                           f"{did_you_mean(str(fmt), FORMATS)}")
-    run = read_run(run_dir)
-    per_trial, own = [], True
-    for table in run.trials:
-        columns, named = columns_of(run, table)
-        per_trial.append(columns)
-        own = own and named
+    from .results import trial_file
+
+    with OpenRun(run_dir) as opened:
+        run = opened.run
+        if fmt == "mat":                  # one file of every trial: all of them in memory
+            run.trials = [opened.trial(k) for k in range(opened.trials)]
+        else:                             # a file per trial: read again one at a time as it is written
+            opened.check()
+        target = OutputFolder(output if output is not None else default_output(run_dir, fmt))
+        written, own = [], True
+        try:
+            if fmt == "mat":
+                per_trial = []
+                for table in run.trials:
+                    columns, named = columns_of(run, table)
+                    per_trial.append(columns)
+                    own = own and named
+                written.append(target.write(f"{run.name}.mat", run_mat(run, per_trial)))
+            else:
+                for k in range(opened.trials):
+                    table = opened.trial(k)
+                    columns, named = columns_of(run, table)
+                    own = own and named
+                    if fmt == "csv":
+                        data, name = trial_csv(columns, table), trial_file(k).replace(".parquet", ".csv")
+                    else:
+                        data, name = trial_parquet(columns, table), trial_file(k)
+                    written.append(target.write(name, data))
+                if fmt == "csv":
+                    written.append(target.write("metrics.csv", metrics_csv(run.metrics)))
+                    written.append(target.write("summary.csv", summary_csv(run)))
+                else:
+                    written.append(target.write("metrics.parquet", metrics_parquet(run)))
+        except BaseException:
+            target.close(prune=False)      # what landed is listed as cosim's; nothing earlier is removed
+            raise
+        target.close()
     note = None
-    if run.trials and not own:
+    if opened.trials and not own:
         note = (f"{run.path}: its trial files carry no FMU names or units (written by an older cosim): the columns "
                 "are named from its summary.json, without units")
-    target = OutputFolder(output if output is not None else default_output(run_dir, fmt))
-    written = []
-    try:
-        if fmt == "csv":
-            from .results import trial_file
-
-            for k, (table, columns) in enumerate(zip(run.trials, per_trial)):
-                written.append(target.write(trial_file(k).replace(".parquet", ".csv"), trial_csv(columns, table)))
-            written.append(target.write("metrics.csv", metrics_csv(run.metrics)))
-            written.append(target.write("summary.csv", summary_csv(run)))
-        elif fmt == "parquet":
-            from .results import trial_file
-
-            for k, (table, columns) in enumerate(zip(run.trials, per_trial)):
-                written.append(target.write(trial_file(k), trial_parquet(columns, table)))
-            written.append(target.write("metrics.parquet", metrics_parquet(run)))
-        else:
-            written.append(target.write(f"{run.name}.mat", run_mat(run, per_trial)))
-    except BaseException:
-        target.close(prune=False)      # what landed is listed as cosim's; nothing earlier is removed
-        raise
-    target.close()
     return Exported(target.path, written, note)

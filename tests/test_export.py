@@ -194,11 +194,12 @@ def test_a_changed_or_missing_trial_file_is_one_line_and_nothing_is_written(run_
     data = bytearray(target.read_bytes())
     data[len(data) // 2] ^= 0x01
     target.write_bytes(bytes(data))
-    with TreeGuard(tmp_path) as guard:
-        outcome = cli(["export", str(copy), "--format", "mat", "--output", str(tmp_path / "out")])
-    assert_refused(outcome, 2, r"trial_00001\.parquet: its contents changed since cosim wrote it")
-    assert not (tmp_path / "out").exists()
-    assert guard.changes() == []
+    for fmt in ("csv", "mat"):      # csv: checked before trial 0 is written, though it is written trial by trial
+        with TreeGuard(tmp_path) as guard:
+            outcome = cli(["export", str(copy), "--format", fmt, "--output", str(tmp_path / "out")])
+        assert_refused(outcome, 2, r"trial_00001\.parquet: its contents changed since cosim wrote it")
+        assert not (tmp_path / "out").exists()
+        assert guard.changes() == []
     target.unlink()
     assert_refused(cli(["export", str(copy), "--format", "csv", "--output", str(tmp_path / "out")]), 2,
                    r"trial_00001\.parquet: missing, but cosim-manifest\.json lists it")
