@@ -147,7 +147,13 @@ def test_mat_holds_a_struct_with_units_as_fields(run_dir, fmu_units, tmp_path):
     summary = json.loads((run_dir / "summary.json").read_text())
     for key in ("e_rms", "z_rms", "e_V2"):
         assert np.array_equal(run["metrics"][key], [m[key] for m in summary["metrics"]])
-    assert isinstance(run["verdict"], dict) if summary.get("verdict") else _text(run["verdict"]) == ""
+    verdict = summary.get("verdict")
+    if verdict is None:
+        assert _text(run["verdict"]) == ""
+    elif isinstance(verdict, str):
+        assert run["verdict"] == verdict
+    else:
+        assert isinstance(run["verdict"], dict)
 
 
 def test_parquet_names_and_units_in_the_field_metadata(run_dir, fmu_units, tmp_path):
