@@ -231,6 +231,12 @@ def test_an_output_file_cosim_did_not_write_is_never_replaced(run_dir, tmp_path)
         assert_refused(cli(["export", str(run_dir), "--format", "csv", "--output", str(inside)]), 2,
                        "a cosim run or sweep folder")
     assert not (run_dir / "exported").exists() and not (run_dir / "metrics.csv").exists()
+    # an output folder that is a link is refused, and nothing is written through it
+    (tmp_path / "elsewhere").mkdir()
+    (tmp_path / "link").symlink_to(tmp_path / "elsewhere")
+    assert_refused(cli(["export", str(run_dir), "--format", "mat", "--output", str(tmp_path / "link")]), 2,
+                   "is a symbolic link")
+    assert list((tmp_path / "elsewhere").iterdir()) == []
     # the Python API writes the same
     exported = cosim.export(cosim.Run(run_dir), "parquet", output=tmp_path / "api")
     assert [p.name for p in exported.files] == [f"trial_{k:05d}.parquet" for k in range(TRIALS)] + ["metrics.parquet"]
