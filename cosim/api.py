@@ -284,8 +284,14 @@ class Run:
 
 
 def run(recipe, trials: int | None = None, output=None, *, quiet: bool = True, rerun: bool | None = None,
-        spawn: bool = False, connect: str | None = None) -> Run:
+        spawn: bool = False, connect: str | None = None, fresh: bool = False) -> Run:
     """Run a recipe's ILC trials and store them in a run folder.
+
+    A run never replaces an earlier one unasked.  With no ``output`` it goes to ``[run] output``
+    (else ``runs/<name>``), or, when that folder holds a run already, to the next free numbered
+    folder beside it (``runs/<name>-2``, ``-3``, ...): ``Run.output`` says which, and the
+    highest-numbered is the latest (:func:`cosim.folders.latest_run`).  An explicit ``output`` that
+    holds a run is refused unless ``fresh``.
 
     Parameters
     ----------
@@ -294,13 +300,16 @@ def run(recipe, trials: int | None = None, output=None, *, quiet: bool = True, r
     trials : int, optional
         Number of trials (default ``[run] trials``).
     output : str or os.PathLike, optional
-        The run folder (default ``[run] output``, else ``runs/<name>``).
+        The run folder (default: see above).
     quiet : bool, default True
         False: a progress line on stderr.
     rerun : bool, optional
         Override ``[log] rerun`` (False: no ``run.rrd``; the results are the same).
     spawn, connect
         Stream the recording to a new rerun viewer, or to the one at the gRPC URL ``connect``.
+    fresh : bool, default False
+        Replace the run that ``output`` holds (its files, as its manifest lists them, are removed
+        first; trials measured on a machine never are).
 
     Returns
     -------
@@ -313,6 +322,8 @@ def run(recipe, trials: int | None = None, output=None, *, quiet: bool = True, r
     cosim.errors.RecipeError
         An argument of the wrong type or range (``trials`` not a whole number >= 1, ``output`` not a
         path, a flag not a bool): one line, raised before anything is read or created.
+    cosim.errors.ResultsError
+        ``output`` holds a run and ``fresh`` is False (exit code 2): one line naming ``fresh``.
     cosim.errors.CosimError
         A bad recipe, a plant that fails, results that cannot be written: one line.
     """
@@ -326,6 +337,12 @@ def run(recipe, trials: int | None = None, output=None, *, quiet: bool = True, r
     _flag(rerun, "rerun")
     _flag(spawn, "spawn", optional=False)
     _text(connect, "connect")
+    _flag(fresh, "fresh", optional=False)
+    if fresh and output is None:
+        from .errors import RecipeError
+
+        raise RecipeError("fresh: expected an output folder to replace (without output every run gets a folder "
+                          "of its own)")
     recipe = load_recipe(recipe)
     if rerun is not None:
         recipe = dataclasses.replace(recipe, log=dataclasses.replace(recipe.log, rerun=rerun))
@@ -334,7 +351,7 @@ def run(recipe, trials: int | None = None, output=None, *, quiet: bool = True, r
 
         recording.prestart()
     result = run_recipe(recipe, trials=trials, output=Path(output) if output is not None else None, quiet=quiet,
-                        spawn=spawn, connect=connect)
+                        spawn=spawn, connect=connect, fresh=fresh)
     return Run(result.output, result.status, result.message, result.exit_code, result)
 
 

@@ -51,15 +51,16 @@ def _run(args) -> int:
     from . import recording
 
     folder = None
-    if args.resume:
+    if args.fresh and (args.resume is not None or not args.output):
+        raise CosimError("cosim run --fresh: expected RECIPE --output RUN_DIR, the run folder to replace (without "
+                         "--output every run gets a folder of its own; --fresh and --resume exclude each other)")
+    if args.resume is not None:
         from .folders import Folder
 
-        if args.recipe or args.output:
-            raise CosimError("cosim run --resume RUN_DIR: the run's recipe and folder are the ones it ran with; "
-                             "expected no RECIPE or --output beside it")
+        resume = _resume_target(args)
         from .loop import check_simulated, recipe_of_run
 
-        folder = Folder.reopen(Path(args.resume), "run")
+        folder = Folder.reopen(resume, "run")
         try:
             check_simulated(folder)
             recipe, planned = recipe_of_run(folder)
@@ -84,12 +85,19 @@ def _run(args) -> int:
     from .loop import run_recipe
     from . import watchdog
 
-    # what the watchdog prints if it must end the process while the FMU is stuck in native code
-    guess = folder.path if folder is not None else Path(output or recipe.run.output or Path("runs") / recipe.run.name)
-    watchdog.describe = lambda signum: _stopped_line(signum == signal.SIGTERM, guess, _landed(guess))
+    # what the watchdog prints if it must end the process while the FMU is stuck in native code: the
+    # folder this process holds (a numbered one, once claimed), else the one it would have claimed
+    base = folder.path if folder is not None else Path(output or recipe.run.output or Path("runs") / recipe.run.name)
+
+    def holding() -> Path:
+        from .folders import held
+
+        return next(iter(held()), base)
+
+    watchdog.describe = lambda signum: _stopped_line(signum == signal.SIGTERM, holding(), _landed(holding()))
     try:
         result = run_recipe(recipe, trials=trials, output=output, quiet=args.quiet, spawn=args.spawn,
-                            connect=args.connect, resume=bool(args.resume), folder=folder)
+                            connect=args.connect, resume=folder is not None, folder=folder, fresh=args.fresh)
     except KeyboardInterrupt as exc:   # Ctrl-C, or SIGTERM (watchdog.Terminated)
         terminated = isinstance(exc, watchdog.Terminated)
         print(_stopped_line(terminated, getattr(exc, "run_dir", None), getattr(exc, "trials_done", 0)),
@@ -105,11 +113,49 @@ def _run(args) -> int:
     line = (f"{recipe.run.name}: {result.status}: {result.message}; controlled RMS {last['z_rms']:.4g} "
             f"(trial 0: {first['z_rms']:.4g}), learning RMS {last['e_rms']:.4g} (trial 0: {first['e_rms']:.4g}); "
             f"results in {result.output}")
+    if folder is None and output is None and Path(result.output) != base:
+        line += f" ({base} holds an earlier run)"
     sandbox = _sandbox_line(result.output)
     if sandbox and not args.quiet:
         print(sandbox)
     print(line if not result.exit_code else f"cosim: {line}", file=sys.stderr if result.exit_code else sys.stdout)
     return result.exit_code
+
+
+def _resume_target(args):
+    """The folder ``cosim run --resume`` continues: the one named, or, given a recipe (``--resume
+    RECIPE`` or ``RECIPE --resume``), the latest run of that recipe, said on stderr."""
+    from pathlib import Path
+
+    named = args.resume or None
+    if (named is not None and args.recipe) or args.output:
+        raise CosimError("cosim run --resume RUN_DIR: the run's recipe and folder are the ones it ran with; "
+                         "expected no RECIPE or --output beside it (RECIPE --resume alone continues the recipe's "
+                         "latest run)")
+    recipe_file = args.recipe or (named if named is not None and Path(named).is_file() else None)
+    if recipe_file is None:
+        if named is None:
+            raise CosimError("cosim run --resume: expected RUN_DIR (or a RECIPE, to continue its latest run)")
+        return Path(named)
+    target = _latest_of_recipe(recipe_file)
+    print(f"cosim: resuming {target}, the latest run of {recipe_file}", file=sys.stderr)
+    return target
+
+
+def _latest_of_recipe(recipe_file):
+    """The latest run folder of the recipe file (:func:`cosim.folders.latest_run`), or CosimError."""
+    from pathlib import Path
+
+    from .folders import latest_run
+    from .recipe import load_recipe
+
+    recipe = load_recipe(recipe_file)
+    base = Path(recipe.run.output or Path("runs") / recipe.run.name)
+    target = latest_run(base)
+    if target is None:
+        raise CosimError(f"{recipe_file}: no run of it in {base} (nor {base.name}-2, -3, ...); run it first: "
+                         f"cosim run {recipe_file}")
+    return target
 
 
 def _sandbox_line(output) -> str | None:
@@ -267,9 +313,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     run = sub.add_parser("run", help="run a recipe's ILC trials and log them")
     run.add_argument("recipe", nargs="?", help="recipe file (TOML)")
-    run.add_argument("--resume", metavar="RUN_DIR", help="continue an interrupted run from its last completed trial")
+    run.add_argument("--resume", metavar="RUN_DIR", nargs="?", const="",
+                     help="continue an interrupted run from its last completed trial (RECIPE --resume: the "
+                     "recipe's latest run)")
     run.add_argument("--trials", type=int, help="number of trials (overrides [run] trials)")
-    run.add_argument("--output", help="output folder (overrides [run] output)")
+    run.add_argument("--output", help="output folder (overrides [run] output; default: [run] output or "
+                     "runs/<name>, or the next free runs/<name>-2, -3, ... when that holds a run)")
+    run.add_argument("--fresh", action="store_true", help="with --output: replace the run that folder holds")
     run.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     sink = run.add_mutually_exclusive_group()
     sink.add_argument("--spawn", action="store_true", help="stream to a new rerun viewer instead of run.rrd")

@@ -267,6 +267,37 @@ def strict_json(value) -> tuple[bytes, list[str]]:
 
 # --- the folder ---------------------------------------------------------------------------------------
 
+
+class Taken(ResultsError):
+    """The folder holds an earlier run or sweep, which :meth:`Folder.claim` was asked not to replace."""
+
+    def __init__(self, path: Path, manifest: dict):
+        self.path, self.manifest = path, manifest
+        super().__init__(f"{path}: holds {describe_run(manifest)}")
+
+
+class InUse(ResultsError):
+    """Another process holds the folder's lock."""
+
+
+#: the run and sweep folders this process holds (what the watchdog's last line names)
+_HELD: set[Path] = set()
+
+
+def held() -> list[Path]:
+    """The folders this process holds now, in no particular order."""
+    return list(_HELD)
+
+
+def describe_run(manifest: dict) -> str:
+    """``an earlier run (10 trials, completed)``: what a manifest says about the run it records."""
+    trials = sum(1 for k in manifest.get("files", {}) if isinstance(k, str) and k.startswith("trials/"))
+    status = manifest.get("status")
+    state = "not finished" if status == "running" else str(status)[:40] if status else "state unknown"
+    what = "sweep" if manifest.get("cosim") == "sweep" else "run"
+    count = f"{trials} trial{'s' if trials != 1 else ''}, " if what == "run" else ""
+    return f"an earlier {what} ({count}{state})"
+
 #: what a run folder's trials come from (the manifest's ``kind``): stepped FMUs, or a machine's
 #: measurements given to ``cosim step`` (``manual``) or to :class:`cosim.Session` (``machine``)
 RUN_KINDS = ("simulated", "manual", "machine")
@@ -308,14 +339,17 @@ class Folder:
     # -- getting hold of a folder ------------------------------------------------------------------
 
     @classmethod
-    def claim(cls, path: Path, kind: str, provenance: dict, *, reuse=None, run_kind: str = "simulated") -> Folder:
+    def claim(cls, path: Path, kind: str, provenance: dict, *, reuse=None, run_kind: str = "simulated",
+              replace: bool = True, series: str | None = None) -> Folder:
         """Own, lock and start ``path`` for a new run or sweep of ``kind`` with ``provenance``;
         ``run_kind`` is what its trials come from (see :data:`RUN_KINDS`), written in this first save.
 
         ``reuse`` (a sweep that goes on from its finished runs) is called with the earlier folder,
         under the lock, to check it (raising ResultsError when it differs); its results then stay
         listed.  Without it, what an earlier run or sweep wrote there is removed first — unless it
-        holds trials measured on a machine, which cosim never deletes."""
+        holds trials measured on a machine, which cosim never deletes — or, with ``replace`` False,
+        :class:`Taken` is raised and nothing is changed.  ``series`` (the manifest's ``series``) names
+        the base folder of a recipe's numbered runs (see :func:`claim_run`)."""
         from . import writer
 
         if run_kind not in RUN_KINDS:
@@ -339,6 +373,8 @@ class Folder:
                 folder._roll_forward()
                 reuse(folder)
                 files = dict(earlier["files"])
+            elif earlier is not None and not replace:
+                raise Taken(path, earlier)
             elif earlier is not None:
                 measured = [k for k in earlier["files"] if k.startswith("trials/")]
                 if folder.run_kind in MEASURED_KINDS and measured:
@@ -351,7 +387,10 @@ class Folder:
             folder.manifest = {"cosim": kind, "format": FORMAT, "kind": run_kind, "created": _now(),
                                "pid": os.getpid(), "status": "running", "fingerprint": fingerprint(provenance),
                                "provenance": canonical(provenance), "files": files}
+            if series is not None:
+                folder.manifest["series"] = series
             folder.save()
+            _HELD.add(path)
             return folder
         except BaseException:
             for fd in (lock_fd, dir_fd):
@@ -386,6 +425,7 @@ class Folder:
             folder = cls(path, kind, manifest, lock_fd, dir_fd, _kind_of(manifest, path))
             folder._roll_forward()
             folder._remove_unlisted(manifest["files"], leftovers_only=True)
+            _HELD.add(path)
             return folder
         except BaseException:
             for fd in (lock_fd, dir_fd):
@@ -398,6 +438,7 @@ class Folder:
         self._remove_unlisted(self.manifest["files"])
 
     def release(self) -> None:
+        _HELD.discard(self.path)
         for fd in self._subfolders.values():
             os.close(fd)
         self._subfolders = {}
@@ -635,7 +676,7 @@ class Folder:
         self.save()
 
     def _fresh_hint(self) -> str:
-        return ("start it afresh with cosim run RECIPE --output " + str(self.path) if self.kind == "run" else
+        return ("start it afresh with cosim run RECIPE --fresh --output " + str(self.path) if self.kind == "run" else
                 "start it afresh with cosim sweep RECIPE --fresh --output " + str(self.path))
 
     # -- cleaning up ---------------------------------------------------------------------------------
@@ -669,6 +710,111 @@ class Folder:
                 if relative not in listed and any(fnmatch.fnmatchcase(name, p) for p in patterns) and \
                         writer._kind_of(fd, name) == stat.S_IFREG:
                     writer.remove(fd, name, self.path / relative)
+
+
+# --- a recipe's runs: the base folder and its numbered siblings ----------------------------------------
+
+#: how many numbers past the highest one found a claim tries before it gives up (each taken by a
+#: concurrent run, or a foreign file or folder of that name)
+_CLAIM_TRIES = 64
+
+
+def numbered(base: Path) -> list[tuple[int, Path]]:
+    """``base`` (number 1) and its siblings ``base-2``, ``base-3``, ... that exist, by number."""
+    import re
+
+    base = Path(base)
+    found = [(1, base)] if os.path.lexists(base) else []
+    pattern = re.compile(re.escape(base.name) + r"-([1-9][0-9]{0,8})")
+    try:
+        names = os.listdir(base.parent)
+    except OSError:
+        names = []
+    for name in names:
+        match = pattern.fullmatch(name)
+        if match and int(match.group(1)) >= 2:
+            found.append((int(match.group(1)), base.parent / name))
+    return sorted(found)
+
+
+def _series_of(path: Path) -> str | None:
+    """The ``series`` a run folder's manifest records (read ``O_NOFOLLOW``); None when it has none
+    or the folder is not a readable cosim run."""
+    from . import writer
+
+    try:
+        fd = writer.open_folder(path)
+    except ResultsError:
+        return None
+    try:
+        manifest = json.loads(writer.read_file(fd, MANIFEST, path / MANIFEST))
+    except (OSError, ValueError, ResultsError):
+        return None
+    finally:
+        os.close(fd)
+    series = manifest.get("series") if isinstance(manifest, dict) and manifest.get("cosim") == "run" else None
+    return series if isinstance(series, str) else None
+
+
+def latest_run(base: Path) -> Path | None:
+    """The latest run of the recipe whose runs go to ``base`` (``[run] output``, else
+    ``runs/<name>``): the highest-numbered of ``base``, ``base-2``, ``base-3``, ... that is a run
+    folder of that series (its manifest's ``series`` is ``base``'s name: a recipe named ``x-2``
+    has runs of its own, not of ``x``).  ``base`` itself when no sibling is, even if it was written
+    by a cosim before numbered runs; None when there is no run at all."""
+    base = Path(base)
+    for number, path in reversed(numbered(base)):
+        if number == 1:
+            return path if (path / MANIFEST).is_file() else None
+        if _series_of(path) == base.name:
+            return path
+    return None
+
+
+def claim_run(path: Path, provenance: dict, *, numbered_runs: bool, fresh: bool = False) -> Folder:
+    """Claim the folder of a new simulated run (``cosim run``, :func:`cosim.run`).
+
+    ``numbered_runs`` (the folder came from the recipe, no ``--output``): ``path`` when it holds no
+    run, else the next free number beside it, ``path-2``, ``path-3``, ... (one past the highest that
+    exists, so that the highest-numbered is the latest run: :func:`latest_run`).  A number is taken
+    by the process that locks its folder and finds no manifest there, so two runs started together
+    never share one; a folder in use, holding a run, or not cosim's is passed over.
+
+    Otherwise (an explicit ``--output``) ``path`` holding a run or sweep is refused in one line
+    naming ``--fresh`` and ``--resume``, unless ``fresh``: then the earlier run's files are removed
+    (those its manifest lists, through the writer) and the new run takes the folder.  A folder of
+    measured trials is never replaced."""
+    path = Path(path)
+    if not numbered_runs:
+        try:
+            return Folder.claim(path, "run", provenance, replace=fresh)
+        except Taken as exc:
+            measured = [k for k in exc.manifest.get("files", {}) if str(k).startswith("trials/")]
+            if _kind_of(exc.manifest, path) in MEASURED_KINDS and measured:
+                raise ResultsError(f"{path}: holds {len(measured)} trial(s) measured on a machine (cosim step); "
+                                   "cosim never deletes measurements: choose another --output (or continue it with "
+                                   f"cosim step {path} --measured FILE)") from None
+            raise ResultsError(f"{path}: holds {describe_run(exc.manifest)}; cosim never replaces a run unasked: "
+                               f"add --fresh (fresh=True in Python) to replace it, continue it with cosim run --resume {path}, or choose "
+                               "another --output") from None
+    try:
+        return Folder.claim(path, "run", provenance, replace=False, series=path.name)
+    except (Taken, InUse):
+        pass
+    start = max(number for number, _ in numbered(path)) + 1
+    last_error = None
+    for number in range(max(start, 2), max(start, 2) + _CLAIM_TRIES):
+        candidate = path.with_name(f"{path.name}-{number}")
+        if os.path.islink(candidate) or (os.path.lexists(candidate) and not os.path.isdir(candidate)):
+            continue
+        try:
+            return Folder.claim(candidate, "run", provenance, replace=False, series=path.name)
+        except (Taken, InUse) as exc:
+            last_error = exc
+        except ResultsError as exc:      # not cosim's (files of a user's, a sweep): never touched
+            last_error = exc
+    raise ResultsError(f"{path}: no free numbered folder beside it ({path.name}-{start} to "
+                       f"{path.name}-{start + _CLAIM_TRIES - 1} are all taken; last: {last_error}); choose --output")
 
 
 def read_settled(path: Path, name: str, kind: str = "run") -> bytes:
@@ -769,7 +915,7 @@ def _lock(dir_fd: int, path: Path) -> int:
         os.close(fd)
         if exc.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
             who = f"cosim process {holder}" if holder.isdigit() else "another cosim process"
-            raise ResultsError(f"{path}: in use by {who}, which holds its lock; wait for it to finish or "
+            raise InUse(f"{path}: in use by {who}, which holds its lock; wait for it to finish or "
                                "choose another --output") from None
         raise ResultsError(f"{lock_path}: cannot lock: {exc.strerror or exc}") from None
     try:

@@ -403,13 +403,14 @@ def recipe_of_run(folder) -> tuple[Recipe, int]:
         raw, path, planned = run["recipe"], run["recipe_path"], int(run["trials_planned"])
     except (KeyError, TypeError, ValueError):
         raise ResultsError(f"{folder.path}: its manifest does not record the recipe it ran; start it afresh "
-                           "with cosim run RECIPE --output " + str(folder.path)) from None
+                           "with cosim run RECIPE --fresh --output " + str(folder.path)) from None
     return recipe_from_dict(raw, Path(path)), planned
 
 
 def run_recipe(recipe: Recipe, *, trials: int | None = None, output: Path | None = None, quiet: bool = True,
                spawn: bool = False, connect: str | None = None, run_index: int = 0, store: bool = True,
-               on_trial=None, plant: FmuPlant | None = None, resume: bool = False, folder=None) -> RunResult:
+               on_trial=None, plant: FmuPlant | None = None, resume: bool = False, folder=None,
+               fresh: bool = False) -> RunResult:
     """Run a recipe's trials.
 
     Parameters
@@ -436,11 +437,15 @@ def run_recipe(recipe: Recipe, *, trials: int | None = None, output: Path | None
     folder
         The run's :class:`cosim.folders.Folder`, already held (``cosim run --resume`` reads the
         recipe from it first); released when the run ends.
+    fresh
+        Replace the run in the explicit ``output`` folder.  Without it such a folder holding a run is
+        refused; with no ``output`` a run never replaces one: it takes the next numbered folder
+        (:func:`cosim.folders.claim_run`), which ``RunResult.output`` names.
 
     A CosimError or KeyboardInterrupt that ends a stored run carries ``trials_done`` (the trials that
     landed on disk) and ``run_dir``.
     """
-    from .folders import Folder, check_output_path
+    from .folders import Folder, check_output_path, claim_run
 
     started = wallclock.perf_counter()
     n_trials = trials if trials is not None else recipe.run.trials
@@ -462,12 +467,13 @@ def run_recipe(recipe: Recipe, *, trials: int | None = None, output: Path | None
                 if resume:
                     folder = folder or Folder.reopen(run_dir, "run")
                     check_simulated(folder)
-                    folder.check_provenance(provenance, "start it afresh with cosim run RECIPE --output "
-                                            f"{run_dir}", PROVENANCE_LABELS)
+                    folder.check_provenance(provenance, "start it afresh with cosim run RECIPE --fresh "
+                                            f"--output {run_dir}", PROVENANCE_LABELS)
                     state = _replay(recipe, prepared, folder, n_trials)
                     folder.remove_unlisted()
                 else:
-                    folder = Folder.claim(run_dir, "run", provenance)
+                    folder = claim_run(run_dir, provenance, numbered_runs=output is None, fresh=fresh)
+                    run_dir = folder.path
                 note_inputs(folder, input_listing(recipe, prepared))
                 sink = _FileSink(recipe, prepared, folder, n_trials, spawn, connect, keep=state.k if state else 0,
                                  kept_rows=state.metrics if state else None)
@@ -733,7 +739,7 @@ def _replay(recipe: Recipe, prepared: Prepared, folder, n_trials: int) -> _State
     if status in ("diverged", "converged"):
         raise ResultsError(f"{run_dir}: the run ended {status} "
                            f"({'its learning error grew' if status == 'diverged' else 'at its tolerance'}); "
-                           "there is nothing to resume: start it afresh with cosim run RECIPE --output "
+                           "there is nothing to resume: start it afresh with cosim run RECIPE --fresh --output "
                            f"{run_dir}")
     listed = folder.listed("trials/")
     done = 0

@@ -125,7 +125,7 @@ def test_a_fresh_run_over_its_own_earlier_run_replaces_only_what_cosim_wrote(tmp
     assert_ok(cli(["run", recipe, "-q"], cwd=tmp_path))
     (out / "my_notes.txt").write_text("kept\n")
     (out / "trials" / "trial_00099.parquet.partial").write_bytes(b"half a file of an earlier crash")
-    assert_ok(cli(["run", recipe, "--trials", "3", "-q"], cwd=tmp_path))
+    assert_ok(cli(["run", recipe, "--trials", "3", "--output", out, "--fresh", "-q"], cwd=tmp_path))
     assert (out / "my_notes.txt").read_text() == "kept\n"
     assert_trials_intact(out, 3)                                   # trials 3..5 of the first run are gone
     assert not list(out.rglob("*.partial"))
@@ -638,7 +638,7 @@ def test_a_run_folder_in_an_odd_state_is_one_line(odd, again, tmp_path):
     assert_ok(cli(["run", recipe, "--output", out, "--trials", "2", "-q"], cwd=tmp_path))
     damage, expected = ODD[odd]
     damage(out)
-    argv = ["run", recipe, "--output", out, "-q"] if again == "fresh" else ["run", "--resume", out, "--trials", "3", "-q"]
+    argv = ["run", recipe, "--output", out, "--fresh", "-q"] if again == "fresh" else ["run", "--resume", out, "--trials", "3", "-q"]
     outcome = cli(argv, cwd=tmp_path)
     if again == "resume" and odd == "summary_is_a_folder":   # it resumes (the manifest is the record) ...
         assert_refused(outcome, 2, "summary.json: cannot write: Is a directory — the 3 completed trial")
@@ -658,7 +658,8 @@ def test_a_symlink_in_a_run_folder_never_leads_cosim_to_the_users_file(tmp_path)
     (out / "metrics.parquet").unlink()
     (out / "metrics.parquet").symlink_to(victim)
     # issue #25: a link inside a run folder is refused in one line (cosim writes through none)
-    assert_refused(cli(["run", recipe, "--output", out, "-q"], cwd=tmp_path), 2, "metrics.parquet: is a symbolic link")
+    assert_refused(cli(["run", recipe, "--output", out, "--fresh", "-q"], cwd=tmp_path), 2,
+                   "metrics.parquet: is a symbolic link")
     assert victim.read_text() == "mine\n"
 
 

@@ -102,7 +102,7 @@ def test_a_link_in_a_run_folder_is_refused_by_a_fresh_run(made, relative, mode, 
     run = copy_of(made, "run", tmp_path)
     victim, mine = victims(tmp_path)
     plant_link(run, relative, mode, victim, mine)
-    assert_refused_untouched(["run", recipe, "--output", run, "-q"], run, tmp_path, Path(relative).name)
+    assert_refused_untouched(["run", recipe, "--output", run, "--fresh", "-q"], run, tmp_path, Path(relative).name)
 
 
 @pytest.mark.parametrize("mode", ["file", "dangling"])
@@ -120,7 +120,7 @@ def test_the_run_folder_itself_a_link_is_refused(made, how, tmp_path):
     real = copy_of(made, "run", tmp_path)
     link = tmp_path / "link"
     link.symlink_to(real, target_is_directory=True)
-    argv = ["run", recipe, "--output", link, "-q"] if how == "fresh" else ["run", "--resume", link, "--trials", "3", "-q"]
+    argv = ["run", recipe, "--output", link, "--fresh", "-q"] if how == "fresh" else ["run", "--resume", link, "--trials", "3", "-q"]
     with TreeGuard(tmp_path) as guard:
         assert_refused(cli(argv, cwd=tmp_path), 2, f"{link}: {LINK}")
     guard.assert_untouched()
@@ -171,7 +171,7 @@ def test_a_manifest_listing_files_outside_never_leads_a_fresh_run_out(made, list
     manifest["files"][listed.replace("/tmp/..", str(tmp_path)) if listed.startswith("/tmp") else listed] = None
     (run / MANIFEST).write_text(json.dumps(manifest))
     with TreeGuard(tmp_path, allowed=[run]) as guard:
-        assert_ok(cli(["run", recipe, "--output", run, "--no-rerun", "-q"], cwd=tmp_path))
+        assert_ok(cli(["run", recipe, "--output", run, "--fresh", "--no-rerun", "-q"], cwd=tmp_path))
     guard.assert_untouched()
     assert victim.read_text() == "my data, not cosim's\n"
 
@@ -255,8 +255,9 @@ def test_step_of_a_simulated_run_is_refused(made, tmp_path):
     guard.assert_untouched()
 
 
-@pytest.mark.parametrize("argv", [["run", "{recipe}", "--output", "{folder}", "-q"],
-                                  ["step", "--init", "{recipe}", "--output", "{folder}"]], ids=["run", "init"])
+@pytest.mark.parametrize("argv", [["run", "{recipe}", "--output", "{folder}", "--fresh", "-q"],
+                                  ["run", "{recipe}", "--output", "{folder}", "-q"],
+                                  ["step", "--init", "{recipe}", "--output", "{folder}"]], ids=["run", "run-unasked", "init"])
 def test_a_fresh_start_over_measured_trials_is_refused(made, argv, tmp_path):
     _, recipe = made
     manual = copy_of(made, "manual", tmp_path)

@@ -73,7 +73,7 @@ def check_run(tmp_path: Path, stride: int) -> int:
         resumed = cli(["run", "--resume", work, "-q"], cwd=tmp_path)
         if resumed.code != 0:
             assert_refused(resumed, 2)
-            assert_ok(cli(["run", recipe, "--output", work, "-q"], cwd=tmp_path))   # a fresh run over it
+            assert_ok(cli(["run", recipe, "--output", work, "--fresh", "-q"], cwd=tmp_path))   # a fresh run over it
         same_results(work, ref, expected)
         assert sorted(p.name for p in (work / "trials").iterdir()) == [Path(t).name for t in trial_names(3)], n
     return kills
