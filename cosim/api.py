@@ -373,11 +373,15 @@ class Sweep:
         One line per run that failed.
     table : str
         The text table ``cosim sweep`` prints.
+    reused, planned : int
+        Runs read back from the folder's earlier job files (a rerun of the same sweep), not run
+        again; of ``planned`` (points x runs) in all.
     """
 
     def __init__(self, result):
         self.output, self.points, self.failures, self.table = result.output, result.points, result.failures, \
             result.table
+        self.reused, self.planned = result.reused, result.planned
         self._stats = result.stats
 
     def __repr__(self) -> str:

@@ -218,6 +218,9 @@ def _sweep(args) -> int:
                    scheduler=args.scheduler, output=args.output, trials=args.trials, quiet=args.quiet,
                    fresh=args.fresh)
     print(result.table)
+    if result.reused:
+        print(f"reused {result.reused} of {result.planned} runs (finished by an earlier sweep in {result.output}; --fresh runs "
+              "them all again)")
     print(f"results in {result.output}")
     if result.failures:
         print(f"cosim sweep: {len(result.failures)} run(s) failed; the table covers the others. First: "
@@ -273,14 +276,128 @@ def _step(args) -> int:
 
 
 def _view(args) -> int:
-    import subprocess
     from pathlib import Path
 
-    target = Path(args.run)
+    target, note = Path(args.run), None
+    if target.is_file() and target.suffix == ".toml":     # a recipe: its latest run
+        recipe_file, target = target, _latest_of_recipe(target)
+        note = f"cosim: viewing {target}, the latest run of {recipe_file}"
     rrd = target / "run.rrd" if target.is_dir() else target
     if not rrd.is_file():
         raise CosimError(f"{target}: no rerun recording (expected {rrd}); run the recipe with [log] rerun = true")
-    return subprocess.call([sys.executable, "-m", "rerun", str(rrd)])
+    if args.web:
+        return _serve_web(rrd, args.port, args.grpc_port, note)
+    if sys.platform.startswith("linux") and not (_env("DISPLAY") or _env("WAYLAND_DISPLAY")):
+        raise CosimError(f"cosim view: no display here (neither DISPLAY nor WAYLAND_DISPLAY is set) for rerun's "
+                         f"viewer; serve it to a browser instead: cosim view --web {args.run}")
+    if note:
+        print(note, file=sys.stderr)
+    return _native_viewer(rrd, args.run)
+
+
+def _env(name: str) -> str:
+    import os
+
+    return os.environ.get(name, "")
+
+
+def _native_viewer(rrd, shown) -> int:
+    """rerun's native viewer on ``rrd``; one that cannot open a window (winit's EventLoopError: no
+    display it can use) is one line offering ``--web``, not rerun's own report."""
+    import collections
+    import subprocess
+    import threading
+
+    tail = collections.deque(maxlen=40)      # the viewer's last words, for a failure's one line
+    viewer = subprocess.Popen([sys.executable, "-m", "rerun", str(rrd)], stderr=subprocess.PIPE, text=True,
+                              errors="replace")
+    reader = threading.Thread(target=lambda: tail.extend(viewer.stderr), daemon=True)
+    reader.start()
+    try:
+        code = viewer.wait()
+    except BaseException:             # Ctrl-C, SIGTERM: the viewer goes with cosim
+        _end(viewer)
+        raise
+    reader.join(timeout=2)
+    if code == 0:
+        return 0
+    said = "".join(tail)
+    if "EventLoopError" in said or "winit" in said:
+        raise CosimError(f"cosim view: rerun's viewer cannot open a window here (winit: EventLoopError); serve it "
+                         f"to a browser instead: cosim view --web {shown}")
+    last = next((line.strip() for line in reversed(tail) if line.strip()), "no message")
+    raise CosimError(f"cosim view: rerun's viewer ended with exit code {code}: {last[:200]}")
+
+
+def _end(process, grace: float = 2.0) -> None:
+    """Stop a child: SIGTERM, then SIGKILL after ``grace`` seconds."""
+    import subprocess
+
+    if process.poll() is None:
+        process.terminate()
+        try:
+            process.wait(timeout=grace)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
+
+
+def _serve_web(rrd, port: int, grpc_port: int, note: str | None = None) -> int:
+    """rerun's web viewer for ``rrd``, served on localhost only (HTTP on ``port``, the recording
+    over gRPC on ``grpc_port``) until Ctrl-C or SIGTERM; the URL is printed (README: ssh -L)."""
+    import os
+    import socket
+    import subprocess
+    import time
+    from urllib.parse import quote
+
+    for number, flag in ((port, "--port"), (grpc_port, "--grpc-port")):
+        if not 1 <= number <= 65535:
+            raise CosimError(f"cosim view {flag}: expected a port number in [1, 65535] but was {number}")
+    if port == grpc_port:
+        raise CosimError(f"cosim view: --port and --grpc-port are both {port}: expected two different ports")
+    for number, flag in ((port, "--port"), (grpc_port, "--grpc-port")):
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
+            try:
+                probe.bind(("127.0.0.1", number))
+            except OSError:
+                raise CosimError(f"cosim view --web: port {number} on localhost is in use: choose another with "
+                                 f"{flag} N") from None
+    if note:
+        print(note, file=sys.stderr)
+    env = {**os.environ, "RUST_LOG": os.environ.get("RUST_LOG", "warn")}   # not rerun's INFO lines
+    server = subprocess.Popen([sys.executable, "-m", "rerun", str(rrd), "--serve-web", "--bind", "127.0.0.1",
+                               "--web-viewer-port", str(port), "--port", str(grpc_port)], env=env,
+                              stdin=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 30
+        while not _answers(port):
+            if server.poll() is not None:
+                raise CosimError(f"cosim view --web: rerun's web server ended with exit code {server.returncode} "
+                                 "before it answered")
+            if time.monotonic() > deadline:
+                raise CosimError(f"cosim view --web: rerun's web server did not answer on port {port} within 30 s")
+            time.sleep(0.1)
+        url = f"http://localhost:{port}/?url={quote(f'rerun+http://localhost:{grpc_port}/proxy', safe='')}"
+        print(f"serving {rrd} at {url}", flush=True)
+        print(f"cosim: open that URL in a browser; from another machine first: ssh -L {port}:localhost:{port} "
+              f"-L {grpc_port}:localhost:{grpc_port} THIS_HOST; Ctrl-C stops it", file=sys.stderr, flush=True)
+        code = server.wait()
+    finally:
+        _end(server)
+    if code != 0:
+        raise CosimError(f"cosim view --web: rerun's web server ended with exit code {code}")
+    return 0
+
+
+def _answers(port: int) -> bool:
+    import socket
+
+    try:
+        with socket.create_connection(("127.0.0.1", port), timeout=0.5):
+            return True
+    except OSError:
+        return False
 
 
 def _inspect(args) -> int:
@@ -299,16 +416,55 @@ def _bench(args) -> int:
     return run(quick=args.quick, out=lambda line: print(line, flush=True))
 
 
+#: what the shell completes for each argument (by its dest): a file, or a folder
+_COMPLETE_FILES = {"recipe", "measured", "init", "fmu", "run"}
+_COMPLETE_FOLDERS = {"output", "resume", "run_dir"}
+
+
+def _completion(args) -> int:
+    """The shell's completion script for ``cosim`` (shtab, from this very parser), on stdout."""
+    import shtab
+
+    parser = build_parser()
+
+    def mark(p: argparse.ArgumentParser) -> None:
+        for action in p._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for child in action.choices.values():
+                    mark(child)
+            elif action.dest in _COMPLETE_FILES:
+                action.complete = shtab.FILE
+            elif action.dest in _COMPLETE_FOLDERS:
+                action.complete = shtab.DIRECTORY
+
+    mark(parser)
+    sys.stdout.write(shtab.complete(parser, shell=args.shell))
+    return 0
+
+
 class _OneLineParser(argparse.ArgumentParser):
     """A command-line mistake is a user error like any other: one line on stderr, exit 2 (argparse
     would print the whole usage first)."""
 
     def error(self, message: str):
-        self.exit(2, f"cosim: error: {self.prog}: {_one_line(message)} (see {self.prog} --help)\n")
+        command = self.prog.removeprefix("cosim").strip()     # "run", "fmus build"; "" for cosim itself
+        self.exit(2, f"cosim: error: {command + ': ' if command else ''}{_one_line(message)} "
+                     f"(see {self.prog} --help)\n")
+
+
+def _version() -> str:
+    """``cosim X.Y.Z``, from the installed package's metadata."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return f"cosim {version('cosim')}"
+    except PackageNotFoundError:        # a source tree that was never installed
+        return "cosim (version unknown: not installed)"
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = _OneLineParser(prog="cosim", description="Iterative learning control on FMU plants.")
+    parser.add_argument("--version", action="version", version=_version())
     sub = parser.add_subparsers(dest="command", required=True)
 
     run = sub.add_parser("run", help="run a recipe's ILC trials and log them")
@@ -359,7 +515,12 @@ def build_parser() -> argparse.ArgumentParser:
     step.set_defaults(func=_step)
 
     view = sub.add_parser("view", help="open a run's recording in the rerun viewer")
-    view.add_argument("run", help="run folder (or a .rrd file)")
+    view.add_argument("run", metavar="RUN", help="run folder, a .rrd file, or a recipe (its latest run)")
+    view.add_argument("--web", action="store_true", help="serve rerun's web viewer on localhost instead of opening "
+                      "a window (a machine without a display; ssh -L from your own)")
+    view.add_argument("--port", type=int, default=9090, help="with --web: the viewer's HTTP port (default 9090)")
+    view.add_argument("--grpc-port", type=int, default=9876, help="with --web: the port the recording is served "
+                      "on to the page (default 9876)")
     view.set_defaults(func=_view)
 
     inspect = sub.add_parser("inspect", help="what an FMU offers, and a [plant] table to paste into a recipe")
@@ -380,6 +541,11 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="measure trial stepping, learner updates and logging, as ratios")
     bench.add_argument("--quick", action="store_true", help="small trials and N only (well under a minute)")
     bench.set_defaults(func=_bench)
+
+    completion = sub.add_parser("completion", help="print the shell's tab-completion script (README: Shell "
+                                "completion)")
+    completion.add_argument("shell", choices=("bash", "zsh", "tcsh"), help="the shell to complete in")
+    completion.set_defaults(func=_completion)
     return parser
 
 

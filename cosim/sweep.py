@@ -449,6 +449,9 @@ class SweepResult:
     #: wall seconds of the parent's phases: "before" the runs (checks, folder, workers' start is not
     #: in it), "runs" (until the last result landed) and "after" (statistics and outputs)
     phases: dict = field(default_factory=dict)
+    #: runs read back from the folder's earlier job files instead of run again, of ``planned`` in all
+    reused: int = 0
+    planned: int = 0
 
 
 def sweep_provenance(recipe, points: list[Point], ledgers: list, trials: int | None,
@@ -579,6 +582,7 @@ def run_sweep(recipe, *, runs: int | None = None, grid: dict | None = None, work
                     moments.add(table)
             plan = ChunkPlan(points, runs, done_keys, workers, chunk)
             total = len(points) * runs
+            reused = total - plan.remaining
             args = (recipe.raw, str(recipe.path))
             progress = _Progress(total, total - plan.remaining, quiet)
             shipping = _shipment(point_recipes, ledgers) if scheduler else None
@@ -615,7 +619,7 @@ def run_sweep(recipe, *, runs: int | None = None, grid: dict | None = None, work
         phases = {"before": runs_started - started, "runs": runs_ended - runs_started,
                   "after": time.perf_counter() - runs_ended}
         return SweepResult(output=folder.path, points=points, stats=stats, failures=failures, table=table,
-                           phases=phases)
+                           phases=phases, reused=reused, planned=total)
     finally:
         if outputs is not None:
             outputs.abandon()       # ends its process unless it finished its files
@@ -1017,13 +1021,25 @@ def format_table(stats: list[dict], points: list[Point], recipe) -> str:
         if row is None:
             lines.append(f"{_short(p.label, 40):40s} {0:5d}   every run failed")
             continue
-        lines.append(f"{_short(p.label, 40):40s} {row['runs']:5d} {abs(row['mean_eps']):10.4g} ± {row['se_mean_eps']:<8.2g} "
-                     f"{row['var_eps']:10.4g} ± {row['se_var_eps']:<8.2g} {row['norm2']:10.4g} ± "
-                     f"{row['se_norm2']:<8.2g} {row['norm2_measured']:10.4g}")
+        lines.append(f"{_short(p.label, 40):40s} {row['runs']:5d} {abs(row['mean_eps']):10.4g} ± {_se(row['se_mean_eps'])} "
+                     f"{_variance(row['var_eps'])} ± {_se(row['se_var_eps'])} {row['norm2']:10.4g} ± "
+                     f"{_se(row['se_norm2'])} {row['norm2_measured']:10.4g}")
     k = max((row["trial"] for row in last.values()), default=0)
+    single = any(row["runs"] < 2 for row in last.values())
     lines.append(f"(trial k = {k}; eps = z_d - z, the controlled error, at the evaluation time; e = r - y, the "
-                 "measured one; ± one Monte-Carlo standard error)")
+                 "measured one; ± one Monte-Carlo standard error" +
+                 ("; n/a: a variance or standard error needs at least two runs" if single else "") + ")")
     return "\n".join(lines)
+
+
+def _variance(value: float) -> str:
+    """A variance over runs in 10 characters; ``n/a`` for one run (nan), where it is not defined."""
+    return f"{'n/a':>10s}" if isinstance(value, float) and math.isnan(value) else f"{value:10.4g}"
+
+
+def _se(value: float) -> str:
+    """A standard error in the table's 8 characters; ``n/a`` where it needs two runs (nan), not ``nan``."""
+    return f"{'n/a':<8s}" if isinstance(value, float) and math.isnan(value) else f"{value:<8.2g}"
 
 
 def _short(label: str, width: int) -> str:
