@@ -83,7 +83,9 @@ def _run(args) -> int:
     if recipe.log.rerun or args.spawn or args.connect:
         recording.prestart()
     from .loop import run_recipe
-    from . import watchdog
+    from . import status, watchdog
+
+    status.enabled = not args.quiet     # a line for a start phase past a second (an FMU's build, lifted maps)
 
     # what the watchdog prints if it must end the process while the FMU is stuck in native code: the
     # folder this process holds (a numbered one, once claimed), else the one it would have claimed
@@ -109,6 +111,8 @@ def _run(args) -> int:
             raise type(exc)(f"{exc} — the {done} completed trial(s) are in {target} "
                             f"(cosim run --resume {target})") from None
         raise
+    finally:
+        status.enabled = False
     last, first = result.metrics[-1], result.metrics[0]
     line = (f"{recipe.run.name}: {result.status}: {result.message}; controlled RMS {last['z_rms']:.4g} "
             f"(trial 0: {first['z_rms']:.4g}), learning RMS {last['e_rms']:.4g} (trial 0: {first['e_rms']:.4g}); "

@@ -23,6 +23,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from . import status
 from .errors import RecipeError
 from .tables import meta
 
@@ -344,6 +345,13 @@ from .fmu_model import FmuSpec  # noqa: E402
 MODEL_KINDS: dict[str, type] = {"tf": TfSpec, "zpk": ZpkSpec, "arx": ArxSpec, "impulse": ImpulseSpec, "fmu": FmuSpec}
 
 
+def _identifies(specs) -> bool:
+    """Whether a spec runs experiments on the plant (arx, impulse) rather than being given."""
+    return any(isinstance(spec, (ArxSpec, ImpulseSpec)) for spec in specs)
+
+
+@status.timed(lambda specs, *_, plant=None, **__: "building the [model] section's nominal model" +
+              (" (identifying it on the plant)" if plant is not None and _identifies(specs) else ""))
 def build_nominal_model(specs, dt: float, n_channels: int, plant=None, base_input=None) -> NominalModel:
     """One model per channel from the parsed ``[model]`` specs (one spec serves every channel)."""
     if len(specs) == 1 and n_channels > 1:

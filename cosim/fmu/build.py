@@ -43,6 +43,7 @@ import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
+from .. import status
 from ..errors import BuildError, did_you_mean
 
 FMI_VERSIONS = (2, 3)
@@ -582,6 +583,8 @@ def _platform_folder(fmi_version: int) -> str:
     return fmpy.platform if fmi_version == 2 else fmpy.platform_tuple
 
 
+@status.timed(lambda table, fmi_version, *_, interface="cs", **__:
+              f"building the FMU {table.name} (FMI {fmi_version}.0{', model exchange' if interface == 'me' else ''})")
 def _compile(table: PlantTable, fmi_version: int, token: str, root: Path, work: Path, interface: str = "cs") -> Path:
     import fmpy
 

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .. import status
 from ..errors import RecipeError
 
 
@@ -31,6 +32,8 @@ class _LiftedQuadratic:
     The N x N matrices are formed (Algorithm 3 is defined by them) and factored once by Cholesky.
     """
 
+    @status.timed(lambda self, problem, *_: f"forming and factoring the {self.name} learner's lifted maps "
+                                            f"(N = {problem.n_samples})")
     def _setup(self, problem: Problem, w_e, w_u, lam):
         from ..budget import check_memory
 
