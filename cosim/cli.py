@@ -313,8 +313,9 @@ def _native_viewer(rrd, shown) -> int:
     import threading
 
     tail = collections.deque(maxlen=40)      # the viewer's last words, for a failure's one line
+    # a group of its own: ``python -m rerun`` starts rerun's binary, which must end with it
     viewer = subprocess.Popen([sys.executable, "-m", "rerun", str(rrd)], stderr=subprocess.PIPE, text=True,
-                              errors="replace")
+                              errors="replace", start_new_session=True)
     reader = threading.Thread(target=lambda: tail.extend(viewer.stderr), daemon=True)
     reader.start()
     try:
@@ -334,16 +335,24 @@ def _native_viewer(rrd, shown) -> int:
 
 
 def _end(process, grace: float = 2.0) -> None:
-    """Stop a child: SIGTERM, then SIGKILL after ``grace`` seconds."""
+    """Stop a child started in a process group of its own, and everything it started: SIGTERM to
+    the group, then SIGKILL after ``grace`` seconds."""
+    import os
     import subprocess
 
-    if process.poll() is None:
-        process.terminate()
+    def signal_group(signum) -> None:
         try:
-            process.wait(timeout=grace)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait()
+            os.killpg(process.pid, signum)
+        except (ProcessLookupError, PermissionError):
+            pass
+
+    signal_group(signal.SIGTERM)
+    try:
+        process.wait(timeout=grace)
+    except subprocess.TimeoutExpired:
+        pass
+    signal_group(signal.SIGKILL)          # what is left of the group (rerun's binary, if its wrapper went first)
+    process.wait()
 
 
 def _serve_web(rrd, port: int, grpc_port: int, note: str | None = None) -> int:
@@ -372,7 +381,7 @@ def _serve_web(rrd, port: int, grpc_port: int, note: str | None = None) -> int:
     env = {**os.environ, "RUST_LOG": os.environ.get("RUST_LOG", "warn")}   # not rerun's INFO lines
     server = subprocess.Popen([sys.executable, "-m", "rerun", str(rrd), "--serve-web", "--bind", "127.0.0.1",
                                "--web-viewer-port", str(port), "--port", str(grpc_port)], env=env,
-                              stdin=subprocess.DEVNULL)
+                              stdin=subprocess.DEVNULL, start_new_session=True)
     try:
         deadline = time.monotonic() + 30
         while not _answers(port):

@@ -16,7 +16,7 @@ import threading
 
 #: whether phases are announced (set by the command line)
 enabled = False
-#: seconds a phase runs before its line is printed
+#: seconds a phase runs before its line is printed (0: at once, as the phase starts)
 DELAY = 1.0
 
 
@@ -24,6 +24,10 @@ DELAY = 1.0
 def phase(text: str):
     """Within it, ``text`` is printed on stderr once it has lasted :data:`DELAY` seconds."""
     if not enabled:
+        yield
+        return
+    if DELAY <= 0:
+        _say(text)
         yield
         return
     timer = threading.Timer(DELAY, _say, (text,))
