@@ -120,7 +120,13 @@ def test_an_explicit_output_over_a_run_is_refused_and_fresh_replaces_it(tmp_path
 
 def test_two_runs_started_together_claim_distinct_numbers(tmp_path):
     recipe = recipe_file(tmp_path, trials=2)
-    assert_ok(cli(["run", recipe, "-q"], cwd=tmp_path))
+    running = Folder.claim(tmp_path / "runs" / "recipe", "run", {"a": 1})    # a run still going: locked
+    try:
+        beside = cli(["run", recipe, "--trials", "1", "-q"], cwd=tmp_path)
+    finally:
+        running.release()
+    assert_ok(beside)
+    assert beside.out.strip().endswith("results in runs/recipe-2 (runs/recipe holds an earlier run)"), beside.out
     started = [subprocess.Popen([sys.executable, "-m", "cosim", "run", str(recipe), "-q"], cwd=tmp_path,
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for _ in range(2)]
     outputs = []
@@ -128,7 +134,8 @@ def test_two_runs_started_together_claim_distinct_numbers(tmp_path):
         out, err = process.communicate(timeout=120)
         assert process.returncode == 0, err
         outputs.append(out.strip().rsplit("results in ", 1)[1])
-    assert sorted(outputs) == ["runs/recipe-2 (runs/recipe holds an earlier run)",
-                               "runs/recipe-3 (runs/recipe holds an earlier run)"], outputs
-    for name in ("recipe", "recipe-2", "recipe-3"):
+    assert sorted(outputs) == ["runs/recipe-3 (runs/recipe holds an earlier run)",
+                               "runs/recipe-4 (runs/recipe holds an earlier run)"], outputs
+    assert_complete(tmp_path / "runs" / "recipe-2", 1, "recipe")
+    for name in ("recipe-3", "recipe-4"):
         assert_complete(tmp_path / "runs" / name, 2, "recipe")
