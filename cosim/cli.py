@@ -290,7 +290,9 @@ def _view(args) -> int:
     if not rrd.is_file():
         raise CosimError(f"{target}: no rerun recording (expected {rrd}); run the recipe with [log] rerun = true")
     if args.web:
-        return _serve_web(rrd, args.port, args.grpc_port, note)
+        return _serve_web(rrd, args.port or 9090, args.grpc_port or 9876, note)
+    if args.port is not None or args.grpc_port is not None:
+        raise CosimError("cosim view: --port and --grpc-port belong to --web (the web viewer's ports)")
     if sys.platform.startswith("linux") and not (_env("DISPLAY") or _env("WAYLAND_DISPLAY")):
         raise CosimError(f"cosim view: no display here (neither DISPLAY nor WAYLAND_DISPLAY is set) for rerun's "
                          f"viewer; serve it to a browser instead: cosim view --web {args.run}")
@@ -531,9 +533,9 @@ def build_parser() -> argparse.ArgumentParser:
     view.add_argument("run", metavar="RUN", help="run folder, a .rrd file, or a recipe (its latest run)")
     view.add_argument("--web", action="store_true", help="serve rerun's web viewer on localhost instead of opening "
                       "a window (a machine without a display; ssh -L from your own)")
-    view.add_argument("--port", type=int, default=9090, help="with --web: the viewer's HTTP port (default 9090)")
-    view.add_argument("--grpc-port", type=int, default=9876, help="with --web: the port the recording is served "
-                      "on to the page (default 9876)")
+    view.add_argument("--port", type=int, help="with --web: the viewer's HTTP port (default 9090)")
+    view.add_argument("--grpc-port", type=int, help="with --web: the port the recording is served on to the page "
+                      "(default 9876)")
     view.set_defaults(func=_view)
 
     inspect = sub.add_parser("inspect", help="what an FMU offers, and a [plant] table to paste into a recipe")

@@ -782,12 +782,13 @@ def claim_run(path: Path, provenance: dict, *, numbered_runs: bool, fresh: bool 
 
     Otherwise (an explicit ``--output``) ``path`` holding a run or sweep is refused in one line
     naming ``--fresh`` and ``--resume``, unless ``fresh``: then the earlier run's files are removed
-    (those its manifest lists, through the writer) and the new run takes the folder.  A folder of
-    measured trials is never replaced."""
+    (those its manifest lists, through the writer) and the new run takes the folder, and its series
+    (a numbered run's stays one).  A folder of measured trials is never replaced."""
     path = Path(path)
     if not numbered_runs:
-        try:
-            return Folder.claim(path, "run", provenance, replace=fresh)
+        try:   # a numbered run replaced with --fresh stays in its series (still a candidate for the latest)
+            return Folder.claim(path, "run", provenance, replace=fresh,
+                                series=_series_of(path) if fresh and os.path.isdir(path) else None)
         except Taken as exc:
             measured = [k for k in exc.manifest.get("files", {}) if str(k).startswith("trials/")]
             if _kind_of(exc.manifest, path) in MEASURED_KINDS and measured:

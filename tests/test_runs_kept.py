@@ -84,6 +84,10 @@ def test_two_runs_of_one_recipe_leave_both_and_the_latest_is_the_highest_numbere
 
     monkeypatch.chdir(tmp_path)
     assert cosim.run(recipe, trials=1).output == Path("runs") / "recipe-10"
+    # a numbered run replaced with --fresh stays in its series
+    assert_ok(cli(["run", recipe, "--trials", "1", "--output", "runs/recipe-10", "--fresh", "-q"], cwd=tmp_path))
+    assert_complete(tmp_path / "runs" / "recipe-10", 1, "recipe")
+    assert latest_run(base) == tmp_path / "runs" / "recipe-10"
 
 
 def test_an_explicit_output_over_a_run_is_refused_and_fresh_replaces_it(tmp_path):
