@@ -290,7 +290,8 @@ def _view(args) -> int:
     if not rrd.is_file():
         raise CosimError(f"{target}: no rerun recording (expected {rrd}); run the recipe with [log] rerun = true")
     if args.web:
-        return _serve_web(rrd, args.port or 9090, args.grpc_port or 9876, note)
+        return _serve_web(rrd, 9090 if args.port is None else args.port,
+                          9876 if args.grpc_port is None else args.grpc_port, note)
     if args.port is not None or args.grpc_port is not None:
         raise CosimError("cosim view: --port and --grpc-port belong to --web (the web viewer's ports)")
     if sys.platform.startswith("linux") and not (_env("DISPLAY") or _env("WAYLAND_DISPLAY")):
