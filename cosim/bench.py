@@ -463,7 +463,8 @@ def bench_startup(quick: bool) -> list[str]:
     with tempfile.TemporaryDirectory(prefix="cosim-bench-") as tmp:
         for i in range(repeats + 1):
             for name, argv in commands.items():
-                argv = argv + (["--output", str(Path(tmp) / "run")] if "run" in argv else [])
+                # --fresh: each round replaces the last one's run (a run is never replaced unasked)
+                argv = argv + (["--output", str(Path(tmp) / "run"), "--fresh"] if "run" in argv else [])
                 started = time.perf_counter()
                 subprocess.run(argv, capture_output=True)
                 if i:                                   # the first round warms the caches
@@ -512,7 +513,7 @@ def bench_logging(quick: bool) -> list[str]:
                 out = Path(tmp) / f"{name}-{rerun}"
                 before = resource.getrusage(resource.RUSAGE_CHILDREN)
                 started = time.perf_counter()
-                done = subprocess.run(base + ["--output", str(out)] + ([] if rerun else ["--no-rerun"]),
+                done = subprocess.run(base + ["--output", str(out), "--fresh"] + ([] if rerun else ["--no-rerun"]),
                                       capture_output=True, text=True)
                 wall[rerun].append(time.perf_counter() - started)
                 after = resource.getrusage(resource.RUSAGE_CHILDREN)
