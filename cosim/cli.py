@@ -136,7 +136,8 @@ def _resume_target(args):
         raise CosimError("cosim run --resume RUN_DIR: the run's recipe and folder are the ones it ran with; "
                          "expected no RECIPE or --output beside it (RECIPE --resume alone continues the recipe's "
                          "latest run)")
-    recipe_file = args.recipe or (named if named is not None and Path(named).is_file() else None)
+    recipe_file = args.recipe or (named if named is not None and named.endswith(".toml") and Path(named).is_file()
+                                  else None)
     if recipe_file is None:
         if named is None:
             raise CosimError("cosim run --resume: expected RUN_DIR (or a RECIPE, to continue its latest run)")
