@@ -29,6 +29,11 @@ file is entered in the manifest only once it has landed, so neither a full disk 
 folder claim a trial that is not there.  A symbolic link inside the folder, or the folder itself a
 link, is refused in one line; nothing is written through one.
 
+A run never replaces another unasked (:func:`claim_run`): a recipe's run whose folder holds one
+goes to the next numbered folder beside it (``runs/<name>-2``, ...), its manifest's ``series``
+naming the base, and :func:`latest_run` finds the highest; an explicit ``--output`` over a run is
+refused unless ``--fresh``.
+
 The manifest's ``kind`` says where the trials come from: ``simulated`` (cosim run), ``manual``
 (cosim step) or ``machine`` (cosim.Session).  It is written by the first save, :meth:`Folder.claim`,
 and every later save writes the same one: ``cosim run --resume`` never continues a machine's run on
