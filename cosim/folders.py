@@ -776,8 +776,10 @@ def latest_run(base: Path) -> Path | None:
     return None
 
 
-def claim_run(path: Path, provenance: dict, *, numbered_runs: bool, fresh: bool = False) -> Folder:
-    """Claim the folder of a new simulated run (``cosim run``, :func:`cosim.run`).
+def claim_run(path: Path, provenance: dict, *, numbered_runs: bool, fresh: bool = False,
+              run_kind: str = "simulated") -> Folder:
+    """Claim the folder of a new run (``cosim run``, :func:`cosim.run`; ``run_kind`` as for
+    :meth:`Folder.claim`).
 
     ``numbered_runs`` (the folder came from the recipe, no ``--output``): ``path`` when it holds no
     run, else the next free number beside it, ``path-2``, ``path-3``, ... (one past the highest that
@@ -792,7 +794,7 @@ def claim_run(path: Path, provenance: dict, *, numbered_runs: bool, fresh: bool 
     path = Path(path)
     if not numbered_runs:
         try:   # a numbered run replaced with --fresh stays in its series (still a candidate for the latest)
-            return Folder.claim(path, "run", provenance, replace=fresh,
+            return Folder.claim(path, "run", provenance, replace=fresh, run_kind=run_kind,
                                 series=_series_of(path) if fresh and os.path.isdir(path) else None)
         except Taken as exc:
             measured = [k for k in exc.manifest.get("files", {}) if str(k).startswith("trials/")]
@@ -801,23 +803,22 @@ def claim_run(path: Path, provenance: dict, *, numbered_runs: bool, fresh: bool 
                                    "cosim never deletes measurements: choose another --output (or continue it with "
                                    f"cosim step {path} --measured FILE)") from None
             raise ResultsError(f"{path}: holds {describe_run(exc.manifest)}; cosim never replaces a run unasked: "
-                               f"add --fresh (fresh=True in Python) to replace it, continue it with cosim run --resume {path}, or choose "
-                               "another --output") from None
+                               "add --fresh (fresh=True in Python) to replace it, continue it with cosim run "
+                               f"--resume {path}, or choose another --output") from None
     try:
-        return Folder.claim(path, "run", provenance, replace=False, series=path.name)
+        return Folder.claim(path, "run", provenance, replace=False, series=path.name, run_kind=run_kind)
     except (Taken, InUse):
         pass
-    start = max(number for number, _ in numbered(path)) + 1
+    start = max((number for number, _ in numbered(path)), default=1) + 1
     last_error = None
-    for number in range(max(start, 2), max(start, 2) + _CLAIM_TRIES):
+    for number in range(start, start + _CLAIM_TRIES):
         candidate = path.with_name(f"{path.name}-{number}")
         if os.path.islink(candidate) or (os.path.lexists(candidate) and not os.path.isdir(candidate)):
             continue
         try:
-            return Folder.claim(candidate, "run", provenance, replace=False, series=path.name)
-        except (Taken, InUse) as exc:
-            last_error = exc
-        except ResultsError as exc:      # not cosim's (files of a user's, a sweep): never touched
+            return Folder.claim(candidate, "run", provenance, replace=False, series=path.name,
+                                run_kind=run_kind)
+        except ResultsError as exc:      # taken, in use, or not cosim's (a user's files, a sweep): untouched
             last_error = exc
     raise ResultsError(f"{path}: no free numbered folder beside it ({path.name}-{start} to "
                        f"{path.name}-{start + _CLAIM_TRIES - 1} are all taken; last: {last_error}); choose --output")
