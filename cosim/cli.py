@@ -51,15 +51,16 @@ def _run(args) -> int:
     from . import recording
 
     folder = None
-    if args.resume:
+    if args.fresh and (args.resume is not None or not args.output):
+        raise CosimError("cosim run --fresh: expected RECIPE --output RUN_DIR, the run folder to replace (without "
+                         "--output every run gets a folder of its own; --fresh and --resume exclude each other)")
+    if args.resume is not None:
         from .folders import Folder
 
-        if args.recipe or args.output:
-            raise CosimError("cosim run --resume RUN_DIR: the run's recipe and folder are the ones it ran with; "
-                             "expected no RECIPE or --output beside it")
+        resume = _resume_target(args)
         from .loop import check_simulated, recipe_of_run
 
-        folder = Folder.reopen(Path(args.resume), "run")
+        folder = Folder.reopen(resume, "run")
         try:
             check_simulated(folder)
             recipe, planned = recipe_of_run(folder)
@@ -82,14 +83,23 @@ def _run(args) -> int:
     if recipe.log.rerun or args.spawn or args.connect:
         recording.prestart()
     from .loop import run_recipe
-    from . import watchdog
+    from . import status, watchdog
 
-    # what the watchdog prints if it must end the process while the FMU is stuck in native code
-    guess = folder.path if folder is not None else Path(output or recipe.run.output or Path("runs") / recipe.run.name)
-    watchdog.describe = lambda signum: _stopped_line(signum == signal.SIGTERM, guess, _landed(guess))
+    status.enabled = not args.quiet     # a line for a start phase past a second (an FMU's build, lifted maps)
+
+    # what the watchdog prints if it must end the process while the FMU is stuck in native code: the
+    # folder this process holds (a numbered one, once claimed), else the one it would have claimed
+    base = folder.path if folder is not None else Path(output or recipe.run.output or Path("runs") / recipe.run.name)
+
+    def holding() -> Path:
+        from .folders import held
+
+        return next(iter(held()), base)
+
+    watchdog.describe = lambda signum: _stopped_line(signum == signal.SIGTERM, holding(), _landed(holding()))
     try:
         result = run_recipe(recipe, trials=trials, output=output, quiet=args.quiet, spawn=args.spawn,
-                            connect=args.connect, resume=bool(args.resume), folder=folder)
+                            connect=args.connect, resume=folder is not None, folder=folder, fresh=args.fresh)
     except KeyboardInterrupt as exc:   # Ctrl-C, or SIGTERM (watchdog.Terminated)
         terminated = isinstance(exc, watchdog.Terminated)
         print(_stopped_line(terminated, getattr(exc, "run_dir", None), getattr(exc, "trials_done", 0)),
@@ -101,15 +111,56 @@ def _run(args) -> int:
             raise type(exc)(f"{exc} — the {done} completed trial(s) are in {target} "
                             f"(cosim run --resume {target})") from None
         raise
+    finally:
+        status.enabled = False
     last, first = result.metrics[-1], result.metrics[0]
     line = (f"{recipe.run.name}: {result.status}: {result.message}; controlled RMS {last['z_rms']:.4g} "
             f"(trial 0: {first['z_rms']:.4g}), learning RMS {last['e_rms']:.4g} (trial 0: {first['e_rms']:.4g}); "
             f"results in {result.output}")
+    if folder is None and output is None and Path(result.output) != base:
+        line += f" ({base} holds an earlier run)"
     sandbox = _sandbox_line(result.output)
     if sandbox and not args.quiet:
         print(sandbox)
     print(line if not result.exit_code else f"cosim: {line}", file=sys.stderr if result.exit_code else sys.stdout)
     return result.exit_code
+
+
+def _resume_target(args):
+    """The folder ``cosim run --resume`` continues: the one named, or, given a recipe (``--resume
+    RECIPE`` or ``RECIPE --resume``), the latest run of that recipe, said on stderr."""
+    from pathlib import Path
+
+    named = args.resume or None
+    if (named is not None and args.recipe) or args.output:
+        raise CosimError("cosim run --resume RUN_DIR: the run's recipe and folder are the ones it ran with; "
+                         "expected no RECIPE or --output beside it (RECIPE --resume alone continues the recipe's "
+                         "latest run)")
+    recipe_file = args.recipe or (named if named is not None and named.endswith(".toml") and Path(named).is_file()
+                                  else None)
+    if recipe_file is None:
+        if named is None:
+            raise CosimError("cosim run --resume: expected RUN_DIR (or a RECIPE, to continue its latest run)")
+        return Path(named)
+    target = _latest_of_recipe(recipe_file)
+    print(f"cosim: resuming {target}, the latest run of {recipe_file}", file=sys.stderr)
+    return target
+
+
+def _latest_of_recipe(recipe_file):
+    """The latest run folder of the recipe file (:func:`cosim.folders.latest_run`), or CosimError."""
+    from pathlib import Path
+
+    from .folders import latest_run
+    from .recipe import load_recipe
+
+    recipe = load_recipe(recipe_file)
+    base = Path(recipe.run.output or Path("runs") / recipe.run.name)
+    target = latest_run(base)
+    if target is None:
+        raise CosimError(f"{recipe_file}: no run of it in {base} (nor {base.name}-2, -3, ...); run it first: "
+                         f"cosim run {recipe_file}")
+    return target
 
 
 def _sandbox_line(output) -> str | None:
@@ -172,6 +223,9 @@ def _sweep(args) -> int:
                    scheduler=args.scheduler, output=args.output, trials=args.trials, quiet=args.quiet,
                    fresh=args.fresh)
     print(result.table)
+    if result.reused:
+        print(f"reused {result.reused} of {result.planned} runs (finished by an earlier sweep in {result.output}; --fresh runs "
+              "them all again)")
     print(f"results in {result.output}")
     if result.failures:
         print(f"cosim sweep: {len(result.failures)} run(s) failed; the table covers the others. First: "
@@ -227,14 +281,140 @@ def _step(args) -> int:
 
 
 def _view(args) -> int:
-    import subprocess
     from pathlib import Path
 
-    target = Path(args.run)
+    target, note = Path(args.run), None
+    if target.is_file() and target.suffix == ".toml":     # a recipe: its latest run
+        recipe_file, target = target, _latest_of_recipe(target)
+        note = f"cosim: viewing {target}, the latest run of {recipe_file}"
     rrd = target / "run.rrd" if target.is_dir() else target
     if not rrd.is_file():
         raise CosimError(f"{target}: no rerun recording (expected {rrd}); run the recipe with [log] rerun = true")
-    return subprocess.call([sys.executable, "-m", "rerun", str(rrd)])
+    if args.web:
+        return _serve_web(rrd, 9090 if args.port is None else args.port,
+                          9876 if args.grpc_port is None else args.grpc_port, note)
+    if args.port is not None or args.grpc_port is not None:
+        raise CosimError("cosim view: --port and --grpc-port belong to --web (the web viewer's ports)")
+    if sys.platform.startswith("linux") and not (_env("DISPLAY") or _env("WAYLAND_DISPLAY")):
+        raise CosimError(f"cosim view: no display here (neither DISPLAY nor WAYLAND_DISPLAY is set) for rerun's "
+                         f"viewer; serve it to a browser instead: cosim view --web {args.run}")
+    if note:
+        print(note, file=sys.stderr)
+    return _native_viewer(rrd, args.run)
+
+
+def _env(name: str) -> str:
+    import os
+
+    return os.environ.get(name, "")
+
+
+def _native_viewer(rrd, shown) -> int:
+    """rerun's native viewer on ``rrd``; one that cannot open a window (winit's EventLoopError: no
+    display it can use) is one line offering ``--web``, not rerun's own report."""
+    import collections
+    import subprocess
+    import threading
+
+    tail = collections.deque(maxlen=40)      # the viewer's last words, for a failure's one line
+    # a group of its own: ``python -m rerun`` starts rerun's binary, which must end with it
+    viewer = subprocess.Popen([sys.executable, "-m", "rerun", str(rrd)], stderr=subprocess.PIPE, text=True,
+                              errors="replace", start_new_session=True)
+    reader = threading.Thread(target=lambda: tail.extend(viewer.stderr), daemon=True)
+    reader.start()
+    try:
+        code = viewer.wait()
+    except BaseException:             # Ctrl-C, SIGTERM: the viewer goes with cosim
+        _end(viewer)
+        raise
+    reader.join(timeout=2)
+    if code == 0:
+        return 0
+    said = "".join(tail)
+    if "EventLoopError" in said or "winit" in said:
+        raise CosimError(f"cosim view: rerun's viewer cannot open a window here (winit: EventLoopError); serve it "
+                         f"to a browser instead: cosim view --web {shown}")
+    last = next((line.strip() for line in reversed(tail) if line.strip()), "no message")
+    raise CosimError(f"cosim view: rerun's viewer ended with exit code {code}: {last[:200]}")
+
+
+def _end(process, grace: float = 2.0) -> None:
+    """Stop a child started in a process group of its own, and everything it started: SIGTERM to
+    the group, then SIGKILL after ``grace`` seconds."""
+    import os
+    import subprocess
+
+    def signal_group(signum) -> None:
+        try:
+            os.killpg(process.pid, signum)
+        except (ProcessLookupError, PermissionError):
+            pass
+
+    signal_group(signal.SIGTERM)
+    try:
+        process.wait(timeout=grace)
+    except subprocess.TimeoutExpired:
+        pass
+    signal_group(signal.SIGKILL)          # what is left of the group (rerun's binary, if its wrapper went first)
+    process.wait()
+
+
+def _serve_web(rrd, port: int, grpc_port: int, note: str | None = None) -> int:
+    """rerun's web viewer for ``rrd``, served on localhost only (HTTP on ``port``, the recording
+    over gRPC on ``grpc_port``) until Ctrl-C or SIGTERM; the URL is printed (README: ssh -L)."""
+    import os
+    import socket
+    import subprocess
+    import time
+    from urllib.parse import quote
+
+    for number, flag in ((port, "--port"), (grpc_port, "--grpc-port")):
+        if not 1 <= number <= 65535:
+            raise CosimError(f"cosim view {flag}: expected a port number in [1, 65535] but was {number}")
+    if port == grpc_port:
+        raise CosimError(f"cosim view: --port and --grpc-port are both {port}: expected two different ports")
+    for number, flag in ((port, "--port"), (grpc_port, "--grpc-port")):
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
+            try:
+                probe.bind(("127.0.0.1", number))
+            except OSError:
+                raise CosimError(f"cosim view --web: port {number} on localhost is in use: choose another with "
+                                 f"{flag} N") from None
+    if note:
+        print(note, file=sys.stderr)
+    env = {**os.environ, "RUST_LOG": os.environ.get("RUST_LOG", "warn")}   # not rerun's INFO lines
+    server = subprocess.Popen([sys.executable, "-m", "rerun", str(rrd), "--serve-web", "--bind", "127.0.0.1",
+                               "--web-viewer-port", str(port), "--port", str(grpc_port)], env=env,
+                              stdin=subprocess.DEVNULL, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 30
+        while not _answers(port):
+            if server.poll() is not None:
+                raise CosimError(f"cosim view --web: rerun's web server ended with exit code {server.returncode} "
+                                 "before it answered")
+            if time.monotonic() > deadline:
+                raise CosimError(f"cosim view --web: rerun's web server did not answer on port {port} within 30 s")
+            time.sleep(0.1)
+        url = f"http://localhost:{port}/?url={quote(f'rerun+http://localhost:{grpc_port}/proxy', safe='')}"
+        print(f"serving {rrd} at {url}", flush=True)
+        print(f"cosim: open that URL in a browser; from another machine first: ssh -L {port}:localhost:{port} "
+              f"-L {grpc_port}:localhost:{grpc_port} THIS_HOST; Ctrl-C stops it", file=sys.stderr, flush=True)
+        code = server.wait()
+    finally:
+        _end(server)
+    if code != 0:
+        raise CosimError(f"cosim view --web: rerun's web server ended with exit code {code}")
+    return 0
+
+
+def _answers(port: int) -> bool:
+    import socket
+
+    try:
+        with socket.create_connection(("127.0.0.1", port), timeout=0.5):
+            return True
+    except OSError:
+        return False
 
 
 def _compare(args) -> int:
@@ -275,23 +455,66 @@ def _bench(args) -> int:
     return run(quick=args.quick, out=lambda line: print(line, flush=True))
 
 
+#: what the shell completes for each argument (by its dest): a file, or a folder
+_COMPLETE_FILES = {"recipe", "measured", "init", "fmu", "run"}
+_COMPLETE_FOLDERS = {"output", "resume", "run_dir"}
+
+
+def _completion(args) -> int:
+    """The shell's completion script for ``cosim`` (shtab, from this very parser), on stdout."""
+    import shtab
+
+    parser = build_parser()
+
+    def mark(p: argparse.ArgumentParser) -> None:
+        for action in p._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for child in action.choices.values():
+                    mark(child)
+            elif action.dest in _COMPLETE_FILES:
+                action.complete = shtab.FILE
+            elif action.dest in _COMPLETE_FOLDERS:
+                action.complete = shtab.DIRECTORY
+
+    mark(parser)
+    sys.stdout.write(shtab.complete(parser, shell=args.shell))
+    return 0
+
+
 class _OneLineParser(argparse.ArgumentParser):
     """A command-line mistake is a user error like any other: one line on stderr, exit 2 (argparse
     would print the whole usage first)."""
 
     def error(self, message: str):
-        self.exit(2, f"cosim: error: {self.prog}: {_one_line(message)} (see {self.prog} --help)\n")
+        command = self.prog.removeprefix("cosim").strip()     # "run", "fmus build"; "" for cosim itself
+        self.exit(2, f"cosim: error: {command + ': ' if command else ''}{_one_line(message)} "
+                     f"(see {self.prog} --help)\n")
+
+
+def _version() -> str:
+    """``cosim X.Y.Z``, from the installed package's metadata."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return f"cosim {version('cosim')}"
+    except PackageNotFoundError:        # a source tree that was never installed
+        return "cosim (version unknown: not installed)"
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = _OneLineParser(prog="cosim", description="Iterative learning control on FMU plants.")
+    parser.add_argument("--version", action="version", version=_version())
     sub = parser.add_subparsers(dest="command", required=True)
 
     run = sub.add_parser("run", help="run a recipe's ILC trials and log them")
     run.add_argument("recipe", nargs="?", help="recipe file (TOML)")
-    run.add_argument("--resume", metavar="RUN_DIR", help="continue an interrupted run from its last completed trial")
+    run.add_argument("--resume", metavar="RUN_DIR", nargs="?", const="",
+                     help="continue an interrupted run from its last completed trial (RECIPE --resume: the "
+                     "recipe's latest run)")
     run.add_argument("--trials", type=int, help="number of trials (overrides [run] trials)")
-    run.add_argument("--output", help="output folder (overrides [run] output)")
+    run.add_argument("--output", help="output folder (overrides [run] output; default: [run] output or "
+                     "runs/<name>, or the next free runs/<name>-2, -3, ... when that holds a run)")
+    run.add_argument("--fresh", action="store_true", help="with --output: replace the run that folder holds")
     run.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     sink = run.add_mutually_exclusive_group()
     sink.add_argument("--spawn", action="store_true", help="stream to a new rerun viewer instead of run.rrd")
@@ -331,7 +554,12 @@ def build_parser() -> argparse.ArgumentParser:
     step.set_defaults(func=_step)
 
     view = sub.add_parser("view", help="open a run's recording in the rerun viewer")
-    view.add_argument("run", help="run folder (or a .rrd file)")
+    view.add_argument("run", metavar="RUN", help="run folder, a .rrd file, or a recipe (its latest run)")
+    view.add_argument("--web", action="store_true", help="serve rerun's web viewer on localhost instead of opening "
+                      "a window (a machine without a display; ssh -L from your own)")
+    view.add_argument("--port", type=int, help="with --web: the viewer's HTTP port (default 9090)")
+    view.add_argument("--grpc-port", type=int, help="with --web: the port the recording is served on to the page "
+                      "(default 9876)")
     view.set_defaults(func=_view)
 
     compare = sub.add_parser("compare", help="runs side by side: convergence chart and recording, final metrics, "
@@ -366,6 +594,11 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="measure trial stepping, learner updates and logging, as ratios")
     bench.add_argument("--quick", action="store_true", help="small trials and N only (well under a minute)")
     bench.set_defaults(func=_bench)
+
+    completion = sub.add_parser("completion", help="print the shell's tab-completion script (README: Shell "
+                                "completion)")
+    completion.add_argument("shell", choices=("bash", "zsh", "tcsh"), help="the shell to complete in")
+    completion.set_defaults(func=_completion)
     return parser
 
 
