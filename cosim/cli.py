@@ -101,10 +101,9 @@ def _run(args) -> int:
             raise type(exc)(f"{exc} — the {done} completed trial(s) are in {target} "
                             f"(cosim run --resume {target})") from None
         raise
-    last, first = result.metrics[-1], result.metrics[0]
-    line = (f"{recipe.run.name}: {result.status}: {result.message}; controlled RMS {last['z_rms']:.4g} "
-            f"(trial 0: {first['z_rms']:.4g}), learning RMS {last['e_rms']:.4g} (trial 0: {first['e_rms']:.4g}); "
-            f"results in {result.output}")
+    from .loop import run_line
+
+    line = run_line(recipe.run.name, result)
     sandbox = _sandbox_line(result.output)
     if sandbox and not args.quiet:
         print(sandbox)
@@ -222,8 +221,10 @@ def _step(args) -> int:
             f"{out['status']}: {out['message']}")
     if out["next_input"] is not None:
         line += f"; apply {manual.NEXT_CSV} (or .parquet) next"
+    elif out.get("verdict_message"):
+        line += f"; {out['verdict_message']}"
     print(line)
-    return 3 if out["status"] == "diverged" else 0
+    return manual.exit_code(out)
 
 
 def _view(args) -> int:

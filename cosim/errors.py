@@ -13,6 +13,7 @@ code    meaning
 2       a user error: a recipe, file, folder or option that cannot be used as given
 3       the learning diverged (or its error stopped being finite); completed trials are kept
 4       the FMU failed: it crashed, hung past its timeout, or returned a fatal status
+5       every trial ran but the learning is not converging (cosim.verdict); trials and summary kept
 130     interrupted (Ctrl-C); 143 terminated (SIGTERM) — completed trials are kept
 ======  ==========================================================================================
 """
@@ -27,6 +28,7 @@ EXIT_BUG = 1
 EXIT_USER = 2
 EXIT_DIVERGED = 3
 EXIT_FMU_FAILED = 4
+EXIT_NOT_CONVERGING = 5
 EXIT_INTERRUPTED = 130
 EXIT_TERMINATED = 143
 

@@ -278,7 +278,10 @@ class RerunLog:
     signals : sequence of str
         Which of r, y, z, u, e to log per trial.
     trials : int
-        Number of planned trials (for colours and the heat map).
+        Number of planned trials.
+    iterations : int, optional
+        Number of planned iterations (for colours and the heat map): the trials of the learner's
+        current input; default ``trials`` (a learner whose every trial is an iteration).
     error_map : bool
         Log the log10 |e| heat map.
     recording_id : str, optional
@@ -293,13 +296,17 @@ class RerunLog:
     def __init__(self, application: str, *, path: Path | None = None, spawn: bool = False,
                  connect: str | None = None, signals=("r", "y", "z", "u", "e"), trials: int = 1,
                  error_map: bool = True, recording_id: str | None = None, names: PlantNames | None = None,
-                 background: bool = True):
+                 background: bool = True, iterations: int | None = None):
         import rerun as rr
 
         self._rr = rr
         self.signals = [s for s in signals if s != "r"]
         self.log_reference = "r" in signals
         self.trials = trials
+        self.iterations = max(1, trials if iterations is None else iterations)
+        #: whether the trials have roles (model_free's probe experiments): decided at the first trial
+        self._roles: bool | None = None
+        self._experiments: list = []        # (trial k, panels) of every trial, for the trial timeline
         self.error_map = error_map
         self.names = names
         self.rec = rr.RecordingStream(application, recording_id=recording_id)
@@ -412,13 +419,16 @@ class RerunLog:
             self._map_unit = unit
             width, height = self._map_size()
             left.append(rrb.Spatial2DView(
-                name=f"|e| [{unit or '-'}] per trial (rows, 0 → {self.trials - 1}) and time (columns, "
+                name=f"|e| [{unit or '-'}] per iteration (rows, 0 → {self.iterations - 1}) and time (columns, "
                      f"{_format_seconds(self._pooling * self._step)} each), log colour scale",
                 origin="/heatmap",
                 # the image, its time and trial ticks and the colour bar, and no more: it fills the view
                 visual_bounds=rrb.VisualBounds2D(x_range=[-0.16 * width, 1.26 * width],
                                                  y_range=[-0.04 * height, 1.12 * height])))
             shares.append(3)
+        # the run's verdict (cosim.verdict), written after its last trial
+        left.append(rrb.TextDocumentView(name="verdict: did the learning work?", origin="/verdict"))
+        shares.append(1)
         if names.path3d:
             left.append(rrb.Spatial3DView(name=f"3-D path {', '.join(names.path3d)}: desired (grey) vs trial k",
                                           origin="/path3d"))
@@ -440,9 +450,18 @@ class RerunLog:
             for c, name in enumerate(self._signal_names(s)):
                 overlays.append(rrb.TimeSeriesView(
                     name=f"{name}: {_SIGNAL_TITLES[s]} [{names.units.get(name) or '-'}], every trial "
-                         f"(light: 0 → dark: {self.trials - 1})",
+                         f"(light: 0 → dark: {self.iterations - 1})",
                     origin=f"/overlay/{s}/{_part(name)}", plot_legend=rrb.PlotLegend(visible=False)))
-        tabs = rrb.Tabs(ilc, rrb.Grid(*overlays, name="all trials (time timeline)"), active_tab=0)
+        tabs = [ilc, rrb.Grid(*overlays, name="all trials (time timeline)")]
+        if self._roles:     # the probe experiments, every trial in order, to scrub on the trial timeline
+            tabs.append(rrb.Grid(*[rrb.BarChartView(name=f"{ch.name}: {'r − y' if ch.kind == 'learned' else 'z_d − z'} "
+                                                         f"[{ch.error_label or ch.label or '-'}], every experiment "
+                                                         "(trial timeline)",
+                                                    origin=f"/experiments/{_part(ch.name)}/error",
+                                                    plot_legend=rrb.PlotLegend(visible=False))
+                                   for ch in self._channels],
+                                 name="every experiment (trial timeline)", grid_columns=2))
+        tabs = rrb.Tabs(*tabs, active_tab=0)
         return rrb.Blueprint(tabs, rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
                              rrb.TimePanel(timeline="iteration", state="collapsed"))
 
@@ -484,6 +503,8 @@ class RerunLog:
             self._bar_style(f"current/{key}/signal/trial", _CURRENT + [170])
             self._bar_style(f"current/{key}/error/a_previous", _FADED)
             self._bar_style(f"current/{key}/error/trial", _CURRENT if ch.kind == "learned" else _CONTROLLED)
+            if self._roles:
+                self._bar_style(f"experiments/{key}/error/trial", _CURRENT if ch.kind == "learned" else _CONTROLLED)
         if self.log_reference:
             index = [rr.TimeColumn("time", duration=t)]
             for s, values, label in (("y", r, "r"), ("z", z_desired, "z_d")):
@@ -563,6 +584,8 @@ class RerunLog:
 
     def _log_trial(self, k: int, time: np.ndarray, signals: dict[str, np.ndarray], metrics: dict[str, float],
                    error_for_map: np.ndarray) -> None:
+        if self._roles is None:
+            self._roles = "is_current_input" in metrics
         if not self._started:
             r = self._reference if self._reference is not None else signals.get("r")
             z_d = self._z_desired if self._z_desired is not None else signals.get("z_d")
@@ -581,6 +604,16 @@ class RerunLog:
                 source, idx = cols
                 learned_y = source == "learned" and self.names.learn_from == "measured"
                 path = np.array((signals["y"] if learned_y else signals["z"])[:, idx], dtype=float)
+        if self._roles:
+            # every experiment on the trial timeline; the iteration views get the current-input trials only,
+            # numbered by their iteration (a probe's error is no result of the learning)
+            self._experiments.append((k, {name: err for name, (_, err) in panels.items()}, dict(metrics)))
+            if not metrics.get("is_current_input"):
+                if len(self._pending) + len(self._experiments) >= 2 * self._batch:
+                    self._flush_batches()
+                    self._sync()
+                return
+            k = int(metrics.get("iteration", k))
         self._pending.append((k, kept, panels, path))
         self._metrics.append((k, dict(metrics)))
         self._conv.append((float(metrics.get("e_rms", np.nan)), float(metrics.get("z_rms", np.nan))))
@@ -594,12 +627,12 @@ class RerunLog:
 
     def holds_unflushed(self) -> bool:
         """Whether trials are held for a batch that has not gone to the sink yet."""
-        return bool(self._pending)
+        return bool(self._pending or self._experiments)
 
     def flush(self) -> None:
         """Send the trials held for the next batch now, and write them to the file: a recording
         process whose run is between trials keeps its file current (a kill then loses nothing)."""
-        if self._started and self._pending:
+        if self._started and (self._pending or self._experiments):
             self._flush_batches()
             self._sync()
 
@@ -619,7 +652,7 @@ class RerunLog:
             # would be a vertical smear): one entity per batch of trials and channel, one series per
             # trial in it, so a whole run is one call per signal and channel.
             time_index = [rr.TimeColumn("time", duration=self._time)]
-            colors = [_iteration_color(int(k), self.trials) for k in ks]
+            colors = [_iteration_color(int(k), self.iterations) for k in ks]
             labels = [f"k = {k}" for k in ks]
             for s in self.signals:
                 for c, name in enumerate(self._signal_names(s)):
@@ -646,7 +679,20 @@ class RerunLog:
             if paths:
                 self.rec.send_columns("path3d/trial", indexes=index,
                                       columns=rr.LineStrips3D.columns(strips=[[p] for p in paths]))
-            self.trials_flushed += len(pending)
+            if not self._roles:
+                self.trials_flushed += len(pending)
+        if self._experiments:
+            experiments, self._experiments = self._experiments, []
+            ks = np.array([k for k, *_ in experiments], dtype=np.int64)
+            index = [rr.TimeColumn("trial", sequence=ks)]
+            for ch in self._channels:
+                self._send_bars(f"experiments/{_part(ch.name)}/error/trial", index,
+                                np.vstack([errs[ch.name] for _, errs, _ in experiments]))
+            keys = list(experiments[0][2])
+            values = np.array([[float(m.get(name, np.nan)) for name in keys] for *_, m in experiments])
+            self.rec.send_columns("experiments/metrics", indexes=index, columns=rr.Scalars.columns(scalars=values))
+            self.rec.log("experiments/metrics", rr.SeriesLines(names=keys), static=True)
+            self.trials_flushed += len(experiments)
         new = self._metrics[self._metrics_sent:]
         # the metrics and the convergence go with each batch (a file cut short keeps those of the
         # trials it holds); the heat map, an image of the whole run, once at the end
@@ -675,6 +721,20 @@ class RerunLog:
         if self.error_map and (final or self._batch == 1) and len(self._map_rows) > self._map_logged:
             self._log_heatmap()
 
+    def log_verdict(self, verdict: str, message: str, basis: dict) -> None:
+        """The run's verdict (cosim.verdict) as the text document ``verdict``, after its last trial."""
+        self._raise_failure()
+        self._submit(self._log_verdict, verdict, message, dict(basis))
+
+    def _log_verdict(self, verdict: str, message: str, basis: dict) -> None:
+        if not self._started:
+            return          # no trial, no recording to add it to
+        rr = self._rr
+        rows = "\n".join(f"| {key} | {value:.6g} |" if isinstance(value, float) else f"| {key} | {value} |"
+                         for key, value in basis.items())
+        text = f"# {verdict}\n\n{message}\n\n| number | value |\n|---|---|\n{rows}\n"
+        self.rec.log("verdict", rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN), static=True)
+
     def _send_bars(self, path: str, index, rows: np.ndarray) -> None:
         rr = self._rr
         descriptor = rr.BarChart.descriptor_values()
@@ -685,8 +745,8 @@ class RerunLog:
         """Width and height in pixels of the heat-map image: a column per pooled sample, each trial
         a band of rows, so that the image has about the shape of its panel (3:2)."""
         width = math.ceil(len(self._time) / self._pooling)
-        band = max(1, round(width / 1.5 / max(1, self.trials)))
-        return width, band * max(1, self.trials)
+        band = max(1, round(width / 1.5 / max(1, self.iterations)))
+        return width, band * max(1, self.iterations)
 
     def _log_heatmap(self) -> None:
         rr = self._rr
@@ -703,7 +763,7 @@ class RerunLog:
         else:
             lo, hi = -1.0, 0.0
         shown = np.where(np.isfinite(rows), rows, lo).astype(np.float32)
-        pad = self.trials - len(rows)
+        pad = self.iterations - len(rows)
         if pad > 0:     # rows of trials still to come stay empty (NaN) so the map keeps its shape
             shown = np.vstack([shown, np.full((pad, shown.shape[1]), np.nan, dtype=np.float32)])
         dt = self._pooling * self._step
@@ -711,7 +771,7 @@ class RerunLog:
         self.rec.log("heatmap/abs_error", rr.Tensor(
             shown, dim_names=["trial", f"t / {_format_seconds(dt)}"], value_range=(lo, hi)), static=True)
         width, height = self._map_size()
-        band = height // max(1, self.trials)
+        band = height // max(1, self.iterations)
         image = np.repeat(_viridis((shown - lo) / (hi - lo)), band, axis=0)
         self.rec.log("heatmap/image", rr.Image(image), static=True)
         # the colour bar: a strip right of the map, its decades labelled in the channel's unit
@@ -729,10 +789,10 @@ class RerunLog:
         seconds = _ticks(0.0, duration)
         self._labels("heatmap/ticks/time", [(s / dt, height + 0.04 * height) for s in seconds],
                      [_format_seconds(s) if s else "0 s" for s in seconds])
-        every = max(1, math.ceil(self.trials / 6))
-        trials = list(range(0, self.trials, every))
-        if self.trials - 1 - trials[-1] >= max(1.0, 0.75 * every):     # the last trial, where it has room
-            trials.append(self.trials - 1)
+        every = max(1, math.ceil(self.iterations / 6))
+        trials = list(range(0, self.iterations, every))
+        if self.iterations - 1 - trials[-1] >= max(1.0, 0.75 * every):     # the last trial, where it has room
+            trials.append(self.iterations - 1)
         self._labels("heatmap/ticks/trial", [(-0.08 * width, (k + 0.5) * band - lift) for k in trials],
                      [f"k = {k}" for k in trials])
         self._map_logged = len(self._map_rows)

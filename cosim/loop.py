@@ -25,7 +25,7 @@ import numpy as np
 
 from . import budget, results
 from .fmu.sandbox import policy_of, sandbox_of
-from .errors import EXIT_DIVERGED, EXIT_USER, CosimError, PlantError, RecipeError, ResultsError
+from .errors import EXIT_DIVERGED, EXIT_NOT_CONVERGING, EXIT_USER, CosimError, PlantError, RecipeError, ResultsError
 from .paths import names_fmu_file
 from .learners import Problem, learner_class
 from .plant import FmuPlant, open_plant
@@ -67,9 +67,18 @@ def _metrics_into(out: dict, e: np.ndarray, z_error: np.ndarray, first: dict | N
         out[f"_{prefix}_norminf"] = base_inf
 
 
+def exit_code_of(status: str, verdict: str | None) -> int:
+    """What ``cosim run`` (and ``cosim step``, at a run's end) exits with: 0 for a run that converged or
+    is converging, 3 diverged, 5 every trial ran but the learning is not converging (cosim.verdict)."""
+    if status == "completed" and verdict == "not converging":
+        return EXIT_NOT_CONVERGING
+    return {"completed": 0, "converged": 0, "diverged": EXIT_DIVERGED}.get(status, EXIT_USER)
+
+
 @dataclass
 class RunResult:
-    """What a run did: ``status`` is completed, converged, diverged or failed."""
+    """What a run did: ``status`` is completed, converged, diverged or failed; ``verdict`` whether its
+    learning worked (a :class:`cosim.verdict.Verdict`, None for a run that did not end)."""
 
     status: str
     message: str
@@ -77,26 +86,46 @@ class RunResult:
     metrics: list[dict] = field(default_factory=list)
     wall_time: float = 0.0
     evaluation: dict | None = None    # the [evaluate] trial's numbers (evaluate_transfer), when the recipe has one
+    verdict: object = None
 
     @property
     def exit_code(self) -> int:
-        return {"completed": 0, "converged": 0, "diverged": EXIT_DIVERGED}.get(self.status, EXIT_USER)
+        return exit_code_of(self.status, self.verdict.verdict if self.verdict is not None else None)
+
+
+def planned_iterations(learner, n_trials: int) -> int:
+    """How many of trials 0 ... n_trials - 1 are iterations (of the learner's current input)."""
+    role = getattr(learner, "trial_role", None)
+    return n_trials if role is None else sum(1 for k in range(n_trials) if role(k) == "current")
 
 
 class Progress:
-    """``trial k/N  rms …`` on one line of stderr (redrawn in place on a terminal)."""
+    """``iteration j of 0..J-1 [####....] rms e …  z …`` on one line of stderr (redrawn in place on a
+    terminal), counted from 0 as everything else is.  For a learner whose iterations run several
+    experiments (model_free) the line names the experiment and shows its iteration's current-input
+    RMS: a probe's error is no result."""
 
-    def __init__(self, total: int, enabled: bool):
-        self.total, self.enabled = total, enabled
+    def __init__(self, total: int, enabled: bool, iterations: int | None = None, role=None):
+        self.total, self.enabled, self.role = total, enabled, role
+        self.iterations = total if iterations is None else iterations
         self.tty = sys.stderr.isatty()
+        self._current: tuple[float, float] | None = None
 
-    def update(self, k: int, e_rms: float, z_rms: float) -> None:
+    def update(self, k: int, e_rms: float, z_rms: float, row: dict | None = None) -> None:
         if not self.enabled:
             return
+        row = row or {}
+        j = int(row.get("iteration", k))
+        probe = "is_current_input" in row and not row["is_current_input"]
+        if not probe or self._current is None:
+            self._current = (e_rms, z_rms)
         width = 24
         filled = int(width * (k + 1) / self.total)
-        line = (f"trial {k + 1:>{len(str(self.total))}}/{self.total} [{'#' * filled}{'.' * (width - filled)}] "
-                f"rms e {e_rms:.3e}  z {z_rms:.3e}")
+        last = self.iterations - 1
+        role = f" ({self.role(k) if self.role else 'probe'} experiment, trial {k})" if probe else ""
+        e_shown, z_shown = self._current
+        line = (f"iteration {j:>{len(str(last))}} of 0..{last} [{'#' * filled}{'.' * (width - filled)}] "
+                f"rms e {e_shown:.3e}  z {z_shown:.3e}{role}")
         sys.stderr.write(("\r" + line) if self.tty else line + "\n")
         sys.stderr.flush()
 
@@ -473,8 +502,9 @@ def run_recipe(recipe: Recipe, *, trials: int | None = None, output: Path | None
                                  kept_rows=state.metrics if state else None)
                 if state is not None:
                     sink.relog(state)
-            result = _trials(recipe, prepared, n_trials, run_index, sink, Progress(n_trials, enabled=not quiet),
-                             on_trial, started, state)
+            progress = Progress(n_trials, enabled=not quiet, role=getattr(prepared.learner, "trial_role", None),
+                                iterations=planned_iterations(prepared.learner, n_trials))
+            result = _trials(recipe, prepared, n_trials, run_index, sink, progress, on_trial, started, state)
         finally:
             close_model = getattr(prepared.problem.model, "close", None)   # an FMU model (cosim.fmu_model)
             if close_model is not None:
@@ -527,11 +557,11 @@ class _Writer:
     def report(self, status: str, message: str, wall: float) -> None:
         self._queue.put(("report", status, message, wall))
 
-    def close(self, status: str, message: str, wall: float) -> None:
+    def close(self, status: str, message: str, wall: float, verdict=None) -> None:
         from . import watchdog
 
         watchdog.forget_hard_exit(self._list_landed)
-        self._queue.put(("final", status, message, wall))
+        self._queue.put(("final", status, message, wall, verdict))
         self._thread.join()
 
     def _list_landed(self) -> None:
@@ -567,24 +597,25 @@ class _Writer:
                 self.error = self.error or CosimError(f"{self.folder.path}: writing the results failed: "
                                                       f"{type(exc).__name__}: {exc}")
 
-    def _summary(self, status: str, message: str, wall: float) -> None:
+    def _summary(self, status: str, message: str, wall: float, verdict=None) -> None:
         self._written = wallclock.perf_counter()
         if self.rows:
             self.folder.write("metrics.parquet", results.encode_metrics(self.rows), checksum=False, save=False)
         summary = {**self.summary, "status": status, "message": message, "trials_done": len(self.rows),
-                   "wall_time_s": wall, "metrics": self.rows}
+                   "wall_time_s": wall, **_verdict_fields(verdict), "metrics": self.rows}
         self.folder.write("summary.json", results.encode_summary(summary))   # read back by cosim step and the API
 
-    def _final(self, status: str, message: str, wall: float) -> None:
+    def _final(self, status: str, message: str, wall: float, verdict=None) -> None:
         if self.error is not None:
-            status, message = "failed", str(self.error)
+            status, message, verdict = "failed", str(self.error), None
         try:
             # a run stopped early (Ctrl-C, SIGTERM, a failed or hung FMU) must end within 2 s: no plot
             # (matplotlib takes 0.5-2 s, more on a loaded machine); the resumed run draws it
             if self.plot and self.rows and status not in ("interrupted", "failed"):
-                self.folder.write("errors.png", results.plot_png(self.rows, f"{self.title}: {status}"),
+                said = verdict.verdict if verdict is not None else status
+                self.folder.write("errors.png", results.plot_png(self.rows, f"{self.title}: {said}"),
                                   checksum=False, save=False, sync=False)
-            self._summary(status, message, wall)
+            self._summary(status, message, wall, verdict)
         finally:
             self.folder.manifest["status"] = status
             self.folder.manifest["run"]["trials_done"] = len(self.rows)
@@ -613,6 +644,7 @@ class _FileSink:
             # written by a process of its own (cosim.recording): rerun's import and encoding stay off the run
             self.logger = RecordingProcess(recipe.run.name, fd=fd, spawn=spawn, connect=connect,
                                            signals=recipe.log.signals, trials=n_trials,
+                                           iterations=planned_iterations(prepared.learner, n_trials),
                                            error_map=recipe.log.error_map, names=names)
             self.logger.log_reference_signal(t, prepared.reference, prepared.z_desired)
         summary = {
@@ -670,6 +702,13 @@ class _FileSink:
         warnings.warn(f"cosim: the rerun recording stopped {when}: {why}; {kept}; {goes_on} are the trial files",
                       stacklevel=2)
 
+    def _log_verdict(self, verdict) -> None:
+        """The run's verdict to the recording (its text document ``verdict``), after the last trial."""
+        try:
+            self.logger.log_verdict(verdict.verdict, verdict.message, verdict.basis())
+        except RuntimeError as exc:
+            self._drop_logger("at the verdict", exc)
+
     def trial(self, k: int, t: np.ndarray, signals: dict, metrics: list[dict], outputs: dict | None = None) -> None:
         from . import watchdog
 
@@ -680,18 +719,22 @@ class _FileSink:
                 row = metrics[-1]
                 self._log(k, t, signals, {key: v for key, v in row.items() if key != "trial"}, signals["e"])
 
-    def finish(self, metrics: list[dict], status: str, message: str, started: float, final: bool) -> None:
+    def finish(self, metrics: list[dict], status: str, message: str, started: float, final: bool,
+               verdict=None) -> None:
         wall = wallclock.perf_counter() - started
         if not final:
             self.writer.report(status, message, wall)
             return
         try:
             if self.logger is not None:
+                if verdict is not None:
+                    self._log_verdict(verdict)
                 # the recording process finishes its file while the writer plots
-                self.logger.end(stopped=status == "interrupted")
+                if self.logger is not None:
+                    self.logger.end(stopped=status == "interrupted")
         finally:
             try:
-                self.writer.close(status, message, wall)
+                self.writer.close(status, message, wall, verdict)
             finally:
                 if self.logger is not None:
                     try:
@@ -701,6 +744,28 @@ class _FileSink:
                         self._drop_logger("while closing", exc)
         if self.writer.error is not None and status not in ("failed", "interrupted"):
             raise self.writer.error
+
+
+def _verdict_fields(verdict) -> dict:
+    """summary.json's ``verdict`` (one of cosim.verdict.VERDICTS, null for a run that did not end),
+    ``verdict_message`` (the sentence of the run's last line) and ``verdict_basis`` (its numbers)."""
+    if verdict is None:
+        return {"verdict": None}
+    return {"verdict": verdict.verdict, "verdict_message": verdict.message, "verdict_basis": verdict.basis()}
+
+
+def run_line(name: str, result: RunResult) -> str:
+    """The last line of ``cosim run``: how the run ended, its verdict in words, and the controlled and
+    learning RMS of its last iteration (its last current-input trial: a model_free probe is none)
+    against iteration 0's."""
+    from .verdict import iteration_number, iteration_rows
+
+    rows = iteration_rows(result.metrics) or result.metrics
+    last, first = rows[-1], rows[0]
+    said = f"; {result.verdict.message}" if result.verdict is not None else ""
+    return (f"{name}: {result.status}: {result.message}{said}; controlled RMS {last['z_rms']:.4g} at iteration "
+            f"{iteration_number(last)} (iteration 0: {first['z_rms']:.4g}), learning RMS {last['e_rms']:.4g} "
+            f"(iteration 0: {first['e_rms']:.4g}); results in {result.output}")
 
 
 def _params_dict(params) -> dict:
@@ -841,7 +906,7 @@ def _trials(recipe: Recipe, prepared: Prepared, n_trials: int, run_index: int, s
                 sink.trial(k, t, signals, metrics, trial.outputs)
             if on_trial is not None:
                 on_trial(k, signals)
-            progress.update(k, row["e_rms"], row["z_rms"])
+            progress.update(k, row["e_rms"], row["z_rms"], row)
             verdict = _verdict(recipe, k, e, row, metrics, trial, plant)
             if verdict is not None:
                 status, message = verdict
@@ -867,10 +932,13 @@ def _trials(recipe: Recipe, prepared: Prepared, n_trials: int, run_index: int, s
         raise
     finally:
         progress.close()
+        from .verdict import judge
+
+        verdict = judge(metrics, status, recipe.run.tolerance, message)
         if sink is not None:
-            sink.finish(metrics, status, message, started, final=True)
+            sink.finish(metrics, status, message, started, final=True, verdict=verdict)
     return RunResult(status=status, message=message, output=None, metrics=metrics,
-                     wall_time=wallclock.perf_counter() - started, evaluation=evaluation)
+                     wall_time=wallclock.perf_counter() - started, evaluation=evaluation, verdict=verdict)
 
 
 def _check_evaluate(recipe: Recipe, step: float, plant: FmuPlant | None = None) -> None:

@@ -386,7 +386,8 @@ def step(run_dir: str | Path, measured, *, rerun: bool | None = None, trial: int
 
     ``measured``: a CSV/Parquet path or a mapping of column arrays (see the module docstring).
     ``trial``: the trial number the caller means (refused unless it is the run's next).
-    Returns ``{"trial": k, "status": ..., "message": ..., "metrics": row, "next_input": u or None}``,
+    Returns ``{"trial": k, "status": ..., "message": ..., "metrics": row, "next_input": u or None,
+    "verdict": ..., "verdict_message": ...}`` (the verdict of the trials so far, cosim.verdict),
     ``u`` the (N, inputs) array to apply next.  A bad file raises before anything is written."""
     from .folders import MEASURED_KINDS, Folder
     from .loop import (PROVENANCE_LABELS, Progress, _check_shape, _FileSink, _replay, _State, _trials,
@@ -468,9 +469,22 @@ def step(run_dir: str | Path, measured, *, rerun: bool | None = None, trial: int
                 _drop_next(folder)
                 status, message, applied = result.status, result.message, None
         return {"trial": done, "status": status, "message": message, "metrics": result.metrics[-1],
-                "next_input": applied}
+                "next_input": applied,
+                "verdict": result.verdict.verdict if result.verdict is not None else None,
+                "verdict_message": result.verdict.message if result.verdict is not None else None}
     finally:
         folder.release()
+
+
+def exit_code(out: dict) -> int:
+    """What ``cosim step`` exits with after recording trial ``out["trial"]`` (:func:`step`'s answer): 3 for
+    a diverged run, 5 when the run's last planned trial is in and its learning is not converging
+    (cosim.verdict), else 0 (a run still waiting for trials is judged when it ends)."""
+    from .loop import exit_code_of
+
+    if out["status"] == "waiting":
+        return 0
+    return exit_code_of(out["status"], out.get("verdict"))
 
 
 def results_summary(folder) -> dict:

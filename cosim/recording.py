@@ -571,6 +571,11 @@ class RecordingProcess:
         self._channel.send(("trial", k, time, arrays, dict(metrics), error_for_map))
         self._channel.check()
 
+    def log_verdict(self, verdict: str, message: str, basis: dict) -> None:
+        """The run's verdict (cosim.verdict), after its last trial: the recording's text document."""
+        self._channel.check()
+        self._channel.send(("verdict", verdict, message, dict(basis)))
+
     def end(self, stopped: bool = False) -> None:
         """Tell the child to close the file once it has the trials still queued, without waiting for
         either: the run writes its summary and plot meanwhile, then calls :meth:`close`.  A run
@@ -781,6 +786,8 @@ def _serve(link: _Link) -> int:
             elif kind == "trial":
                 _test_hook(f"trial:{args[0]}", link)
                 log.log_trial(*args)
+            elif kind == "verdict":
+                log.log_verdict(*args)
             elif kind == "expect_sweep":    # loaded while the sweep's runs run, not after them
                 from PIL import Image, ImageDraw, ImageFont  # noqa: F401
 

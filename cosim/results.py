@@ -10,17 +10,18 @@ leaves its completed trials readable and checkable:
   (what ``cosim run --resume`` replays the learner from).
   ``pandas.read_parquet(run_dir / "trials")`` reads all of them as one table.
 - ``metrics.parquet``: one row per trial, the same numbers as ``summary.json``'s ``metrics``.
-- ``summary.json``: the recipe as written, the plant, the learner, metrics per trial, status, wall time;
+- ``summary.json``: the recipe as written, the plant, the learner, metrics per trial, status, wall time,
+  the run's ``verdict`` with ``verdict_message`` and ``verdict_basis`` (see :mod:`cosim.verdict`);
   strict JSON (a non-finite number is ``null``, its place listed in ``non_finite``), written last.
 - ``cosim-manifest.json``: provenance, fingerprint and checksums (see :mod:`cosim.folders`).
-- ``errors.png``: RMS of the learning and controlled errors against iteration, over the current-input
-  trials when the metrics mark them (``is_current_input``) (not drawn for a run that
-  failed or was interrupted, which must end at once; its resumed run draws it).
+- ``errors.png``: RMS of the learning and controlled errors against the iteration number, one point
+  per iteration: the current-input trials when the metrics mark them (``is_current_input``), at
+  their ``iteration`` (not drawn for a run that failed or was interrupted, which must end at once;
+  its resumed run draws it).
 """
 
 from __future__ import annotations
 
-import io
 from pathlib import Path
 
 import numpy as np
@@ -156,38 +157,35 @@ def encode_summary(summary: dict) -> bytes:
     return data
 
 
+#: errors.png's lines: the learning error in the recording's blue, the controlled one in its orange
+LEARNING_COLOR, CONTROLLED_COLOR = (60, 140, 230), (235, 130, 40)
+
+
+def error_series(metrics: list[dict]):
+    """errors.png's two lines (:class:`cosim.chart.Series`): the learning and the controlled error RMS
+    against the iteration number, one point per iteration — the current-input trials when the metrics
+    mark them (``is_current_input``; model_free's probe experiments are no iterations), at their
+    ``iteration``; every trial, at its number, otherwise.  A diverged run's huge errors end at 1e300."""
+    from .chart import Series
+    from .verdict import iteration_number, iteration_rows
+
+    rows = iteration_rows(metrics)
+    j = [iteration_number(m) for m in rows]
+
+    def shown(key):
+        v = np.array([m[key] for m in rows], dtype=float)
+        return [float(x) for x in np.where(np.isfinite(v), np.minimum(v, 1e300), np.nan)]
+
+    return [Series("learning error (RMS)", j, shown("e_rms"), LEARNING_COLOR),
+            Series("controlled error z_d - z (RMS)", j, shown("z_rms"), CONTROLLED_COLOR)]
+
+
 def plot_png(metrics: list[dict], title: str) -> bytes:
-    """errors.png: semilog plot of the learning (y) and controlled (z) error RMS against iteration."""
-    # a Figure of its own, without pyplot's global state: this runs in the run's writer thread
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
+    """errors.png: the learning and controlled error RMS on a log axis against the iteration k, ticked in
+    iterations (:func:`error_series`), drawn with Pillow (cosim.chart: a tenth of matplotlib's cost)."""
+    from .chart import semilog_png
 
-    if any("is_current_input" in m for m in metrics):   # a learner's auxiliary experiments are not its iterations
-        metrics = [m for m in metrics if m.get("is_current_input")]
-    k = [m["trial"] for m in metrics]
-    fig = Figure(figsize=(6.4, 4.0), dpi=100)
-    FigureCanvasAgg(fig)
-    ax = fig.add_subplot()
-    few = len(k) <= 40
-    def shown(key):   # matplotlib's log axis overflows near 1e308: a diverged run's huge errors end at 1e300
-        v = np.array([m[key] for m in metrics], dtype=float)
-        return np.where(np.isfinite(v), np.clip(v, 1e-300, 1e300), np.nan)
-
-    ax.semilogy(k, shown("e_rms"), "o-" if few else "-", label="learning error (RMS)")
-    ax.semilogy(k, shown("z_rms"), "s--" if few else "--", label="controlled error r - z (RMS)")
-    ax.set_xlabel("iteration k")
-    ax.set_ylabel("RMS error")
-    ax.set_title(title)
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend()
-    import warnings
-
-    with warnings.catch_warnings(), np.errstate(all="ignore"):
-        warnings.simplefilter("ignore", RuntimeWarning)   # a diverged run's 1e300 errors still get a plot
-        fig.tight_layout()
-        buffer = io.BytesIO()
-        fig.savefig(buffer, format="png")
-    return buffer.getvalue()
+    return semilog_png(error_series(metrics), title, "iteration k", "RMS error")
 
 
 def sweep_png(points, stats: list[dict], title: str) -> bytes:
