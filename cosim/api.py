@@ -183,7 +183,10 @@ class Run:
     output : pathlib.Path
         The run folder (trial files, ``metrics.parquet``, ``summary.json``, ``run.rrd``).
     exit_code : int
-        What ``cosim run`` exits with: 0, or 3 for a diverged run.
+        What ``cosim run`` exits with: 0, 3 for a diverged run, 5 for one whose learning is not
+        converging.
+    verdict : str or None
+        Whether the learning worked (see :attr:`verdict`).
     """
 
     def __init__(self, output, status: str | None = None, message: str | None = None, exit_code: int = 0,
@@ -220,6 +223,15 @@ class Run:
             return json.loads(folder.verified("summary.json"))    # checked against the manifest
         finally:
             folder.release()
+
+    @property
+    def verdict(self) -> str | None:
+        """``converged``, ``converging``, ``not converging``, ``diverged`` or ``too short`` (see
+        :mod:`cosim.verdict`; summary.json's ``verdict_message`` and ``verdict_basis`` say why), None for a
+        run that did not end."""
+        if self.result is not None:
+            return self.result.verdict.verdict if self.result.verdict is not None else None
+        return self.summary.get("verdict")
 
     @property
     def trials(self) -> int:
@@ -306,7 +318,8 @@ def run(recipe, trials: int | None = None, output=None, *, quiet: bool = True, r
     -------
     Run
         The run: ``status``, ``metrics`` (DataFrame), ``trial(k)``, ``summary``, ``output``.
-        A diverged run is returned (``status == "diverged"``, ``exit_code == 3``), not raised.
+        A diverged run is returned (``status == "diverged"``, ``exit_code == 3``), not raised; so is
+        one whose learning is not converging (``verdict == "not converging"``, ``exit_code == 5``).
 
     Raises
     ------
