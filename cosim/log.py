@@ -18,6 +18,15 @@ viewer opens on the ``iteration`` timeline (one step per trial), on a tab "ILC" 
   point, the gantry's axes, or three outputs named in ``[log] path3d``), the desired path and trial
   k's path as 3-D line strips.
 
+- ``verdict``: the run's verdict (cosim.verdict) and the numbers that decided it, a text document
+  written after the last trial.
+
+A learner whose iterations run several experiments (model_free: ``is_current_input`` in the metrics)
+has its current-input trials on the ``iteration`` timeline, at their iteration number: the heat map,
+the convergence, the panels, their faded k − 1 and the overlay are of iterations, as its errors.png
+is.  Every experiment, the probes included, is on the ``trial`` timeline as well
+(``experiments/<output>/error/trial`` and ``experiments/metrics``), a tab of its own, to scrub.
+
 A second tab "all trials" overlays every trial's signals on the ``time`` timeline
 (``overlay/<signal>/<output>/k<k>``), light to dark from the first trial to the last.  Every
 per-trial scalar metric is also kept, one series each (named ``e_rms``, ``z_V2`` ...), in the entity

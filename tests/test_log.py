@@ -385,12 +385,14 @@ def test_model_free_convergence_is_drawn_over_its_current_input_trials(tmp_path)
                           capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
     table = pa.Table.from_batches(recording(rrd)["/convergence/learning"]["temporal"]).sort_by("iteration")
-    assert table.column("iteration").to_pylist() == [0, 3, 6]
+    assert table.column("iteration").to_pylist() == [0, 1, 2]       # iterations, numbered as iterations
     import json
 
     metrics = json.loads((rrd.parent / "summary.json").read_text())["metrics"]
     logged = table.column("Scalars:scalars").combine_chunks().flatten().to_numpy()
     assert np.allclose(logged, np.log10([metrics[k]["e_rms"] for k in (0, 3, 6)]), rtol=0, atol=1e-12)
-    # every experiment is still there to scrub: the current-trial panels have all nine
+    # the current-trial panels show the iterations; every experiment is still there to scrub, on the trial timeline
     panels = [e for p, e in recording(rrd).items() if p.startswith("/current/") and p.endswith("/error/trial")]
-    assert panels and all(sum(b.num_rows for b in e["temporal"]) == 9 for e in panels)
+    assert panels and all(sum(b.num_rows for b in e["temporal"]) == 3 for e in panels)
+    probes = [e for p, e in recording(rrd).items() if p.startswith("/experiments/") and p.endswith("/error/trial")]
+    assert probes and all(sum(b.num_rows for b in e["temporal"]) == 9 and e["timelines"] == {"trial"} for e in probes)

@@ -146,15 +146,19 @@ def test_norrlof_example1_kappa_5_grows_and_is_stopped(tmp_path):
 def test_norrlof_example1_without_the_delay_has_a_minimum_then_grows(tmp_path):
     """L = 1: rho(I - T_u) = 1, so no convergence for any kappa (Example 1)."""
     result = cosim("run", str(RECIPES / "norrlof_example1_no_delay.toml"), "--output", str(tmp_path), "-q")
-    assert result.returncode == 0, result.stderr
+    # every trial ran, and the run says that its learning is not converging (exit code 5)
+    assert result.returncode == 5, result.stderr
     e = np.array([row["e_rms"] for row in metrics_of(tmp_path)])
     best = int(np.argmin(e))
     assert len(e) == 200 and 0 < best < 150
     assert e[-1] > 10 * e[best]
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["verdict"] == "not converging" and summary["verdict_basis"]["best_iteration"] == best
+    assert f"then rose to {e[-1]:.3e}" in result.stderr.splitlines()[-1]
 
 
 def test_trials_and_output_overrides_and_progress(tmp_path):
     result = cosim("run", str(RECIPES / "norrlof_example1.toml"), "--output", str(tmp_path), "--trials", "3")
     assert result.returncode == 0
-    assert "trial 3/3" in result.stderr
+    assert "iteration 2 of 0..2" in result.stderr      # counted from 0, as everything else is
     assert json.loads((tmp_path / "summary.json").read_text())["trials_done"] == 3
