@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from hostile import TreeGuard, assert_ok, assert_refused, cli
+from hostile import TreeGuard, assert_ok, assert_one_line, assert_refused, cli
 from test_fmi3_arrays import array_fmu  # noqa: F401  (the FMI 3 array plant, built from C)
 
 NAN, INF = "nan", "inf"
@@ -573,7 +573,13 @@ def test_boundary_valid_values_run(tmp_path, changes):
     path.write_text(recipe_text(changes))
     with TreeGuard(tmp_path, allowed=[folder / "runs"]) as guard:
         outcome = cli(["run", path, "-q"], cwd=folder)
-    assert_ok(outcome)
+    if changes.get("learner", {}).get("kappa") in ("0.0", "-0.5"):
+        # accepted and run to the end; a gain of 0 learns nothing and a negative one learns the wrong
+        # way, which the run says in its last line and exit code 5
+        assert outcome.code == 5 and "Traceback" not in outcome.err, outcome.err
+        assert "not converging: learning RMS " in assert_one_line(outcome)
+    else:
+        assert_ok(outcome)
     guard.assert_untouched()
 
 
