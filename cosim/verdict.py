@@ -12,10 +12,11 @@ verdict                 rule (first that applies)
                         times iteration 0's, or stopped being finite (exit code 3)
 ``converged``           the controlled RMS reached ``[run] tolerance`` (the run stopped there)
 ``too short``           fewer than 2 iterations: nothing to compare (``--trials`` more)
-``not converging``      the last RMS is not below the first (it rose, or stayed where it began);
+``not converging``      the last RMS is not 0 and not below the first (it rose, or stayed where it began);
                         or it grew back to more than :data:`REGROWTH` times its best and the trend
                         over the last :data:`TREND_WINDOW` iterations still rises (exit code 5)
-``converging``          otherwise: the error fell, and is still falling or has settled near its
+``converging``          the last RMS is exactly 0 (nothing left to learn); otherwise, when no rule
+                        above applies: the error fell, and is still falling or has settled near its
                         floor (a noisy run ends at its noise floor, which it may cross up and down)
 ======================  ==========================================================================
 
@@ -40,6 +41,8 @@ VERDICTS = ("converged", "converging", "not converging", "diverged", "too short"
 TREND_WINDOW = 5
 #: a settled error may lie up to this factor above its best before a rise counts as not converging
 REGROWTH = 2.0
+#: the trend's fall per iteration under which the last line says "settled" rather than "still falling"
+SETTLED = 0.01
 #: a zero RMS, on the log scale of the trend
 _FLOOR = 1e-300
 
@@ -127,6 +130,9 @@ def judge(metrics: list[dict], status: str, tolerance: float = 0.0, stop: str = 
         return Verdict("too short", f"too short to judge: {n} (learning RMS {first:.3e}); run at least 2",
                        **numbers)
     trend = _trend_words(slope, numbers["trend_from"], iteration_number(rows[-1]))
+    if last == 0:       # nothing left to learn (a task the plant tracks exactly, e.g. a trial of two samples)
+        return Verdict("converging", f"converging: learning RMS {first:.3e} at iteration 0, exactly 0 at "
+                       f"iteration {iteration_number(rows[-1])}", **numbers)
     if not last < first:
         moved = f"rose from {first:.3e} to {last:.3e}" if last > first else f"stayed at {first:.3e}"
         return Verdict("not converging", f"not converging: learning RMS {moved} in {n} (see cosim analyze)",
@@ -134,7 +140,9 @@ def judge(metrics: list[dict], status: str, tolerance: float = 0.0, stop: str = 
     if last > REGROWTH * best and slope is not None and slope > 0:
         return Verdict("not converging", f"not converging: learning RMS fell from {first:.3e} to {best:.3e} at "
                        f"iteration {best_at}, then rose to {last:.3e} ({trend}) (see cosim analyze)", **numbers)
-    settled = "still falling" if slope is not None and slope < 0 else f"settled near its floor (best {best:.3e})"
+    # the words only (not the verdict): under 1 % per iteration is settled
+    falling = slope is not None and 10 ** slope < 1 - SETTLED
+    settled = "still falling" if falling else f"settled near its floor (best {best:.3e})"
     return Verdict("converging", f"converging: learning RMS fell from {first:.3e} to {last:.3e} in {n}, "
                    f"{settled} ({trend})", **numbers)
 
@@ -142,4 +150,4 @@ def judge(metrics: list[dict], status: str, tolerance: float = 0.0, stop: str = 
 def _trend_words(slope: float | None, start: int, end: int) -> str:
     if slope is None:
         return "no trend"
-    return f"x{10 ** slope:.3g} per iteration over iterations {start}-{end}"
+    return f"x{10 ** slope:.4g} per iteration over iterations {start}-{end}"

@@ -509,7 +509,8 @@ def test_a_system_with_sources_inside_its_folder_still_runs(tmp_path, lti_fmu):
     (folder / "sys.ssd").write_text(ssd(a_binding=binding("resources/p.ssv"), b_source="./resources/b.fmu"))
     recipe = write_recipe(tmp_path / "work", SYSTEM_RECIPE.format(system=folder / "sys.ssd"))
     outcome = cli(["run", recipe, "--output", tmp_path / "work" / "runs" / "r", "-q"])
-    assert outcome.code == 0, outcome.err
+    # it runs: both trials, and the verdict of a design whose error grows in them (exit 5)
+    assert outcome.code == 5 and "not converging" in outcome.err, outcome.err
     assert_trials_intact(tmp_path / "work" / "runs" / "r", 2)
 
 

@@ -117,11 +117,18 @@ def _measured(tmp_path: Path, k: int) -> Path:
     return path
 
 
+def assert_ran(outcome) -> None:
+    """Every trial ran: exit 0, or 5 when the fixture's design does not learn in its trials (kappa = 1 on
+    a series of DC gain 3 grows its error; the run says so) — its learning is not what is tested here."""
+    assert outcome.code in (0, 5), f"exit {outcome.code}: {outcome.err}"
+    assert "Traceback" not in outcome.err and "internal error" not in outcome.err, outcome.err
+
+
 def _begin(command: str, recipe: Path, tmp_path: Path) -> Path:
     """The folder a first command leaves (3 trials done, or a manual run with 1 trial recorded)."""
     if command == "run --resume":
         out = tmp_path / "run"
-        assert_ok(cli(["run", recipe, "--output", out, "--trials", "3", "--no-rerun", "-q"]))
+        assert_ran(cli(["run", recipe, "--output", out, "--trials", "3", "--no-rerun", "-q"]))
     elif command == "sweep reuse":
         out = tmp_path / "sweep"
         assert_ok(cli(["sweep", recipe, "--runs", "1", "--trials", "3", "--output", out, "-q"]))
@@ -168,7 +175,7 @@ def test_with_every_input_unchanged_each_command_goes_on(command, tmp_path):
     recipe = tmp_path / "r.toml"
     recipe.write_text(text)
     out = _begin(command, recipe, tmp_path)
-    assert_ok(_continue(command, recipe, out, tmp_path))
+    assert_ran(_continue(command, recipe, out, tmp_path))
     if command == "run --resume":
         assert_trials_intact(out, 5)
     elif command == "step":

@@ -81,7 +81,8 @@ def _change_a_parameter(ssv: Path) -> None:
 
 def test_a_changed_ssv_is_not_resumed_over(tmp_path):
     recipe, ssv = _ssv_case(tmp_path)
-    assert cli(["run", recipe, "--output", tmp_path / "cut", "--trials", "3", "-q", "--no-rerun"]).code == 0
+    # exit 5: the series' error grows over the 3 trials (kappa = 1 on its DC gain of 3), said, not hidden
+    assert cli(["run", recipe, "--output", tmp_path / "cut", "--trials", "3", "-q", "--no-rerun"]).code == 5
     manifest = json.loads((tmp_path / "cut" / "cosim-manifest.json").read_text())
     assert "parameter set bare/resources/a.ssv" in manifest["provenance"]["inputs"]
     _change_a_parameter(ssv)

@@ -120,7 +120,7 @@ def test_a_learning_run_is_converging_exit_0_and_a_tolerance_run_converged(tmp_p
     assert (short.verdict, short.exit_code) == ("too short", 0)
 
 
-def rows(values, current=None):
+def rows(values):
     return [{"trial": k, "e_rms": v, "z_rms": v} for k, v in enumerate(values)]
 
 
@@ -129,6 +129,7 @@ def rows(values, current=None):
     # settled at its noise floor, up and down by 20 %: converging, not "not converging"
     ([1.0, 0.1, 0.011, 0.0095, 0.0112, 0.0098, 0.0118, 0.0101, 0.0114], "converging"),
     ([1.0, 1.0, 1.0], "not converging"),                                     # learns nothing
+    ([0.0, 0.0], "converging"),                     # tracked exactly from the start: nothing left to learn
     ([2.173e-2, 2.6e-2, 3.1e-2, 3.7e-2, 4.4e-2, 5.2e-2, 5.9e-2, 6.571e-2], "not converging"),   # the run
     # fell, then grew back past REGROWTH times its best and still rising
     ([1.0, 0.1, 0.01, 0.013, 0.017, 0.022, 0.029], "not converging"),

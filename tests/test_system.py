@@ -226,7 +226,9 @@ def test_cosim_run_on_the_ssp_and_on_the_inline_recipe_gives_the_same_trials(tmp
     (tmp_path / "ssp.toml").write_text(RECIPE.format(system='system = "series.ssp"'))
     runs = {}
     for name in ("inline", "ssp"):
-        assert main(["run", str(tmp_path / f"{name}.toml"), "--output", str(tmp_path / name), "--no-rerun", "-q"]) == 0
+        # kappa = 1 on a series of DC gain 3 grows its error over these 3 trials: every trial ran, and
+        # the run says that its learning is not converging (exit 5)
+        assert main(["run", str(tmp_path / f"{name}.toml"), "--output", str(tmp_path / name), "--no-rerun", "-q"]) == 5
         runs[name] = pd.read_parquet(tmp_path / name / "trials")
         summary = json.loads((tmp_path / name / "summary.json").read_text())
         assert summary["plant"]["measured"] == ["b.y"] and summary["trials_done"] == 3

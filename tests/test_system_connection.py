@@ -105,9 +105,11 @@ def test_manual_iterations_on_a_connection_feed_the_reference_and_equal_cosim_ru
     fed = []
     for k in range(trials):
         fed.append(machine_trial(manual, tmp_path / f"measured_{k}.parquet"))
-        assert main(["step", str(manual), "--measured", str(tmp_path / f"measured_{k}.parquet")]) == 0
+        # kappa = 5 grows this design's error over its 4 trials: the last step, which ends the run, says so
+        assert main(["step", str(manual), "--measured", str(tmp_path / f"measured_{k}.parquet")]) == \
+            (5 if k == trials - 1 else 0)
     assert not (manual / "next_input.parquet").exists()
-    assert main(["run", str(recipe_path), "--output", str(tmp_path / "run"), "--no-rerun", "-q"]) == 0
+    assert main(["run", str(recipe_path), "--output", str(tmp_path / "run"), "--no-rerun", "-q"]) == 5
     run = pd.read_parquet(tmp_path / "run" / "trials")
     stepped = pd.read_parquet(manual / "trials")
     assert np.max(np.abs(fed[1]["u"])) > 1e-3         # the learner moved u: the trials below compare learning
