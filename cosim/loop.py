@@ -872,6 +872,8 @@ def _trials(recipe: Recipe, prepared: Prepared, n_trials: int, run_index: int, s
     state = state or _State(k=0, u=learner.initial_input(), metrics=[], first=None)
     metrics, first, u = list(state.metrics), state.first, state.u
     status, message = "completed", f"{n_trials} trials completed"
+    if hasattr(learner, "trial_role"):      # model_free: its iterations are what the user counts
+        message = f"{n_trials} trials ({planned_iterations(learner, n_trials)} iterations) completed"
     offset = r if recipe.plant.ilc_enters == "reference" else np.zeros_like(r)
     k = state.k
     evaluation = None

@@ -57,6 +57,7 @@ def test_the_last_line_and_the_verdict_give_the_last_iterations_rms(model_free):
     run_dir, outcome, e, e_z = model_free
     assert sorted(e) == list(range(9))              # every probe experiment is a trial file
     line = outcome.out.strip().splitlines()[-1]
+    assert line.startswith("mf: completed: 9 trials (3 iterations) completed; converging: "), line
     # iteration 2 is trial 6; trial 8, the last, is a probe
     assert f"controlled RMS {rms(e_z[6]):.4g} at iteration 2 (iteration 0: {rms(e_z[0]):.4g})" in line, line
     assert f"learning RMS {rms(e[6]):.4g} (iteration 0: {rms(e[0]):.4g})" in line
@@ -65,7 +66,7 @@ def test_the_last_line_and_the_verdict_give_the_last_iterations_rms(model_free):
     basis = summary["verdict_basis"]
     assert summary["verdict"] == "converging" and basis["iterations"] == 3
     assert basis["last_rms"] == pytest.approx(rms(e[6]), rel=1e-13)
-    assert f"in 3 iterations" in summary["verdict_message"]
+    assert "in 3 iterations" in summary["verdict_message"]
 
 
 def test_the_progress_line_counts_iterations_from_0(model_free):
