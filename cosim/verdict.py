@@ -140,8 +140,9 @@ def judge(metrics: list[dict], status: str, tolerance: float = 0.0, stop: str = 
     if last > REGROWTH * best and slope is not None and slope > 0:
         return Verdict("not converging", f"not converging: learning RMS fell from {first:.3e} to {best:.3e} at "
                        f"iteration {best_at}, then rose to {last:.3e} ({trend}) (see cosim analyze)", **numbers)
-    # the words only (not the verdict): under 1 % per iteration is settled
-    falling = slope is not None and 10 ** slope < 1 - SETTLED
+    # the words only (not the verdict): still falling is more than 1 % per iteration, and ending at its best
+    # (a run at its noise floor has a trend of noise, and ends above the best it crossed)
+    falling = slope is not None and 10 ** slope < 1 - SETTLED and last <= (1 + SETTLED) * best
     settled = "still falling" if falling else f"settled near its floor (best {best:.3e})"
     return Verdict("converging", f"converging: learning RMS fell from {first:.3e} to {last:.3e} in {n}, "
                    f"{settled} ({trend})", **numbers)

@@ -34,13 +34,15 @@ delta = 1
 [log]
 rerun = {rerun}
 plot = false
+{disturbance}
 """
 
 
 def lti_recipe(tmp_path: Path, name: str, kappa: float, trials: int = 8, tolerance: float = 0.0,
-               rerun: bool = False) -> Path:
+               rerun: bool = False, disturbance: str = "") -> Path:
     path = tmp_path / f"{name}.toml"
-    path.write_text(LTI.format(trials=trials, kappa=kappa, tolerance=tolerance, rerun=str(rerun).lower()))
+    path.write_text(LTI.format(trials=trials, kappa=kappa, tolerance=tolerance, rerun=str(rerun).lower(),
+                               disturbance=disturbance))
     return path
 
 
@@ -115,6 +117,16 @@ def test_a_learning_run_is_converging_exit_0_and_a_tolerance_run_converged(tmp_p
     summary = json.loads((tmp_path / "tolerant" / "summary.json").read_text())
     assert (summary["status"], summary["verdict"], summary["trials_done"]) == ("converged", "converged", 6)
     assert f"converged: controlled RMS {summary['metrics'][5]['z_rms']:.3e} reached the tolerance" in done.out
+    # with measurement noise (std 0.01) the error settles at its noise floor and wanders there, up as
+    # well as down: converging, not "not converging"
+    noisy = cosim.run(lti_recipe(tmp_path, "noisy", kappa=1.0, trials=15,
+                                 disturbance="[disturbance]\nmeasurement = { variance = 1e-4 }"),
+                      output=tmp_path / "noisy")
+    e = [m["e_rms"] for m in noisy.summary["metrics"]]
+    assert e[-1] > 1.05 * min(e) and 0.005 < e[-1] < 0.02, e          # at the floor, above its best
+    assert (noisy.verdict, noisy.exit_code) == ("converging", 0)
+    assert "settled near its floor" in noisy.summary["verdict_message"]
+    assert_basis(noisy.summary, basis_from_trial_files(noisy.output))
     # one trial: nothing to compare yet
     short = cosim.run(recipe, trials=1, output=tmp_path / "short")
     assert (short.verdict, short.exit_code) == ("too short", 0)
