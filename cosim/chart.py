@@ -1,5 +1,4 @@
-"""Line charts on a logarithmic y axis, drawn as PNG with Pillow (a sweep's ``sweep.png``, a run's
-``errors.png``).
+"""Line charts on a logarithmic y axis, drawn as PNG with Pillow (a sweep's ``sweep.png``).
 
 matplotlib draws the same chart in 0.75 s of CPU (0.45 s of it its import), Pillow in 0.1 s.  A
 sweep draws its chart while its workers still run on every core, so those 0.65 s are taken from
@@ -81,8 +80,7 @@ def _shown(y) -> bool:
 
 
 def _x_ticks(lo: float, hi: float) -> list[float]:
-    """Whole-number ticks 1, 2 or 5 times a power of ten apart, at most ten of them (iterations are
-    whole numbers: never a tick between two)."""
+    """Whole-number ticks 1, 2 or 5 times a power of ten apart, at most ten of them."""
     step = 1.0
     while (hi - lo) / step > 10:
         step = _next_step(step)

@@ -610,7 +610,7 @@ class _Writer:
             status, message, verdict = "failed", str(self.error), None
         try:
             # a run stopped early (Ctrl-C, SIGTERM, a failed or hung FMU) must end within 2 s: no plot
-            # (Pillow's 0.1 s grows on a loaded machine); the resumed run draws it
+            # (matplotlib takes 0.5-2 s, more on a loaded machine); the resumed run draws it
             if self.plot and self.rows and status not in ("interrupted", "failed"):
                 said = verdict.verdict if verdict is not None else status
                 self.folder.write("errors.png", results.plot_png(self.rows, f"{self.title}: {said}"),

@@ -22,6 +22,7 @@ leaves its completed trials readable and checkable:
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import numpy as np
@@ -157,35 +158,56 @@ def encode_summary(summary: dict) -> bytes:
     return data
 
 
-#: errors.png's lines: the learning error in the recording's blue, the controlled one in its orange
-LEARNING_COLOR, CONTROLLED_COLOR = (60, 140, 230), (235, 130, 40)
+def convergence_figure(metrics: list[dict], title: str):
+    """A matplotlib Figure (of its own, without pyplot's global state) of the learning (y) and
+    controlled (z) error RMS against the iteration k, on a log axis: errors.png's picture.
 
+    One point per iteration, ticked in whole iterations: the current-input trials when the metrics mark
+    them (``is_current_input``; model_free's probe experiments are no iterations), at their
+    ``iteration``; every trial, at its number, otherwise."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from matplotlib.ticker import MaxNLocator
 
-def error_series(metrics: list[dict]):
-    """errors.png's two lines (:class:`cosim.chart.Series`): the learning and the controlled error RMS
-    against the iteration number, one point per iteration — the current-input trials when the metrics
-    mark them (``is_current_input``; model_free's probe experiments are no iterations), at their
-    ``iteration``; every trial, at its number, otherwise.  A diverged run's huge errors end at 1e300."""
-    from .chart import Series
     from .verdict import iteration_number, iteration_rows
 
-    rows = iteration_rows(metrics)
-    j = [iteration_number(m) for m in rows]
+    metrics = iteration_rows(metrics)
+    k = [iteration_number(m) for m in metrics]
+    fig = Figure(figsize=(6.4, 4.0), dpi=100)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    few = len(k) <= 40
+    def shown(key):   # matplotlib's log axis overflows near 1e308: a diverged run's huge errors end at 1e300
+        v = np.array([m[key] if m.get(key) is not None else np.nan for m in metrics], dtype=float)
+        return np.where(np.isfinite(v), np.clip(v, 1e-300, 1e300), np.nan)
 
-    def shown(key):
-        v = np.array([m[key] for m in rows], dtype=float)
-        return [float(x) for x in np.where(np.isfinite(v), np.minimum(v, 1e300), np.nan)]
+    ax.semilogy(k, shown("e_rms"), "o-" if few else "-", label="learning error (RMS)")
+    ax.semilogy(k, shown("z_rms"), "s--" if few else "--", label="controlled error r - z (RMS)")
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))     # an iteration is a whole number
+    ax.set_xlabel("iteration k")
+    ax.set_ylabel("RMS error")
+    ax.set_title(title)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    import warnings
 
-    return [Series("learning error (RMS)", j, shown("e_rms"), LEARNING_COLOR),
-            Series("controlled error z_d - z (RMS)", j, shown("z_rms"), CONTROLLED_COLOR)]
+    with warnings.catch_warnings(), np.errstate(all="ignore"):
+        warnings.simplefilter("ignore", RuntimeWarning)   # a diverged run's 1e300 errors still get a plot
+        fig.tight_layout()
+    return fig
 
 
-def plot_png(metrics: list[dict], title: str) -> bytes:
-    """errors.png: the learning and controlled error RMS on a log axis against the iteration k, ticked in
-    iterations (:func:`error_series`), drawn with Pillow (cosim.chart: a tenth of matplotlib's cost)."""
-    from .chart import semilog_png
+def plot_png(metrics: list[dict], title: str, figure=None) -> bytes:
+    """errors.png: :func:`convergence_figure` of the metrics (or ``figure``, drawn already) as PNG bytes."""
+    # this runs in the run's writer thread: no pyplot
+    fig = convergence_figure(metrics, title) if figure is None else figure
+    import warnings
 
-    return semilog_png(error_series(metrics), title, "iteration k", "RMS error")
+    with warnings.catch_warnings(), np.errstate(all="ignore"):
+        warnings.simplefilter("ignore", RuntimeWarning)
+        buffer = io.BytesIO()
+        fig.savefig(buffer, format="png")
+    return buffer.getvalue()
 
 
 def sweep_png(points, stats: list[dict], title: str) -> bytes:

@@ -5,7 +5,6 @@ timeline."""
 
 import io
 import json
-import math
 from collections import defaultdict
 
 import numpy as np
@@ -14,8 +13,7 @@ import pyarrow as pa
 import pytest
 from PIL import Image
 
-from cosim.chart import Series, frame
-from cosim.results import CONTROLLED_COLOR, LEARNING_COLOR
+from cosim.results import convergence_figure, plot_png
 
 from hostile import cli
 
@@ -79,19 +77,23 @@ def test_the_progress_line_counts_iterations_from_0(model_free):
 
 
 def test_errors_png_has_one_point_per_iteration(model_free):
-    """The frame is the one cosim.chart gives series of the iterations' RMS computed here from the trial
-    files at x = 0, 1, 2: each marker's centre is its series' colour; at the trial numbers 3 and 6 (the
-    old axis) nothing is drawn past the last iteration's x."""
+    """errors.png is the PNG of convergence_figure of the run's metrics; that figure's two lines hold one
+    point per iteration, at x = 0, 1, 2, with the RMS computed here from the trial files, and its x
+    axis is ticked in whole iterations."""
     run_dir, _, e, e_z = model_free
-    image = np.asarray(Image.open(io.BytesIO((run_dir / "errors.png").read_bytes())).convert("RGB")).astype(int)
-    learning = Series("l", [0, 1, 2], [rms(e[k]) for k in (0, 3, 6)], LEARNING_COLOR)
-    controlled = Series("c", [0, 1, 2], [rms(e_z[k]) for k in (0, 3, 6)], CONTROLLED_COLOR)
-    f = frame([learning, controlled], 700, 420)
-    assert (f.x_min, f.x_max) == pytest.approx((-0.08, 2.08))
-    for x, y in zip(learning.x, learning.y):
-        col, row = f.pixel(x, y)
-        # the controlled line is drawn last and covers the learning one (lti: z = y, the same errors)
-        assert np.all(np.abs(image[round(row), round(col)] - CONTROLLED_COLOR) <= 12), (x, image[round(row), round(col)])
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert (run_dir / "errors.png").read_bytes() == plot_png(summary["metrics"], "mf: converging")
+    figure = convergence_figure(summary["metrics"], "mf: converging")
+    (ax,) = figure.axes
+    learning, controlled = ax.get_lines()[:2]
+    assert list(learning.get_xdata()) == [0, 1, 2] and list(controlled.get_xdata()) == [0, 1, 2]
+    assert np.allclose(learning.get_ydata(), [rms(e[k]) for k in (0, 3, 6)], rtol=1e-13, atol=0)
+    assert np.allclose(controlled.get_ydata(), [rms(e_z[k]) for k in (0, 3, 6)], rtol=1e-13, atol=0)
+    ticks = [t for t in ax.get_xticks() if ax.get_xlim()[0] <= t <= ax.get_xlim()[1]]
+    assert ticks and all(float(t).is_integer() for t in ticks) and max(ticks) <= 2, ticks
+    assert ax.get_xlabel() == "iteration k"
+    width, height = Image.open(io.BytesIO((run_dir / "errors.png").read_bytes())).size
+    assert (width, height) == (640, 400)
 
 
 def test_the_recordings_iteration_views_hold_the_current_input_trials_and_the_probes_are_scrubbable(model_free):

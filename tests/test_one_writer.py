@@ -65,6 +65,7 @@ ALLOWED = {
     ("cosim/chart.py", "semilog_png"): IN_MEMORY,
     ("cosim/results.py", "encode_trial"): IN_MEMORY,
     ("cosim/results.py", "encode_metrics"): IN_MEMORY,
+    ("cosim/results.py", "plot_png"): IN_MEMORY,
     ("cosim/manual.py", "_next_input_files"): IN_MEMORY,
     ("cosim/sweep.py", "_job_file"): IN_MEMORY,
     ("cosim/sweep.py", "_write_outputs"): IN_MEMORY,
