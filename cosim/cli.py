@@ -82,7 +82,7 @@ def _run(args) -> int:
         recipe = dataclasses.replace(recipe, log=dataclasses.replace(recipe.log, rerun=False))
     if recipe.log.rerun or args.spawn or args.connect:
         recording.prestart()
-    from .loop import run_recipe
+    from .loop import run_line, run_recipe
     from . import status, watchdog
 
     status.enabled = not args.quiet     # a line for a start phase past a second (an FMU's build, lifted maps)
@@ -113,10 +113,7 @@ def _run(args) -> int:
         raise
     finally:
         status.enabled = False
-    last, first = result.metrics[-1], result.metrics[0]
-    line = (f"{recipe.run.name}: {result.status}: {result.message}; controlled RMS {last['z_rms']:.4g} "
-            f"(trial 0: {first['z_rms']:.4g}), learning RMS {last['e_rms']:.4g} (trial 0: {first['e_rms']:.4g}); "
-            f"results in {result.output}")
+    line = run_line(recipe.run.name, result)
     if folder is None and output is None and Path(result.output) != base:
         line += f" ({base} holds an earlier run)"
     sandbox = _sandbox_line(result.output)
@@ -276,8 +273,10 @@ def _step(args) -> int:
             f"{out['status']}: {out['message']}")
     if out["next_input"] is not None:
         line += f"; apply {manual.NEXT_CSV} (or .parquet) next"
+    elif out.get("verdict_message"):
+        line += f"; {out['verdict_message']}"
     print(line)
-    return 3 if out["status"] == "diverged" else 0
+    return manual.exit_code(out)
 
 
 def _view(args) -> int:

@@ -14,12 +14,14 @@ leaves its completed trials readable and checkable:
   none) and ``signal`` (``measured output y`` ...).  A trial file of a cosim before these has none;
   its readers (:func:`decode_trial`, ``cosim export``) work on it all the same.
 - ``metrics.parquet``: one row per trial, the same numbers as ``summary.json``'s ``metrics``.
-- ``summary.json``: the recipe as written, the plant, the learner, metrics per trial, status, wall time;
+- ``summary.json``: the recipe as written, the plant, the learner, metrics per trial, status, wall time,
+  the run's ``verdict`` with ``verdict_message`` and ``verdict_basis`` (see :mod:`cosim.verdict`);
   strict JSON (a non-finite number is ``null``, its place listed in ``non_finite``), written last.
 - ``cosim-manifest.json``: provenance, fingerprint and checksums (see :mod:`cosim.folders`).
-- ``errors.png``: RMS of the learning and controlled errors against iteration, over the current-input
-  trials when the metrics mark them (``is_current_input``) (not drawn for a run that
-  failed or was interrupted, which must end at once; its resumed run draws it).
+- ``errors.png``: RMS of the learning and controlled errors against the iteration number, one point
+  per iteration: the current-input trials when the metrics mark them (``is_current_input``), at
+  their ``iteration`` (not drawn for a run that failed or was interrupted, which must end at once;
+  its resumed run draws it).
 """
 
 from __future__ import annotations
@@ -249,13 +251,19 @@ def encode_summary(summary: dict) -> bytes:
 
 def convergence_figure(metrics: list[dict], title: str):
     """A matplotlib Figure (of its own, without pyplot's global state) of the learning (y) and
-    controlled (z) error RMS against iteration, on a log axis: errors.png's picture."""
+    controlled (z) error RMS against the iteration k, on a log axis: errors.png's picture.
+
+    One point per iteration, ticked in whole iterations: the current-input trials when the metrics mark
+    them (``is_current_input``; model_free's probe experiments are no iterations), at their
+    ``iteration``; every trial, at its number, otherwise."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
+    from matplotlib.ticker import MaxNLocator
 
-    if any("is_current_input" in m for m in metrics):   # a learner's auxiliary experiments are not its iterations
-        metrics = [m for m in metrics if m.get("is_current_input")]
-    k = [m["trial"] for m in metrics]
+    from .verdict import iteration_number, iteration_rows
+
+    metrics = iteration_rows(metrics)
+    k = [iteration_number(m) for m in metrics]
     fig = Figure(figsize=(6.4, 4.0), dpi=100)
     FigureCanvasAgg(fig)
     ax = fig.add_subplot()
@@ -266,6 +274,7 @@ def convergence_figure(metrics: list[dict], title: str):
 
     ax.semilogy(k, shown("e_rms"), "o-" if few else "-", label="learning error (RMS)")
     ax.semilogy(k, shown("z_rms"), "s--" if few else "--", label="controlled error r - z (RMS)")
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))     # an iteration is a whole number
     ax.set_xlabel("iteration k")
     ax.set_ylabel("RMS error")
     ax.set_title(title)
