@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import RecipeError
-from .protocol import Problem
+from .protocol import Problem, optional_state
 from .registry import register
 from .gradient import _model
 
@@ -168,6 +168,15 @@ class Basis:
         step = np.linalg.lstsq(A, b, rcond=None)[0]
         self.theta_scaled = self.theta_scaled + step
         return self._input(self.theta_scaled)
+
+    def state(self) -> dict:
+        """theta, and the gain on the basis with the trial it was taken at (once taken)."""
+        return optional_state(theta_scaled=self.theta_scaled, gain=self._G, gain_trial=self._last)
+
+    def restore(self, state: dict) -> None:
+        self.theta_scaled = np.array(state["theta_scaled"], dtype=float)
+        self._G = np.array(state["gain"], dtype=float) if "gain" in state else None
+        self._last = int(state["gain_trial"]) if "gain_trial" in state else None
 
     def feedforward(self, reference: np.ndarray) -> np.ndarray:
         """Psi(r*) theta for another reference r* (N*, channels) at the same sample time."""

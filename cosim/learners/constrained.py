@@ -112,6 +112,7 @@ class _ChannelQP:
         self.P = sp.diags(np.concatenate([np.full(n, 2.0 * (r + s)), np.zeros(nxs), np.full(n, 2.0 * q * w * w)]),
                           format="csc")
         self.solver = None
+        self.warm = None     # OSQP's last primal and dual iterates and step size rho: what its next solve starts from
         if not (np.isfinite(self.P.data).all() and np.isfinite(self.Acon.data).all()):
             raise RecipeError("[learner] constrained: the weights q, r, s or the nominal model give a QP that is not "
                               "finite (an overflow): expected weights and a [model] of sensible size")
@@ -138,6 +139,10 @@ class _ChannelQP:
             if self.solver is None:
                 self.solver = osqp.OSQP()
                 self.solver.setup(self.P, c, self.Acon, lower, upper, **OSQP_SETTINGS)
+                if self.warm is not None:   # restored from a stored state: start where the last solve ended
+                    x, y, rho = self.warm
+                    self.solver.update_settings(rho=rho)
+                    self.solver.warm_start(x=x, y=y)
             else:   # only the linear term and the bounds change: OSQP keeps its factorization
                 self.solver.update(q=c, l=lower, u=upper)
             result = self.solver.solve(raise_error=False)
@@ -147,6 +152,7 @@ class _ChannelQP:
                 result = self.solver.solve(raise_error=False)
                 self.solver.update_settings(eps_abs=OSQP_SETTINGS["eps_abs"], eps_rel=OSQP_SETTINGS["eps_rel"])
                 x = result.x
+            self.warm = (np.array(result.x, float), np.array(result.y, float), float(result.info.rho_estimate))
         except Exception as exc:   # noqa: BLE001 - OSQP's own errors are numbered, not worded
             raise CosimError(f"[learner] constrained: OSQP failed on the QP ({type(exc).__name__} {exc}): check "
                              "the weights q, r, s and the [model]") from None
@@ -392,6 +398,22 @@ class Constrained:
                                  f"({result.info.status}, {result.info.iter} iterations)")
         self.solve_times.append(time.perf_counter() - started)
         return nxt
+
+    def state(self) -> dict:
+        """Per channel, OSQP's last iterates and rho (its next solve is warm-started from them), and the
+        solve times so far."""
+        out = {"solve_times": np.array(self.solve_times, dtype=float)}
+        for ch, qp in enumerate(self.qps):
+            if qp.warm is not None:
+                out[f"warm_x[{ch}]"], out[f"warm_y[{ch}]"], out[f"warm_rho[{ch}]"] = qp.warm
+        return out
+
+    def restore(self, state: dict) -> None:
+        self.solve_times = [float(t) for t in state.get("solve_times", [])]
+        for ch, qp in enumerate(self.qps):
+            qp.solver = None
+            qp.warm = (np.array(state[f"warm_x[{ch}]"], float), np.array(state[f"warm_y[{ch}]"], float),
+                       float(state[f"warm_rho[{ch}]"])) if f"warm_x[{ch}]" in state else None
 
     def analysis_equivalent(self, T_markov=None, T_freq=None):
         """The unconstrained learner ``cosim analyze`` studies in its place: ``quadratic`` with the same

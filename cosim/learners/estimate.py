@@ -9,7 +9,7 @@ import numpy as np
 
 from ..errors import CosimError, RecipeError
 from .operators import LearningOperator, q_filter
-from .protocol import Problem, initial_input
+from .protocol import Problem, initial_input, optional_state
 from .registry import register
 
 
@@ -216,3 +216,11 @@ class Estimate:
         eps = r - zhat[:, None]
         self.last_epsilon = eps
         return q_filter(u + self.L(eps), self.params.q_cutoff, self.params.q_order)
+
+    def state(self) -> dict:
+        """The last update's estimated error (kept for inspection; the update itself needs nothing)."""
+        return optional_state(last_epsilon=getattr(self, "last_epsilon", None))
+
+    def restore(self, state: dict) -> None:
+        if "last_epsilon" in state:
+            self.last_epsilon = np.array(state["last_epsilon"], dtype=float)

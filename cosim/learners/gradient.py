@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import RecipeError
-from .protocol import Problem, initial_input
+from .protocol import Problem, initial_input, optional_state
 from .registry import register
 
 
@@ -34,9 +34,24 @@ class _Relinearized:
         if self._last is None or k - self._last >= self.params.relinearize:
             self.model.linearize(u)
             self._last = k
+            self._linearized_at = np.array(u, dtype=float)
 
     def initial_input(self) -> np.ndarray:
         return initial_input(self.problem, self.params.u0)
+
+    def state(self) -> dict:
+        """Where and at which trial the model was last linearized (an FMU model's Jacobian is taken
+        there again on :meth:`restore`), and the CG iterations of each update."""
+        return optional_state(linearized_trial=self._last, linearized_at=getattr(self, "_linearized_at", None),
+                              cg_iterations=np.array(getattr(self, "iterations", None) or [], dtype=np.int64)
+                              if hasattr(self, "iterations") else None)
+
+    def restore(self, state: dict) -> None:
+        if "linearized_trial" in state:
+            self._last, self._linearized_at = int(state["linearized_trial"]), np.array(state["linearized_at"], float)
+            self.model.linearize(self._linearized_at)
+        if "cg_iterations" in state:
+            self.iterations = [int(n) for n in state["cg_iterations"]]
 
 
 @register

@@ -9,12 +9,12 @@ import numpy as np
 
 from ..filters import shift_ahead, zero_phase_lowpass
 from .operators import q_response
-from .protocol import Problem, initial_input, per_channel
+from .protocol import Problem, Stateless, initial_input, per_channel
 from .registry import register
 
 
 @register
-class Heuristic:
+class Heuristic(Stateless):
     """Heuristic (P-type) ILC, Algorithm 1 of Norrlöf & Gunnarsson (2002).
 
     Update law, per channel::

@@ -8,12 +8,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .operators import LearningOperator, q_filter, q_response
-from .protocol import Problem, initial_input
+from .protocol import Problem, Stateless, initial_input
 from .registry import register
 
 
 @register
-class Inverse:
+class Inverse(Stateless):
     """Model-inverse ILC, Algorithm 2 of Norrlöf & Gunnarsson (2002).
 
     Update law, per channel::

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .operators import q_filter, q_response
-from .protocol import Problem, initial_input, per_channel
+from .protocol import Problem, initial_input, optional_state, per_channel
 from .registry import register
 
 #: What each of an iteration's three trials is (trial k is ``ROLES[k % 3]``).
@@ -93,6 +93,17 @@ class ModelFree:
             return self._mean + self.alpha * self._e[::-1]
         self.gradient = (self._e_mean - np.asarray(e, dtype=float))[::-1] / self.alpha
         return q_filter(self._u + self.beta * self.gradient, self.params.q_cutoff, self.params.q_order)
+
+    def state(self) -> dict:
+        """The iteration's current input and error, its mean input, the mean trial's error and the last gradient."""
+        return optional_state(u=self._u, e=self._e, mean=self._mean, e_mean=self._e_mean, gradient=self.gradient)
+
+    def restore(self, state: dict) -> None:
+        def get(key):
+            return np.array(state[key], dtype=float) if key in state else None
+
+        self._u, self._e, self._mean, self._e_mean, self.gradient = (get(k) for k in ("u", "e", "mean", "e_mean",
+                                                                                      "gradient"))
 
     def analysis_equivalent(self, T_markov: np.ndarray, T_freq=None):
         """What ``cosim analyze`` studies in its place: the gradient step u + beta T'e on the system whose

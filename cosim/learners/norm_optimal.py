@@ -228,6 +228,17 @@ class FastNormOptimal:
             ch.predictive(e[:, c])
         return u.copy()
 
+    def state(self) -> dict:
+        """Per channel, the previous trial's state estimates x_k and the predictive term xi_{k+1}."""
+        out = {}
+        for c, ch in enumerate(self.channels):
+            out[f"x_prev[{c}]"], out[f"xi[{c}]"] = np.array(ch.x_prev), np.array(ch.xi)
+        return out
+
+    def restore(self, state: dict) -> None:
+        for c, ch in enumerate(self.channels):
+            ch.x_prev, ch.xi = np.array(state[f"x_prev[{c}]"], float), np.array(state[f"xi[{c}]"], float)
+
     def lifted_equivalent(self):
         from .quadratic import NormOptimal
 

@@ -65,6 +65,23 @@ class Learner(Protocol):
     def update(self, k: int, u: np.ndarray, e: np.ndarray, trial) -> np.ndarray: ...
 
 
+class Stateless:
+    """For a learner whose update follows from (k, u_k, e_k, trial) and its recipe alone: nothing is
+    carried from one trial to the next, so its :meth:`state` is empty."""
+
+    def state(self) -> dict:
+        return {}
+
+    def restore(self, state: dict) -> None:
+        if state:
+            raise ValueError(f"learner {self.name}: keeps no state between trials but was given {sorted(state)}")
+
+
+def optional_state(**arrays) -> dict:
+    """``arrays`` without the entries that are None (not yet set): a state holds arrays and numbers only."""
+    return {key: np.array(value) for key, value in arrays.items() if value is not None}
+
+
 def per_channel(value, n_channels: int, what: str) -> list:
     """A scalar for every channel, or a list with one entry per channel."""
     if isinstance(value, tuple):

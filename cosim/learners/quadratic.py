@@ -21,11 +21,11 @@ def cho_solve(factor, b):
     from scipy.linalg import cho_solve as solve
 
     return solve(factor, b)
-from .protocol import Problem, initial_input, per_channel
+from .protocol import Problem, Stateless, initial_input, per_channel
 from .registry import register
 
 
-class _LiftedQuadratic:
+class _LiftedQuadratic(Stateless):
     """Shared machinery: per channel, u_{k+1} = (W_u + lam I + T'W_e T)^-1 ((lam I + T'W_e T) u_k + T'W_e e_k).
 
     The N x N matrices are formed (Algorithm 3 is defined by them) and factored once by Cholesky.

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .operators import LearningOperator, q_filter, q_response
-from .protocol import Problem, initial_input
+from .protocol import Problem, Stateless, initial_input
 from .registry import register
 
 _EDGES = typing.Literal["steady", "even", "odd", "zero"]
@@ -41,7 +41,7 @@ class _OptionalQ:
     q_edges: _EDGES = field(default="steady", metadata={"doc": _EDGES_DOC})
 
 
-class _WithL:
+class _WithL(Stateless):
     def _setup(self, problem, params):
         self.problem, self.params = problem, params
         self.L = LearningOperator(problem, params.l, params.kappa, params.delta, self.name)
