@@ -218,7 +218,8 @@ def _step(args) -> int:
         raise CosimError("cosim step RUN_DIR: --output and --trials belong to --init")
     out = manual.step(args.run_dir, args.measured, rerun=False if args.no_rerun else None, trial=args.trial)
     m = out["metrics"]
-    line = (f"trial {out['trial']}: learning RMS {m['e_rms']:.4g}, controlled RMS {m['z_rms']:.4g}; "
+    z_rms = "not measured" if m.get("z_rms") is None else f"{m['z_rms']:.4g}"
+    line = (f"trial {out['trial']}: learning RMS {m['e_rms']:.4g}, controlled RMS {z_rms}; "
             f"{out['status']}: {out['message']}")
     if out["next_input"] is not None:
         line += f"; apply {manual.NEXT_CSV} (or .parquet) next"

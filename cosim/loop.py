@@ -749,6 +749,9 @@ def _replay(recipe: Recipe, prepared: Prepared, folder, n_trials: int) -> _State
     plant = prepared.plant
     u = learner.initial_input()
     metrics, first, kept = [], None, []
+    # a measured trial may lack z (cosim step): its z metrics are recorded as not measured (cosim.manual)
+    z_given = [((folder.manifest.get("measured") or {}).get(str(k)) or {}).get("z_measured", True) is not False
+               for k in range(done)]
     for k in range(done):
         where = str(run_dir / results.trial_file(k))
         stored = results.decode_trial(folder.verified(results.trial_file(k)), k, where, samples=len(t))
@@ -757,7 +760,8 @@ def _replay(recipe: Recipe, prepared: Prepared, folder, n_trials: int) -> _State
         try:
             outputs = stored["outputs"]
             measured = np.column_stack([outputs[n] for n in plant.measured_names])
-            controlled = np.column_stack([outputs[n] for n in plant.controlled_names])
+            controlled = np.column_stack([outputs[n] for n in plant.controlled_names]) if z_given[k] else \
+                np.full((len(t), len(plant.controlled_names)), np.nan)
             for name in ("u", "e", "e_z"):
                 if stored[name].shape != (len(t), r.shape[1]):
                     raise KeyError(name)
@@ -775,10 +779,15 @@ def _replay(recipe: Recipe, prepared: Prepared, folder, n_trials: int) -> _State
                       outputs=outputs)
         m = trial_metrics(stored["e"], stored["e_z"], first)
         first = first or m
-        metrics.append({"trial": k, **{key: v for key, v in m.items() if not key.startswith("_")},
-                        **_role_columns(learner, k, metrics)})
+        row = {"trial": k, **{key: v for key, v in m.items() if not key.startswith("_")},
+               **_role_columns(learner, k, metrics)}
+        if not all(z_given):
+            from .manual import judged_row
+
+            row, raw = judged_row(row, z_given[k], bool(np.isfinite(first["_z_norm2"])), True), row
+        metrics.append(row)
         kept.append(stored)
-        verdict = _verdict(recipe, k, stored["e"], metrics[-1], metrics, trial, plant)
+        verdict = _verdict(recipe, k, stored["e"], row if all(z_given) else raw, metrics, trial, plant)
         if verdict is not None:     # the run was stopped after this trial landed, before it ended the run
             return _State(k=k + 1, u=u, metrics=metrics, first=first, signals=kept, verdict=verdict)
         if k < n_trials - 1:

@@ -62,6 +62,65 @@ from .errors import RecipeError, ResultsError
 
 NEXT_CSV, NEXT_PARQUET = "next_input.csv", "next_input.parquet"
 
+#: the learner's state after the last recorded trial (see :func:`encode_state`)
+STATE_FILE = "learner_state.npz"
+STATE_FORMAT, STATE_VERSION = "cosim learner state", 1
+
+
+def encode_state(header: dict, learner: dict, loop: dict) -> bytes:
+    """A learner state file: NumPy's ``.npz`` (a zip of ``.npy`` arrays, read back with
+    ``allow_pickle=False``).  The member ``header`` holds UTF-8 JSON (format, version, learner kind,
+    trial, the run's fingerprint and which members are scalars); ``learner:<key>`` the learner's
+    :meth:`state`, ``loop:<key>`` the loop's (the next input u and trial 0's norms).  Members are
+    stored with a fixed timestamp, so the same state gives the same bytes."""
+    import json
+    import zipfile
+
+    members, scalars = {}, []
+    for prefix, values in (("learner", learner), ("loop", loop)):
+        for key, value in values.items():
+            array = np.asarray(value)
+            if array.dtype.kind not in "biuf":
+                raise TypeError(f"learner state {prefix}:{key}: expected numbers but found {array.dtype}")
+            if array.ndim == 0:
+                scalars.append(f"{prefix}:{key}")
+            members[f"{prefix}:{key}"] = array
+    head = {**header, "format": STATE_FORMAT, "version": STATE_VERSION, "scalars": sorted(scalars)}
+    members = {"header": np.frombuffer(json.dumps(head, sort_keys=True).encode(), dtype=np.uint8), **members}
+    sink = io.BytesIO()
+    with zipfile.ZipFile(sink, "w", zipfile.ZIP_STORED) as archive:
+        for name, array in members.items():
+            buffer = io.BytesIO()
+            np.lib.format.write_array(buffer, np.ascontiguousarray(array), allow_pickle=False)
+            archive.writestr(zipfile.ZipInfo(name + ".npy", date_time=(1980, 1, 1, 0, 0, 0)), buffer.getvalue())
+    return sink.getvalue()
+
+
+def decode_state(data: bytes, where: str) -> tuple[dict, dict, dict]:
+    """(header, learner state, loop state) of a file :func:`encode_state` wrote; ResultsError in one
+    line for anything else (no pickle is ever read: object arrays are refused)."""
+    import json
+
+    try:
+        with np.load(io.BytesIO(data), allow_pickle=False) as archive:
+            members = {name: archive[name] for name in archive.files}
+        head = json.loads(bytes(members.pop("header")).decode())
+        if not isinstance(head, dict):
+            raise ValueError("a header that is not a JSON object")
+    except Exception as exc:  # noqa: BLE001 - zipfile, numpy and json raise several kinds
+        raise ResultsError(f"{where}: not a readable learner state file ({type(exc).__name__}: {exc})") from None
+    if head.get("format") != STATE_FORMAT or head.get("version") != STATE_VERSION:
+        raise ResultsError(f"{where}: expected a {STATE_FORMAT} file of version {STATE_VERSION} but found "
+                           f"{head.get('format')!r} version {head.get('version')!r}")
+    scalars = set(head.get("scalars") or [])
+    out = {"learner": {}, "loop": {}}
+    for name, array in members.items():
+        prefix, _, key = name.partition(":")
+        if prefix not in out or array.dtype.kind not in "biuf":
+            raise ResultsError(f"{where}: member {name!r} ({array.dtype}): expected learner:/loop: arrays of numbers")
+        out[prefix][key] = array.item() if name in scalars else array
+    return head, out["learner"], out["loop"]
+
 
 def _no_in_trial(recipe, learner) -> None:
     if hasattr(learner, "in_trial"):
@@ -119,9 +178,65 @@ def _write_next(folder, k: int, prepared, recipe, u: np.ndarray) -> np.ndarray:
 
 
 def _drop_next(folder) -> None:
-    for name in (NEXT_CSV, NEXT_PARQUET):
-        folder.remove(name)
+    for name in (NEXT_CSV, NEXT_PARQUET, STATE_FILE):
+        if name in folder.listed():
+            folder.remove(name)
     folder.save()
+
+
+_FIRST = ("_e_norm2", "_e_norminf", "_z_norm2", "_z_norminf")   # trial 0's norms, which V2 and Vinf divide by
+
+
+def _write_state(folder, recipe, learner, k: int, u_next: np.ndarray, first: dict) -> None:
+    """The learner's state after trial k, and the loop's (u_{k+1}, trial 0's norms), as STATE_FILE; a
+    learner without ``state()`` (a plug-in) gets none, and is replayed."""
+    if not hasattr(learner, "state") or not hasattr(learner, "restore"):
+        return
+    header = {"learner": recipe.learner.kind, "trial": k, "fingerprint": folder.manifest["fingerprint"]}
+    loop = {"u": np.asarray(u_next, dtype=float), **{f"first{key}": float(first[key]) for key in _FIRST}}
+    folder.write(STATE_FILE, encode_state(header, learner.state(), loop), save=False)
+
+
+def _stored_state(folder, recipe, prepared, done: int):
+    """The loop's state (cosim.loop._State) before trial ``done``, the learner restored from STATE_FILE;
+    None when the folder holds none (a run folder of an older cosim: then it is replayed).  The file is
+    checked against the manifest's checksum and must be of this run, learner and trial."""
+    from .loop import _State
+
+    if STATE_FILE not in folder.listed() or not hasattr(prepared.learner, "restore"):
+        return None
+    where = str(folder.path / STATE_FILE)
+    head, learned, loop = decode_state(folder.verified(STATE_FILE), where)
+    hint = f"start it afresh with cosim step --init RECIPE --output {folder.path}"
+    for key, value in (("learner", recipe.learner.kind), ("trial", done - 1),
+                       ("fingerprint", folder.manifest["fingerprint"])):
+        if head.get(key) != value:
+            raise ResultsError(f"{where}: holds the state of {key} {head.get(key)!r}, but the run's is {value!r}; "
+                               f"{hint}")
+    u = loop.get("u")
+    if not isinstance(u, np.ndarray) or u.shape != prepared.reference.shape or \
+            any(f"first{key}" not in loop for key in _FIRST):
+        raise ResultsError(f"{where}: lacks the next input u of shape {prepared.reference.shape} or trial 0's norms; "
+                           f"{hint}")
+    try:
+        prepared.learner.restore(learned)
+    except (KeyError, ValueError, TypeError, IndexError) as exc:
+        raise ResultsError(f"{where}: not a state of learner {recipe.learner.kind} ({type(exc).__name__}: {exc}); "
+                           f"{hint}") from None
+    metrics = results_summary(folder).get("metrics")
+    if not isinstance(metrics, list) or len(metrics) != done:
+        raise ResultsError(f"{folder.path / 'summary.json'}: expected the metrics of {done} trial(s); {hint}")
+    first = {key: float(loop[f"first{key}"]) for key in _FIRST}
+    signals = _stored_signals(folder, prepared, done) if recipe.log.rerun else []
+    return _State(k=done, u=np.array(u, dtype=float), metrics=metrics, first=first, signals=signals)
+
+
+def _stored_signals(folder, prepared, done: int) -> list[dict]:
+    """The recorded trials' signals, for run.rrd, which each step writes anew (checksums verified)."""
+    from . import results
+
+    return [results.decode_trial(folder.verified(results.trial_file(k)), k, str(folder.path / results.trial_file(k)),
+                                 samples=len(prepared.time)) for k in range(done)]
 
 
 #: a measured trial of 10^6 samples and a few channels as CSV is ~100 MB; a larger file is refused unread
@@ -215,8 +330,19 @@ def _parse_measured(data: bytes, suffix: str, where: str) -> dict[str, np.ndarra
             row = next(i for i, v in enumerate(column.is_null().to_pylist()) if v)
             raise ResultsError(f"{where}: column {name!r} has an empty cell at row {row}: expected a number on "
                                "every row")
-        out[name] = column.to_numpy(zero_copy_only=False).astype(float)
+        out[name] = _floats(column)
     return out
+
+
+def _floats(column) -> np.ndarray:
+    """An Arrow column of integers or floats without nulls as float64, read from its buffer: pyarrow's
+    own to_numpy imports pandas, a second of a step's start-up."""
+    import pyarrow as pa
+
+    array = column.combine_chunks() if hasattr(column, "combine_chunks") else column
+    kind = "f" if pa.types.is_floating(array.type) else "i" if pa.types.is_signed_integer(array.type) else "u"
+    values = np.frombuffer(array.buffers()[1], dtype=f"<{kind}{array.type.bit_width // 8}")
+    return values[array.offset:array.offset + len(array)].astype(float)
 
 
 def _check_unique(names, where: str) -> None:
@@ -286,19 +412,33 @@ def read_measured(source, where: str | None = None) -> dict[str, np.ndarray]:
     return {name: _numbers(name, source[name], where) for name in keys}
 
 
-def measured_trial(columns: dict[str, np.ndarray], prepared, k: int, where: str):
+def measured_trial(columns: dict[str, np.ndarray], prepared, k: int, where: str, learn_from: str = "measured"):
     """The :class:`cosim.plant.Trial` a measured file describes, after every check (length, channels,
-    finite values, trial number, time grid), so that a bad file appends nothing."""
+    finite values, trial number, time grid), so that a bad file appends nothing.  The controlled
+    outputs z are optional (every one or none) unless the learner learns from them (``learn_from``
+    ``"controlled"``); without them the trial's ``controlled`` is NaN."""
     from .errors import did_you_mean
     from .plant import Trial
 
     plant, t = prepared.plant, prepared.time
     n = len(t)
-    needed = list(dict.fromkeys([*plant.measured_names, *plant.controlled_names]))
+    learns_from_z = learn_from == "controlled"
+    needed = list(dict.fromkeys([*plant.measured_names, *(plant.controlled_names if learns_from_z else [])]))
+    known = list(dict.fromkeys([*plant.measured_names, *plant.controlled_names]))
+    optional = [name for name in plant.controlled_names if name not in needed]
     for name in needed:
         if name not in columns:
-            raise ResultsError(f"{where}: missing the column {name!r}{did_you_mean(name, [c for c in columns if c not in needed])}: expected "
-                               f"the measured and controlled outputs {', '.join(needed)} (FMU variable names)")
+            also = f"; the controlled outputs {', '.join(optional)} are optional" if optional else ""
+            what = "the measured and controlled outputs (the learner learns from z)" if learns_from_z else \
+                "the measured outputs"
+            raise ResultsError(f"{where}: missing the column {name!r}"
+                               f"{did_you_mean(name, [c for c in columns if c not in known])}: expected {what} "
+                               f"{', '.join(needed)} (FMU variable names){also}")
+    given = [name for name in plant.controlled_names if name in columns]
+    if given and len(given) < len(plant.controlled_names):
+        absent = [name for name in plant.controlled_names if name not in columns]
+        raise ResultsError(f"{where}: holds the controlled output(s) {', '.join(given)} but not {', '.join(absent)}: "
+                           "expected every controlled output or none (not measured)")
     for name, values in columns.items():
         if len(values) != n:
             raise ResultsError(f"{where}: column {name!r} has {len(values)} rows: expected {n} (one per sample of "
@@ -324,8 +464,80 @@ def measured_trial(columns: dict[str, np.ndarray], prepared, k: int, where: str)
     recorded = [name for name in plant.recorded_names if name in columns] + \
         [name for name in kept if name not in plant.recorded_names]
     outputs = {name: columns[name] for name in recorded}
+    # z not measured: NaN inside the loop (judged by no tolerance), recorded as null, never as a number
+    controlled = np.column_stack([columns[c] for c in plant.controlled_names]) if given else \
+        np.full((n, len(plant.controlled_names)), np.nan)
     return Trial(time=t, inputs=np.empty((n, 0)), measured=np.column_stack([columns[c] for c in plant.measured_names]),
-                 controlled=np.column_stack([columns[c] for c in plant.controlled_names]), outputs=outputs)
+                 controlled=controlled, outputs=outputs)
+
+
+def z_measured_in(columns: dict, prepared) -> bool:
+    """Whether a measured file holds the controlled outputs z (all of them: :func:`measured_trial`
+    refuses some without the others)."""
+    return all(name in columns for name in prepared.plant.controlled_names)
+
+
+def judged_row(row: dict, z_measured: bool, z_base: bool, flagged: bool) -> dict:
+    """A trial's metrics row as recorded: its ``z_*`` metrics None when z was not measured (and
+    ``z_V2``/``z_Vinf``, normalized by trial 0's z, None when trial 0's was not), and, in a run where
+    some trial lacks z (``flagged``), ``z_measured`` on every row."""
+    out = dict(row)
+    if not z_measured:
+        out.update({key: None for key in row if key.startswith("z_")})
+    elif not z_base:
+        out.update(z_V2=None, z_Vinf=None)
+    if flagged:
+        out["z_measured"] = bool(z_measured)
+    return out
+
+
+def _null_z(data: bytes, names=("z", "e_z")) -> bytes:
+    """A trial file's bytes with its ``z[c]`` and ``e_z[c]`` columns null (not measured): a reader finds
+    the same columns in every trial file, and no number where none was measured."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(pa.BufferReader(data))
+    for i, name in enumerate(table.column_names):
+        if name.partition("[")[0] in names:
+            table = table.set_column(i, name, pa.nulls(table.num_rows, pa.float64()))
+    sink = pa.BufferOutputStream()
+    pq.write_table(table, sink)
+    return sink.getvalue().to_pybytes()
+
+
+def _sink(*args, z_measured: bool, z_base: bool, flagged: bool, **kwargs):
+    """The run's file sink (cosim.loop._FileSink), which records a trial without z as not measured:
+    null z columns in the trial file, None z metrics, ``z_measured`` (see :func:`judged_row`); the
+    recording gets NaN, a gap, where z was not measured."""
+    from . import results
+    from .loop import _FileSink
+
+    class MeasuredSink(_FileSink):
+        def trial(self, k, t, signals, metrics, outputs=None):
+            from . import watchdog
+
+            row = judged_row(metrics[-1], z_measured, z_base, flagged)
+            data = results.encode_trial(k, t, signals, outputs)
+            if not z_measured:
+                data = _null_z(data)
+            with watchdog.deferred():   # as _FileSink.trial: on disk and recorded, or neither
+                self.writer.trial(k, data, row)
+                if self.logger is not None:
+                    self._log(k, t, signals, _logged(row), signals["e"])
+
+        def relog(self, state):
+            if self.logger is None:
+                return
+            for k, stored in enumerate(state.signals):
+                self._log(k, stored["time"], stored, _logged(state.metrics[k]), stored["e"])
+
+    return MeasuredSink(*args, **kwargs)
+
+
+def _logged(row: dict) -> dict:
+    """A metrics row for the recording: not measured is NaN there (a gap in the plot)."""
+    return {key: (np.nan if value is None else value) for key, value in row.items() if key != "trial"}
 
 
 class _MeasuredPlant:
@@ -389,8 +601,8 @@ def step(run_dir: str | Path, measured, *, rerun: bool | None = None, trial: int
     Returns ``{"trial": k, "status": ..., "message": ..., "metrics": row, "next_input": u or None}``,
     ``u`` the (N, inputs) array to apply next.  A bad file raises before anything is written."""
     from .folders import MEASURED_KINDS, Folder
-    from .loop import (PROVENANCE_LABELS, Progress, _check_shape, _FileSink, _replay, _State, _trials,
-                       input_listing, note_inputs, prepare, recipe_of_run, run_provenance)
+    from .loop import (PROVENANCE_LABELS, Progress, _check_shape, _replay, _State, _trials, input_listing,
+                       note_inputs, prepare, recipe_of_run, run_provenance, trial_metrics)
     from . import results
 
     run_dir = Path(run_dir)
@@ -432,25 +644,34 @@ def step(run_dir: str | Path, measured, *, rerun: bool | None = None, trial: int
             folder.check_provenance(run_provenance(recipe, prepared),
                                     f"start it afresh with cosim step --init RECIPE --output {run_dir}",
                                     PROVENANCE_LABELS)
-            measured_k = measured_trial(columns, prepared, done, where)
+            measured_k = measured_trial(columns, prepared, done, where, recipe.plant.learn_from)
+            z_measured = z_measured_in(columns, prepared)
             note_inputs(folder, input_listing(recipe, prepared) + measured_reads.listing(recipe.base))
-            state = _replay(recipe, prepared, folder, planned) if done else \
-                _State(k=0, u=prepared.learner.initial_input(), metrics=[], first=None)
+            # the learner as it stood after trial done - 1: from its stored state (O(1)), else replayed
+            state = (_stored_state(folder, recipe, prepared, done) or _replay(recipe, prepared, folder, planned)) \
+                if done else _State(k=0, u=prepared.learner.initial_input(), metrics=[], first=None)
         finally:
             prepared.plant.close()
         folder.remove_unlisted()
         stand_in = dataclasses.replace(prepared, plant=_MeasuredPlant(prepared.plant, measured_k))
-        # the trial, its metrics and summary, the measurement's digests and u_{k+1} land as one step:
-        # after a kill anywhere, trial k is recorded with u_{k+1} written, or neither (Folder.transaction)
+        flagged = not z_measured or any("z_measured" in row for row in state.metrics)
+        kept = [{**row, "z_measured": row.get("z_measured", True)} if flagged else row for row in state.metrics]
+        state = dataclasses.replace(state, metrics=kept)
+        z_base = z_measured if state.first is None else bool(np.isfinite(state.first["_z_norm2"]))
+        # the trial, its metrics and summary, the measurement's digests, u_{k+1} and the learner's state
+        # land as one step: after a kill anywhere, trial k is recorded with u_{k+1} written, or neither
+        # (Folder.transaction)
         with folder.transaction():
-            sink = _FileSink(recipe, stand_in, folder, planned, False, None, keep=done, kept_rows=state.metrics)
+            sink = _sink(recipe, stand_in, folder, planned, False, None, keep=done, kept_rows=kept,
+                         z_measured=z_measured, z_base=z_base, flagged=flagged)
             sink.relog(state)
             seen = {}
             result = _trials(recipe, stand_in, done + 1, 0, sink, Progress(1, enabled=False),
                              lambda k, signals: seen.update(signals), started, state)
             if not folder.listed(results.trial_file(done)):
                 raise ResultsError(f"{where}: trial {done} was not recorded: {result.message}")
-            folder.manifest.setdefault("measured", {})[str(done)] = digests
+            folder.manifest.setdefault("measured", {})[str(done)] = {**digests, **({} if z_measured else
+                                                                                  {"z_measured": False})}
             u_next = None
             if result.status == "completed" and done + 1 < planned:
                 with np.errstate(over="ignore", invalid="ignore"):
@@ -459,6 +680,8 @@ def step(run_dir: str | Path, measured, *, rerun: bool | None = None, trial: int
                 _check_shape(u_next, prepared.reference, recipe)
                 message = f"{done + 1} of {planned} trials recorded; waiting for measured trial {done + 1}"
                 applied = _write_next(folder, done + 1, prepared, recipe, u_next)
+                first = state.first or trial_metrics(seen["e"], seen["e_z"], None)
+                _write_state(folder, recipe, prepared.learner, done, u_next, first)
                 folder.manifest["status"] = "waiting"
                 summary = results_summary(folder)
                 summary.update(status="waiting", message=message)
@@ -467,8 +690,8 @@ def step(run_dir: str | Path, measured, *, rerun: bool | None = None, trial: int
             else:
                 _drop_next(folder)
                 status, message, applied = result.status, result.message, None
-        return {"trial": done, "status": status, "message": message, "metrics": result.metrics[-1],
-                "next_input": applied}
+        row = judged_row(result.metrics[-1], z_measured, z_base, flagged)
+        return {"trial": done, "status": status, "message": message, "metrics": row, "next_input": applied}
     finally:
         folder.release()
 

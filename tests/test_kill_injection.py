@@ -132,17 +132,19 @@ def check_step(tmp_path: Path, stride: int) -> int:
         assert cosim.Session(work).trial == int(recorded), n
         if recorded:
             assert (work / "next_input.csv").read_bytes() == u1, f"N = {n}: trial 0 recorded without u_1"
-            same_results(work, ref, ["trials/trial_00000.parquet", "next_input.parquet", "metrics.parquet"])
+            same_results(work, ref, ["trials/trial_00000.parquet", "next_input.parquet", "metrics.parquet",
+                                     "learner_state.npz"])
             again = cli(["step", work, "--measured", measured], cwd=tmp_path)
             assert_refused(again, 2, "is already recorded as trial 0")
         else:
             assert (work / "next_input.csv").read_bytes() == u0, f"N = {n}: u_0 gone but trial 0 not recorded"
+            assert "learner_state.npz" not in manifest["files"], f"N = {n}: a learner state without its trial"
             # at most a cut step's uncommitted leftovers, which no reader takes for a trial
             assert not list(work.glob("trials/*.parquet")), n
             assert all(p.name.endswith((".pending", ".partial")) for p in work.glob("trials/*")), n
             assert_ok(cli(["step", work, "--measured", measured], cwd=tmp_path))
         same_results(work, ref, ["trials/trial_00000.parquet", "next_input.csv", "next_input.parquet",
-                                 "metrics.parquet"])
+                                 "metrics.parquet", "learner_state.npz"])
         assert sorted(p.name for p in (work / "trials").iterdir()) == ["trial_00000.parquet"], n
     return kills
 

@@ -89,8 +89,9 @@ def _state(run_dir: Path) -> dict:
 @pytest.mark.parametrize("damage, message", [
     (lambda t: {k: v[:-1] for k, v in t.items()}, "column 'trial' has 2000 rows: expected 2001 (one per sample of "
      "trial 1, 0 to 2 s)"),
-    (lambda t: {k: v for k, v in t.items() if k != "arm_angle"}, "missing the column 'arm_angle': expected the "
-     "measured and controlled outputs motor_angle, arm_angle (FMU variable names)"),
+    (lambda t: {k: v for k, v in t.items() if k != "motor_angle"}, "missing the column 'motor_angle' (did you mean "
+     "'motor_torque'?): expected the measured outputs motor_angle (FMU variable names); the controlled outputs "
+     "arm_angle are optional"),
     (lambda t: {**t, "motor_angle": t["motor_angle"][:7] + [float("nan")] + t["motor_angle"][8:]},
      "column 'motor_angle' is nan at row 7 (t = 0.007 s): expected finite measurements"),
     (lambda t: {**t, "trial": [0] * len(t["trial"])}, "column 'trial' holds trial 0: expected trial 1, the run's "
