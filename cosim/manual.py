@@ -146,9 +146,11 @@ def _next_input_files(k: int, t: np.ndarray, names: list[str], values: np.ndarra
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    columns = {"trial": pa.array(np.full(len(t), k, dtype=np.int32)), "time": pa.array(t)}
+    from .results import arrow_array    # not pa.array: for a NumPy argument it imports pandas
+
+    columns = {"trial": arrow_array(np.full(len(t), k, dtype=np.int32)), "time": arrow_array(np.asarray(t, float))}
     for c, name in enumerate(names):
-        columns[name] = pa.array(values[:, c])
+        columns[name] = arrow_array(np.asarray(values[:, c], dtype=float))
     sink = pa.BufferOutputStream()
     pq.write_table(pa.table(columns), sink)
     text = io.StringIO()
@@ -497,7 +499,7 @@ def _null_z(data: bytes, names=("z", "e_z")) -> bytes:
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    table = pq.read_table(pa.BufferReader(data))
+    table = pq.ParquetFile(pa.BufferReader(data)).read()    # not pq.read_table: its dataset module imports pandas
     for i, name in enumerate(table.column_names):
         if name.partition("[")[0] in names:
             table = table.set_column(i, name, pa.nulls(table.num_rows, pa.float64()))

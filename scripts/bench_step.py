@@ -23,11 +23,19 @@ import pyarrow.parquet as pq
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def cosim(*args: str) -> float:
-    """Seconds one `python -m cosim ...` process takes (its output is checked, not shown)."""
+def cosim(*args: str) -> str:
+    """Wall and CPU seconds (its own and its children's: the FMU sandbox, the recording) of one
+    `python -m cosim ...` process; its output is checked, not shown.  On a loaded machine the CPU
+    time is the steadier figure."""
+    import resource
+
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     started = time.perf_counter()
     subprocess.run([sys.executable, "-m", "cosim", *args], check=True, capture_output=True, text=True)
-    return time.perf_counter() - started
+    wall = time.perf_counter() - started
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return f"{wall:5.2f} s wall, {cpu:5.2f} s CPU"
 
 
 def main() -> None:
@@ -43,7 +51,7 @@ def main() -> None:
     spec = api.load_recipe(args.recipe).plant
     with tempfile.TemporaryDirectory() as tmp:
         run_dir, tmp = Path(tmp) / "manual", Path(tmp)
-        print(f"init: {cosim('step', '--init', args.recipe, '--output', str(run_dir), '--trials', str(args.trials), *rerun):.2f} s")
+        print(f"init: {cosim('step', '--init', args.recipe, '--output', str(run_dir), '--trials', str(args.trials), *rerun)}")
         with api.open_plant(spec.fmu, inputs=spec.ilc_input, measured=spec.measured, controlled=spec.controlled,
                             parameters=spec.parameters, step=spec.step) as plant:
             names = [*plant.measured_names, *(plant.controlled_names if args.with_z else [])]
@@ -54,9 +62,9 @@ def main() -> None:
                 measured = tmp / f"measured_{k}.parquet"
                 pq.write_table(pa.table({"trial": table["trial"], "time": table["time"],
                                          **{n: trial.outputs[n] for n in names}}), measured)
-                print(f"step {k + 1:2d} (trial {k}): {cosim('step', str(run_dir), '--measured', str(measured)):.2f} s",
+                print(f"step {k + 1:2d} (trial {k}): {cosim('step', str(run_dir), '--measured', str(measured), *rerun)}",
                       flush=True)
-        print(f"cosim run --trials 1: {cosim('run', args.recipe, '--trials', '1', '--output', str(tmp / 'run'), '-q', *rerun):.2f} s")
+        print(f"cosim run --trials 1: {cosim('run', args.recipe, '--trials', '1', '--output', str(tmp / 'run'), '-q', *rerun)}")
 
 
 if __name__ == "__main__":
