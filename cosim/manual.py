@@ -18,11 +18,17 @@ The files
     ``r`` that input takes, as in ``cosim run``.
     The CSV's numbers are written with 17 significant digits, so they read back bit for bit.
 measured ``FILE`` (``.csv`` or ``.parquet``)
-    One row per sample (N rows, the recipe's trial length), a column per measured output and per
-    controlled output of the recipe, named as the FMU variables; every value finite.  Optional
-    columns: ``trial`` (if present, the trial number k on every row: a file from another trial is
-    refused), ``time`` (if present, within half a step of the trial's time grid) and any further
-    FMU output, which is kept in the trial file as ``out:<name>`` like a simulated trial's.
+    One row per sample (N rows, the recipe's trial length), a column per measured output y of the
+    recipe, named as the FMU variable; every value finite.  Optional columns: the controlled outputs
+    z (all or none; required when the learner learns from z), ``trial`` (if present, the trial
+    number k on every row: a file from another trial is refused), ``time`` (if present, within half
+    a step of the trial's time grid) and any further FMU output, which is kept in the trial file as
+    ``out:<name>`` like a simulated trial's.  A trial without z is recorded as not measured: null
+    ``z``/``e_z`` columns, null ``z_*`` metrics and ``z_measured`` false (:func:`judged_row`).
+``learner_state.npz``
+    The learner's state after the last recorded trial (:func:`encode_state`), so that a step costs
+    the same at any trial: restored, not replayed from every earlier trial; a folder without one (of
+    an older cosim) is replayed.
 
 Disturbances
 ------------
@@ -36,7 +42,7 @@ A step lands whole, once
 ------------------------
 The folder's manifest records its kind (``manual``, or ``machine`` for :class:`cosim.Session`) from
 ``--init`` on: ``cosim run --resume`` refuses it, and ``cosim step`` refuses a simulated folder.  A
-step's files — the trial, metrics, summary and ``u_{k+1}`` — and the measurement's digests (the
+step's files — the trial, metrics, summary, ``u_{k+1}`` and the learner's state — and the measurement's digests (the
 SHA-256 of its file, a digest of its numbers) land as one :meth:`cosim.folders.Folder.transaction`:
 after a kill anywhere, trial k is recorded and next_input holds ``u_{k+1}``, or neither.  The same
 measurement given again (the same file, or its numbers saved anew) is refused, naming its trial.
