@@ -618,8 +618,9 @@ class Session:
         Parameters
         ----------
         measured : mapping, pandas.DataFrame, str or os.PathLike
-            The measured and controlled outputs by FMU variable name, one value per sample (a dict
-            of arrays, a DataFrame, or a CSV/Parquet file).
+            The measured outputs y by FMU variable name, one value per sample, and the controlled
+            outputs z where the machine measured them (else recorded as not measured): a dict of
+            arrays, a DataFrame, or a CSV/Parquet file.
 
         Returns
         -------
@@ -631,7 +632,7 @@ class Session:
         Raises
         ------
         cosim.errors.ResultsError
-            A wrong length, a missing channel, a value that is not finite, another trial's file:
+            A wrong length, a missing y channel, a value that is not finite, another trial's file:
             one line, and nothing is appended.
         """
         from . import manual

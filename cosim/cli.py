@@ -300,8 +300,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     step = sub.add_parser("step", help="manual iterations: record a measured trial, write the next input")
     step.add_argument("run_dir", nargs="?", metavar="RUN_DIR", help="the manual run's folder")
-    step.add_argument("--measured", metavar="FILE", help="CSV or Parquet: the measured and controlled outputs by "
-                      "FMU variable name, one row per sample")
+    step.add_argument("--measured", metavar="FILE", help="CSV or Parquet: the measured outputs y (and, where "
+                      "measured, the controlled outputs z) by FMU variable name, one row per sample")
     step.add_argument("--trial", type=int, help="the trial number FILE is (refused unless it is the run's next)")
     step.add_argument("--init", metavar="RECIPE", help="start a manual run of RECIPE and write u_0")
     step.add_argument("--output", help="with --init: the run folder")

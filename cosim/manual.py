@@ -240,11 +240,42 @@ def _stored_state(folder, recipe, prepared, done: int):
 
 
 def _stored_signals(folder, prepared, done: int) -> list[dict]:
-    """The recorded trials' signals, for run.rrd, which each step writes anew (checksums verified)."""
+    """The recorded trials' signals (as :func:`cosim.results.decode_trial` gives them), for run.rrd,
+    which each step writes anew: each file checked against its checksum, read without pq.read_table
+    (whose dataset module imports pandas, a second of the step)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
     from . import results
 
-    return [results.decode_trial(folder.verified(results.trial_file(k)), k, str(folder.path / results.trial_file(k)),
-                                 samples=len(prepared.time)) for k in range(done)]
+    out = []
+    for k in range(done):
+        where = str(folder.path / results.trial_file(k))
+        table = pq.ParquetFile(pa.BufferReader(folder.verified(results.trial_file(k)))).read()
+        if table.num_rows != len(prepared.time) or "time" not in table.column_names:
+            raise ResultsError(f"{where}: expected {len(prepared.time)} samples of trial {k} with a 'time' column")
+        channels, outputs = {}, {}
+        for name, column in zip(table.column_names, table.columns):
+            if name.startswith("out:"):
+                outputs[name[4:]] = _floats_or_nan(column)
+            elif "[" in name:
+                signal, c = name[:-1].split("[")
+                channels.setdefault(signal, {})[int(c)] = _floats_or_nan(column)
+        trial = {name: np.column_stack([cols[c] for c in sorted(cols)]) for name, cols in channels.items()}
+        out.append({**trial, "outputs": outputs, "time": _floats_or_nan(table.column("time"))})
+    return out
+
+
+def _floats_or_nan(column) -> np.ndarray:
+    """A column of floats as float64, NaN where null (z not measured)."""
+    import pyarrow as pa
+
+    if pa.types.is_null(column.type) or column.null_count == len(column):
+        return np.full(len(column), np.nan)
+    values = _floats(column)
+    if column.null_count:
+        values[np.asarray(column.is_null().to_pylist())] = np.nan
+    return values
 
 
 #: a measured trial of 10^6 samples and a few channels as CSV is ~100 MB; a larger file is refused unread

@@ -180,3 +180,22 @@ def test_a_file_with_z_but_without_y_is_refused(stepped):
                                       "motor_angle (FMU variable names); the controlled outputs arm_angle are optional")
     finally:
         prepared.plant.close()
+
+
+def test_the_recording_shows_a_gap_where_z_was_not_measured(stepped, tmp_path):
+    from rerun.chunk import RrdReader
+
+    root, run_dir, _, _ = stepped
+    work = tmp_path / "rrd"
+    shutil.copytree(root / "before_2", work, symlinks=True)
+    manual.step(work, root / "m2.parquet", rerun=True)    # trials 0 and 1 logged again from their files
+    chunks = RrdReader(work / "run.rrd").stream().to_chunks()
+    batches = [c.to_record_batch() for c in chunks if not c.is_static and c.entity_path == "/metrics"]
+    static = [c.to_record_batch() for c in chunks if c.is_static and c.entity_path == "/metrics"]
+    names = pa.Table.from_batches(static).column("SeriesLines:names").to_pylist()[-1]
+    logged = np.array(pa.Table.from_batches(batches).sort_by("iteration").column("Scalars:scalars").to_pylist())
+    rows = json.loads((run_dir / "summary.json").read_text())["metrics"]
+    assert logged.shape[0] == TRIALS
+    np.testing.assert_array_equal(logged[:, names.index("e_rms")], [row["e_rms"] for row in rows])
+    z = logged[:, names.index("z_rms")]
+    assert np.isnan(z[0]) and np.isnan(z[2]) and z[1] == rows[1]["z_rms"]
