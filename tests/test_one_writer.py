@@ -67,6 +67,7 @@ ALLOWED = {
     ("cosim/results.py", "encode_metrics"): IN_MEMORY,
     ("cosim/results.py", "plot_png"): IN_MEMORY,
     ("cosim/manual.py", "_next_input_files"): IN_MEMORY,
+    ("cosim/manual.py", "_null_z"): IN_MEMORY,
     ("cosim/sweep.py", "_job_file"): IN_MEMORY,
     ("cosim/sweep.py", "_write_outputs"): IN_MEMORY,
 }
