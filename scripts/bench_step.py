@@ -4,7 +4,7 @@ Each step is a fresh `python -m cosim step` process, as an operator runs it betw
 machine is the recipe's own FMU, run in this process and written to the measured file (y only, as a
 machine measures).  Prints one line per measured step and the 1-trial run's time::
 
-    python scripts/bench_step.py [RECIPE] [--trials 10] [--rerun]
+    python scripts/bench_step.py [RECIPE] [--trials 10] [--rerun] [--with-z]
 """
 
 from __future__ import annotations
@@ -51,7 +51,8 @@ def main() -> None:
     spec = api.load_recipe(args.recipe).plant
     with tempfile.TemporaryDirectory() as tmp:
         run_dir, tmp = Path(tmp) / "manual", Path(tmp)
-        print(f"init: {cosim('step', '--init', args.recipe, '--output', str(run_dir), '--trials', str(args.trials), *rerun)}")
+        init = cosim("step", "--init", args.recipe, "--output", str(run_dir), "--trials", str(args.trials), *rerun)
+        print(f"init: {init}")
         with api.open_plant(spec.fmu, inputs=spec.ilc_input, measured=spec.measured, controlled=spec.controlled,
                             parameters=spec.parameters, step=spec.step) as plant:
             names = [*plant.measured_names, *(plant.controlled_names if args.with_z else [])]
@@ -62,9 +63,10 @@ def main() -> None:
                 measured = tmp / f"measured_{k}.parquet"
                 pq.write_table(pa.table({"trial": table["trial"], "time": table["time"],
                                          **{n: trial.outputs[n] for n in names}}), measured)
-                print(f"step {k + 1:2d} (trial {k}): {cosim('step', str(run_dir), '--measured', str(measured), *rerun)}",
-                      flush=True)
-        print(f"cosim run --trials 1: {cosim('run', args.recipe, '--trials', '1', '--output', str(tmp / 'run'), '-q', *rerun)}")
+                took = cosim("step", str(run_dir), "--measured", str(measured), *rerun)
+                print(f"step {k + 1:2d} (trial {k}): {took}", flush=True)
+        run = cosim("run", args.recipe, "--trials", "1", "--output", str(tmp / "run"), "-q", *rerun)
+        print(f"cosim run --trials 1: {run}")
 
 
 if __name__ == "__main__":
