@@ -26,6 +26,21 @@ def _estimate_recipe(tmp_path):
     return load_recipe(path)
 
 
+def _fmu_model_recipe(tmp_path):
+    """gradient on the lti FMU as its own model, linearized every third trial: a restored learner takes
+    the FMU model's linearization again where the stored state says it was taken."""
+    from cosim.recipe import parse_recipe
+
+    _lti_recipe(tmp_path, 'kind = "gradient"\nbeta = 1.0\nrelinearize = 3', model=False)
+    path = tmp_path / "recipe.toml"
+    text = path.read_text().replace("[learner]", '[model]\nkind = "fmu"\nfmu = "lti"\n[learner]')
+    path.write_text(text)
+    return parse_recipe(text, path)
+
+
+RECIPE_OF = {"estimate": _estimate_recipe, "gradient_fmu_model": _fmu_model_recipe}
+
+
 def _trial(prepared, recipe, learner, k, u):
     """Trial k with input u, as the loop runs it (in-trial learners sample by sample): (u as applied, e, trial)."""
     r = prepared.reference
@@ -41,9 +56,10 @@ def test_every_registered_learner_is_checked():
     assert set(registered_learners()) == set(DESIGNS) | {"estimate"}
 
 
-@pytest.mark.parametrize("kind", sorted(set(DESIGNS) | {"estimate"}))
-def test_a_restored_learner_continues_as_the_replayed_one(kind, tmp_path):
-    recipe = _estimate_recipe(tmp_path) if kind == "estimate" else _lti_recipe(tmp_path, DESIGNS[kind])
+@pytest.mark.parametrize("case", sorted(set(DESIGNS) | set(RECIPE_OF)))
+def test_a_restored_learner_continues_as_the_replayed_one(case, tmp_path):
+    recipe = RECIPE_OF[case](tmp_path) if case in RECIPE_OF else _lti_recipe(tmp_path, DESIGNS[case])
+    kind = recipe.learner.kind
     prepared = prepare(recipe)
     try:
         def fresh():
@@ -69,7 +85,7 @@ def test_a_restored_learner_continues_as_the_replayed_one(kind, tmp_path):
                 u = restored.update(k, applied, e, trial)
             np.testing.assert_allclose(u, inputs[TRIALS], rtol=0, atol=1e-12 * scale)
         stateless = not learner.state()
-        assert stateless == (kind in {"heuristic", "inverse", "quadratic", "noilc", "forgetting", "decreasing_gain",
+        assert stateless == (case in {"heuristic", "inverse", "quadratic", "noilc", "forgetting", "decreasing_gain",
                                       "filtered"})
     finally:
         close = getattr(prepared.problem.model, "close", None)

@@ -17,6 +17,14 @@ A learner class has
   metrics gain ``is_current_input`` and ``iteration``; the divergence and tolerance checks judge only
   the current-input trials.  ``cosim run --resume`` replays ``update`` over the stored trials in
   order, so the role must follow from k (or the trials) alone;
+- optionally ``state() -> dict`` and ``restore(state)``: what the learner carries from one trial to
+  the next, as a dict of NumPy arrays and numbers (no other objects: ``cosim step`` stores it as
+  ``learner_state.npz``, read back without pickle), and the inverse, on a learner freshly built from
+  the same recipe.  A learner restored from the state after trial k must continue exactly as the
+  one that learned from trials 0..k itself (tests/test_learner_state.py checks every built-in one
+  to 1e-12); one whose update depends on (k, u_k, e_k, trial) alone returns ``{}``
+  (:class:`cosim.learners.protocol.Stateless`).  A learner without the pair is replayed over the
+  stored trials instead;
 - optionally ``analysis_equivalent(g, T_freq) -> (learner, note)``: a linear learner that
   ``cosim analyze`` studies in its place against the system of Markov parameters ``g``, and a note
   saying so (``constrained``: its unconstrained QP; ``model_free``: the gradient step it estimates).
