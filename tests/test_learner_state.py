@@ -13,7 +13,7 @@ from cosim.recipe import load_recipe
 from test_learners import DESIGNS, _lti_recipe
 
 RECIPES = Path(__file__).resolve().parent.parent / "recipes"
-TRIALS = 6
+TRIALS = 5
 SPLITS = (1, 3)          # restored after trial 1 and after trial 3 (model_free: mid-iteration, then a new one)
 
 

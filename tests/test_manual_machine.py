@@ -84,16 +84,8 @@ def test_z_metrics_where_measured_and_not_measured_elsewhere(stepped):
     assert "non_finite" not in json.loads((run_dir / "summary.json").read_text())
 
 
-def test_the_step_line_says_not_measured(stepped, tmp_path, capsys):
-    root, _, _, _ = stepped
-    work = tmp_path / "again"
-    shutil.copytree(root / "before_2", work, symlinks=True)
-    assert main(["step", str(work), "--measured", str(root / "m2.parquet")]) == 0
-    line = capsys.readouterr().out.strip()
-    assert line.startswith("trial 2: learning RMS ") and ", controlled RMS not measured; completed: " in line
-
-
-def test_without_its_stored_state_a_folder_is_replayed_to_the_same_next_input(stepped, tmp_path, monkeypatch):
+def test_without_its_stored_state_a_folder_is_replayed_to_the_same_next_input(stepped, tmp_path, monkeypatch,
+                                                                              capsys):
     import cosim.loop
 
     root, run_dir, _, _ = stepped
@@ -108,8 +100,13 @@ def test_without_its_stored_state_a_folder_is_replayed_to_the_same_next_input(st
             del manifest["files"][manual.STATE_FILE]
             (work / "cosim-manifest.json").write_text(json.dumps(manifest))
             (work / manual.STATE_FILE).unlink()
-        out = manual.step(work, root / "m2.parquet")
-        assert out["status"] == "completed"
+        if drop:
+            assert manual.step(work, root / "m2.parquet")["status"] == "completed"
+        else:     # the command, and its line
+            capsys.readouterr()
+            assert main(["step", str(work), "--measured", str(root / "m2.parquet")]) == 0
+            line = capsys.readouterr().out.strip()
+            assert line.startswith("trial 2: learning RMS ") and ", controlled RMS not measured; completed: " in line
         for k in range(TRIALS):
             assert signals(work, k) == signals(run_dir, k), (name, k)
         assert (work / "metrics.parquet").read_bytes() == (run_dir / "metrics.parquet").read_bytes(), name
