@@ -136,8 +136,10 @@ def _no_in_trial(recipe, learner) -> None:
 
 
 def _as_run_recipe(recipe, rerun: bool | None):
-    """The recipe as stepped: no simulated disturbance (the machine has its own), rerun as asked."""
-    recipe = dataclasses.replace(recipe, disturbance=None)
+    """The recipe as stepped: no simulated disturbance (the machine has its own), no [evaluate] trial
+    (another experiment, on another reference, which the FMU would run instead of the machine), rerun
+    as asked."""
+    recipe = dataclasses.replace(recipe, disturbance=None, evaluate=None)
     if rerun is not None:
         recipe = dataclasses.replace(recipe, log=dataclasses.replace(recipe.log, rerun=rerun))
     return recipe

@@ -196,3 +196,20 @@ def test_the_recording_shows_a_gap_where_z_was_not_measured(stepped, tmp_path):
     np.testing.assert_array_equal(logged[:, names.index("e_rms")], [row["e_rms"] for row in rows])
     z = logged[:, names.index("z_rms")]
     assert np.isnan(z[0]) and np.isnan(z[2]) and z[1] == rows[1]["z_rms"]
+
+
+def test_a_recipe_with_an_evaluate_trial_is_stepped_without_it(tmp_path):
+    """[evaluate] is another experiment on another reference: cosim step runs none (the FMU would stand
+    in for the machine there), and records the measured trials as ever."""
+    text = (RECIPES / "two_mass_heuristic.toml").read_text() + (
+        '\n[evaluate]\nduration = 1.0\nkind = "point_to_point"\npositions = [0.0, 0.5, 0.0]\nstart = 0.1\n'
+        'move_time = 0.3\ndwell = 0.2\n')
+    path = tmp_path / "evaluate.toml"
+    path.write_text(text)
+    work = tmp_path / "evaluate"
+    manual.init(cosim.load_recipe(path), work, trials=2, rerun=False)
+    with cosim.open_plant("two_mass", inputs=["r"], measured=["motor_angle"], controlled=["arm_angle"]) as plant:
+        measure(work, plant, tmp_path / "m0.parquet", with_z=False)
+    out = manual.step(work, tmp_path / "m0.parquet")
+    assert out["status"] == "waiting" and out["next_input"] is not None
+    assert "evaluation" not in json.loads((work / "summary.json").read_text())
