@@ -699,25 +699,31 @@ class Session:
         Trials planned (default ``[run] trials``).
     rerun : bool, optional
         Override ``[log] rerun``.
+    fresh : bool, optional
+        Replace the simulated run ``output`` holds (refused otherwise, as by :func:`run`; without
+        ``output`` a folder holding a run gives way to the next numbered one).
 
     Raises
     ------
     cosim.errors.RecipeError
-        ``trials`` not a whole number >= 1, ``output`` not a path, ``rerun`` not a bool: one line,
+        ``trials`` not a whole number >= 1, ``output`` not a path, ``rerun`` or ``fresh`` not a bool: one line,
         before anything is created.
     """
 
-    def __init__(self, recipe, output=None, *, trials: int | None = None, rerun: bool | None = None):
+    def __init__(self, recipe, output=None, *, trials: int | None = None, rerun: bool | None = None,
+                 fresh: bool = False):
         from . import manual
 
         trials = _whole(trials, "trials")
         _flag(rerun, "rerun")
+        _flag(fresh, "fresh")
         output = _folder(output, "output")
         self.rerun = rerun
         if output is None and isinstance(recipe, (str, Path)) and Path(recipe).is_dir():
             self.output = Path(recipe)
         else:
-            self.output = manual.init(load_recipe(recipe), output, trials=trials, rerun=rerun, kind="machine")
+            self.output = manual.init(load_recipe(recipe), output, trials=trials, rerun=rerun, kind="machine",
+                                      fresh=fresh)
 
     def __repr__(self) -> str:
         return f"Session({str(self.output)!r}, next trial {self.trial})"
@@ -775,8 +781,9 @@ class Session:
         Parameters
         ----------
         measured : mapping, pandas.DataFrame, str or os.PathLike
-            The measured and controlled outputs by FMU variable name, one value per sample (a dict
-            of arrays, a DataFrame, or a CSV/Parquet file).
+            The measured outputs y by FMU variable name, one value per sample, and the controlled
+            outputs z where the machine measured them (else recorded as not measured): a dict of
+            arrays, a DataFrame, or a CSV/Parquet file.
 
         Returns
         -------
@@ -788,7 +795,7 @@ class Session:
         Raises
         ------
         cosim.errors.ResultsError
-            A wrong length, a missing channel, a value that is not finite, another trial's file:
+            A wrong length, a missing y channel, a value that is not finite, another trial's file:
             one line, and nothing is appended.
         """
         from . import manual

@@ -260,16 +260,17 @@ def _step(args) -> int:
         from .recipe import load_recipe
 
         run_dir = manual.init(load_recipe(args.init), args.output, trials=args.trials,
-                              rerun=False if args.no_rerun else None)
+                              rerun=False if args.no_rerun else None, fresh=args.fresh)
         print(f"trial 0: apply {run_dir / manual.NEXT_CSV} (or .parquet), then: cosim step {run_dir} --measured FILE")
         return 0
     if not args.run_dir or not args.measured:
         raise CosimError("cosim step: expected RUN_DIR --measured FILE (or --init RECIPE --output RUN_DIR)")
-    if args.output or args.trials is not None:
-        raise CosimError("cosim step RUN_DIR: --output and --trials belong to --init")
+    if args.output or args.trials is not None or args.fresh:
+        raise CosimError("cosim step RUN_DIR: --output, --trials and --fresh belong to --init")
     out = manual.step(args.run_dir, args.measured, rerun=False if args.no_rerun else None, trial=args.trial)
     m = out["metrics"]
-    line = (f"trial {out['trial']}: learning RMS {m['e_rms']:.4g}, controlled RMS {m['z_rms']:.4g}; "
+    z_rms = "not measured" if m.get("z_rms") is None else f"{m['z_rms']:.4g}"
+    line = (f"trial {out['trial']}: learning RMS {m['e_rms']:.4g}, controlled RMS {z_rms}; "
             f"{out['status']}: {out['message']}")
     if out["next_input"] is not None:
         line += f"; apply {manual.NEXT_CSV} (or .parquet) next"
@@ -543,12 +544,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     step = sub.add_parser("step", help="manual iterations: record a measured trial, write the next input")
     step.add_argument("run_dir", nargs="?", metavar="RUN_DIR", help="the manual run's folder")
-    step.add_argument("--measured", metavar="FILE", help="CSV or Parquet: the measured and controlled outputs by "
-                      "FMU variable name, one row per sample")
+    step.add_argument("--measured", metavar="FILE", help="CSV or Parquet: the measured outputs y (and, where "
+                      "measured, the controlled outputs z) by FMU variable name, one row per sample")
     step.add_argument("--trial", type=int, help="the trial number FILE is (refused unless it is the run's next)")
     step.add_argument("--init", metavar="RECIPE", help="start a manual run of RECIPE and write u_0")
     step.add_argument("--output", help="with --init: the run folder")
     step.add_argument("--trials", type=int, help="with --init: trials planned (overrides [run] trials)")
+    step.add_argument("--fresh", action="store_true", help="with --init: replace the simulated run --output holds")
     step.add_argument("--no-rerun", action="store_true", help="write no run.rrd (overrides [log] rerun)")
     step.set_defaults(func=_step)
 

@@ -18,11 +18,17 @@ The files
     ``r`` that input takes, as in ``cosim run``.
     The CSV's numbers are written with 17 significant digits, so they read back bit for bit.
 measured ``FILE`` (``.csv`` or ``.parquet``)
-    One row per sample (N rows, the recipe's trial length), a column per measured output and per
-    controlled output of the recipe, named as the FMU variables; every value finite.  Optional
-    columns: ``trial`` (if present, the trial number k on every row: a file from another trial is
-    refused), ``time`` (if present, within half a step of the trial's time grid) and any further
-    FMU output, which is kept in the trial file as ``out:<name>`` like a simulated trial's.
+    One row per sample (N rows, the recipe's trial length), a column per measured output y of the
+    recipe, named as the FMU variable; every value finite.  Optional columns: the controlled outputs
+    z (all or none; required when the learner learns from z), ``trial`` (if present, the trial
+    number k on every row: a file from another trial is refused), ``time`` (if present, within half
+    a step of the trial's time grid) and any further FMU output, which is kept in the trial file as
+    ``out:<name>`` like a simulated trial's.  A trial without z is recorded as not measured: null
+    ``z``/``e_z`` columns, null ``z_*`` metrics and ``z_measured`` false (:func:`judged_row`).
+``learner_state.npz``
+    The learner's state after the last recorded trial (:func:`encode_state`), so that a step costs
+    the same at any trial: restored, not replayed from every earlier trial; a folder without one (of
+    an older cosim) is replayed.
 
 Disturbances
 ------------
@@ -36,7 +42,7 @@ A step lands whole, once
 ------------------------
 The folder's manifest records its kind (``manual``, or ``machine`` for :class:`cosim.Session`) from
 ``--init`` on: ``cosim run --resume`` refuses it, and ``cosim step`` refuses a simulated folder.  A
-step's files — the trial, metrics, summary and ``u_{k+1}`` — and the measurement's digests (the
+step's files — the trial, metrics, summary, ``u_{k+1}`` and the learner's state — and the measurement's digests (the
 SHA-256 of its file, a digest of its numbers) land as one :meth:`cosim.folders.Folder.transaction`:
 after a kill anywhere, trial k is recorded and next_input holds ``u_{k+1}``, or neither.  The same
 measurement given again (the same file, or its numbers saved anew) is refused, naming its trial.
@@ -62,6 +68,65 @@ from .errors import RecipeError, ResultsError
 
 NEXT_CSV, NEXT_PARQUET = "next_input.csv", "next_input.parquet"
 
+#: the learner's state after the last recorded trial (see :func:`encode_state`)
+STATE_FILE = "learner_state.npz"
+STATE_FORMAT, STATE_VERSION = "cosim learner state", 1
+
+
+def encode_state(header: dict, learner: dict, loop: dict) -> bytes:
+    """A learner state file: NumPy's ``.npz`` (a zip of ``.npy`` arrays, read back with
+    ``allow_pickle=False``).  The member ``header`` holds UTF-8 JSON (format, version, learner kind,
+    trial, the run's fingerprint and which members are scalars); ``learner:<key>`` the learner's
+    :meth:`state`, ``loop:<key>`` the loop's (the next input u and trial 0's norms).  Members are
+    stored with a fixed timestamp, so the same state gives the same bytes."""
+    import json
+    import zipfile
+
+    members, scalars = {}, []
+    for prefix, values in (("learner", learner), ("loop", loop)):
+        for key, value in values.items():
+            array = np.asarray(value)
+            if array.dtype.kind not in "biuf":
+                raise TypeError(f"learner state {prefix}:{key}: expected numbers but found {array.dtype}")
+            if array.ndim == 0:
+                scalars.append(f"{prefix}:{key}")
+            members[f"{prefix}:{key}"] = array
+    head = {**header, "format": STATE_FORMAT, "version": STATE_VERSION, "scalars": sorted(scalars)}
+    members = {"header": np.frombuffer(json.dumps(head, sort_keys=True).encode(), dtype=np.uint8), **members}
+    sink = io.BytesIO()
+    with zipfile.ZipFile(sink, "w", zipfile.ZIP_STORED) as archive:
+        for name, array in members.items():
+            buffer = io.BytesIO()
+            np.lib.format.write_array(buffer, np.ascontiguousarray(array), allow_pickle=False)
+            archive.writestr(zipfile.ZipInfo(name + ".npy", date_time=(1980, 1, 1, 0, 0, 0)), buffer.getvalue())
+    return sink.getvalue()
+
+
+def decode_state(data: bytes, where: str) -> tuple[dict, dict, dict]:
+    """(header, learner state, loop state) of a file :func:`encode_state` wrote; ResultsError in one
+    line for anything else (no pickle is ever read: object arrays are refused)."""
+    import json
+
+    try:
+        with np.load(io.BytesIO(data), allow_pickle=False) as archive:
+            members = {name: archive[name] for name in archive.files}
+        head = json.loads(bytes(members.pop("header")).decode())
+        if not isinstance(head, dict):
+            raise ValueError("a header that is not a JSON object")
+    except Exception as exc:  # noqa: BLE001 - zipfile, numpy and json raise several kinds
+        raise ResultsError(f"{where}: not a readable learner state file ({type(exc).__name__}: {exc})") from None
+    if head.get("format") != STATE_FORMAT or head.get("version") != STATE_VERSION:
+        raise ResultsError(f"{where}: expected a {STATE_FORMAT} file of version {STATE_VERSION} but found "
+                           f"{head.get('format')!r} version {head.get('version')!r}")
+    scalars = set(head.get("scalars") or [])
+    out = {"learner": {}, "loop": {}}
+    for name, array in members.items():
+        prefix, _, key = name.partition(":")
+        if prefix not in out or array.dtype.kind not in "biuf":
+            raise ResultsError(f"{where}: member {name!r} ({array.dtype}): expected learner:/loop: arrays of numbers")
+        out[prefix][key] = array.item() if name in scalars else array
+    return head, out["learner"], out["loop"]
+
 
 def _no_in_trial(recipe, learner) -> None:
     if hasattr(learner, "in_trial"):
@@ -71,8 +136,10 @@ def _no_in_trial(recipe, learner) -> None:
 
 
 def _as_run_recipe(recipe, rerun: bool | None):
-    """The recipe as stepped: no simulated disturbance (the machine has its own), rerun as asked."""
-    recipe = dataclasses.replace(recipe, disturbance=None)
+    """The recipe as stepped: no simulated disturbance (the machine has its own), no [evaluate] trial
+    (another experiment, on another reference, which the FMU would run instead of the machine), rerun
+    as asked."""
+    recipe = dataclasses.replace(recipe, disturbance=None, evaluate=None)
     if rerun is not None:
         recipe = dataclasses.replace(recipe, log=dataclasses.replace(recipe.log, rerun=rerun))
     return recipe
@@ -87,9 +154,11 @@ def _next_input_files(k: int, t: np.ndarray, names: list[str], values: np.ndarra
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    columns = {"trial": pa.array(np.full(len(t), k, dtype=np.int32)), "time": pa.array(t)}
+    from .results import arrow_array    # not pa.array: for a NumPy argument it imports pandas
+
+    columns = {"trial": arrow_array(np.full(len(t), k, dtype=np.int32)), "time": arrow_array(np.asarray(t, float))}
     for c, name in enumerate(names):
-        columns[name] = pa.array(values[:, c])
+        columns[name] = arrow_array(np.asarray(values[:, c], dtype=float))
     sink = pa.BufferOutputStream()
     pq.write_table(pa.table(columns), sink)
     text = io.StringIO()
@@ -119,9 +188,96 @@ def _write_next(folder, k: int, prepared, recipe, u: np.ndarray) -> np.ndarray:
 
 
 def _drop_next(folder) -> None:
-    for name in (NEXT_CSV, NEXT_PARQUET):
-        folder.remove(name)
+    for name in (NEXT_CSV, NEXT_PARQUET, STATE_FILE):
+        if name in folder.listed():
+            folder.remove(name)
     folder.save()
+
+
+_FIRST = ("_e_norm2", "_e_norminf", "_z_norm2", "_z_norminf")   # trial 0's norms, which V2 and Vinf divide by
+
+
+def _write_state(folder, recipe, learner, k: int, u_next: np.ndarray, first: dict) -> None:
+    """The learner's state after trial k, and the loop's (u_{k+1}, trial 0's norms), as STATE_FILE; a
+    learner without ``state()`` (a plug-in) gets none, and is replayed."""
+    if not hasattr(learner, "state") or not hasattr(learner, "restore"):
+        return
+    header = {"learner": recipe.learner.kind, "trial": k, "fingerprint": folder.manifest["fingerprint"]}
+    loop = {"u": np.asarray(u_next, dtype=float), **{f"first{key}": float(first[key]) for key in _FIRST}}
+    folder.write(STATE_FILE, encode_state(header, learner.state(), loop), save=False)
+
+
+def _stored_state(folder, recipe, prepared, done: int):
+    """The loop's state (cosim.loop._State) before trial ``done``, the learner restored from STATE_FILE;
+    None when the folder holds none (a run folder of an older cosim: then it is replayed).  The file is
+    checked against the manifest's checksum and must be of this run, learner and trial."""
+    from .loop import _State
+
+    if STATE_FILE not in folder.listed() or not hasattr(prepared.learner, "restore"):
+        return None
+    where = str(folder.path / STATE_FILE)
+    head, learned, loop = decode_state(folder.verified(STATE_FILE), where)
+    hint = f"start it afresh with cosim step --init RECIPE --output {folder.path}"
+    for key, value in (("learner", recipe.learner.kind), ("trial", done - 1),
+                       ("fingerprint", folder.manifest["fingerprint"])):
+        if head.get(key) != value:
+            raise ResultsError(f"{where}: holds the state of {key} {head.get(key)!r}, but the run's is {value!r}; "
+                               f"{hint}")
+    u = loop.get("u")
+    if not isinstance(u, np.ndarray) or u.shape != prepared.reference.shape or \
+            any(f"first{key}" not in loop for key in _FIRST):
+        raise ResultsError(f"{where}: lacks the next input u of shape {prepared.reference.shape} or trial 0's norms; "
+                           f"{hint}")
+    try:
+        prepared.learner.restore(learned)
+    except (KeyError, ValueError, TypeError, IndexError) as exc:
+        raise ResultsError(f"{where}: not a state of learner {recipe.learner.kind} ({type(exc).__name__}: {exc}); "
+                           f"{hint}") from None
+    metrics = results_summary(folder).get("metrics")
+    if not isinstance(metrics, list) or len(metrics) != done:
+        raise ResultsError(f"{folder.path / 'summary.json'}: expected the metrics of {done} trial(s); {hint}")
+    first = {key: float(loop[f"first{key}"]) for key in _FIRST}
+    signals = _stored_signals(folder, prepared, done) if recipe.log.rerun else []
+    return _State(k=done, u=np.array(u, dtype=float), metrics=metrics, first=first, signals=signals)
+
+
+def _stored_signals(folder, prepared, done: int) -> list[dict]:
+    """The recorded trials' signals (as :func:`cosim.results.decode_trial` gives them), for run.rrd,
+    which each step writes anew: each file checked against its checksum, read without pq.read_table
+    (whose dataset module imports pandas, a second of the step)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from . import results
+
+    out = []
+    for k in range(done):
+        where = str(folder.path / results.trial_file(k))
+        table = pq.ParquetFile(pa.BufferReader(folder.verified(results.trial_file(k)))).read()
+        if table.num_rows != len(prepared.time) or "time" not in table.column_names:
+            raise ResultsError(f"{where}: expected {len(prepared.time)} samples of trial {k} with a 'time' column")
+        channels, outputs = {}, {}
+        for name, column in zip(table.column_names, table.columns):
+            if name.startswith("out:"):
+                outputs[name[4:]] = _floats_or_nan(column)
+            elif "[" in name:
+                signal, c = name[:-1].split("[")
+                channels.setdefault(signal, {})[int(c)] = _floats_or_nan(column)
+        trial = {name: np.column_stack([cols[c] for c in sorted(cols)]) for name, cols in channels.items()}
+        out.append({**trial, "outputs": outputs, "time": _floats_or_nan(table.column("time"))})
+    return out
+
+
+def _floats_or_nan(column) -> np.ndarray:
+    """A column of floats as float64, NaN where null (z not measured)."""
+    import pyarrow as pa
+
+    if pa.types.is_null(column.type) or column.null_count == len(column):
+        return np.full(len(column), np.nan)
+    values = _floats(column)
+    if column.null_count:
+        values[np.asarray(column.is_null().to_pylist())] = np.nan
+    return values
 
 
 #: a measured trial of 10^6 samples and a few channels as CSV is ~100 MB; a larger file is refused unread
@@ -215,8 +371,19 @@ def _parse_measured(data: bytes, suffix: str, where: str) -> dict[str, np.ndarra
             row = next(i for i, v in enumerate(column.is_null().to_pylist()) if v)
             raise ResultsError(f"{where}: column {name!r} has an empty cell at row {row}: expected a number on "
                                "every row")
-        out[name] = column.to_numpy(zero_copy_only=False).astype(float)
+        out[name] = _floats(column)
     return out
+
+
+def _floats(column) -> np.ndarray:
+    """An Arrow column of integers or floats without nulls as float64, read from its buffer: pyarrow's
+    own to_numpy imports pandas, a second of a step's start-up."""
+    import pyarrow as pa
+
+    array = column.combine_chunks() if hasattr(column, "combine_chunks") else column
+    kind = "f" if pa.types.is_floating(array.type) else "i" if pa.types.is_signed_integer(array.type) else "u"
+    values = np.frombuffer(array.buffers()[1], dtype=f"<{kind}{array.type.bit_width // 8}")
+    return values[array.offset:array.offset + len(array)].astype(float)
 
 
 def _check_unique(names, where: str) -> None:
@@ -286,19 +453,33 @@ def read_measured(source, where: str | None = None) -> dict[str, np.ndarray]:
     return {name: _numbers(name, source[name], where) for name in keys}
 
 
-def measured_trial(columns: dict[str, np.ndarray], prepared, k: int, where: str):
+def measured_trial(columns: dict[str, np.ndarray], prepared, k: int, where: str, learn_from: str = "measured"):
     """The :class:`cosim.plant.Trial` a measured file describes, after every check (length, channels,
-    finite values, trial number, time grid), so that a bad file appends nothing."""
+    finite values, trial number, time grid), so that a bad file appends nothing.  The controlled
+    outputs z are optional (every one or none) unless the learner learns from them (``learn_from``
+    ``"controlled"``); without them the trial's ``controlled`` is NaN."""
     from .errors import did_you_mean
     from .plant import Trial
 
     plant, t = prepared.plant, prepared.time
     n = len(t)
-    needed = list(dict.fromkeys([*plant.measured_names, *plant.controlled_names]))
+    learns_from_z = learn_from == "controlled"
+    needed = list(dict.fromkeys([*plant.measured_names, *(plant.controlled_names if learns_from_z else [])]))
+    known = list(dict.fromkeys([*plant.measured_names, *plant.controlled_names]))
+    optional = [name for name in plant.controlled_names if name not in needed]
     for name in needed:
         if name not in columns:
-            raise ResultsError(f"{where}: missing the column {name!r}{did_you_mean(name, [c for c in columns if c not in needed])}: expected "
-                               f"the measured and controlled outputs {', '.join(needed)} (FMU variable names)")
+            also = f"; the controlled outputs {', '.join(optional)} are optional" if optional else ""
+            what = "the measured and controlled outputs (the learner learns from z)" if learns_from_z else \
+                "the measured outputs"
+            raise ResultsError(f"{where}: missing the column {name!r}"
+                               f"{did_you_mean(name, [c for c in columns if c not in known])}: expected {what} "
+                               f"{', '.join(needed)} (FMU variable names){also}")
+    given = [name for name in plant.controlled_names if name in columns]
+    if given and len(given) < len(plant.controlled_names):
+        absent = [name for name in plant.controlled_names if name not in columns]
+        raise ResultsError(f"{where}: holds the controlled output(s) {', '.join(given)} but not {', '.join(absent)}: "
+                           "expected every controlled output or none (not measured)")
     for name, values in columns.items():
         if len(values) != n:
             raise ResultsError(f"{where}: column {name!r} has {len(values)} rows: expected {n} (one per sample of "
@@ -324,8 +505,80 @@ def measured_trial(columns: dict[str, np.ndarray], prepared, k: int, where: str)
     recorded = [name for name in plant.recorded_names if name in columns] + \
         [name for name in kept if name not in plant.recorded_names]
     outputs = {name: columns[name] for name in recorded}
+    # z not measured: NaN inside the loop (judged by no tolerance), recorded as null, never as a number
+    controlled = np.column_stack([columns[c] for c in plant.controlled_names]) if given else \
+        np.full((n, len(plant.controlled_names)), np.nan)
     return Trial(time=t, inputs=np.empty((n, 0)), measured=np.column_stack([columns[c] for c in plant.measured_names]),
-                 controlled=np.column_stack([columns[c] for c in plant.controlled_names]), outputs=outputs)
+                 controlled=controlled, outputs=outputs)
+
+
+def z_measured_in(columns: dict, prepared) -> bool:
+    """Whether a measured file holds the controlled outputs z (all of them: :func:`measured_trial`
+    refuses some without the others)."""
+    return all(name in columns for name in prepared.plant.controlled_names)
+
+
+def judged_row(row: dict, z_measured: bool, z_base: bool, flagged: bool) -> dict:
+    """A trial's metrics row as recorded: its ``z_*`` metrics None when z was not measured (and
+    ``z_V2``/``z_Vinf``, normalized by trial 0's z, None when trial 0's was not), and, in a run where
+    some trial lacks z (``flagged``), ``z_measured`` on every row."""
+    out = dict(row)
+    if not z_measured:
+        out.update({key: None for key in row if key.startswith("z_")})
+    elif not z_base:
+        out.update(z_V2=None, z_Vinf=None)
+    if flagged:
+        out["z_measured"] = bool(z_measured)
+    return out
+
+
+def _null_z(data: bytes, names=("z", "e_z")) -> bytes:
+    """A trial file's bytes with its ``z[c]`` and ``e_z[c]`` columns null (not measured): a reader finds
+    the same columns in every trial file, and no number where none was measured."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    table = pq.ParquetFile(pa.BufferReader(data)).read()    # not pq.read_table: its dataset module imports pandas
+    for i, name in enumerate(table.column_names):
+        if name.partition("[")[0] in names:
+            table = table.set_column(i, name, pa.nulls(table.num_rows, pa.float64()))
+    sink = pa.BufferOutputStream()
+    pq.write_table(table, sink)
+    return sink.getvalue().to_pybytes()
+
+
+def _sink(*args, z_measured: bool, z_base: bool, flagged: bool, **kwargs):
+    """The run's file sink (cosim.loop._FileSink), which records a trial without z as not measured:
+    null z columns in the trial file, None z metrics, ``z_measured`` (see :func:`judged_row`); the
+    recording gets NaN, a gap, where z was not measured."""
+    from . import results
+    from .loop import _FileSink
+
+    class MeasuredSink(_FileSink):
+        def trial(self, k, t, signals, metrics, outputs=None):
+            from . import watchdog
+
+            row = judged_row(metrics[-1], z_measured, z_base, flagged)
+            data = results.encode_trial(k, t, signals, outputs)
+            if not z_measured:
+                data = _null_z(data)
+            with watchdog.deferred():   # as _FileSink.trial: on disk and recorded, or neither
+                self.writer.trial(k, data, row)
+                if self.logger is not None:
+                    self._log(k, t, signals, _logged(row), signals["e"])
+
+        def relog(self, state):
+            if self.logger is None:
+                return
+            for k, stored in enumerate(state.signals):
+                self._log(k, stored["time"], stored, _logged(state.metrics[k]), stored["e"])
+
+    return MeasuredSink(*args, **kwargs)
+
+
+def _logged(row: dict) -> dict:
+    """A metrics row for the recording: not measured is NaN there (a gap in the plot)."""
+    return {key: (np.nan if value is None else value) for key, value in row.items() if key != "trial"}
 
 
 class _MeasuredPlant:
@@ -343,12 +596,15 @@ class _MeasuredPlant:
 
 
 def init(recipe, output: str | Path | None = None, *, trials: int | None = None, rerun: bool | None = None,
-         kind: str = "manual") -> Path:
+         kind: str = "manual", fresh: bool = False) -> Path:
     """Start a manual-iterations run folder for ``recipe`` and write ``u_0`` (see the module docstring).
 
     Returns the run folder.  ``trials`` (default ``[run] trials``) is the number of trials planned;
-    ``kind`` the run kind its manifest records: ``manual`` (cosim step) or ``machine`` (cosim.Session)."""
-    from .folders import Folder, check_output_path
+    ``kind`` the run kind its manifest records: ``manual`` (cosim step) or ``machine`` (cosim.Session).
+    Runs are kept as by ``cosim run``: without ``output`` a folder holding a run gives way to the next
+    numbered one; an ``output`` holding a run is refused unless ``fresh`` (measured trials never are
+    replaced)."""
+    from .folders import check_output_path, claim_run
     from .loop import _FileSink, input_listing, note_inputs, prepare, run_provenance
 
     if recipe.disturbance is not None:
@@ -363,7 +619,9 @@ def init(recipe, output: str | Path | None = None, *, trials: int | None = None,
     prepared = prepare(recipe, trials=planned, output=run_dir)
     try:
         _no_in_trial(recipe, prepared.learner)
-        folder = Folder.claim(run_dir, "run", run_provenance(recipe, prepared), run_kind=kind)
+        folder = claim_run(run_dir, run_provenance(recipe, prepared), numbered_runs=output is None, fresh=fresh,
+                           run_kind=kind)
+        run_dir = folder.path
         note_inputs(folder, input_listing(recipe, prepared))
         try:
             u = prepared.learner.initial_input()
@@ -390,8 +648,8 @@ def step(run_dir: str | Path, measured, *, rerun: bool | None = None, trial: int
     "verdict": ..., "verdict_message": ...}`` (the verdict of the trials so far, cosim.verdict),
     ``u`` the (N, inputs) array to apply next.  A bad file raises before anything is written."""
     from .folders import MEASURED_KINDS, Folder
-    from .loop import (PROVENANCE_LABELS, Progress, _check_shape, _FileSink, _replay, _State, _trials,
-                       input_listing, note_inputs, prepare, recipe_of_run, run_provenance)
+    from .loop import (PROVENANCE_LABELS, Progress, _check_shape, _replay, _State, _trials, input_listing,
+                       note_inputs, prepare, recipe_of_run, run_provenance, trial_metrics)
     from . import results
 
     run_dir = Path(run_dir)
@@ -433,25 +691,34 @@ def step(run_dir: str | Path, measured, *, rerun: bool | None = None, trial: int
             folder.check_provenance(run_provenance(recipe, prepared),
                                     f"start it afresh with cosim step --init RECIPE --output {run_dir}",
                                     PROVENANCE_LABELS)
-            measured_k = measured_trial(columns, prepared, done, where)
+            measured_k = measured_trial(columns, prepared, done, where, recipe.plant.learn_from)
+            z_measured = z_measured_in(columns, prepared)
             note_inputs(folder, input_listing(recipe, prepared) + measured_reads.listing(recipe.base))
-            state = _replay(recipe, prepared, folder, planned) if done else \
-                _State(k=0, u=prepared.learner.initial_input(), metrics=[], first=None)
+            # the learner as it stood after trial done - 1: from its stored state (O(1)), else replayed
+            state = (_stored_state(folder, recipe, prepared, done) or _replay(recipe, prepared, folder, planned)) \
+                if done else _State(k=0, u=prepared.learner.initial_input(), metrics=[], first=None)
         finally:
             prepared.plant.close()
         folder.remove_unlisted()
         stand_in = dataclasses.replace(prepared, plant=_MeasuredPlant(prepared.plant, measured_k))
-        # the trial, its metrics and summary, the measurement's digests and u_{k+1} land as one step:
-        # after a kill anywhere, trial k is recorded with u_{k+1} written, or neither (Folder.transaction)
+        flagged = not z_measured or any("z_measured" in row for row in state.metrics)
+        kept = [{**row, "z_measured": row.get("z_measured", True)} if flagged else row for row in state.metrics]
+        state = dataclasses.replace(state, metrics=kept)
+        z_base = z_measured if state.first is None else bool(np.isfinite(state.first["_z_norm2"]))
+        # the trial, its metrics and summary, the measurement's digests, u_{k+1} and the learner's state
+        # land as one step: after a kill anywhere, trial k is recorded with u_{k+1} written, or neither
+        # (Folder.transaction)
         with folder.transaction():
-            sink = _FileSink(recipe, stand_in, folder, planned, False, None, keep=done, kept_rows=state.metrics)
+            sink = _sink(recipe, stand_in, folder, planned, False, None, keep=done, kept_rows=kept,
+                         z_measured=z_measured, z_base=z_base, flagged=flagged)
             sink.relog(state)
             seen = {}
             result = _trials(recipe, stand_in, done + 1, 0, sink, Progress(1, enabled=False),
                              lambda k, signals: seen.update(signals), started, state)
             if not folder.listed(results.trial_file(done)):
                 raise ResultsError(f"{where}: trial {done} was not recorded: {result.message}")
-            folder.manifest.setdefault("measured", {})[str(done)] = digests
+            folder.manifest.setdefault("measured", {})[str(done)] = {**digests, **({} if z_measured else
+                                                                                  {"z_measured": False})}
             u_next = None
             if result.status == "completed" and done + 1 < planned:
                 with np.errstate(over="ignore", invalid="ignore"):
@@ -460,6 +727,8 @@ def step(run_dir: str | Path, measured, *, rerun: bool | None = None, trial: int
                 _check_shape(u_next, prepared.reference, recipe)
                 message = f"{done + 1} of {planned} trials recorded; waiting for measured trial {done + 1}"
                 applied = _write_next(folder, done + 1, prepared, recipe, u_next)
+                first = state.first or trial_metrics(seen["e"], seen["e_z"], None)
+                _write_state(folder, recipe, prepared.learner, done, u_next, first)
                 folder.manifest["status"] = "waiting"
                 summary = results_summary(folder)
                 summary.update(status="waiting", message=message)
@@ -468,8 +737,8 @@ def step(run_dir: str | Path, measured, *, rerun: bool | None = None, trial: int
             else:
                 _drop_next(folder)
                 status, message, applied = result.status, result.message, None
-        return {"trial": done, "status": status, "message": message, "metrics": result.metrics[-1],
-                "next_input": applied,
+        row = judged_row(result.metrics[-1], z_measured, z_base, flagged)
+        return {"trial": done, "status": status, "message": message, "metrics": row, "next_input": applied,
                 "verdict": result.verdict.verdict if result.verdict is not None else None,
                 "verdict_message": result.verdict.message if result.verdict is not None else None}
     finally:
