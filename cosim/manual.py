@@ -541,7 +541,8 @@ def _null_z(data: bytes, names=("z", "e_z")) -> bytes:
     table = pq.ParquetFile(pa.BufferReader(data)).read()    # not pq.read_table: its dataset module imports pandas
     for i, name in enumerate(table.column_names):
         if name.partition("[")[0] in names:
-            table = table.set_column(i, name, pa.nulls(table.num_rows, pa.float64()))
+            # the column's field kept: its FMU variable and unit say what was not measured
+            table = table.set_column(i, table.schema.field(i), pa.nulls(table.num_rows, pa.float64()))
     sink = pa.BufferOutputStream()
     pq.write_table(table, sink)
     return sink.getvalue().to_pybytes()
@@ -559,7 +560,7 @@ def _sink(*args, z_measured: bool, z_base: bool, flagged: bool, **kwargs):
             from . import watchdog
 
             row = judged_row(metrics[-1], z_measured, z_base, flagged)
-            data = results.encode_trial(k, t, signals, outputs)
+            data = results.encode_trial(k, t, signals, outputs, names=self.columns)
             if not z_measured:
                 data = _null_z(data)
             with watchdog.deferred():   # as _FileSink.trial: on disk and recorded, or neither
