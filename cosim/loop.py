@@ -855,9 +855,7 @@ def _replay(recipe: Recipe, prepared: Prepared, folder, n_trials: int) -> _State
         row = {"trial": k, **{key: v for key, v in m.items() if not key.startswith("_")},
                **_role_columns(learner, k, metrics)}
         if not all(z_given):
-            from .manual import judged_row
-
-            row, raw = judged_row(row, z_given[k], bool(np.isfinite(first["_z_norm2"])), True), row
+            row, raw = results.judged_row(row, z_given[k], bool(np.isfinite(first["_z_norm2"])), True), row
         metrics.append(row)
         kept.append(stored)
         verdict = _verdict(recipe, k, stored["e"], row if all(z_given) else raw, metrics, trial, plant)

@@ -24,7 +24,7 @@ measured ``FILE`` (``.csv`` or ``.parquet``)
     number k on every row: a file from another trial is refused), ``time`` (if present, within half
     a step of the trial's time grid) and any further FMU output, which is kept in the trial file as
     ``out:<name>`` like a simulated trial's.  A trial without z is recorded as not measured: null
-    ``z``/``e_z`` columns, null ``z_*`` metrics and ``z_measured`` false (:func:`judged_row`).
+    ``z``/``e_z`` columns, null ``z_*`` metrics and ``z_measured`` false (:func:`cosim.results.judged_row`).
 ``learner_state.npz``
     The learner's state after the last recorded trial (:func:`encode_state`), so that a step costs
     the same at any trial: restored, not replayed from every earlier trial; a folder without one (of
@@ -518,20 +518,6 @@ def z_measured_in(columns: dict, prepared) -> bool:
     return all(name in columns for name in prepared.plant.controlled_names)
 
 
-def judged_row(row: dict, z_measured: bool, z_base: bool, flagged: bool) -> dict:
-    """A trial's metrics row as recorded: its ``z_*`` metrics None when z was not measured (and
-    ``z_V2``/``z_Vinf``, normalized by trial 0's z, None when trial 0's was not), and, in a run where
-    some trial lacks z (``flagged``), ``z_measured`` on every row."""
-    out = dict(row)
-    if not z_measured:
-        out.update({key: None for key in row if key.startswith("z_")})
-    elif not z_base:
-        out.update(z_V2=None, z_Vinf=None)
-    if flagged:
-        out["z_measured"] = bool(z_measured)
-    return out
-
-
 def _null_z(data: bytes, names=("z", "e_z")) -> bytes:
     """A trial file's bytes with its ``z[c]`` and ``e_z[c]`` columns null (not measured): a reader finds
     the same columns in every trial file, and no number where none was measured."""
@@ -550,7 +536,7 @@ def _null_z(data: bytes, names=("z", "e_z")) -> bytes:
 
 def _sink(*args, z_measured: bool, z_base: bool, flagged: bool, **kwargs):
     """The run's file sink (cosim.loop._FileSink), which records a trial without z as not measured:
-    null z columns in the trial file, None z metrics, ``z_measured`` (see :func:`judged_row`); the
+    null z columns in the trial file, None z metrics, ``z_measured`` (see :func:`cosim.results.judged_row`); the
     recording gets NaN, a gap, where z was not measured."""
     from . import results
     from .loop import _FileSink
@@ -559,7 +545,7 @@ def _sink(*args, z_measured: bool, z_base: bool, flagged: bool, **kwargs):
         def trial(self, k, t, signals, metrics, outputs=None):
             from . import watchdog
 
-            row = judged_row(metrics[-1], z_measured, z_base, flagged)
+            row = results.judged_row(metrics[-1], z_measured, z_base, flagged)
             data = results.encode_trial(k, t, signals, outputs, names=self.columns)
             if not z_measured:
                 data = _null_z(data)
@@ -738,7 +724,7 @@ def step(run_dir: str | Path, measured, *, rerun: bool | None = None, trial: int
             else:
                 _drop_next(folder)
                 status, message, applied = result.status, result.message, None
-        row = judged_row(result.metrics[-1], z_measured, z_base, flagged)
+        row = results.judged_row(result.metrics[-1], z_measured, z_base, flagged)
         return {"trial": done, "status": status, "message": message, "metrics": row, "next_input": applied,
                 "verdict": result.verdict.verdict if result.verdict is not None else None,
                 "verdict_message": result.verdict.message if result.verdict is not None else None}

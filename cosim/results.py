@@ -313,3 +313,17 @@ def sweep_png(points, stats: list[dict], title: str) -> bytes:
             series.append(Series(p.label, [row["trial"] for row in rows], [row["norm2"] for row in rows],
                                  tuple(point_color(i, len(points)))))
     return semilog_png(series, title, "iteration k", "||eps_k||_2 (eq. 31)")
+
+
+def judged_row(row: dict, z_measured: bool, z_base: bool, flagged: bool) -> dict:
+    """A trial's metrics row as recorded: its ``z_*`` metrics None when z was not measured (and
+    ``z_V2``/``z_Vinf``, normalized by trial 0's z, None when trial 0's was not), and, in a run where
+    some trial lacks z (``flagged``), ``z_measured`` on every row."""
+    out = dict(row)
+    if not z_measured:
+        out.update({key: None for key in row if key.startswith("z_")})
+    elif not z_base:
+        out.update(z_V2=None, z_Vinf=None)
+    if flagged:
+        out["z_measured"] = bool(z_measured)
+    return out

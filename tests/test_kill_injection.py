@@ -160,7 +160,8 @@ def test_step_killed_at_every_write_lands_whole_or_not_at_all(tmp_path):
 
 def test_step_init_killed_at_every_write_is_refused_or_ready(tmp_path):
     """A killed ``cosim step --init`` leaves a folder that step refuses in one line (no first input)
-    or a ready one; ``--init`` again over it always works."""
+    or a ready one; ``--init --fresh`` over it always works (without --fresh the folder is kept: a run is
+    never replaced unasked, even one cut off before its first trial)."""
     recipe = write_recipe(tmp_path, RECIPE)
     ref, work = tmp_path / "ref", tmp_path / "work"
     assert_ok(cli(["step", "--init", recipe, "--output", ref, "--no-rerun"], cwd=tmp_path))
@@ -175,7 +176,10 @@ def test_step_init_killed_at_every_write_is_refused_or_ready(tmp_path):
         stepped = cli(["step", work, "--measured", measured], cwd=tmp_path)
         if stepped.code != 0:
             assert_refused(stepped, 2)
-            assert_ok(cli(["step", "--init", recipe, "--output", work, "--no-rerun"], cwd=tmp_path))
+            if kind_of(work) is not None:
+                assert_refused(cli(["step", "--init", recipe, "--output", work, "--no-rerun"], cwd=tmp_path), 2,
+                               r"holds an earlier run .*--fresh")
+            assert_ok(cli(["step", "--init", recipe, "--output", work, "--no-rerun", "--fresh"], cwd=tmp_path))
             assert_ok(cli(["step", work, "--measured", measured], cwd=tmp_path))
         assert kind_of(work) == "manual"
 

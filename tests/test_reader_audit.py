@@ -217,6 +217,12 @@ def _vendor(tmp_path: Path) -> Path:
 
 def _case(kind: str, tmp_path: Path) -> str:
     """The recipe text of one kind of run, its files made in ``tmp_path``."""
+    text = _plain_case(kind, tmp_path)
+    # the series systems' gain is 3 at DC: kappa = 1 (and 0.3) would not learn (exit 5), and the run must end well
+    return text + "kappa = 0.1\n" if kind in (".ssp", ".ssd with .ssv", "inline system") else text
+
+
+def _plain_case(kind: str, tmp_path: Path) -> str:
     if kind == "bundled FMU":
         return RUN.format(plant=LTI, reference=P2P)
     if kind == "vendor FMU in process":
