@@ -405,8 +405,13 @@ def analyze(learner, T_markov: np.ndarray, e_bar: np.ndarray, channel: int, n_ch
     dense = m <= dense_limit
     if dense:
         M = H.dense()
+    # the lifted quadratic learners' structure (lifted.quadratic_bounds): sigma of the model's part in
+    # closed form, ||A_e|| bounded without iterating
+    bounds = lifted.quadratic_bounds(learner, channel, T_markov, d) if how == "structured" and not dense else None
     # a few Lanczos steps: the error term needs ||A_e|| to a few digits only
-    if A_e.rmatvec is not None:
+    if bounds is not None:
+        A_e_norm = bounds.A_e_norm
+    elif A_e.rmatvec is not None:
         A_e_norm = lifted.sigma_lanczos(A_e, tol=1e-3, steps=30, threshold=None).value
     else:    # a rough scale without a transpose
         A_e_norm = float(np.linalg.norm(A_e.matvec(np.ones(n)))) / np.sqrt(n) * 10
@@ -426,27 +431,39 @@ def analyze(learner, T_markov: np.ndarray, e_bar: np.ndarray, channel: int, n_ch
         result.set("rho", rho)
     else:
         result.notes.append(f"m = {m} > {dense_limit}: criteria from {method} (no N x N matrix formed)")
-        if H.rmatvec is not None:
+        if bounds is not None:
+            _quadratic_criteria(result, H, bounds, data)
+        elif H.rmatvec is not None:
             result.set("sigma", lifted.sigma_lanczos(H, extra=data))
         else:
             result.notes.append("sigma needs the map's transpose, which this learner's update does not give")
         scale = result.sigma if result.sigma is not None else 1.0
-        rho = lifted.rho_triangular(H, scale) if H.upper is not None and H.upper <= 0 else None
-        if rho is not None:
-            rho.bound += data
-        elif result.status("sigma") in (lifted.MET, lifted.AT_LIMIT):
-            # rho <= sigma + its bound decides Theorem 1 (met) or leaves rho within that bound of 1 at
-            # most; Arnoldi iteration on a map this close to the unit circle would not settle it either
-            rho = lifted.Criterion(None, 0.0, "bounded by sigma (rho <= sigma)")
+        if bounds is not None:
+            pass                       # rho set with sigma by _quadratic_criteria
         else:
-            rho = lifted.rho_arnoldi(H, result.sigma, scale)
-            if np.isfinite(rho.bound):
-                rho.bound += data * rho.bound / max(lifted.roundoff(m, scale), 1e-300)
-        result.set("rho", rho)
+            rho = lifted.rho_triangular(H, scale) if H.upper is not None and H.upper <= 0 else None
+            if rho is not None:
+                rho.bound += data
+            elif result.status("sigma") in (lifted.MET, lifted.AT_LIMIT):
+                # rho <= sigma + its bound decides Theorem 1 (met) or leaves rho within that bound of 1 at
+                # most; Arnoldi iteration on a map this close to the unit circle would not settle it either
+                rho = lifted.Criterion(None, 0.0, "bounded by sigma (rho <= sigma)")
+            else:
+                rho = lifted.rho_arnoldi(H, result.sigma, scale)
+                if np.isfinite(rho.bound):
+                    rho.bound += data * rho.bound / max(lifted.roundoff(m, scale), 1e-300)
+            result.set("rho", rho)
     if "sigma" in result.criteria:    # rho <= sigma: an ill-conditioned eigenvalue is still bounded by it
-        result.criteria["rho"].upper = result.sigma + result.criteria["sigma"].bound
+        rho = result.criteria["rho"]
+        by_sigma = result.sigma + result.criteria["sigma"].bound
+        rho.upper = by_sigma if rho.upper is None else min(rho.upper, by_sigma)
     rho_ok = result.status("rho") == lifted.MET
-    if rho_ok:
+    if rho_ok and bounds is not None and float(learner.w_u[channel]) == 0:
+        # noilc: (I - H) u = A_e e_bar is F^-1 w_e T_m'(T_p u - e_bar) = 0, so T_p u_inf = e_bar on
+        # e(d..N-1) (T_m' is invertible there): the limit tracks exactly, however slowly it is reached
+        result.asymptotic_rms = float(np.sqrt(np.sum(e_bar[:d] ** 2) / n))
+        result.notes.append("asymptotic error from the structure: w_u = 0, so e_inf = 0 on e(d..N-1)")
+    elif rho_ok:
         b = A_e.matvec(e_bar)[:m]
         if dense:
             u_inf = np.linalg.solve(np.eye(m) - M, b)
@@ -458,6 +475,32 @@ def analyze(learner, T_markov: np.ndarray, e_bar: np.ndarray, channel: int, n_ch
             e_inf = np.concatenate([e_bar[:d], e_bar[d:] - T.matvec(u_inf)])
             result.asymptotic_rms = float(np.sqrt(np.mean(e_inf**2)))
     return result
+
+
+def _quadratic_criteria(result: ChannelAnalysis, H, bounds, data: float) -> None:
+    """sigma and rho of a lifted quadratic learner's H = lam F^-1 + A_e D (:func:`cosim.lifted.quadratic_bounds`).
+
+    Against its own model (D = 0) H is symmetric: rho = sigma, both from the closed form.  Otherwise
+    sigma lies within ||A_e D|| of that form's interval; block Lanczos narrows it when that does not
+    decide it, and rho <= sigma(lam F^-1) + ||A_e D|| (Bauer-Fike: lam F^-1 is symmetric)."""
+    from . import lifted
+
+    lo, hi = max(0.0, bounds.lo - bounds.delta), bounds.hi + bounds.delta
+    margin = data + lifted.roundoff(H.n, hi)
+    closed = "structure of the lifted quadratic learner: lam / (c + w_e s_min(T_d)^2)"
+    if lo - margin > 1 or hi + margin < 1 or hi - lo <= 1e-12 * max(hi, 1e-300) or \
+            (bounds.delta == 0 and hi - lo <= WIDE_BOUND):
+        sigma = lifted.Criterion(0.5 * (lo + hi), 0.5 * (hi - lo) + margin, closed)
+    else:
+        sigma = lifted.sigma_block_lanczos(H, lo, hi, extra=data)
+    result.set("sigma", sigma)
+    result.notes.append(bounds.note)
+    if bounds.delta == 0:
+        rho = lifted.Criterion(sigma.value, sigma.bound, "rho = sigma (against its own model H = lam F^-1 is symmetric)")
+    else:
+        rho = lifted.Criterion(None, np.inf, "bounded (Bauer-Fike: rho <= sigma(lam F^-1) + ||A_e D||)",
+                               upper=bounds.hi + bounds.delta + margin)
+    result.set("rho", rho)
 
 
 def _fixed_point(H, b: np.ndarray):
@@ -536,30 +579,33 @@ def analyze_recipe(recipe, n_freq: int = 4096, progress=None) -> dict:
             report["channels"] = [analyze_jacobian(learner, plant, base, r)]
             return report
         y_scale = float(np.max(np.abs(measured))) + float(np.max(np.abs(base))) if n else 0.0
-        for c in range(channels):
-            amplitude = 1e-3 * max(1e-6, float(np.max(np.abs(r[:, c]))))
-            say(f"channel {c + 1} of {channels}: the plant's impulse response")
-            # at sample 1, not 0: some plants start at rest at their first input (robot_joints)
-            g = impulse_response(plant, n, amplitude, channel=c, base_input=base, at=1)[:, c]
-            # g is a difference of two trials over the impulse: each output carries rounding eps |y|
-            g_error = 4.0 * EPS * max(y_scale, float(np.max(np.abs(g))) * amplitude) / amplitude
-            maps = None
-            if getattr(learner, "analysis_equivalent", None) is None and getattr(learner, "in_trial", None) is None:
-                try:
-                    maps = learner_maps(learner, c, n, channels)    # the same for plant and model
-                except TypeError:
-                    maps = None
-            say(f"channel {c + 1} of {channels}: against the plant")
-            entries = [analyze(learner, g, e_bar[:, c], c, channels, "plant (impulse response from the FMU)",
-                               frequency_grid_response(g, n_freq), w, g_error=g_error, maps=maps).as_dict()]
-            model = prepared.problem.model
-            if model is not None:
-                say(f"channel {c + 1} of {channels}: against the model")
-                gm = model[c].markov(n)
-                entries.append(analyze(learner, gm, e_bar[:, c], c, channels, "nominal model ([model])",
-                                       model[c].frequency_response(w), w, T_at=model[c].frequency_response,
-                                       maps=maps).as_dict())
-            report["channels"].append(entries)
+        from .lifted import single_blas_thread
+
+        with single_blas_thread():    # small products from here on: OpenBLAS's threads only spin
+            for c in range(channels):
+                amplitude = 1e-3 * max(1e-6, float(np.max(np.abs(r[:, c]))))
+                say(f"channel {c + 1} of {channels}: the plant's impulse response")
+                # at sample 1, not 0: some plants start at rest at their first input (robot_joints)
+                g = impulse_response(plant, n, amplitude, channel=c, base_input=base, at=1)[:, c]
+                # g is a difference of two trials over the impulse: each output carries rounding eps |y|
+                g_error = 4.0 * EPS * max(y_scale, float(np.max(np.abs(g))) * amplitude) / amplitude
+                maps = None
+                if getattr(learner, "analysis_equivalent", None) is None and getattr(learner, "in_trial", None) is None:
+                    try:
+                        maps = learner_maps(learner, c, n, channels)    # the same for plant and model
+                    except TypeError:
+                        maps = None
+                say(f"channel {c + 1} of {channels}: against the plant")
+                entries = [analyze(learner, g, e_bar[:, c], c, channels, "plant (impulse response from the FMU)",
+                                   frequency_grid_response(g, n_freq), w, g_error=g_error, maps=maps).as_dict()]
+                model = prepared.problem.model
+                if model is not None:
+                    say(f"channel {c + 1} of {channels}: against the model")
+                    gm = model[c].markov(n)
+                    entries.append(analyze(learner, gm, e_bar[:, c], c, channels, "nominal model ([model])",
+                                           model[c].frequency_response(w), w, T_at=model[c].frequency_response,
+                                           maps=maps).as_dict())
+                report["channels"].append(entries)
     finally:
         close_model = getattr(prepared.problem.model, "close", None)
         if close_model is not None:

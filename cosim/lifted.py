@@ -290,16 +290,31 @@ def sigma_lanczos(H: LinearMap, tol: float = 1e-12, steps: int = 160, seed: int 
             V[k + 1] = r / beta[k]
         if beta[k] > 0 and k + 1 < steps and k % 4 != 3:     # B's SVD every fourth step (it costs more than a product)
             continue
-        B = np.diag(alpha[:k + 1]) + np.diag(beta[:k], 1)
-        X, S, _ = np.linalg.svd(B)
-        s = float(S[0])
-        residual = abs(beta[k] * X[-1, 0])
+        s, x_last = top_bidiagonal(alpha[:k + 1], beta[:k])
+        residual = abs(beta[k] * x_last)
         bound = residual + extra + roundoff(n, s)
         if residual <= tol * s or beta[k] == 0:
             break
         if threshold is not None and abs(s - threshold) > 4 * bound and residual <= 1e-6 * s:
             break
     return Criterion(s, residual + extra + roundoff(n, s), f"Lanczos bidiagonalization, {k + 1} steps")
+
+
+def top_bidiagonal(alpha: np.ndarray, beta: np.ndarray) -> tuple[float, float]:
+    """The largest singular value s of the upper bidiagonal B (diagonal ``alpha``, superdiagonal ``beta``)
+    and the last entry of its left singular vector, from the top eigenpair of the tridiagonal B B'.
+
+    LAPACK's tridiagonal bisection and inverse iteration, O(k) here: a dense SVD of B goes through
+    threaded BLAS, whose threads spinning on a shared machine made it 20x slower than the products."""
+    from scipy.linalg import eigh_tridiagonal
+
+    k = len(alpha)
+    if k == 1:
+        return float(abs(alpha[0])), 1.0
+    diagonal = alpha ** 2
+    diagonal[:-1] += beta ** 2
+    values, vectors = eigh_tridiagonal(diagonal, beta * alpha[1:], select="i", select_range=(k - 1, k - 1))
+    return float(np.sqrt(max(values[0], 0.0))), float(vectors[-1, 0])
 
 
 def sigma_dense(M: np.ndarray) -> Criterion:
@@ -396,3 +411,164 @@ def frequency_grid_response(g: np.ndarray, n_freq: int) -> np.ndarray:
 def dtft(g: np.ndarray, w: np.ndarray) -> np.ndarray:
     """sum_k g(k) e^{-i w k} at a few frequencies (O(N) each)."""
     return np.exp(-1j * np.outer(np.atleast_1d(w), np.arange(len(g)))) @ np.asarray(g, dtype=float)
+
+
+# --- the lifted quadratic learners in closed form ------------------------------------------------
+
+@dataclass
+class QuadraticBounds:
+    """What the structure of ``quadratic`` / ``noilc`` gives without iterating (:func:`quadratic_bounds`).
+
+    With F = c I + w_e T_m'T_m (c = w_u + lam) the learner's own matrix, the iteration map on a plant
+    T_p = T_m - D is H = lam F^-1 + A_e D, restricted to the m = N - d inputs that reach the output.
+    Its first term is symmetric with the singular values lam / (c + w_e s_i^2), s_i those of the
+    model's T_d (T_m without its delay), so sigma of it lies in [``lo``, ``hi``] from the bounds
+    1/||h||_1 <= s_min(T_d) <= ||T_d x|| / ||x|| (h the first column of T_d^-1, x a column of it).
+    ``delta`` >= ||A_e D|| bounds the second term (zero against the model itself), and ``A_e_norm`` >= ||A_e||."""
+
+    lo: float
+    hi: float
+    delta: float
+    A_e_norm: float
+    note: str
+
+
+def quadratic_bounds(learner, ch: int, g: np.ndarray, d: int) -> QuadraticBounds | None:
+    """:class:`QuadraticBounds` for channel ``ch`` of a lifted quadratic learner analysed against the
+    Markov parameters ``g`` with delay ``d``, or None when the structure does not hold (the model's
+    delay is not d, or its first d Markov parameters are not exactly zero)."""
+    from scipy.linalg import solve_triangular
+
+    T = getattr(learner, "T", None)
+    if T is None or learner.name not in ("quadratic", "noilc"):
+        return None
+    Tm = np.asarray(T[ch])
+    n = Tm.shape[0]
+    gm = Tm[:, 0]
+    if d >= n or np.any(gm[:d] != 0) or gm[d] == 0:
+        return None
+    lam, w_e = float(learner.lam[ch]), float(learner.w_e[ch])
+    c = float(learner.w_u[ch]) + lam
+    m = n - d
+    Td = Tm[d:, :m]
+    first = np.zeros(m)
+    first[0] = 1.0
+    with np.errstate(all="ignore"):
+        h = solve_triangular(Td, first, lower=True, check_finite=False)
+    finite = np.isfinite(h) & (np.abs(h) < 1e150)
+    if finite.all():
+        h_1 = float(np.sum(np.abs(h))) * (1 + 1e-6)       # the forward substitution's own error, generously
+        x = h
+    else:    # T_d^-1 grows past the range (zeros outside the unit circle): its leading part, placed last
+        j = int(np.argmin(finite))
+        h_1 = np.inf
+        x = np.concatenate([np.zeros(m - j), h[:j]])
+    s_upper = float(np.linalg.norm(Td @ x) / np.linalg.norm(x)) if np.linalg.norm(x) > 0 else np.inf
+    s_lower = 1.0 / h_1 if h_1 > 0 else np.inf
+    lo = lam / (c + w_e * s_upper ** 2) if np.isfinite(s_upper) else 0.0
+    hi = lam / (c + w_e * s_lower ** 2)
+    # ||A_e|| = max_i w_e s_i / (c + w_e s_i^2) <= sqrt(w_e / c) / 2, and <= w_e ||T_m|| / c
+    A_e_norm = min(0.5 * np.sqrt(w_e / c) if c > 0 else np.inf, w_e * float(np.sum(np.abs(gm))) / c if c > 0 else np.inf)
+    D = np.zeros(n)
+    D[d:] = gm[d:] - np.asarray(g, dtype=float)[d:]
+    delta = A_e_norm * float(np.sum(np.abs(D))) if np.any(D) else 0.0
+    note = (f"lam F^-1 part from the model's smallest singular value, {s_lower:.3g} <= s_min(T_d) <= {s_upper:.3g} "
+            f"(one triangular solve); the plant's difference from the model adds at most ||A_e|| ||D||_1 = {delta:.3g}")
+    return QuadraticBounds(float(lo), float(hi), float(delta), float(A_e_norm), note)
+
+
+def sigma_block_lanczos(H: LinearMap, lower: float = 0.0, upper: float = np.inf, extra: float = 0.0,
+                        block: int = 8, iterations: int = 8, tol: float = 1e-12, threshold: float = 1.0,
+                        seed: int = 0) -> Criterion:
+    """sigma_max(H) within [``lower``, ``upper``] (bounds known beforehand) by block Golub-Kahan-Lanczos
+    bidiagonalization with full reorthogonalization, ``block`` vectors per product (one block solve
+    costs about what two single ones do), at most ``iterations`` blocks.
+
+    The top singular value s of the projection U'HV is a lower bound of sigma_max; s plus the Ritz
+    triplet's residual ||B_j x_j|| (the last block's coupling) is the usual upper estimate.  The
+    criterion reports the interval [max(lower, s), min(upper, s + residual)] as its midpoint and half
+    width (plus ``extra`` and roundoff), and stops as soon as that interval is on one side of
+    ``threshold``, narrower than ``tol`` s, or the iterations are spent."""
+    n = H.n
+    rng = np.random.default_rng(seed)
+    block = max(1, min(block, n // 2 or 1))
+    V = [np.linalg.qr(rng.standard_normal((n, block)))[0]]
+    U: list[np.ndarray] = []
+    HV: list[np.ndarray] = []
+    lo, hi, j = lower, upper, 0
+
+    def orthogonalize(X, basis):
+        if basis:
+            Bm = np.hstack(basis)
+            for _ in range(2):
+                X = X - Bm @ (Bm.T @ X)
+        return X
+
+    for j in range(min(iterations, max(1, n // block - 1))):
+        W = np.asarray(H.matvec(V[j]), dtype=float)
+        HV.append(W)
+        Uj, _ = np.linalg.qr(orthogonalize(W, U))
+        U.append(Uj)
+        Z = orthogonalize(np.asarray(H.rmatvec(Uj), dtype=float), V)
+        Vn, Bj = np.linalg.qr(Z)
+        V.append(Vn)
+        M = np.hstack(U).T @ np.hstack(HV)
+        X, S, _ = np.linalg.svd(M)
+        s = float(S[0])
+        residual = float(np.linalg.norm(Bj @ X[-block:, 0]))
+        lo, hi = max(lower, s), min(upper, s + residual)
+        margin = extra + roundoff(n, s)
+        if lo - margin > threshold or hi + margin < threshold or hi - lo <= tol * s:
+            break
+    hi = max(hi, lo)
+    return Criterion(0.5 * (lo + hi), 0.5 * (hi - lo) + extra + roundoff(n, hi),
+                     f"structure of the lifted quadratic learner and block Lanczos bidiagonalization, "
+                     f"{j + 1} block(s) of {block}")
+
+
+# --- BLAS threads --------------------------------------------------------------------------------
+
+def _openblas_controls() -> list:
+    """(get, set) of each OpenBLAS that numpy and scipy loaded (their wheels' own copies), by ctypes;
+    empty where there is none (another BLAS, another platform)."""
+    import ctypes
+    import glob
+    import importlib.util
+    import os
+
+    controls = []
+    for package in ("numpy", "scipy"):
+        spec = importlib.util.find_spec(package)
+        if spec is None or not spec.origin:
+            continue
+        folder = os.path.join(os.path.dirname(os.path.dirname(spec.origin)), f"{package}.libs")
+        for path in sorted(glob.glob(os.path.join(folder, "*openblas*.so*"))):
+            try:
+                lib = ctypes.CDLL(path, mode=getattr(os, "RTLD_NOLOAD", 0) | ctypes.RTLD_GLOBAL)
+            except OSError:
+                continue      # not loaded by this process: nothing to limit
+            for get, set_ in (("scipy_openblas_get_num_threads64_", "scipy_openblas_set_num_threads64_"),
+                              ("scipy_openblas_get_num_threads", "scipy_openblas_set_num_threads"),
+                              ("openblas_get_num_threads", "openblas_set_num_threads")):
+                if hasattr(lib, get) and hasattr(lib, set_):
+                    controls.append((getattr(lib, get), getattr(lib, set_)))
+                    break
+    return controls
+
+
+class single_blas_thread:
+    """Within it, OpenBLAS runs on one thread: the analysis's products are small (N x 8 blocks, k x k
+    projections), and on a shared machine OpenBLAS's spinning threads made them 10-20x slower
+    (a 160 x 160 SVD: 0.7 s threaded, 0.03 s on one thread, two cores under load)."""
+
+    def __enter__(self):
+        self.saved = []
+        for get, set_ in _openblas_controls():
+            self.saved.append((set_, int(get())))
+            set_(1)
+        return self
+
+    def __exit__(self, *exc):
+        for set_, count in self.saved:
+            set_(count)
+        return False

@@ -399,6 +399,8 @@ class Constrained:
         from .quadratic import Quadratic
 
         p = self.params
-        equivalent = Quadratic(self.problem, Quadratic.Params(rho=p.r, lam=p.s, w_e=p.q, u0=p.u0))
+        equivalent = getattr(self, "_equivalent", None)
+        if equivalent is None:    # built once: it depends on the weights and the model only, not on T_markov
+            equivalent = self._equivalent = Quadratic(self.problem, Quadratic.Params(rho=p.r, lam=p.s, w_e=p.q, u0=p.u0))
         return equivalent, ("analysed without its bounds, as quadratic (w_e = q, rho = r, lam = s): the unconstrained "
                             "limit; active bounds can only slow the convergence or stop it at a higher cost")

@@ -232,4 +232,6 @@ class FastNormOptimal:
         from .quadratic import NormOptimal
 
         p = self.params
-        return NormOptimal(self.problem, NormOptimal.Params(q=p.q, r=p.r, u0=p.u0))
+        if getattr(self, "_lifted", None) is None:    # built once (dense N x N per channel), for every analysis of it
+            self._lifted = NormOptimal(self.problem, NormOptimal.Params(q=p.q, r=p.r, u0=p.u0))
+        return self._lifted
