@@ -25,6 +25,7 @@ once they reproduce its update, see :func:`linear_maps`).  That needs the dense 
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -32,6 +33,9 @@ import scipy.linalg
 
 from .lifted import dense_map
 
+
+#: fnoilc learner -> its lifted noilc structure (cosim.lifted.NoilcStructure), built once per learner
+_NOILC_STRUCTURES: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
 #: The largest iteration map (m = N - d samples) whose criteria are computed by dense algebra; above
 #: it by the structure (:mod:`cosim.lifted`): O(N log N) products, Lanczos and Arnoldi iterations.
@@ -52,8 +56,10 @@ VERDICTS = {
     "converges, with transient growth": "rho met, sigma not met",
     "converges; monotone at the limit (sigma = 1 to rounding)": "rho met, sigma at the limit",
     "at the limit of monotone convergence (sigma = 1 to rounding)": "rho not determined, sigma at the limit",
-    "converges; monotone convergence not established": "rho met, sigma not computed",
-    "undetermined": "rho not computed or not determinable (a bound wider than 1e-6), sigma not met or not computed",
+    "converges; monotone convergence not established": "rho met, sigma not computed or not resolved (at the limit "
+                                                        "with a bound wider than 1e-6)",
+    "undetermined": "rho not computed or not determinable (a bound wider than 1e-6), sigma not met, not computed "
+                    "or not resolved (at the limit with a bound wider than 1e-6)",
     "not analysed": "no criterion computed (the learner needs the trial itself, or N x channels too large)",
 }
 
@@ -101,6 +107,14 @@ class ChannelAnalysis:
             return "converges monotonically", f"sigma < 1 beyond its bound{at} (so rho <= sigma < 1)"
         if rho == NOT_MET:
             return "diverges", "rho > 1 beyond its bound"
+        if sigma == AT_LIMIT and self.criteria["sigma"].bound > WIDE_BOUND:
+            # an interval the iterations left around 1, not rounding: it says neither monotone nor not
+            s = self.criteria["sigma"]
+            if rho == MET:
+                return ("converges; monotone convergence not established",
+                        f"rho < 1; sigma = {s.value:.10g} +- {s.bound:.2g} is not resolved (a bound wider than 1e-6)")
+            return "undetermined", (f"sigma = {s.value:.10g} +- {s.bound:.2g} is not resolved (a bound wider than "
+                                    "1e-6) and rho is not determined" + self._frequency_hint())
         if rho == AT_LIMIT and self.criteria["rho"].bound <= WIDE_BOUND:
             return "does not converge geometrically (rho = 1 to rounding)", "rho lies within its rounding bound of 1"
         if rho == AT_LIMIT:
@@ -380,9 +394,21 @@ def analyze(learner, T_markov: np.ndarray, e_bar: np.ndarray, channel: int, n_ch
         if lead is not None:
             result.kappa_stable, result.kappa_monotone = lead_kappa_bounds(T_markov, lead, T_freq, w)
     if getattr(learner, "in_trial", None) is not None and hasattr(learner, "lifted_equivalent"):
-        learner = learner.lifted_equivalent()
-        result.notes.append("analysed through its lifted equivalent (noilc with the same weights)")
-        maps = None
+        if n > dense_limit and getattr(learner, "name", "") == "fnoilc":
+            # its lifted equivalent's Cholesky factors cost O(N^3) per channel, more than the run:
+            # the same noilc through conjugate gradients on FFT products instead
+            structure = _NOILC_STRUCTURES.get(learner)
+            if structure is None:
+                structure = _NOILC_STRUCTURES[learner] = lifted.NoilcStructure(
+                    learner.problem.model, n, learner.params.q, learner.params.r)
+            learner = structure
+            maps = (*structure.maps(channel), "structured")
+            result.notes.append("analysed through its lifted equivalent (noilc with the same weights; F^-1 by "
+                                "conjugate gradients, their residual times cond(F) added to the bounds)")
+        else:
+            learner = learner.lifted_equivalent()
+            result.notes.append("analysed through its lifted equivalent (noilc with the same weights)")
+            maps = None
     if getattr(learner, "clip", None) is not None:
         result.notes.append("analysed within its clipping bounds (u_min/u_max): clipping voids these criteria "
                             "once a bound is active")
@@ -408,6 +434,8 @@ def analyze(learner, T_markov: np.ndarray, e_bar: np.ndarray, channel: int, n_ch
     # the lifted quadratic learners' structure (lifted.quadratic_bounds): sigma of the model's part in
     # closed form, ||A_e|| bounded without iterating
     bounds = lifted.quadratic_bounds(learner, channel, T_markov, d) if how == "structured" and not dense else None
+    if bounds is not None and isinstance(learner, lifted.NoilcStructure):
+        bounds.solver_error = lambda: learner.condition(channel) * float(learner.residual[channel])
     # a few Lanczos steps: the error term needs ||A_e|| to a few digits only
     if bounds is not None:
         A_e_norm = bounds.A_e_norm
@@ -493,6 +521,9 @@ def _quadratic_criteria(result: ChannelAnalysis, H, bounds, data: float) -> None
         sigma = lifted.Criterion(0.5 * (lo + hi), 0.5 * (hi - lo) + margin, closed)
     else:
         sigma = lifted.sigma_block_lanczos(H, lo, hi, extra=data)
+        cg = getattr(bounds, "solver_error", None)
+        if cg is not None:          # F^-1 by conjugate gradients: each product's relative error
+            sigma.bound += cg()
     result.set("sigma", sigma)
     result.notes.append(bounds.note)
     if bounds.delta == 0:

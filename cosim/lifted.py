@@ -431,6 +431,7 @@ class QuadraticBounds:
     delta: float
     A_e_norm: float
     note: str
+    solver_error: object = None      # () -> the relative error of F^-1 products when they are iterative
 
 
 def quadratic_bounds(learner, ch: int, g: np.ndarray, d: int) -> QuadraticBounds | None:
@@ -572,3 +573,73 @@ class single_blas_thread:
         for set_, count in self.saved:
             set_(count)
         return False
+
+
+# --- norm-optimal ILC without its dense factor (fnoilc) -------------------------------------------
+
+class NoilcStructure:
+    """The lifted NOILC (noilc, q = w_e, r = lam) that an fnoilc learner implements causally, held as
+    its model's Toeplitz T and F^-1 by conjugate gradients on FFT products: no N x N product and no
+    Cholesky factor (O(N^3) per channel, more than an fnoilc run costs).
+
+    ``T`` (dense, for :func:`quadratic_bounds`'s triangular solve), ``lam``, ``w_e``, ``w_u`` and
+    ``name`` as :class:`cosim.learners.quadratic.NormOptimal` has them."""
+
+    name = "noilc"
+
+    def __init__(self, model, n: int, q, r):
+        c = len(model.channels)
+        self.w_e = np.broadcast_to(np.asarray(q, dtype=float), (c,)).copy()
+        self.lam = np.broadcast_to(np.asarray(r, dtype=float), (c,)).copy()
+        self.w_u = np.zeros(c)
+        self.T = [model[ch].toeplitz(n) for ch in range(c)]
+        self.n = n
+        #: the largest relative residual any solve stopped at, per channel (enters the bounds)
+        self.residual = np.zeros(c)
+
+    def solver(self, ch: int, tol: float = 1e-14, iterations: int = 400):
+        """x = F^-1 b, F = lam I + w_e T'T, by block conjugate gradients (each column its own CG,
+        all columns' products at once); F's condition number is at most 1 + w_e ||g||_1^2 / lam."""
+        T = LowerToeplitz(self.T[ch][:, 0])
+        lam, w_e = float(self.lam[ch]), float(self.w_e[ch])
+
+        def F(x):
+            return lam * x + w_e * T.rmatvec(T.matvec(x))
+
+        def solve(b):
+            b = np.asarray(b, dtype=float)
+            B = b[:, None] if b.ndim == 1 else b
+            x = B / (lam + w_e * T.norm1 ** 2)
+            r = B - F(x)
+            p = r.copy()
+            rr = np.sum(r * r, axis=0)
+            scale = np.sqrt(np.sum(B * B, axis=0))
+            scale[scale == 0] = 1.0
+            for _ in range(iterations):
+                if np.all(np.sqrt(rr) <= tol * scale):
+                    break
+                Fp = F(p)
+                pFp = np.sum(p * Fp, axis=0)
+                a = np.where(pFp > 0, rr / np.where(pFp > 0, pFp, 1.0), 0.0)
+                x += a * p
+                r -= a * Fp
+                rr_new = np.sum(r * r, axis=0)
+                p = r + np.where(rr > 0, rr_new / np.where(rr > 0, rr, 1.0), 0.0) * p
+                rr = rr_new
+            true = np.sqrt(np.sum((B - F(x)) ** 2, axis=0)) / scale
+            self.residual[ch] = max(self.residual[ch], float(np.max(true)))
+            return x[:, 0] if b.ndim == 1 else x
+
+        return solve
+
+    def condition(self, ch: int) -> float:
+        return 1.0 + float(self.w_e[ch]) * float(np.sum(np.abs(self.T[ch][:, 0]))) ** 2 / float(self.lam[ch])
+
+    def maps(self, ch: int) -> tuple[LinearMap, LinearMap]:
+        """A_u = I and A_e = F^-1 w_e T' (solves by :meth:`solver`)."""
+        T = LowerToeplitz(self.T[ch][:, 0])
+        solve = self.solver(ch)
+        w_e = float(self.w_e[ch])
+        A_e = LinearMap(self.n, lambda e: solve(w_e * T.rmatvec(e)), lambda w: w_e * T.matvec(solve(w)), None,
+                        "F^-1 T' (CG)")
+        return identity(self.n), A_e
