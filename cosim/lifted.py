@@ -486,10 +486,11 @@ def sigma_block_lanczos(H: LinearMap, lower: float = 0.0, upper: float = np.inf,
     costs about what two single ones do), at most ``iterations`` blocks.
 
     The top singular value s of the projection U'HV is a lower bound of sigma_max; s plus the Ritz
-    triplet's residual ||B_j x_j|| (the last block's coupling) is the usual upper estimate.  The
-    criterion reports the interval [max(lower, s), min(upper, s + residual)] as its midpoint and half
-    width (plus ``extra`` and roundoff), and stops as soon as that interval is on one side of
-    ``threshold``, narrower than ``tol`` s, or the iterations are spent."""
+    triplet's residual ||B_j x_j|| (the last block's coupling) is the usual upper estimate once the
+    triplet has converged (residual <= 1e-6 s; before, ``upper`` stays).  The criterion reports the
+    interval [max(lower, s), that upper end] as its midpoint and half width (plus ``extra`` and
+    roundoff), and stops as soon as s is above ``threshold`` beyond the margin (not met: s is a lower
+    bound), a converged interval is below it or narrower than ``tol`` s, or the iterations are spent."""
     n = H.n
     rng = np.random.default_rng(seed)
     block = max(1, min(block, n // 2 or 1))
@@ -517,9 +518,13 @@ def sigma_block_lanczos(H: LinearMap, lower: float = 0.0, upper: float = np.inf,
         X, S, _ = np.linalg.svd(M)
         s = float(S[0])
         residual = float(np.linalg.norm(Bj @ X[-block:, 0]))
-        lo, hi = max(lower, s), min(upper, s + residual)
+        # s is a lower bound always; s + residual bounds sigma_max only once the triplet has converged
+        # (before that the residual may belong to a lower singular value: a Krylov space this small can
+        # miss the top one), so until then the upper end stays the one known beforehand
+        converged = residual <= 1e-6 * s
+        lo, hi = max(lower, s), (min(upper, s + residual) if converged else upper)
         margin = extra + roundoff(n, s)
-        if lo - margin > threshold or hi + margin < threshold or hi - lo <= tol * s:
+        if lo - margin > threshold or (converged and (hi + margin < threshold or hi - lo <= tol * s)):
             break
     hi = max(hi, lo)
     return Criterion(0.5 * (lo + hi), 0.5 * (hi - lo) + extra + roundoff(n, hi),

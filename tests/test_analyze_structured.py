@@ -72,7 +72,9 @@ def test_structured_criteria_equal_the_dense_ones_to_their_bounds(name, n):
     dense = analyze(learner, g, e_bar, 0, 1, "model", np.exp(-1j * np.outer(w, np.arange(n))) @ g, w, dense_limit=n)
     structured = analyze(learner, g, e_bar, 0, 1, "model", lifted.frequency_grid_response(g, 1024), w,
                          dense_limit=0)
-    assert "dense" in dense.criteria["sigma"].method and "Lanczos" in structured.criteria["sigma"].method
+    # the lifted quadratic learners' sigma comes from their structure (closed form, block Lanczos within it)
+    method = structured.criteria["sigma"].method
+    assert "dense" in dense.criteria["sigma"].method and ("Lanczos" in method or "structure" in method), method
     assert set(dense.criteria) == set(structured.criteria)
     for key in {"sigma", "frequency"} & set(dense.criteria):
         a, b = dense.criteria[key], structured.criteria[key]
