@@ -520,8 +520,9 @@ def _quadratic_criteria(result: ChannelAnalysis, H, bounds, data: float) -> None
             (bounds.delta == 0 and hi - lo <= WIDE_BOUND):
         sigma = lifted.Criterion(0.5 * (lo + hi), 0.5 * (hi - lo) + margin, closed)
     else:
-        sigma = lifted.sigma_block_lanczos(H, lo, hi, extra=data)
         cg = getattr(bounds, "solver_error", None)
+        # each block product through conjugate gradients costs some 20 FFT products: fewer blocks
+        sigma = lifted.sigma_block_lanczos(H, lo, hi, extra=data, iterations=8 if cg is None else 4)
         if cg is not None:          # F^-1 by conjugate gradients: each product's relative error
             sigma.bound += cg()
     result.set("sigma", sigma)
@@ -633,9 +634,9 @@ def analyze_recipe(recipe, n_freq: int = 4096, progress=None) -> dict:
                 if model is not None:
                     say(f"channel {c + 1} of {channels}: against the model")
                     gm = model[c].markov(n)
+                    response = _frequency_response(model[c])
                     entries.append(analyze(learner, gm, e_bar[:, c], c, channels, "nominal model ([model])",
-                                           model[c].frequency_response(w), w, T_at=model[c].frequency_response,
-                                           maps=maps).as_dict())
+                                           response(w), w, T_at=response, maps=maps).as_dict())
                 report["channels"].append(entries)
     finally:
         close_model = getattr(prepared.problem.model, "close", None)
@@ -643,6 +644,24 @@ def analyze_recipe(recipe, n_freq: int = 4096, progress=None) -> dict:
             close_model()
         plant.close()
     return report
+
+
+def _frequency_response(model):
+    """w -> T(e^{iw}) of a nominal model: its own ``frequency_response``, except that a state-space
+    model's solves (zI - A) x = B go to LAPACK as one stacked call instead of one per frequency (4096
+    of them cost seconds on a loaded machine)."""
+    A = getattr(model, "A", None)
+    if getattr(model, "fir", None) is not None or A is None or not getattr(model, "order", 0):
+        return model.frequency_response
+
+    def response(w):
+        z = np.exp(1j * np.atleast_1d(np.asarray(w, dtype=float)))
+        order = model.order
+        stacked = z[:, None, None] * np.eye(order) - A
+        x = np.linalg.solve(stacked, np.broadcast_to(np.asarray(model.B, dtype=complex)[:, None], (len(z), order, 1)))
+        return model.D + (x[:, :, 0] @ model.C)
+
+    return response
 
 
 def _dense_criteria(entry: ChannelAnalysis, M: np.ndarray) -> None:
