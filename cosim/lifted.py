@@ -491,6 +491,11 @@ def sigma_block_lanczos(H: LinearMap, lower: float = 0.0, upper: float = np.inf,
     interval [max(lower, s), that upper end] as its midpoint and half width (plus ``extra`` and
     roundoff), and stops as soon as s is above ``threshold`` beyond the margin (not met: s is a lower
     bound), a converged interval is below it or narrower than ``tol`` s, or the iterations are spent."""
+    with single_blas_thread():       # k x k projections and n x 8 blocks: small products
+        return _sigma_block_lanczos(H, lower, upper, extra, block, iterations, tol, threshold, seed)
+
+
+def _sigma_block_lanczos(H, lower, upper, extra, block, iterations, tol, threshold, seed) -> Criterion:
     n = H.n
     rng = np.random.default_rng(seed)
     block = max(1, min(block, n // 2 or 1))
