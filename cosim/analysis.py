@@ -522,7 +522,7 @@ def _quadratic_criteria(result: ChannelAnalysis, H, bounds, data: float) -> None
     else:
         cg = getattr(bounds, "solver_error", None)
         # each block product through conjugate gradients costs some 20 FFT products: fewer blocks
-        sigma = lifted.sigma_block_lanczos(H, lo, hi, extra=data, iterations=8 if cg is None else 4)
+        sigma = lifted.sigma_block_lanczos(H, lo, hi, extra=data, iterations=5 if cg is None else 4)
         if cg is not None:          # F^-1 by conjugate gradients: each product's relative error
             sigma.bound += cg()
     result.set("sigma", sigma)
@@ -613,12 +613,15 @@ def analyze_recipe(recipe, n_freq: int = 4096, progress=None) -> dict:
         y_scale = float(np.max(np.abs(measured))) + float(np.max(np.abs(base))) if n else 0.0
         from .lifted import single_blas_thread
 
+        base_measured = None
         with single_blas_thread():    # small products from here on: OpenBLAS's threads only spin
             for c in range(channels):
                 amplitude = 1e-3 * max(1e-6, float(np.max(np.abs(r[:, c]))))
                 say(f"channel {c + 1} of {channels}: the plant's impulse response")
                 # at sample 1, not 0: some plants start at rest at their first input (robot_joints)
-                g = impulse_response(plant, n, amplitude, channel=c, base_input=base, at=1)[:, c]
+                if base_measured is None:    # the unexcited trial, the same for every channel's impulse
+                    base_measured = plant.run_trial(base).measured
+                g = _impulse_response(plant, base, base_measured, amplitude, c)
                 # g is a difference of two trials over the impulse: each output carries rounding eps |y|
                 g_error = 4.0 * EPS * max(y_scale, float(np.max(np.abs(g))) * amplitude) / amplitude
                 maps = None
@@ -644,6 +647,18 @@ def analyze_recipe(recipe, n_freq: int = 4096, progress=None) -> dict:
             close_model()
         plant.close()
     return report
+
+
+def _impulse_response(plant, base: np.ndarray, base_measured: np.ndarray, amplitude: float, channel: int):
+    """cosim.identify.impulse_response(plant, N, amplitude, channel, base, at=1)[:, channel] with the
+    unexcited trial given (it is the same trial for every channel: run once, not once per channel)."""
+    n = base.shape[0]
+    excited = np.array(base, dtype=float)
+    excited[1, channel] += amplitude
+    dy = (plant.run_trial(excited).measured - base_measured) / amplitude
+    g = np.zeros(n)
+    g[:n - 1] = dy[1:, channel]
+    return g
 
 
 def _frequency_response(model):

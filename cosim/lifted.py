@@ -479,7 +479,7 @@ def quadratic_bounds(learner, ch: int, g: np.ndarray, d: int) -> QuadraticBounds
 
 
 def sigma_block_lanczos(H: LinearMap, lower: float = 0.0, upper: float = np.inf, extra: float = 0.0,
-                        block: int = 8, iterations: int = 8, tol: float = 1e-12, threshold: float = 1.0,
+                        block: int = 8, iterations: int = 5, tol: float = 1e-12, threshold: float = 1.0,
                         seed: int = 0) -> Criterion:
     """sigma_max(H) within [``lower``, ``upper``] (bounds known beforehand) by block Golub-Kahan-Lanczos
     bidiagonalization with full reorthogonalization, ``block`` vectors per product (one block solve
