@@ -550,28 +550,49 @@ def _fixed_point(H, b: np.ndarray):
 
 class Progress:
     """Progress of a long analysis on stderr: silent for its first ``after`` seconds, then one line
-    rewritten in place, cleared at the end (nothing reaches stdout or --json)."""
+    rewritten in place, cleared at the end (nothing reaches stdout or --json).
 
-    def __init__(self, stream=None, after: float = 2.0):
+    Each call names the step now running; a daemon thread rewrites the line every ``tick`` seconds
+    with the time so far, so a step that runs long by itself (building a lifted learner's factors,
+    a slow FMU trial) still shows that the analysis is alive."""
+
+    def __init__(self, stream=None, after: float = 2.0, tick: float = 0.5):
         import sys
+        import threading
         import time
 
         self.stream = stream if stream is not None else sys.stderr
-        self.after, self.started, self.shown, self.clock = after, time.perf_counter(), False, time.perf_counter
+        self.after, self.clock = after, time.perf_counter
+        self.started, self.shown, self.what = self.clock(), False, "starting"
+        self._lock, self._done = threading.Lock(), threading.Event()
+        self._thread = threading.Thread(target=self._ticks, args=(tick,), daemon=True)
+        self._thread.start()
+
+    def _ticks(self, tick: float) -> None:
+        while not self._done.wait(tick):
+            self._show()
+
+    def _show(self) -> None:
+        with self._lock:
+            elapsed = self.clock() - self.started
+            if elapsed < self.after or self._done.is_set():
+                return
+            self.stream.write(f"\rcosim analyze: {self.what} ({elapsed:.0f} s)\033[K")
+            self.stream.flush()
+            self.shown = True
 
     def __call__(self, what: str) -> None:
-        elapsed = self.clock() - self.started
-        if elapsed < self.after:
-            return
-        self.stream.write(f"\rcosim analyze: {what} ({elapsed:.0f} s)\033[K")
-        self.stream.flush()
-        self.shown = True
+        self.what = what
+        self._show()
 
     def close(self) -> None:
-        if self.shown:
-            self.stream.write("\r\033[K")
-            self.stream.flush()
-            self.shown = False
+        self._done.set()
+        self._thread.join(timeout=1.0)
+        with self._lock:
+            if self.shown:
+                self.stream.write("\r\033[K")
+                self.stream.flush()
+                self.shown = False
 
 
 def analyze_recipe(recipe, n_freq: int = 4096, progress=None) -> dict:
