@@ -110,10 +110,11 @@ class _GradientStep:
         self.params = learner.params
 
     def update(self, k: int, u: np.ndarray, e: np.ndarray, trial=None) -> np.ndarray:
-        from scipy.signal import fftconvolve
+        # T'e by numpy's FFT (cosim.lifted): scipy.signal's import alone costs more than a model_free run
+        from ..lifted import LowerToeplitz
 
-        n = len(self.g)
-        grad = np.column_stack([fftconvolve(self.g, e[::-1, c])[:n][::-1] for c in range(e.shape[1])])
+        T = LowerToeplitz(self.g)
+        grad = np.column_stack([T.rmatvec(e[:, c]) for c in range(e.shape[1])])
         p = self.params
         return q_filter(u + self.learner.beta * grad, p.q_cutoff, p.q_order)
 
