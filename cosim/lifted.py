@@ -607,7 +607,7 @@ class NoilcStructure:
         #: the largest relative residual any solve stopped at, per channel (enters the bounds)
         self.residual = np.zeros(c)
 
-    def solver(self, ch: int, tol: float = 1e-14, iterations: int = 400):
+    def solver(self, ch: int, tol: float = 1e-12, iterations: int = 2000):
         """x = F^-1 b, F = lam I + w_e T'T, by block conjugate gradients (each column its own CG,
         all columns' products at once); F's condition number is at most 1 + w_e ||g||_1^2 / lam."""
         T = LowerToeplitz(self.T[ch][:, 0])
@@ -625,8 +625,13 @@ class NoilcStructure:
             rr = np.sum(r * r, axis=0)
             scale = np.sqrt(np.sum(B * B, axis=0))
             scale[scale == 0] = 1.0
+            best, since = np.inf, 0
             for _ in range(iterations):
-                if np.all(np.sqrt(rr) <= tol * scale):
+                worst = float(np.max(np.sqrt(rr) / scale))
+                if worst <= tol:
+                    break
+                best, since = (worst, 0) if worst < 0.9 * best else (best, since + 1)
+                if since > 50:       # stagnant at rounding: the residual found below enters the bound
                     break
                 Fp = F(p)
                 pFp = np.sum(p * Fp, axis=0)
