@@ -683,21 +683,10 @@ def _impulse_response(plant, base: np.ndarray, base_measured: np.ndarray, amplit
 
 
 def _frequency_response(model):
-    """w -> T(e^{iw}) of a nominal model: its own ``frequency_response``, except that a state-space
-    model's solves (zI - A) x = B go to LAPACK as one stacked call instead of one per frequency (4096
-    of them cost seconds on a loaded machine)."""
-    A = getattr(model, "A", None)
-    if getattr(model, "fir", None) is not None or A is None or not getattr(model, "order", 0):
-        return model.frequency_response
+    """w -> T(e^{iw}) of a nominal model (:func:`cosim.lifted.model_response`)."""
+    from .lifted import model_response
 
-    def response(w):
-        z = np.exp(1j * np.atleast_1d(np.asarray(w, dtype=float)))
-        order = model.order
-        stacked = z[:, None, None] * np.eye(order) - A
-        x = np.linalg.solve(stacked, np.broadcast_to(np.asarray(model.B, dtype=complex)[:, None], (len(z), order, 1)))
-        return model.D + (x[:, :, 0] @ model.C)
-
-    return response
+    return lambda w: model_response(model, w)
 
 
 def _dense_criteria(entry: ChannelAnalysis, M: np.ndarray) -> None:

@@ -658,3 +658,17 @@ class NoilcStructure:
         A_e = LinearMap(self.n, lambda e: solve(w_e * T.rmatvec(e)), lambda w: w_e * T.matvec(solve(w)), None,
                         "F^-1 T' (CG)")
         return identity(self.n), A_e
+
+
+def model_response(model, w) -> np.ndarray:
+    """T(e^{iw}) of a nominal model (cosim.models.SisoModel): its own ``frequency_response``, except
+    that a state-space model's solves (zI - A) x = B go to LAPACK as one stacked call, not one per
+    frequency (the same solves, the same numbers; 4096 Python-level ones cost seconds)."""
+    A = getattr(model, "A", None)
+    order = getattr(model, "order", 0)
+    if getattr(model, "fir", None) is not None or A is None or not order:
+        return model.frequency_response(w)
+    z = np.exp(1j * np.atleast_1d(np.asarray(w, dtype=float)))
+    stacked = z[:, None, None] * np.eye(order) - A
+    x = np.linalg.solve(stacked, np.broadcast_to(np.asarray(model.B, dtype=complex)[:, None], (len(z), order, 1)))
+    return model.D + (x[:, :, 0] @ model.C)

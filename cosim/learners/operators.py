@@ -63,4 +63,6 @@ class LearningOperator:
     def frequency_response(self, ch: int, w: np.ndarray) -> np.ndarray:
         if self.kind == "lead":
             return self.kappa[ch] * np.exp(1j * w * self.delta[ch])
-        return self.kappa[ch] / self.models[ch].frequency_response(w)
+        from ..lifted import model_response     # the model's own response, its solves stacked
+
+        return self.kappa[ch] / model_response(self.models[ch], w)
