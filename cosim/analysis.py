@@ -522,7 +522,7 @@ def _quadratic_criteria(result: ChannelAnalysis, H, bounds, data: float) -> None
     else:
         cg = getattr(bounds, "solver_error", None)
         # each block product through conjugate gradients costs some 20 FFT products: fewer blocks
-        sigma = lifted.sigma_block_lanczos(H, lo, hi, extra=data, iterations=5 if cg is None else 2)
+        sigma = lifted.sigma_block_lanczos(H, lo, hi, extra=data, iterations=5 if cg is None else 1)
         if cg is not None:          # F^-1 by conjugate gradients: each product's relative error
             sigma.bound += cg()
     result.set("sigma", sigma)
