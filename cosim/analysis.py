@@ -440,7 +440,9 @@ def analyze(learner, T_markov: np.ndarray, e_bar: np.ndarray, channel: int, n_ch
     if bounds is not None:
         A_e_norm = bounds.A_e_norm
     elif A_e.rmatvec is not None:
-        A_e_norm = lifted.sigma_lanczos(A_e, tol=1e-3, steps=30, threshold=None).value
+        # its value plus its bound: an upper estimate even where 12 steps leave it unconverged
+        estimate = lifted.sigma_lanczos(A_e, tol=1e-3, steps=12, threshold=None)
+        A_e_norm = estimate.value + estimate.bound
     else:    # a rough scale without a transpose
         A_e_norm = float(np.linalg.norm(A_e.matvec(np.ones(n)))) / np.sqrt(n) * 10
     data = A_e_norm * n * g_error
