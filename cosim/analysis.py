@@ -25,6 +25,7 @@ once they reproduce its update, see :func:`linear_maps`).  That needs the dense 
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -32,6 +33,9 @@ import scipy.linalg
 
 from .lifted import dense_map
 
+
+#: fnoilc learner -> its lifted noilc structure (cosim.lifted.NoilcStructure), built once per learner
+_NOILC_STRUCTURES: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
 #: The largest iteration map (m = N - d samples) whose criteria are computed by dense algebra; above
 #: it by the structure (:mod:`cosim.lifted`): O(N log N) products, Lanczos and Arnoldi iterations.
@@ -52,8 +56,10 @@ VERDICTS = {
     "converges, with transient growth": "rho met, sigma not met",
     "converges; monotone at the limit (sigma = 1 to rounding)": "rho met, sigma at the limit",
     "at the limit of monotone convergence (sigma = 1 to rounding)": "rho not determined, sigma at the limit",
-    "converges; monotone convergence not established": "rho met, sigma not computed",
-    "undetermined": "rho not computed or not determinable (a bound wider than 1e-6), sigma not met or not computed",
+    "converges; monotone convergence not established": "rho met, sigma not computed or not resolved (at the limit "
+                                                        "with a bound wider than 1e-6)",
+    "undetermined": "rho not computed or not determinable (a bound wider than 1e-6), sigma not met, not computed "
+                    "or not resolved (at the limit with a bound wider than 1e-6)",
     "not analysed": "no criterion computed (the learner needs the trial itself, or N x channels too large)",
 }
 
@@ -101,6 +107,14 @@ class ChannelAnalysis:
             return "converges monotonically", f"sigma < 1 beyond its bound{at} (so rho <= sigma < 1)"
         if rho == NOT_MET:
             return "diverges", "rho > 1 beyond its bound"
+        if sigma == AT_LIMIT and self.criteria["sigma"].bound > WIDE_BOUND:
+            # an interval the iterations left around 1, not rounding: it says neither monotone nor not
+            s = self.criteria["sigma"]
+            if rho == MET:
+                return ("converges; monotone convergence not established",
+                        f"rho < 1; sigma = {s.value:.10g} +- {s.bound:.2g} is not resolved (a bound wider than 1e-6)")
+            return "undetermined", (f"sigma = {s.value:.10g} +- {s.bound:.2g} is not resolved (a bound wider than "
+                                    "1e-6) and rho is not determined" + self._frequency_hint())
         if rho == AT_LIMIT and self.criteria["rho"].bound <= WIDE_BOUND:
             return "does not converge geometrically (rho = 1 to rounding)", "rho lies within its rounding bound of 1"
         if rho == AT_LIMIT:
@@ -380,9 +394,21 @@ def analyze(learner, T_markov: np.ndarray, e_bar: np.ndarray, channel: int, n_ch
         if lead is not None:
             result.kappa_stable, result.kappa_monotone = lead_kappa_bounds(T_markov, lead, T_freq, w)
     if getattr(learner, "in_trial", None) is not None and hasattr(learner, "lifted_equivalent"):
-        learner = learner.lifted_equivalent()
-        result.notes.append("analysed through its lifted equivalent (noilc with the same weights)")
-        maps = None
+        if n > dense_limit and getattr(learner, "name", "") == "fnoilc":
+            # its lifted equivalent's Cholesky factors cost O(N^3) per channel, more than the run:
+            # the same noilc through conjugate gradients on FFT products instead
+            structure = _NOILC_STRUCTURES.get(learner)
+            if structure is None:
+                structure = _NOILC_STRUCTURES[learner] = lifted.NoilcStructure(
+                    learner.problem.model, n, learner.params.q, learner.params.r)
+            learner = structure
+            maps = (*structure.maps(channel), "structured")
+            result.notes.append("analysed through its lifted equivalent (noilc with the same weights; F^-1 by "
+                                "conjugate gradients, their residual times cond(F) added to the bounds)")
+        else:
+            learner = learner.lifted_equivalent()
+            result.notes.append("analysed through its lifted equivalent (noilc with the same weights)")
+            maps = None
     if getattr(learner, "clip", None) is not None:
         result.notes.append("analysed within its clipping bounds (u_min/u_max): clipping voids these criteria "
                             "once a bound is active")
@@ -405,9 +431,18 @@ def analyze(learner, T_markov: np.ndarray, e_bar: np.ndarray, channel: int, n_ch
     dense = m <= dense_limit
     if dense:
         M = H.dense()
+    # the lifted quadratic learners' structure (lifted.quadratic_bounds): sigma of the model's part in
+    # closed form, ||A_e|| bounded without iterating
+    bounds = lifted.quadratic_bounds(learner, channel, T_markov, d) if how == "structured" and not dense else None
+    if bounds is not None and isinstance(learner, lifted.NoilcStructure):
+        bounds.solver_error = lambda: learner.condition(channel) * float(learner.residual[channel])
     # a few Lanczos steps: the error term needs ||A_e|| to a few digits only
-    if A_e.rmatvec is not None:
-        A_e_norm = lifted.sigma_lanczos(A_e, tol=1e-3, steps=30, threshold=None).value
+    if bounds is not None:
+        A_e_norm = bounds.A_e_norm
+    elif A_e.rmatvec is not None:
+        # its value plus its bound: an upper estimate even where 12 steps leave it unconverged
+        estimate = lifted.sigma_lanczos(A_e, tol=1e-3, steps=12, threshold=None)
+        A_e_norm = estimate.value + estimate.bound
     else:    # a rough scale without a transpose
         A_e_norm = float(np.linalg.norm(A_e.matvec(np.ones(n)))) / np.sqrt(n) * 10
     data = A_e_norm * n * g_error
@@ -426,27 +461,39 @@ def analyze(learner, T_markov: np.ndarray, e_bar: np.ndarray, channel: int, n_ch
         result.set("rho", rho)
     else:
         result.notes.append(f"m = {m} > {dense_limit}: criteria from {method} (no N x N matrix formed)")
-        if H.rmatvec is not None:
+        if bounds is not None:
+            _quadratic_criteria(result, H, bounds, data)
+        elif H.rmatvec is not None:
             result.set("sigma", lifted.sigma_lanczos(H, extra=data))
         else:
             result.notes.append("sigma needs the map's transpose, which this learner's update does not give")
         scale = result.sigma if result.sigma is not None else 1.0
-        rho = lifted.rho_triangular(H, scale) if H.upper is not None and H.upper <= 0 else None
-        if rho is not None:
-            rho.bound += data
-        elif result.status("sigma") in (lifted.MET, lifted.AT_LIMIT):
-            # rho <= sigma + its bound decides Theorem 1 (met) or leaves rho within that bound of 1 at
-            # most; Arnoldi iteration on a map this close to the unit circle would not settle it either
-            rho = lifted.Criterion(None, 0.0, "bounded by sigma (rho <= sigma)")
+        if bounds is not None:
+            pass                       # rho set with sigma by _quadratic_criteria
         else:
-            rho = lifted.rho_arnoldi(H, result.sigma, scale)
-            if np.isfinite(rho.bound):
-                rho.bound += data * rho.bound / max(lifted.roundoff(m, scale), 1e-300)
-        result.set("rho", rho)
+            rho = lifted.rho_triangular(H, scale) if H.upper is not None and H.upper <= 0 else None
+            if rho is not None:
+                rho.bound += data
+            elif result.status("sigma") in (lifted.MET, lifted.AT_LIMIT):
+                # rho <= sigma + its bound decides Theorem 1 (met) or leaves rho within that bound of 1 at
+                # most; Arnoldi iteration on a map this close to the unit circle would not settle it either
+                rho = lifted.Criterion(None, 0.0, "bounded by sigma (rho <= sigma)")
+            else:
+                rho = lifted.rho_arnoldi(H, result.sigma, scale)
+                if np.isfinite(rho.bound):
+                    rho.bound += data * rho.bound / max(lifted.roundoff(m, scale), 1e-300)
+            result.set("rho", rho)
     if "sigma" in result.criteria:    # rho <= sigma: an ill-conditioned eigenvalue is still bounded by it
-        result.criteria["rho"].upper = result.sigma + result.criteria["sigma"].bound
+        rho = result.criteria["rho"]
+        by_sigma = result.sigma + result.criteria["sigma"].bound
+        rho.upper = by_sigma if rho.upper is None else min(rho.upper, by_sigma)
     rho_ok = result.status("rho") == lifted.MET
-    if rho_ok:
+    if rho_ok and bounds is not None and float(learner.w_u[channel]) == 0:
+        # noilc: (I - H) u = A_e e_bar is F^-1 w_e T_m'(T_p u - e_bar) = 0, so T_p u_inf = e_bar on
+        # e(d..N-1) (T_m' is invertible there): the limit tracks exactly, however slowly it is reached
+        result.asymptotic_rms = float(np.sqrt(np.sum(e_bar[:d] ** 2) / n))
+        result.notes.append("asymptotic error from the structure: w_u = 0, so e_inf = 0 on e(d..N-1)")
+    elif rho_ok:
         b = A_e.matvec(e_bar)[:m]
         if dense:
             u_inf = np.linalg.solve(np.eye(m) - M, b)
@@ -458,6 +505,36 @@ def analyze(learner, T_markov: np.ndarray, e_bar: np.ndarray, channel: int, n_ch
             e_inf = np.concatenate([e_bar[:d], e_bar[d:] - T.matvec(u_inf)])
             result.asymptotic_rms = float(np.sqrt(np.mean(e_inf**2)))
     return result
+
+
+def _quadratic_criteria(result: ChannelAnalysis, H, bounds, data: float) -> None:
+    """sigma and rho of a lifted quadratic learner's H = lam F^-1 + A_e D (:func:`cosim.lifted.quadratic_bounds`).
+
+    Against its own model (D = 0) H is symmetric: rho = sigma, both from the closed form.  Otherwise
+    sigma lies within ||A_e D|| of that form's interval; block Lanczos narrows it when that does not
+    decide it, and rho <= sigma(lam F^-1) + ||A_e D|| (Bauer-Fike: lam F^-1 is symmetric)."""
+    from . import lifted
+
+    lo, hi = max(0.0, bounds.lo - bounds.delta), bounds.hi + bounds.delta
+    margin = data + lifted.roundoff(H.n, hi)
+    closed = "structure of the lifted quadratic learner: lam / (c + w_e s_min(T_d)^2)"
+    if lo - margin > 1 or hi + margin < 1 or hi - lo <= 1e-12 * max(hi, 1e-300) or \
+            (bounds.delta == 0 and hi - lo <= WIDE_BOUND):
+        sigma = lifted.Criterion(0.5 * (lo + hi), 0.5 * (hi - lo) + margin, closed)
+    else:
+        cg = getattr(bounds, "solver_error", None)
+        # each block product through conjugate gradients costs some 20 FFT products: fewer blocks
+        sigma = lifted.sigma_block_lanczos(H, lo, hi, extra=data, iterations=5 if cg is None else 1)
+        if cg is not None:          # F^-1 by conjugate gradients: each product's relative error
+            sigma.bound += cg()
+    result.set("sigma", sigma)
+    result.notes.append(bounds.note)
+    if bounds.delta == 0:
+        rho = lifted.Criterion(sigma.value, sigma.bound, "rho = sigma (against its own model H = lam F^-1 is symmetric)")
+    else:
+        rho = lifted.Criterion(None, np.inf, "bounded (Bauer-Fike: rho <= sigma(lam F^-1) + ||A_e D||)",
+                               upper=bounds.hi + bounds.delta + margin)
+    result.set("rho", rho)
 
 
 def _fixed_point(H, b: np.ndarray):
@@ -475,28 +552,49 @@ def _fixed_point(H, b: np.ndarray):
 
 class Progress:
     """Progress of a long analysis on stderr: silent for its first ``after`` seconds, then one line
-    rewritten in place, cleared at the end (nothing reaches stdout or --json)."""
+    rewritten in place, cleared at the end (nothing reaches stdout or --json).
 
-    def __init__(self, stream=None, after: float = 2.0):
+    Each call names the step now running; a daemon thread rewrites the line every ``tick`` seconds
+    with the time so far, so a step that runs long by itself (building a lifted learner's factors,
+    a slow FMU trial) still shows that the analysis is alive."""
+
+    def __init__(self, stream=None, after: float = 2.0, tick: float = 0.5):
         import sys
+        import threading
         import time
 
         self.stream = stream if stream is not None else sys.stderr
-        self.after, self.started, self.shown, self.clock = after, time.perf_counter(), False, time.perf_counter
+        self.after, self.clock = after, time.perf_counter
+        self.started, self.shown, self.what = self.clock(), False, "starting"
+        self._lock, self._done = threading.Lock(), threading.Event()
+        self._thread = threading.Thread(target=self._ticks, args=(tick,), daemon=True)
+        self._thread.start()
+
+    def _ticks(self, tick: float) -> None:
+        while not self._done.wait(tick):
+            self._show()
+
+    def _show(self) -> None:
+        with self._lock:
+            elapsed = self.clock() - self.started
+            if elapsed < self.after or self._done.is_set():
+                return
+            self.stream.write(f"\rcosim analyze: {self.what} ({elapsed:.0f} s)\033[K")
+            self.stream.flush()
+            self.shown = True
 
     def __call__(self, what: str) -> None:
-        elapsed = self.clock() - self.started
-        if elapsed < self.after:
-            return
-        self.stream.write(f"\rcosim analyze: {what} ({elapsed:.0f} s)\033[K")
-        self.stream.flush()
-        self.shown = True
+        self.what = what
+        self._show()
 
     def close(self) -> None:
-        if self.shown:
-            self.stream.write("\r\033[K")
-            self.stream.flush()
-            self.shown = False
+        self._done.set()
+        self._thread.join(timeout=1.0)
+        with self._lock:
+            if self.shown:
+                self.stream.write("\r\033[K")
+                self.stream.flush()
+                self.shown = False
 
 
 def analyze_recipe(recipe, n_freq: int = 4096, progress=None) -> dict:
@@ -536,36 +634,61 @@ def analyze_recipe(recipe, n_freq: int = 4096, progress=None) -> dict:
             report["channels"] = [analyze_jacobian(learner, plant, base, r)]
             return report
         y_scale = float(np.max(np.abs(measured))) + float(np.max(np.abs(base))) if n else 0.0
-        for c in range(channels):
-            amplitude = 1e-3 * max(1e-6, float(np.max(np.abs(r[:, c]))))
-            say(f"channel {c + 1} of {channels}: the plant's impulse response")
-            # at sample 1, not 0: some plants start at rest at their first input (robot_joints)
-            g = impulse_response(plant, n, amplitude, channel=c, base_input=base, at=1)[:, c]
-            # g is a difference of two trials over the impulse: each output carries rounding eps |y|
-            g_error = 4.0 * EPS * max(y_scale, float(np.max(np.abs(g))) * amplitude) / amplitude
-            maps = None
-            if getattr(learner, "analysis_equivalent", None) is None and getattr(learner, "in_trial", None) is None:
-                try:
-                    maps = learner_maps(learner, c, n, channels)    # the same for plant and model
-                except TypeError:
-                    maps = None
-            say(f"channel {c + 1} of {channels}: against the plant")
-            entries = [analyze(learner, g, e_bar[:, c], c, channels, "plant (impulse response from the FMU)",
-                               frequency_grid_response(g, n_freq), w, g_error=g_error, maps=maps).as_dict()]
-            model = prepared.problem.model
-            if model is not None:
-                say(f"channel {c + 1} of {channels}: against the model")
-                gm = model[c].markov(n)
-                entries.append(analyze(learner, gm, e_bar[:, c], c, channels, "nominal model ([model])",
-                                       model[c].frequency_response(w), w, T_at=model[c].frequency_response,
-                                       maps=maps).as_dict())
-            report["channels"].append(entries)
+        from .lifted import single_blas_thread
+
+        base_measured = None
+        with single_blas_thread():    # small products from here on: OpenBLAS's threads only spin
+            for c in range(channels):
+                amplitude = 1e-3 * max(1e-6, float(np.max(np.abs(r[:, c]))))
+                say(f"channel {c + 1} of {channels}: the plant's impulse response")
+                # at sample 1, not 0: some plants start at rest at their first input (robot_joints)
+                if base_measured is None:    # the unexcited trial, the same for every channel's impulse
+                    base_measured = plant.run_trial(base).measured
+                g = _impulse_response(plant, base, base_measured, amplitude, c)
+                # g is a difference of two trials over the impulse: each output carries rounding eps |y|
+                g_error = 4.0 * EPS * max(y_scale, float(np.max(np.abs(g))) * amplitude) / amplitude
+                maps = None
+                if getattr(learner, "analysis_equivalent", None) is None and getattr(learner, "in_trial", None) is None:
+                    try:
+                        maps = learner_maps(learner, c, n, channels)    # the same for plant and model
+                    except TypeError:
+                        maps = None
+                say(f"channel {c + 1} of {channels}: against the plant")
+                entries = [analyze(learner, g, e_bar[:, c], c, channels, "plant (impulse response from the FMU)",
+                                   frequency_grid_response(g, n_freq), w, g_error=g_error, maps=maps).as_dict()]
+                model = prepared.problem.model
+                if model is not None:
+                    say(f"channel {c + 1} of {channels}: against the model")
+                    gm = model[c].markov(n)
+                    response = _frequency_response(model[c])
+                    entries.append(analyze(learner, gm, e_bar[:, c], c, channels, "nominal model ([model])",
+                                           response(w), w, T_at=response, maps=maps).as_dict())
+                report["channels"].append(entries)
     finally:
         close_model = getattr(prepared.problem.model, "close", None)
         if close_model is not None:
             close_model()
         plant.close()
     return report
+
+
+def _impulse_response(plant, base: np.ndarray, base_measured: np.ndarray, amplitude: float, channel: int):
+    """cosim.identify.impulse_response(plant, N, amplitude, channel, base, at=1)[:, channel] with the
+    unexcited trial given (it is the same trial for every channel: run once, not once per channel)."""
+    n = base.shape[0]
+    excited = np.array(base, dtype=float)
+    excited[1, channel] += amplitude
+    dy = (plant.run_trial(excited).measured - base_measured) / amplitude
+    g = np.zeros(n)
+    g[:n - 1] = dy[1:, channel]
+    return g
+
+
+def _frequency_response(model):
+    """w -> T(e^{iw}) of a nominal model (:func:`cosim.lifted.model_response`)."""
+    from .lifted import model_response
+
+    return lambda w: model_response(model, w)
 
 
 def _dense_criteria(entry: ChannelAnalysis, M: np.ndarray) -> None:
