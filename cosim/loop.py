@@ -243,7 +243,7 @@ def _open_recipe_plant(recipe: Recipe) -> FmuPlant:
         return open_plant(fmu, fmi_version=spec.fmi_version, inputs=spec.ilc_input, measured=spec.measured,
                           controlled=spec.controlled, parameters=spec.parameters, step=spec.step, units=spec.units,
                           isolate=spec.isolate, timeout=spec.timeout, accept_step=spec.accept_step,
-                          sandbox=policy_of(recipe))
+                          sandbox=policy_of(recipe), interface=spec.interface)
     except CosimError as exc:
         raise type(exc)(f"{recipe.path}: [plant] {exc}") from None
 

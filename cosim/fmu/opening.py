@@ -22,7 +22,8 @@ def open_plant(plant: str | Path, *, fmi_version: int | None = None, inputs: Seq
                measured: Sequence[str] | None = None, controlled: Sequence[str] | None = None,
                parameters: Mapping[str, object] | None = None, step: float | None = None,
                units: Mapping[str, str] | None = None, isolate: str = "auto",
-               timeout: float | None = None, accept_step: bool = False, sandbox=None) -> FmuPlant:
+               timeout: float | None = None, accept_step: bool = False, sandbox=None,
+               interface: str | None = None) -> FmuPlant:
     """Open a bundled plant by name (building its FMU on first use) or any ``.fmu`` by path.
 
     A bundled plant's inputs, measured and controlled outputs default to the ``[io]`` table of its
@@ -32,7 +33,9 @@ def open_plant(plant: str | Path, *, fmi_version: int | None = None, inputs: Seq
     seconds of opening and of each trial of an isolated FMU (default: derived from the first trial,
     see :func:`cosim.fmu.isolation.trial_limit`); an FMU in this process cannot be stopped, so it has none.
     ``sandbox``: the :class:`cosim.fmu.sandbox.Policy` of an isolated FMU (``[plant] sandbox``, ``env``,
-    ``allow_paths``; default ``auto``).
+    ``allow_paths``; default ``auto``).  ``interface``: ``"co_simulation"`` or ``"model_exchange"``
+    (``[plant] interface``; default co-simulation where the FMU offers it); a bundled plant runs as
+    model exchange from its model-exchange build, where its table declares one.
     """
     from . import build as fmu_build
     from .. import reader
@@ -46,18 +49,40 @@ def open_plant(plant: str | Path, *, fmi_version: int | None = None, inputs: Seq
         if isolate in ("auto", "always"):
             return IsolatedPlant(fmu=text, inputs=inputs, measured=measured, controlled=controlled,
                                  parameters=parameters, step=step, units=units, timeout=timeout,
-                                 accept_step=accept_step, sandbox=sandbox)
+                                 accept_step=accept_step, sandbox=sandbox, interface=interface)
         return FmuPlant(fmu=text, inputs=inputs, measured=measured, controlled=controlled, parameters=parameters,
-                        step=step, units=units, accept_step=accept_step)
+                        step=step, units=units, accept_step=accept_step, interface=interface)
     fmu_build.check_plant_name(text)
     table = fmu_build.load_table(text)
-    built = fmu_build.build_fmu(text, fmi_version or 2)
+    built = _bundled_build(text, fmi_version or 2, interface)
     reader.hash_file(built.path, "FMU", name=f"bundled plant '{text}' (FMI {built.fmi_version}.0)",
                      error=PlantError)
     kwargs = dict(fmu=built.path, inputs=inputs or table.io.get("ilc_input"),
                   measured=measured or table.io.get("measured"), controlled=controlled or table.io.get("controlled"),
                   parameters=parameters, step=step, label=f"plant '{text}' (FMI {built.fmi_version}.0)", units=units,
-                  accept_step=accept_step)
+                  accept_step=accept_step, interface=interface)
     if isolate == "always":
         return IsolatedPlant(**kwargs, timeout=timeout, sandbox=sandbox)
     return FmuPlant(**kwargs)
+
+
+def _bundled_build(name: str, fmi_version: int, interface: str | None):
+    """The build of a bundled plant that offers ``interface``: its co-simulation build, or its
+    model-exchange one (a separate FMU, for the plants whose table declares one)."""
+    from . import build as fmu_build
+    from .plant import INTERFACES
+    from ..errors import BuildError, did_you_mean
+
+    if interface is not None and interface not in INTERFACES:
+        raise PlantError(f"plant '{name}': interface: expected one of {', '.join(map(repr, INTERFACES))} but was "
+                         f"{interface!r}{did_you_mean(str(interface), list(INTERFACES))}")
+    if interface != "model_exchange":
+        return fmu_build.build_fmu(name, fmi_version)
+    table = fmu_build.load_table(name)
+    if table.states is None:
+        raise PlantError(f"plant '{name}': interface = \"model_exchange\" is not offered: the bundled plant is "
+                         "built for co-simulation only (did you mean interface = \"co_simulation\"?)")
+    try:
+        return fmu_build.build_fmu(name, fmi_version, interface="me")
+    except BuildError as exc:
+        raise PlantError(f"plant '{name}': interface = \"model_exchange\": {exc}") from None

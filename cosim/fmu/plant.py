@@ -76,13 +76,16 @@ class FmuPlant(TrialStepping):
     accept_step : bool, optional
         Run at ``step`` even where the FMU's description advises against it (no warning for a step
         off its fixed internal step, no refusal of a step other than its only one).
+    interface : {"co_simulation", "model_exchange"}, optional
+        Which of the FMU's interfaces to run (``[plant] interface``). Default: co-simulation when the
+        FMU offers it, else model exchange.
     """
 
     def __init__(self, fmu: str | Path, *, inputs: Sequence[str] | None = None,
                  measured: Sequence[str] | None = None, controlled: Sequence[str] | None = None,
                  parameters: Mapping[str, object] | None = None, step: float | None = None,
                  label: str | None = None, instance_name: str = "cosim", units: Mapping[str, str] | None = None,
-                 accept_step: bool = False):
+                 accept_step: bool = False, interface: str | None = None):
         self.path = Path(fmu)
         self.label = label or self.path.name
         check_fmu_file(self.path)
@@ -90,7 +93,8 @@ class FmuPlant(TrialStepping):
         md = read_checked_description(self.path, self.label)
         self.model_description = md
         self.fmi_version = 2 if md.fmiVersion == "2.0" else 3
-        self.model_exchange = md.coSimulation is None   # integrated by Fmi2ME / Fmi3ME
+        self.interface = choose_interface(md, interface, self.label)
+        self.model_exchange = self.interface == "model_exchange"   # integrated by Fmi2ME / Fmi3ME
         self.parameters: dict[str, object] = {}
         self.layout = VariableLayout(variable_table(md), self.label, self.parameters)
         self.variables = self.layout.variables
@@ -104,7 +108,9 @@ class FmuPlant(TrialStepping):
         self.recorded_names = list(dict.fromkeys([*self.measured_names, *self.controlled_names, *outs]))
         self._column_cache, self._times = None, {}
         self.step, default_step, self.start_time = communication_step(md, step, self.label)
-        self.step_warnings = check_step(md, self.step, default_step, self.label, accept_step)
+        # a model-exchange FMU takes any step: <CoSimulation>'s step advice is for its own interface
+        self.step_warnings = [] if self.model_exchange else check_step(md, self.step, default_step, self.label,
+                                                                       accept_step)
         self.units = self.layout.check_units(units or {})
 
         self._transfers = Transfers(self.layout, self.input_names, self.recorded_names)
@@ -164,6 +170,30 @@ class FmuPlant(TrialStepping):
 
 
 
+INTERFACES = {"co_simulation": "coSimulation", "model_exchange": "modelExchange"}   # [plant] interface
+
+
+def offered_interfaces(md) -> list[str]:
+    """The interfaces the FMU offers that cosim runs, as ``[plant] interface`` names them."""
+    return [name for name, attr in INTERFACES.items() if getattr(md, attr, None) is not None]
+
+
+def choose_interface(md, asked: str | None, label: str) -> str:
+    """The interface to run: ``asked`` when the FMU offers it, by default co-simulation when offered
+    (FMI's primary interface for an importer that steps, and cosim's native path), else model exchange."""
+    offered = offered_interfaces(md)
+    if asked is None:
+        return offered[0]   # read_checked_description has refused an FMU that offers neither
+    if asked not in INTERFACES:
+        from ..errors import did_you_mean
+
+        raise PlantError(f"{label}: interface: expected one of {', '.join(map(repr, INTERFACES))} but was "
+                         f"{asked!r}{did_you_mean(str(asked), list(INTERFACES))}")
+    if asked not in offered:
+        raise PlantError(f"{label}: interface = \"{asked}\" is not offered: the FMU offers only "
+                         f"\"{offered[0]}\" (did you mean interface = \"{offered[0]}\"?)")
+    return asked
+
 
 def check_plant(plant: FmuPlant, n_samples: int = 200, seed: int = 0) -> None:
     """Check what the trial loop relies on; raise AssertionError naming the first broken promise.
@@ -186,7 +216,7 @@ def check_plant(plant: FmuPlant, n_samples: int = 200, seed: int = 0) -> None:
         raise AssertionError(f"{plant.label}: reset left state behind (a trial after another one differs)")
     twin = FmuPlant(plant.path, inputs=plant.input_names, measured=plant.measured_names,
                     controlled=plant.controlled_names, parameters=plant.parameters, step=plant.step,
-                    label=plant.label + " (second instance)")
+                    label=plant.label + " (second instance)", interface=plant.interface)
     try:
         solo = twin.run_trial(other)
         mine = plant._samples(plant._as_input(base), plant.start_time)
