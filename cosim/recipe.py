@@ -65,10 +65,10 @@ class PlantSection:
         doc="FMU parameters by name; an FMI 3 array whole, as a flat row-major list or a nested list of its shape "
             "(A = [[0.0, 1.0], [-4.0, -2.0]]), or by element with zero-based indices (\"A[1,0]\" = -4.0); "
             "structural parameters (array sizes) are set first, in configuration mode"))
-    interface: typing.Literal["co_simulation", "model_exchange"] | None = field(default=None, metadata=meta(
-        doc="which interface of the FMU to run when it offers both: 'co_simulation' (the default where offered) "
-            "or 'model_exchange' (integrated by cosim with CVode, discrete-time inputs set in event mode); a "
-            "bundled plant runs as model exchange from its model-exchange build, where it has one"))
+    interface: typing.Literal["auto", "co_simulation", "model_exchange"] = field(default="auto", metadata=meta(
+        doc="which interface of the FMU to run: 'co_simulation', or 'model_exchange' (integrated by cosim with "
+            "CVode, discrete-time inputs set in event mode); 'auto' co-simulation where the FMU offers it, else "
+            "model exchange; a bundled plant runs as model exchange from its model-exchange build, where it has one"))
     isolate: typing.Literal["auto", "always", "never"] = field(default="auto", metadata=meta(
         doc="run the FMU in a child process, so a native crash ends the run cleanly: 'auto' for FMUs not built "
             "by cosim"))

@@ -75,17 +75,27 @@ _ELEMENTS = {
 }
 
 
+_LIBRARIES: dict[int, Path] = {}   # compiled once per test session and FMI version
+
+
+def _compiled(fmi_version: int, tmp: Path) -> Path:
+    library = _LIBRARIES.get(fmi_version)
+    if library is None or not library.is_file():
+        library = tmp / f"held_lag-fmi{fmi_version}.so"
+        flags = ["-DFMI3"] if fmi_version == 3 else []
+        subprocess.run([os.environ.get("CC", "cc"), "-std=c99", "-O2", "-shared", "-fPIC", *flags, "-o", str(library),
+                        str(SOURCE), "-lm"], check=True, capture_output=True)
+        _LIBRARIES[fmi_version] = library
+    return library
+
+
 def build_held_lag(tmp, fmi_version: int = 2, interfaces=("model_exchange", "co_simulation")) -> Path:
     """Compile held_lag for FMI ``fmi_version`` and zip it, declaring ``interfaces``; return the .fmu."""
     tmp = Path(tmp)
     tag = "-".join(sorted(interfaces))
     folder = tmp / f"held_lag{fmi_version}-{tag}"
     folder.mkdir(parents=True, exist_ok=True)
-    library = folder / "held_lag.so"
-    cc = os.environ.get("CC", "cc")
-    flags = ["-DFMI3"] if fmi_version == 3 else []
-    subprocess.run([cc, "-std=c99", "-O2", "-shared", "-fPIC", *flags, "-o", str(library), str(SOURCE), "-lm"],
-                   check=True, capture_output=True)
+    library = _compiled(fmi_version, tmp)
     text = (_FMI2 if fmi_version == 2 else _FMI3).format(
         token=TOKEN, step=STEP, interfaces="\n".join(_ELEMENTS[fmi_version, i] for i in interfaces))
     platform = "linux64" if fmi_version == 2 else "x86_64-linux"

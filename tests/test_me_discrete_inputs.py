@@ -67,7 +67,16 @@ def test_the_fmu_refuses_its_discrete_input_in_continuous_time_mode(fmus, versio
     kind = FMU2Model if version == 2 else FMU3Model
     fmu = kind(guid=md.guid, unzipDirectory=extract(str(path), unzipdir=str(tmp_path / "x")),
                modelIdentifier="held_lag", instanceName="probe")
-    fmu.instantiate()
+    logged = []   # our own logger, kept alive here: fmpy's default one goes through its logger proxy,
+    # which holds one native callback per process (another plant's, since freed, after cosim ran one)
+    if version == 2:
+        from fmpy.fmi2 import fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
+
+        callbacks = fmi2CallbackFunctions()
+        callbacks.logger = fmi2CallbackLoggerTYPE(lambda env, name, status, category, message: logged.append(status))
+        fmu.instantiate(callbacks=callbacks)
+    else:
+        fmu.instantiate(logMessage=lambda env, status, category, message: logged.append(status))
     if version == 2:
         fmu.setupExperiment(startTime=0.0)
         fmu.enterInitializationMode()
@@ -83,6 +92,7 @@ def test_the_fmu_refuses_its_discrete_input_in_continuous_time_mode(fmus, versio
     set_real([1], [0.5])                     # u, continuous: fine here
     with pytest.raises(FMICallException, match="status 3"):
         set_real([2], [1.0])                 # d, discrete: event mode only
+    assert logged == [3]
     fmu.enterEventMode()
     set_real([2], [1.0])
     fmu.freeInstance()
@@ -112,6 +122,7 @@ ilc_enters = "input"
 ilc_input = ["u", "d"]
 measured = ["y", "z"]
 controlled = ["y", "z"]
+isolate = "{isolate}"
 [reference]
 samples = 41
 channels = [{{ kind = "one_minus_cosine", amplitude = 0.5, period = 2.0, end = 2.0 }},
@@ -127,8 +138,9 @@ plot = false
 @pytest.mark.parametrize("version", [2, 3])
 def test_a_two_channel_ilc_converges_and_its_trial_equals_fmpy(fmus, version, tmp_path):
     fmu = fmus[version, "model_exchange"]
-    (tmp_path / "r.toml").write_text(RECIPE.format(fmu=fmu))
-    run = run_recipe(load_recipe(tmp_path / "r.toml"), output=tmp_path / "run")   # isolated: a foreign FMU
+    # FMI 2.0 isolated (the default for a foreign FMU), FMI 3.0 in this process (the time of a child saved)
+    (tmp_path / "r.toml").write_text(RECIPE.format(fmu=fmu, isolate="auto" if version == 2 else "never"))
+    run = run_recipe(load_recipe(tmp_path / "r.toml"), output=tmp_path / "run")
     assert run.status == "completed"
     current = [m["e_rms"] for m in run.metrics if m["is_current_input"]]
     assert len(current) == 3 and current[1] < current[0] and current[2] < 0.1 * current[0], current

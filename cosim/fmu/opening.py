@@ -73,8 +73,8 @@ def _bundled_build(name: str, fmi_version: int, interface: str | None):
     from .plant import INTERFACES
     from ..errors import BuildError, did_you_mean
 
-    if interface is not None and interface not in INTERFACES:
-        raise PlantError(f"plant '{name}': interface: expected one of {', '.join(map(repr, INTERFACES))} but was "
+    if interface not in (None, "auto", *INTERFACES):
+        raise PlantError(f"plant '{name}': interface: expected one of {', '.join(map(repr, ['auto', *INTERFACES]))} but was "
                          f"{interface!r}{did_you_mean(str(interface), list(INTERFACES))}")
     if interface != "model_exchange":
         return fmu_build.build_fmu(name, fmi_version)

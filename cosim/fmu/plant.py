@@ -76,9 +76,9 @@ class FmuPlant(TrialStepping):
     accept_step : bool, optional
         Run at ``step`` even where the FMU's description advises against it (no warning for a step
         off its fixed internal step, no refusal of a step other than its only one).
-    interface : {"co_simulation", "model_exchange"}, optional
-        Which of the FMU's interfaces to run (``[plant] interface``). Default: co-simulation when the
-        FMU offers it, else model exchange.
+    interface : {"auto", "co_simulation", "model_exchange"}, optional
+        Which of the FMU's interfaces to run (``[plant] interface``). Default (``"auto"`` or None):
+        co-simulation when the FMU offers it, else model exchange.
     """
 
     def __init__(self, fmu: str | Path, *, inputs: Sequence[str] | None = None,
@@ -182,12 +182,12 @@ def choose_interface(md, asked: str | None, label: str) -> str:
     """The interface to run: ``asked`` when the FMU offers it, by default co-simulation when offered
     (FMI's primary interface for an importer that steps, and cosim's native path), else model exchange."""
     offered = offered_interfaces(md)
-    if asked is None:
+    if asked in (None, "auto"):
         return offered[0]   # read_checked_description has refused an FMU that offers neither
     if asked not in INTERFACES:
         from ..errors import did_you_mean
 
-        raise PlantError(f"{label}: interface: expected one of {', '.join(map(repr, INTERFACES))} but was "
+        raise PlantError(f"{label}: interface: expected one of {', '.join(map(repr, ['auto', *INTERFACES]))} but was "
                          f"{asked!r}{did_you_mean(str(asked), list(INTERFACES))}")
     if asked not in offered:
         raise PlantError(f"{label}: interface = \"{asked}\" is not offered: the FMU offers only "
