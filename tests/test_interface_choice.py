@@ -70,6 +70,8 @@ def test_the_default_is_co_simulation_and_each_choice_runs_its_interface(both):
     for interface in (None, "auto", "co_simulation", "model_exchange"):
         with FmuPlant(both, interface=interface, **IO) as plant:
             assert plant.model_exchange == (interface == "model_exchange")
+            # model exchange steps in Python; co-simulation in the native loop (where a compiler is)
+            assert (plant._native_stepper() is None) >= plant.model_exchange
             runs[interface] = plant.run_trial(u).measured
     assert np.array_equal(runs[None], runs["co_simulation"]) and np.array_equal(runs["auto"], runs[None])
     difference = np.max(np.abs(runs["model_exchange"] - runs["co_simulation"]))
