@@ -616,7 +616,7 @@ def analyze(recipe, n_freq: int = 4096) -> dict:
 
 def open_plant(plant, *, fmi_version: int | None = None, inputs=None, measured=None, controlled=None,
                parameters=None, step: float | None = None, units=None, isolate: str = "auto",
-               timeout: float | None = None, accept_step: bool = False):
+               timeout: float | None = None, accept_step: bool = False, interface: str = "auto"):
     """Open an FMU plant to step trials on.
 
     Parameters
@@ -640,6 +640,9 @@ def open_plant(plant, *, fmi_version: int | None = None, inputs=None, measured=N
         Wall-clock limit in seconds per trial of an isolated FMU.
     accept_step : bool, default False
         Accept a step the FMU's default experiment does not suggest.
+    interface : {"auto", "co_simulation", "model_exchange"}
+        Which interface of the FMU to run ("auto": co-simulation where the FMU offers it, else
+        model exchange), as ``[plant] interface``.
 
     Returns
     -------
@@ -677,9 +680,11 @@ def open_plant(plant, *, fmi_version: int | None = None, inputs=None, measured=N
     if isolate not in ("auto", "always", "never"):
         raise RecipeError(f"isolate: expected 'auto', 'always' or 'never' but was {_shown(isolate)}")
     _flag(accept_step, "accept_step", optional=False)
+    if interface not in ("auto", "co_simulation", "model_exchange"):
+        raise RecipeError(f"interface: expected 'auto', 'co_simulation' or 'model_exchange' but was {_shown(interface)}")
     return _open(plant, fmi_version=fmi_version, inputs=inputs, measured=measured, controlled=controlled,
                  parameters=parameters, step=step, units=units, isolate=isolate, timeout=timeout,
-                 accept_step=accept_step)
+                 accept_step=accept_step, interface=interface)
 
 
 class Session:
