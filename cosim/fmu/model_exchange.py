@@ -9,6 +9,8 @@ communication step is a :class:`StepFailed`, which the plant reports like a fail
 
 from __future__ import annotations
 
+import ctypes
+
 
 class StepFailed(RuntimeError):
     """Integrating a model-exchange FMU over one communication step failed (named like a DoStep)."""
@@ -90,9 +92,9 @@ class ModelExchange:
     def _plan(self, vrs, n_values):
         """Where the discrete-time inputs sit in the value-reference array ``vrs``: None when there
         are none, else (their positions, the continuous inputs' value references and a buffer for
-        their values, or None when ``vrs`` holds FMI 3 arrays and is set whole)."""
-        import ctypes
-
+        their values).  When ``vrs`` holds FMI 3 arrays (a vr carrying several values) the call
+        cannot be split: (positions, None, None), and any change of its values goes through an event
+        (event mode takes continuous inputs too)."""
         cached = self._plans.get(id(vrs))
         if cached is not None and cached[0] is vrs:
             return cached[1]
