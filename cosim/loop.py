@@ -658,6 +658,7 @@ class _FileSink:
         summary = {
             "recipe": {"path": str(recipe.path), "contents": recipe.raw},
             "plant": {"fmu": str(plant.path), "label": plant.label, "fmi_version": plant.fmi_version,
+                      "interface": getattr(plant, "interface", None),   # a system's components have their own
                       "step": plant.step, "inputs": plant.input_names, "measured": plant.measured_names,
                       "controlled": plant.controlled_names, "parameters": plant.parameters,
                       "ilc_enters": recipe.plant.ilc_enters, "learn_from": recipe.plant.learn_from,

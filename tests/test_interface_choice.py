@@ -7,6 +7,7 @@ steps x by the exact ZOH solution, its model exchange is integrated by cosim wit
 1e-10, so the two agree to the solver's tolerance, 1e-7 of max|output| (see test_me_discrete_inputs).
 """
 
+import json
 import sys
 from pathlib import Path
 
@@ -56,6 +57,8 @@ def test_inspect_offers_both_and_each_pasted_table_runs_and_they_agree(both, tmp
     for interface, plant in pasted.items():
         recipe = write_recipe(tmp_path, TASK + plant, f"{interface}.toml")
         assert_ok(cli(["run", recipe, "--output", tmp_path / interface]))
+        summary = json.loads((tmp_path / interface / "summary.json").read_text())
+        assert summary["plant"]["interface"] == interface   # what ran, stated
         trials = sorted((tmp_path / interface / "trials").glob("trial_*.parquet"))
         assert len(trials) == 3
         outputs[interface] = np.array([[pq.read_table(t).column(c).to_numpy() for c in ("y[0]", "y[1]")]
@@ -96,6 +99,9 @@ def test_an_interface_the_fmu_does_not_offer_is_one_line(tmp_path):
     assert line == (f'cosim: error: {recipe}: [plant] {only_cs.name}: interface = "model_exchange" is not offered: the FMU '
                     'offers only "co_simulation" (did you mean interface = "co_simulation"?)')
     assert not (tmp_path / "run" / "trials").exists()
+    with pytest.raises(PlantError) as isolated:   # the same line from the FMU's child process
+        open_plant(only_cs, inputs=["u", "d"], interface="model_exchange", isolate="always")
+    assert str(isolated.value) == line.split(": [plant] ", 1)[1]
 
 
 def test_a_misspelt_interface_is_one_line_with_a_did_you_mean(both, tmp_path):

@@ -105,7 +105,7 @@ wire.send(s, wire.SANDBOX, {layer: "active" for layer in
 opened = {"variables": {"u": [0, "Real", "input", None, [], None], "y": [1, "Real", "output", None, [], None]},
           "fmi_version": 2, "input_names": ["u"], "measured_names": ["y"], "controlled_names": ["y"],
           "recorded_names": ["y"], "parameters": {}, "step": 0.1, "start_time": 0.0, "units": {},
-          "step_warnings": []}
+          "step_warnings": [], "interface": "co_simulation"}
 opened.update(FORGED)
 wire.send(s, wire.OK, opened)
 kind, request = wire.receive(s)
@@ -134,7 +134,9 @@ def _double(forged: dict, extra: int = 0):
     ({"units": {"y": {"unit": "m"}}}, r"units: expected a table of at most 0 entries"),
     ({"parameters": {"u": {"nested": "table"}}}, r"parameter 'u' has a value that no parameter can have"),
     ({"step_warnings": "not a list"}, r"step_warnings: expected a list"),
-], ids=["nan-step", "unknown-input", "version-type", "measured-unknown", "units", "parameter-value", "warnings"])
+    ({"interface": "scheduled_execution"}, r"interface 'scheduled_execution' other than asked for"),
+], ids=["nan-step", "unknown-input", "version-type", "measured-unknown", "units", "parameter-value", "warnings",
+        "interface"])
 def test_a_lying_description_of_the_opened_plant_is_refused(forged, says):
     from cosim.errors import FmuFailure
 

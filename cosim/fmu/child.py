@@ -192,4 +192,4 @@ def _log(plant) -> list:
 
 #: what the parent takes of the opened plant besides its variables (each checked there)
 OPEN_ATTRIBUTES = ("fmi_version", "input_names", "measured_names", "controlled_names", "recorded_names",
-                   "parameters", "step", "start_time", "units", "step_warnings")
+                   "parameters", "step", "start_time", "units", "step_warnings", "interface")

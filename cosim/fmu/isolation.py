@@ -372,6 +372,10 @@ class IsolatedPlant:
                 raise wire.ProtocolError(f"the unit of {wire.clean_text(name, 80)!r} other than the recipe's")
         self.units = units
         self.step_warnings = [wire.clean_text(t) for t in need.strings(reply.get("step_warnings"), "step_warnings", 16)]
+        self.interface = reply.get("interface")   # [plant] interface, as the child chose it
+        if self.interface not in ("co_simulation", "model_exchange") or \
+                self._asked.get("interface") not in (None, "auto", self.interface):
+            raise wire.ProtocolError(f"interface {wire.clean_text(repr(self.interface), 40)} other than asked for")
 
     def _checked_parameters(self, value) -> dict:
         need = _Check(value, "the parameters")
