@@ -26,6 +26,7 @@ from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Model
 from fmpy.fmi3 import FMU3Model
+from fmpy.validation import validate_fmu
 
 from cosim.fmu.plant import FmuPlant
 from cosim.loop import run_recipe
@@ -63,6 +64,7 @@ def fmpy_simulation(fmu: Path, u: np.ndarray, d: np.ndarray) -> np.ndarray:
 def test_the_fmu_refuses_its_discrete_input_in_continuous_time_mode(fmus, version, tmp_path):
     """What makes the other tests able to fail: set d outside event mode and the FMU says no."""
     path = fmus[version, "model_exchange"]
+    assert validate_fmu(str(path)) == [] and validate_fmu(str(fmus[version, "co_simulation"])) == []
     md = read_model_description(str(path))
     kind = FMU2Model if version == 2 else FMU3Model
     fmu = kind(guid=md.guid, unzipDirectory=extract(str(path), unzipdir=str(tmp_path / "x")),
