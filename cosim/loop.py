@@ -243,7 +243,7 @@ def _open_recipe_plant(recipe: Recipe) -> FmuPlant:
         return open_plant(fmu, fmi_version=spec.fmi_version, inputs=spec.ilc_input, measured=spec.measured,
                           controlled=spec.controlled, parameters=spec.parameters, step=spec.step, units=spec.units,
                           isolate=spec.isolate, timeout=spec.timeout, accept_step=spec.accept_step,
-                          sandbox=policy_of(recipe))
+                          sandbox=policy_of(recipe), interface=spec.interface)
     except CosimError as exc:
         raise type(exc)(f"{recipe.path}: [plant] {exc}") from None
 
@@ -658,6 +658,7 @@ class _FileSink:
         summary = {
             "recipe": {"path": str(recipe.path), "contents": recipe.raw},
             "plant": {"fmu": str(plant.path), "label": plant.label, "fmi_version": plant.fmi_version,
+                      "interface": getattr(plant, "interface", None),   # a system's components have their own
                       "step": plant.step, "inputs": plant.input_names, "measured": plant.measured_names,
                       "controlled": plant.controlled_names, "parameters": plant.parameters,
                       "ilc_enters": recipe.plant.ilc_enters, "learn_from": recipe.plant.learn_from,
