@@ -20,6 +20,9 @@ class LocalComponent:
         if getattr(getattr(plant, "layout", None), "arrays", False):
             raise PlantError(f"{plant.label}: a system steps its components sample by sample, which cosim does "
                              "not do yet for FMUs with FMI 3 array variables")
+        if getattr(getattr(plant, "_transfers", None), "typed", False):
+            raise PlantError(f"{plant.label}: a system connects its components' Float64 (Real) inputs and outputs; "
+                             "this component's chosen inputs or outputs include a Float32 or an integer")
         self.plant = plant
         self._t = 0.0
         self._vrs = {}

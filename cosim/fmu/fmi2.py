@@ -73,6 +73,23 @@ class Fmi2:
     def get_real(self, vrs, out) -> None:
         self.fmu.fmi2GetReal(self.c, vrs, len(vrs), out)
 
+    def set_typed(self, vtype: str, vrs, values) -> None:
+        """Set Real variables (an FMI 2.0 ILC input is a Real: cosim.fmu.variables.refusal)."""
+        if vtype != "Real":
+            raise ValueError(f"cosim sets no FMI 2.0 {vtype} input per sample")
+        buf = (ctypes.c_double * len(values))(*values)
+        self.fmu.fmi2SetReal(self.c, vrs, len(vrs), buf)
+
+    def get_typed(self, vtype: str, vrs, count: int):
+        """The values of Real or Integer variables, as float64."""
+        if vtype == "Integer":
+            buf = (ctypes.c_int * count)()
+            self.fmu.fmi2GetInteger(self.c, vrs, len(vrs), buf)
+        else:
+            buf = (ctypes.c_double * count)()
+            self.fmu.fmi2GetReal(self.c, vrs, len(vrs), buf)
+        return [float(x) for x in buf]
+
     def set_scalar(self, vtype: str, vr: int, value) -> None:
         setter = {"Real": self.fmu.setReal, "Integer": self.fmu.setInteger, "Boolean": self.fmu.setBoolean}
         setter[vtype]([vr], [value])

@@ -10,7 +10,14 @@ from __future__ import annotations
 
 import ctypes
 
+import numpy as np
+
 from .model_exchange import ModelExchange
+
+#: the C type of each FMI 3 numeric type
+_NUMERIC = {"Float64": ctypes.c_double, "Float32": ctypes.c_float, "Int8": ctypes.c_int8, "UInt8": ctypes.c_uint8,
+            "Int16": ctypes.c_int16, "UInt16": ctypes.c_uint16, "Int32": ctypes.c_int32, "UInt32": ctypes.c_uint32,
+            "Int64": ctypes.c_int64, "UInt64": ctypes.c_uint64}
 
 
 class Fmi3:
@@ -45,6 +52,21 @@ class Fmi3:
 
     def get_real(self, vrs, out) -> None:
         self.fmu.fmi3GetFloat64(self.c, vrs, len(vrs), out, len(out))
+
+    def set_typed(self, vtype: str, vrs, values) -> None:
+        """Set variables of one FMI 3 numeric type from float64 ``values`` (all values of ``vrs``, row-major):
+        a Float32 is rounded to the nearest float32."""
+        ctype = _NUMERIC[vtype]
+        converted = np.ascontiguousarray(values, dtype=np.ctypeslib.as_ctypes_type(ctype))
+        getattr(self.fmu, "fmi3Set" + vtype)(self.c, vrs, len(vrs), converted.ctypes.data_as(ctypes.POINTER(ctype)),
+                                            len(converted))
+
+    def get_typed(self, vtype: str, vrs, count: int) -> np.ndarray:
+        """The ``count`` values of variables of one FMI 3 numeric type, as float64."""
+        ctype = _NUMERIC[vtype]
+        out = np.empty(count, dtype=np.ctypeslib.as_ctypes_type(ctype))
+        getattr(self.fmu, "fmi3Get" + vtype)(self.c, vrs, len(vrs), out.ctypes.data_as(ctypes.POINTER(ctype)), count)
+        return out.astype(np.float64)
 
     def set_scalar(self, vtype: str, vr: int, value) -> None:
         setter = {"Float64": self.fmu.setFloat64, "Int32": self.fmu.setInt32, "Boolean": self.fmu.setBoolean,

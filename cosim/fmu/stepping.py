@@ -10,7 +10,8 @@ Sample convention: ``inputs[n]`` is applied at ``time[n]`` and held until ``time
 samples therefore makes N - 1 communication steps, the time of sample ``n`` computed as
 ``t0 + n*h`` (never accumulated).  A trial without in-trial ``feedback`` runs in one native call
 (:mod:`cosim.fmu.native`) over the FMU's own function pointers, with bit-identical results; a
-model-exchange FMU or one with array variables always uses the Python loop.
+model-exchange FMU, one with array variables and one whose inputs or recorded outputs are not all
+doubles (a Float32, an integer) always use the Python loop.
 """
 
 from __future__ import annotations
@@ -54,10 +55,10 @@ class TrialStepping(TrialClock):
                     transfers.buf_in[:] = u[n]
                 else:
                     transfers.view_in[transfers.pos_in] = u[n]
-                fmi.set_real(transfers.vr_in, transfers.buf_in)
+                transfers.write(fmi)
                 if n == 0:
                     fmi.exit_init()
-                fmi.get_real(transfers.vr_out, transfers.buf_out)
+                transfers.read(fmi)
                 if transfers.pos_out is None:
                     row = np.frombuffer(transfers.buf_out, dtype=float).copy()
                 else:
@@ -86,8 +87,8 @@ class TrialStepping(TrialClock):
     def _native_stepper(self):
         """The compiled whole-trial loop for this instance (cosim.fmu.native), or None to use Python
         (always for a model-exchange FMU: its steps are integrated in Python, see Fmi2ME)."""
-        if self.model_exchange or self.layout.arrays:   # the native loop moves one value per value reference
-            return None
+        if self.model_exchange or self.layout.arrays or self._transfers.typed:
+            return None   # the native loop moves one double per value reference
         if self._stepper is None:
             from . import native
 

@@ -23,8 +23,37 @@ import numpy as np
 
 from ..errors import PlantError, did_you_mean
 
-#: the FMI types of a real-valued signal (FMI 2.0 and 3.0)
-REAL_TYPES = ("Real", "Float64")
+#: the FMI types of a real-valued signal (FMI 2.0 and 3.0): what an ILC input may be, and what
+#: ``cosim inspect`` proposes as ILC input and measured output.  A Float32 moves as a C float: an input
+#: is rounded to the nearest float32 on its way in (relative error at most 2**-24, about 6e-8), an
+#: output is widened to float64 exactly.
+REAL_TYPES = ("Real", "Float64", "Float32")
+#: the FMI integer types (FMI 2.0 Integer, FMI 3.0 Int8 .. UInt64): measurable outputs, read as float64
+#: (exact up to 2**53 in magnitude), never ILC inputs
+INTEGER_TYPES = ("Integer", "Int8", "UInt8", "Int16", "UInt16", "Int32", "UInt32", "Int64", "UInt64")
+#: what a measured or controlled output may be
+MEASURABLE_TYPES = REAL_TYPES + INTEGER_TYPES
+#: the types moved as C doubles, over fmi2SetReal/GetReal and fmi3SetFloat64/GetFloat64 (and natively)
+DOUBLE_TYPES = ("Real", "Float64")
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
+def refusal(vtype: str, what: str) -> str | None:
+    """Why a variable of FMI type ``vtype`` cannot be the ``what`` (an ``"input"`` or a ``"measured
+    output"`` / ``"controlled output"``), or None when it can.
+
+    The one rule both ``cosim inspect`` and the run's variable check follow: an ILC input must take
+    real values (the learner's update is a real number), so it is a Float64, Float32 or Real; an output
+    is measured as a number, so it may also be an integer."""
+    if what == "input":
+        if vtype in REAL_TYPES:
+            return None
+        return (f"it is {vtype}, and an ILC input must take real values (a Float64, Float32 or Real): "
+                "cosim does not round the learner's input to an integer or a switch")
+    if vtype in MEASURABLE_TYPES:
+        return None
+    return (f"it is {vtype}, and a measured output must be a number (a Float64, Float32, Real or integer "
+            "type)")
 
 
 @dataclass(frozen=True)
@@ -207,8 +236,9 @@ class VariableLayout:
         if v.causality not in causalities:
             raise PlantError(f"{self.label}: variable '{name}' cannot be the {what}: expected causality "
                              f"{' or '.join(causalities)} but it is {v.causality}")
-        if what != "parameter" and v.type not in REAL_TYPES:
-            raise PlantError(f"{self.label}: variable '{name}' cannot be the {what}: expected a Real but it is {v.type}")
+        reason = None if what == "parameter" else refusal(v.type, what)
+        if reason:
+            raise PlantError(f"{self.label}: variable '{name}' cannot be the {what}: {reason}")
         return v
 
 
@@ -218,6 +248,11 @@ class Transfers:
     Without arrays there is one value per value reference, in column order.  An FMI 3 array moves
     whole (all its values behind one value reference); ``pos_in``/``pos_out`` then place each column
     among the values, and undriven input elements keep their start values.
+
+    The buffers are C doubles.  When every variable moved is a double (Real, Float64) they go over
+    set_real/get_real in one call each, and natively; otherwise (``typed``: a Float32, an integer
+    output) each FMI type moves in its own call, converted at the boundary (:meth:`write`,
+    :meth:`read`), and the trial runs through the Python loop.
 
     Parameters
     ----------
@@ -234,6 +269,8 @@ class Transfers:
         The values moved over one FMI call.
     pos_in, pos_out : ndarray of intp or None
         Each column's place among those values (None without arrays: one value per column).
+    typed : bool
+        Some variable moved is not a double: use :meth:`write` and :meth:`read`, not set_real/get_real.
     """
 
     def __init__(self, layout: VariableLayout, input_names: Sequence[str], recorded_names: Sequence[str]):
@@ -248,12 +285,29 @@ class Transfers:
                 positions.append(offsets[v.vr] + (index or 0))
             return vrs, total, np.array(positions, dtype=np.intp)
 
+        def by_type(variables):
+            """Per FMI type: (type, its value references, where its values sit in the buffer)."""
+            groups, at = {}, 0
+            for v in variables:
+                count = layout.count(v)
+                vrs, places = groups.setdefault(v.type, ([], []))
+                vrs.append(v.vr)
+                places.extend(range(at, at + count))
+                at += count
+            return [(vtype, (ctypes.c_uint * len(vrs))(*vrs), np.array(places, dtype=np.intp))
+                    for vtype, (vrs, places) in groups.items()]
+
         ins, n_in, self.pos_in = plan(input_names)
         outs, n_out, self.pos_out = plan(recorded_names)
         self.vr_in = (ctypes.c_uint * len(ins))(*[v.vr for v in ins])
         self.vr_out = (ctypes.c_uint * len(outs))(*[v.vr for v in outs])
         self.buf_in = (ctypes.c_double * n_in)()
         self.buf_out = (ctypes.c_double * n_out)()
+        self.view_in = np.frombuffer(self.buf_in, dtype=float)
+        self.view_out = np.frombuffer(self.buf_out, dtype=float)
+        self._label = layout.label
+        self.typed = any(v.type not in DOUBLE_TYPES for v in [*ins, *outs])
+        self._groups_in, self._groups_out = (by_type(ins), by_type(outs)) if self.typed else ((), ())
         if not layout.arrays:
             self.pos_in = self.pos_out = None
             return
@@ -267,5 +321,23 @@ class Transfers:
             starts = (starts + [starts[-1] if starts else 0.0] * count)[:count]
             self.buf_in[at:at + count] = starts
             at += count
-        self.view_in = np.frombuffer(self.buf_in, dtype=float)
-        self.view_out = np.frombuffer(self.buf_out, dtype=float)
+
+    def write(self, fmi) -> None:
+        """Set the inputs in ``buf_in`` on the FMU through its adapter ``fmi``, each type by its own call."""
+        if not self.typed:
+            fmi.set_real(self.vr_in, self.buf_in)
+            return
+        for vtype, vrs, places in self._groups_in:
+            values = self.view_in[places]
+            if vtype == "Float32" and (np.abs(values) > _FLOAT32_MAX).any() and np.isfinite(values).all():
+                raise PlantError(f"{self._label}: an input value {values[np.abs(values) > _FLOAT32_MAX][0]!r} is "
+                                 f"beyond the range of the FMU's Float32 input (|u| <= {_FLOAT32_MAX:.7g})")
+            fmi.set_typed(vtype, vrs, values)
+
+    def read(self, fmi) -> None:
+        """Read the recorded outputs into ``buf_out`` through the adapter ``fmi``, each type by its own call."""
+        if not self.typed:
+            fmi.get_real(self.vr_out, self.buf_out)
+            return
+        for vtype, vrs, places in self._groups_out:
+            self.view_out[places] = fmi.get_typed(vtype, vrs, len(places))
