@@ -117,7 +117,8 @@ def test_inspect_an_fmi3_file_by_path_with_units(capsys, tmp_path):
     lines = plant_part(out).splitlines()
     assert '# units = { r = "rad", motor_angle = "rad", arm_angle = "rad", arm_acceleration = "rad/s2", ' \
            'motor_torque = "N.m" }   # a mismatch with the FMU is an error' in lines
-    assert "# per-channel ILC learns one output per ILC input: keep 1 of the measured outputs" in lines
+    assert ("# per-channel ILC learns one output per ILC input (1 ILC input, 4 measured, 4 controlled): keep 1 of "
+            "the measured outputs and 1 of the controlled outputs, with 1 reference channel") in lines
     assert "# J_m = 0.05    # Float64, fixed, kg.m2" in lines
     assert tomllib.loads(uncommented(plant_part(out)))["plant"]["parameters"]["K_p"] == 60.0
 

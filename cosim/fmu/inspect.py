@@ -21,8 +21,9 @@ from pathlib import Path
 from ..errors import PlantError
 from ..paths import names_fmu_file
 from .archive import check_archive, read_description
+from .variables import INTEGER_TYPES, REAL_TYPES, refusal
 
-_REAL = ("Real", "Float64", "Float32")
+_REAL = REAL_TYPES   # what a run takes as ILC input and measured output: the run's own rule (variables.refusal)
 _SHOWN = ("input", "output", "parameter", "structuralParameter", "calculatedParameter")
 _CAUSALITY_ORDER = {c: i for i, c in enumerate(("structuralParameter", "parameter", "calculatedParameter",
                                                  "input", "output"))}
@@ -156,6 +157,9 @@ def format_inspection(ins: Inspection, sandbox: str | None = None) -> str:
     here = fmpy.platform if md.fmiVersion.startswith("2") else fmpy.platform_tuple
     interfaces = [f"{name} ({i.modelIdentifier})" for name, i in
                   (("co-simulation", md.coSimulation), ("model exchange", md.modelExchange)) if i is not None]
+    scheduled = getattr(md, "scheduledExecution", None)
+    if scheduled is not None:
+        interfaces.append(f"scheduled execution ({scheduled.modelIdentifier}, which cosim cannot run)")
     de = md.defaultExperiment
 
     def num(x, unit=" s"):
@@ -177,6 +181,9 @@ def format_inspection(ins: Inspection, sandbox: str | None = None) -> str:
     ]
     if sandbox is not None:
         header.append(("sandbox", sandbox))
+    violation = schema_violation(ins.path, md.fmiVersion)
+    if violation:
+        header.append(("schema", f"WARNING: {violation}"))
     width = max(len(k) for k, _ in header)
     lines = [f"{k:<{width}}  {v}" for k, v in header]
     caps = _capabilities(md)
@@ -268,11 +275,30 @@ def _elements(v) -> list[str]:
     return [f"{v.name}[{','.join(map(str, i))}]" for i in itertools.product(*(range(n) for n in shape))]
 
 
+def _count_advice(n_in: int, n_measured: int, n_controlled: int) -> list[str]:
+    """The comment on a table whose counts a per-channel run refuses: one ILC input, one measured and one
+    controlled output (one reference channel) per channel."""
+    if not n_in or not n_measured or n_in == n_measured == n_controlled:
+        return []
+    keep = min(n_in, n_measured, n_controlled or n_measured)
+    cut = [what for what, n in (("ILC inputs", n_in), ("measured outputs", n_measured),
+                                ("controlled outputs", n_controlled)) if n > keep]
+    return [f"# per-channel ILC learns one output per ILC input ({n_in} ILC input{'s' * (n_in != 1)}, "
+            f"{n_measured} measured, {n_controlled} controlled): keep "
+            + " and ".join(f"{keep} of the {what}" for what in cut)
+            + f", with {keep} reference channel{'s' * (keep != 1)}"]
+
+
 def plant_toml(ins: Inspection) -> str:
     """A ``[plant]`` table for a recipe: the FMU, its I/O and (commented out) its parameters."""
     md = ins.md
-    real_in = [n for v in md.modelVariables if v.causality == "input" and v.type in _REAL for n in _elements(v)]
+    real_in = [n for v in md.modelVariables if v.causality == "input" and not refusal(v.type, "input")
+               for n in _elements(v)]
     real_out = [n for v in md.modelVariables if v.causality == "output" and v.type in _REAL for n in _elements(v)]
+    integer_out = [n for v in md.modelVariables if v.causality == "output" and v.type in INTEGER_TYPES
+                   for n in _elements(v)]
+    refused_in = [f"{v.name} ({v.type})" for v in md.modelVariables if v.causality == "input"
+                  and refusal(v.type, "input")]
     ilc = ins.io.get("ilc_input", real_in)
     measured = ins.io.get("measured", real_out)
     controlled = ins.io.get("controlled", real_out)
@@ -280,8 +306,11 @@ def plant_toml(ins: Inspection) -> str:
     lines.append(f"ilc_input = {_names(ilc)}" if ilc else "# ilc_input = []   # the FMU has no Real input")
     for key, names in (("measured", measured), ("controlled", controlled)):
         lines.append(f"{key} = {_names(names)}" if names else f"# {key} = []   # the FMU has no Real output")
-    if ilc and len(measured) != len(ilc):
-        lines.append(f"# per-channel ILC learns one output per ILC input: keep {len(ilc)} of the measured outputs")
+    if integer_out:
+        lines.append(f"# integer outputs, measurable too (read as float64, exact up to 2^53): {_names(integer_out)}")
+    if refused_in:
+        lines.append(f"# not ILC inputs (an ILC input must take real values): {', '.join(refused_in)}")
+    lines += _count_advice(len(ilc), len(measured), len(controlled))
     de = md.defaultExperiment
     if de is not None and de.stepSize:
         lines.append(f"step = {float(de.stepSize)!r}   # s, the FMU's default experiment")
@@ -311,3 +340,51 @@ def plant_toml(ins: Inspection) -> str:
         w = max(len(left) for left, _ in entries)
         lines += [f"{left:<{w}}   # {note}" for left, note in entries]
     return "\n".join(lines)
+
+
+def schema_violation(path, fmi_version: str) -> str | None:
+    """The first way an FMI 3.0 ``modelDescription.xml`` breaks the FMI 3.0 XSD schema (the copy fmpy
+    ships), as one line, or None (also for FMI 2.0, whose files fmpy's reader already takes as they come).
+
+    cosim reads descriptions without fmpy's validation, so that a vendor FMU with a small flaw still
+    runs; this says what the flaw is, for a warning."""
+    if not str(fmi_version).startswith("3"):
+        return None
+    import fmpy
+    from lxml import etree
+
+    from .archive import MAX_DESCRIPTION_BYTES
+
+    schema_file = Path(fmpy.__file__).parent / "schema" / "fmi3" / "fmi3ModelDescription.xsd"
+    if not schema_file.is_file():
+        return None
+    with zipfile.ZipFile(path) as zf:
+        info = zf.getinfo("modelDescription.xml")
+        if info.file_size > MAX_DESCRIPTION_BYTES:
+            return None
+        data = zf.read(info)
+    try:
+        parser = etree.XMLParser(resolve_entities=False, no_network=True)
+        root = etree.fromstring(data, parser)
+        schema = etree.XMLSchema(file=str(schema_file))
+    except Exception:   # unreadable XML is refused where it is read (archive.read_description)
+        return None
+    if schema.validate(root):
+        return None
+    first = schema.error_log[0]
+    message = " ".join(first.message.split())
+    return f"modelDescription.xml fails the FMI 3.0 schema at line {first.line}: {message}"
+
+
+def warn_schema(path, md, label: str) -> list[str]:
+    """Warn when an FMI 3.0 description fails the schema (a warning, not a refusal: fmpy and other
+    importers run such FMUs too); the warning's text in a list (empty when it passes), for the plant's
+    ``step_warnings``, which an isolated plant's parent repeats."""
+    import warnings
+
+    violation = schema_violation(path, md.fmiVersion)
+    if not violation:
+        return []
+    text = f"cosim: {label}: {violation} (cosim runs it as fmpy reads it; check the FMU with its exporter)"
+    warnings.warn(text, stacklevel=3)
+    return [text]

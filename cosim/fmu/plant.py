@@ -49,6 +49,7 @@ from .loading import check_fmu_file, check_step, communication_step, instantiate
 from .log import FmuLog
 from .parameters import ParameterTable
 from .stepping import TrialStepping
+from .inspect import warn_schema
 from .variables import REAL_TYPES, Transfers, VariableLayout, variable_table
 
 
@@ -105,6 +106,7 @@ class FmuPlant(TrialStepping):
         self._column_cache, self._times = None, {}
         self.step, default_step, self.start_time = communication_step(md, step, self.label)
         self.step_warnings = check_step(md, self.step, default_step, self.label, accept_step)
+        self.step_warnings += warn_schema(self.path, md, self.label)   # repeated by an isolated plant's parent
         self.units = self.layout.check_units(units or {})
 
         self._transfers = Transfers(self.layout, self.input_names, self.recorded_names)
