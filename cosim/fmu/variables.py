@@ -306,6 +306,7 @@ class Transfers:
         self.view_in = np.frombuffer(self.buf_in, dtype=float)
         self.view_out = np.frombuffer(self.buf_out, dtype=float)
         self._label = layout.label
+        self._owner = [v.name for v in ins for _ in range(layout.count(v))]   # the variable of each input value
         self.typed = any(v.type not in DOUBLE_TYPES for v in [*ins, *outs])
         self._groups_in, self._groups_out = (by_type(ins), by_type(outs)) if self.typed else ((), ())
         if not layout.arrays:
@@ -330,8 +331,9 @@ class Transfers:
         for vtype, vrs, places in self._groups_in:
             values = self.view_in[places]
             if vtype == "Float32" and (np.abs(values) > _FLOAT32_MAX).any() and np.isfinite(values).all():
-                raise PlantError(f"{self._label}: an input value {values[np.abs(values) > _FLOAT32_MAX][0]!r} is "
-                                 f"beyond the range of the FMU's Float32 input (|u| <= {_FLOAT32_MAX:.7g})")
+                at = int(np.flatnonzero(np.abs(values) > _FLOAT32_MAX)[0])   # overflow would set inf: refuse
+                raise PlantError(f"{self._label}: the input value {float(values[at])!r} for '{self._owner[places[at]]}' "
+                                 f"is beyond the range of its type Float32 (|u| <= {_FLOAT32_MAX:.7g})")
             fmi.set_typed(vtype, vrs, values)
 
     def read(self, fmi) -> None:
