@@ -42,6 +42,11 @@ def _fmus_list(args) -> int:
         table = fmu_build.load_table(name)
         states = [fmu_build.build_status(name, v) for v in fmu_build.FMI_VERSIONS]
         print(f"{name:{width}s} {'2.0 3.0':8s} {states[0]:10s} {states[1]:10s} {table.description}")
+        for version, state in zip(fmu_build.FMI_VERSIONS, states):   # where a current build is
+            if state == "current":
+                root = fmu_build.source_root()
+                path = fmu_build.fmu_cache_path(name, version, fmu_build.content_hash(name, version, root))
+                print(f"{'':{width}s} FMI {version}.0 at {path}")
     return 0
 
 

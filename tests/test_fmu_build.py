@@ -82,8 +82,13 @@ def test_cli_build_then_list(tmp_path):
     again = _cosim("fmus", "build", "lti", env=env)
     assert again.stdout.count("up to date") == 2
     listing = _cosim("fmus", "list", env=env).stdout
-    lti = next(line for line in listing.splitlines() if line.startswith("lti"))
-    assert lti.split()[1:5] == ["2.0", "3.0", "current", "current"]
+    lines = listing.splitlines()
+    at = next(i for i, line in enumerate(lines) if line.startswith("lti"))
+    assert lines[at].split()[1:5] == ["2.0", "3.0", "current", "current"]
+    # each current build's file, under its plant: the paths `fmus build` printed
+    assert [line.split() for line in lines[at + 1:at + 3]] == [
+        ["FMI", f"{v}.0", "at", line.split()[-1]] for v, line in zip((2, 3), built.stdout.splitlines())]
+    assert all(Path(line.split()[-1]).is_file() for line in lines[at + 1:at + 3])
 
 
 def test_missing_compiler_is_one_clear_line(tmp_path):
