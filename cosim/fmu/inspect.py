@@ -303,7 +303,7 @@ def plant_toml(ins: Inspection) -> str:
     measured = ins.io.get("measured", real_out)
     controlled = ins.io.get("controlled", real_out)
     lines = ["[plant]", f"fmu = {json.dumps(ins.fmu)}"]
-    if ins.fmu == md.modelName and ins.io and md.fmiVersion.startswith("3"):   # a bundled plant's FMI 3 build
+    if not names_fmu_file(ins.fmu) and md.fmiVersion.startswith("3"):   # a bundled plant's FMI 3 build
         lines.append("fmi_version = 3")
     lines.append(f"ilc_input = {_names(ilc)}" if ilc else "# ilc_input = []   # the FMU has no Real input")
     for key, names in (("measured", measured), ("controlled", controlled)):
