@@ -279,10 +279,10 @@ def open_fmu_model(spec: FmuSpec, recipe, plant, reference: np.ndarray) -> FmuMo
     except CosimError as exc:
         raise type(exc)(f"{where} fmu = '{spec.fmu}': {exc}") from None
     try:
-        from .fmu.variables import REAL_TYPES
+        from .fmu.variables import MEASURABLE_TYPES, REAL_TYPES
 
         has_in = model.layout.names(REAL_TYPES, ("input",))
-        has_out = model.layout.names(REAL_TYPES, ("output", "local"))
+        has_out = model.layout.names(MEASURABLE_TYPES, ("output", "local"))
     finally:
         model.close()
     lacks_in = [n for n in plant.input_names if n not in has_in]
