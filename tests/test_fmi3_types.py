@@ -6,7 +6,9 @@ Float32 input as received, and integer counters.  Float32 values cross the bound
 input rounded to the nearest float32, an output widened exactly), integers are measured as float64,
 and an Integer or Boolean ILC input is refused in one line giving the reason."""
 
+import os
 import re
+import shutil
 import sys
 import tomllib
 import warnings
@@ -17,6 +19,7 @@ import numpy as np
 import pytest
 
 from cosim.errors import PlantError
+from cosim.fmu import build as fmu_build
 from cosim.plant import FmuPlant
 from cosim.results import read_trial
 
@@ -31,6 +34,23 @@ TWO_53 = 2.0 ** 53
 @pytest.fixture(scope="module")
 def typed_fmu(tmp_path_factory):
     return build_typed(tmp_path_factory.mktemp("typed"))
+
+
+@pytest.fixture(scope="module")
+def counter_fmu(tmp_path_factory):
+    """tests/typed_fmu/counter's FMI 2.0 build: a lag with an Integer output (from a copy of fmus/common)."""
+    root = tmp_path_factory.mktemp("counter-sources")
+    shutil.copytree(fmu_build.source_root() / "common", root / "common")
+    shutil.copytree(Path(__file__).resolve().parent / "typed_fmu" / "counter", root / "counter")
+    old = os.environ.get("COSIM_FMU_SOURCES")
+    os.environ["COSIM_FMU_SOURCES"] = str(root)
+    try:
+        built = fmu_build.build_fmu("counter", 2)
+    finally:
+        os.environ.pop("COSIM_FMU_SOURCES") if old is None else os.environ.__setitem__("COSIM_FMU_SOURCES", old)
+    target = root / "counter.fmu"
+    shutil.copyfile(built.path, target)
+    return target
 
 
 def lag64(u: np.ndarray) -> np.ndarray:
@@ -83,6 +103,15 @@ def test_float32_round_trips_within_float32_precision_and_integers_are_measured_
     assert np.array_equal(out["below"], TWO_53 - steps)              # Int64 up to 2^53: exact
     assert np.array_equal(out["level"], np.floor(100.0 * lag64(u[:, 0])))   # Int32
     assert np.array_equal(trial.measured, np.column_stack([out["y64"], out["y32"]]))
+
+
+def test_an_fmi2_integer_output_is_measured(counter_fmu):
+    u = np.linspace(0.0, 1.0, 30)
+    with FmuPlant(counter_fmu, inputs=["u"], measured=["count"], controlled=["y"]) as plant:
+        assert plant._transfers.typed and plant.recorded_names == ["count", "y"]
+        trial = plant.run_trial(u)
+    assert np.array_equal(trial.measured[:, 0], np.arange(30.0))
+    assert np.array_equal(trial.controlled[:, 0], lag64(u))
 
 
 def test_an_input_beyond_float32_range_is_one_line(typed_fmu):

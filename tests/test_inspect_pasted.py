@@ -77,8 +77,10 @@ RUNS = ("runs", 0, None)
 CASES = {
     **{f"{name}-fmi{v}": (_bundled(name, v), RUNS, (name, v) == ("lti", 2))
        for name in fmu_build.bundled_plants() for v in (2, 3)},
-    "lti-me-fmi2": (_file(lambda tmp: fmu_build.build_fmu("lti", 2, interface="me").path), RUNS, False),
-    "lti-me-fmi3": (_file(lambda tmp: fmu_build.build_fmu("lti", 3, interface="me").path), RUNS, False),
+    # lti's defaults are a discrete plant, which its model-exchange build says it cannot integrate: the
+    # FMU's own line (its parameters are commented out in the table, as pasted)
+    **{f"lti-me-fmi{v}": (_file(lambda tmp, v=v: fmu_build.build_fmu("lti", v, interface="me").path),
+                          ("fails", 4, "set discrete = false for model exchange$"), False) for v in (2, 3)},
     "bouncing_ball-me-fmi3": (_file(lambda tmp: _test_plant(tmp, "me_fmus", "bouncing_ball", 3, "me")), RUNS, False),
     "gain_array-fmi3": (_file(lambda tmp: _test_plant(tmp, "array_fmus", "gain_array", 3)), RUNS, True),
     "gain_array-fmi2": (_file(lambda tmp: _test_plant(tmp, "array_fmus", "gain_array", 2)), RUNS, False),
@@ -95,7 +97,9 @@ CASES = {
     "dotdot_path": (_file(lambda tmp: build_faulty("dotdot_path", tmp)), ("inspect refuses", 2, r"\.\."), False),
     "no_interface": (_file(lambda tmp: build_faulty("no_interface", tmp)),
                      ("refused", 2, "neither co-simulation nor model exchange"), False),
-    "model_exchange_only": (_file(lambda tmp: build_faulty("model_exchange_only", tmp)), RUNS, False),
+    "model_exchange_only": (_file(lambda tmp: build_faulty("model_exchange_only", tmp)),
+                            ("refused", 2, "cannot instantiate: the binary does not export fmi2CompletedIntegratorStep"),
+                            False),
 }
 
 
@@ -139,7 +143,7 @@ def sweep(case: str, tmp_path: Path) -> None:
         if outcome.code == 4:
             assert_refused(outcome, 4)
         return
-    if expected[0] == "refused":
+    if expected[0] in ("refused", "fails"):
         assert_refused(outcome, expected[1], expected[2])
         return
     assert outcome.code in (0, 5), f"exit {outcome.code}: {outcome.err}"
