@@ -216,3 +216,22 @@ def test_scheduled_execution_is_named_and_a_schema_violation_warns(typed_fmu, tm
     assert [t for t in texts if "schema" in t] == plant.step_warnings and len(plant.step_warnings) == 1
     assert plant.step_warnings[0].startswith("cosim: flawed.fmu: modelDescription.xml fails the FMI 3.0 schema "
                                              "at line 9: Element 'Float64', attribute 'bogus'")
+
+
+@pytest.mark.slow
+def test_an_isolated_plant_repeats_the_schema_warning_of_its_child(typed_fmu, tmp_path):
+    from cosim.fmu.opening import open_plant
+
+    flawed = edited(typed_fmu, tmp_path, "flawed", lambda t: t.replace('<Float64 name="u64"',
+                                                                      '<Float64 bogus="1" name="u64"'))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        plant = open_plant(flawed, isolate="always", inputs=["u64"], measured=["y64"], controlled=["y64"])
+        try:
+            assert type(plant).__name__ == "IsolatedPlant"
+        finally:
+            plant.close()
+    assert [str(w.message) for w in caught if "schema" in str(w.message)] == [
+        "cosim: flawed.fmu: modelDescription.xml fails the FMI 3.0 schema at line 9: Element 'Float64', attribute "
+        "'bogus': The attribute 'bogus' is not allowed. (cosim runs it as fmpy reads it; check the FMU with its "
+        "exporter)"]

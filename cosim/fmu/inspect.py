@@ -5,9 +5,13 @@ archive is checked as :mod:`cosim.fmu.archive` checks it before a run) and print
 interfaces, generation tool and date, the platforms it has binaries for, its default experiment,
 its capability flags, and every input, output and parameter (structural parameters too) with
 causality, variability, type, unit, start value and description, as an aligned table.  It ends
-with a ``[plant]`` table ready to paste into a recipe: ``fmu`` the FMU, ``ilc_input`` its Real
-inputs, ``measured``/``controlled`` its Real outputs, and its parameters at their start values,
-commented out.  A bundled plant's name works too (its FMU is built first).
+with a ``[plant]`` table ready to paste into a recipe: ``fmu`` the FMU, ``ilc_input`` its real-valued
+inputs, ``measured``/``controlled`` its real-valued outputs (what a run takes is the same rule,
+:func:`cosim.fmu.variables.refusal`, so the table runs as pasted), comments naming the integer outputs
+it could measure, the inputs it cannot drive and which lists to shorten for one channel per input, and
+its parameters at their start values, commented out.  A bundled plant's name works too (its FMU is
+built first).  An FMI 3.0 description is checked against the FMI 3.0 schema (:func:`schema_violation`):
+the first violation is a warning line, here and when a plant opens the FMU.
 """
 
 from __future__ import annotations
