@@ -10,8 +10,8 @@ not).
 
 Not swept: tests/hostile_fmus and tests/malicious_fmu, which hang, flood or attack by design (the
 sandbox's tests drive them).  The full sweep is slow (each vendor FMU starts an isolated child); a
-representative subset runs by default: a bundled plant, an FMI 3 array FMU, one with Float32 and
-integer I/O, and an archive inspect refuses."""
+representative subset runs by default: a bundled plant, an FMI 3 array FMU and an archive inspect
+refuses (the FMU with Float32 and integer I/O is pasted by default in test_fmi3_types.py)."""
 
 import re
 import shutil
@@ -85,7 +85,7 @@ CASES = {
     "gain_array-fmi3": (_file(lambda tmp: _test_plant(tmp, "array_fmus", "gain_array", 3)), RUNS, True),
     "gain_array-fmi2": (_file(lambda tmp: _test_plant(tmp, "array_fmus", "gain_array", 2)), RUNS, False),
     "statespace-fmi3": (_file(lambda tmp: _test_plant(tmp, "array_fmus", "statespace", 3)), RUNS, False),
-    "typed-fmi3": (_file(build_typed), RUNS, True),
+    "typed-fmi3": (_file(build_typed), RUNS, False),   # by default in test_fmi3_types.py
     "lti_integer_output-fmi2": (_file(integer_output), RUNS, False),
     "lti_strictly_proper-fmi2": (_file(strictly_proper), RUNS, False),
     "pythonfmu-axis-fmi2": (_file(_pythonfmu), RUNS, False),
