@@ -53,7 +53,7 @@ class NativeSystem:
         from .plant import FmuPlant
 
         plants = [system.components[m.name] for m in system.members]
-        if any(type(p) is not FmuPlant or p.model_exchange or p.layout.arrays for p in plants):
+        if any(type(p) is not FmuPlant or p.model_exchange or p.layout.arrays or p._transfers.typed for p in plants):
             return None
         lib = native.library()
         if lib is None:
