@@ -189,8 +189,9 @@ def test_an_integer_or_boolean_ilc_input_is_refused_with_the_reason(typed_fmu, t
     io = {"ilc_input": "u64", "measured": "y64", "controlled": "y64"} | {key: name}
     plant = "".join(f'{k} = ["{v}"]\n' for k, v in io.items())
     # in this process (the variable check is the same in an isolated child, but costs a child's start)
-    recipe = write_recipe(tmp_path, f'[plant]\nfmu = "{typed_fmu}"\nisolate = "never"\n{plant}\n[run]\ntrials = 1\n\n[reference]\n'
-                                    'samples = 20\nkind = "one_minus_cosine"\n\n[learner]\nkind = "heuristic"\n\n[log]\nrerun = false\n')
+    recipe = write_recipe(tmp_path, f'[plant]\nfmu = "{typed_fmu}"\nisolate = "never"\n{plant}\n'
+                                    '[run]\ntrials = 1\n\n[reference]\nsamples = 20\nkind = "one_minus_cosine"\n\n'
+                                    '[learner]\nkind = "heuristic"\n\n[log]\nrerun = false\n')
     what = {"ilc_input": "input", "measured": "measured output"}[key]
     line = assert_refused(cli(["run", recipe, "--output", tmp_path / "run"]), 2)
     assert f"variable '{name}' cannot be the {what}: {reason}" in line

@@ -98,8 +98,8 @@ CASES = {
     "no_interface": (_file(lambda tmp: build_faulty("no_interface", tmp)),
                      ("refused", 2, "neither co-simulation nor model exchange"), False),
     "model_exchange_only": (_file(lambda tmp: build_faulty("model_exchange_only", tmp)),
-                            ("refused", 2, "cannot instantiate: the binary does not export fmi2CompletedIntegratorStep"),
-                            False),
+                            ("refused", 2, "cannot instantiate: the binary does not export "
+                                           "fmi2CompletedIntegratorStep"), False),
 }
 
 

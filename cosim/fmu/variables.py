@@ -332,8 +332,9 @@ class Transfers:
             values = self.view_in[places]
             if vtype == "Float32" and (np.abs(values) > _FLOAT32_MAX).any() and np.isfinite(values).all():
                 at = int(np.flatnonzero(np.abs(values) > _FLOAT32_MAX)[0])   # overflow would set inf: refuse
-                raise PlantError(f"{self._label}: the input value {float(values[at])!r} for '{self._owner[places[at]]}' "
-                                 f"is beyond the range of its type Float32 (|u| <= {_FLOAT32_MAX:.7g})")
+                name = self._owner[places[at]]
+                raise PlantError(f"{self._label}: the input value {float(values[at])!r} for '{name}' is beyond the "
+                                 f"range of its type Float32 (|u| <= {_FLOAT32_MAX:.7g})")
             fmi.set_typed(vtype, vrs, values)
 
     def read(self, fmi) -> None:
