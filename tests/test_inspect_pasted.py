@@ -18,6 +18,7 @@ import shutil
 import subprocess
 import sys
 import tomllib
+import zipfile
 from pathlib import Path
 
 import pytest
@@ -64,6 +65,23 @@ def _pythonfmu(tmp: Path) -> Path:
     return tmp / "Axis.fmu"
 
 
+def _integer_outputs_only(tmp: Path) -> Path:
+    """The typed FMU without its Float64 and Float32 outputs: what inspect proposes are integers."""
+    source = build_typed(tmp)
+    out = tmp / "typed_integers.fmu"
+    with zipfile.ZipFile(source) as src, zipfile.ZipFile(out, "w") as dst:
+        for info in src.infolist():
+            data = src.read(info)
+            if info.filename == "modelDescription.xml":
+                text = data.decode()
+                for vr, name in ((5, "y64"), (6, "y32"), (7, "echo32")):
+                    text = re.sub(rf'(?m)^ *<Float(64|32) name="{name}".*\n', "", text)
+                    text = re.sub(rf'(?m)^ *<(Output|InitialUnknown) valueReference="{vr}".*\n', "", text)
+                data = text.encode()
+            dst.writestr(info, data)
+    return out
+
+
 def _bundled(name: str, version: int):
     return lambda tmp: (name, ["--fmi", str(version)])
 
@@ -86,6 +104,7 @@ CASES = {
     "gain_array-fmi2": (_file(lambda tmp: _test_plant(tmp, "array_fmus", "gain_array", 2)), RUNS, False),
     "statespace-fmi3": (_file(lambda tmp: _test_plant(tmp, "array_fmus", "statespace", 3)), RUNS, False),
     "typed-fmi3": (_file(build_typed), RUNS, False),   # by default in test_fmi3_types.py
+    "typed-integer-outputs-fmi3": (_file(_integer_outputs_only), RUNS, False),
     "lti_integer_output-fmi2": (_file(integer_output), RUNS, False),
     "lti_strictly_proper-fmi2": (_file(strictly_proper), RUNS, False),
     "pythonfmu-axis-fmi2": (_file(_pythonfmu), RUNS, False),

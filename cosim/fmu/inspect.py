@@ -303,16 +303,19 @@ def plant_toml(ins: Inspection) -> str:
                    for n in _elements(v)]
     refused_in = [f"{v.name} ({v.type})" for v in md.modelVariables if v.causality == "input"
                   and refusal(v.type, "input")]
+    outputs = real_out or integer_out   # only integer outputs: named, since a run's default takes real ones
     ilc = ins.io.get("ilc_input", real_in)
-    measured = ins.io.get("measured", real_out)
-    controlled = ins.io.get("controlled", real_out)
+    measured = ins.io.get("measured", outputs)
+    controlled = ins.io.get("controlled", outputs)
     lines = ["[plant]", f"fmu = {json.dumps(ins.fmu)}"]
     if not names_fmu_file(ins.fmu) and md.fmiVersion.startswith("3"):   # a bundled plant's FMI 3 build
         lines.append("fmi_version = 3")
-    lines.append(f"ilc_input = {_names(ilc)}" if ilc else "# ilc_input = []   # the FMU has no Real input")
+    lines.append(f"ilc_input = {_names(ilc)}" if ilc else
+                 "# ilc_input = []   # the FMU has no real-valued input (Float64, Float32 or Real)")
     for key, names in (("measured", measured), ("controlled", controlled)):
-        lines.append(f"{key} = {_names(names)}" if names else f"# {key} = []   # the FMU has no Real output")
-    if integer_out:
+        lines.append(f"{key} = {_names(names)}" if names else
+                     f"# {key} = []   # the FMU has no output of a number type")
+    if integer_out and real_out:
         lines.append(f"# integer outputs, measurable too (read as float64, exact up to 2^53): {_names(integer_out)}")
     if refused_in:
         lines.append(f"# not ILC inputs (an ILC input must take real values): {', '.join(refused_in)}")
