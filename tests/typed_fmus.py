@@ -18,7 +18,7 @@ def build_typed(folder: Path) -> Path:
     the float32 arithmetic an independent NumPy computation does)."""
     folder = Path(folder)
     library = folder / "typed.so"
-    subprocess.run([*fmu_build.find_compiler().split(), "-std=c99", "-O2", "-ffp-contract=off", "-Wall", "-Werror",
+    subprocess.run([*fmu_build.find_compiler().split(), "-std=c99", "-O2", "-ffp-contract=off", "-Wall",
                     "-fPIC", "-shared", f"-I{fmu_build._fmi_headers()}", str(SOURCE / "typed.c"), "-o", str(library),
                     "-lm"], check=True, capture_output=True)
     fmu = folder / "typed.fmu"
