@@ -5,9 +5,13 @@ archive is checked as :mod:`cosim.fmu.archive` checks it before a run) and print
 interfaces, generation tool and date, the platforms it has binaries for, its default experiment,
 its capability flags, and every input, output and parameter (structural parameters too) with
 causality, variability, type, unit, start value and description, as an aligned table.  It ends
-with a ``[plant]`` table ready to paste into a recipe: ``fmu`` the FMU, ``ilc_input`` its Real
-inputs, ``measured``/``controlled`` its Real outputs, and its parameters at their start values,
-commented out.  A bundled plant's name works too (its FMU is built first).
+with a ``[plant]`` table ready to paste into a recipe: ``fmu`` the FMU, ``ilc_input`` its real-valued
+inputs, ``measured``/``controlled`` its real-valued outputs (what a run takes is the same rule,
+:func:`cosim.fmu.variables.refusal`, so the table runs as pasted), comments naming the integer outputs
+it could measure, the inputs it cannot drive and which lists to shorten for one channel per input, and
+its parameters at their start values, commented out.  A bundled plant's name works too (its FMU is
+built first).  An FMI 3.0 description is checked against the FMI 3.0 schema (:func:`schema_violation`):
+the first violation is a warning line, here and when a plant opens the FMU.
 """
 
 from __future__ import annotations
@@ -21,8 +25,9 @@ from pathlib import Path
 from ..errors import PlantError
 from ..paths import names_fmu_file
 from .archive import check_archive, read_description
+from .variables import INTEGER_TYPES, REAL_TYPES, refusal
 
-_REAL = ("Real", "Float64", "Float32")
+_REAL = REAL_TYPES   # what a run takes as ILC input and measured output: the run's own rule (variables.refusal)
 _SHOWN = ("input", "output", "parameter", "structuralParameter", "calculatedParameter")
 _CAUSALITY_ORDER = {c: i for i, c in enumerate(("structuralParameter", "parameter", "calculatedParameter",
                                                  "input", "output"))}
@@ -156,6 +161,9 @@ def format_inspection(ins: Inspection, sandbox: str | None = None) -> str:
     here = fmpy.platform if md.fmiVersion.startswith("2") else fmpy.platform_tuple
     interfaces = [f"{name} ({i.modelIdentifier})" for name, i in
                   (("co-simulation", md.coSimulation), ("model exchange", md.modelExchange)) if i is not None]
+    scheduled = getattr(md, "scheduledExecution", None)
+    if scheduled is not None:
+        interfaces.append(f"scheduled execution ({scheduled.modelIdentifier}, which cosim cannot run)")
     de = md.defaultExperiment
 
     def num(x, unit=" s"):
@@ -179,6 +187,9 @@ def format_inspection(ins: Inspection, sandbox: str | None = None) -> str:
     ]
     if sandbox is not None:
         header.append(("sandbox", sandbox))
+    violation = schema_violation(ins.path, md.fmiVersion)
+    if violation:
+        header.append(("schema", f"WARNING: {violation}"))
     width = max(len(k) for k, _ in header)
     lines = [f"{k:<{width}}  {v}" for k, v in header]
     caps = _capabilities(md)
@@ -270,23 +281,50 @@ def _elements(v) -> list[str]:
     return [f"{v.name}[{','.join(map(str, i))}]" for i in itertools.product(*(range(n) for n in shape))]
 
 
+def _count_advice(n_in: int, n_measured: int, n_controlled: int) -> list[str]:
+    """The comment on a table whose counts a per-channel run refuses: one ILC input, one measured and one
+    controlled output (one reference channel) per channel."""
+    if not n_in or not n_measured or n_in == n_measured == n_controlled:
+        return []
+    keep = min(n_in, n_measured, n_controlled or n_measured)
+    cut = [what for what, n in (("ILC inputs", n_in), ("measured outputs", n_measured),
+                                ("controlled outputs", n_controlled)) if n > keep]
+    return [f"# per-channel ILC learns one output per ILC input ({n_in} ILC input{'s' * (n_in != 1)}, "
+            f"{n_measured} measured, {n_controlled} controlled): keep "
+            + " and ".join(f"{keep} of the {what}" for what in cut)
+            + f", with {keep} reference channel{'s' * (keep != 1)}"]
+
+
 def plant_toml(ins: Inspection) -> str:
     """A ``[plant]`` table for a recipe: the FMU, its I/O and (commented out) its parameters."""
     md = ins.md
-    real_in = [n for v in md.modelVariables if v.causality == "input" and v.type in _REAL for n in _elements(v)]
+    real_in = [n for v in md.modelVariables if v.causality == "input" and not refusal(v.type, "input")
+               for n in _elements(v)]
     real_out = [n for v in md.modelVariables if v.causality == "output" and v.type in _REAL for n in _elements(v)]
+    integer_out = [n for v in md.modelVariables if v.causality == "output" and v.type in INTEGER_TYPES
+                   for n in _elements(v)]
+    refused_in = [f"{v.name} ({v.type})" for v in md.modelVariables if v.causality == "input"
+                  and refusal(v.type, "input")]
+    outputs = real_out or integer_out   # only integer outputs: named, since a run's default takes real ones
     ilc = ins.io.get("ilc_input", real_in)
-    measured = ins.io.get("measured", real_out)
-    controlled = ins.io.get("controlled", real_out)
+    measured = ins.io.get("measured", outputs)
+    controlled = ins.io.get("controlled", outputs)
     lines = ["[plant]", f"fmu = {json.dumps(ins.fmu)}"]
     if md.coSimulation is not None and md.modelExchange is not None:   # [plant] interface chooses
         lines.append('# interface = "model_exchange"   # the FMU offers both; "co_simulation" runs without this '
                      'line, this one runs model exchange (integrated by cosim with CVode)')
-    lines.append(f"ilc_input = {_names(ilc)}" if ilc else "# ilc_input = []   # the FMU has no Real input")
+    if not names_fmu_file(ins.fmu) and md.fmiVersion.startswith("3"):   # a bundled plant's FMI 3 build
+        lines.append("fmi_version = 3")
+    lines.append(f"ilc_input = {_names(ilc)}" if ilc else
+                 "# ilc_input = []   # the FMU has no real-valued input (Float64, Float32 or Real)")
     for key, names in (("measured", measured), ("controlled", controlled)):
-        lines.append(f"{key} = {_names(names)}" if names else f"# {key} = []   # the FMU has no Real output")
-    if ilc and len(measured) != len(ilc):
-        lines.append(f"# per-channel ILC learns one output per ILC input: keep {len(ilc)} of the measured outputs")
+        lines.append(f"{key} = {_names(names)}" if names else
+                     f"# {key} = []   # the FMU has no output of a number type")
+    if integer_out and real_out:
+        lines.append(f"# integer outputs, measurable too (read as float64, exact up to 2^53): {_names(integer_out)}")
+    if refused_in:
+        lines.append(f"# not ILC inputs (an ILC input must take real values): {', '.join(refused_in)}")
+    lines += _count_advice(len(ilc), len(measured), len(controlled))
     de = md.defaultExperiment
     if de is not None and de.stepSize:
         lines.append(f"step = {float(de.stepSize)!r}   # s, the FMU's default experiment")
@@ -316,3 +354,51 @@ def plant_toml(ins: Inspection) -> str:
         w = max(len(left) for left, _ in entries)
         lines += [f"{left:<{w}}   # {note}" for left, note in entries]
     return "\n".join(lines)
+
+
+def schema_violation(path, fmi_version: str) -> str | None:
+    """The first way an FMI 3.0 ``modelDescription.xml`` breaks the FMI 3.0 XSD schema (the copy fmpy
+    ships), as one line, or None (also for FMI 2.0, whose files fmpy's reader already takes as they come).
+
+    cosim reads descriptions without fmpy's validation, so that a vendor FMU with a small flaw still
+    runs; this says what the flaw is, for a warning."""
+    if not str(fmi_version).startswith("3"):
+        return None
+    import fmpy
+    from lxml import etree
+
+    from .archive import MAX_DESCRIPTION_BYTES
+
+    schema_file = Path(fmpy.__file__).parent / "schema" / "fmi3" / "fmi3ModelDescription.xsd"
+    if not schema_file.is_file():
+        return None
+    with zipfile.ZipFile(path) as zf:
+        info = zf.getinfo("modelDescription.xml")
+        if info.file_size > MAX_DESCRIPTION_BYTES:
+            return None
+        data = zf.read(info)
+    try:
+        parser = etree.XMLParser(resolve_entities=False, no_network=True)
+        root = etree.fromstring(data, parser)
+        schema = etree.XMLSchema(file=str(schema_file))
+    except Exception:   # unreadable XML is refused where it is read (archive.read_description)
+        return None
+    if schema.validate(root):
+        return None
+    first = schema.error_log[0]
+    message = " ".join(first.message.split())
+    return f"modelDescription.xml fails the FMI 3.0 schema at line {first.line}: {message}"
+
+
+def warn_schema(path, md, label: str) -> list[str]:
+    """Warn when an FMI 3.0 description fails the schema (a warning, not a refusal: fmpy and other
+    importers run such FMUs too); the warning's text in a list (empty when it passes), for the plant's
+    ``step_warnings``, which an isolated plant's parent repeats."""
+    import warnings
+
+    violation = schema_violation(path, md.fmiVersion)
+    if not violation:
+        return []
+    text = f"cosim: {label}: {violation} (cosim runs it as fmpy reads it; check the FMU with its exporter)"
+    warnings.warn(text, stacklevel=3)
+    return [text]
