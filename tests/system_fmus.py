@@ -4,12 +4,18 @@ FMU (FMI 2.0); the binary is unchanged, so they step exactly as ``lti`` does.
 - ``strictly_proper(tmp)``: ``y`` declares ``dependencies=""`` — no direct feedthrough from ``u``,
   which is true of lti's default (num[0] = 0) and lets a feedback loop through it be ordered;
 - ``integer_output(tmp)``: one more output ``mode`` of type Integer (never read: a connection from it
-  is refused before any step).
+  is refused before any step);
+- ``typed_fmu(tmp, name, fmi_version)``: the test-only plants of ``tests/typed_fmus`` built as FMUs,
+  ``counter`` (Integer ``count = start + stride k``, Boolean ``odd``, Real ``level = 100 count``) and
+  ``int_gain`` (``y = g x + (on ? n : 0) + u`` from an Integer ``n``, a Boolean ``on``, Reals ``x`` and
+  ``u``; Integer ``twice = 2 n``).
 """
 
 from __future__ import annotations
 
+import os
 import re
+import shutil
 import zipfile
 from pathlib import Path
 
@@ -53,3 +59,28 @@ def integer_output(tmp: Path) -> Path:
         count = len(re.findall(r"<ScalarVariable ", text))
         return text.replace("</Outputs>", f'  <Unknown index="{count}" />\n    </Outputs>', 1)
     return _rewrite(tmp, "lti_integer_output", change)
+
+
+TYPED_SOURCES = Path(__file__).resolve().parent / "typed_fmus"
+
+
+def typed_fmu(tmp: Path, name: str, fmi_version: int = 2) -> Path:
+    """The FMI ``fmi_version`` build of the test-only plant ``name`` of ``tests/typed_fmus``, copied to
+    ``tmp/<name>_fmi<version>.fmu`` (built from a copy of fmus/common plus the plant, as
+    tests/test_fmi3_arrays.py builds its own)."""
+    root = Path(tmp) / f"typed-sources-{name}"
+    if not root.is_dir():
+        shutil.copytree(fmu_build.source_root() / "common", root / "common")
+        shutil.copytree(TYPED_SOURCES / name, root / name)
+    old = os.environ.get("COSIM_FMU_SOURCES")
+    os.environ["COSIM_FMU_SOURCES"] = str(root)
+    try:
+        built = fmu_build.build_fmu(name, fmi_version)
+    finally:
+        if old is None:
+            os.environ.pop("COSIM_FMU_SOURCES")
+        else:
+            os.environ["COSIM_FMU_SOURCES"] = old
+    target = Path(tmp) / f"{name}_fmi{fmi_version}.fmu"
+    shutil.copyfile(built.path, target)
+    return target
