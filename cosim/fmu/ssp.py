@@ -94,9 +94,68 @@ class ComponentSpec:
 
 
 @dataclass(frozen=True)
+class Transformation:
+    """What an SSP connection does to the value it carries (``ssc:GTransformationChoice``).
+
+    Attributes
+    ----------
+    kind : str
+        ``"linear"`` (``ssc:LinearTransformation``: target = factor * source + offset, Real
+        connections), ``"integer"`` (``ssc:IntegerMappingTransformation``) or ``"boolean"``
+        (``ssc:BooleanMappingTransformation``): a table of source -> target values; a value the
+        table does not list passes unchanged.
+    factor, offset : float
+        Of a linear transformation.
+    mapping : tuple of (source, target)
+        Of a mapping transformation (ints, or bools).
+    """
+
+    kind: str
+    factor: float = 1.0
+    offset: float = 0.0
+    mapping: tuple = ()
+
+    def text(self) -> str:
+        """One line: ``linear factor 2 offset 0.5``, ``integer map 1->2, 3->4``."""
+        if self.kind == "linear":
+            return f"linear factor {self.factor:g} offset {self.offset:g}"
+        pairs = ", ".join(f"{_lower(a)}->{_lower(b)}" for a, b in self.mapping)
+        return f"{self.kind} map {pairs}"
+
+
+def _lower(value) -> str:
+    return str(value).lower() if isinstance(value, bool) else str(value)
+
+
+#: the SI base units of an ``ssc:BaseUnit``, in the order of :attr:`UnitDefinition.exponents`
+BASE_UNITS = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
+
+
+@dataclass(frozen=True)
+class UnitDefinition:
+    """An ``ssc:Unit`` of an ``.ssd``: a value ``v`` in this unit is ``factor * v + offset`` in the
+    SI base units ``kg^e0 m^e1 ...`` (:data:`BASE_UNITS`, exponents in that order)."""
+
+    name: str
+    exponents: tuple[int, ...]
+    factor: float = 1.0
+    offset: float = 0.0
+
+    def dimension(self) -> str:
+        """``m.s-1``-style text of the exponents (``1`` for none)."""
+        parts = [f"{b}{e if e != 1 else ''}" for b, e in zip(BASE_UNITS, self.exponents) if e]
+        return ".".join(parts) or "1"
+
+
+@dataclass(frozen=True)
 class SystemSpec:
     """A system: components, connections ``(component, variable) -> (component, variable)``, its
-    inputs and outputs (as component variables), its step (None: not given) and master algorithm."""
+    inputs and outputs (as component variables), its step (None: not given) and master algorithm.
+
+    From SSP also: ``transformations`` (a connection's :class:`Transformation`, by its ``(start,
+    end)`` pair), ``unit_definitions`` (the ``.ssd``'s ``ssd:Units``, by name), ``connector_units``
+    (a component connector's declared unit, by ``(component, connector)``) and
+    ``suppress_units`` (the ``(start, end)`` pairs with ``suppressUnitConversion="true"``)."""
 
     components: tuple[ComponentSpec, ...]
     connections: tuple[tuple[tuple[str, str], tuple[str, str]], ...]
@@ -105,6 +164,10 @@ class SystemSpec:
     step: float | None = None
     master: str = "gauss-seidel"
     source: str = "[plant.system]"     # how messages name where the system was described
+    transformations: dict = field(default_factory=dict)
+    unit_definitions: dict = field(default_factory=dict)
+    connector_units: dict = field(default_factory=dict)
+    suppress_units: frozenset = frozenset()
 
 
 def split_name(name: str, where: str) -> tuple[str, str]:
@@ -512,12 +575,15 @@ def read_ssd(path: Path, where: str, resources: Path, source: str) -> SystemSpec
     system_inputs = {c.get("name") for c in system.findall("ssd:Connectors/ssd:Connector", NS)
                      if c.get("kind") in ("input", "parameter")}
     connections, inputs, outputs = [], [], []
+    transformations, suppressed = {}, set()
     for c in system.findall("ssd:Connections/ssd:Connection", NS):
         start = (c.get("startElement"), c.get("startConnector"))
         end = (c.get("endElement"), c.get("endConnector"))
-        if c.find("ssd:LinearTransformation", NS) is not None or c.find("ssc:LinearTransformation", NS) is not None:
-            raise RecipeError(f"{where}: connection {'.'.join(filter(None, start))} -> {'.'.join(filter(None, end))} "
-                              "has a transformation; cosim connects values unchanged")
+        text = f"connection {'.'.join(filter(None, start))} -> {'.'.join(filter(None, end))}"
+        transformation = _transformation(c, f"{where}: {text}")
+        if transformation is not None and (start[0] is None or end[0] is None):
+            raise RecipeError(f"{where}: {text} has a transformation, which cosim applies between components only "
+                              "(expected none on a connection to or from a system connector)")
         if start[0] is None and end[0] is None:
             raise RecipeError(f"{where}: a connection between two system connectors ({start[1]} -> {end[1]})")
         if start[0] is None:   # from a system input connector: a system input of the component
@@ -529,12 +595,97 @@ def read_ssd(path: Path, where: str, resources: Path, source: str) -> SystemSpec
             outputs.append(f"{start[0]}.{start[1]}")
         else:
             connections.append((start, end))
+            if transformation is not None:
+                transformations[(start, end)] = transformation
+            if c.get("suppressUnitConversion", "false") in ("true", "1"):
+                suppressed.add((start, end))
     step = None
     master = system.find("ssd:SimulationInformation/ssd:FixedStepMaster", NS)
     if master is not None and master.get("stepSize"):
         step = _step_size(master.get("stepSize"), f"{where}: system stepSize")
     return SystemSpec(components=tuple(components), connections=tuple(connections), inputs=tuple(inputs),
-                      outputs=tuple(outputs), step=step, source=source)
+                      outputs=tuple(outputs), step=step, source=source, transformations=transformations,
+                      unit_definitions=_unit_definitions(root, where), connector_units=_connector_units(system),
+                      suppress_units=frozenset(suppressed))
+
+
+_TRANSFORMATIONS = ("LinearTransformation", "IntegerMappingTransformation", "BooleanMappingTransformation")
+
+
+def _transformation(connection: ET.Element, where: str) -> Transformation | None:
+    """The transformation of an ``ssd:Connection`` (an ``ssc:`` element of SSP 1.0's
+    GTransformationChoice), or None; one that cosim does not apply, or a malformed one, is refused."""
+    found = [child for child in connection if child.tag.startswith(("{%s}" % _SSC, "{%s}" % _SSD))
+             and child.tag.split("}")[1].endswith("Transformation")]
+    if not found:
+        return None
+    e = found[0]
+    tag = e.tag.split("}")[1]
+    if tag not in _TRANSFORMATIONS or not e.tag.startswith("{%s}" % _SSC):
+        raise RecipeError(f"{where}: has a {tag}; cosim applies ssc:{', ssc:'.join(_TRANSFORMATIONS)} only")
+    if tag == "LinearTransformation":
+        numbers = []
+        for key, default in (("factor", 1.0), ("offset", 0.0)):
+            raw = e.get(key)
+            try:
+                value = default if raw is None else float(raw)
+            except ValueError:
+                raise RecipeError(f"{where}: LinearTransformation {key}: expected a finite number but was "
+                                  f"{raw!r}") from None
+            if value != value or value in (float("inf"), float("-inf")):
+                raise RecipeError(f"{where}: LinearTransformation {key}: expected a finite number but was {raw!r}")
+            numbers.append(value)
+        return Transformation("linear", factor=numbers[0], offset=numbers[1])
+    kind = "integer" if tag == "IntegerMappingTransformation" else "boolean"
+    convert = int if kind == "integer" else (lambda v: {"true": True, "false": False, "1": True, "0": False}[v])
+    mapping, seen = [], set()
+    for entry in e.findall("ssc:MapEntry", NS):
+        try:
+            pair = (convert(entry.get("source")), convert(entry.get("target")))
+        except (KeyError, TypeError, ValueError):
+            raise RecipeError(f"{where}: {tag} MapEntry source={entry.get('source')!r} "
+                              f"target={entry.get('target')!r}: expected two {'xs:int' if kind == 'integer' else 'xs:boolean'} "
+                              "values") from None
+        if pair[0] in seen:
+            raise RecipeError(f"{where}: {tag} maps source {_lower(pair[0])} twice (expected each source once)")
+        seen.add(pair[0])
+        mapping.append(pair)
+    if not mapping:
+        raise RecipeError(f"{where}: {tag} has no ssc:MapEntry (expected at least one)")
+    return Transformation(kind, mapping=tuple(mapping))
+
+
+def _unit_definitions(root: ET.Element, where: str) -> dict:
+    """The ``ssd:Units`` of an ``.ssd``, by name."""
+    units = {}
+    for u in root.findall("ssd:Units/ssc:Unit", NS):
+        name, base = u.get("name"), u.find("ssc:BaseUnit", NS)
+        label = f"{where}: unit '{name}'"
+        if not name or base is None:
+            raise RecipeError(f"{label}: an ssc:Unit needs a name and an ssc:BaseUnit")
+        try:
+            exponents = tuple(int(base.get(b, "0")) for b in BASE_UNITS)
+            factor, offset = float(base.get("factor", "1")), float(base.get("offset", "0"))
+        except ValueError:
+            raise RecipeError(f"{label}: ssc:BaseUnit: expected integer exponents and a number factor and offset "
+                              f"but found {dict(base.attrib)}") from None
+        if not (factor == factor and abs(factor) != float("inf") and factor != 0 and offset == offset
+                and abs(offset) != float("inf")):
+            raise RecipeError(f"{label}: ssc:BaseUnit: expected a finite non-zero factor and a finite offset but "
+                              f"found factor={base.get('factor')!r} offset={base.get('offset')!r}")
+        units[name] = UnitDefinition(name, exponents, factor, offset)
+    return units
+
+
+def _connector_units(system: ET.Element) -> dict:
+    """The unit each component connector declares (``ssd:Connector/ssc:Real unit``), by (component, connector)."""
+    units = {}
+    for c in system.findall("ssd:Elements/ssd:Component", NS):
+        for k in c.findall("ssd:Connectors/ssd:Connector", NS):
+            real = k.find("ssc:Real", NS)
+            if real is not None and real.get("unit"):
+                units[(c.get("name"), k.get("name"))] = real.get("unit")
+    return units
 
 
 def pack_ssd(path: Path, where: str) -> bytes:

@@ -39,6 +39,18 @@ from .component import LocalComponent, RemoteComponent
 from .ssp import SystemSpec, split_name
 
 _REAL = ("Real", "Float64")
+#: the integer types a connection carries, with their ranges (FMI 2 Integer is a 32-bit int)
+_INTEGER_RANGE = {"Integer": (-2**31, 2**31 - 1), "Int8": (-2**7, 2**7 - 1), "Int16": (-2**15, 2**15 - 1),
+                  "Int32": (-2**31, 2**31 - 1), "Int64": (-2**63, 2**63 - 1), "UInt8": (0, 2**8 - 1),
+                  "UInt16": (0, 2**16 - 1), "UInt32": (0, 2**32 - 1), "UInt64": (0, 2**64 - 1)}
+#: a connection's value travels as a float64 in the master: integers up to this magnitude exactly
+_EXACT_INTEGER = 2**53
+
+
+def _kind(vtype: str) -> str | None:
+    """What a connection of a variable of FMI type ``vtype`` carries: "Real", "integer", "Boolean", or None."""
+    return "Real" if vtype in _REAL else "integer" if vtype in _INTEGER_RANGE else \
+        "Boolean" if vtype == "Boolean" else None
 
 
 class _Var:
@@ -184,10 +196,24 @@ class SystemPlant(TrialClock):
                              f"'{comp}' has causality {v.causality}")
         return comp, var, v
 
+    def _typed_ports(self, spec: SystemSpec) -> dict:
+        """The Integer and Boolean variables connections name, per component: ``{"in": [...], "out":
+        [...]}`` of :class:`cosim.fmu.variables.Var` (the master sets and reads them besides the Real ones)."""
+        ports = {c.name: {"in": [], "out": []} for c in spec.components}
+        for (a, b) in spec.connections:
+            for (comp, var), side in ((a, "out"), (b, "in")):
+                v = self.components[comp].variables.get(var) if comp in self.components else None
+                if v is not None and _kind(v.type) in ("integer", "Boolean") and \
+                        v.name not in [x.name for x in ports[comp][side]]:
+                    ports[comp][side].append(v)
+        return ports
+
     def _wire(self, spec: SystemSpec, inputs, measured, controlled) -> None:
         names = [c.name for c in spec.components]
         index = {n: i for i, n in enumerate(names)}
         members = []
+        self._typed = typed = self._typed_ports(spec)
+        self._conversions = {}
         for n in names:
             p = self.components[n]
             md = p._system_md
@@ -205,13 +231,18 @@ class SystemPlant(TrialClock):
                     raise PlantError(f"{self.label}: component '{n}' no_feedthrough: '{o}' is not one of its Real "
                                      f"outputs{did_you_mean(o, list(deps))}; they are: {', '.join(deps)}")
                 deps[o] = set()
-            members.append(_master.Member(name=n, factor=self._factor[n], inputs=list(p.input_names),
-                                          outputs=list(p.recorded_names), depends=deps))
+            members.append(_master.Member(name=n, factor=self._factor[n],
+                                          inputs=list(p.input_names) + [v.name for v in typed[n]["in"]],
+                                          outputs=list(p.recorded_names) + [v.name for v in typed[n]["out"]],
+                                          depends=deps))
         for m in members:
             p = self.components[m.name]
             for inp in m.inputs:
                 v = p.variables[inp]
-                start = float(v.start) if getattr(v, "start", None) not in (None, "") else self._start(p, inp)
+                if _kind(v.type) == "Boolean":
+                    start = 1.0 if str(v.start).lower() in ("true", "1") else 0.0
+                else:
+                    start = float(v.start) if getattr(v, "start", None) not in (None, "") else self._start(p, inp)
                 m.routes.append(("const", start))
                 m.added.append([])
         sources: dict[tuple, list] = {}
@@ -219,13 +250,7 @@ class SystemPlant(TrialClock):
             text = f"connection {a[0]}.{a[1]} -> {b[0]}.{b[1]}"
             ca, va, xa = self._variable(f"{a[0]}.{a[1]}", text + ": source", "output")
             cb, vb, xb = self._variable(f"{b[0]}.{b[1]}", text + ": destination", "input")
-            if xa.type not in _REAL or xb.type not in _REAL:
-                raise PlantError(f"{self.label}: {text}: incompatible types: {ca}.{va} is {_a(xa.type)} but {cb}.{vb} "
-                                 f"is {_a(xb.type)} (cosim connects Real variables)" if xa.type != xb.type else
-                                 f"{self.label}: {text}: both ends are {xa.type}; cosim connects Real variables only")
-            if xa.unit and xb.unit and xa.unit != xb.unit:
-                raise PlantError(f"{self.label}: {text}: incompatible units: {ca}.{va} is in '{xa.unit}' but {cb}.{vb} "
-                                 f"expects '{xb.unit}' (cosim never rescales silently)")
+            conversion = self._connection_conversion(spec, (a, b), text, xa, xb)
             mb = members[index[cb]]
             j = mb.inputs.index(vb)
             if mb.routes[j][0] == "out":
@@ -234,6 +259,8 @@ class SystemPlant(TrialClock):
                                  f"{prev.name}.{prev.outputs[mb.routes[j][2]]}")
             ma = members[index[ca]]
             mb.routes[j] = ("out", index[ca], ma.outputs.index(va))
+            if conversion is not None:
+                self._conversions[(index[cb], j)] = conversion
             sources.setdefault((ca, va), []).append((index[cb], j))
         chosen = list(inputs) if inputs is not None else list(spec.inputs)
         if not chosen:
@@ -254,6 +281,10 @@ class SystemPlant(TrialClock):
                                      f"a connection's source or destination{did_you_mean(name, ends)}; connection "
                                      f"ends are: {', '.join(ends) or '(no connections)'}")
                 for c, j in targets:
+                    if _kind(self.components[members[c].name].variables[members[c].inputs[j]].type) != "Real":
+                        raise PlantError(f"{self.label}: ilc_input '{name}': the connection it names carries "
+                                         f"{_a(self.components[members[c].name].variables[members[c].inputs[j]].type)}"
+                                         "; an ILC input must take real values (expected a Real connection)")
                     members[c].added[j].append(col)
             else:
                 comp, var, _ = self._variable(name, "ilc_input", "input")
@@ -299,6 +330,110 @@ class SystemPlant(TrialClock):
         self.parameters = {f"{n}.{k}": v for n, p in self.components.items() for k, v in p.parameters.items()}
         self.units = {f"{n}.{k}": v for n, p in self.components.items() for k, v in getattr(p, "units", {}).items()}
         self.step_warnings = [w for p in self.components.values() for w in getattr(p, "step_warnings", [])]
+
+    def _connection_conversion(self, spec: SystemSpec, link, text: str, xa, xb):
+        """What the connection ``link`` does to its value, checked: None (passes unchanged) or a
+        function of the source value (numbers or numpy arrays).  Like types only: SSP 1.0 defines no
+        conversion between a Real and an Integer or Boolean connector and libcosim refuses one.  An
+        integer goes to an integer type whose range holds the source's.  A Real connection between
+        different units converts through the SSP unit definitions (the .ssd's ssd:Units, else the
+        FMUs' own UnitDefinitions), unless suppressUnitConversion; then its LinearTransformation
+        applies (target = factor * converted + offset, SSP 1.0's order); a mapping transformation maps
+        the values its table lists and passes the others unchanged."""
+        (ca, va), (cb, vb) = link
+        ka, kb = _kind(xa.type), _kind(xb.type)
+        head = f"{self.label}: {text}"
+        if ka is None or kb is None:
+            odd = xa if ka is None else xb
+            raise PlantError(f"{head}: {odd.name} of component '{ca if ka is None else cb}' is {_a(odd.type)}; cosim "
+                             "connects Real, integer (FMI 2 Integer, FMI 3 Int*/UInt*) and Boolean variables")
+        if ka != kb:
+            raise PlantError(f"{head}: incompatible types: {ca}.{va} is {_a(xa.type)} but {cb}.{vb} is {_a(xb.type)}; "
+                             "SSP 1.0 defines no conversion between them and libcosim refuses such a connection, so "
+                             "cosim connects like types only (Real -> Real, integer -> integer, Boolean -> Boolean)")
+        if ka != "Real":
+            from .isolation import IsolatedPlant
+
+            for comp in (ca, cb):
+                if isinstance(self.components[comp], IsolatedPlant):
+                    raise PlantError(f"{head}: component '{comp}' runs in a child process of its own, which carries "
+                                     f"Real values only; {_a(xa.type)} connection needs it in this process (set its "
+                                     "isolate = \"never\")")
+            for comp in (ca, cb):
+                if getattr(self.components[comp], "model_exchange", False):
+                    raise PlantError(f"{head}: component '{comp}' is a model-exchange FMU; cosim carries Integer and "
+                                     "Boolean connections between co-simulation components only")
+        if ka == "integer":
+            lo, hi = _INTEGER_RANGE[xa.type]
+            dlo, dhi = _INTEGER_RANGE[xb.type]
+            if lo < dlo or hi > dhi:
+                raise PlantError(f"{head}: {ca}.{va} is {_a(xa.type)} but {cb}.{vb} is {_a(xb.type)}, whose range "
+                                 f"[{dlo}, {dhi}] does not hold every {xa.type} (expected a destination type at least "
+                                 "as wide as the source's)")
+        steps = []
+        if ka == "Real":
+            unit_a = spec.connector_units.get((ca, va)) or xa.unit
+            unit_b = spec.connector_units.get((cb, vb)) or xb.unit
+            if unit_a and unit_b and unit_a != unit_b and link not in spec.suppress_units:
+                steps.append(self._unit_conversion(spec, link, head, unit_a, unit_b))
+        t = spec.transformations.get(link)
+        if t is not None:
+            wanted = {"linear": "Real", "integer": "integer", "boolean": "Boolean"}[t.kind]
+            if wanted != ka:
+                raise PlantError(f"{head}: a {t.text().split(' ')[0]} transformation applies to {wanted} connections "
+                                 f"but this one carries {_a(xa.type)} (SSP 1.0: LinearTransformation for Real, "
+                                 "IntegerMappingTransformation for integers, BooleanMappingTransformation for Booleans)")
+            if t.kind == "linear":
+                if not (t.factor == 1.0 and t.offset == 0.0):
+                    factor, offset = t.factor, t.offset
+                    steps.append(lambda v: factor * v + offset)
+            else:
+                table = {float(a): float(b) for a, b in t.mapping}
+                if ka == "integer":
+                    lo, hi = _INTEGER_RANGE[xb.type]
+                    bad = [b for b in table.values() if not lo <= b <= hi]
+                    if bad:
+                        raise PlantError(f"{head}: its IntegerMappingTransformation maps to {int(bad[0])}, outside the "
+                                         f"range [{lo}, {hi}] of {cb}.{vb} ({xb.type})")
+                steps.append(lambda v: _mapped(table, v))
+        if not steps:
+            return None
+        if len(steps) == 1:
+            return steps[0]
+        first, second = steps
+        return lambda v: second(first(v))
+
+    def _unit_conversion(self, spec: SystemSpec, link, head: str, unit_a: str, unit_b: str):
+        """The conversion of a value in ``unit_a`` to ``unit_b`` (same SI dimension), or a PlantError."""
+        (ca, va), (cb, vb) = link
+        got = []
+        for comp, unit in ((ca, unit_a), (cb, unit_b)):
+            d = spec.unit_definitions.get(unit) or _fmu_unit(self.components[comp], unit)
+            if d is None:
+                raise PlantError(f"{head}: incompatible units: {ca}.{va} is in '{unit_a}' but {cb}.{vb} expects "
+                                 f"'{unit_b}', and no unit definition says what '{unit}' is (expected an ssc:Unit of "
+                                 "that name in the .ssd's ssd:Units, or in the FMU's UnitDefinitions; cosim never "
+                                 "rescales without one)")
+            got.append(d)
+        da, db = got
+        if da.exponents != db.exponents:
+            raise PlantError(f"{head}: incompatible units: {ca}.{va} is in '{unit_a}' ({da.dimension()}) but {cb}.{vb} "
+                             f"expects '{unit_b}' ({db.dimension()}): different dimensions, no conversion exists")
+        if (da.factor, da.offset) == (db.factor, db.offset):
+            return lambda v: v
+        fa, oa, fb, ob = da.factor, da.offset, db.factor, db.offset
+        return lambda v: (fa * v + oa - ob) / fb
+
+    def _input_value(self, c: int, m, j: int, values, rows) -> float:
+        """Input ``j`` of member ``c``, as :func:`cosim.fmu.master.input_value`, through its connection's conversion."""
+        conversion = self._conversions.get((c, j))
+        if conversion is None:
+            return _master.input_value(m, j, values, rows)
+        route = m.routes[j]
+        v = conversion(values[route[1]][route[2]])
+        for col in m.added[j]:
+            v = v + rows[0][col]
+        return float(v)
 
     @staticmethod
     def _start(plant, name) -> float:
@@ -364,7 +499,7 @@ class SystemPlant(TrialClock):
         u = self._as_input(u).copy()
         t0 = self.start_time if t0 is None else float(t0)
         if feedback is None and self.master == "gauss-seidel" and self._order is not None \
-                and getattr(self, "blockwise", True):
+                and getattr(self, "blockwise", True) and not self._typed_count():
             out = self._run_blocks(u, t0)
         elif feedback is None and self.native and self._native() is not None:
             out = self._native().run(u, self._reference_for(len(u)), t0, self.master == "jacobi")
@@ -403,6 +538,8 @@ class SystemPlant(TrialClock):
             for j, route in enumerate(m.routes):
                 if route[0] == "out":
                     uc[:, j] = out[at, spans[route[1]].start + route[2]]
+                    if (c, j) in self._conversions:
+                        uc[:, j] = self._conversions[(c, j)](uc[:, j])
                 elif route[0] == "ilc":
                     uc[:, j] = u[at, route[1]]
                 elif route[0] == "ref":
@@ -417,8 +554,16 @@ class SystemPlant(TrialClock):
                 block[:, i] = np.repeat(trial.outputs[o], m.factor)[:n] if m.factor > 1 else trial.outputs[o]
         return out
 
+    def _typed_count(self) -> int:
+        """How many Integer and Boolean variables the connections carry."""
+        return sum(len(p["in"]) + len(p["out"]) for p in getattr(self, "_typed", {}).values())
+
     def _native(self):
-        """The whole-trial C loop of this system (cosim.fmu.system_native), or None: the Python master."""
+        """The whole-trial C loop of this system (cosim.fmu.system_native), or None: the Python master.
+        The C loop carries unconverted Real connections only: a system with an Integer or Boolean
+        connection, a unit conversion or a transformation is stepped by the Python master."""
+        if self._typed_count() or getattr(self, "_conversions", None):
+            return None
         if not hasattr(self, "_native_system"):
             from .system_native import NativeSystem
 
@@ -432,6 +577,10 @@ class SystemPlant(TrialClock):
         if got is None:
             got = self._session_list = [RemoteComponent(p) if isinstance(p, IsolatedPlant) else LocalComponent(p)
                                         for p in (self.components[m.name] for m in self.members)]
+            got = [_TypedSession(s, self.components[m.name], self._typed[m.name])
+                   if self._typed[m.name]["in"] or self._typed[m.name]["out"] else s
+                   for s, m in zip(got, self.members)]
+            self._session_list = got
         return got
 
     def _run_samples(self, u: np.ndarray, t0: float, feedback=None) -> np.ndarray:
@@ -464,7 +613,7 @@ class SystemPlant(TrialClock):
                         continue
                     m = members[c]
                     if kind == "set":
-                        sessions[c].set(tuple(idx), [_master.input_value(m, j, values, row) for j in idx])
+                        sessions[c].set(tuple(idx), [self._input_value(c, m, j, values, row) for j in idx])
                         if n == 0 and last_set[c] == k:
                             sessions[c].exit_init()
                     else:
@@ -477,7 +626,7 @@ class SystemPlant(TrialClock):
                 for c, m in enumerate(members):
                     if active[c] and m.inputs:
                         sessions[c].set(tuple(range(len(m.inputs))),
-                                        [_master.input_value(m, j, frozen, row) for j in range(len(m.inputs))])
+                                        [self._input_value(c, m, j, frozen, row) for j in range(len(m.inputs))])
                 for c, m in enumerate(members):          # the record: outputs after sample n's inputs
                     if active[c]:
                         values[c] = sessions[c].get(tuple(range(len(m.outputs))))
@@ -506,6 +655,96 @@ class SystemPlant(TrialClock):
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _mapped(table: dict, v):
+    """A mapping transformation's value of ``v`` (a number or an array): the table's, else ``v``."""
+    if isinstance(v, np.ndarray):
+        return np.array([table.get(float(x), x) for x in v], dtype=float)
+    return table.get(float(v), v)
+
+
+def _fmu_unit(plant, name: str):
+    """The FMU's own definition of unit ``name`` (its UnitDefinitions) as an SSP unit definition, or None."""
+    from .ssp import BASE_UNITS, UnitDefinition
+
+    for u in getattr(plant._system_md, "unitDefinitions", None) or []:
+        if u.name == name and u.baseUnit is not None:
+            b = u.baseUnit
+            return UnitDefinition(name, tuple(int(getattr(b, k, 0) or 0) for k in BASE_UNITS),
+                                  float(getattr(b, "factor", 1.0) or 1.0), float(getattr(b, "offset", 0.0) or 0.0))
+    return None
+
+
+class _TypedSession:
+    """A component's sample-by-sample calls with its Integer and Boolean connection variables too: the
+    member's inputs and outputs past the Real ones (the plant's) are these, set and read by their
+    own FMI calls; their values travel as float64 (an integer exactly up to 2**53, beyond which the
+    run stops rather than round it)."""
+
+    def __init__(self, session, plant, ports: dict):
+        self.session, self.plant = session, plant
+        self.n_in, self.n_out = len(plant.input_names), len(plant.recorded_names)
+        self.ins, self.outs = ports["in"], ports["out"]
+        fmu = plant._fmi.fmu
+        three = plant.fmi_version == 3
+
+        def calls(v):
+            vtype = v.type
+            if vtype == "Boolean":
+                return fmu.getBoolean, fmu.setBoolean
+            if not three:
+                return fmu.getInteger, fmu.setInteger
+            return getattr(fmu, f"get{vtype}"), getattr(fmu, f"set{vtype}")
+
+        self._in_calls = [calls(v) for v in self.ins]
+        self._out_calls = [calls(v) for v in self.outs]
+
+    def _guard(self, fn, *args):
+        try:
+            return fn(*args)
+        except PlantError:
+            raise
+        except Exception as exc:
+            raise self.plant._fault(exc, self.session._t) from None
+
+    def begin(self, t0):
+        self.session.begin(t0)
+
+    def exit_init(self):
+        self.session.exit_init()
+
+    def step(self, t, h):
+        self.session.step(t, h)
+
+    def flush(self):
+        return self.session.flush()
+
+    def set(self, idx, values) -> None:
+        real = [(j, v) for j, v in zip(idx, values) if j < self.n_in]
+        if real:
+            self.session.set(tuple(j for j, _ in real), [v for _, v in real])
+        for j, v in zip(idx, values):
+            if j >= self.n_in:
+                var = self.ins[j - self.n_in]
+                value = bool(v) if var.type == "Boolean" else int(v)
+                if var.type != "Boolean" and not (_INTEGER_RANGE[var.type][0] <= value <= _INTEGER_RANGE[var.type][1]):
+                    raise PlantError(f"{self.plant.label}: input {var.name} ({var.type}) was sent {value}, outside its "
+                                     "range")
+                self._guard(self._in_calls[j - self.n_in][1], [var.vr], [value])
+
+    def get(self, idx) -> np.ndarray:
+        real = [i for i in idx if i < self.n_out]
+        got = dict(zip(real, self.session.get(tuple(real)))) if real else {}
+        for i in idx:
+            if i >= self.n_out:
+                var = self.outs[i - self.n_out]
+                value = self._guard(self._out_calls[i - self.n_out][0], [var.vr])[0]
+                if abs(int(value)) > _EXACT_INTEGER:
+                    raise PlantError(f"{self.plant.label}: output {var.name} ({var.type}) is {int(value)}, beyond "
+                                     f"2**53: a connection carries integers up to that magnitude exactly")
+                got[i] = float(value)
+        return np.array([got[i] for i in idx], dtype=float)
 
 
 def flat_parameters(values: Mapping[str, object]) -> dict:
