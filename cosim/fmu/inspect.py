@@ -56,6 +56,10 @@ def inspect_fmu(target: str | Path, fmi_version: int | None = None) -> Inspectio
 
     text = str(target)
     io: dict = {}
+    from .ssp_inspect import inspect_system, names_system_file
+
+    if names_system_file(text):   # a system of FMUs: cosim.fmu.ssp_inspect reports it
+        return inspect_system(text)
     if names_fmu_file(text):
         if fmi_version is not None:
             raise PlantError(f"{text}: --fmi is only for bundled plants; a .fmu file has its own FMI version")
@@ -152,6 +156,10 @@ def format_inspection(ins: Inspection, sandbox: str | None = None) -> str:
     isolated run of it gets on this machine (:func:`cosim.fmu.sandbox.probe`), a header line when given."""
     import fmpy
 
+    from .ssp_inspect import SystemInspection, format_system
+
+    if isinstance(ins, SystemInspection):
+        return format_system(ins, sandbox)
     md = ins.md
     here = fmpy.platform if md.fmiVersion.startswith("2") else fmpy.platform_tuple
     interfaces = [f"{name} ({i.modelIdentifier})" for name, i in

@@ -736,6 +736,16 @@ def write_ssp(path: Path, spec: SystemSpec, name: str = "system") -> Path:
     q = lambda ns, tag: f"{{{ns}}}{tag}"   # noqa: E731
     root = ET.Element(q(_SSD, "SystemStructureDescription"), {"version": "1.0", "name": name})
     system = ET.SubElement(root, q(_SSD, "System"), {"name": name})
+    if spec.unit_definitions:
+        units = ET.SubElement(root, q(_SSD, "Units"))   # after ssd:System, as the schema orders them
+        for u in spec.unit_definitions.values():
+            e = ET.SubElement(units, q(_SSC, "Unit"), {"name": u.name})
+            attrs = {b: str(x) for b, x in zip(BASE_UNITS, u.exponents) if x}
+            if u.factor != 1.0:
+                attrs["factor"] = repr(u.factor)
+            if u.offset != 0.0:
+                attrs["offset"] = repr(u.offset)
+            ET.SubElement(e, q(_SSC, "BaseUnit"), attrs)
     connectors = ET.SubElement(system, q(_SSD, "Connectors"))
     for kind, names in (("input", spec.inputs), ("output", spec.outputs)):
         for n in names:
@@ -769,7 +779,8 @@ def write_ssp(path: Path, spec: SystemSpec, name: str = "system") -> Path:
             cs = ET.SubElement(e, q(_SSD, "Connectors"))
             for var, kind in kinds.items():
                 c = ET.SubElement(cs, q(_SSD, "Connector"), {"name": var, "kind": kind})
-                ET.SubElement(c, q(_SSC, "Real"))
+                unit = spec.connector_units.get((comp.name, var))
+                ET.SubElement(c, q(_SSC, "Real"), {"unit": unit} if unit else {})
         if comp.parameters:
             binding = ET.SubElement(ET.SubElement(e, q(_SSD, "ParameterBindings")), q(_SSD, "ParameterBinding"))
             pset = ET.SubElement(ET.SubElement(binding, q(_SSD, "ParameterValues")), q(_SSV, "ParameterSet"),
@@ -789,8 +800,18 @@ def write_ssp(path: Path, spec: SystemSpec, name: str = "system") -> Path:
         ET.SubElement(links, q(_SSD, "Connection"), {"startConnector": n.replace(".", "_"), "endElement": comp,
                                                     "endConnector": var})
     for (a, b) in spec.connections:
-        ET.SubElement(links, q(_SSD, "Connection"), {"startElement": a[0], "startConnector": a[1],
-                                                    "endElement": b[0], "endConnector": b[1]})
+        attrs = {"startElement": a[0], "startConnector": a[1], "endElement": b[0], "endConnector": b[1]}
+        if (a, b) in spec.suppress_units:
+            attrs["suppressUnitConversion"] = "true"
+        link = ET.SubElement(links, q(_SSD, "Connection"), attrs)
+        t = spec.transformations.get((a, b))
+        if t is not None and t.kind == "linear":
+            ET.SubElement(link, q(_SSC, "LinearTransformation"), {"factor": repr(t.factor), "offset": repr(t.offset)})
+        elif t is not None:
+            tag = "IntegerMappingTransformation" if t.kind == "integer" else "BooleanMappingTransformation"
+            m = ET.SubElement(link, q(_SSC, tag))
+            for x, y in t.mapping:
+                ET.SubElement(m, q(_SSC, "MapEntry"), {"source": _lower(x), "target": _lower(y)})
     for n in spec.outputs:
         comp, var = n.split(".", 1)
         ET.SubElement(links, q(_SSD, "Connection"), {"startElement": comp, "startConnector": var,
