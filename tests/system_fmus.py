@@ -5,10 +5,10 @@ FMU (FMI 2.0); the binary is unchanged, so they step exactly as ``lti`` does.
   which is true of lti's default (num[0] = 0) and lets a feedback loop through it be ordered;
 - ``integer_output(tmp)``: one more output ``mode`` of type Integer (never read: a connection from it
   is refused before any step);
-- ``typed_fmu(tmp, name, fmi_version)``: the test-only plants of ``tests/typed_fmus`` built as FMUs,
-  ``counter`` (Integer ``count = start + stride k``, Boolean ``odd``, Real ``level = 100 count``) and
-  ``int_gain`` (``y = g x + (on ? n : 0) + u`` from an Integer ``n``, a Boolean ``on``, Reals ``x`` and
-  ``u``; Integer ``twice = 2 n``).
+- ``typed_fmu(tmp, fmi_version)``: the test-only plant ``tests/typed_fmus/typed`` built as an FMU:
+  Integer ``count = start + stride k``, Boolean ``odd``, Real ``level = 100 count`` (depending on no
+  input), and ``y = g x + (on ? n : 0) + u`` from an Integer ``n``, a Boolean ``on``, Reals ``x`` (in
+  m) and ``u``; Integer ``twice = 2 n``.  A system connects two instances of it.
 """
 
 from __future__ import annotations
@@ -64,7 +64,7 @@ def integer_output(tmp: Path) -> Path:
 TYPED_SOURCES = Path(__file__).resolve().parent / "typed_fmus"
 
 
-def typed_fmu(tmp: Path, name: str, fmi_version: int = 2) -> Path:
+def typed_fmu(tmp: Path, fmi_version: int = 2, name: str = "typed") -> Path:
     """The FMI ``fmi_version`` build of the test-only plant ``name`` of ``tests/typed_fmus``, copied to
     ``tmp/<name>_fmi<version>.fmu`` (built from a copy of fmus/common plus the plant, as
     tests/test_fmi3_arrays.py builds its own)."""

@@ -158,6 +158,8 @@ class SystemPlant(TrialClock):
                         raise PlantError(f"{c.fmu}: fmi_version is only for bundled plants; a .fmu file has its own")
                     file = check_fmu_file(c.fmu)
                 md = read_description(file, c.name)
+                if mode == "always" or (mode == "auto" and not bundled):
+                    _refuse_typed_in_child(spec, c.name, md, self.label)   # before a child is started for it
                 real_in = [v.name for v in md.modelVariables if v.causality == "input" and v.type in _REAL
                            and not getattr(v, "dimensions", None)]
                 real_out = [v.name for v in md.modelVariables if v.causality == "output" and v.type in _REAL
@@ -655,6 +657,18 @@ class SystemPlant(TrialClock):
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _refuse_typed_in_child(spec: SystemSpec, comp: str, md, label: str) -> None:
+    """A PlantError if a connection to or from component ``comp``, which is to run in a child process,
+    carries an Integer or Boolean of its."""
+    types = {v.name: v.type for v in md.modelVariables}
+    for a, b in spec.connections:
+        for end in (a, b):
+            if end[0] == comp and _kind(types.get(end[1], "")) in ("integer", "Boolean"):
+                raise PlantError(f"{label}: connection {a[0]}.{a[1]} -> {b[0]}.{b[1]}: component '{comp}' runs in a "
+                                 f"child process of its own, which carries Real values only; {_a(types[end[1]])} "
+                                 "connection needs it in this process (set its isolate = \"never\")")
 
 
 def _mapped(table: dict, v):
