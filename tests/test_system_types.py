@@ -105,9 +105,11 @@ def refusal(fmus, tmp_path, case):
     if case == "incompatible units":
         return SystemPlant(dataclasses.replace(base, unit_definitions={"s": UnitDefinition("s", (0, 0, 1, 0, 0, 0, 0, 0)),
                                                                        "m": UnitDefinition("m", METRE)},
-                                               connector_units={("cnt", "level"): "s"}), isolate="never")
+                                               connector_units={("cnt", "level"): "s"}, converts_units=True),
+                           isolate="never")
     if case == "undefined unit":
-        return SystemPlant(dataclasses.replace(base, connector_units={("cnt", "level"): "furlong"}), isolate="never")
+        return SystemPlant(dataclasses.replace(base, connector_units={("cnt", "level"): "furlong"}, converts_units=True),
+                           isolate="never")
     path = write_ssp(tmp_path / "bad.ssp", dataclasses.replace(base, transformations={level: Transformation("linear")}))
     with zipfile.ZipFile(path) as z:
         text = z.read("SystemStructure.ssd").decode()

@@ -155,7 +155,9 @@ class SystemSpec:
     From SSP also: ``transformations`` (a connection's :class:`Transformation`, by its ``(start,
     end)`` pair), ``unit_definitions`` (the ``.ssd``'s ``ssd:Units``, by name), ``connector_units``
     (a component connector's declared unit, by ``(component, connector)``) and
-    ``suppress_units`` (the ``(start, end)`` pairs with ``suppressUnitConversion="true"``)."""
+    ``suppress_units`` (the ``(start, end)`` pairs with ``suppressUnitConversion="true"``).
+    ``converts_units``: a Real connection between different units converts (SSP's rule); an inline
+    table's refuses (cosim's own rule: it never rescales what the recipe did not ask for)."""
 
     components: tuple[ComponentSpec, ...]
     connections: tuple[tuple[tuple[str, str], tuple[str, str]], ...]
@@ -168,6 +170,7 @@ class SystemSpec:
     unit_definitions: dict = field(default_factory=dict)
     connector_units: dict = field(default_factory=dict)
     suppress_units: frozenset = frozenset()
+    converts_units: bool = False       # SSP: a Real connection between different units converts
 
 
 def split_name(name: str, where: str) -> tuple[str, str]:
@@ -606,7 +609,7 @@ def read_ssd(path: Path, where: str, resources: Path, source: str) -> SystemSpec
     return SystemSpec(components=tuple(components), connections=tuple(connections), inputs=tuple(inputs),
                       outputs=tuple(outputs), step=step, source=source, transformations=transformations,
                       unit_definitions=_unit_definitions(root, where), connector_units=_connector_units(system),
-                      suppress_units=frozenset(suppressed))
+                      suppress_units=frozenset(suppressed), converts_units=True)
 
 
 _TRANSFORMATIONS = ("LinearTransformation", "IntegerMappingTransformation", "BooleanMappingTransformation")

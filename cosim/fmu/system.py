@@ -377,6 +377,10 @@ class SystemPlant(TrialClock):
             unit_a = spec.connector_units.get((ca, va)) or xa.unit
             unit_b = spec.connector_units.get((cb, vb)) or xb.unit
             if unit_a and unit_b and unit_a != unit_b and link not in spec.suppress_units:
+                if not spec.converts_units:
+                    raise PlantError(f"{head}: incompatible units: {ca}.{va} is in '{unit_a}' but {cb}.{vb} expects "
+                                     f"'{unit_b}' (cosim never rescales silently; an .ssp converts between the units "
+                                     "its ssd:Units define)")
                 steps.append(self._unit_conversion(spec, link, head, unit_a, unit_b))
         t = spec.transformations.get(link)
         if t is not None:
