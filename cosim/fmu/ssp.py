@@ -33,9 +33,13 @@ file; the system's own bindings of ``component.parameter``, which take precedenc
 a system input; one to a system output connector makes the component output a system output) and the system's ``ssd:SimulationInformation/ssd:FixedStepMaster
 stepSize`` (SSP 1.1; the step can always be given as ``[plant] step``).  A component ``source =
 "cosim:two_mass"`` names a bundled plant (cosim's own convention, built on first use).  ``system = {
-file = "x.ssp", master = "jacobi" }`` gives a file with options.  Connections with a transformation
-and nested systems are refused (one line), not approximated; so are a mapping entry with a
-transformation and a parameter source that is not a file in the system's folder.
+file = "x.ssp", master = "jacobi" }`` gives a file with options.  A connection's ``ssc:LinearTransformation``,
+``ssc:IntegerMappingTransformation`` and ``ssc:BooleanMappingTransformation``, the ``.ssd``'s
+``ssd:Units``, each component connector's ``ssc:Real unit`` and ``suppressUnitConversion`` are read
+into the spec (:mod:`cosim.fmu.system` applies them, in SSP 1.0's order: unit conversion, then the
+transformation); any other transformation, a malformed one and nested systems are refused (one
+line), not approximated; so are a parameter mapping entry with a transformation and a parameter
+source that is not a file in the system's folder.
 """
 
 from __future__ import annotations

@@ -11,13 +11,18 @@ value the connection carries).  The master algorithm is :mod:`cosim.fmu.master`'
 A trial's ``outputs`` hold every output of every component, by ``component.variable``; an output
 of a component with a slower step holds its last value between that component's steps.
 
+A connection carries a Real, an integer (FMI 2 Integer, FMI 3 Int*/UInt*) or a Boolean to a
+like-typed input, and from SSP converts units and applies its transformation on the way
+(:meth:`SystemPlant._connection_conversion` says the rules).
+
 How a trial is stepped (the same values every way):
 
-- Gauss–Seidel without feedback between components: each component's whole trial in order, one
-  native call each (isolated components too, in their child);
+- Gauss–Seidel without feedback between components and without Integer or Boolean connections:
+  each component's whole trial in order, one native call each (isolated components too, in their child);
 - otherwise, with every component in this process: the whole system in one C call
   (:mod:`cosim.fmu.system_native`);
-- otherwise (an isolated component, an in-trial ``feedback``, ``native = False``, no compiler): the
+- otherwise (an isolated component, an in-trial ``feedback``, an Integer or Boolean connection, a
+  unit conversion or a transformation, ``native = False``, no compiler): the
   Python master, sample by sample (an isolated component over its socket, one round trip per sample
   for Gauss–Seidel, two for Jacobi).
 """
