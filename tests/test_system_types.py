@@ -50,7 +50,9 @@ def test_integer_and_boolean_connections_equal_the_hand_computation(fmus, versio
     want = G * (100.0 * K) + np.where(K % 2 == 1, K, 0) + U
     for master in ("gauss-seidel", "jacobi"):
         with SystemPlant(table(counter, gain, master=master), isolate="never") as plant:
-            assert plant._native() is None          # the C loop carries Real values only: the Python master
+            with pytest.warns(UserWarning, match="stepped sample by sample by the Python master: connection "
+                              "cnt.count -> gain.n carries an Int"):   # the run says why, once
+                assert plant._native() is None
             trial = plant.run_trial(U)
             assert np.array_equal(trial.measured[:, 0], want), master
             assert np.array_equal(trial.outputs["cnt.count"], K)          # the integers are recorded too

@@ -569,11 +569,31 @@ class SystemPlant(TrialClock):
         """How many Integer and Boolean variables the connections carry."""
         return sum(len(p["in"]) + len(p["out"]) for p in getattr(self, "_typed", {}).values())
 
+    def _why_python(self) -> str:
+        """The first connection the native loop cannot carry, as the run's note names it."""
+        for (a, b) in self.spec.connections:
+            xa = self.components[a[0]].variables[a[1]]
+            if _kind(xa.type) != "Real":
+                return f"connection {a[0]}.{a[1]} -> {b[0]}.{b[1]} carries {_a(xa.type)}"
+        names = [m.name for m in self.members]
+        for (a, b) in self.spec.connections:
+            c = names.index(b[0])
+            if (c, self.members[c].inputs.index(b[1])) in self._conversions:
+                return f"connection {a[0]}.{a[1]} -> {b[0]}.{b[1]} converts its value"
+        return "a connection converts its value"
+
     def _native(self):
         """The whole-trial C loop of this system (cosim.fmu.system_native), or None: the Python master.
         The C loop carries unconverted Real connections only: a system with an Integer or Boolean
         connection, a unit conversion or a transformation is stepped by the Python master."""
         if self._typed_count() or getattr(self, "_conversions", None):
+            if not getattr(self, "_said_python", False):   # once per system: why it is not at native speed
+                import warnings
+
+                self._said_python = True
+                warnings.warn(f"cosim: {self.label}: stepped sample by sample by the Python master: "
+                              f"{self._why_python()}, and the native loop carries plain Real connections only",
+                              stacklevel=3)
             return None
         if not hasattr(self, "_native_system"):
             from .system_native import NativeSystem
