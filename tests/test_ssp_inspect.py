@@ -14,7 +14,7 @@ import pytest
 
 from cosim.fmu.ssp import NS, Transformation, UnitDefinition, system_from_table, write_ssp
 
-from hostile import assert_ok, assert_trials_intact, cli, write_recipe
+from hostile import assert_ok, assert_refused, assert_trials_intact, cli, write_recipe
 from system_fmus import typed_fmu
 
 METRE = (0, 1, 0, 0, 0, 0, 0, 0)
@@ -119,3 +119,16 @@ def test_inspect_a_bare_ssd_with_a_parameter_file(system, tmp_path):
     got = cli(["inspect", ssd])
     assert_ok(got)
     assert without_sandbox(got.out) == report(ssd)
+
+
+def test_inspect_refuses_a_malformed_transformation_in_one_line(system, tmp_path):
+    bad = tmp_path / "bad.ssp"
+    with zipfile.ZipFile(system) as src, zipfile.ZipFile(bad, "w") as dst:
+        for info in src.infolist():
+            data = src.read(info)
+            if info.filename == "SystemStructure.ssd":
+                data = data.replace(b'factor="2.5"', b'factor="2.5x"')
+            dst.writestr(info, data)
+    assert_refused(cli(["inspect", bad]), match=r"^cosim: error: cosim inspect \(bad\.ssp\): connection cnt\.level -> "
+                                                 r"gain\.x: LinearTransformation factor: expected a finite number but "
+                                                 r"was '2\.5x'$")

@@ -44,7 +44,7 @@ def inspect_system(target: str | Path) -> SystemInspection:
     from ..paths import names_fmu_file
 
     path = Path(target).resolve()
-    spec = read_system_file(str(path), path.parent, f"{target}")
+    spec = read_system_file(str(path), path.parent, "cosim inspect")
     descriptions, fmus = {}, {}
     for c in spec.components:
         if names_fmu_file(c.fmu):
