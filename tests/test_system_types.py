@@ -99,6 +99,8 @@ def refusal(fmus, tmp_path, case):
         return SystemPlant(table(counter, gain, ["cnt.count -> gain.x"]), isolate="never")
     if case == "real to integer":
         return SystemPlant(table(counter, gain, ["cnt.level -> gain.n"]), isolate="never")
+    if case == "ILC onto an integer":
+        return SystemPlant(base, inputs=["gain.n"], ilc_enters="connection", isolate="never")
     if case == "isolated":
         return SystemPlant(base, isolate="always")
     if case == "linear on an integer":
@@ -130,6 +132,8 @@ REFUSED = {
                        "Real; SSP 1.0 defines no conversion",
     "real to integer": "connection cnt.level -> gain.n: incompatible types: cnt.level is a Real but gain.n is an "
                        "Integer",
+    "ILC onto an integer": "ilc_input 'gain.n': the connection it names carries an Integer; an ILC input must take "
+                           "real values",
     "isolated": "connection cnt.count -> gain.n: component 'cnt' runs in a child process of its own, which carries "
                 "Real values only",
     "linear on an integer": "connection cnt.count -> gain.n: a linear transformation applies to Real connections but "
