@@ -84,6 +84,11 @@ def test_an_ssp_unit_conversion_linear_and_mapping_transformations_equal_the_han
     with SystemPlant(dataclasses.replace(back, suppress_units=frozenset({level})), isolate="never") as plant:
         assert np.array_equal(plant.run_trial(U).measured[:, 0], G * (2.5 * 100.0 * K + 0.25) + np.where(
             K % 2 == 0, n, 0) + U)
+    # a Real-only system: Gauss-Seidel converts whole trials at once, Jacobi sample by sample
+    real_only = dataclasses.replace(back, connections=(level,), transformations={level: back.transformations[level]})
+    for master in ("gauss-seidel", "jacobi"):
+        with SystemPlant(dataclasses.replace(real_only, master=master), isolate="never") as plant:
+            assert np.array_equal(plant.run_trial(U).measured[:, 0], G * x + U), master
     # without a conversion a Real connection passes its value unchanged, and the C loop may step it
     with SystemPlant(table(counter, gain, connections=["cnt.level -> gain.x"]), isolate="never") as plant:
         assert np.array_equal(plant.run_trial(U).measured[:, 0], G * 100.0 * K + U)
