@@ -112,13 +112,13 @@ def refusal(fmus, tmp_path, case):
         return SystemPlant(dataclasses.replace(base, transformations={count: Transformation("linear", 2.0)}),
                            isolate="never")
     if case == "incompatible units":
-        return SystemPlant(dataclasses.replace(base, unit_definitions={"s": UnitDefinition("s", (0, 0, 1, 0, 0, 0, 0, 0)),
-                                                                       "m": UnitDefinition("m", METRE)},
+        units = {"s": UnitDefinition("s", (0, 0, 1, 0, 0, 0, 0, 0)), "m": UnitDefinition("m", METRE)}
+        return SystemPlant(dataclasses.replace(base, unit_definitions=units,
                                                connector_units={("cnt", "level"): "s"}, converts_units=True),
                            isolate="never")
     if case == "undefined unit":
-        return SystemPlant(dataclasses.replace(base, connector_units={("cnt", "level"): "furlong"}, converts_units=True),
-                           isolate="never")
+        return SystemPlant(dataclasses.replace(base, connector_units={("cnt", "level"): "furlong"},
+                                               converts_units=True), isolate="never")
     path = write_ssp(tmp_path / "bad.ssp", dataclasses.replace(base, transformations={level: Transformation("linear")}))
     with zipfile.ZipFile(path) as z:
         text = z.read("SystemStructure.ssd").decode()
@@ -168,6 +168,7 @@ def test_incompatible_units_end_a_run_with_one_line_naming_the_connection(fmus, 
                                                  "m": UnitDefinition("m", METRE)})
     write_ssp(tmp_path / "s.ssp", spec)
     recipe = write_recipe(tmp_path, '[run]\ntrials = 1\n[plant]\nsystem = "s.ssp"\nisolate = "never"\n'
-                                    '[reference]\nsamples = 5\nkind = "point_to_point"\n[learner]\nkind = "heuristic"\n')
+                                    '[reference]\nsamples = 5\nkind = "point_to_point"\n'
+                                    '[learner]\nkind = "heuristic"\n')
     assert_refused(cli(["run", recipe, "--output", tmp_path / "run", "--no-rerun", "-q"]),
                    match=r"recipe\.toml: \[plant\] .*connection cnt\.level -> gain\.x: incompatible units")

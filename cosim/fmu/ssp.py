@@ -651,7 +651,8 @@ def _transformation(connection: ET.Element, where: str) -> Transformation | None
             pair = (convert(entry.get("source")), convert(entry.get("target")))
         except (KeyError, TypeError, ValueError):
             raise RecipeError(f"{where}: {tag} MapEntry source={entry.get('source')!r} "
-                              f"target={entry.get('target')!r}: expected two {'xs:int' if kind == 'integer' else 'xs:boolean'} "
+                              f"target={entry.get('target')!r}: expected two "
+                              f"{'xs:int' if kind == 'integer' else 'xs:boolean'} "
                               "values") from None
         if pair[0] in seen:
             raise RecipeError(f"{where}: {tag} maps source {_lower(pair[0])} twice (expected each source once)")

@@ -158,7 +158,8 @@ def format_system(ins: SystemInspection, sandbox: str | None = None) -> str:
     for c in spec.components:
         for name, value in c.parameters.items():
             rows.append([c.name, name, _value(value)])
-    lines += ["", f"parameters bound by the system ({len(rows) - 1})", *(_table(rows) if len(rows) > 1 else ["  (none)"])]
+    lines += ["", f"parameters bound by the system ({len(rows) - 1})",
+              *(_table(rows) if len(rows) > 1 else ["  (none)"])]
     lines += ["", "# paste into a recipe:", system_toml(ins)]
     return "\n".join(lines)
 

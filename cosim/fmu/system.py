@@ -393,7 +393,8 @@ class SystemPlant(TrialClock):
             if wanted != ka:
                 raise PlantError(f"{head}: a {t.text().split(' ')[0]} transformation applies to {wanted} connections "
                                  f"but this one carries {_a(xa.type)} (SSP 1.0: LinearTransformation for Real, "
-                                 "IntegerMappingTransformation for integers, BooleanMappingTransformation for Booleans)")
+                                 "IntegerMappingTransformation for integers, BooleanMappingTransformation for "
+                                 "Booleans)")
             if t.kind == "linear":
                 if not (t.factor == 1.0 and t.offset == 0.0):
                     factor, offset = t.factor, t.offset
