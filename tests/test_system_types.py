@@ -73,7 +73,11 @@ def test_an_ssp_unit_conversion_linear_and_mapping_transformations_equal_the_han
                          odd: Transformation("boolean", mapping=((True, False), (False, True)))},
         unit_definitions={"mm": UnitDefinition("mm", METRE, 0.001), "m": UnitDefinition("m", METRE)},
         connector_units={("cnt", "level"): "mm"})
-    back = read_system_file(str(write_ssp(tmp_path / "s.ssp", spec)), tmp_path, "[plant] system")
+    from fmpy.ssp.ssd import read_ssd
+
+    archive = write_ssp(tmp_path / "s.ssp", spec)
+    read_ssd(str(archive))      # FMPy's reader validates it against the SSP 1.0 schema: typed connectors, units
+    back = read_system_file(str(archive), tmp_path, "[plant] system")
     assert back.transformations == spec.transformations and back.connector_units == spec.connector_units
     x = 2.5 * (100.0 * K * 0.001) + 0.25     # mm -> m, then target = factor * source + offset
     n = np.array([{3: 40, 6: -6}.get(k, k) for k in K])

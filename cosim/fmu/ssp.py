@@ -731,10 +731,16 @@ def pack_ssd(path: Path, where: str) -> bytes:
 # --- writing (tests and examples: a system as an .ssp another importer reads) ---------------------------
 
 
+#: the SSP connector type (ssc:Real, ssc:Integer, ssc:Boolean) of an FMI variable type
+_SSC_TYPE = {"Boolean": "Boolean", "Integer": "Integer", **{t: "Integer" for t in (
+    "Int8", "Int16", "Int32", "Int64", "UInt8", "UInt16", "UInt32", "UInt64")}}
+
+
 def write_ssp(path: Path, spec: SystemSpec, name: str = "system") -> Path:
     """Write ``spec`` as an SSP 1.0 archive: ``SystemStructure.ssd`` plus each component's FMU in
     ``resources/`` (a bundled component is built and its FMI 2.0 file copied in).  Connector kinds
-    come from the connections (a connection's start is an output, its end an input); system inputs
+    come from the connections (a connection's start is an output, its end an input), their types
+    (ssc:Real, ssc:Integer, ssc:Boolean) from the FMU's variables; system inputs
     and outputs become system connectors named ``component_variable``.  The step and the master are
     not written (the SSP 1.0 schema FMPy validates against has no element for them): give them in the
     recipe."""
@@ -784,11 +790,15 @@ def write_ssp(path: Path, spec: SystemSpec, name: str = "system") -> Path:
             if n.startswith(comp.name + "."):
                 kinds.setdefault(n.split(".", 1)[1], "output")
         if kinds:
+            from .archive import read_description
+
+            types = {v.name: v.type for v in read_description(fmu, comp.name).modelVariables}
             cs = ET.SubElement(e, q(_SSD, "Connectors"))
             for var, kind in kinds.items():
                 c = ET.SubElement(cs, q(_SSD, "Connector"), {"name": var, "kind": kind})
-                unit = spec.connector_units.get((comp.name, var))
-                ET.SubElement(c, q(_SSC, "Real"), {"unit": unit} if unit else {})
+                ssc_type = _SSC_TYPE.get(types.get(var), "Real")
+                unit = spec.connector_units.get((comp.name, var)) if ssc_type == "Real" else None
+                ET.SubElement(c, q(_SSC, ssc_type), {"unit": unit} if unit else {})
         if comp.parameters:
             binding = ET.SubElement(ET.SubElement(e, q(_SSD, "ParameterBindings")), q(_SSD, "ParameterBinding"))
             pset = ET.SubElement(ET.SubElement(binding, q(_SSD, "ParameterValues")), q(_SSV, "ParameterSet"),
