@@ -176,3 +176,45 @@ def test_incompatible_units_end_a_run_with_one_line_naming_the_connection(fmus, 
                                     '[learner]\nkind = "heuristic"\n')
     assert_refused(cli(["run", recipe, "--output", tmp_path / "run", "--no-rerun", "-q"]),
                    match=r"recipe\.toml: \[plant\] .*connection cnt\.level -> gain\.x: incompatible units")
+
+
+def test_libcosim_carries_the_integer_and_boolean_connections_the_same(fmus):
+    """libcosim (libcosimpy) connects the same Integer, Boolean and Real variables: its output after
+    the step from t_k, which it computes from the values it passed at t_k, is cosim's output at
+    sample k (cosim records after setting sample k's inputs; tests/test_system_libcosim.py)."""
+    libcosim = pytest.importorskip("libcosimpy.CosimExecution", reason="libcosimpy is not importable here")
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    from libcosimpy.CosimManipulator import CosimManipulator
+    from libcosimpy.CosimObserver import CosimObserver
+    from libcosimpy.CosimSlave import CosimLocalSlave
+
+    log_output_level(CosimLogLevel.FATAL)
+    counter, gain = fmus[2]
+    with SystemPlant(table(counter, gain, master="jacobi"), isolate="never") as plant:
+        ours = plant.run_trial(U).measured[:, 0]
+        execution = libcosim.CosimExecution.from_step_size(round(plant.step * 1e9))
+        index = {name: execution.add_local_slave(CosimLocalSlave(fmu_path=str(comp.path), instance_name=name))
+                 for name, comp in plant.components.items()}
+        execution.integer_initial_value(index["cnt"], plant.components["cnt"].variables["stride"].vr, STRIDE)
+
+        def ref(comp, var):
+            return index[comp], plant.components[comp].variables[var].vr
+
+        # libcosimpy 0.0.6's connect_integer_variables calls a wrapper it names __connect_int_variables
+        connect_integer = getattr(execution, "_CosimExecution__connect_int_variables", None)
+        if connect_integer is None:
+            assert execution.connect_integer_variables(*ref("cnt", "count"), *ref("gain", "n")) == 0
+        else:
+            assert connect_integer(execution._CosimExecution__ptr, *ref("cnt", "count"), *ref("gain", "n")) == 0
+        assert execution.connect_boolean_variables(*ref("cnt", "odd"), *ref("gain", "on")) == 0
+        assert execution.connect_real_variables(*ref("cnt", "level"), *ref("gain", "x")) == 0
+    override = CosimManipulator.create_override()
+    execution.add_manipulator(override)
+    observer = CosimObserver.create_last_value()
+    execution.add_observer(observer)
+    theirs = []
+    for k in range(N - 1):
+        override.slave_real_values(*ref("gain", "u")[:1], [ref("gain", "u")[1]], [float(U[k])])
+        assert execution.step(1)
+        theirs.append(observer.last_real_values(*ref("gain", "y")[:1], [ref("gain", "y")[1]])[0])
+    assert np.array_equal(ours[:-1], np.array(theirs))
