@@ -33,9 +33,13 @@ file; the system's own bindings of ``component.parameter``, which take precedenc
 a system input; one to a system output connector makes the component output a system output) and the system's ``ssd:SimulationInformation/ssd:FixedStepMaster
 stepSize`` (SSP 1.1; the step can always be given as ``[plant] step``).  A component ``source =
 "cosim:two_mass"`` names a bundled plant (cosim's own convention, built on first use).  ``system = {
-file = "x.ssp", master = "jacobi" }`` gives a file with options.  Connections with a transformation
-and nested systems are refused (one line), not approximated; so are a mapping entry with a
-transformation and a parameter source that is not a file in the system's folder.
+file = "x.ssp", master = "jacobi" }`` gives a file with options.  A connection's ``ssc:LinearTransformation``,
+``ssc:IntegerMappingTransformation`` and ``ssc:BooleanMappingTransformation``, the ``.ssd``'s
+``ssd:Units``, each component connector's ``ssc:Real unit`` and ``suppressUnitConversion`` are read
+into the spec (:mod:`cosim.fmu.system` applies them, in SSP 1.0's order: unit conversion, then the
+transformation); any other transformation, a malformed one and nested systems are refused (one
+line), not approximated; so are a parameter mapping entry with a transformation and a parameter
+source that is not a file in the system's folder.
 """
 
 from __future__ import annotations
@@ -94,9 +98,70 @@ class ComponentSpec:
 
 
 @dataclass(frozen=True)
+class Transformation:
+    """What an SSP connection does to the value it carries (``ssc:GTransformationChoice``).
+
+    Attributes
+    ----------
+    kind : str
+        ``"linear"`` (``ssc:LinearTransformation``: target = factor * source + offset, Real
+        connections), ``"integer"`` (``ssc:IntegerMappingTransformation``) or ``"boolean"``
+        (``ssc:BooleanMappingTransformation``): a table of source -> target values; a value the
+        table does not list passes unchanged.
+    factor, offset : float
+        Of a linear transformation.
+    mapping : tuple of (source, target)
+        Of a mapping transformation (ints, or bools).
+    """
+
+    kind: str
+    factor: float = 1.0
+    offset: float = 0.0
+    mapping: tuple = ()
+
+    def text(self) -> str:
+        """One line: ``linear factor 2 offset 0.5``, ``integer map 1->2, 3->4``."""
+        if self.kind == "linear":
+            return f"linear factor {self.factor:g} offset {self.offset:g}"
+        pairs = ", ".join(f"{_lower(a)}->{_lower(b)}" for a, b in self.mapping)
+        return f"{self.kind} map {pairs}"
+
+
+def _lower(value) -> str:
+    return str(value).lower() if isinstance(value, bool) else str(value)
+
+
+#: the SI base units of an ``ssc:BaseUnit``, in the order of :attr:`UnitDefinition.exponents`
+BASE_UNITS = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
+
+
+@dataclass(frozen=True)
+class UnitDefinition:
+    """An ``ssc:Unit`` of an ``.ssd``: a value ``v`` in this unit is ``factor * v + offset`` in the
+    SI base units ``kg^e0 m^e1 ...`` (:data:`BASE_UNITS`, exponents in that order)."""
+
+    name: str
+    exponents: tuple[int, ...]
+    factor: float = 1.0
+    offset: float = 0.0
+
+    def dimension(self) -> str:
+        """``m.s-1``-style text of the exponents (``1`` for none)."""
+        parts = [f"{b}{e if e != 1 else ''}" for b, e in zip(BASE_UNITS, self.exponents) if e]
+        return ".".join(parts) or "1"
+
+
+@dataclass(frozen=True)
 class SystemSpec:
     """A system: components, connections ``(component, variable) -> (component, variable)``, its
-    inputs and outputs (as component variables), its step (None: not given) and master algorithm."""
+    inputs and outputs (as component variables), its step (None: not given) and master algorithm.
+
+    From SSP also: ``transformations`` (a connection's :class:`Transformation`, by its ``(start,
+    end)`` pair), ``unit_definitions`` (the ``.ssd``'s ``ssd:Units``, by name), ``connector_units``
+    (a component connector's declared unit, by ``(component, connector)``) and
+    ``suppress_units`` (the ``(start, end)`` pairs with ``suppressUnitConversion="true"``).
+    ``converts_units``: a Real connection between different units converts (SSP's rule); an inline
+    table's refuses (cosim's own rule: it never rescales what the recipe did not ask for)."""
 
     components: tuple[ComponentSpec, ...]
     connections: tuple[tuple[tuple[str, str], tuple[str, str]], ...]
@@ -105,6 +170,11 @@ class SystemSpec:
     step: float | None = None
     master: str = "gauss-seidel"
     source: str = "[plant.system]"     # how messages name where the system was described
+    transformations: dict = field(default_factory=dict)
+    unit_definitions: dict = field(default_factory=dict)
+    connector_units: dict = field(default_factory=dict)
+    suppress_units: frozenset = frozenset()
+    converts_units: bool = False       # SSP: a Real connection between different units converts
 
 
 def split_name(name: str, where: str) -> tuple[str, str]:
@@ -512,12 +582,15 @@ def read_ssd(path: Path, where: str, resources: Path, source: str) -> SystemSpec
     system_inputs = {c.get("name") for c in system.findall("ssd:Connectors/ssd:Connector", NS)
                      if c.get("kind") in ("input", "parameter")}
     connections, inputs, outputs = [], [], []
+    transformations, suppressed = {}, set()
     for c in system.findall("ssd:Connections/ssd:Connection", NS):
         start = (c.get("startElement"), c.get("startConnector"))
         end = (c.get("endElement"), c.get("endConnector"))
-        if c.find("ssd:LinearTransformation", NS) is not None or c.find("ssc:LinearTransformation", NS) is not None:
-            raise RecipeError(f"{where}: connection {'.'.join(filter(None, start))} -> {'.'.join(filter(None, end))} "
-                              "has a transformation; cosim connects values unchanged")
+        text = f"connection {'.'.join(filter(None, start))} -> {'.'.join(filter(None, end))}"
+        transformation = _transformation(c, f"{where}: {text}")
+        if transformation is not None and (start[0] is None or end[0] is None):
+            raise RecipeError(f"{where}: {text} has a transformation, which cosim applies between components only "
+                              "(expected none on a connection to or from a system connector)")
         if start[0] is None and end[0] is None:
             raise RecipeError(f"{where}: a connection between two system connectors ({start[1]} -> {end[1]})")
         if start[0] is None:   # from a system input connector: a system input of the component
@@ -529,12 +602,98 @@ def read_ssd(path: Path, where: str, resources: Path, source: str) -> SystemSpec
             outputs.append(f"{start[0]}.{start[1]}")
         else:
             connections.append((start, end))
+            if transformation is not None:
+                transformations[(start, end)] = transformation
+            if c.get("suppressUnitConversion", "false") in ("true", "1"):
+                suppressed.add((start, end))
     step = None
     master = system.find("ssd:SimulationInformation/ssd:FixedStepMaster", NS)
     if master is not None and master.get("stepSize"):
         step = _step_size(master.get("stepSize"), f"{where}: system stepSize")
     return SystemSpec(components=tuple(components), connections=tuple(connections), inputs=tuple(inputs),
-                      outputs=tuple(outputs), step=step, source=source)
+                      outputs=tuple(outputs), step=step, source=source, transformations=transformations,
+                      unit_definitions=_unit_definitions(root, where), connector_units=_connector_units(system),
+                      suppress_units=frozenset(suppressed), converts_units=True)
+
+
+_TRANSFORMATIONS = ("LinearTransformation", "IntegerMappingTransformation", "BooleanMappingTransformation")
+
+
+def _transformation(connection: ET.Element, where: str) -> Transformation | None:
+    """The transformation of an ``ssd:Connection`` (an ``ssc:`` element of SSP 1.0's
+    GTransformationChoice), or None; one that cosim does not apply, or a malformed one, is refused."""
+    found = [child for child in connection if child.tag.startswith(("{%s}" % _SSC, "{%s}" % _SSD))
+             and child.tag.split("}")[1].endswith("Transformation")]
+    if not found:
+        return None
+    e = found[0]
+    tag = e.tag.split("}")[1]
+    if tag not in _TRANSFORMATIONS or not e.tag.startswith("{%s}" % _SSC):
+        raise RecipeError(f"{where}: has a {tag}; cosim applies ssc:{', ssc:'.join(_TRANSFORMATIONS)} only")
+    if tag == "LinearTransformation":
+        numbers = []
+        for key, default in (("factor", 1.0), ("offset", 0.0)):
+            raw = e.get(key)
+            try:
+                value = default if raw is None else float(raw)
+            except ValueError:
+                raise RecipeError(f"{where}: LinearTransformation {key}: expected a finite number but was "
+                                  f"{raw!r}") from None
+            if value != value or value in (float("inf"), float("-inf")):
+                raise RecipeError(f"{where}: LinearTransformation {key}: expected a finite number but was {raw!r}")
+            numbers.append(value)
+        return Transformation("linear", factor=numbers[0], offset=numbers[1])
+    kind = "integer" if tag == "IntegerMappingTransformation" else "boolean"
+    convert = int if kind == "integer" else (lambda v: {"true": True, "false": False, "1": True, "0": False}[v])
+    mapping, seen = [], set()
+    for entry in e.findall("ssc:MapEntry", NS):
+        try:
+            pair = (convert(entry.get("source")), convert(entry.get("target")))
+        except (KeyError, TypeError, ValueError):
+            raise RecipeError(f"{where}: {tag} MapEntry source={entry.get('source')!r} "
+                              f"target={entry.get('target')!r}: expected two "
+                              f"{'xs:int' if kind == 'integer' else 'xs:boolean'} "
+                              "values") from None
+        if pair[0] in seen:
+            raise RecipeError(f"{where}: {tag} maps source {_lower(pair[0])} twice (expected each source once)")
+        seen.add(pair[0])
+        mapping.append(pair)
+    if not mapping:
+        raise RecipeError(f"{where}: {tag} has no ssc:MapEntry (expected at least one)")
+    return Transformation(kind, mapping=tuple(mapping))
+
+
+def _unit_definitions(root: ET.Element, where: str) -> dict:
+    """The ``ssd:Units`` of an ``.ssd``, by name."""
+    units = {}
+    for u in root.findall("ssd:Units/ssc:Unit", NS):
+        name, base = u.get("name"), u.find("ssc:BaseUnit", NS)
+        label = f"{where}: unit '{name}'"
+        if not name or base is None:
+            raise RecipeError(f"{label}: an ssc:Unit needs a name and an ssc:BaseUnit")
+        try:
+            exponents = tuple(int(base.get(b, "0")) for b in BASE_UNITS)
+            factor, offset = float(base.get("factor", "1")), float(base.get("offset", "0"))
+        except ValueError:
+            raise RecipeError(f"{label}: ssc:BaseUnit: expected integer exponents and a number factor and offset "
+                              f"but found {dict(base.attrib)}") from None
+        if not (factor == factor and abs(factor) != float("inf") and factor != 0 and offset == offset
+                and abs(offset) != float("inf")):
+            raise RecipeError(f"{label}: ssc:BaseUnit: expected a finite non-zero factor and a finite offset but "
+                              f"found factor={base.get('factor')!r} offset={base.get('offset')!r}")
+        units[name] = UnitDefinition(name, exponents, factor, offset)
+    return units
+
+
+def _connector_units(system: ET.Element) -> dict:
+    """The unit each component connector declares (``ssd:Connector/ssc:Real unit``), by (component, connector)."""
+    units = {}
+    for c in system.findall("ssd:Elements/ssd:Component", NS):
+        for k in c.findall("ssd:Connectors/ssd:Connector", NS):
+            real = k.find("ssc:Real", NS)
+            if real is not None and real.get("unit"):
+                units[(c.get("name"), k.get("name"))] = real.get("unit")
+    return units
 
 
 def pack_ssd(path: Path, where: str) -> bytes:
@@ -572,10 +731,16 @@ def pack_ssd(path: Path, where: str) -> bytes:
 # --- writing (tests and examples: a system as an .ssp another importer reads) ---------------------------
 
 
+#: the SSP connector type (ssc:Real, ssc:Integer, ssc:Boolean) of an FMI variable type
+_SSC_TYPE = {"Boolean": "Boolean", "Integer": "Integer", **{t: "Integer" for t in (
+    "Int8", "Int16", "Int32", "Int64", "UInt8", "UInt16", "UInt32", "UInt64")}}
+
+
 def write_ssp(path: Path, spec: SystemSpec, name: str = "system") -> Path:
     """Write ``spec`` as an SSP 1.0 archive: ``SystemStructure.ssd`` plus each component's FMU in
     ``resources/`` (a bundled component is built and its FMI 2.0 file copied in).  Connector kinds
-    come from the connections (a connection's start is an output, its end an input); system inputs
+    come from the connections (a connection's start is an output, its end an input), their types
+    (ssc:Real, ssc:Integer, ssc:Boolean) from the FMU's variables; system inputs
     and outputs become system connectors named ``component_variable``.  The step and the master are
     not written (the SSP 1.0 schema FMPy validates against has no element for them): give them in the
     recipe."""
@@ -585,6 +750,16 @@ def write_ssp(path: Path, spec: SystemSpec, name: str = "system") -> Path:
     q = lambda ns, tag: f"{{{ns}}}{tag}"   # noqa: E731
     root = ET.Element(q(_SSD, "SystemStructureDescription"), {"version": "1.0", "name": name})
     system = ET.SubElement(root, q(_SSD, "System"), {"name": name})
+    if spec.unit_definitions:
+        units = ET.SubElement(root, q(_SSD, "Units"))   # after ssd:System, as the schema orders them
+        for u in spec.unit_definitions.values():
+            e = ET.SubElement(units, q(_SSC, "Unit"), {"name": u.name})
+            attrs = {b: str(x) for b, x in zip(BASE_UNITS, u.exponents) if x}
+            if u.factor != 1.0:
+                attrs["factor"] = repr(u.factor)
+            if u.offset != 0.0:
+                attrs["offset"] = repr(u.offset)
+            ET.SubElement(e, q(_SSC, "BaseUnit"), attrs)
     connectors = ET.SubElement(system, q(_SSD, "Connectors"))
     for kind, names in (("input", spec.inputs), ("output", spec.outputs)):
         for n in names:
@@ -615,10 +790,15 @@ def write_ssp(path: Path, spec: SystemSpec, name: str = "system") -> Path:
             if n.startswith(comp.name + "."):
                 kinds.setdefault(n.split(".", 1)[1], "output")
         if kinds:
+            from .archive import read_description
+
+            types = {v.name: v.type for v in read_description(fmu, comp.name).modelVariables}
             cs = ET.SubElement(e, q(_SSD, "Connectors"))
             for var, kind in kinds.items():
                 c = ET.SubElement(cs, q(_SSD, "Connector"), {"name": var, "kind": kind})
-                ET.SubElement(c, q(_SSC, "Real"))
+                ssc_type = _SSC_TYPE.get(types.get(var), "Real")
+                unit = spec.connector_units.get((comp.name, var)) if ssc_type == "Real" else None
+                ET.SubElement(c, q(_SSC, ssc_type), {"unit": unit} if unit else {})
         if comp.parameters:
             binding = ET.SubElement(ET.SubElement(e, q(_SSD, "ParameterBindings")), q(_SSD, "ParameterBinding"))
             pset = ET.SubElement(ET.SubElement(binding, q(_SSD, "ParameterValues")), q(_SSV, "ParameterSet"),
@@ -638,8 +818,18 @@ def write_ssp(path: Path, spec: SystemSpec, name: str = "system") -> Path:
         ET.SubElement(links, q(_SSD, "Connection"), {"startConnector": n.replace(".", "_"), "endElement": comp,
                                                     "endConnector": var})
     for (a, b) in spec.connections:
-        ET.SubElement(links, q(_SSD, "Connection"), {"startElement": a[0], "startConnector": a[1],
-                                                    "endElement": b[0], "endConnector": b[1]})
+        attrs = {"startElement": a[0], "startConnector": a[1], "endElement": b[0], "endConnector": b[1]}
+        if (a, b) in spec.suppress_units:
+            attrs["suppressUnitConversion"] = "true"
+        link = ET.SubElement(links, q(_SSD, "Connection"), attrs)
+        t = spec.transformations.get((a, b))
+        if t is not None and t.kind == "linear":
+            ET.SubElement(link, q(_SSC, "LinearTransformation"), {"factor": repr(t.factor), "offset": repr(t.offset)})
+        elif t is not None:
+            tag = "IntegerMappingTransformation" if t.kind == "integer" else "BooleanMappingTransformation"
+            m = ET.SubElement(link, q(_SSC, tag))
+            for x, y in t.mapping:
+                ET.SubElement(m, q(_SSC, "MapEntry"), {"source": _lower(x), "target": _lower(y)})
     for n in spec.outputs:
         comp, var = n.split(".", 1)
         ET.SubElement(links, q(_SSD, "Connection"), {"startElement": comp, "startConnector": var,
