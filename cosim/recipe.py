@@ -65,9 +65,9 @@ class PlantSection:
         doc="FMU parameters by name; an FMI 3 array whole, as a flat row-major list or a nested list of its shape "
             "(A = [[0.0, 1.0], [-4.0, -2.0]]), or by element with zero-based indices (\"A[1,0]\" = -4.0); "
             "structural parameters (array sizes) are set first, in configuration mode"))
-    isolate: typing.Literal["auto", "always", "never"] = field(default="auto", metadata=meta(
+    isolate: typing.Literal["auto", "always", "never", "separate"] = field(default="auto", metadata=meta(
         doc="run the FMU in a child process, so a native crash ends the run cleanly: 'auto' for FMUs not built "
-            "by cosim"))
+            "by cosim; a system's isolated components share one process, 'separate' gives each its own"))
     units: dict[str, str] = field(default_factory=dict, metadata=meta(
         doc="the unit expected of a variable, by name (e.g. { arm_angle = \"rad\" }); a mismatch is an error, a "
             "variable the FMU gives no unit takes this one (noted in summary.json)"))

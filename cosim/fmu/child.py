@@ -45,7 +45,9 @@ def _guardian(lifeline: int) -> None:
         os._exit(0)
 
 
-def main() -> None:
+def main(serve=None) -> None:
+    """The child's life: ``serve(conn, plan)`` (default :func:`_serve`, one FMU; a hosted system's is
+    :func:`cosim.fmu.host_child.serve`) once the guardian runs and the namespaces are entered."""
     fd, lifeline, parent, pdeathsig = (int(x) for x in sys.argv[1:5])
     import json
 
@@ -65,7 +67,7 @@ def main() -> None:
     conn = socket.socket(fileno=fd)
     conn.setblocking(True)
     try:
-        _serve(conn, plan)
+        (serve or _serve)(conn, plan)
     except BaseException:   # noqa: BLE001 - told by the exit code, never by a traceback
         if os.environ.get("COSIM_CHILD_TRACEBACK"):     # for cosim's developers: into the captured output
             import traceback

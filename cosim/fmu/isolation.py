@@ -249,23 +249,67 @@ class IsolatedPlant:
         self.log: list = []
         self._closed = False
         self.sandbox = {"level": "none", "layers": {}, "missing": ["the FMU's library was never loaded"]}
+        self._start_child([str(kwargs.get("fmu"))], sandbox or _sandbox.Policy(), _BOOT, "the FMU")
+        self._ring_path = os.path.join(self._workdir, "fmu.log")
+        self.path = Path(str(kwargs["fmu"]))
+        self.label = self._label
+        self._asked = kwargs
+        opening = {"plant": {**kwargs, "fmu": os.path.abspath(str(kwargs["fmu"]))}, "ring": self._ring_path}
+        self._handshake(opening, "opening it (extracting, loading and instantiating the FMU)", self._take_opened)
+        policy = self._policy
+        for text in self.step_warnings:   # warned in the child, whose stderr no one reads
+            warnings.warn(text, stacklevel=3)
+        if self.sandbox["level"] != "full" and policy.mode == "auto":
+            warnings.warn(f"cosim: {self._label}: {_sandbox.describe(self.sandbox)}", stacklevel=3)
+        self.native = True
+        self._column_cache, self._times = None, {}
+
+    def _handshake(self, opening: dict, what: str, take) -> None:
+        """Wait for the child's start, send it ``opening``, take its sandbox report and its answer
+        (``take(reply)`` checks an opened description); any failure kills the child and raises."""
+        try:
+            self._wait(STARTUP_LIMIT, "starting Python for it", "the child's start-up limit", kinds=(wire.READY,))
+            self._send(wire.OPEN, opening, STARTUP_LIMIT, "starting Python for it")
+            limit = trial_limit(self.timeout, None)
+            kind, reply = self._wait(limit, what, self._limit_source(limit), bound=OPEN_BOUND,
+                                     kinds=(wire.SANDBOX, wire.ERROR))
+            if kind == wire.SANDBOX:      # sent before the FMU's library was loaded: none of its code ran yet
+                self.sandbox = _checked_sandbox(reply, self._policy)
+                kind, reply = self._wait(limit, what, self._limit_source(limit), bound=OPEN_BOUND)
+            error = self._error(reply) if kind == wire.ERROR else None
+            if error is None:
+                take(reply)
+        except wire.ProtocolError as exc:
+            raise self._garbled("opening it", exc) from None
+        except BaseException:
+            self._kill()
+            raise
+        if error is not None:
+            self._kill()
+            raise error
+
+    def _start_child(self, fmus: list, policy, boot: str, what: str) -> None:
+        """Start the child (``boot``: its ``python -c`` program) in a session of its own, sandboxed by
+        ``policy`` with the ``fmus`` readable, and set up the socket, the lifeline and the output drain."""
         # The parent owns the child's temporary folder (its FMU extraction and log), so nothing is left
         # behind when the child dies without cleaning up.
         self._workdir = scratch.make("cosim-isolated-")
-        self._ring_path = os.path.join(self._workdir, "fmu.log")
         ours, theirs = socket.socketpair()
         life_read, self._lifeline = os.pipe()
-        policy = sandbox or _sandbox.Policy()
         self._policy = policy
         env = policy.child_environment(_child_environment(self._workdir))
-        plan = _sandbox.child_plan(os.path.abspath(str(kwargs.get("fmu"))), self._workdir, policy)
+        plan = _sandbox.child_plan(os.path.abspath(fmus[0]), self._workdir, policy)
+        for other in fmus[1:]:           # a hosted system's other components, read-only like the first
+            real = os.path.realpath(other)
+            if real not in plan["read"]:
+                plan["read"].append(real)
         if policy.mode != "off":
             from . import native
 
             native.library()      # built here if need be: the sandboxed child may load it, not build it
         try:
             self._process = subprocess.Popen(
-                [sys.executable, "-c", _BOOT, str(theirs.fileno()), str(life_read), str(os.getpid()),
+                [sys.executable, "-c", boot, str(theirs.fileno()), str(life_read), str(os.getpid()),
                  "1" if threading.current_thread() is threading.main_thread() else "0", json.dumps(plan)],
                 pass_fds=(theirs.fileno(), life_read), stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                 stderr=subprocess.STDOUT, start_new_session=True, env=env, cwd=self._workdir)
@@ -273,7 +317,7 @@ class IsolatedPlant:
             os.close(self._lifeline)
             ours.close()
             scratch.remove(self._workdir)
-            raise PlantError(f"{self._label}: cannot start the process to isolate the FMU in: {exc}") from None
+            raise PlantError(f"{self._label}: cannot start the process to isolate {what} in: {exc}") from None
         finally:
             theirs.close()
             os.close(life_read)
@@ -283,37 +327,6 @@ class IsolatedPlant:
         self._poller = select.poll()
         self._poller.register(ours.fileno(), select.POLLIN)
         self.output = _Output(self._process.stdout)
-        self.path = Path(str(kwargs["fmu"]))
-        self.label = self._label
-        self._asked = kwargs
-        try:
-            opening = {"plant": {**kwargs, "fmu": os.path.abspath(str(kwargs["fmu"]))}, "ring": self._ring_path}
-            self._wait(STARTUP_LIMIT, "starting Python for it", "the child's start-up limit", kinds=(wire.READY,))
-            self._send(wire.OPEN, opening, STARTUP_LIMIT, "starting Python for it")
-            limit = trial_limit(self.timeout, None)
-            what = "opening it (extracting, loading and instantiating the FMU)"
-            kind, reply = self._wait(limit, what, self._limit_source(limit), bound=OPEN_BOUND,
-                                     kinds=(wire.SANDBOX, wire.ERROR))
-            if kind == wire.SANDBOX:      # sent before the FMU's library was loaded: none of its code ran yet
-                self.sandbox = _checked_sandbox(reply, policy)
-                kind, reply = self._wait(limit, what, self._limit_source(limit), bound=OPEN_BOUND)
-            error = self._error(reply) if kind == wire.ERROR else None
-            if error is None:
-                self._take_opened(reply)
-        except wire.ProtocolError as exc:
-            raise self._garbled("opening it", exc) from None
-        except BaseException:
-            self._kill()
-            raise
-        if error is not None:
-            self._kill()
-            raise error
-        for text in self.step_warnings:   # warned in the child, whose stderr no one reads
-            warnings.warn(text, stacklevel=3)
-        if self.sandbox["level"] != "full" and policy.mode == "auto":
-            warnings.warn(f"cosim: {self._label}: {_sandbox.describe(self.sandbox)}", stacklevel=3)
-        self.native = True
-        self._column_cache, self._times = None, {}
 
     def _take_opened(self, reply) -> None:
         """Take the opened plant's description from the child's reply, every field checked (ProtocolError)."""
@@ -497,7 +510,8 @@ class IsolatedPlant:
         the bytes the result may take (log lines and text come on top, :data:`wire.REPLY_SLACK`)."""
         if self._closed:
             raise FmuFailure(f"{self._label}: the FMU's process has ended; the plant cannot run anything more")
-        kind = {"run": wire.RUN, "system": wire.SYSTEM, "parameters": wire.PARAMETERS}[request]
+        kind = {"run": wire.RUN, "system": wire.SYSTEM, "parameters": wire.PARAMETERS, "wire": wire.WIRE,
+                "trial": wire.TRIAL}[request]
         try:
             self._send(kind, value, limit, what)
             kind, reply = self._wait(limit, what, self._limit_source(limit), bound=bound + wire.REPLY_SLACK)
@@ -629,3 +643,153 @@ class IsolatedPlant:
             how = f"exited with code {code}"
         return FmuFailure(f"{self._label}: the FMU's process {how} {when} — the FMU crashed in its native code"
                           f"{last}; it ran isolated, so the harness and the trials already done are intact")
+
+
+# -- a system's isolated components in one child --------------------------------------------------
+
+_HOST_BOOT = "from cosim.fmu.child import main; from cosim.fmu.host_child import serve; main(serve)"
+
+
+class SystemHost(IsolatedPlant):
+    """The isolated components of a system of FMUs in ONE child process (:mod:`cosim.fmu.host_child`),
+    sandboxed, watched and killed as an :class:`IsolatedPlant`'s: the isolation boundary is the system.
+
+    :attr:`components` are :class:`HostedPlant` proxies, one per component, each with an isolated
+    plant's interface (their trials, sample-by-sample calls and parameters go over this one socket).
+    When the whole system is hosted, :meth:`run_system` steps a whole trial in the child with the
+    native master loop (or the Python master where that cannot take the system): only the trial's
+    inputs and outputs cross the pipe.
+
+    Parameters
+    ----------
+    components : mapping of str to dict
+        Each component's :class:`~cosim.plant.FmuPlant` arguments, by component name.
+    timeout, sandbox
+        As :class:`IsolatedPlant`'s (``[plant] timeout``, ``sandbox``, ``env``, ``allow_paths``).
+    """
+
+    def __init__(self, components: dict, *, timeout: float | None = None, sandbox: _sandbox.Policy | None = None):
+        names = list(components)
+        self._label = f"the isolated components {', '.join(names)} (one process)"
+        self.label = self._label
+        self.timeout = None if timeout is None else float(timeout)
+        self.first_trial_seconds: float | None = None
+        self.log: list = []
+        self._closed = False
+        self.sandbox = {"level": "none", "layers": {}, "missing": ["the FMUs' libraries were never loaded"]}
+        self._start_child([str(kw["fmu"]) for kw in components.values()], sandbox or _sandbox.Policy(),
+                          _HOST_BOOT, "the system's FMUs")
+        self._rings = {name: os.path.join(self._workdir, f"fmu-{k}.log") for k, name in enumerate(names)}
+        self._ring_path = None
+        self.components = {name: HostedPlant(self, k, name, kw) for k, (name, kw) in enumerate(components.items())}
+        self._width = None
+        opening = {"components": [{"name": name, "plant": {**kw, "fmu": os.path.abspath(str(kw["fmu"]))},
+                                   "ring": self._rings[name]} for name, kw in components.items()]}
+        self._handshake(opening, "opening them (extracting, loading and instantiating the FMUs)", self._take_all)
+        for plant in self.components.values():
+            for text in plant.step_warnings:   # warned in the child, whose stderr no one reads
+                warnings.warn(text, stacklevel=3)
+        if self.sandbox["level"] != "full" and self._policy.mode == "auto":
+            warnings.warn(f"cosim: {self._label}: {_sandbox.describe(self.sandbox)}", stacklevel=3)
+
+    def _take_all(self, reply) -> None:
+        if not (isinstance(reply, dict) and isinstance(reply.get("components"), list)
+                and len(reply["components"]) == len(self.components)):
+            raise wire.ProtocolError(f"an opening reply without the {len(self.components)} components' descriptions")
+        for plant, described in zip(self.components.values(), reply["components"]):
+            plant._take_opened(described)
+
+    def _last_line(self) -> str:
+        found = []
+        for name, path in self._rings.items():
+            count, lines = read_ring(path)
+            if lines:
+                more = f" (line {count:,} of the trial)".replace(",", " ") if count > len(lines) else ""
+                found.append(f"{name}: {wire.clean_text(lines[-1][1], 500)}{more}")
+        if found:
+            return f"; the components' last log lines: {'; '.join(found)}"
+        if self.output.lines:
+            return f"; its last output: {wire.clean_text(self.output.lines[-1])}"
+        return ""
+
+    def wire_system(self, members: list, step: float) -> None:
+        """Give the child the system's master tables (:func:`cosim.fmu.system.member_tables`) and its step,
+        once, for :meth:`run_system`."""
+        self._width = sum(len(m["outputs"]) for m in members)
+        self._request("wire", {"members": members, "step": float(step)}, trial_limit(self.timeout, None),
+                      "wiring the system", bound=64)
+
+    def run_system(self, u: np.ndarray, ref: np.ndarray, t0: float, options: dict) -> np.ndarray:
+        """One whole trial of the hosted system: the (N, width) outputs of every component, in member order."""
+        limit = self.next_limit()
+        started = time.monotonic()
+        shape = (len(u), self._width)
+        logs_bound = len(self.components) * wire.REPLY_SLACK
+        reply = self._request("trial", {"u": np.ascontiguousarray(u, dtype=float),
+                                        "ref": np.ascontiguousarray(ref, dtype=float), "t0": float(t0), **options},
+                              limit, "the trial", bound=8 * math.prod(shape) + 64 + logs_bound)
+        try:
+            if not isinstance(reply, dict):
+                raise wire.ProtocolError(f"a trial's result that is a {type(reply).__name__}, not a table")
+            out, logs = reply.get("y"), reply.get("logs")
+            if not (isinstance(out, np.ndarray) and out.shape == shape):
+                got = out.shape if isinstance(out, np.ndarray) else type(out).__name__
+                raise wire.ProtocolError(f"outputs of shape {got} for the {shape} asked for")
+            if not (isinstance(logs, list) and len(logs) == len(self.components)):
+                raise wire.ProtocolError("a trial's logs that are not one per component")
+            for plant, lines in zip(self.components.values(), logs):
+                plant.log = _checked_log(lines)
+        except wire.ProtocolError as exc:
+            raise self._garbled("the trial", exc) from None
+        if self.first_trial_seconds is None:
+            self.first_trial_seconds = time.monotonic() - started
+        return out
+
+
+class HostedPlant(IsolatedPlant):
+    """One component of a :class:`SystemHost`: an isolated plant whose requests name it and go through the
+    host's process (closing or killing it ends the host, every component with it)."""
+
+    def __init__(self, host: SystemHost, index: int, name: str, kwargs: dict):   # noqa: D107 - not IsolatedPlant's
+        self._host, self._index, self.name = host, index, name
+        self._label = kwargs.get("label") or Path(str(kwargs.get("fmu"))).name
+        self.label = self._label
+        self.path = Path(str(kwargs["fmu"]))
+        self._asked = kwargs
+        self.log: list = []
+        self.native = True
+        self._column_cache, self._times = None, {}
+
+    timeout = property(lambda self: self._host.timeout)
+    sandbox = property(lambda self: self._host.sandbox)
+    _closed = property(lambda self: self._host._closed)
+
+    @property
+    def first_trial_seconds(self):
+        return self._host.first_trial_seconds
+
+    @first_trial_seconds.setter
+    def first_trial_seconds(self, value):
+        if self._host.first_trial_seconds is None:
+            self._host.first_trial_seconds = value
+
+    @property
+    def pid(self) -> int:
+        return self._host.pid
+
+    def _request(self, request: str, value, limit: float, what: str, bound: int):
+        got = self._host._request(request, {"component": self._index, "args": value}, limit, what, bound)
+        self.log = self._host.log
+        return got
+
+    def _garbled(self, what: str, exc: wire.ProtocolError) -> FmuFailure:
+        return self._host._garbled(what, exc)
+
+    def close(self) -> None:
+        self._host.close()
+
+    def _kill(self) -> None:
+        self._host._kill()
+
+    def __del__(self):
+        pass

@@ -444,7 +444,7 @@ def landlock_abi() -> int:
     return max(0, r)
 
 
-def _landlock(read: list, write: list, ring: str | None) -> str:
+def _landlock(read: list, write: list, ring: str | list | None) -> str:
     """Restrict this process's file access to ``read`` (read and execute) and ``write`` (everything),
     the log ring to writing in place; TCP and signals outside the sandbox refused where the ABI can."""
     abi = landlock_abi()
@@ -473,8 +473,8 @@ def _landlock(read: list, write: list, ring: str | None) -> str:
             allow(path, _LL_READ)
         for path in write:
             allow(path, fs_all)
-        if ring:
-            allow(ring, _LL_FS_READ_FILE | _LL_FS_WRITE_FILE)
+        for path in [ring] if isinstance(ring, str) else ring or ():     # a hosted system's: one per component
+            allow(path, _LL_FS_READ_FILE | _LL_FS_WRITE_FILE)
         _check(_c().prctl(_PR_SET_NO_NEW_PRIVS, 1, 0, 0, 0), "PR_SET_NO_NEW_PRIVS")
         _check(_c().syscall(446, fd, 0), "landlock_restrict_self")
     finally:
@@ -569,9 +569,10 @@ def _rlimits(memory: int) -> None:
         resource.setrlimit(which, (value, value))
 
 
-def lock_down(plan: dict, extracted: str, ring: str | None) -> None:
+def lock_down(plan: dict, extracted: str | list, ring: str | list | None) -> None:
     """The last step before the FMU's library loads: Landlock (the extraction read-only), capabilities
-    dropped, rlimits, seccomp.  Each layer's outcome goes into :data:`REPORT`."""
+    dropped, rlimits, seccomp.  Each layer's outcome goes into :data:`REPORT`.  A hosted system
+    (:mod:`cosim.fmu.host_child`) gives every component's extraction and log ring, as lists."""
     import tempfile
 
     tmp = plan["tmp"]
@@ -584,7 +585,8 @@ def lock_down(plan: dict, extracted: str, ring: str | None) -> None:
     os.chdir(tmp)
     os.environ["TMPDIR"] = os.environ["HOME"] = tempfile.tempdir = tmp
     try:
-        what = _landlock([*plan["read"], extracted, plan["work"], *DEVICES], [tmp, "/dev/null"], ring)
+        folders = [extracted] if isinstance(extracted, str) else list(extracted)
+        what = _landlock([*plan["read"], *folders, plan["work"], *DEVICES], [tmp, "/dev/null"], ring)
         REPORT.active("landlock", what)
     except OSError as exc:
         REPORT.missing("landlock", exc.strerror or str(exc))

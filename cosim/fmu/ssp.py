@@ -20,7 +20,7 @@ The inline table::
     fmu = "two_mass_controller"       # a bundled plant name or a .fmu path (relative to the recipe)
     parameters = { kp = 2.0 }
     step = 0.002                      # optional: an integer multiple of the system step
-    isolate = "auto"                  # optional: as [plant] isolate, per component
+    isolate = "auto"                  # optional: as [plant] isolate, per component ("separate": a process of its own)
     no_feedthrough = ["y"]            # optional: outputs that depend on no input within a step (your statement,
                                       # for an FMU whose modelDescription declares no dependencies)
 
@@ -53,7 +53,7 @@ from ..errors import RecipeError, did_you_mean
 from ..paths import names_fmu_file
 
 MASTERS = ("gauss-seidel", "jacobi")
-ISOLATE = ("auto", "always", "never")
+ISOLATE = ("auto", "always", "never", "separate")
 
 _SSD = "http://ssp-standard.org/SSP1/SystemStructureDescription"
 _SSC = "http://ssp-standard.org/SSP1/SystemStructureCommon"
@@ -76,7 +76,8 @@ class ComponentSpec:
     step : float or None
         The component's communication step (an integer multiple of the system's); None: the system's.
     isolate : str
-        ``auto``, ``always`` or ``never``, as ``[plant] isolate`` for one FMU.
+        ``auto``, ``always``, ``never`` or ``separate`` (isolated in a process of its own, not the one the
+        system's other isolated components share), as ``[plant] isolate``.
     fmi_version : int or None
         2 or 3: which build of a bundled plant (default 2).
     no_feedthrough : tuple of str

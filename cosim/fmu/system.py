@@ -104,6 +104,7 @@ class SystemPlant(TrialClock):
         try:
             self._open(spec, step, by_comp, unit_by, isolate, timeout, accept_step, sandbox)
             self._wire(spec, inputs, measured, controlled)
+            self._wire_host()
         except BaseException:
             self.close()
             raise
@@ -132,6 +133,9 @@ class SystemPlant(TrialClock):
         from .opening import open_plant
 
         h = step if step is not None else spec.step
+        shared = hosted_components(spec, isolate)
+        hosted: dict[str, dict] = {}      # FmuPlant arguments of the components that share one child
+        mds = {}
         for c in spec.components:
             own = c.step if c.step is not None else h
             mode = c.isolate if c.isolate != "auto" else isolate
@@ -150,15 +154,34 @@ class SystemPlant(TrialClock):
                            and not getattr(v, "dimensions", None)]
                 real_out = [v.name for v in md.modelVariables if v.causality == "output" and v.type in _REAL
                             and not getattr(v, "dimensions", None)]
-                plant = open_plant(c.fmu, fmi_version=c.fmi_version, inputs=real_in or None,
-                                   measured=real_out or None, controlled=real_out or None,
-                                   parameters={**c.parameters, **by_comp[c.name]}, step=own,
-                                   units=unit_by[c.name] or None, isolate=mode, timeout=timeout,
-                                   accept_step=accept_step, sandbox=sandbox)
+                if c.name in shared:
+                    hosted[c.name] = _hosted_arguments(c, file, real_in, real_out, {**c.parameters, **by_comp[c.name]},
+                                                       own, unit_by[c.name] or None, accept_step)
+                    plant = None
+                else:
+                    plant = open_plant(c.fmu, fmi_version=c.fmi_version, inputs=real_in or None,
+                                       measured=real_out or None, controlled=real_out or None,
+                                       parameters={**c.parameters, **by_comp[c.name]}, step=own,
+                                       units=unit_by[c.name] or None,
+                                       isolate="always" if mode == "separate" else mode, timeout=timeout,
+                                       accept_step=accept_step, sandbox=sandbox)
             except PlantError as exc:
                 raise type(exc)(f"{self.label}: {label}: {exc}") from None
-            plant._system_md = md
-            self.components[c.name] = plant
+            mds[c.name] = md
+            self.components[c.name] = plant     # a hosted one's place kept, in the system's order
+            if plant is not None:
+                plant._system_md = md
+        self._host = None
+        if hosted:
+            from .isolation import SystemHost
+
+            try:
+                self._host = SystemHost(hosted, timeout=timeout, sandbox=sandbox)
+            except PlantError as exc:
+                raise type(exc)(f"{self.label}: {exc}") from None
+            for name, plant in self._host.components.items():
+                plant._system_md = mds[name]
+                self.components[name] = plant
         steps = {name: p.step for name, p in self.components.items()}
         self.step = float(h) if h is not None else min(steps.values())
         self._factor = {}
@@ -363,7 +386,9 @@ class SystemPlant(TrialClock):
         component's whole trial in one call, in topological order; otherwise sample by sample."""
         u = self._as_input(u).copy()
         t0 = self.start_time if t0 is None else float(t0)
-        if feedback is None and self.master == "gauss-seidel" and self._order is not None \
+        if feedback is None and self._whole_host is not None:
+            out = self._host_trial(u, t0)
+        elif feedback is None and self.master == "gauss-seidel" and self._order is not None \
                 and getattr(self, "blockwise", True):
             out = self._run_blocks(u, t0)
         elif feedback is None and self.native and self._native() is not None:
@@ -380,6 +405,22 @@ class SystemPlant(TrialClock):
         return Trial(time=time, inputs=u, measured=out[:, [col[n] for n in self.measured_names]],
                      controlled=out[:, [col[n] for n in self.controlled_names]],
                      outputs={name: out[:, i] for name, i in col.items()})
+
+    # -- a hosted system (every component in one isolated child) ---------------------------------
+
+    def _wire_host(self) -> None:
+        """With every component hosted in one child, give the child the master's tables: a trial is then
+        one request (:meth:`_host_trial`); otherwise the hosted components are stepped over the socket."""
+        host = self._host
+        self._whole_host = None
+        if host is not None and all(name in host.components for name in self.components):
+            host.wire_system(member_tables(self.members), self.step)
+            self._whole_host = host
+
+    def _host_trial(self, u: np.ndarray, t0: float) -> np.ndarray:
+        """One trial of the hosted system, stepped in its child as :meth:`run_trial` steps it here."""
+        return self._whole_host.run_system(u, self._reference_for(len(u)), t0, {
+            "master": self.master, "blockwise": bool(getattr(self, "blockwise", True)), "native": bool(self.native)})
 
     # -- the two ways of stepping -----------------------------------------------------------------
 
@@ -495,9 +536,10 @@ class SystemPlant(TrialClock):
     # -- life cycle ----------------------------------------------------------------------------
 
     def close(self) -> None:
-        for plant in getattr(self, "components", {}).values():
+        for plant in [*getattr(self, "components", {}).values(), getattr(self, "_host", None)]:
             try:
-                plant.close()
+                if plant is not None:
+                    plant.close()
             except Exception:
                 pass
 
@@ -538,6 +580,9 @@ def check_plant_section(plant, where: str) -> None:
     if plant.system is None and plant.ilc_enters == "connection":
         raise RecipeError(f"{where} ilc_enters: 'connection' adds the ILC signal onto a connection of a system of "
                           "FMUs: expected [plant] system, or ilc_enters = 'reference' or 'input' for one FMU")
+    if plant.system is None and plant.isolate == "separate":
+        raise RecipeError(f"{where} isolate: 'separate' gives each isolated component of a system a process of its "
+                          "own; one FMU always has its own: expected 'auto', 'always' or 'never'")
     if plant.system is not None and plant.fmi_version is not None:
         raise RecipeError(f"{where} fmi_version: give it per component ([plant.system.components.<name>] fmi_version)")
 
@@ -652,3 +697,110 @@ def use_shipped(raw: dict, keys) -> dict:
         raw["plant"]["system"]["components"].get(n, {}).pop("fmi_version", None)
     return raw
 
+
+# --- hosted systems: the isolated components of a system in one child ---------------------------------
+
+def hosted_components(spec: SystemSpec, isolate: str) -> set:
+    """The components that share one isolated child (cosim.fmu.isolation.SystemHost): those isolated
+    (``isolate = "always"``, or ``"auto"`` and not built by cosim) and not ``"separate"``, when there
+    are at least two of them (one alone is an isolated plant of its own, as ever)."""
+    shared = set()
+    for c in spec.components:
+        mode = c.isolate if c.isolate != "auto" else isolate
+        if mode == "always" or (mode == "auto" and names_fmu_file(c.fmu)):
+            shared.add(c.name)
+    return shared if len(shared) >= 2 else set()
+
+
+def _hosted_arguments(c, file, real_in, real_out, parameters, step, units, accept_step) -> dict:
+    """The FmuPlant arguments of a hosted component, as :func:`cosim.fmu.opening.open_plant` makes them
+    for an isolated plant (the file hashed into the ledger; a bundled plant's label and [io] defaults)."""
+    from .. import reader
+    from . import build as fmu_build
+
+    kwargs = dict(inputs=real_in or None, measured=real_out or None, controlled=real_out or None,
+                  parameters=parameters, step=step, units=units, accept_step=accept_step)
+    if names_fmu_file(c.fmu):
+        reader.hash_file(str(file), "FMU", error=PlantError)
+        return {"fmu": str(file), **kwargs}
+    version = c.fmi_version or 2
+    reader.hash_file(file, "FMU", name=f"bundled plant '{c.fmu}' (FMI {version}.0)", error=PlantError)
+    table = fmu_build.load_table(c.fmu)
+    return {"fmu": str(file), **kwargs, "inputs": real_in or table.io.get("ilc_input"),
+            "measured": real_out or table.io.get("measured"), "controlled": real_out or table.io.get("controlled"),
+            "label": f"plant '{c.fmu}' (FMI {version}.0)"}
+
+
+def _plain(value):
+    """A master table's value as the wire carries it (sets sorted into lists, tuples as lists)."""
+    if isinstance(value, (set, frozenset)):
+        return sorted(value)
+    if isinstance(value, Mapping):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    return value
+
+
+def member_tables(members: list) -> list[dict]:
+    """The master's members (cosim.fmu.master.Member, every field) as plain tables for a hosted child."""
+    import dataclasses
+
+    return [{f.name: _plain(getattr(m, f.name)) for f in dataclasses.fields(m)} for m in members]
+
+
+def members_from_tables(tables: list) -> list:
+    """:func:`member_tables` read back: each dependency a set, each route a tuple, as the master builds them."""
+    out = []
+    for t in tables:
+        t = dict(t)
+        t["depends"] = {k: set(v) for k, v in t["depends"].items()}
+        t["routes"] = [tuple(r) for r in t["routes"]]
+        out.append(_master.Member(**t))
+    return out
+
+
+class HostedCore:
+    """The master of a hosted system in its child (:mod:`cosim.fmu.host_child`): SystemPlant's own stepping
+    (whole trials per component, the native system loop, the Python master) over the child's FmuPlants,
+    from the member tables the parent built and checked; so a hosted trial gives the in-process system's
+    values, bit for bit.
+
+    Parameters
+    ----------
+    components : dict
+        The child's :class:`~cosim.plant.FmuPlant` by component name.
+    tables : list of dict
+        :func:`member_tables` of the parent's system.
+    step : float
+        The system step.
+    """
+
+    _columns = SystemPlant._columns
+    _run_blocks = SystemPlant._run_blocks
+    _native = SystemPlant._native
+    _sessions = SystemPlant._sessions
+    _run_samples = SystemPlant._run_samples
+
+    def __init__(self, components: dict, tables: list, step: float):
+        self.components = components
+        self.members = members_from_tables(tables)
+        self.step = float(step)
+        self.label = "the hosted system"
+        self._schedule = _master.schedule(self.members, self.label)
+        self._order = _master.component_order(self.members)
+        self.master, self.native, self.blockwise = "gauss-seidel", True, True
+        self._ref = np.zeros((1, 0))
+
+    def _reference_for(self, n: int) -> np.ndarray:
+        return self._ref[:n]
+
+    def run(self, u: np.ndarray, ref: np.ndarray, t0: float, master: str, blockwise: bool, native: bool) -> np.ndarray:
+        """One trial's outputs (N, width), chosen as :meth:`SystemPlant.run_trial` chooses without feedback."""
+        self.master, self.blockwise, self.native = master, blockwise, native
+        self._ref = ref
+        if self.master == "gauss-seidel" and self._order is not None and self.blockwise:
+            return self._run_blocks(u, t0)
+        if self.native and self._native() is not None:
+            return self._native().run(u, ref, t0, self.master == "jacobi")
+        return self._run_samples(u, t0)

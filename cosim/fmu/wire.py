@@ -39,9 +39,11 @@ import numpy as np
 MAGIC = b"CSW1"
 HEADER = struct.Struct("<4sB3xQ")
 
-#: parent -> child
-OPEN, RUN, SYSTEM, PARAMETERS, CLOSE = 1, 2, 3, 4, 5
-REQUESTS = {OPEN: "open", RUN: "run", SYSTEM: "system", PARAMETERS: "parameters", CLOSE: "close"}
+#: parent -> child (WIRE and TRIAL: a hosted system's, see cosim.fmu.host_child; its RUN, SYSTEM and PARAMETERS
+#: name the component, ``{"component": index, "args": ...}``)
+OPEN, RUN, SYSTEM, PARAMETERS, CLOSE, WIRE, TRIAL = 1, 2, 3, 4, 5, 6, 7
+REQUESTS = {OPEN: "open", RUN: "run", SYSTEM: "system", PARAMETERS: "parameters", CLOSE: "close", WIRE: "wire",
+            TRIAL: "trial"}
 #: child -> parent
 READY, OK, ERROR, SANDBOX = 16, 17, 18, 19
 REPLIES = {READY: "ready", OK: "ok", ERROR: "error", SANDBOX: "sandbox"}
