@@ -700,14 +700,16 @@ class SystemHost(IsolatedPlant):
             plant._take_opened(described)
 
     def _last_line(self) -> str:
+        # not named by component: fmpy's FMI 2 logger proxy keeps one logger per process (the last instance's),
+        # so an FMU's lines may land in another component's ring
         found = []
-        for name, path in self._rings.items():
+        for path in self._rings.values():
             count, lines = read_ring(path)
             if lines:
                 more = f" (line {count:,} of the trial)".replace(",", " ") if count > len(lines) else ""
-                found.append(f"{name}: {wire.clean_text(lines[-1][1], 500)}{more}")
+                found.append(f"{wire.clean_text(lines[-1][1], 500)}{more}")
         if found:
-            return f"; the components' last log lines: {'; '.join(found)}"
+            return f"; its last log line{'s' if len(found) > 1 else ''}: {'; '.join(found)}"
         if self.output.lines:
             return f"; its last output: {wire.clean_text(self.output.lines[-1])}"
         return ""
