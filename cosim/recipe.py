@@ -273,7 +273,7 @@ def recipe_from_dict(raw: dict, path: Path) -> Recipe:
     if run.output:
         check_output_path(run.output, f"{label}: [run] output")
     plant = parse_table(PlantSection, raw["plant"], f"{label}: [plant]")
-    if plant.system is not None or plant.ilc_enters == "connection" or not plant.fmu:
+    if plant.system is not None or plant.ilc_enters == "connection" or not plant.fmu or plant.isolate == "separate":
         from .fmu.system import check_plant_section
 
         check_plant_section(plant, f"{label}: [plant]")

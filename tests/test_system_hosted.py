@@ -146,3 +146,15 @@ def test_a_crash_or_a_hang_in_one_hosted_component_ends_the_run_with_exit_4_and_
                    r"^cosim: error: trial 1: the isolated components vendor, other \(one process\): .*" + says)
     assert_trials_intact(run, 1)
     assert_no_process_left(tag)
+
+
+def test_isolate_separate_is_for_systems_only(tmp_path):
+    from cosim.errors import RecipeError
+    from cosim.recipe import load_recipe
+
+    recipe = tmp_path / "one.toml"
+    recipe.write_text('[plant]\nfmu = "lti"\nisolate = "separate"\n[reference]\nkind = "point_to_point"\n'
+                      'samples = 20\n[learner]\nkind = "heuristic"\n')
+    with pytest.raises(RecipeError, match=r"\[plant\] isolate: 'separate' gives each isolated component of a "
+                                          r"system a process of its own; .*expected 'auto', 'always' or 'never'$"):
+        load_recipe(recipe)
