@@ -16,6 +16,9 @@ standard library is imported at module level: this module is imported before the
 
 from __future__ import annotations
 
+#: seconds the child polls for the next request, after answering one, before it blocks (:func:`_await_request`)
+SPIN = 0.002
+
 
 def _prepare(components: list, plan: dict) -> dict:
     """Extract every component's archive and check its binary (cosim's own code, before any FMU's):
@@ -80,6 +83,24 @@ def _lock_down(conn, plan: dict, folders: list, rings: list) -> None:
                          f"(missing: {'; '.join(missing)}); the FMUs were not loaded")
 
 
+def _await_request(conn, seconds: float) -> None:
+    """Poll the connection without sleeping for up to ``seconds`` (or until a request or its end is there):
+    a blocked process takes a wake-up of the kernel's, ~0.2 ms on a virtual machine's idle core, which a
+    trial of the system back to back with the last one need not pay."""
+    import socket
+    import time
+
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        try:
+            conn.recv(1, socket.MSG_PEEK | socket.MSG_DONTWAIT)
+            return
+        except BlockingIOError:
+            continue
+        except OSError:
+            return
+
+
 def _error(exc, log=()) -> dict:
     from ..errors import CosimError
 
@@ -130,6 +151,8 @@ def serve(conn, plan: dict) -> None:
     core = None
     try:
         while True:
+            if core is not None:
+                _await_request(conn, SPIN)
             request, args = _receive(conn)
             if request is None:
                 return

@@ -242,6 +242,9 @@ class IsolatedPlant:
         Those of :class:`~cosim.plant.FmuPlant`.
     """
 
+    #: seconds a wait for the child polls without sleeping before it blocks (see SystemHost)
+    _spin = 0.0
+
     def __init__(self, *, timeout: float | None = None, sandbox: _sandbox.Policy | None = None, **kwargs):
         self._label = kwargs.get("label") or Path(str(kwargs.get("fmu"))).name
         self.timeout = None if timeout is None else float(timeout)
@@ -567,6 +570,7 @@ class IsolatedPlant:
         A message that cannot be one (wrong magic, unexpected type, longer than ``bound``) raises
         :class:`~cosim.fmu.wire.ProtocolError` as soon as its header shows it."""
         deadline = time.monotonic() + limit
+        spin_until = time.monotonic() + self._spin
         try:
             while True:
                 got = self._frames.next(bound)
@@ -574,9 +578,12 @@ class IsolatedPlant:
                     if got[0] not in kinds:
                         raise wire.ProtocolError(f"a '{wire.REPLIES[got[0]]}' message where none was expected")
                     return got
-                if self._poller.poll(max(0, min(100, int(1000 * (deadline - time.monotonic()))))):
+                spinning = time.monotonic() < spin_until
+                if self._poller.poll(0 if spinning else max(0, min(100, int(1000 * (deadline - time.monotonic()))))):
                     if not self._read_some():
                         raise self._died(f"during {what}")
+                elif spinning:
+                    continue
                 elif self._process.poll() is not None:
                     while self._read_some() and self._frames.next(bound) is None and self._poller.poll(0):
                         pass
@@ -648,6 +655,10 @@ class IsolatedPlant:
 # -- a system's isolated components in one child --------------------------------------------------
 
 _HOST_BOOT = "from cosim.fmu.child import main; from cosim.fmu.host_child import serve; main(serve)"
+#: seconds a hosted system's wait for a trial polls without sleeping before it blocks: waking a blocked
+#: process costs ~0.1-0.2 ms on a virtual machine's idle core, as much as a short trial; the child polls
+#: as long for the next request (cosim.fmu.host_child.SPIN)
+SPIN = 0.002
 
 
 class SystemHost(IsolatedPlant):
@@ -720,6 +731,7 @@ class SystemHost(IsolatedPlant):
         self._width = sum(len(m["outputs"]) for m in members)
         self._request("wire", {"members": members, "step": float(step)}, trial_limit(self.timeout, None),
                       "wiring the system", bound=64)
+        self._spin = SPIN
 
     def run_system(self, u: np.ndarray, ref: np.ndarray, t0: float, options: dict) -> np.ndarray:
         """One whole trial of the hosted system: the (N, width) outputs of every component, in member order."""
