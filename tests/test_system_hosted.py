@@ -60,6 +60,19 @@ def group_alive(pgid: int, within: float = 2.0) -> bool:
         time.sleep(0.05)
 
 
+class Echo:
+    """An in-trial learner: each sample's input from the last measured output."""
+
+    def __init__(self):
+        self.last = 0.0
+
+    def input(self, n):
+        return np.array([0.05 + 0.01 * self.last])
+
+    def observe(self, n, y):
+        self.last = float(y[0])
+
+
 def test_the_hosted_ssp_system_equals_the_in_process_system_bit_for_bit(tmp_path):
     spec = split_ssp(tmp_path)
     u = 0.05 * np.sin(np.arange(300) * 0.02)
@@ -81,6 +94,9 @@ def test_the_hosted_ssp_system_equals_the_in_process_system_bit_for_bit(tmp_path
             assert np.array_equal(a.measured, b.measured) and np.array_equal(a.controlled, b.controlled)
         hosted.master = local.master = "gauss-seidel"
         hosted.native = local.native = True
+        # an in-trial learner: sample by sample, each component's calls over the one socket
+        a, b = hosted.run_trial(u[:40], feedback=Echo()), local.run_trial(u[:40], feedback=Echo())
+        assert all(np.array_equal(a.outputs[n], b.outputs[n]) for n in b.outputs)
         # a parameter goes to its component in the shared child, and takes effect from the next trial
         hosted.set_parameters({"mech.J_m": 0.08})
         local.set_parameters({"mech.J_m": 0.08})
@@ -99,6 +115,27 @@ def test_isolate_separate_keeps_a_process_per_component_with_the_same_values(tmp
         assert separate._whole_host is None
         a, b = separate.run_trial(u), local.run_trial(u)
     assert all(np.array_equal(a.outputs[n], b.outputs[n]) for n in b.outputs)
+
+
+def test_a_system_mixing_hosted_and_in_process_components_steps_the_hosted_ones_through_the_shared_child(tmp_path):
+    fmu = strictly_proper(tmp_path)
+    other = tmp_path / "other.fmu"
+    other.write_bytes(fmu.read_bytes())
+
+    def spec(isolate, master):
+        return system_from_table({"components": {"a": {"fmu": str(fmu), "isolate": isolate},
+                                                 "b": {"fmu": "lti"}, "c": {"fmu": str(other), "isolate": isolate}},
+                                  "connections": ["a.y -> b.u", "b.y -> c.u"], "inputs": ["a.u"], "outputs": ["c.y"],
+                                  "master": master}, "[plant.system]", HERE)
+
+    u = np.sin(np.arange(40) * 0.17)
+    for master in ("gauss-seidel", "jacobi"):    # whole trials per component / sample by sample
+        with SystemPlant(spec("auto", master)) as mixed, SystemPlant(spec("never", master)) as local:
+            a, b, c = (mixed.components[n] for n in "abc")
+            assert isinstance(a, HostedPlant) and isinstance(c, HostedPlant) and a.pid == c.pid
+            assert not isinstance(b, IsolatedPlant) and mixed._whole_host is None
+            x, y = mixed.run_trial(u), local.run_trial(u)
+        assert all(np.array_equal(x.outputs[n], y.outputs[n]) for n in y.outputs)
 
 
 RECIPE = """[run]
