@@ -43,6 +43,11 @@ What the parent guarantees, whatever the FMU does:
 - **A bounded log.**  The child keeps the first and last 100 log lines of each trial
   (:mod:`cosim.fmu.log`), mirrored into a fixed-size memory-mapped file that the parent reads after a
   crash or hang.
+
+:class:`SystemHost` gives the isolated components of a system of FMUs one such child between them
+(:mod:`cosim.fmu.host_child`), with every guarantee above for the child as a whole: a crash or hang
+of one component kills the group, the others with it, and ends the run; :class:`HostedPlant` is a
+component's isolated-plant interface over the shared socket.
 """
 
 from __future__ import annotations

@@ -20,6 +20,13 @@ How a trial is stepped (the same values every way):
 - otherwise (an isolated component, an in-trial ``feedback``, ``native = False``, no compiler): the
   Python master, sample by sample (an isolated component over its socket, one round trip per sample
   for Gauss–Seidel, two for Jacobi).
+
+Isolated components share ONE child process (:class:`cosim.fmu.isolation.SystemHost`) unless they
+say ``isolate = "separate"`` (a process each, as a lone isolated component has).  When every
+component is in that child, a trial without ``feedback`` is one request: the child steps it the
+way above (:class:`HostedCore`, from the master tables this process built), and only the trial's
+input and outputs cross the socket; with ``feedback``, or beside components in this process, the
+hosted components are stepped over the one socket like separate ones.
 """
 
 from __future__ import annotations
