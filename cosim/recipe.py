@@ -69,9 +69,9 @@ class PlantSection:
         doc="which interface of the FMU to run: 'co_simulation', or 'model_exchange' (integrated by cosim with "
             "CVode, discrete-time inputs set in event mode); 'auto' co-simulation where the FMU offers it, else "
             "model exchange; a bundled plant runs as model exchange from its model-exchange build, where it has one"))
-    isolate: typing.Literal["auto", "always", "never"] = field(default="auto", metadata=meta(
+    isolate: typing.Literal["auto", "always", "never", "separate"] = field(default="auto", metadata=meta(
         doc="run the FMU in a child process, so a native crash ends the run cleanly: 'auto' for FMUs not built "
-            "by cosim"))
+            "by cosim; a system's isolated components share one process, 'separate' gives each its own"))
     units: dict[str, str] = field(default_factory=dict, metadata=meta(
         doc="the unit expected of a variable, by name (e.g. { arm_angle = \"rad\" }); a mismatch is an error, a "
             "variable the FMU gives no unit takes this one (noted in summary.json)"))
@@ -277,7 +277,7 @@ def recipe_from_dict(raw: dict, path: Path) -> Recipe:
     if run.output:
         check_output_path(run.output, f"{label}: [run] output")
     plant = parse_table(PlantSection, raw["plant"], f"{label}: [plant]")
-    if plant.system is not None or plant.ilc_enters == "connection" or not plant.fmu:
+    if plant.system is not None or plant.ilc_enters == "connection" or not plant.fmu or plant.isolate == "separate":
         from .fmu.system import check_plant_section
 
         check_plant_section(plant, f"{label}: [plant]")
