@@ -93,6 +93,9 @@ def test_an_ssp_unit_conversion_linear_and_mapping_transformations_equal_the_han
     for master in ("gauss-seidel", "jacobi"):
         with SystemPlant(dataclasses.replace(real_only, master=master), isolate="never") as plant:
             assert np.array_equal(plant.run_trial(U).measured[:, 0], G * x + U), master
+    # isolated, both components in one child: the conversion is still applied (by this process's master)
+    with SystemPlant(real_only, isolate="always") as plant:
+        assert np.array_equal(plant.run_trial(U).measured[:, 0], G * x + U)
     # without a conversion a Real connection passes its value unchanged, and the C loop may step it
     with SystemPlant(table(counter, gain, connections=["cnt.level -> gain.x"]), isolate="never") as plant:
         assert np.array_equal(plant.run_trial(U).measured[:, 0], G * 100.0 * K + U)

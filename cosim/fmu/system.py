@@ -660,8 +660,9 @@ class SystemPlant(TrialClock):
         if got is None:
             got = self._session_list = [RemoteComponent(p) if isinstance(p, IsolatedPlant) else LocalComponent(p)
                                         for p in (self.components[m.name] for m in self.members)]
-            got = [_TypedSession(s, self.components[m.name], self._typed[m.name])
-                   if self._typed[m.name]["in"] or self._typed[m.name]["out"] else s
+            typed = getattr(self, "_typed", {})
+            got = [_TypedSession(s, self.components[m.name], typed[m.name])
+                   if m.name in typed and (typed[m.name]["in"] or typed[m.name]["out"]) else s
                    for s, m in zip(got, self.members)]
             self._session_list = got
         return got
@@ -1074,6 +1075,11 @@ class HostedCore:
     _native = SystemPlant._native
     _sessions = SystemPlant._sessions
     _run_samples = SystemPlant._run_samples
+    _typed_count = SystemPlant._typed_count
+    _input_value = SystemPlant._input_value
+    # the parent hosts a whole system only when its connections neither convert nor carry integers
+    _typed: dict = {}
+    _conversions: dict = {}
 
     def __init__(self, components: dict, tables: list, step: float):
         self.components = components
