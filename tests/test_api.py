@@ -18,7 +18,9 @@ from cosim.errors import RecipeError
 
 RECIPES = Path(__file__).resolve().parent.parent / "recipes"
 # recipes whose point is a [sweep] (Monte-Carlo statistics) are exercised by the sweep tests
-BUNDLED = [pytest.param(p, marks=pytest.mark.slow) if p.stem == "robot_joints_gauss_newton" else p   # 50 s of FMU Jacobians
+# robot_joints_gauss_newton: 50 s of FMU Jacobians; lpmsm_constrained: 9 s, its learner kind is gantry_constrained's
+SLOW = {"robot_joints_gauss_newton", "lpmsm_constrained"}
+BUNDLED = [pytest.param(p, marks=pytest.mark.slow) if p.stem in SLOW else p
            for p in sorted(p for p in RECIPES.glob("*.toml") if "\n[sweep]" not in "\n" + p.read_text())]
 
 

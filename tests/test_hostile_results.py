@@ -669,6 +669,7 @@ def test_a_sweep_whose_jobs_folder_is_a_file_is_one_line(swept, tmp_path):
     assert_refused(cli(["sweep", recipe, "--output", out, "--fresh", "-q"], cwd=tmp_path), 2, "Not a directory")
 
 
+@pytest.mark.slow   # 10 s; the sampled kills of tests/test_kill_injection.py resume the same way by default
 def test_kill_9_mid_run_then_resume_gives_the_uninterrupted_result(tmp_path):
     """SIGKILL gives cosim no chance to tidy up: whatever the manifest lists is intact, a trial file that
     landed after the manifest's last save is not trusted, and the resumed run equals an unbroken one."""

@@ -59,14 +59,14 @@ def test_resume_after_an_interrupt_gives_the_uninterrupted_result(recipe, tmp_pa
 def test_resume_refuses_what_it_cannot_do(tmp_path):
     result = cosim("run", "--resume", str(tmp_path))
     assert result.returncode == 2 and "not a cosim run folder" in result.stderr
-    done = cosim("run", str(RECIPES / "norrlof_example1.toml"), "--output", str(tmp_path / "r"), "-q")
+    done = cosim("run", str(RECIPES / "norrlof_example1.toml"), "--output", str(tmp_path / "r"), "--trials", "4", "-q")
     assert done.returncode == 0
     again = cosim("run", "--resume", str(tmp_path / "r"))
-    assert again.returncode == 2 and "all 10 trials are done already" in again.stderr
-    more = cosim("run", "--resume", str(tmp_path / "r"), "--trials", "12", "-q")
+    assert again.returncode == 2 and "all 4 trials are done already" in again.stderr
+    more = cosim("run", "--resume", str(tmp_path / "r"), "--trials", "6", "-q")
     assert more.returncode == 0
     metrics = json.loads((tmp_path / "r" / "summary.json").read_text())["metrics"]
-    assert len(metrics) == 12 and metrics[11]["e_rms"] < metrics[9]["e_rms"]
+    assert len(metrics) == 6 and metrics[5]["e_rms"] < metrics[3]["e_rms"]
 
 
 def test_a_fault_mid_run_names_the_trial_and_keeps_the_trials_done(tmp_path):

@@ -48,7 +48,8 @@ def same_files(a: Path, b: Path, trials: int) -> None:
     ("two_mass_heuristic", dict(plant="two_mass", inputs=["r"], measured=["motor_angle"], controlled=["arm_angle"]),
      "parquet", 3),
     # 2 trials: each step builds the lifted N = 2000 NOILC learner again (some 8 s here)
-    ("gantry_noilc", dict(plant="gantry"), "csv", 2),
+    pytest.param("gantry_noilc", dict(plant="gantry"), "csv", 2, marks=pytest.mark.slow),   # 18 s; MIMO steps:
+    # tests/test_system_connection.py's manual iterations, and test_manual_machine's y-only files
 ])
 def test_files_only_manual_iterations_equal_cosim_run(name, plant_kwargs, fmt, TRIALS, tmp_path, capsys):
     recipe = str(RECIPES / f"{name}.toml")
