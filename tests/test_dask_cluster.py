@@ -198,6 +198,7 @@ fmu = "{b}"
 """
 
 
+@pytest.mark.slow   # 16 s; what a sweep ships is checked without a cluster (tests/test_reader.py, test_system_sweep.py)
 def test_a_systems_component_fmus_and_its_ssd_are_shipped_to_the_workers(cluster, tmp_path):
     """An inline system (a bundled component and one given as a .fmu in a temp folder) and the same
     system as a bare .ssd with its FMUs beside it: each worker receives what it needs as bytes (the

@@ -150,7 +150,7 @@ def check_step(tmp_path: Path, stride: int) -> int:
 
 
 def test_step_killed_at_every_few_writes_lands_whole_or_not_at_all(tmp_path):
-    assert check_step(tmp_path, stride=5) >= 5
+    assert check_step(tmp_path, stride=8) >= 3     # every write: the slow case below
 
 
 @pytest.mark.slow

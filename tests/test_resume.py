@@ -32,7 +32,8 @@ def same_results(a: Path, b: Path):
     assert ma.equals(mb)
 
 
-@pytest.mark.parametrize("recipe", ["lpmsm_heuristic.toml", "gantry_fnoilc.toml"])
+@pytest.mark.parametrize("recipe", ["lpmsm_heuristic.toml",
+                                    pytest.param("gantry_fnoilc.toml", marks=pytest.mark.slow)])   # 14 s
 def test_resume_after_an_interrupt_gives_the_uninterrupted_result(recipe, tmp_path):
     """SIGINT while the run is at trial ~3 of 6 (F-NOILC too: its in-trial observer state is replayed)."""
     whole = cosim("run", str(RECIPES / recipe), "--output", str(tmp_path / "whole"), "--trials", "6", "-q")

@@ -216,6 +216,7 @@ def test_a_diverging_grid_point_fails_alone_and_is_reported(tmp_path):
     assert float(rows[-1]["norm2"]) < 0.05 * float(rows[0]["norm2"])
 
 
+@pytest.mark.slow   # tests/test_kill_injection.py kills sweeps at sampled write points by default
 def test_a_killed_sweep_resumes_to_the_same_table(tmp_path):
     path = small_recipe(tmp_path, FAILING.replace("runs = 3", "runs = 40"))
     command = [sys.executable, "-m", "cosim", "sweep", str(path), "--grid", "learner.kappa=0.5,1.0", "-q"]
