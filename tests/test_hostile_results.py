@@ -241,9 +241,19 @@ EXPECTED = {
 }
 
 
+@pytest.fixture(scope="module")
+def cut_template(tmp_path_factory):
+    """A 6-trial run stopped after 4, made once: each damage case damages a copy of it."""
+    root = tmp_path_factory.mktemp("cut")
+    recipe = small(root / "recipes", trials=6)
+    assert_ok(cli(["run", recipe, "--output", root / "cut", "--trials", "4", "-q"], cwd=root))
+    return root / "cut"
+
+
 @pytest.mark.parametrize("damage", list(DAMAGE), ids=list(DAMAGE))
-def test_resume_refuses_a_run_folder_whose_files_do_not_match_their_manifest(damage, finished, tmp_path):
-    cut, _, _ = finished
+def test_resume_refuses_a_run_folder_whose_files_do_not_match_their_manifest(damage, cut_template, tmp_path):
+    cut = tmp_path / "cut"
+    shutil.copytree(cut_template, cut, symlinks=True)
     DAMAGE[damage](cut)
     with TreeGuard(tmp_path) as guard:
         outcome = cli(["run", "--resume", cut, "--trials", "6", "-q"], cwd=tmp_path)
@@ -630,12 +640,21 @@ ODD = {
 }
 
 
+@pytest.fixture(scope="module")
+def two_trial_run(tmp_path_factory):
+    """A 3-trial recipe's run stopped after 2, made once; each odd state is made in a copy of it."""
+    root = tmp_path_factory.mktemp("odd")
+    recipe = small(root, trials=3)
+    assert_ok(cli(["run", recipe, "--output", root / "out", "--trials", "2", "-q"], cwd=root))
+    return root / "out", recipe
+
+
 @pytest.mark.parametrize("again", ["fresh", "resume"])
 @pytest.mark.parametrize("odd", list(ODD), ids=list(ODD))
-def test_a_run_folder_in_an_odd_state_is_one_line(odd, again, tmp_path):
-    recipe = small(tmp_path, trials=3)
+def test_a_run_folder_in_an_odd_state_is_one_line(odd, again, two_trial_run, tmp_path):
+    template, recipe = two_trial_run
     out = tmp_path / "out"
-    assert_ok(cli(["run", recipe, "--output", out, "--trials", "2", "-q"], cwd=tmp_path))
+    shutil.copytree(template, out, symlinks=True)
     damage, expected = ODD[odd]
     damage(out)
     argv = ["run", recipe, "--output", out, "--fresh", "-q"] if again == "fresh" else ["run", "--resume", out, "--trials", "3", "-q"]
