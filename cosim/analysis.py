@@ -729,9 +729,8 @@ def _lifted_plant(plant, base: np.ndarray, r: np.ndarray) -> np.ndarray:
 def _analyze_basis(learner, plant, base: np.ndarray, r: np.ndarray) -> list[dict]:
     """The basis learner's parameter map I - K_theta G_p, with G = H Psi from the model's H v products and
     G_p = T Psi from the plant's impulse responses (FFT convolution): no N x N matrix, any N."""
-    from scipy.signal import fftconvolve
-
     from .identify import impulse_response
+    from .lifted import LowerToeplitz    # numpy's FFT: importing scipy.signal costs more than this analysis
 
     n, c = r.shape
     p, psi = learner.params, learner.psi
@@ -744,8 +743,7 @@ def _analyze_basis(learner, plant, base: np.ndarray, r: np.ndarray) -> list[dict
         amplitude = 1e-3 * max(1e-6, float(np.max(np.abs(r[:, j]))))
         g = impulse_response(plant, n, amplitude, channel=j, base_input=base, at=1)
         for i in range(c):
-            for col in range(m):
-                Gp[i * n:(i + 1) * n, col] += fftconvolve(g[:, i], psi[j * n:(j + 1) * n, col])[:n]
+            Gp[i * n:(i + 1) * n, :] += LowerToeplitz(g[:, i]).matvec(psi[j * n:(j + 1) * n, :])
     K = np.linalg.solve(p.w_e * G.T @ G + p.rho * np.eye(m), p.w_e * G.T)
     results = []
     for against, Gx in (("plant (impulse responses from the FMU), all channels at once", Gp),

@@ -101,3 +101,18 @@ def test_one_blas_thread_inside_and_the_count_restored():
     with lifted.single_blas_thread():
         assert all(int(get()) == 1 for get, _ in controls)
     assert [int(get()) for get, _ in controls] == before
+
+
+def test_the_basis_analysis_convolves_a_block_of_basis_functions_as_direct_sums_do():
+    """The basis learner's G_p = T Psi (cosim.analysis._analyze_basis) takes every basis function at once
+    through one FFT Toeplitz product: equal to the direct convolution sums, column by column, to the
+    products' rounding (N |g|_1 |psi|_inf eps)."""
+    rng = np.random.default_rng(7)
+    n, m = 300, 4
+    g = rng.standard_normal(n) * 0.9 ** np.arange(n)
+    psi = rng.standard_normal((n, m))
+    got = lifted.LowerToeplitz(g).matvec(psi)
+    for col in range(m):
+        want = np.convolve(g, psi[:, col])[:n]
+        bound = n * np.sum(np.abs(g)) * np.max(np.abs(psi[:, col])) * np.finfo(float).eps
+        assert np.max(np.abs(got[:, col] - want)) <= bound
