@@ -29,7 +29,6 @@ import weakref
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.linalg
 
 from .lifted import dense_map
 
