@@ -78,6 +78,25 @@ def main(serve=None) -> None:
     os._exit(0)
 
 
+def lock_down(conn, plan: dict, folders, rings, where: str, unloaded: str) -> None:
+    """The sandbox's lock-down (before any FMU code runs) and its report to the parent; under
+    ``sandbox = "require"`` anything below full is refused, naming ``where`` and what was ``unloaded``."""
+    from ..errors import PlantError
+    from . import native, sandbox, wire
+
+    if plan["mode"] == "off":
+        report = {layer: "missing: [plant] sandbox = \"off\"" for layer in sandbox.LAYERS}
+    else:
+        native.library()          # loaded (never built: the parent did) while exec is allowed
+        sandbox.lock_down(plan, folders, rings)
+        report = sandbox.REPORT.as_dict()
+    _send(conn, wire.SANDBOX, report)
+    got, missing = sandbox.level(report)
+    if plan["mode"] == "require" and got != "full":
+        raise PlantError(f"{where}[plant] sandbox = \"require\", but the sandbox this machine gives is {got} "
+                         f"(missing: {'; '.join(missing)}); {unloaded}")
+
+
 def _send(conn, kind: int, value) -> None:
     from . import wire
 
@@ -102,24 +121,13 @@ def _lock_down_before_loading(conn, plan: dict, ring_path: str) -> None:
     step of opening that is cosim's own code (cosim.fmu.loading's check of the binary) is followed by
     the lock-down and the report of what the sandbox got, sent before any FMU code runs — so an FMU
     cannot forge it.  Under ``sandbox = "require"`` below full, the FMU is not loaded at all."""
-    from ..errors import PlantError
-    from . import loading, native, sandbox, wire
+    from . import loading
 
     checked = loading.check_binary
 
     def check_then_lock(md, unzipdir, fmi_version, label):
         checked(md, unzipdir, fmi_version, label)
-        if plan["mode"] == "off":
-            report = {layer: "missing: [plant] sandbox = \"off\"" for layer in sandbox.LAYERS}
-        else:
-            native.library()          # loaded (never built: the parent did) while exec is allowed
-            sandbox.lock_down(plan, unzipdir, ring_path)
-            report = sandbox.REPORT.as_dict()
-        _send(conn, wire.SANDBOX, report)
-        got, missing = sandbox.level(report)
-        if plan["mode"] == "require" and got != "full":
-            raise PlantError(f"{label}: [plant] sandbox = \"require\", but the sandbox this machine gives is {got} "
-                             f"(missing: {'; '.join(missing)}); the FMU was not loaded")
+        lock_down(conn, plan, unzipdir, ring_path, f"{label}: ", "the FMU was not loaded")
 
     loading.check_binary = check_then_lock
 

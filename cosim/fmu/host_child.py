@@ -66,21 +66,9 @@ def _instantiate_prepared(prepared: dict):
 
 def _lock_down(conn, plan: dict, folders: list, rings: list) -> None:
     """The sandbox's lock-down, once for every component, and its report (before any FMU code runs)."""
-    from ..errors import PlantError
-    from . import native, sandbox, wire
-    from .child import _send
+    from .child import lock_down
 
-    if plan["mode"] == "off":
-        report = {layer: "missing: [plant] sandbox = \"off\"" for layer in sandbox.LAYERS}
-    else:
-        native.library()          # loaded (never built: the parent did) while exec is allowed
-        sandbox.lock_down(plan, folders, rings)
-        report = sandbox.REPORT.as_dict()
-    _send(conn, wire.SANDBOX, report)
-    got, missing = sandbox.level(report)
-    if plan["mode"] == "require" and got != "full":
-        raise PlantError(f"[plant] sandbox = \"require\", but the sandbox this machine gives is {got} "
-                         f"(missing: {'; '.join(missing)}); the FMUs were not loaded")
+    lock_down(conn, plan, folders, rings, "", "the FMUs were not loaded")
 
 
 def _await_request(conn, seconds: float) -> None:
