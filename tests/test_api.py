@@ -18,9 +18,11 @@ from cosim.errors import RecipeError
 
 RECIPES = Path(__file__).resolve().parent.parent / "recipes"
 # recipes whose point is a [sweep] (Monte-Carlo statistics) are exercised by the sweep tests
-# robot_joints_gauss_newton: 50 s of FMU Jacobians; lpmsm_constrained (9 s) and gantry_noilc_clipped (6 s): their
-# learner kinds run in gantry_constrained and gantry_noilc
-SLOW = {"robot_joints_gauss_newton", "lpmsm_constrained", "gantry_noilc_clipped"}
+# robot_joints_gauss_newton: 50 s of FMU Jacobians; the others' plant and learner kind run in a cheaper twin
+# here: lpmsm_constrained in gantry_constrained, gantry_noilc (3 x 2000) in gantry_noilc_clipped,
+# robot_joints_design3a in design3b, robot_joints_design2 in design2_fast, lpmsm_basis in two_mass_basis
+SLOW = {"robot_joints_gauss_newton", "lpmsm_constrained", "gantry_noilc", "robot_joints_design3a",
+        "robot_joints_design2", "lpmsm_basis"}
 BUNDLED = [pytest.param(p, marks=pytest.mark.slow) if p.stem in SLOW else p
            for p in sorted(p for p in RECIPES.glob("*.toml") if "\n[sweep]" not in "\n" + p.read_text())]
 

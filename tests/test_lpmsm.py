@@ -212,7 +212,7 @@ def test_bad_parameters_are_reported():
 
 def test_heuristic_recipe_converges_monotonically(tmp_path):
     result = subprocess.run([sys.executable, "-m", "cosim", "run", str(RECIPES / "lpmsm_heuristic.toml"),
-                             "--output", str(tmp_path), "-q"], capture_output=True, text=True)
+                             "--output", str(tmp_path), "-q", "--no-rerun"], capture_output=True, text=True)
     assert result.returncode == 0, result.stderr
     metrics = json.loads((tmp_path / "summary.json").read_text())["metrics"]
     e = np.array([row["e_rms"] for row in metrics])

@@ -36,7 +36,7 @@ def same_results(a: Path, b: Path):
                                     pytest.param("gantry_fnoilc.toml", marks=pytest.mark.slow)])   # 14 s
 def test_resume_after_an_interrupt_gives_the_uninterrupted_result(recipe, tmp_path):
     """SIGINT while the run is at trial ~3 of 6 (F-NOILC too: its in-trial observer state is replayed)."""
-    whole = cosim("run", str(RECIPES / recipe), "--output", str(tmp_path / "whole"), "--trials", "6", "-q")
+    whole = cosim("run", str(RECIPES / recipe), "--output", str(tmp_path / "whole"), "--trials", "6", "-q", "--no-rerun")
     assert whole.returncode == 0, whole.stderr
     cut = tmp_path / "cut"
     process = subprocess.Popen([sys.executable, "-m", "cosim", "run", str(RECIPES / recipe), "--output", str(cut),
@@ -60,11 +60,12 @@ def test_resume_after_an_interrupt_gives_the_uninterrupted_result(recipe, tmp_pa
 def test_resume_refuses_what_it_cannot_do(tmp_path):
     result = cosim("run", "--resume", str(tmp_path))
     assert result.returncode == 2 and "not a cosim run folder" in result.stderr
-    done = cosim("run", str(RECIPES / "norrlof_example1.toml"), "--output", str(tmp_path / "r"), "--trials", "4", "-q")
+    done = cosim("run", str(RECIPES / "norrlof_example1.toml"), "--output", str(tmp_path / "r"), "--trials", "4", "-q",
+                 "--no-rerun")
     assert done.returncode == 0
     again = cosim("run", "--resume", str(tmp_path / "r"))
     assert again.returncode == 2 and "all 4 trials are done already" in again.stderr
-    more = cosim("run", "--resume", str(tmp_path / "r"), "--trials", "6", "-q")
+    more = cosim("run", "--resume", str(tmp_path / "r"), "--trials", "6", "-q", "--no-rerun")
     assert more.returncode == 0
     metrics = json.loads((tmp_path / "r" / "summary.json").read_text())["metrics"]
     assert len(metrics) == 6 and metrics[5]["e_rms"] < metrics[3]["e_rms"]
