@@ -454,6 +454,12 @@ def _inspect(args) -> int:
     return 0
 
 
+def _machine_serve(args) -> int:
+    from .machine.serve import serve
+
+    return serve(args.target, endpoint=args.endpoint, samples=args.samples, fmi=args.fmi)
+
+
 def _bench(args) -> int:
     from .bench import run
 
@@ -597,6 +603,19 @@ def build_parser() -> argparse.ArgumentParser:
     listing = fmus_sub.add_parser("list", help="each bundled plant, its FMI versions and build state")
     listing.set_defaults(func=_fmus_list)
 
+    machine = sub.add_parser("machine", help="the live machine over OPC UA (a recipe's [machine] table)")
+    machine_sub = machine.add_subparsers(dest="machine_command", required=True)
+    serve = machine_sub.add_parser("serve", help="serve an FMU as an OPC UA machine with a [machine] table's "
+                                   "handshake (the recipe's nodes and disturbances), until Ctrl-C")
+    serve.add_argument("target", metavar="RECIPE_OR_FMU", help="a recipe (its [machine] nodes, [plant], reference "
+                       "length and [disturbance]) or an FMU (default node names, --samples)")
+    serve.add_argument("--endpoint", metavar="URL", help="where to listen (default: the recipe's [machine] endpoint, "
+                       "else opc.tcp://127.0.0.1:4840/cosim)")
+    serve.add_argument("--samples", type=int, metavar="N", help="samples per repetition (an FMU's; a recipe's "
+                       "reference gives it)")
+    serve.add_argument("--fmi", type=int, choices=(2, 3), help="which build of a bundled plant (an FMU target)")
+    serve.set_defaults(func=_machine_serve)
+
     bench = sub.add_parser("bench", help="measure trial stepping, learner updates and logging, as ratios")
     bench.add_argument("--quick", action="store_true", help="small trials and N only (well under a minute)")
     bench.set_defaults(func=_bench)
@@ -623,7 +642,8 @@ def _show_warning(message, category, filename, lineno, file=None, line=None) -> 
 
 #: The arguments that name files or folders, checked against the system's path limits before any is used.
 _PATH_ARGUMENTS = {"recipe": "RECIPE", "output": "--output", "run_dir": "RUN_DIR", "measured": "--measured",
-                   "init": "--init", "run": "RUN", "fmu": "FMU", "resume": "--resume"}
+                   "init": "--init", "run": "RUN", "fmu": "FMU", "resume": "--resume",
+                   "target": "RECIPE_OR_FMU"}
 
 
 def _check_path_arguments(args) -> None:
@@ -650,7 +670,9 @@ def main(argv: list[str] | None = None) -> int:
             warnings.showwarning = _show_warning
             return args.func(args)
     except CosimError as exc:
-        print(f"cosim: error: {_one_line(str(exc))}", file=sys.stderr)
+        # a machine's node check says every mismatch, one line each (cosim.machine.opcua.MachineMismatch)
+        for line in getattr(exc, "lines", None) or [str(exc)]:
+            print(f"cosim: error: {_one_line(str(line))}", file=sys.stderr)
         return exc.exit_code
     except Terminated:
         print("cosim: terminated", file=sys.stderr)

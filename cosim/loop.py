@@ -416,6 +416,8 @@ def check_simulated(folder) -> None:
     on the FMU (its trials would be a mix of measured and simulated ones)."""
     from .folders import MEASURED_KINDS
 
+    if folder.run_kind == "machine" and "machine" in (folder.manifest.get("provenance") or {}):
+        return      # a [machine] run (cosim.machine): continued on its machine, by cosim run --resume
     if folder.run_kind in MEASURED_KINDS:
         raise ResultsError(f"{folder.path}: holds trials measured on a machine (cosim step): continue it with "
                            f"cosim step {folder.path} --measured FILE; cosim run --resume continues simulated runs "
@@ -486,6 +488,8 @@ def run_recipe(recipe: Recipe, *, trials: int | None = None, output: Path | None
     try:
         prepared = prepare(recipe, plant, trials=n_trials, output=run_dir if store else None)
         try:
+            if recipe.machine is not None:   # the trials run on a controller (cosim.machine)
+                prepared = _on_machine(recipe, prepared, store and plant is None)
             if recipe.disturbance is not None and prepared.plant.measured_names and \
                     len(prepared.plant.measured_names) != len(prepared.plant.controlled_names):
                 raise RecipeError(f"{recipe.path}: [disturbance]: the plant has {len(prepared.plant.measured_names)} "
@@ -493,6 +497,8 @@ def run_recipe(recipe: Recipe, *, trials: int | None = None, output: Path | None
                                   "the same number, since d_k acts on both")
             if store:
                 provenance = run_provenance(recipe, prepared)
+                if recipe.machine is not None:   # a resume against another server is refused
+                    provenance["machine"] = prepared.plant.machine.identity()
                 if resume:
                     folder = folder or Folder.reopen(run_dir, "run")
                     check_simulated(folder)
@@ -501,11 +507,13 @@ def run_recipe(recipe: Recipe, *, trials: int | None = None, output: Path | None
                     state = _replay(recipe, prepared, folder, n_trials)
                     folder.remove_unlisted()
                 else:
-                    folder = claim_run(run_dir, provenance, numbered_runs=output is None, fresh=fresh)
+                    folder = claim_run(run_dir, provenance, numbered_runs=output is None, fresh=fresh,
+                                       run_kind="simulated" if recipe.machine is None else "machine")
                     run_dir = folder.path
                 note_inputs(folder, input_listing(recipe, prepared))
-                sink = _FileSink(recipe, prepared, folder, n_trials, spawn, connect, keep=state.k if state else 0,
-                                 kept_rows=state.metrics if state else None)
+                sink = (_FileSink if recipe.machine is None else _machine_sink())(
+                    recipe, prepared, folder, n_trials, spawn, connect, keep=state.k if state else 0,
+                    kept_rows=state.metrics if state else None)
                 if state is not None:
                     sink.relog(state)
             progress = Progress(n_trials, enabled=not quiet, role=getattr(prepared.learner, "trial_role", None),
@@ -527,6 +535,27 @@ def run_recipe(recipe: Recipe, *, trials: int | None = None, output: Path | None
             folder.release()
     result.output = run_dir if store else None
     return result
+
+
+def _on_machine(recipe: Recipe, prepared: Prepared, stored: bool) -> Prepared:
+    """``prepared`` with the recipe's machine as its plant (connected and checked: cosim.machine.plant)."""
+    if not stored:
+        raise RecipeError(f"{recipe.path}: [machine]: a sweep (or a run that stores nothing) steps the FMU, never "
+                          "the machine: expected cosim run for a [machine] recipe")
+    if recipe.disturbance is not None:
+        import warnings
+
+        warnings.warn(f"cosim: {recipe.path}: [disturbance] is not added to the machine's trials: its measurements "
+                      "hold its own disturbances and noise (cosim machine serve adds the recipe's)", stacklevel=3)
+    from .machine.plant import attach
+
+    return attach(recipe, prepared, len(prepared.time))
+
+
+def _machine_sink():
+    from .machine.record import MachineSink
+
+    return MachineSink
 
 
 class _Writer:
@@ -563,6 +592,17 @@ class _Writer:
     def report(self, status: str, message: str, wall: float) -> None:
         self._queue.put(("report", status, message, wall))
 
+    def flush(self) -> None:
+        """Wait until every trial given so far is on disk and listed, with its checksum, in the saved
+        manifest (a machine's trial lands before its next input is computed)."""
+        import threading
+
+        done = threading.Event()
+        self._queue.put(("flush", done))
+        done.wait()
+        if self.error is not None:
+            raise self.error
+
     def close(self, status: str, message: str, wall: float, verdict=None) -> None:
         from . import watchdog
 
@@ -592,6 +632,12 @@ class _Writer:
                     if wallclock.perf_counter() - self._saved >= 0.5:
                         self._saved = wallclock.perf_counter()
                         self.folder.save(sync=False)
+                elif kind == "flush":
+                    try:
+                        if self.error is None:
+                            self.folder.save()
+                    finally:
+                        item[0].set()
                 elif kind == "report" and self.error is None:
                     if wallclock.perf_counter() - self._written >= 0.5:
                         self._summary(*item)
@@ -898,6 +944,8 @@ def _trials(recipe: Recipe, prepared: Prepared, n_trials: int, run_index: int, s
     try:
         for k in range(state.k, n_trials if state.verdict is None else state.k):
             policy = learner.in_trial(k, u) if hasattr(learner, "in_trial") else None
+            if hasattr(plant, "next_trial"):    # a machine names its repetitions by trial
+                plant.next_trial = k
             try:
                 trial = plant.run_trial(offset + u, t0=0.0, feedback=_Offset(policy, offset) if policy else None)
             except PlantError as exc:   # keeps the class: FmuFailure (exit 4) stays one
@@ -906,7 +954,7 @@ def _trials(recipe: Recipe, prepared: Prepared, n_trials: int, run_index: int, s
                 u = trial.inputs - offset          # what the learner applied, sample by sample
             y, z = trial.measured, trial.controlled
             signals = {"r": r, "u": u}
-            if recipe.disturbance is not None:
+            if recipe.disturbance is not None and getattr(plant, "adds_disturbance", True):
                 d_z, d_y, n = recipe.disturbance.realizations(recipe.run.seed, run_index, k, len(t), z.shape[1],
                                                               plant.step)
                 y, z = y + d_y + n, z + d_z
@@ -922,6 +970,8 @@ def _trials(recipe: Recipe, prepared: Prepared, n_trials: int, run_index: int, s
             signals |= {"y": y, "z": z, "e": e, "z_d": z_desired, "e_z": z_error}
             if sink is not None:
                 sink.trial(k, t, signals, metrics, trial.outputs)
+                if getattr(plant, "lands_each_trial", False):
+                    sink.writer.flush()
             if on_trial is not None:
                 on_trial(k, signals)
             progress.update(k, row["e_rms"], row["z_rms"], row)

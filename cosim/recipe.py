@@ -178,6 +178,7 @@ class Recipe:
     disturbance: object = None      # a cosim.disturbance.DisturbanceSection, when the recipe has one
     sweep: SweepSection | None = None
     evaluate: EvaluateSection | None = None
+    machine: object = None          # a cosim.machine.section.MachineSection: the trials run on a controller
     #: the input files read to make it (its own file; see cosim.reader), for the run's manifest
     reads: object = field(default=None, compare=False, repr=False)
 
@@ -186,7 +187,7 @@ class Recipe:
         return self.path.parent
 
 
-_SECTIONS = ("run", "plant", "reference", "model", "learner", "disturbance", "log", "sweep", "evaluate")
+_SECTIONS = ("run", "plant", "reference", "model", "learner", "disturbance", "log", "sweep", "evaluate", "machine")
 _LOG_SIGNALS = ("r", "y", "z", "u", "e")
 
 
@@ -300,8 +301,13 @@ def recipe_from_dict(raw: dict, path: Path) -> Recipe:
     if "sweep" in raw:
         sweep = parse_sweep(raw["sweep"], f"{label}: [sweep]")
     evaluate = _parse_evaluate(raw["evaluate"], f"{label}: [evaluate]") if "evaluate" in raw else None
+    machine = None
+    if "machine" in raw:
+        from .machine.section import parse_machine
+
+        machine = parse_machine(raw["machine"], f"{label}: [machine]")
     return Recipe(path=path, raw=raw, run=run, plant=plant, reference=reference, learner=learner, log=log,
-                  model=model, disturbance=disturbance, sweep=sweep, evaluate=evaluate)
+                  model=model, disturbance=disturbance, sweep=sweep, evaluate=evaluate, machine=machine)
 
 
 def _parse_evaluate(raw: dict, where: str) -> EvaluateSection:
@@ -449,6 +455,12 @@ def reference_markdown() -> str:
             "holds `e_rms`, `e_rms_without`, `e_rms_reused` (and `z_rms*`, `theta`). The new reference is given as "
             "`[reference]` is (`samples` or `duration`, one generator or `channels = [...]`), plus:", "",
             *_table(EvaluateSection), ""]
+    from .machine.section import MachineSection
+
+    out += ["### `[machine]`", "", "The trials run on a controller over OPC UA instead of the FMU (`cosim run` as "
+            "ever; docs/guide/machine-opcua.md): `[plant]` still names the variables, units, step and the model "
+            "the learner may use, and `cosim machine serve RECIPE` serves the FMU as such a machine.", "",
+            *_table(MachineSection), ""]
     out += ["### `[log]`", "", *_table(LogSection), ""]
     out += ["### `[sweep]`", "", "Read by `cosim sweep` only (see its `--runs`, `--grid`, `--workers`, `--scheduler`).",
             "", *_table(SweepSection), ""]
