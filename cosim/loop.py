@@ -510,7 +510,9 @@ def run_recipe(recipe: Recipe, *, trials: int | None = None, output: Path | None
                     folder = claim_run(run_dir, provenance, numbered_runs=output is None, fresh=fresh,
                                        run_kind="simulated" if recipe.machine is None else "machine")
                     run_dir = folder.path
-                note_inputs(folder, input_listing(recipe, prepared))
+                machine = getattr(prepared.plant, "machine", None)     # its security files (cosim.machine)
+                note_inputs(folder, input_listing(recipe, prepared)
+                            + (machine.reads.listing(recipe.base) if machine is not None else []))
                 sink = (_FileSink if recipe.machine is None else _machine_sink())(
                     recipe, prepared, folder, n_trials, spawn, connect, keep=state.k if state else 0,
                     kept_rows=state.metrics if state else None)

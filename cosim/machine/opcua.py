@@ -114,11 +114,30 @@ class OpcuaMachine:
         from .. import reader
 
         s, out = self.section, {}
-        for key in ("password_file", "certificate", "private_key", "server_certificate"):
-            name = getattr(s, key)
-            if name:
-                path = Path(name) if Path(name).is_absolute() else self.base / name
-                out[key] = reader.read(path, f"[machine] {key}", where=f"{self.where} {key}", limit=1 << 20)
+        # listed in the manifest's inputs, not in the run's provenance: a rotated password or a renewed
+        # client certificate changes no trial (the server's identity is what a resume checks)
+        with reader.recording() as self.reads:
+            for key in ("password_file", "certificate", "private_key", "server_certificate"):
+                name = getattr(s, key)
+                if name:
+                    path = Path(name) if Path(name).is_absolute() else self.base / name
+                    out[key] = reader.read(path, f"[machine] {key}", where=f"{self.where} {key}", limit=1 << 20)
+        from cryptography import x509
+        from cryptography.hazmat.primitives import serialization
+
+        for key, load in (("certificate", (x509.load_pem_x509_certificate, x509.load_der_x509_certificate)),
+                          ("server_certificate", (x509.load_pem_x509_certificate, x509.load_der_x509_certificate)),
+                          ("private_key", (lambda d: serialization.load_pem_private_key(d, None),
+                                           lambda d: serialization.load_der_private_key(d, None)))):
+            data = out.get(key)
+            if data is None:
+                continue
+            try:
+                load[0 if b"-----BEGIN" in data[:64] else 1](data)
+            except (ValueError, TypeError) as exc:
+                what = "an unencrypted private key" if key == "private_key" else "an X.509 certificate"
+                raise RecipeError(f"{self.where} {key}: {getattr(s, key)} is not {what} (PEM or DER): "
+                                  f"{str(exc).splitlines()[0][:120] if str(exc) else type(exc).__name__}") from None
         if "password_file" in out:
             text = out.pop("password_file").decode("utf-8", errors="strict").splitlines()
             out["password"] = text[0] if text else ""
@@ -173,18 +192,31 @@ class OpcuaMachine:
         from asyncua import ua
 
         s = self.section
-        client = asyncua.Client(s.endpoint, timeout=min(timeout, 5.0))
+        # a request lost without the connection saying so must not eat the whole repetition's deadline
+        client = asyncua.Client(s.endpoint, timeout=min(timeout, max(2.0, s.timeout / 3)))
         client.session_timeout = 60_000
         if s.username:
             client.set_user(s.username)
             client.set_password(self._secrets.get("password", ""))
+        client.application_uri = "urn:cosim:client"
         if s.security == "Basic256Sha256":
             from asyncua.crypto.security_policies import SecurityPolicyBasic256Sha256
+            from asyncua.crypto.uacrypto import CertProperties
 
+            def given(key):     # bytes read through cosim.reader, PEM or DER by their content
+                data = self._secrets.get(key)
+                return None if data is None else CertProperties(data, extension="pem" if b"-----BEGIN" in data[:64]
+                                                                else "der")
+
+            pinned = self._secrets.get("server_certificate")
+            if pinned is not None:
+                await self._check_pinned(pinned, timeout)
+            # the session's ApplicationUri is the one the client's certificate names, as OPC UA requires
+            client.application_uri = _certificate_uri(self._secrets["certificate"]) or client.application_uri
             mode = getattr(ua.MessageSecurityMode, s.mode)
-            await client.set_security(SecurityPolicyBasic256Sha256, certificate=self._secrets["certificate"],
-                                      private_key=self._secrets["private_key"],
-                                      server_certificate=self._secrets.get("server_certificate"), mode=mode)
+            await client.set_security(SecurityPolicyBasic256Sha256, certificate=given("certificate"),
+                                      private_key=given("private_key"), server_certificate=given("server_certificate"),
+                                      mode=mode)
         self._client = client
         await asyncio.wait_for(client.connect(), timeout)
         if not self._nodes:
@@ -192,6 +224,27 @@ class OpcuaMachine:
         else:
             self._nodes = {key: client.get_node(node_id) for key, node_id in self.node_ids.items()}
         await self._identify()
+
+    async def _check_pinned(self, pinned: bytes, timeout: float) -> None:
+        """MachineMismatch unless the server's Basic256Sha256 endpoint presents the pinned certificate
+        (asked in clear, as every OPC UA server answers GetEndpoints): a server that cannot decrypt what
+        is sent to it would otherwise just not answer."""
+        asyncua = _asyncua()
+        from asyncua.crypto.security_policies import SecurityPolicyBasic256Sha256
+
+        probe = asyncua.Client(self.section.endpoint, timeout=min(timeout, 2.0))
+        endpoints = await asyncio.wait_for(probe.connect_and_get_server_endpoints(), timeout)
+        offered = [e.ServerCertificate for e in endpoints
+                   if e.SecurityPolicyUri == SecurityPolicyBasic256Sha256.URI and e.ServerCertificate]
+        expected = thumbprint(_der(pinned))
+        if offered and all(thumbprint(_der(c)) != expected for c in offered):
+            raise MachineMismatch([f"{self.where} server_certificate: {self.section.endpoint} presents the certificate "
+                                   f"with thumbprint {thumbprint(_der(offered[0]))}, not the pinned "
+                                   f"{self.section.server_certificate} ({expected}): another server, or a renewed "
+                                   "certificate to check and pin"])
+        if not offered:
+            raise MachineMismatch([f"{self.where} security: {self.section.endpoint} offers no Basic256Sha256 "
+                                   "endpoint"])
 
     def _drop(self) -> None:
         """Forget a broken connection (its tasks cancelled; nothing is written)."""
@@ -355,7 +408,7 @@ class OpcuaMachine:
                 last = exc
             if wallclock.perf_counter() + wait > deadline:
                 said = "after its start was given" if state["started"] else "before its start was given"
-                raise MachineError(f"{self.where}: trial {k}: the connection to {self.section.endpoint} dropped "
+                raise MachineError(f"{self.where}: the connection to {self.section.endpoint} dropped "
                                    f"{said} and did not come back within timeout = {self.section.timeout:g} s: "
                                    f"{_describe(last)}") from None
             wallclock.sleep(wait)
@@ -380,7 +433,7 @@ class OpcuaMachine:
                 state["started"] = False
         if not state["started"]:
             if await start.read_value():
-                raise MachineError(f"{self.where} start: trial {k}: {self.node_ids['start']} is already true (a start "
+                raise MachineError(f"{self.where} start: {self.node_ids['start']} is already true (a start "
                                    "is pending on the machine, another client's?): nothing written")
             state["c0"] = int(await counter.read_value()) if counter is not None else None
             for name, values in table.items():
@@ -393,17 +446,17 @@ class OpcuaMachine:
             is_start, is_ready = await start.read_value(), await ready.read_value()
             count = int(await counter.read_value()) if counter is not None else None
             if count is not None and count not in (state["c0"], state["c0"] + 1):
-                raise MachineError(f"{self.where} counter: trial {k}: {self.node_ids['counter']} went from "
+                raise MachineError(f"{self.where} counter: {self.node_ids['counter']} went from "
                                    f"{state['c0']} to {count} during one start (another client, or a machine that "
                                    "lost its count): not started again")
             if not is_start and is_ready and (count is None or count == state["c0"] + 1):
                 break
             if count == state["c0"] and not is_start and counter is not None:
                 # the start was reset without the repetition being counted: the machine refused it
-                raise MachineError(f"{self.where} start: trial {k}: the machine reset start without counting a "
+                raise MachineError(f"{self.where} start: the machine reset start without counting a "
                                    "repetition (it refused the start?): not started again")
             if wallclock.perf_counter() > deadline:
-                raise MachineError(f"{self.where} ready: trial {k}: the machine did not set "
+                raise MachineError(f"{self.where} ready: the machine did not set "
                                    f"{self.node_ids['ready']} within timeout = {s.timeout:g} s after its start; "
                                    "nothing more was written")
             await asyncio.sleep(wait)
@@ -414,7 +467,7 @@ class OpcuaMachine:
             name = key.partition(".")[2]
             if not isinstance(values, (list, tuple)) or len(values) != samples:
                 found = f"{len(values)} values" if isinstance(values, (list, tuple)) else "no array"
-                raise MachineError(f"{self.where} {key}: trial {k}: the machine's {self.node_ids[key]} held {found} "
+                raise MachineError(f"{self.where} {key}: the machine's {self.node_ids[key]} held {found} "
                                    f"after the repetition: expected {samples}")
             out[name] = np.asarray(values, dtype=float)
         return out
@@ -427,7 +480,7 @@ class OpcuaMachine:
         if counter is None:
             if is_start:
                 return True     # still pending: wait for it
-            raise MachineError(f"{self.where} counter: trial {k}: the connection dropped after the start was given "
+            raise MachineError(f"{self.where} counter: the connection dropped after the start was given "
                                "and the machine shows start false: without [machine] counter it cannot be told "
                                "whether the repetition ran; not started again")
         count = int(await counter.read_value())
@@ -435,9 +488,37 @@ class OpcuaMachine:
             return True
         if count == state["c0"]:
             return False        # the start never reached the machine: given again, once
-        raise MachineError(f"{self.where} counter: trial {k}: {self.node_ids['counter']} reads {count} after "
+        raise MachineError(f"{self.where} counter: {self.node_ids['counter']} reads {count} after "
                            f"reconnecting, {state['c0']} before the start: the machine lost its count or another "
                            "client started it; not started again")
+
+
+def _der(data: bytes) -> bytes:
+    """A certificate's DER bytes (from PEM or DER; the first of a chain)."""
+    from cryptography import x509
+    from cryptography.hazmat.primitives.serialization import Encoding
+
+    if b"-----BEGIN" in data[:64]:
+        return x509.load_pem_x509_certificate(data).public_bytes(Encoding.DER)
+    try:
+        return x509.load_der_x509_certificate(data).public_bytes(Encoding.DER)
+    except ValueError:      # a chain: asyncua takes its first certificate
+        from asyncua.client.client import _first_cert_from_chain
+
+        return _first_cert_from_chain(data)
+
+
+def _certificate_uri(data: bytes) -> str:
+    """The URI in a certificate's subjectAltName (an OPC UA application's ApplicationUri), or ""."""
+    from cryptography import x509
+
+    try:
+        cert = x509.load_pem_x509_certificate(data) if b"-----BEGIN" in data[:64] else x509.load_der_x509_certificate(data)
+        names = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+        uris = names.get_values_for_type(x509.UniformResourceIdentifier)
+    except Exception:  # noqa: BLE001 - a certificate without one: the client's default URI is used
+        return ""
+    return uris[0] if uris else ""
 
 
 async def _engineering_unit(node) -> str | None:

@@ -15,7 +15,7 @@ import numpy as np
 
 from ..errors import RecipeError
 from .opcua import MachineError, MachineMismatch, OpcuaMachine
-from .section import check_against_plant
+from .section import check_against_plant, z_from_machine
 
 __all__ = ["MachineError", "MachineMismatch", "MachinePlant", "attach", "limits_of", "guard"]
 
@@ -31,7 +31,7 @@ class MachinePlant:
         self._plant, self.machine, self._recipe, self._limits = plant, machine, recipe, limits
         # u_k is the table less r when the ILC signal enters at the reference (du_max bounds u_k)
         self._offset = reference if recipe.plant.ilc_enters == "reference" else None
-        self.z_measured = bool(recipe.machine.controlled)
+        self.z_measured = z_from_machine(recipe.machine, plant)
         self.label = f"{plant.label} on the machine {recipe.machine.endpoint}"
 
     def __getattr__(self, name):

@@ -114,15 +114,22 @@ def check_against_plant(section: MachineSection, plant, learn_from: str, where: 
             if name not in table:
                 raise RecipeError(f"{where} {key}: missing the node of {name!r}: expected one per "
                                   f"{'ILC input' if key == 'input' else 'measured output'} ({', '.join(names)})")
-    if section.controlled:
-        for name in section.controlled:
-            if name not in plant.controlled_names:
-                raise RecipeError(f"{where} controlled: {name!r} is not one of [plant]'s controlled outputs "
-                                  f"({', '.join(plant.controlled_names)}){did_you_mean(name, plant.controlled_names)}")
-        absent = [n for n in plant.controlled_names if n not in section.controlled]
-        if absent:
-            raise RecipeError(f"{where} controlled: missing the node of {', '.join(map(repr, absent))}: expected every "
-                              "controlled output or none (not measured)")
-    elif learn_from == "controlled":
+    for name in section.controlled:
+        if name not in plant.controlled_names:
+            raise RecipeError(f"{where} controlled: {name!r} is not one of [plant]'s controlled outputs "
+                              f"({', '.join(plant.controlled_names)}){did_you_mean(name, plant.controlled_names)}")
+        if name in section.measured:
+            raise RecipeError(f"{where} controlled: {name!r} is measured too: its node in [machine] measured "
+                              "gives it; expected it there only")
+    if not z_from_machine(section, plant) and section.controlled:
+        absent = [n for n in plant.controlled_names if n not in section.controlled and n not in section.measured]
+        raise RecipeError(f"{where} controlled: missing the node of {', '.join(map(repr, absent))}: expected every "
+                          "controlled output or none (not measured)")
+    if learn_from == "controlled" and not z_from_machine(section, plant):
         raise RecipeError(f"{where} controlled: [plant] learn_from = 'controlled' needs the machine's controlled "
                           f"outputs ({', '.join(plant.controlled_names)}): expected their nodes")
+
+
+def z_from_machine(section: MachineSection, plant) -> bool:
+    """Whether the machine gives every controlled output z (a measured one's node gives it too)."""
+    return all(name in section.controlled or name in section.measured for name in plant.controlled_names)
