@@ -51,18 +51,17 @@ class MachineSection:
         doc="message security mode with Basic256Sha256"))
     certificate: str = field(default="", metadata=meta(
         doc="the client's certificate (DER or PEM), relative to the recipe; the server must trust it"))
-    private_key: str = field(default="", metadata=meta(doc="the client's private key (PEM), relative to the recipe"))
+    private_key: str = field(default="", metadata=meta(doc="the client's private key (PEM or DER, unencrypted), relative to the recipe"))
     server_certificate: str = field(default="", metadata=meta(
         doc="the server's certificate (DER or PEM), relative to the recipe: a server presenting another is refused"))
     u_min: float | tuple[float, ...] | None = field(default=None, metadata=meta(
         unit="input unit", doc="lowest value of the applied table, one or per channel (default: the learner's "
-                               "u_min, if it has one); a table below it is refused before it is written",
-        allow_inf=True))
+                               "u_min, if it has one); a table below it is refused before it is written"))
     u_max: float | tuple[float, ...] | None = field(default=None, metadata=meta(
-        unit="input unit", doc="highest value of the applied table (default: the learner's u_max)", allow_inf=True))
+        unit="input unit", doc="highest value of the applied table (default: the learner's u_max)"))
     du_max: float | tuple[float, ...] | None = field(default=None, metadata=meta(
         unit="input unit", doc="largest change of the ILC signal u_k between two samples (default: the learner's "
-                               "du_max)", gt=0.0, allow_inf=True))
+                               "du_max)", gt=0.0))
 
 
 def parse_machine(raw: dict, where: str) -> MachineSection:
