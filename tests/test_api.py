@@ -22,7 +22,8 @@ RECIPES = Path(__file__).resolve().parent.parent / "recipes"
 # learner kinds run in gantry_constrained and gantry_noilc
 SLOW = {"robot_joints_gauss_newton", "lpmsm_constrained", "gantry_noilc_clipped"}
 BUNDLED = [pytest.param(p, marks=pytest.mark.slow) if p.stem in SLOW else p
-           for p in sorted(p for p in RECIPES.glob("*.toml") if "\n[sweep]" not in "\n" + p.read_text())]
+           for p in sorted(p for p in RECIPES.glob("*.toml") if "\n[sweep]" not in "\n" + p.read_text()
+                           and "\n[machine]" not in "\n" + p.read_text())]   # a machine's: tests/test_machine.py
 
 
 def _documented_parameters(doc: str, heading: str = "Parameters") -> set[str]:
