@@ -55,10 +55,40 @@ rerun = false
 plot = false
 """
 
-DISTURBANCE = """
+#: the flexible two-mass joint, measured at the motor; its arm angle (controlled) is not served by the
+#: machine, so a machine run records z as not measured
+TWO_MASS = """\
+[run]
+trials = 3
+seed = 7
+
+[plant]
+fmu = "two_mass"
+ilc_input = ["r"]
+measured = ["motor_angle"]
+controlled = ["arm_angle"]
+ilc_enters = "reference"
+
+[reference]
+samples = 200
+kind = "point_to_point"
+positions = [0.0, 0.5]
+start = 0.02
+move_time = 0.1
+dwell = 0.05
+
+[learner]
+kind = "heuristic"
+kappa = 1.0
+delta = 10
+
 [disturbance]
-load = { variance = 1e-6 }
-measurement = { variance = 1e-8 }
+load = { variance = 1e-8 }
+measurement = { variance = 1e-10 }
+
+[log]
+rerun = false
+plot = false
 """
 
 #: the nodes of the served machine (cosim machine serve takes them from the recipe)
@@ -67,12 +97,12 @@ SERVED = """
 kind = "opcua"
 endpoint = "{endpoint}"
 namespace = "urn:example:rig"
-input = {{ u = "Rig.Axis.FeedforwardTable" }}
-measured = {{ y = "Rig.Axis.MeasuredTable" }}
+input = {{ r = "Rig.Axis.FeedforwardTable" }}
+measured = {{ motor_angle = "Rig.Axis.MeasuredTable" }}
 start = "Rig.Axis.StartTrial"
 ready = "Rig.Axis.TrialReady"
 counter = "Rig.Axis.TrialCounter"
-timeout = 5
+timeout = 10
 """
 
 #: the nodes of the Rig below: a PLC's data block, full node ids for some, other names throughout
@@ -341,14 +371,13 @@ def served(tmp_path_factory):
     """``cosim machine serve`` of a recipe with disturbances, its endpoint on a free port; the recipe."""
     folder = tmp_path_factory.mktemp("served")
     endpoint = f"opc.tcp://127.0.0.1:{free_port()}/rig"
-    recipe = write_recipe(folder, PLANT.format(trials=TRIALS, samples=N, units="", extra="") + DISTURBANCE
-                          + SERVED.format(endpoint=endpoint), "served.toml")
+    recipe = write_recipe(folder, TWO_MASS + SERVED.format(endpoint=endpoint), "served.toml")
     process = subprocess.Popen([sys.executable, "-m", "cosim", "machine", "serve", str(recipe)], cwd=folder,
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                env={**os.environ, "PYTHONPATH": str(ROOT)})
     line = process.stdout.readline()
-    assert line.startswith("serving plant 'lti'"), (line, process.stderr.read() if process.poll() else "")
-    assert endpoint in line and f"{N} samples" in line
+    assert line.startswith("serving plant 'two_mass'"), (line, process.stderr.read() if process.poll() else "")
+    assert endpoint in line and "200 samples" in line
     yield recipe
     process.terminate()
     process.wait(10)
@@ -357,37 +386,42 @@ def served(tmp_path_factory):
 def test_served_machine_run_equals_the_fmu_run(served, tmp_path):
     """A machine run of the recipe against ``cosim machine serve`` (which adds the recipe's disturbances
     as cosim run does) applies the inputs cosim run applies on the FMU, to 1e-12, and measures what
-    it measures; its manifest names the server and the nodes."""
+    it measures; the arm angle it does not serve is recorded as not measured; its manifest names the
+    server and the nodes; compare and export read it like any run."""
     out = tmp_path / "machine"
     outcome = cli(["run", "-q", served, "--output", out], cwd=tmp_path)
     assert outcome.code == 0, outcome.err
     assert "[disturbance] is not added to the machine's trials" in outcome.err
     text = served.read_text()
     simulated = fmu_reference(tmp_path, text[: text.index("\n[machine]")], "fmu.toml")
-    assert assert_trials_intact(out) == TRIALS
-    for k in range(TRIALS):
-        machine = trial_columns(out, k, "u[0]", "y[0]", "e[0]")
+    assert assert_trials_intact(out) == 3
+    for k in range(3):
+        machine = trial_columns(out, k, "u[0]", "y[0]", "e[0]", "z[0]")
         fmu = trial_columns(simulated, k, "u[0]", "y[0]", "e[0]")
-        for name in machine:
+        for name in fmu:
             assert np.max(np.abs(machine[name] - fmu[name])) <= 1e-12, (k, name)
-    assert np.max(np.abs(trial_columns(out, 2, "u[0]")["u[0]"])) > 0.1     # it learned: not zeros alike
+        assert np.isnan(machine["z[0]"]).all()          # null in the file: not measured
+    assert np.max(np.abs(trial_columns(out, 2, "u[0]")["u[0]"])) > 1e-3    # it learned: not zeros alike
     listed = manifest(out)
     assert listed["kind"] == "machine"
     recorded = listed["provenance"]["machine"]
     assert recorded["endpoint"] == text.split('endpoint = "')[1].split('"')[0]
-    assert recorded["application_uri"] == "urn:cosim:machine:plant 'lti' (FMI 2.0)"
-    assert recorded["nodes"] == {"input.u": "ns=2;s=Rig.Axis.FeedforwardTable",
-                                 "measured.y": "ns=2;s=Rig.Axis.MeasuredTable", "start": "ns=2;s=Rig.Axis.StartTrial",
-                                 "ready": "ns=2;s=Rig.Axis.TrialReady", "counter": "ns=2;s=Rig.Axis.TrialCounter"}
-    assert set(listed["measured"]) == {"0", "1", "2"}
+    assert recorded["application_uri"] == "urn:cosim:machine:plant 'two_mass' (FMI 2.0)"
+    assert recorded["nodes"] == {"input.r": "ns=2;s=Rig.Axis.FeedforwardTable",
+                                 "measured.motor_angle": "ns=2;s=Rig.Axis.MeasuredTable",
+                                 "start": "ns=2;s=Rig.Axis.StartTrial", "ready": "ns=2;s=Rig.Axis.TrialReady",
+                                 "counter": "ns=2;s=Rig.Axis.TrialCounter"}
+    assert listed["measured"] == {str(k): {"source": "machine", "z_measured": False} for k in range(3)}
     summary = json.loads((out / "summary.json").read_text())
     fmu_summary = json.loads((simulated / "summary.json").read_text())
-    assert summary["verdict"] == fmu_summary["verdict"]
     assert [row["e_rms"] for row in summary["metrics"]] == pytest.approx(
         [row["e_rms"] for row in fmu_summary["metrics"]], rel=1e-12, abs=0)
-    # export reads it like any run
+    assert all(row["z_rms"] is None and row["z_measured"] is False for row in summary["metrics"])
+    assert summary["verdict"] == fmu_summary["verdict"]
     exported = cli(["export", out, "--format", "csv", "--output", tmp_path / "export"], cwd=tmp_path)
     assert exported.code == 0, exported.err
+    compared = cli(["compare", out, simulated, "--output", tmp_path / "compare"], cwd=tmp_path)
+    assert compared.code == 0, compared.err
 
 
 # --- the Rig: restarts, refusals, security ------------------------------------------------------
