@@ -600,3 +600,25 @@ def test_user_name_and_certificate_security(rig, tmp_path):
            f"{hashlib.sha1(server_der).hexdigest()}, not the pinned other.der " \
            f"({hashlib.sha1((tmp_path / 'other.der').read_bytes()).hexdigest()})" in line
     assert len(rig.runs) == 1
+
+
+def test_without_a_counter_a_start_of_unknown_fate_is_not_given_again(rig, tmp_path):
+    """No counter, and the connection drops while trial 1 runs: back, the machine shows start false, which
+    a repetition that ran and a start that never arrived both leave; cosim does not guess: exit 4, trial
+    0 kept, and no second start."""
+    rig.reset()
+    rig.plan.add(("during", rig_cycles(rig) + 1))
+    drops_before = rig.drops
+    recipe = rig_recipe(tmp_path, rig.endpoint, counter="")
+    line = assert_refused(cli(["run", "-q", recipe, "--output", tmp_path / "run"], cwd=tmp_path), code=4)
+    assert "trial 1: " in line and rig.drops == 1 + drops_before and "without [machine] counter it cannot be told whether the repetition ran; " \
+                                   "not started again" in line, (line, rig.drops - drops_before, rig.runs, rig.writes)
+    starts = [w for w in rig.writes if w[0] == "ns=2;s=PLC1.DB10.Go"]
+    assert len(starts) == 2 and len(rig.runs) == 2
+    assert assert_trials_intact(tmp_path / "run") == 1
+
+
+def rig_cycles(rig) -> int:
+    async def read():
+        return await rig.nodes["PLC1.DB10.Cycles"].read_value()
+    return rig.call(read())

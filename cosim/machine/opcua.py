@@ -192,8 +192,9 @@ class OpcuaMachine:
         from asyncua import ua
 
         s = self.section
-        # a request lost without the connection saying so must not eat the whole repetition's deadline
-        client = asyncua.Client(s.endpoint, timeout=min(timeout, max(2.0, s.timeout / 3)))
+        # a request may take the repetition's whole remaining time: a busy controller (or a loaded host) that
+        # answers late is not a dropped connection, and a dropped one says so at once (a reset, a refusal)
+        client = asyncua.Client(s.endpoint, timeout=timeout)
         client.session_timeout = 60_000
         if s.username:
             client.set_user(s.username)
