@@ -622,3 +622,11 @@ def rig_cycles(rig) -> int:
     async def read():
         return await rig.nodes["PLC1.DB10.Cycles"].read_value()
     return rig.call(read())
+
+
+def test_a_misspelt_machine_key_is_refused_with_a_hint(tmp_path):
+    """The [machine] table is checked as every table (cosim.tables): no server is asked."""
+    recipe = rig_recipe(tmp_path, "opc.tcp://127.0.0.1:9/none", more="u_maxx = 1.0")
+    assert_refused(cli(["run", "-q", recipe, "--output", tmp_path / "run"], cwd=tmp_path), code=2,
+                   match=r"\[machine\]: unknown key 'u_maxx' \(did you mean 'u_max'\?\)")
+    assert not (tmp_path / "run").exists()

@@ -133,6 +133,10 @@ def attach(recipe, prepared, samples: int):
     if recipe.plant.ilc_enters == "connection":
         raise RecipeError(f"{where}: [plant] ilc_enters = 'connection' adds u_k inside a system of FMUs; a machine "
                           "takes whole input tables: expected 'reference' or 'input'")
+    if recipe.evaluate is not None:
+        raise RecipeError(f"{where}: [evaluate] runs three more trials on another reference, of other lengths than "
+                          "the machine's arrays: expected no [evaluate] in a [machine] recipe (evaluate the learned "
+                          "feedforward on the FMU, in the same recipe without [machine])")
     check_against_plant(recipe.machine, plant, recipe.plant.learn_from, where)
     if hasattr(prepared.learner, "in_trial"):
         raise RecipeError(f"{where}: learner '{recipe.learner.kind}' acts inside the trial, sample by sample "
