@@ -497,7 +497,7 @@ def bench_logging(quick: bool) -> list[str]:
         return ["## rerun logging", "recipes/ not found (not a source checkout): skipped"]
     repeats = 1 if quick else 3
     names = ["two_mass_heuristic.toml"] if quick else sorted(
-        p.name for p in folder.glob("*.toml") if "sweep" not in tomllib.loads(p.read_text()))
+        p.name for p in folder.glob("*.toml") if not {"sweep", "machine"} & set(tomllib.loads(p.read_text())))
     lines = [f"## rerun logging: `cosim run` with and without --no-rerun, whole process, median of {repeats} "
              f"interleaved (target: <= 10 % of the wall time)",
              f"{'recipe':34s} {'off s':>7s} {'on s':>7s} {'wall +':>7s}   {'cpu off':>7s} {'cpu on':>7s} {'cpu +':>6s}"]
@@ -549,7 +549,7 @@ def bench_analyze(quick: bool, repeats: int | None = None, names: list[str] | No
     repeats = repeats or (1 if quick else 3)
     if names is None:
         names = ["two_mass_heuristic.toml"] if quick else sorted(
-            p.name for p in folder.glob("*.toml") if "sweep" not in tomllib.loads(p.read_text()))
+            p.name for p in folder.glob("*.toml") if not {"sweep", "machine"} & set(tomllib.loads(p.read_text())))
     lines = [f"## cosim analyze against cosim run --no-rerun, whole process, median of {repeats} interleaved "
              "(target: analyze < run)",
              f"{'recipe':34s} {'analyze s':>9s} {'run s':>7s} {'ratio':>6s}  verdicts"]

@@ -304,9 +304,10 @@ def describe_run(manifest: dict) -> str:
     return f"an earlier {what} ({count}{state})"
 
 #: what a run folder's trials come from (the manifest's ``kind``): stepped FMUs, or a machine's
-#: measurements given to ``cosim step`` (``manual``) or to :class:`cosim.Session` (``machine``)
-RUN_KINDS = ("simulated", "manual", "machine")
-MEASURED_KINDS = ("manual", "machine")
+#: measurements given to ``cosim step`` (``manual``) or to :class:`cosim.Session` (``machine``), or
+#: read by ``cosim run`` from a controller over OPC UA (``opcua``, a recipe's ``[machine]``)
+RUN_KINDS = ("simulated", "manual", "machine", "opcua")
+MEASURED_KINDS = ("manual", "machine", "opcua")
 PENDING = ".pending"
 
 

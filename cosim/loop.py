@@ -416,8 +416,9 @@ def check_simulated(folder) -> None:
     on the FMU (its trials would be a mix of measured and simulated ones)."""
     from .folders import MEASURED_KINDS
 
-    if folder.run_kind == "machine" and "machine" in (folder.manifest.get("provenance") or {}):
-        return      # a [machine] run (cosim.machine): continued on its machine, by cosim run --resume
+    if folder.run_kind == "opcua":
+        return      # a [machine] run (cosim.machine): continued on its machine by cosim run --resume (the
+        #             recipe's fingerprint, [machine] and server included, is checked as for any resume)
     if folder.run_kind in MEASURED_KINDS:
         raise ResultsError(f"{folder.path}: holds trials measured on a machine (cosim step): continue it with "
                            f"cosim step {folder.path} --measured FILE; cosim run --resume continues simulated runs "
@@ -508,7 +509,7 @@ def run_recipe(recipe: Recipe, *, trials: int | None = None, output: Path | None
                     folder.remove_unlisted()
                 else:
                     folder = claim_run(run_dir, provenance, numbered_runs=output is None, fresh=fresh,
-                                       run_kind="simulated" if recipe.machine is None else "machine")
+                                       run_kind="simulated" if recipe.machine is None else "opcua")
                     run_dir = folder.path
                 machine = getattr(prepared.plant, "machine", None)     # its security files (cosim.machine)
                 note_inputs(folder, input_listing(recipe, prepared)

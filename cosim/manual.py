@@ -644,6 +644,10 @@ def step(run_dir: str | Path, measured, *, rerun: bool | None = None, trial: int
     started = wallclock.perf_counter()
     folder = Folder.reopen(run_dir, "run")
     try:
+        if folder.run_kind == "opcua":
+            raise ResultsError(f"{run_dir}: holds trials read from a machine over OPC UA (a recipe's [machine]): "
+                               f"continue it with cosim run --resume {run_dir}; cosim step records measurements only "
+                               "in a folder started with cosim step --init RECIPE --output RUN_DIR")
         if folder.run_kind not in MEASURED_KINDS:
             raise ResultsError(f"{run_dir}: holds simulated trials (cosim run), not a machine's: continue it with "
                                f"cosim run --resume {run_dir}; cosim step records measurements only in a folder "

@@ -134,7 +134,8 @@ def main_() -> int:
     limit = int(args.memory_gib * 2**30)
     resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
     commands = args.commands.split(",")
-    recipes = sorted((ROOT / "recipes").glob("*.toml"))
+    recipes = sorted(p for p in (ROOT / "recipes").glob("*.toml")     # a [machine]'s needs its controller
+                     if "\n[machine]" not in "\n" + p.read_text())
     if args.recipes:
         recipes = [p for p in recipes if any(p.stem.startswith(r) for r in args.recipes.split(","))]
     recipes += [Path(f).resolve() for f in args.files]

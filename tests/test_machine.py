@@ -403,7 +403,9 @@ def test_served_machine_run_equals_the_fmu_run(served, tmp_path):
         assert np.isnan(machine["z[0]"]).all()          # null in the file: not measured
     assert np.max(np.abs(trial_columns(out, 2, "u[0]")["u[0]"])) > 1e-3    # it learned: not zeros alike
     listed = manifest(out)
-    assert listed["kind"] == "machine"
+    assert listed["kind"] == "opcua"
+    # its trials are a controller's: cosim step (a person's measurements) never appends to them
+    assert_refused(cli(["step", out, "--measured", out / "trials" / "trial_00000.parquet"]), 2, "over OPC UA")
     recorded = listed["provenance"]["machine"]
     assert recorded["endpoint"] == text.split('endpoint = "')[1].split('"')[0]
     assert recorded["application_uri"] == "urn:cosim:machine:plant 'two_mass' (FMI 2.0)"
