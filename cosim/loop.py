@@ -514,9 +514,10 @@ def run_recipe(recipe: Recipe, *, trials: int | None = None, output: Path | None
                 machine = getattr(prepared.plant, "machine", None)     # its security files (cosim.machine)
                 note_inputs(folder, input_listing(recipe, prepared)
                             + (machine.reads.listing(recipe.base) if machine is not None else []))
-                sink = (_FileSink if recipe.machine is None else _machine_sink())(
-                    recipe, prepared, folder, n_trials, spawn, connect, keep=state.k if state else 0,
-                    kept_rows=state.metrics if state else None)
+                z_measured = bool(getattr(prepared.plant, "z_measured", True))
+                sink = _FileSink(recipe, prepared, folder, n_trials, spawn, connect, keep=state.k if state else 0,
+                                 kept_rows=state.metrics if state else None, z_measured=z_measured, z_base=z_measured,
+                                 flagged=not z_measured, measured_source=None if machine is None else "machine")
                 if state is not None:
                     sink.relog(state)
             progress = Progress(n_trials, enabled=not quiet, role=getattr(prepared.learner, "trial_role", None),
@@ -553,12 +554,6 @@ def _on_machine(recipe: Recipe, prepared: Prepared, stored: bool) -> Prepared:
     from .machine.plant import attach
 
     return attach(recipe, prepared, len(prepared.time))
-
-
-def _machine_sink():
-    from .machine.record import MachineSink
-
-    return MachineSink
 
 
 class _Writer:
@@ -678,11 +673,23 @@ class _Writer:
 
 
 class _FileSink:
-    """Everything a run leaves on disk: trials, metrics, summary, plot and the rerun recording."""
+    """Everything a run leaves on disk: trials, metrics, summary, plot and the rerun recording.
+
+    A measured trial without z (``z_measured`` false: a measured file of cosim step that has no z, a
+    machine that serves no controlled output) is recorded as not measured: null z columns in the trial
+    file, None z metrics and ``z_measured`` (:func:`cosim.results.judged_row`; ``z_base``: trial 0 had
+    z, ``flagged``: some trial of the run lacks it), a gap in the recording.  ``measured_source`` (a
+    [machine] run) enters each trial in the manifest's ``measured`` table, from the writer's thread."""
 
     def __init__(self, recipe: Recipe, prepared: Prepared, folder, n_trials: int, spawn: bool,
-                 connect: str | None, keep: int = 0, kept_rows: list[dict] | None = None):
+                 connect: str | None, keep: int = 0, kept_rows: list[dict] | None = None, *,
+                 z_measured: bool = True, z_base: bool = True, flagged: bool = False,
+                 measured_source: str | None = None):
         self.recipe, self.folder, self.run_dir = recipe, folder, folder.path
+        self.z_measured, self.z_base, self.flagged = z_measured, z_base, flagged
+        self.measured_source = measured_source
+        if measured_source is not None:
+            folder.manifest.setdefault("measured", {})
         plant, t = prepared.plant, prepared.time
         self.logger = None
         self._rrd = None
@@ -730,8 +737,7 @@ class _FileSink:
         if self.logger is None:
             return
         for k, stored in enumerate(state.signals):
-            row = state.metrics[k]
-            self._log(k, stored["time"], stored, {key: v for key, v in row.items() if key != "trial"}, stored["e"])
+            self._log(k, stored["time"], stored, results.logged_row(state.metrics[k]), stored["e"])
 
     def _log(self, k: int, *args) -> None:
         """Trial k to the recording.  A recording that fails is a lost view, not lost results: one
@@ -770,12 +776,20 @@ class _FileSink:
     def trial(self, k: int, t: np.ndarray, signals: dict, metrics: list[dict], outputs: dict | None = None) -> None:
         from . import watchdog
 
+        row = results.judged_row(metrics[-1], self.z_measured, self.z_base, self.flagged)
         data = results.encode_trial(k, t, signals, outputs, names=self.columns)
+        if not self.z_measured:
+            data = results.null_z(data)
+        if self.measured_source is not None:
+            # the writer's thread saves the manifest: idle (all landed) before it is touched here
+            self.writer.flush()
         with watchdog.deferred():       # a Ctrl-C here lands after both: the trial is on disk and recorded, or neither
-            self.writer.trial(k, data, metrics[-1])
+            if self.measured_source is not None:
+                self.folder.manifest["measured"][str(k)] = {"source": self.measured_source} | (
+                    {} if self.z_measured else {"z_measured": False})
+            self.writer.trial(k, data, row)
             if self.logger is not None:
-                row = metrics[-1]
-                self._log(k, t, signals, {key: v for key, v in row.items() if key != "trial"}, signals["e"])
+                self._log(k, t, signals, results.logged_row(row), signals["e"])
 
     def finish(self, metrics: list[dict], status: str, message: str, started: float, final: bool,
                verdict=None) -> None:

@@ -518,56 +518,6 @@ def z_measured_in(columns: dict, prepared) -> bool:
     return all(name in columns for name in prepared.plant.controlled_names)
 
 
-def _null_z(data: bytes, names=("z", "e_z")) -> bytes:
-    """A trial file's bytes with its ``z[c]`` and ``e_z[c]`` columns null (not measured): a reader finds
-    the same columns in every trial file, and no number where none was measured."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
-    table = pq.ParquetFile(pa.BufferReader(data)).read()    # not pq.read_table: its dataset module imports pandas
-    for i, name in enumerate(table.column_names):
-        if name.partition("[")[0] in names:
-            # the column's field kept: its FMU variable and unit say what was not measured
-            table = table.set_column(i, table.schema.field(i), pa.nulls(table.num_rows, pa.float64()))
-    sink = pa.BufferOutputStream()
-    pq.write_table(table, sink)
-    return sink.getvalue().to_pybytes()
-
-
-def _sink(*args, z_measured: bool, z_base: bool, flagged: bool, **kwargs):
-    """The run's file sink (cosim.loop._FileSink), which records a trial without z as not measured:
-    null z columns in the trial file, None z metrics, ``z_measured`` (see :func:`cosim.results.judged_row`); the
-    recording gets NaN, a gap, where z was not measured."""
-    from . import results
-    from .loop import _FileSink
-
-    class MeasuredSink(_FileSink):
-        def trial(self, k, t, signals, metrics, outputs=None):
-            from . import watchdog
-
-            row = results.judged_row(metrics[-1], z_measured, z_base, flagged)
-            data = results.encode_trial(k, t, signals, outputs, names=self.columns)
-            if not z_measured:
-                data = _null_z(data)
-            with watchdog.deferred():   # as _FileSink.trial: on disk and recorded, or neither
-                self.writer.trial(k, data, row)
-                if self.logger is not None:
-                    self._log(k, t, signals, _logged(row), signals["e"])
-
-        def relog(self, state):
-            if self.logger is None:
-                return
-            for k, stored in enumerate(state.signals):
-                self._log(k, stored["time"], stored, _logged(state.metrics[k]), stored["e"])
-
-    return MeasuredSink(*args, **kwargs)
-
-
-def _logged(row: dict) -> dict:
-    """A metrics row for the recording: not measured is NaN there (a gap in the plot)."""
-    return {key: (np.nan if value is None else value) for key, value in row.items() if key != "trial"}
-
-
 class _MeasuredPlant:
     """Stands in for the plant in the trial loop: its one trial is the measured one; everything else
     (names, step, label, path for the summary) is the recipe's plant's."""
@@ -635,8 +585,8 @@ def step(run_dir: str | Path, measured, *, rerun: bool | None = None, trial: int
     "verdict": ..., "verdict_message": ...}`` (the verdict of the trials so far, cosim.verdict),
     ``u`` the (N, inputs) array to apply next.  A bad file raises before anything is written."""
     from .folders import MEASURED_KINDS, Folder
-    from .loop import (PROVENANCE_LABELS, Progress, _check_shape, _replay, _State, _trials, input_listing,
-                       note_inputs, prepare, recipe_of_run, run_provenance, trial_metrics)
+    from .loop import (PROVENANCE_LABELS, Progress, _check_shape, _FileSink, _replay, _State, _trials,
+                       input_listing, note_inputs, prepare, recipe_of_run, run_provenance, trial_metrics)
     from . import results
 
     run_dir = Path(run_dir)
@@ -700,8 +650,8 @@ def step(run_dir: str | Path, measured, *, rerun: bool | None = None, trial: int
         # land as one step: after a kill anywhere, trial k is recorded with u_{k+1} written, or neither
         # (Folder.transaction)
         with folder.transaction():
-            sink = _sink(recipe, stand_in, folder, planned, False, None, keep=done, kept_rows=kept,
-                         z_measured=z_measured, z_base=z_base, flagged=flagged)
+            sink = _FileSink(recipe, stand_in, folder, planned, False, None, keep=done, kept_rows=kept,
+                             z_measured=z_measured, z_base=z_base, flagged=flagged)
             sink.relog(state)
             seen = {}
             result = _trials(recipe, stand_in, done + 1, 0, sink, Progress(1, enabled=False),

@@ -327,3 +327,21 @@ def judged_row(row: dict, z_measured: bool, z_base: bool, flagged: bool) -> dict
     if flagged:
         out["z_measured"] = bool(z_measured)
     return out
+
+
+def null_z(data: bytes, names=("z", "e_z")) -> bytes:
+    """A trial file's bytes with its ``z[c]`` and ``e_z[c]`` columns null (not measured): a reader finds
+    the same columns in every trial file, and no number where none was measured."""
+    table = pq.ParquetFile(pa.BufferReader(data)).read()    # not pq.read_table: its dataset module imports pandas
+    for i, name in enumerate(table.column_names):
+        if name.partition("[")[0] in names:
+            # the column's field kept: its FMU variable and unit say what was not measured
+            table = table.set_column(i, table.schema.field(i), pa.nulls(table.num_rows, pa.float64()))
+    sink = pa.BufferOutputStream()
+    pq.write_table(table, sink)
+    return sink.getvalue().to_pybytes()
+
+
+def logged_row(row: dict) -> dict:
+    """A metrics row for the recording: not measured is NaN there (a gap in the plot)."""
+    return {key: (np.nan if value is None else value) for key, value in row.items() if key != "trial"}

@@ -69,7 +69,7 @@ ALLOWED = {
     ("cosim/export.py", "trial_parquet"): IN_MEMORY + " (cosim export's, via cosim.export.OutputFolder)",
     ("cosim/export.py", "metrics_parquet"): IN_MEMORY + " (cosim export's, via cosim.export.OutputFolder)",
     ("cosim/manual.py", "_next_input_files"): IN_MEMORY,
-    ("cosim/manual.py", "_null_z"): IN_MEMORY,
+    ("cosim/results.py", "null_z"): IN_MEMORY,
     ("cosim/sweep.py", "_job_file"): IN_MEMORY,
     ("cosim/sweep.py", "_write_outputs"): IN_MEMORY,
 }
