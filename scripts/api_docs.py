@@ -1,128 +1,151 @@
-"""Build the API reference (HTML, from the docstrings) and check its references.
+"""The user guide's build hooks: docstrings as Markdown, and the pages generated from cosim's tables.
 
-    .venv/bin/python scripts/api_docs.py [OUTPUT]      (default build/api; needs the `docs` extra)
+mkdocs.yml loads this file twice, for two jobs:
 
-The public API's pages (cosim, cosim.api, cosim.learners, cosim.manual) must not hold a broken
-reference: every ``cosim.<name>`` their docstrings mention in backticks or a Sphinx role must link
-to a documented object, and every link inside the reference must reach a page and anchor that
-exist.  The modules those pages refer to are documented beside them, as link targets.
+- as an **mkdocs hook** (``hooks:``): a page holding a marker comment gets generated text in its
+  place, so the site and the code cannot disagree —
+
+  ``<!-- cosim: recipe-reference -->``
+      every recipe key, from the dataclasses that parse recipes (``cosim.recipe.reference_markdown``,
+      the same text recipes/README.md ends with);
+  ``<!-- cosim: recipes-readme -->``
+      recipes/README.md's prose (everything before its generated key tables), links made relative
+      to the site;
+  ``<!-- cosim: learner-keys NAME -->``
+      the key table of one learner, as the recipe reference shows it;
+
+- as a **griffe extension** (mkdocstrings' ``extensions:``): cosim's docstrings are numpydoc, whose
+  markup is reStructuredText, and the API pages render Markdown.  ``rst_to_markdown`` turns the RST
+  that the docstrings use into its Markdown equivalent, so that a ``name`` in double backticks
+  renders as code and not as literal backticks, a ``::`` literal block as a code block, a
+  ``:func:`x``` role as code and a simple ``====`` table as a table.
+
+    .venv/bin/mkdocs build --strict          (needs the `docs` extra; the site lands in site/)
 """
 
 from __future__ import annotations
 
 import re
-import sys
-from html.parser import HTMLParser
 from pathlib import Path
 
-def _modules() -> list[str]:
-    """The public API's modules, then every other public module of cosim (as link targets)."""
-    import pkgutil
+ROOT = Path(__file__).resolve().parent.parent
 
-    import cosim
-
-    public = ["cosim", "cosim.api", "cosim.learners", "cosim.manual"]
-    rest = sorted(f"cosim.{m.name}" for m in pkgutil.iter_modules(cosim.__path__) if not m.name.startswith("_"))
-    return public + [m for m in rest if m not in public]
+_ROLE = re.compile(r":(?:py:)?(?:func|class|meth|mod|attr|data|obj|exc|const|ref|term):`~?([^`]+)`")
+_MARKER = re.compile(r"<!-- cosim: ([a-z-]+)(?: ([\w.]+))? -->")
 
 
-#: documented: the public API first, whose references are checked, then the modules it may refer to
-MODULES = _modules()
-CHECKED = ["cosim.html", "cosim/api.html", "cosim/learners.html", "cosim/manual.html"]
-
-
-class _Page(HTMLParser):
-    """The anchors (ids), links and unlinked ``cosim.x`` code spans of a page's docstrings."""
-
-    def __init__(self):
-        super().__init__()
-        self.ids, self.links, self.unlinked = set(), [], []
-        self._in_a = self._in_code = 0
-        self._doc_depth = 0          # > 0 inside <div class="docstring">
-        self._text, self._code_linked = "", False
-
-    def handle_starttag(self, tag, attrs):
-        attrs = dict(attrs)
-        if "id" in attrs:
-            self.ids.add(attrs["id"])
-        if tag == "div":
-            if self._doc_depth or "docstring" in (attrs.get("class") or "").split():
-                self._doc_depth += 1
-        if tag == "a":
-            self._in_a += 1
-            self._code_linked = self._code_linked or bool(self._in_code)
-            if attrs.get("href"):
-                self.links.append(attrs["href"])
-        if tag == "code":
-            self._in_code, self._text, self._code_linked = 1, "", False
-
-    def handle_endtag(self, tag):
-        if tag == "div" and self._doc_depth:
-            self._doc_depth -= 1
-        if tag == "a":
-            self._in_a = max(0, self._in_a - 1)
-        if tag == "code" and self._in_code:
-            self._in_code = 0
-            name = self._text.strip()
-            if self._doc_depth and not self._in_a and not self._code_linked and re.fullmatch(r"cosim(\.\w+)+", name):
-                self.unlinked.append(name)
-
-    def handle_data(self, data):
-        if self._in_code:
-            self._text += data
-
-
-def build(output: Path, modules: list[str] = MODULES, checked: list[str] = CHECKED) -> list[str]:
-    """Write the reference of ``modules`` into ``output``; the broken references found on the pages
-    ``checked`` (empty: none)."""
-    import pdoc
-    import pdoc.render
-
-    import warnings
-
-    pdoc.render.configure(docformat="numpy", show_source=False)
-    with warnings.catch_warnings():    # "cosim.learners adds cosim.learners.x": the submodules come with it
-        warnings.filterwarnings("ignore", message="The module specification", category=UserWarning)
-        pdoc.pdoc(*modules, output_directory=output)
-    pages = {p.relative_to(output).as_posix(): p for p in output.rglob("*.html")}
-    parsed = {}
-    for name, path in pages.items():
-        page = _Page()
-        page.feed(path.read_text())
-        parsed[name] = page
-    problems = []
-    for name in checked:
-        if name not in parsed:
-            problems.append(f"{name}: not generated")
+def _rst_table(lines: list[str]) -> list[str]:
+    """A simple RST table (``====  ====`` rules) as a Markdown table; other lines unchanged."""
+    rule = re.compile(r"^\s*=+(\s+=+)+\s*$")
+    out, i = [], 0
+    while i < len(lines):
+        if not rule.match(lines[i]):
+            out.append(lines[i])
+            i += 1
             continue
-        page = parsed[name]
-        problems += [f"{name}: `{ref}` links to nothing documented" for ref in page.unlinked]
-        for href in page.links:
-            if re.match(r"[a-z]+:", href):        # http:, https:, mailto: — outside the reference
+        starts = [m.start() for m in re.finditer(r"=+", lines[i])]
+        rows, j = [], i + 1
+        while j < len(lines) and lines[j].strip():
+            if not rule.match(lines[j]):
+                ends = starts[1:] + [None]
+                cells = [lines[j][a:b].strip() for a, b in zip(starts, ends)]
+                rows.append(cells)
+            j += 1
+        if rows:
+            indent = lines[i][: len(lines[i]) - len(lines[i].lstrip())]
+            out.append(indent + "| " + " | ".join(rows[0]) + " |")
+            out.append(indent + "|" + "---|" * len(rows[0]))
+            out += [indent + "| " + " | ".join(r) + " |" for r in rows[1:]]
+            out.append("")
+        i = j
+    return out
+
+
+def rst_to_markdown(text: str) -> str:
+    """The Markdown rendering of a numpydoc docstring's reStructuredText markup.
+
+    ````x```` stays as it is (Markdown reads a code span between double backticks as code too);
+    ``:role:`x``` becomes ```x```; a paragraph ending in ``::`` ends in ``:`` and its indented
+    literal block becomes a fenced code block; a simple table becomes a Markdown table.
+    """
+    text = _ROLE.sub(lambda m: f"`{m.group(1)}`", text)
+    lines = _rst_table(text.splitlines())
+    out: list[str] = []
+    i = 0
+    while i < len(lines):
+        line = lines[i]
+        if line.rstrip().endswith("::") and not line.lstrip().startswith(">>>"):
+            head = line.rstrip()[:-2].rstrip()
+            if head:
+                out.append(head + ":")
+            base = len(line) - len(line.lstrip())
+            j = i + 1
+            while j < len(lines) and not lines[j].strip():
+                j += 1
+            block = []
+            while j < len(lines) and (not lines[j].strip() or len(lines[j]) - len(lines[j].lstrip()) > base):
+                block.append(lines[j])
+                j += 1
+            while block and not block[-1].strip():
+                block.pop()
+            if block:
+                cut = min(len(b) - len(b.lstrip()) for b in block if b.strip())
+                pad = " " * base
+                out += ["", pad + "```text", *(pad + b[cut:] for b in block), pad + "```", ""]
+                i = j
                 continue
-            target, _, anchor = href.partition("#")
-            resolved = (Path(name).parent / target).as_posix() if target else name
-            resolved = re.sub(r"[^/]+/\.\./", "", resolved).removeprefix("./")
-            while "/../" in resolved or resolved.startswith("../"):
-                resolved = re.sub(r"(^|/)[^/.][^/]*/\.\./", r"\1", resolved, count=1)
-                if resolved.startswith("../"):
-                    break
-            if resolved not in parsed:
-                problems.append(f"{name}: link {href!r} reaches no page")
-            elif anchor and anchor not in parsed[resolved].ids:
-                problems.append(f"{name}: link {href!r} reaches no anchor '{anchor}' in {resolved}")
-    return problems
+            i += 1
+            continue
+        out.append(line)
+        i += 1
+    return "\n".join(out)
 
 
-def main(argv: list[str]) -> int:
-    output = Path(argv[0] if argv else "build/api")
-    problems = build(output)
-    for line in problems:
-        print(f"broken reference: {line}", file=sys.stderr)
-    if not problems:
-        print(f"API reference in {output / 'index.html'}")
-    return 1 if problems else 0
+def _recipes_readme_prose() -> str:
+    """recipes/README.md up to its generated tables, its links made relative to the site's pages."""
+    text = (ROOT / "recipes" / "README.md").read_text()
+    text = text[: text.index("<!-- generated by")]
+    text = re.sub(r"\n## Every key\s*$", "\n", text.rstrip() + "\n")
+    text = re.sub(r"^# Recipes\n", "", text)
+    text = text.replace("](../docs/images/", "](images/")
+    return re.sub(r"^(#+) ", r"#\1 ", text, flags=re.M)     # one level below the page's title
 
 
-if __name__ == "__main__":
-    raise SystemExit(main(sys.argv[1:]))
+def _learner_keys(name: str) -> str:
+    from cosim.learners import learner_class
+    from cosim.recipe import _table
+
+    return "\n".join(_table(learner_class(name).Params))
+
+
+def generated(kind: str, argument: str | None) -> str:
+    """The text a marker comment stands for (a KeyError for a kind that does not exist)."""
+    from cosim.recipe import reference_markdown
+
+    makers = {"recipe-reference": lambda: reference_markdown(),
+              "recipes-readme": lambda: _recipes_readme_prose(),
+              "learner-keys": lambda: _learner_keys(argument)}
+    return makers[kind]()
+
+
+# -- the mkdocs hook ----------------------------------------------------------------------------------
+
+def on_page_markdown(markdown: str, page, config, files) -> str:
+    """Replace each marker comment of a page by the text it stands for."""
+    return _MARKER.sub(lambda m: generated(m.group(1), m.group(2)), markdown)
+
+
+# -- the griffe extension ------------------------------------------------------------------------------
+
+try:
+    import griffe
+except ImportError:      # the mkdocs hook and rst_to_markdown need no griffe
+    griffe = None
+
+if griffe is not None:
+    class RstToMarkdown(griffe.Extension):
+        """Every docstring griffe reads, its RST markup turned into Markdown (rst_to_markdown)."""
+
+        def on_instance(self, *, obj, **kwargs) -> None:
+            if obj.docstring is not None:
+                obj.docstring.value = rst_to_markdown(obj.docstring.value)
