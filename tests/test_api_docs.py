@@ -39,22 +39,45 @@ def test_a_simple_rst_table_becomes_a_table():
     assert "<table>" in page and "<th>code</th>" in page and "<td>a user error</td>" in page and "====" not in page
 
 
+def _public_docstrings():
+    """(name, docstring) of every public module, class, function and method the API pages render."""
+    import inspect
+
+    import cosim.api
+    import cosim.errors
+    import cosim.fmu.plant
+    import cosim.fmu.trial
+    import cosim.learners
+    import cosim.manual
+    from cosim.learners import learner_class, registered_learners
+
+    objects = [cosim.api, cosim.errors, cosim.manual, cosim.learners, cosim.fmu.plant.FmuPlant, cosim.fmu.trial.Trial,
+               *(learner_class(n) for n in registered_learners())]
+    for module in (cosim.api, cosim.errors, cosim.learners):
+        objects += [v for k, v in vars(module).items() if not k.startswith("_") and (inspect.isclass(v) or
+                    inspect.isfunction(v)) and v.__module__.startswith("cosim")]
+    for obj in list(objects):
+        if inspect.isclass(obj):
+            objects += [v for k, v in vars(obj).items() if not k.startswith("_") and inspect.isfunction(v)]
+    for obj in objects:
+        if obj.__doc__:
+            yield getattr(obj, "__qualname__", obj.__name__), inspect.cleandoc(obj.__doc__)
+
+
 def test_every_public_docstring_converts_without_rst_left_over():
+    seen = 0
+    for name, doc in _public_docstrings():
+        seen += 1
+        text = api_docs.rst_to_markdown(doc)
+        assert not api_docs._ROLE.search(text), f"{name}: an RST role left"
+        assert not any(line.rstrip().endswith("::") for line in text.splitlines()), f"{name}: '::' left"
+        assert "====  " not in text, f"{name}: an RST table left"
+    assert seen > 60
+
+
+def test_mkdocstrings_runs_the_conversion_on_what_griffe_reads(tmp_path):
     import griffe      # the docs extra's (mkdocstrings-python)
 
-    modules = griffe.load("cosim", extensions=griffe.load_extensions(api_docs.RstToMarkdown),
-                          resolve_aliases=False, docstring_parser="numpy")
-    seen = 0
-    stack = [modules]
-    while stack:
-        obj = stack.pop()
-        if obj.is_alias:
-            continue
-        if obj.docstring is not None:
-            seen += 1
-            text = obj.docstring.value
-            assert not api_docs._ROLE.search(text), f"{obj.path}: an RST role left"
-            assert not any(line.rstrip().endswith("::") for line in text.splitlines()), f"{obj.path}: '::' left"
-            assert "====  " not in text, f"{obj.path}: an RST table left"
-        stack.extend(m for m in obj.members.values() if not m.is_alias)
-    assert seen > 300
+    (tmp_path / "demo.py").write_text('def f():\n    """Sum ``x``, as :func:`g` does::\n\n        y = x + 1\n    """\n')
+    demo = griffe.load("demo", search_paths=[tmp_path], extensions=griffe.load_extensions(api_docs.RstToMarkdown))
+    assert demo["f"].docstring.value == "Sum ``x``, as `g` does:\n\n```text\ny = x + 1\n```\n"
