@@ -78,6 +78,6 @@ def test_every_public_docstring_converts_without_rst_left_over():
 def test_mkdocstrings_runs_the_conversion_on_what_griffe_reads(tmp_path):
     import griffe      # the docs extra's (mkdocstrings-python)
 
-    (tmp_path / "demo.py").write_text('def f():\n    """Sum ``x``, as :func:`g` does::\n\n        y = x + 1\n    """\n')
+    (tmp_path / "demo.py").write_text('def f():\n    """Sum ``x``, as :func:`g` does::\n\n        y = x + 1\n\n    Then return.\n    """\n')
     demo = griffe.load("demo", search_paths=[tmp_path], extensions=griffe.load_extensions(api_docs.RstToMarkdown))
-    assert demo["f"].docstring.value == "Sum ``x``, as `g` does:\n\n```text\ny = x + 1\n```\n"
+    assert demo["f"].docstring.value == "Sum ``x``, as `g` does:\n\n```text\ny = x + 1\n```\n\nThen return."
