@@ -144,3 +144,21 @@ def test_every_page_is_in_the_nav_and_every_marker_expands():
         for kind, argument in re.findall(r"<!-- cosim: ([a-z-]+)(?: ([\w.]+))? -->", page.read_text() if
                                          page.suffix == ".md" else ""):
             assert api_docs.generated(kind, argument or None).strip(), f"{name}: marker {kind} expands to nothing"
+
+
+@pytest.mark.slow     # a fresh venv and an install from the package index: minutes
+def test_the_readme_install_and_run_line_works_on_a_fresh_copy(tmp_path):
+    """README's first command, verbatim, in a clean copy of the repository's tracked files."""
+    import subprocess
+
+    readme = (ROOT / "README.md").read_text()
+    line = re.search(r"```bash\n(python3 -m venv \.venv && .*)\n```", readme)[1]
+    files = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True, check=True).stdout.split()
+    for name in files:
+        if (ROOT / name).is_file():
+            (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
+            (tmp_path / name).write_bytes((ROOT / name).read_bytes())
+    result = subprocess.run(["bash", "-e", "-c", line], cwd=tmp_path, capture_output=True, text=True, timeout=1800)
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert (tmp_path / "runs" / "two_mass_heuristic" / "summary.json").exists()
+    assert not (tmp_path / ".venv" / "bin" / "pytest").exists()     # the user install has no test extra
