@@ -32,6 +32,12 @@ def documented_keys(markdown: str) -> dict[str, str]:
     return keys
 
 
+def without_meaning(markdown: str) -> list[str]:
+    """The key-table rows of a page whose meaning cell is empty (a field without a "doc")."""
+    rows = [line for line in markdown.splitlines() if line.startswith("| `") and line.endswith("|")]
+    return [line for line in rows if re.fullmatch(r"\| `[^`]+` \| [^|]* \| [^|]* \| [^|]* \|\s*\|", line)]
+
+
 def recipe_dataclasses() -> list[type]:
     """Every dataclass whose fields are recipe keys, as cosim.recipe's reference walks them."""
     from cosim.disturbance import NoiseSpec
@@ -63,6 +69,7 @@ def test_the_recipe_reference_page_documents_every_key_the_code_accepts():
     page = rendered("recipes.md")
     assert "<!-- cosim:" not in page                              # every marker was replaced
     assert undocumented(recipe_dataclasses(), page) == []
+    assert without_meaning(page) == []                                # any table, any section ([machine] too)
     from cosim.recipe import reference_markdown
     assert api_docs._escape_cell_pipes(reference_markdown()) in page   # the text recipes/README.md ends with
     assert re.search(r"^### How the signals connect$", page, re.M)          # its prose, one level down
@@ -79,6 +86,7 @@ def test_a_key_added_in_code_without_docs_fails_the_check():
 
     table = "\n".join(_table(Params))
     assert undocumented([Params], table) == [f"{Params.__qualname__}.rho"]
+    assert without_meaning(table) == ["| `rho` | a number |  | 0.5 |  |"]
     assert undocumented([Params], table.replace("| `kappa`", "| `kapa`")) == [f"{Params.__qualname__}.kappa",
                                                                             f"{Params.__qualname__}.rho"]
 
