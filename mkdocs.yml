@@ -5,6 +5,8 @@ docs_dir: docs
 site_dir: site
 repo_name: cosim
 
+extra_css: [stylesheets/extra.css]
+
 theme:
   name: material
   features: [navigation.sections, content.code.copy]
