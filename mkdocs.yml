@@ -34,6 +34,7 @@ nav:
   - Reading the recordings: recordings.md
   - Results on disk and provenance: results.md
   - Manual iterations on a machine: manual.md
+  - A machine over OPC UA: machine-opcua.md
   - Sandboxing vendor FMUs: sandbox.md
   - Reference:
       - Recipe format: recipes.md

@@ -458,7 +458,7 @@ def reference_markdown() -> str:
     from .machine.section import MachineSection
 
     out += ["### `[machine]`", "", "The trials run on a controller over OPC UA instead of the FMU (`cosim run` as "
-            "ever; docs/guide/machine-opcua.md): `[plant]` still names the variables, units, step and the model "
+            "ever; docs/machine-opcua.md): `[plant]` still names the variables, units, step and the model "
             "the learner may use, and `cosim machine serve RECIPE` serves the FMU as such a machine.", "",
             *_table(MachineSection), ""]
     out += ["### `[log]`", "", *_table(LogSection), ""]

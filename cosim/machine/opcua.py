@@ -1,6 +1,6 @@
 """The OPC UA client of a ``[machine]`` table: connect, check the nodes, run one repetition.
 
-The handshake (docs/guide/machine-opcua.md), per repetition:
+The handshake (docs/machine-opcua.md), per repetition:
 
 1. the client reads ``start`` (true: the machine has a start pending, nothing is written) and the
    ``counter`` c0, writes the input arrays, then writes ``start = true``;
