@@ -139,57 +139,103 @@ def _format_seconds(s: float) -> str:
     return f"{s * 1e3:g} ms" if s < 1 else f"{s:g} s"
 
 
-class _ArrowBatch:
-    """A ready Arrow array as a component batch, for ``rr.ComponentColumn``."""
+# --- line panels ------------------------------------------------------------------------------------
+#
+# Why a 2-D view of line strips, not a time-series view: rerun 0.46's time-series views plot against
+# the active timeline only (rerun-io/rerun#6828 and #8050, open: "all time series plots use the global
+# time as the X axis"), and that is the ``iteration`` timeline here, so a trial's samples over its own
+# time cannot be a SeriesLines plot that follows the iteration cursor.  BarChart can (the previous
+# panels), but fills: wherever y tracks r the reference is hidden under the bars.  LineStrips2D logged
+# on the iteration timeline follow the cursor as lines (latest-at), and a 2-D view shows them; it has
+# no axes of its own (rerun-io/rerun#7346, #8323: "LineStrip2D lacks axes and grids"), so each panel
+# draws its box, grid and tick labels itself, as the heat map does.  A panel's data are logged in their
+# own coordinates (seconds, the panel's unit) under ``<panel>/data``; a Transform3D per trial maps
+# them into a box of _BOX_W view units wide, as high as the panels' shape asks (y down), so an error panel's scale follows the trial
+# shown and the reference, static, is sent once.
 
-    def __init__(self, descriptor, array):
-        self._descriptor, self._array = descriptor, array
-
-    def component_descriptor(self):
-        return self._descriptor
-
-    def as_arrow_array(self):
-        return self._array
-
-
-def _tensor_rows(rows: np.ndarray):
-    """K float64 vectors of length N as one Arrow array of K rerun TensorData values.
-
-    rerun's Python API converts one tensor per call (and refuses batches of them), a millisecond
-    each; this builds the same Arrow layout (shape, names, a dense union buffer holding F64) at once.
-    """
-    import pyarrow as pa
-
-    rows = np.ascontiguousarray(rows, dtype=np.float64)
-    k, n = rows.shape
-    target = _tensor_type()
-    shape_t, names_t, buffer_t = (target.field(f).type for f in ("shape", "names", "buffer"))
-    shape = pa.ListArray.from_arrays(pa.array(np.arange(k + 1, dtype=np.int32)),
-                                     pa.array(np.full(k, n, dtype=np.uint64))).cast(shape_t)
-    children = []
-    for f in buffer_t:
-        if f.name == "F64":
-            children.append(pa.ListArray.from_arrays(pa.array(np.arange(k + 1, dtype=np.int32) * n),
-                                                     pa.array(rows.reshape(-1))).cast(f.type))
-        else:
-            children.append(pa.array([], type=f.type))
-    code = buffer_t.type_codes[[f.name for f in buffer_t].index("F64")]
-    buffer = pa.Array.from_buffers(buffer_t, k, [None, pa.py_buffer(np.full(k, code, dtype=np.int8)),
-                                                 pa.py_buffer(np.arange(k, dtype=np.int32))], children=children)
-    return pa.StructArray.from_arrays([shape, pa.nulls(k, type=names_t), buffer], fields=list(target))
+_BOX_W = 1000.0                     # a line panel's plot box is _BOX_W wide, in view units (x: time) ...
+_REFERENCE_RADIUS = -3.5            # ui points: the reference is drawn wide, under the trial ...
+_TRIAL_RADIUS = -1.0                # ... so that it shows as a grey band either side of a y that tracks it
+_BOUND = [230, 60, 60]
+_ACTIVE = [255, 200, 40]
+_INK = [200, 200, 200]
+_GRID = [90, 90, 95]
 
 
-_TENSOR_TYPE = None
+def _value_range(values, symmetric: bool) -> tuple[float, float]:
+    """The value range a panel shows: the data's, padded by a twentieth, or about zero for an error."""
+    finite = np.concatenate([np.ravel(v)[np.isfinite(np.ravel(v))] for v in values]) if values else np.zeros(1)
+    if finite.size == 0:
+        finite = np.zeros(1)
+    lo, hi = float(np.min(finite)), float(np.max(finite))
+    if symmetric:
+        hi = max(abs(lo), abs(hi))
+        lo = -hi
+    span = hi - lo
+    if not span > 0:
+        half = abs(hi) * 0.1 if hi else 1.0
+        return lo - half, hi + half
+    return lo - 0.05 * span, hi + 0.05 * span
 
 
-def _tensor_type():
-    """The Arrow type of rerun's TensorData, as the installed rerun defines it."""
-    global _TENSOR_TYPE
-    if _TENSOR_TYPE is None:
-        import rerun as rr
+def _tick_text(value: float, step: float) -> str:
+    """A tick's number with the digits its step needs (0.0004, not 4e-04; 1.25, not 1.2500001)."""
+    if value == 0:
+        return "0"
+    digits = max(0, -math.floor(math.log10(step) + 1e-9))
+    if abs(value) >= 1e5 or digits > 6:
+        return f"{value:.3g}"
+    return f"{value:.{digits}f}"
 
-        _TENSOR_TYPE = rr.components.TensorDataBatch(rr.encodings.TensorData(array=np.zeros(1))).as_arrow_array().type
-    return _TENSOR_TYPE
+
+def _value_ticks(lo: float, hi: float) -> tuple[list[float], float]:
+    ticks = _ticks(lo, hi, most=5)
+    step = ticks[1] - ticks[0] if len(ticks) > 1 else (abs(ticks[0]) or 1.0)
+    return ticks, step
+
+
+def _box_row(value: float, lo: float, hi: float, height: float) -> float:
+    return (hi - value) / (hi - lo) * height
+
+
+def _unit_text(label: str | None) -> str:
+    """A unit as a title shows it: a channel without one says it is dimensionless."""
+    return label if label and label not in ("1", "-") else "dimensionless"
+
+
+@dataclass
+class InputBounds:
+    """A learner's bounds on the plant input, per input channel (±inf where there is none).
+
+    ``u_min <= p <= u_max`` bounds the plant input p (u, or r + u when the ILC signal enters the
+    reference), ``|u(t+1) - u(t)| <= du_max`` the ILC signal's step (cosim.learners.constrained)."""
+
+    u_min: list[float]
+    u_max: list[float]
+    du_max: list[float]
+    enters: str = "input"
+
+    @classmethod
+    def of(cls, params, channels: int, enters: str = "input") -> InputBounds | None:
+        """The bounds a learner's parameters set (``u_min``, ``u_max``, ``du_max``: a number or one per
+        channel), or None for a learner without any."""
+        def per_channel(value, default):
+            if value is None:
+                return [default] * channels
+            values = list(value) if isinstance(value, (list, tuple)) else [value] * channels
+            return [default if v is None else float(v) for v in values][:channels]
+
+        given = {key: getattr(params, key, None) for key in ("u_min", "u_max", "du_max")}
+        if all(v is None for v in given.values()):
+            return None
+        return cls(per_channel(given["u_min"], -math.inf), per_channel(given["u_max"], math.inf),
+                   per_channel(given["du_max"], math.inf), enters)
+
+    def limits(self, channel: int) -> tuple[float, float]:
+        return self.u_min[channel], self.u_max[channel]
+
+    def bounded(self, channel: int) -> bool:
+        return any(math.isfinite(v) for v in (self.u_min[channel], self.u_max[channel], self.du_max[channel]))
 
 
 @dataclass
@@ -206,6 +252,8 @@ class PlantNames:
         ``"measured"`` (e = r - y) or ``"controlled"`` (e = z_d - z).
     path3d : list of str or None
         Three outputs (x, y, z) drawn as a 3-D path, desired against trial k; None for no 3-D view.
+    bounds : InputBounds or None
+        The learner's bounds on the plant input (u_min, u_max, du_max), drawn in the input panels.
     """
 
     inputs: list[str]
@@ -214,13 +262,16 @@ class PlantNames:
     units: dict = field(default_factory=dict)
     learn_from: str = "measured"
     path3d: list[str] | None = None
+    bounds: InputBounds | None = None
 
     @classmethod
-    def from_plant(cls, plant, learn_from: str = "measured", path3d=None) -> PlantNames:
+    def from_plant(cls, plant, learn_from: str = "measured", path3d=None, learner=None,
+                   ilc_enters: str = "input") -> PlantNames:
         """Names and units from an open :class:`cosim.plant.FmuPlant`.
 
         ``path3d`` names three of its outputs; absent, three controlled (or measured) outputs whose
-        names end in x, y and z (``tcp_x``, ``position_y`` ...) in a length unit are taken."""
+        names end in x, y and z (``tcp_x``, ``position_y`` ...) in a length unit are taken.
+        ``learner`` (the recipe's learner parameters) gives the input bounds, if it has any."""
         def unit(name):
             v = plant.variables.get(name) or plant.variables.get(name.split("[", 1)[0])
             return v.unit if v is not None else None
@@ -241,8 +292,9 @@ class PlantNames:
                         and all(units.get(n) in ("m", "mm") for n in group):
                     path3d = list(group)
                     break
+        bounds = InputBounds.of(learner, len(plant.input_names), ilc_enters) if learner is not None else None
         return cls(list(plant.input_names), list(plant.measured_names), list(plant.controlled_names), units,
-                   learn_from, list(path3d) if path3d else None)
+                   learn_from, list(path3d) if path3d else None, bounds)
 
     @classmethod
     def numbered(cls, channels: int) -> PlantNames:
@@ -258,17 +310,30 @@ class PlantNames:
 
 @dataclass
 class _Channel:
-    """One current-trial panel: an output, its reference and its error, with display scales."""
+    """One output's current-trial panels: its reference and output, and its error, in one unit."""
 
     name: str                   # the FMU variable
     kind: str                   # "learned" (r vs y, e) or "controlled" (z_d vs z, z_d - z)
     column: int
     unit: str | None
     offset: float = 0.0
+    scale: float = 1.0          # FMU unit -> the channel's display unit, for every quantity of it
+    label: str = ""
+    span: float = 0.0           # the largest |value - offset| of its reference and first trial
+
+
+@dataclass
+class _Input:
+    """One plant input's panels when the learner bounds it: p against its bounds, and Δu."""
+
+    name: str
+    column: int
+    unit: str | None
+    lo: float
+    hi: float
+    du_max: float
     scale: float = 1.0
     label: str = ""
-    error_scale: float = 1.0
-    error_label: str = ""
 
 
 class RerunLog:
@@ -330,7 +395,8 @@ class RerunLog:
         self._map_rows: list[np.ndarray] = []
         self._map_logged = 0
         self._pending: list = []
-        self._last_error: dict = {}
+        self._last_shown: dict = {}       # per panel, the last trial sent (the next one's k − 1)
+        self._inputs: list[_Input] = []
         self._thread = None
         self._background = background
         self._failure: Exception | None = None
@@ -350,8 +416,8 @@ class RerunLog:
         self._time, self._reference, self._z_desired = time, r, z_desired
 
     def _start(self, time: np.ndarray, r: np.ndarray, z_desired: np.ndarray | None, first: dict) -> None:
-        """Declare the blueprint and log the static data.  Done at the first trial: the error panels'
-        units (mm or µm?) follow from the first trial's error, and the titles carry them."""
+        """Declare the blueprint and log the static data.  Done at the first trial: the panels' units
+        (mm or µm?) follow from the reference and the first trial, and the titles carry them."""
         self._started = True
         self._time = np.asarray(time, dtype=float)
         r = np.asarray(r, dtype=float)
@@ -372,13 +438,16 @@ class RerunLog:
                 if name not in learned:
                     self._channels.append(self._channel(name, "controlled", c, z_desired[:, c]))
         for ch in self._channels:
-            err = first["e"] if ch.kind == "learned" else first.get("e_z", first["e"])
-            ch.error_scale, ch.error_label = display_scale(ch.unit, float(np.max(np.abs(err[:, ch.column]))))
-            out = self._output(first, ch)
-            # the scale fits what is drawn: the reference's motion and the first trial's output
             ref = (r if ch.kind == "learned" else z_desired)[:, ch.column]
-            span = max(float(np.max(np.abs(ref - ch.offset))), float(np.max(np.abs(out - ch.offset))))
-            ch.scale, ch.label = display_scale(ch.unit, span)
+            out = self._output(first, ch)
+            ch.span = max(float(np.max(np.abs(ref - ch.offset))), float(np.max(np.abs(out - ch.offset))))
+        self._choose_units()
+        self._inputs = self._bounded_inputs(first)
+        # ... and about as high as the panels are (two columns beside the left column, 3/5 of the
+        # width), so that the box fills its view: a 1600 x 1000 window gives a panel 480 pixels wide
+        # and 900 / rows high
+        rows = math.ceil((2 * len(self._channels) + sum(1 + math.isfinite(i.du_max) for i in self._inputs)) / 2)
+        self._box_h = _BOX_W * min(0.8, max(0.25, 1.7 / max(1, rows)))
         path, spawn, connect = self._sink
         blueprint = self._blueprint()
         if path is not None:
@@ -392,6 +461,43 @@ class RerunLog:
         self.rec.set_log_time_enabled(False)
         self._log_static(r, z_desired)
 
+    def _choose_units(self) -> None:
+        """One display unit per quantity: the channels of one kind and one declared unit (tcp_x, tcp_y,
+        tcp_z in m) share the unit their smallest motion reads in, and each channel's signal, error,
+        heat-map row and metrics use it (a µm error on a mm panel reads 0.0004 mm, not another unit)."""
+        groups: dict = {}
+        for ch in self._channels:
+            groups.setdefault((ch.kind, ch.unit), []).append(ch)
+        for members in groups.values():
+            spans = [ch.span for ch in members if ch.span > 0 and math.isfinite(ch.span)]
+            scale, label = display_scale(members[0].unit, min(spans) if spans else 0.0)
+            for ch in members:
+                ch.scale, ch.label = scale, label
+
+    def _bounded_inputs(self, first: dict) -> list[_Input]:
+        bounds = self.names.bounds
+        if bounds is None:
+            return []
+        p = self._plant_input(first)
+        found = []
+        for c, name in enumerate(self.names.inputs):
+            if c >= len(bounds.u_min) or not bounds.bounded(c) or c >= p.shape[1]:
+                continue
+            lo, hi = bounds.limits(c)
+            magnitude = max([abs(v) for v in (lo, hi) if math.isfinite(v)] + [float(np.max(np.abs(p[:, c])))])
+            unit = self.names.units.get(name)
+            scale, label = display_scale(unit, magnitude)
+            found.append(_Input(name, c, unit, lo, hi, bounds.du_max[c], scale, label))
+        return found
+
+    def _plant_input(self, signals: dict) -> np.ndarray:
+        """What the bounds bound: the plant input u, or r + u when the ILC signal enters the reference."""
+        u = np.asarray(signals["u"], dtype=float)
+        if self.names.bounds is not None and self.names.bounds.enters == "reference" and \
+                self._reference is not None and self._reference.shape == u.shape:
+            return self._reference + u
+        return u
+
     def _channel(self, name: str, kind: str, column: int, reference: np.ndarray) -> _Channel:
         unit = self.names.units.get(name)
         lo, hi = float(np.min(reference)), float(np.max(reference))
@@ -399,20 +505,34 @@ class RerunLog:
         # A channel that moves little about a large value (the tool point at x = 1.3 m moving 3 cm)
         # is shown as its deviation from the start, so the motion and its error are not flat lines.
         offset = start if abs(start) > 2 * (hi - lo) else 0.0
-        scale, label = display_scale(unit, max(abs(lo - offset), abs(hi - offset)))
-        return _Channel(name=name, kind=kind, column=column, unit=unit, offset=offset, scale=scale, label=label)
+        return _Channel(name=name, kind=kind, column=column, unit=unit, offset=offset)
 
     def _title(self, ch: _Channel) -> str:
-        what = "r (grey) vs y (blue)" if ch.kind == "learned" else "z_d (grey) vs z (blue)"
+        what = "r (grey) vs y" if ch.kind == "learned" else "z_d (grey) vs z"
         if ch.offset:
             base = f"{ch.name} − {ch.offset:.4g} {ch.unit or ''}".rstrip()
         else:
             base = ch.name
-        return f"{base} [{ch.label or '-'}]: {what}, trial k, over t [s]"
+        return f"{base} [{_unit_text(ch.label)}]: {what}, trial k (faint: k − 1)"
 
     def _error_title(self, ch: _Channel) -> str:
         sign = "r − y" if ch.kind == "learned" else "z_d − z"
-        return f"{ch.name}: {sign} [{ch.error_label or ch.label or '-'}], trial k (grey: k − 1), over t [s]"
+        return f"{ch.name}: {sign} [{_unit_text(ch.label)}], trial k (faint: k − 1, clipped)"
+
+    def _input_title(self, inp: _Input) -> str:
+        p = "r + u" if self.names.bounds.enters == "reference" else "u"
+        bounds = " / ".join(f"{v * inp.scale:g}" for v in (inp.lo, inp.hi) if math.isfinite(v))
+        return f"{inp.name} [{_unit_text(inp.label)}]: input {p}, red: bounds {bounds or 'none'}, yellow: at one"
+
+    def _step_title(self, inp: _Input) -> str:
+        return f"{inp.name}: Δu per sample [{_unit_text(inp.label)}], red: ±du_max = {inp.du_max:g}"
+
+    def _panel_view(self, name: str, origin: str):
+        import rerun.blueprint as rrb
+
+        # the box, its tick labels (left and below) and a little air, and no more
+        return rrb.Spatial2DView(name=name, origin=origin, visual_bounds=rrb.VisualBounds2D(
+            x_range=[-0.13 * _BOX_W, 1.02 * _BOX_W], y_range=[-0.08 * self._box_h, 1.24 * self._box_h]))
 
     def _blueprint(self):
         import rerun.blueprint as rrb
@@ -424,11 +544,10 @@ class RerunLog:
         left = [conv]
         shares = [3]
         if self.error_map:
-            unit = names.units.get(names.measured[0] if names.learn_from == "measured" else names.controlled[0])
-            self._map_unit = unit
+            self._map_unit = self._heatmap_unit()
             width, height = self._map_size()
             left.append(rrb.Spatial2DView(
-                name=f"|e| [{unit or '-'}] per iteration (rows, 0 → {self.iterations - 1}) and time (columns, "
+                name=f"|e| [{self._map_unit}] per iteration (rows, 0 → {self.iterations - 1}) and time (columns, "
                      f"{_format_seconds(self._pooling * self._step)} each), log colour scale",
                 origin="/heatmap",
                 # the image, its time and trial ticks and the colour bar, and no more: it fills the view
@@ -446,10 +565,13 @@ class RerunLog:
         for ch in self._channels:
             key = _part(ch.name)
             # the titles say what each colour is: the legends would only repeat entity paths
-            panels.append(rrb.BarChartView(name=self._title(ch), origin=f"/current/{key}/signal",
-                                           plot_legend=rrb.PlotLegend(visible=False)))
-            panels.append(rrb.BarChartView(name=self._error_title(ch), origin=f"/current/{key}/error",
-                                           plot_legend=rrb.PlotLegend(visible=False)))
+            panels.append(self._panel_view(self._title(ch), f"/current/{key}/signal"))
+            panels.append(self._panel_view(self._error_title(ch), f"/current/{key}/error"))
+        for inp in self._inputs:
+            key = _part(inp.name)
+            panels.append(self._panel_view(self._input_title(inp), f"/input/{key}/u"))
+            if math.isfinite(inp.du_max):
+                panels.append(self._panel_view(self._step_title(inp), f"/input/{key}/du"))
         self._panel_views = panels
         ilc = rrb.Horizontal(rrb.Vertical(*left, row_shares=shares),
                              rrb.Grid(*panels, grid_columns=2),
@@ -458,62 +580,105 @@ class RerunLog:
         for s in self.signals:
             for c, name in enumerate(self._signal_names(s)):
                 overlays.append(rrb.TimeSeriesView(
-                    name=f"{name}: {_SIGNAL_TITLES[s]} [{names.units.get(name) or '-'}], every trial "
+                    name=f"{name}: {_SIGNAL_TITLES[s]} [{_unit_text(names.units.get(name))}], every trial "
                          f"(light: 0 → dark: {self.iterations - 1})",
                     origin=f"/overlay/{s}/{_part(name)}", plot_legend=rrb.PlotLegend(visible=False)))
         tabs = [ilc, rrb.Grid(*overlays, name="all trials (time timeline)")]
         if self._roles:     # the probe experiments, every trial in order, to scrub on the trial timeline
-            tabs.append(rrb.Grid(*[rrb.BarChartView(name=f"{ch.name}: {'r − y' if ch.kind == 'learned' else 'z_d − z'} "
-                                                         f"[{ch.error_label or ch.label or '-'}], every experiment "
-                                                         "(trial timeline)",
-                                                    origin=f"/experiments/{_part(ch.name)}/error",
-                                                    plot_legend=rrb.PlotLegend(visible=False))
-                                   for ch in self._channels],
-                                 name="every experiment (trial timeline)", grid_columns=2))
+            tabs.append(rrb.Grid(*[self._panel_view(
+                f"{ch.name}: {'r − y' if ch.kind == 'learned' else 'z_d − z'} [{_unit_text(ch.label)}], every "
+                "experiment, probes included (trial timeline)", f"/experiments/{_part(ch.name)}/error")
+                for ch in self._channels], name="every experiment (trial timeline)", grid_columns=2))
         tabs = rrb.Tabs(*tabs, active_tab=0)
         return rrb.Blueprint(tabs, rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
-                             rrb.TimePanel(timeline="iteration", state="collapsed"))
+                             _time_panel())
+
+    def _heatmap_unit(self) -> str:
+        learned = [ch for ch in self._channels if ch.kind == "learned"]
+        labels = {ch.label for ch in learned}
+        if len(labels) == 1:
+            return _unit_text(labels.pop())
+        return "each channel in its panel's unit"
 
     def _signal_names(self, s: str) -> list[str]:
         n = self.names
         return {"y": n.measured, "z": n.controlled, "u": n.inputs,
                 "e": n.measured if n.learn_from == "measured" else n.controlled}[s]
 
-    def _bar_style(self, path: str, color) -> None:
-        """A bar chart's static part: the trial's time as abscissa, one sample step per bar, a colour.
-        Each trial then sends only its values (see :func:`_tensor_rows`)."""
-        import pyarrow as pa
-
+    def _panel_axes(self, path: str) -> None:
+        """A line panel's static part: its box, the time ticks below it and their grid lines."""
         rr = self._rr
-        rgba = list(color) + [255] * (4 - len(color))
-        packed = (rgba[0] << 24) | (rgba[1] << 16) | (rgba[2] << 8) | rgba[3]
-        n = len(self._time)
-        self.rec.log(path, [
-            _ArrowBatch(rr.BarChart.descriptor_abscissa(), _tensor_rows(self._time[None, :])),
-            _ArrowBatch(rr.BarChart.descriptor_widths(), pa.array(np.full(n, self._step, dtype=np.float32))),
-            _ArrowBatch(rr.BarChart.descriptor_color(), pa.array([packed], type=pa.uint32()))], static=True)
+        t0, t1 = float(self._time[0]), float(self._time[-1])
+        span = (t1 - t0) or 1.0
+        box = [[0, 0], [_BOX_W, 0], [_BOX_W, self._box_h], [0, self._box_h], [0, 0]]
+        seconds = _ticks(t0, t1, most=6)
+        xs = [(s - t0) / span * _BOX_W for s in seconds]
+        self.rec.log(f"{path}/axes/box", rr.LineStrips2D([box], colors=[_INK], radii=[-0.75], draw_order=1.0),
+                     static=True)
+        self.rec.log(f"{path}/axes/time_grid", rr.LineStrips2D([[[x, 0], [x, self._box_h]] for x in xs], colors=[_GRID],
+                                                               radii=[-0.5], draw_order=0.5), static=True)
+        self.rec.log(f"{path}/axes/time", rr.Points2D([[x, 1.01 * self._box_h] for x in xs], radii=[0.0],
+                                                      labels=[_format_seconds(s) if s else "0 s" for s in seconds],
+                                                      show_labels=True, colors=[_INK]), static=True)
+        # the value axis is set per trial (see _send_panel); its style once
+        self.rec.log(f"{path}/axes/value", rr.Points2D.from_fields(colors=[_INK], radii=[0.0], show_labels=True),
+                     static=True)
+        self.rec.log(f"{path}/axes/value_grid", rr.LineStrips2D.from_fields(colors=[_GRID], radii=[-0.5],
+                                                                            draw_order=0.5), static=True)
+        # the data are drawn in seconds: x = (t - t0) * W / span
+        self._x_map = (_BOX_W / span, -t0 * _BOX_W / span)
 
     def _log_static(self, r: np.ndarray, z_desired: np.ndarray) -> None:
         rr = self._rr
         t = self._time
-        widths = np.full(len(t), self._step, dtype=np.float32)
         learned = "r − y" if self.names.learn_from == "measured" else "z_d − z"
         self.rec.log("convergence/learning", rr.SeriesLines(colors=[_CURRENT], names=[f"learning e = {learned}"],
                                                             widths=[2.5]), static=True)
         self.rec.log("convergence/controlled", rr.SeriesLines(colors=[_CONTROLLED], names=["controlled z_d − z"],
                                                               widths=[2.5]), static=True)
+        styles = {"trial": (_CURRENT, _TRIAL_RADIUS, 4.0), "previous": (_FADED, _TRIAL_RADIUS, 3.0)}
         for ch in self._channels:
             key = _part(ch.name)
             desired = (r if ch.kind == "learned" else z_desired)[:, ch.column]
-            ref_name = "r" if ch.kind == "learned" else "z_d"
-            self.rec.log(f"current/{key}/signal/a_{ref_name}",
-                         rr.BarChart((desired - ch.offset) * ch.scale, abscissa=t, widths=widths, color=_GREY),
+            colour = _CURRENT if ch.kind == "learned" else _CONTROLLED
+            for part in ("signal", "error"):
+                path = f"current/{key}/{part}"
+                self._panel_axes(path)
+                for name, (c, radius, order) in styles.items():
+                    self.rec.log(f"{path}/data/{name}", rr.LineStrips2D.from_fields(
+                        colors=[colour if name == "trial" else c], radii=[radius], draw_order=order), static=True)
+            self.rec.log(f"current/{key}/signal/data/reference",
+                         rr.LineStrips2D([np.column_stack([t, (desired - ch.offset) * ch.scale])], colors=[_GREY],
+                                         radii=[_REFERENCE_RADIUS], draw_order=2.0), static=True)
+            self.rec.log(f"current/{key}/error/data/zero", rr.LineStrips2D([[[t[0], 0.0], [t[-1], 0.0]]],
+                                                                           colors=[_GREY], radii=[-0.5], draw_order=2.0),
                          static=True)
-            self._bar_style(f"current/{key}/signal/trial", _CURRENT + [170])
-            self._bar_style(f"current/{key}/error/a_previous", _FADED)
-            self._bar_style(f"current/{key}/error/trial", _CURRENT if ch.kind == "learned" else _CONTROLLED)
             if self._roles:
-                self._bar_style(f"experiments/{key}/error/trial", _CURRENT if ch.kind == "learned" else _CONTROLLED)
+                path = f"experiments/{key}/error"
+                self._panel_axes(path)
+                self.rec.log(f"{path}/data/trial", rr.LineStrips2D.from_fields(colors=[colour], radii=[_TRIAL_RADIUS]),
+                             static=True)
+        for inp in self._inputs:
+            key = _part(inp.name)
+            path = f"input/{key}/u"
+            self._panel_axes(path)
+            for name, (c, radius, order) in styles.items():
+                self.rec.log(f"{path}/data/{name}", rr.LineStrips2D.from_fields(colors=[c], radii=[radius],
+                                                                                  draw_order=order), static=True)
+            lines = [[[t[0], v * inp.scale], [t[-1], v * inp.scale]] for v in (inp.lo, inp.hi) if math.isfinite(v)]
+            self.rec.log(f"{path}/data/bounds", rr.LineStrips2D(lines, colors=[_BOUND], radii=[-1.5], draw_order=5.0),
+                         static=True)
+            self.rec.log(f"{path}/data/active", rr.Points2D.from_fields(colors=[_ACTIVE], radii=[-2.5],
+                                                                        draw_order=6.0), static=True)
+            if math.isfinite(inp.du_max):
+                path = f"input/{key}/du"
+                self._panel_axes(path)
+                self.rec.log(f"{path}/data/trial", rr.LineStrips2D.from_fields(colors=[_CURRENT], radii=[_TRIAL_RADIUS],
+                                                                                 draw_order=4.0), static=True)
+                d = inp.du_max * inp.scale
+                self.rec.log(f"{path}/data/bounds", rr.LineStrips2D([[[t[0], d], [t[-1], d]], [[t[0], -d], [t[-1], -d]]],
+                                                                    colors=[_BOUND], radii=[-1.5], draw_order=5.0),
+                             static=True)
         if self.log_reference:
             index = [rr.TimeColumn("time", duration=t)]
             for s, values, label in (("y", r, "r"), ("z", z_desired, "z_d")):
@@ -533,6 +698,47 @@ class RerunLog:
                                                                labels=["desired"]), static=True)
                 self.rec.log("path3d/trial", rr.LineStrips3D.from_fields(colors=[_CURRENT], radii=[-1.5]),
                              static=True)
+
+    def _send_panel(self, path: str, timeline: str, ks, rows: list[dict], symmetric: bool, keep=(),
+                    t: np.ndarray | None = None) -> None:
+        """Per trial of a batch (``ks`` on ``timeline``), a line panel's lines and its value axis.
+
+        ``rows`` holds per trial its lines (``{"trial": values, "previous": values or None}``, in the
+        panel's unit, over ``t``, default the trial's time); ``keep`` are values the range always spans
+        (the reference, the bounds).  The range spans trial k and ``keep``; k − 1 is clipped to it, so
+        the trial shown fills the panel."""
+        rr = self._rr
+        t = self._time if t is None else t
+        sx, x0 = self._x_map
+        translations, matrices, tick_at, tick_text, tick_n, grid = [], [], [], [], [], []
+        strips: dict = {}
+        for k, row in zip(ks, rows):
+            lo, hi = _value_range([row["trial"], *keep], symmetric)
+            sy = self._box_h / (hi - lo)
+            translations.append([x0, hi * sy, 0.0])
+            matrices.append([[sx, 0.0, 0.0], [0.0, -sy, 0.0], [0.0, 0.0, 1.0]])
+            ticks, step = _value_ticks(lo, hi)
+            tick_at += [[-0.065 * _BOX_W, _box_row(v, lo, hi, self._box_h) - 0.045 * self._box_h] for v in ticks]
+            tick_text += [_tick_text(v, step) for v in ticks]
+            grid += [[[0.0, _box_row(v, lo, hi, self._box_h)], [_BOX_W, _box_row(v, lo, hi, self._box_h)]] for v in ticks]
+            tick_n.append(len(ticks))
+            for name, values in row.items():
+                if values is not None:
+                    shown = values if name == "trial" else np.clip(values, lo, hi)
+                    strips.setdefault(name, ([], []))
+                    strips[name][0].append(k)
+                    strips[name][1].append(np.column_stack([t, shown]))
+        index = [rr.TimeColumn(timeline, sequence=np.asarray(ks, dtype=np.int64))]
+        self.rec.send_columns(f"{path}/data", indexes=index, columns=rr.Transform3D.columns(
+            translation=translations, mat3x3=matrices))
+        self.rec.send_columns(f"{path}/axes/value", indexes=index, columns=rr.Points2D.columns(
+            positions=tick_at, labels=tick_text).partition(tick_n))
+        self.rec.send_columns(f"{path}/axes/value_grid", indexes=index, columns=rr.LineStrips2D.columns(
+            strips=grid).partition(tick_n))
+        for name, (at, lines) in strips.items():
+            self.rec.send_columns(f"{path}/data/{name}",
+                                  indexes=[rr.TimeColumn(timeline, sequence=np.asarray(at, dtype=np.int64))],
+                                  columns=rr.LineStrips2D.columns(strips=[[line] for line in lines]))
 
     def _output(self, signals: dict, ch: _Channel) -> np.ndarray:
         """The output a panel shows: y (or z when learning from it) of a learned channel, else z."""
@@ -603,9 +809,31 @@ class RerunLog:
         e = np.asarray(signals["e"], dtype=float)
         e_z = np.asarray(signals.get("e_z", e), dtype=float)
         panels = {}
+        metrics = dict(metrics)
+        extra = {}      # the recording's own metrics, in the panels' units
         for ch in self._channels:
             err = (e if ch.kind == "learned" else e_z)[:, ch.column]
-            panels[ch.name] = ((self._output(signals, ch) - ch.offset) * ch.scale, err * ch.error_scale)
+            panels[ch.name] = ((self._output(signals, ch) - ch.offset) * ch.scale, err * ch.scale)
+            sign = "r − y" if ch.kind == "learned" else "z_d − z"
+            extra[f"rms {sign} {ch.name} [{_unit_text(ch.label)}]"] = float(np.sqrt(np.mean(err ** 2))) * ch.scale
+        inputs = {}
+        if self._inputs:
+            plant_input = self._plant_input(signals)
+            u = np.asarray(signals["u"], dtype=float)
+            for inp in self._inputs:
+                values = plant_input[:, inp.column]
+                margin = float(np.min(np.minimum(inp.hi - values, values - inp.lo)))
+                # a sample is at a bound when it is within a millionth of the bounds' scale of it
+                # (OSQP's solutions sit at 4.99999995 V against 5 V)
+                scale = max([abs(v) for v in (inp.lo, inp.hi) if math.isfinite(v)] or [1.0])
+                active = np.flatnonzero((np.minimum(inp.hi - values, values - inp.lo) <= 1e-6 * scale))
+                step = np.diff(u[:, inp.column]) * inp.scale if math.isfinite(inp.du_max) else None
+                inputs[inp.name] = (values * inp.scale, step, active)
+                unit = _unit_text(inp.label)
+                extra[f"peak |{inp.name}| [{unit}]"] = float(np.max(np.abs(values))) * inp.scale
+                extra[f"bound margin {inp.name} [{unit}]"] = margin * inp.scale
+                if step is not None:
+                    extra[f"peak |Δ{inp.name}| [{unit}]"] = float(np.max(np.abs(step))) if len(step) else 0.0
         path = None
         if self.names.path3d:
             cols = self._path_columns()
@@ -623,11 +851,14 @@ class RerunLog:
                     self._sync()
                 return
             k = int(metrics.get("iteration", k))
-        self._pending.append((k, kept, panels, path))
-        self._metrics.append((k, dict(metrics)))
+        self._pending.append((k, kept, panels, path, inputs))
+        self._metrics.append((k, {**metrics, **extra}))
         self._conv.append((float(metrics.get("e_rms", np.nan)), float(metrics.get("z_rms", np.nan))))
         if self.error_map:
-            magnitude = _pool(np.max(np.abs(error_for_map), axis=1), self._pooling)
+            # each channel in its panel's unit (the colour bar says which)
+            scales = np.array([ch.scale for ch in self._channels if ch.kind == "learned"][:error_for_map.shape[1]])
+            scales = np.pad(scales, (0, error_for_map.shape[1] - len(scales)), constant_values=1.0)
+            magnitude = _pool(np.max(np.abs(error_for_map) * scales, axis=1), self._pooling)
             with np.errstate(divide="ignore", invalid="ignore"):
                 self._map_rows.append(np.log10(magnitude).astype(np.float32))
         if len(self._pending) >= self._batch:
@@ -665,26 +896,47 @@ class RerunLog:
             labels = [f"k = {k}" for k in ks]
             for s in self.signals:
                 for c, name in enumerate(self._signal_names(s)):
-                    values = np.column_stack([kept[s][:, c] for _, kept, _, _ in pending])
+                    values = np.column_stack([kept[s][:, c] for _, kept, *_ in pending])
                     where = f"overlay/{s}/{_part(name)}/{span}"
                     self.rec.send_columns(where, indexes=time_index, columns=rr.Scalars.columns(scalars=values))
                     self.rec.log(where, rr.SeriesLines(colors=colors, names=labels), static=True)
             # Trial k's panels, on the iteration timeline: they change with the cursor.
             for ch in self._channels:
                 key = _part(ch.name)
-                outs = np.vstack([panels[ch.name][0] for _, _, panels, _ in pending])
-                errs = np.vstack([panels[ch.name][1] for _, _, panels, _ in pending])
-                self._send_bars(f"current/{key}/signal/trial", index, outs)
-                self._send_bars(f"current/{key}/error/trial", index, errs)
-                previous = self._last_error.get(ch.name)
-                before = np.vstack(([previous] if previous is not None else []) + list(errs[:-1])) \
-                    if previous is not None or len(errs) > 1 else None
-                if before is not None:
-                    first = 0 if previous is not None else 1
-                    self._send_bars(f"current/{key}/error/a_previous",
-                                    [rr.TimeColumn("iteration", sequence=ks[first:])], before)
-                self._last_error[ch.name] = errs[-1]
-            paths = [p for *_, p in pending if p is not None]
+                desired = (self._reference if ch.kind == "learned" else self._z_desired)[:, ch.column]
+                reference = (desired - ch.offset) * ch.scale
+                previous = self._last_shown.get(ch.name)
+                signal_rows, error_rows = [], []
+                for _, _, panels, _, _ in pending:
+                    out, err = panels[ch.name]
+                    signal_rows.append({"trial": out, "previous": previous[0] if previous else None})
+                    error_rows.append({"trial": err, "previous": previous[1] if previous else None})
+                    previous = (out, err)
+                self._last_shown[ch.name] = previous
+                self._send_panel(f"current/{key}/signal", "iteration", ks, signal_rows, False, keep=(reference,))
+                self._send_panel(f"current/{key}/error", "iteration", ks, error_rows, True)
+            for inp in self._inputs:
+                key = _part(inp.name)
+                bounds = [v * inp.scale for v in (inp.lo, inp.hi) if math.isfinite(v)]
+                previous = self._last_shown.get(("input", inp.name))
+                rows, steps, active_at, active_n = [], [], [], []
+                for k, _, _, _, inputs in pending:
+                    values, step, active = inputs[inp.name]
+                    rows.append({"trial": values, "previous": previous})
+                    previous = values
+                    if step is not None:
+                        steps.append({"trial": step})
+                    active_at.append(np.column_stack([self._time[active], values[active]]))
+                    active_n.append(len(active))
+                self._last_shown[("input", inp.name)] = previous
+                self._send_panel(f"input/{key}/u", "iteration", ks, rows, False, keep=(np.array(bounds),))
+                self.rec.send_columns(f"input/{key}/u/data/active", indexes=index, columns=rr.Points2D.columns(
+                    positions=np.concatenate(active_at)).partition(active_n))
+                if steps:
+                    d = inp.du_max * inp.scale
+                    self._send_panel(f"input/{key}/du", "iteration", ks, steps, True, keep=(np.array([d]),),
+                                     t=self._time[1:])
+            paths = [p for *_, p, _ in pending if p is not None]
             if paths:
                 self.rec.send_columns("path3d/trial", indexes=index,
                                       columns=rr.LineStrips3D.columns(strips=[[p] for p in paths]))
@@ -695,8 +947,8 @@ class RerunLog:
             ks = np.array([k for k, *_ in experiments], dtype=np.int64)
             index = [rr.TimeColumn("trial", sequence=ks)]
             for ch in self._channels:
-                self._send_bars(f"experiments/{_part(ch.name)}/error/trial", index,
-                                np.vstack([errs[ch.name] for _, errs, _ in experiments]))
+                self._send_panel(f"experiments/{_part(ch.name)}/error", "trial", ks,
+                                 [{"trial": errs[ch.name]} for _, errs, _ in experiments], True)
             keys = list(experiments[0][2])
             values = np.array([[float(m.get(name, np.nan)) for name in keys] for *_, m in experiments])
             self.rec.send_columns("experiments/metrics", indexes=index, columns=rr.Scalars.columns(scalars=values))
@@ -744,12 +996,6 @@ class RerunLog:
         text = f"# {verdict}\n\n{message}\n\n| number | value |\n|---|---|\n{rows}\n"
         self.rec.log("verdict", rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN), static=True)
 
-    def _send_bars(self, path: str, index, rows: np.ndarray) -> None:
-        rr = self._rr
-        descriptor = rr.BarChart.descriptor_values()
-        column = rr.ComponentColumn(descriptor, _ArrowBatch(descriptor, _tensor_rows(rows)))
-        self.rec.send_columns(path, indexes=index, columns=[column.partition(np.ones(len(rows), dtype=np.int64))])
-
     def _map_size(self) -> tuple[int, int]:
         """Width and height in pixels of the heat-map image: a column per pooled sample, each trial
         a band of rows, so that the image has about the shape of its panel (3:2)."""
@@ -789,7 +1035,7 @@ class RerunLog:
         self.rec.log("heatmap/colour_bar", rr.Image(bar), rr.Transform3D(translation=[bar_x, 0.0, 0.0]),
                      static=True)
         decades = _ticks(lo, hi)
-        unit = f" {self._map_unit}" if getattr(self, "_map_unit", None) else ""
+        unit = f" {self._map_unit}" if getattr(self, "_map_unit", "dimensionless") != "dimensionless" else ""
         lift = _LABEL_LIFT * height
         self._labels("heatmap/ticks/colour", [(bar_x + bar_w + 0.09 * width, (hi - d) / (hi - lo) * height - lift)
                                               for d in decades],
@@ -882,3 +1128,21 @@ def log_sweep(path: Path, application: str, points, stats: list[dict]) -> None:
                                                             widths=[width]), static=True)
     rec.flush()
     rec.disconnect()
+
+
+def _time_panel():
+    """The time panel: collapsed, on the iteration timeline, paused (a finished run is read, not
+    played; the viewer knows ``TimePanelBlueprint:play_state``, rerun 0.46's Python API does not set it)."""
+    import rerun as rr
+    import rerun.blueprint as rrb
+    import rerun.blueprint.components as rrbc
+
+    class _PausedTimePanel(rrb.TimePanel):
+        def _log_to_stream(self, stream) -> None:
+            super()._log_to_stream(stream)
+            descriptor = rr.ComponentDescriptor("TimePanelBlueprint:play_state",
+                                                archetype="rerun.blueprint.archetypes.TimePanelBlueprint",
+                                                component_type="rerun.blueprint.components.PlayState")
+            stream.log(self.blueprint_path(), [rrbc.PlayStateBatch(rrbc.PlayState.Paused).described(descriptor)])
+
+    return _PausedTimePanel(timeline="iteration", state="collapsed")

@@ -648,7 +648,8 @@ class _FileSink:
             self._rrd = None if (spawn or connect) else self.run_dir / "run.rrd"
             fd = None if self._rrd is None else folder.open_for_child("run.rrd")
             # the recording names channels and units as the FMU does
-            names = PlantNames.from_plant(plant, recipe.plant.learn_from, recipe.log.path3d or None)
+            names = PlantNames.from_plant(plant, recipe.plant.learn_from, recipe.log.path3d or None,
+                                          learner=recipe.learner.params, ilc_enters=recipe.plant.ilc_enters)
             # written by a process of its own (cosim.recording): rerun's import and encoding stay off the run
             self.logger = RecordingProcess(recipe.run.name, fd=fd, spawn=spawn, connect=connect,
                                            signals=recipe.log.signals, trials=n_trials,
