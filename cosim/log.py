@@ -168,9 +168,9 @@ def _value_range(values, symmetric: bool) -> tuple[float, float]:
     if finite.size == 0:
         finite = np.zeros(1)
     lo, hi = float(np.min(finite)), float(np.max(finite))
-    if symmetric:
+    if symmetric:           # about zero, the largest |value| a twentieth inside the edge
         hi = max(abs(lo), abs(hi))
-        lo = -hi
+        return (-1.05 * hi, 1.05 * hi) if hi > 0 else (-1.0, 1.0)
     span = hi - lo
     if not span > 0:
         half = abs(hi) * 0.1 if hi else 1.0
