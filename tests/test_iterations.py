@@ -117,14 +117,16 @@ def test_the_recordings_iteration_views_hold_the_current_input_trials_and_the_pr
         return sorted(table.column(timeline).to_pylist())
 
     assert sequence("/convergence/learning", "iteration") == [0, 1, 2]
-    assert sequence("/current/y/error/trial", "iteration") == [0, 1, 2]
-    # the faded k - 1 is the previous iteration, not the probe before it
-    assert sequence("/current/y/error/a_previous", "iteration") == [1, 2]
-    previous = pa.Table.from_batches([c.to_record_batch() for c in found["/current/y/error/a_previous"]
+    assert sequence("/current/y/error/data/trial", "iteration") == [0, 1, 2]
+    # the faded k - 1 is the previous iteration, not the probe before it (drawn clipped to iteration
+    # k's box: compared where it is inside)
+    assert sequence("/current/y/error/data/previous", "iteration") == [1, 2]
+    previous = pa.Table.from_batches([c.to_record_batch() for c in found["/current/y/error/data/previous"]
                                       if not c.is_static]).sort_by("iteration")
-    bars = previous.column("BarChart:values").to_pylist()
-    first_bar = bars[0][0]
-    shown = np.asarray(first_bar["buffer"][1] if isinstance(first_bar["buffer"], tuple) else first_bar["buffer"])
-    assert np.allclose(shown / np.max(np.abs(shown)), e[0][:, 0] / np.max(np.abs(e[0][:, 0])), atol=1e-12)
-    assert sequence("/experiments/y/error/trial", "trial") == list(range(9))
+    drawn = np.asarray(previous.column("LineStrips2D:strips").to_pylist()[0][0], dtype=float)[:, 1]
+    inside = np.abs(drawn) < np.max(np.abs(drawn))
+    assert inside.sum() > 50
+    assert np.allclose(drawn[inside], e[0][inside, 0].astype(np.float32), rtol=0, atol=1e-7)
+    assert not np.allclose(drawn[inside], e[2][inside, 0].astype(np.float32), rtol=0, atol=1e-7)
+    assert sequence("/experiments/y/error/data/trial", "trial") == list(range(9))
     assert sequence("/experiments/metrics", "trial") == list(range(9))

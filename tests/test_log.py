@@ -113,11 +113,12 @@ def test_blueprint_opens_on_the_iteration_timeline_with_the_ilc_views(two_mass):
     y0, y1 = bounds["y_range"]
     assert x0 < 0 and x1 > width and y0 < 0 and y1 > height
     assert width / (x1 - x0) > 0.7 and height / (y1 - y0) > 0.85    # the image fills most of the view
-    # one current-trial pair per output: r vs y and its error, the unit in the title
-    assert by_origin["/current/motor_angle/signal"]["class"] == "BarChart"
-    assert "[rad]" in by_origin["/current/motor_angle/signal"]["name"]
-    assert "[mrad]" in by_origin["/current/motor_angle/error"]["name"]     # a unit-aware scale
-    assert "[mrad]" in by_origin["/current/arm_angle/error"]["name"]
+    # one current-trial pair per output, lines in a 2-D view: r vs y and its error, in one unit per channel
+    assert by_origin["/current/motor_angle/signal"]["class"] == "2D"
+    assert by_origin["/current/motor_angle/error"]["class"] == "2D"
+    for name in ("motor_angle", "arm_angle"):
+        assert "[rad]" in by_origin[f"/current/{name}/signal"]["name"]
+        assert "[rad]" in by_origin[f"/current/{name}/error"]["name"]
     # the overlay of all trials stays, on its own tab, for the time timeline
     assert by_origin["/overlay/y/motor_angle"]["class"] == "TimeSeries"
     assert "PlotLegend" in by_origin["/overlay/y/motor_angle"]["props"]
@@ -138,11 +139,11 @@ def test_convergence_has_one_row_per_trial_on_the_iteration_timeline(two_mass):
         assert table.column("iteration").to_pylist() == list(range(10))
         logged = table.column("Scalars:scalars").combine_chunks().flatten().to_numpy()
         assert np.allclose(logged, np.log10([row[key] for row in metrics]), rtol=0, atol=1e-12)
-    # the current-trial bars follow the iteration cursor: one row per trial
-    bars = rec["/current/motor_angle/error/trial"]
-    assert bars["timelines"] == {"iteration"}
-    assert sum(b.num_rows for b in bars["temporal"]) == 10
-    assert "BarChart" in archetypes(bars)
+    # the current-trial lines follow the iteration cursor: one row per trial
+    lines = rec["/current/motor_angle/error/data/trial"]
+    assert lines["timelines"] == {"iteration"}
+    assert sum(b.num_rows for b in lines["temporal"]) == 10
+    assert "LineStrips2D" in archetypes(lines)
 
 
 def test_heat_map_range_ignores_exact_zeros(two_mass):
@@ -211,9 +212,17 @@ def test_robot_names_units_and_3d_tool_path(robot):
     found = {v["origin"]: v for v in views(blueprint(robot))}
     assert found["/path3d"]["class"] == "3D"
     assert "tcp_x, tcp_y, tcp_z" in found["/path3d"]["name"]
-    # millimetre errors on their own axis per coordinate, in a unit that shows them
-    assert "[mm]" in found["/current/tcp_x/error"]["name"] or "[µm]" in found["/current/tcp_x/error"]["name"]
-    assert "[mrad]" in found[r"/current/q\[0\]/error"]["name"]
+    # one unit per quantity: the tool point's coordinates, their errors alike, in one length unit
+    # (not tcp_y in m beside tcp_x in mm), the joint angles in one angle unit
+    def unit(title):     # the title's bracketed unit (q[0]'s index is no unit)
+        import re
+
+        return [u for u in re.findall(r"\[([^\[\]]*)\]", title) if not u.isdigit()][0]
+
+    tcp = {unit(found[f"/current/{c}/{part}"]["name"]) for c in ("tcp_x", "tcp_y", "tcp_z") for part in ("signal", "error")}
+    assert len(tcp) == 1 and tcp.pop() in ("mm", "m")
+    joints = {unit(found[f"/current/{c}/{part}"]["name"]) for c in (r"q\[0\]", r"q\[2\]") for part in ("signal", "error")}
+    assert len(joints) == 1 and joints.pop() in ("rad", "mrad")
     # x sits at 1.3 m and moves little: shown as its deviation from the start
     assert "tcp_x − 1.3 m" in found["/current/tcp_x/signal"]["name"]
 
@@ -222,9 +231,9 @@ def test_gantry_path_and_no_duplicate_panels_when_measured_is_controlled(gantry)
     rec = recording(gantry)
     assert "LineStrips3D" in archetypes(rec["/path3d/trial"])
     found = views(blueprint(gantry))
-    bars = [v for v in found if v["class"] == "BarChart"]
-    assert len(bars) == 6        # x, y, z: one signal and one error panel each, not twice
-    assert {v["origin"] for v in bars} >= {"/current/position_x/signal", "/current/position_z/error"}
+    panels = [v for v in found if v["origin"].startswith("/current/")]
+    assert len(panels) == 6        # x, y, z: one signal and one error panel each, not twice
+    assert {v["origin"] for v in panels} >= {"/current/position_x/signal", "/current/position_z/error"}
 
 
 def test_vendor_style_names_reach_the_recording(tmp_path):
@@ -244,11 +253,11 @@ def test_vendor_style_names_reach_the_recording(tmp_path):
                       {"e_rms": float(np.sqrt(np.mean(e**2))), "z_rms": float(np.sqrt(np.mean(e**2)))}, e)
     log.close()
     rec = recording(tmp_path / "run.rrd")
-    assert "/current/Axis1.carriagePosition/error/trial" in rec
+    assert "/current/Axis1.carriagePosition/error/data/trial" in rec
     assert any(p.startswith("/overlay/y/Axis1.carriagePosition/k") for p in rec)
     titles = [v["name"] for v in views(blueprint(tmp_path / "run.rrd"))]
     assert any(t.startswith("Axis1.carriagePosition [m]: r (grey) vs y") for t in titles), titles
-    assert any(t.startswith("Axis1.carriagePosition: r − y [mm]") for t in titles), titles   # 30 mm at k = 0
+    assert any(t.startswith("Axis1.carriagePosition: r − y [m]") for t in titles), titles   # the panel's unit
 
 
 def test_display_scale_picks_a_readable_prefix():
@@ -392,7 +401,7 @@ def test_model_free_convergence_is_drawn_over_its_current_input_trials(tmp_path)
     logged = table.column("Scalars:scalars").combine_chunks().flatten().to_numpy()
     assert np.allclose(logged, np.log10([metrics[k]["e_rms"] for k in (0, 3, 6)]), rtol=0, atol=1e-12)
     # the current-trial panels show the iterations; every experiment is still there to scrub, on the trial timeline
-    panels = [e for p, e in recording(rrd).items() if p.startswith("/current/") and p.endswith("/error/trial")]
+    panels = [e for p, e in recording(rrd).items() if p.startswith("/current/") and p.endswith("/error/data/trial")]
     assert panels and all(sum(b.num_rows for b in e["temporal"]) == 3 for e in panels)
-    probes = [e for p, e in recording(rrd).items() if p.startswith("/experiments/") and p.endswith("/error/trial")]
+    probes = [e for p, e in recording(rrd).items() if p.startswith("/experiments/") and p.endswith("/error/data/trial")]
     assert probes and all(sum(b.num_rows for b in e["temporal"]) == 9 and e["timelines"] == {"trial"} for e in probes)
