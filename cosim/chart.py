@@ -22,6 +22,67 @@ SUPERSAMPLE = 2
 LEGEND_ROWS = 12
 
 
+_SCALED_UNITS = ("m", "rad", "V", "A", "N", "s")    # plain SI units that take a prefix
+_PREFIXES = ((1.0, ""), (1e-3, "m"), (1e-6, "µ"), (1e-9, "n"))
+
+
+def display_scale(unit: str | None, magnitude: float) -> tuple[float, str]:
+    """The factor and unit label that show values of about ``magnitude`` as readable numbers.
+
+    A plain SI unit takes the largest prefix (none, milli, micro, nano) under which the magnitude
+    is at least 0.1: a 0.2 mm tracking error reads 0.2 mm, not 0.0002 m.  Other units (and none)
+    are shown as they are.
+    """
+    if unit not in _SCALED_UNITS or not (magnitude > 0 and math.isfinite(magnitude)):
+        return 1.0, unit or ""
+    for factor, prefix in _PREFIXES:
+        if magnitude / factor >= 0.1:
+            return 1.0 / factor, prefix + unit
+    return 1.0 / _PREFIXES[-1][0], _PREFIXES[-1][1] + unit
+
+
+def shared_unit(units: list, spans: list[float], fallback: list[float] | None = None) -> list[tuple[float, str]]:
+    """One display unit per quantity: per channel the factor and label of its unit, where the channels
+    of one declared unit (tcp_x, tcp_y, tcp_z in m) share the unit their smallest motion (``spans``,
+    the largest |value| of their reference; 0 for one that stands still) reads in, so tcp_y is not in
+    m beside tcp_x in mm.  Where no channel of a unit moves, ``fallback`` (what the first trial
+    shows) decides.  Every quantity of a channel (its signal, error, heat-map row, metrics,
+    errors.png) is shown in it."""
+    chosen = {}
+    for unit in dict.fromkeys(units):
+        for candidates in (spans, fallback or spans):
+            moving = [s for u, s in zip(units, candidates) if u == unit and s > 0 and math.isfinite(s)]
+            if moving:
+                break
+        chosen[unit] = display_scale(unit, min(moving) if moving else 0.0)
+    return [chosen[u] for u in units]
+
+
+def motion(values, offset: float = 0.0) -> float:
+    """The largest |value - offset|, 0 for a signal that stands still (rounding's 1e-16 is no motion)."""
+    import numpy as np
+
+    values = np.asarray(values, dtype=float)
+    span = float(np.max(np.abs(values - offset))) if values.size else 0.0
+    level = float(np.max(np.abs(values))) if values.size else 0.0
+    return span if span > 1e-9 * level else 0.0
+
+
+def unit_text(label: str | None) -> str:
+    """A unit as a title or an axis label shows it: a channel without one says it is dimensionless."""
+    return label if label and label not in ("1", "-") else "dimensionless"
+
+
+def error_unit(units: list, spans: list[float]) -> tuple[float, str]:
+    """The factor and label of a pooled error (errors.png's RMS over the learned channels): their
+    shared unit, or, where their declared units differ, each channel's own, said so."""
+    found = set(shared_unit(units, spans))
+    if len(found) == 1:
+        scale, label = found.pop()
+        return scale, unit_text(label)
+    return 1.0, "each channel in its declared unit"
+
+
 def point_color(i: int, n: int, light: bool = False) -> list[int]:
     """One hue per sweep point, evenly around the wheel; ``light`` for its ±σ band."""
     h = (i / max(1, n)) % 1.0

@@ -49,14 +49,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .chart import point_color
+from .chart import display_scale, error_unit, motion, point_color, shared_unit, unit_text as _unit_text
 
 _MAP_COLUMNS = 512          # the heat map keeps at most this many time columns (max-pooled)
 _SIGNAL_TITLES = {"y": "measured output", "z": "controlled output", "u": "ILC input u", "e": "learning error e"}
 _GREY, _FADED = [150, 150, 150], [150, 150, 160, 150]
 _CURRENT, _CONTROLLED = [60, 140, 230], [235, 130, 40]
-_SCALED_UNITS = ("m", "rad", "V", "A", "N", "s")    # plain SI units that take a prefix
-_PREFIXES = ((1.0, ""), (1e-3, "m"), (1e-6, "µ"), (1e-9, "n"))
 
 
 def _iteration_color(k: int, trials: int) -> list[int]:
@@ -64,21 +62,6 @@ def _iteration_color(k: int, trials: int) -> list[int]:
     frac = k / max(1, trials - 1)
     r, g, b = colorsys.hls_to_rgb(0.6, 0.8 - 0.45 * frac, 0.4 + 0.5 * frac)
     return [int(255 * r), int(255 * g), int(255 * b)]
-
-
-def display_scale(unit: str | None, magnitude: float) -> tuple[float, str]:
-    """The factor and unit label that show values of about ``magnitude`` as readable numbers.
-
-    A plain SI unit takes the largest prefix (none, milli, micro, nano) under which the magnitude
-    is at least 0.1: a 0.2 mm tracking error reads 0.2 mm, not 0.0002 m.  Other units (and none)
-    are shown as they are.
-    """
-    if unit not in _SCALED_UNITS or not (magnitude > 0 and math.isfinite(magnitude)):
-        return 1.0, unit or ""
-    for factor, prefix in _PREFIXES:
-        if magnitude / factor >= 0.1:
-            return 1.0 / factor, prefix + unit
-    return 1.0 / _PREFIXES[-1][0], _PREFIXES[-1][1] + unit
 
 
 @functools.lru_cache(maxsize=4096)
@@ -198,9 +181,13 @@ def _box_row(value: float, lo: float, hi: float, height: float) -> float:
     return (hi - value) / (hi - lo) * height
 
 
-def _unit_text(label: str | None) -> str:
-    """A unit as a title shows it: a channel without one says it is dimensionless."""
-    return label if label and label not in ("1", "-") else "dimensionless"
+def _reference_offset(reference: np.ndarray) -> float:
+    """What a channel's panel subtracts: a channel that moves little about a large value (the tool
+    point at x = 1.3 m moving 3 cm) is shown as its deviation from the start, so the motion and its
+    error are not flat lines."""
+    lo, hi = float(np.min(reference)), float(np.max(reference))
+    start = float(reference[0])
+    return start if abs(start) > 2 * (hi - lo) else 0.0
 
 
 @dataclass
@@ -302,6 +289,19 @@ class PlantNames:
         return cls([f"u[{c}]" for c in range(channels)], [f"y[{c}]" for c in range(channels)],
                    [f"z[{c}]" for c in range(channels)])
 
+    def error_units(self, reference: np.ndarray, z_desired: np.ndarray) -> tuple[tuple[float, str], tuple[float, str]]:
+        """The factor and label of the learning error's and of the controlled error's pooled RMS
+        (errors.png): the unit of the learned and of the controlled channels' panels, chosen by the
+        motion of their reference as the recording chooses it."""
+        def pooled(names, desired):
+            desired = np.asarray(desired, dtype=float)
+            spans = [motion(desired[:, c], _reference_offset(desired[:, c])) for c in range(min(len(names), desired.shape[1]))]
+            return error_unit([self.units.get(n) for n in names[:len(spans)]], spans)
+
+        learned = self.measured if self.learn_from == "measured" else self.controlled
+        return pooled(learned, reference if self.learn_from == "measured" else z_desired), \
+            pooled(self.controlled, z_desired)
+
     @property
     def same_outputs(self) -> bool:
         """Measured and controlled outputs are the same variables: one panel, not two."""
@@ -319,7 +319,8 @@ class _Channel:
     offset: float = 0.0
     scale: float = 1.0          # FMU unit -> the channel's display unit, for every quantity of it
     label: str = ""
-    span: float = 0.0           # the largest |value - offset| of its reference and first trial
+    span: float = 0.0           # the largest |value - offset| of its reference (0: it stands still) ...
+    shown: float = 0.0          # ... and of its first trial's output
 
 
 @dataclass
@@ -440,7 +441,9 @@ class RerunLog:
         for ch in self._channels:
             ref = (r if ch.kind == "learned" else z_desired)[:, ch.column]
             out = self._output(first, ch)
-            ch.span = max(float(np.max(np.abs(ref - ch.offset))), float(np.max(np.abs(out - ch.offset))))
+            # the reference's motion decides (errors.png's unit follows the same rule, cosim.chart.shared_unit);
+            # a reference that stands still (disturbance rejection) leaves it to the first trial's output
+            ch.span, ch.shown = motion(ref, ch.offset), motion(out, ch.offset)
         self._choose_units()
         self._inputs = self._bounded_inputs(first)
         # ... and about as high as the panels are (two columns beside the left column, 3/5 of the
@@ -465,13 +468,10 @@ class RerunLog:
         """One display unit per quantity: the channels of one kind and one declared unit (tcp_x, tcp_y,
         tcp_z in m) share the unit their smallest motion reads in, and each channel's signal, error,
         heat-map row and metrics use it (a µm error on a mm panel reads 0.0004 mm, not another unit)."""
-        groups: dict = {}
-        for ch in self._channels:
-            groups.setdefault((ch.kind, ch.unit), []).append(ch)
-        for members in groups.values():
-            spans = [ch.span for ch in members if ch.span > 0 and math.isfinite(ch.span)]
-            scale, label = display_scale(members[0].unit, min(spans) if spans else 0.0)
-            for ch in members:
+        for kind in ("learned", "controlled"):
+            members = [ch for ch in self._channels if ch.kind == kind]
+            for ch, (scale, label) in zip(members, shared_unit([ch.unit for ch in members], [ch.span for ch in members],
+                                                               [ch.shown for ch in members])):
                 ch.scale, ch.label = scale, label
 
     def _bounded_inputs(self, first: dict) -> list[_Input]:
@@ -499,13 +499,8 @@ class RerunLog:
         return u
 
     def _channel(self, name: str, kind: str, column: int, reference: np.ndarray) -> _Channel:
-        unit = self.names.units.get(name)
-        lo, hi = float(np.min(reference)), float(np.max(reference))
-        start = float(reference[0])
-        # A channel that moves little about a large value (the tool point at x = 1.3 m moving 3 cm)
-        # is shown as its deviation from the start, so the motion and its error are not flat lines.
-        offset = start if abs(start) > 2 * (hi - lo) else 0.0
-        return _Channel(name=name, kind=kind, column=column, unit=unit, offset=offset)
+        return _Channel(name=name, kind=kind, column=column, unit=self.names.units.get(name),
+                        offset=_reference_offset(reference))
 
     def _title(self, ch: _Channel) -> str:
         what = "r (grey) vs y" if ch.kind == "learned" else "z_d (grey) vs z"

@@ -541,6 +541,7 @@ class _Writer:
         import threading
 
         self.folder, self.summary, self.title, self.plot = folder, summary, title, plot
+        self.error_unit = None      # errors.png's (factor, unit label) of e and of z_d - z
         self.rows = list(keep_rows)          # the metrics of the trials landed so far
         self.error: CosimError | None = None
         self._queue = queue.Queue(maxsize=4)
@@ -619,7 +620,8 @@ class _Writer:
             # (matplotlib takes 0.5-2 s, more on a loaded machine); the resumed run draws it
             if self.plot and self.rows and status not in ("interrupted", "failed"):
                 said = verdict.verdict if verdict is not None else status
-                self.folder.write("errors.png", results.plot_png(self.rows, f"{self.title}: {said}"),
+                self.folder.write("errors.png", results.plot_png(self.rows, f"{self.title}: {said}",
+                                                                 unit=self.error_unit),
                                   checksum=False, save=False, sync=False)
             self._summary(status, message, wall, verdict)
         finally:
@@ -672,6 +674,11 @@ class _FileSink:
                                   "samples": len(t), "trials_done": keep}
         folder.save()
         self.writer = _Writer(folder, summary, recipe.run.name, recipe.log.plot, kept_rows or [])
+        from .log import PlantNames
+
+        # errors.png in the unit of the recording's panels
+        self.writer.error_unit = PlantNames.from_plant(plant, recipe.plant.learn_from).error_units(
+            prepared.reference, prepared.reference if prepared.z_desired is None else prepared.z_desired)
 
     @property
     def landed(self) -> int:

@@ -249,13 +249,15 @@ def encode_summary(summary: dict) -> bytes:
     return data
 
 
-def convergence_figure(metrics: list[dict], title: str):
+def convergence_figure(metrics: list[dict], title: str, unit=None):
     """A matplotlib Figure (of its own, without pyplot's global state) of the learning (y) and
     controlled (z) error RMS against the iteration k, on a log axis: errors.png's picture.
 
     One point per iteration, ticked in whole iterations: the current-input trials when the metrics mark
     them (``is_current_input``; model_free's probe experiments are no iterations), at their
-    ``iteration``; every trial, at its number, otherwise."""
+    ``iteration``; every trial, at its number, otherwise.  ``unit``, a (factor, label) pair for the
+    learning and one for the controlled error, shows them in the unit of the recording's panels
+    (:meth:`cosim.log.PlantNames.error_units`)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
     from matplotlib.ticker import MaxNLocator
@@ -268,15 +270,22 @@ def convergence_figure(metrics: list[dict], title: str):
     FigureCanvasAgg(fig)
     ax = fig.add_subplot()
     few = len(k) <= 40
+    (e_scale, e_label), (z_scale, z_label) = unit or ((1.0, None), (1.0, None))
+    scales = {"e_rms": e_scale, "z_rms": z_scale}
     def shown(key):   # matplotlib's log axis overflows near 1e308: a diverged run's huge errors end at 1e300
-        v = np.array([m[key] if m.get(key) is not None else np.nan for m in metrics], dtype=float)
+        v = np.array([m[key] if m.get(key) is not None else np.nan for m in metrics], dtype=float) * scales[key]
         return np.where(np.isfinite(v), np.clip(v, 1e-300, 1e300), np.nan)
 
     ax.semilogy(k, shown("e_rms"), "o-" if few else "-", label="learning error (RMS)")
     ax.semilogy(k, shown("z_rms"), "s--" if few else "--", label="controlled error r - z (RMS)")
     ax.xaxis.set_major_locator(MaxNLocator(integer=True))     # an iteration is a whole number
     ax.set_xlabel("iteration k")
-    ax.set_ylabel("RMS error")
+    if e_label is None:
+        ax.set_ylabel("RMS error")
+    elif e_label == z_label:
+        ax.set_ylabel(f"RMS error [{e_label}]")
+    else:       # a robot learns its joints (rad) for a tool point (m): each line in its own unit
+        ax.set_ylabel(f"RMS error [learning: {e_label}, controlled: {z_label}]")
     ax.set_title(title)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
@@ -288,10 +297,10 @@ def convergence_figure(metrics: list[dict], title: str):
     return fig
 
 
-def plot_png(metrics: list[dict], title: str, figure=None) -> bytes:
+def plot_png(metrics: list[dict], title: str, figure=None, unit=None) -> bytes:
     """errors.png: :func:`convergence_figure` of the metrics (or ``figure``, drawn already) as PNG bytes."""
     # this runs in the run's writer thread: no pyplot
-    fig = convergence_figure(metrics, title) if figure is None else figure
+    fig = convergence_figure(metrics, title, unit) if figure is None else figure
     import warnings
 
     with warnings.catch_warnings(), np.errstate(all="ignore"):

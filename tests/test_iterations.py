@@ -82,9 +82,12 @@ def test_errors_png_has_one_point_per_iteration(model_free):
     axis is ticked in whole iterations."""
     run_dir, _, e, e_z = model_free
     summary = json.loads((run_dir / "summary.json").read_text())
-    assert (run_dir / "errors.png").read_bytes() == plot_png(summary["metrics"], "mf: converging")
-    figure = convergence_figure(summary["metrics"], "mf: converging")
+    # lti declares no unit: its errors are dimensionless, and errors.png says so
+    unit = ((1.0, "dimensionless"), (1.0, "dimensionless"))
+    assert (run_dir / "errors.png").read_bytes() == plot_png(summary["metrics"], "mf: converging", unit=unit)
+    figure = convergence_figure(summary["metrics"], "mf: converging", unit)
     (ax,) = figure.axes
+    assert ax.get_ylabel() == "RMS error [dimensionless]"
     learning, controlled = ax.get_lines()[:2]
     assert list(learning.get_xdata()) == [0, 1, 2] and list(controlled.get_xdata()) == [0, 1, 2]
     assert np.allclose(learning.get_ydata(), [rms(e[k]) for k in (0, 3, 6)], rtol=1e-13, atol=0)
