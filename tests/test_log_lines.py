@@ -244,3 +244,23 @@ def test_the_real_viewer_draws_the_bound_in_the_input_panel(bounded, tmp_path):
     beside = rgb[int(0.1 * h):int(0.48 * h), int(0.71 * w):int(0.99 * w)]
     red_beside = (beside[..., 0] > 170) & (beside[..., 1] < 110) & (beside[..., 2] < 110)
     assert red_beside.sum(axis=1).max() < 0.2 * beside.shape[1]
+
+
+def test_errors_png_is_in_the_panels_units_and_never_labels_two_quantities_as_one():
+    """A robot learns its joint angles (rad) for its tool point (m): errors.png gives each line its unit
+    (mrad and mm here, the units their panels get) and scales each by its own factor."""
+    from cosim.log import PlantNames
+    from cosim.results import convergence_figure
+
+    t = np.linspace(0.0, 1.0, 101)
+    r = np.column_stack([0.05 * t, 0.02 * t])                         # joints: 50 and 20 mrad of motion
+    z_d = np.column_stack([np.full_like(t, 1.3), 0.1 + 0.03 * t])     # tcp_x stands still, tcp_y moves 30 mm
+    names = PlantNames(inputs=["a", "b"], measured=["q0", "q1"], controlled=["tcp_x", "tcp_y"],
+                       units={"q0": "rad", "q1": "rad", "tcp_x": "m", "tcp_y": "m"})
+    learning, controlled = names.error_units(r, z_d)
+    assert learning == (1e3, "mrad") and controlled == (1e3, "mm")
+    metrics = [{"trial": 0, "e_rms": 2e-3, "z_rms": 5e-4}, {"trial": 1, "e_rms": 1e-3, "z_rms": 2e-4}]
+    (ax,) = convergence_figure(metrics, "robot", (learning, controlled)).axes
+    assert ax.get_ylabel() == "RMS error [learning: mrad, controlled: mm]"
+    e_line, z_line = ax.get_lines()[:2]
+    assert np.allclose(e_line.get_ydata(), [2.0, 1.0], rtol=1e-15) and np.allclose(z_line.get_ydata(), [0.5, 0.2], rtol=1e-15)
