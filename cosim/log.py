@@ -5,14 +5,18 @@ viewer opens on the ``iteration`` timeline (one step per trial), on a tab "ILC" 
 
 - ``convergence/learning`` and ``convergence/controlled``: log10 RMS of the learning error e and of
   the controlled error z_d - z per trial (a time-series view whose x axis is the trial);
-- ``current/<output>/...``: per FMU output, trial k against the reference and its error, with the
-  previous trial faded behind it.  They are bar charts over the trial's time in seconds (rerun's
-  time-series views can only plot against the active timeline, and that is ``iteration`` here), so
-  they follow the iteration cursor; output names and units come from the FMU, values are scaled to
-  a readable unit (mm, mrad, µm ...) per channel;
+- ``current/<output>/signal`` and ``.../error``: per FMU output, trial k as a line against the
+  reference (drawn wide and grey beneath it, so it shows wherever y tracks it) and its error, with
+  trial k − 1 faint behind; line strips in 2-D views that follow the iteration cursor, each with its
+  own box, grid and ticks in seconds and in the channel's unit, the error's scale that of the trial
+  shown (see "line panels" below for why not a time-series view);
+- ``input/<input>/u`` and ``.../du``: for a learner with bounds (u_min, u_max, du_max: constrained,
+  quadratic's clip), the plant input of trial k against its bounds (red lines), the samples at a
+  bound marked, and its step per sample against ±du_max; the recording's ``metrics`` get, per trial,
+  the peak |u| and the margin to the bounds;
 - ``heatmap``: |e| over trial x time on a log colour scale (max over channels, pooled to at most
   512 columns of a round duration), drawn as an image with its axes ticked in trials and seconds
-  and a colour bar labelled in the channel's unit; the colours span the non-zero errors only (at
+  and a colour bar labelled in the channels' display unit; the colours span the non-zero errors only (at
   most four decades).  The values themselves are kept as the tensor ``heatmap/abs_error``;
 - ``path3d/desired`` and ``path3d/trial``: for plants with a spatial output (the robot's tool
   point, the gantry's axes, or three outputs named in ``[log] path3d``), the desired path and trial
@@ -25,17 +29,22 @@ A learner whose iterations run several experiments (model_free: ``is_current_inp
 has its current-input trials on the ``iteration`` timeline, at their iteration number: the heat map,
 the convergence, the panels, their faded k − 1 and the overlay are of iterations, as its errors.png
 is.  Every experiment, the probes included, is on the ``trial`` timeline as well
-(``experiments/<output>/error/trial`` and ``experiments/metrics``), a tab of its own, to scrub.
+(``experiments/<output>/error`` and ``experiments/metrics``), a tab of its own, to scrub.
 
 A second tab "all trials" overlays every trial's signals on the ``time`` timeline
 (``overlay/<signal>/<output>/k<k>``), light to dark from the first trial to the last.  Every
 per-trial scalar metric is also kept, one series each (named ``e_rms``, ``z_V2`` ...), in the entity
 ``metrics`` on the ``iteration`` timeline.
 
-Cost: per trial and output a handful of calls (one ``send_columns`` per overlaid signal, one
-``log`` per current-trial chart); styling, abscissae and the reference are static and sent once;
-metrics, convergence and the heat map go out in batches every few trials and at the end.  A run's
-recording is written by a process of its own (:mod:`cosim.recording`), beside the run.
+One unit per quantity: the channels of one declared unit share one display unit (mm, µm, mrad ...),
+chosen once from their reference's motion (:func:`cosim.chart.shared_unit`), and every quantity of a
+channel (its signal, error, heat-map row, metrics and errors.png) is in it; a channel without a unit
+is called dimensionless.  The recording opens paused, on the ``iteration`` timeline's last iteration.
+
+Cost: per batch of trials and output a handful of ``send_columns`` calls (one per overlaid signal,
+about five per line panel: its lines, its transform and its value axis); styling, the boxes and the
+reference are static and sent once; everything goes out in batches every few trials and at the end.
+A run's recording is written by a process of its own (:mod:`cosim.recording`), beside the run.
 """
 
 from __future__ import annotations
