@@ -568,6 +568,7 @@ class _Writer:
         import threading
 
         self.folder, self.summary, self.title, self.plot = folder, summary, title, plot
+        self.error_unit = None      # errors.png's (factor, unit label) of e and of z_d - z
         self.rows = list(keep_rows)          # the metrics of the trials landed so far
         self.error: CosimError | None = None
         self._queue = queue.Queue(maxsize=4)
@@ -663,7 +664,8 @@ class _Writer:
             # (matplotlib takes 0.5-2 s, more on a loaded machine); the resumed run draws it
             if self.plot and self.rows and status not in ("interrupted", "failed"):
                 said = verdict.verdict if verdict is not None else status
-                self.folder.write("errors.png", results.plot_png(self.rows, f"{self.title}: {said}"),
+                self.folder.write("errors.png", results.plot_png(self.rows, f"{self.title}: {said}",
+                                                                 unit=self.error_unit),
                                   checksum=False, save=False, sync=False)
             self._summary(status, message, wall, verdict)
         finally:
@@ -704,7 +706,8 @@ class _FileSink:
             self._rrd = None if (spawn or connect) else self.run_dir / "run.rrd"
             fd = None if self._rrd is None else folder.open_for_child("run.rrd")
             # the recording names channels and units as the FMU does
-            names = PlantNames.from_plant(plant, recipe.plant.learn_from, recipe.log.path3d or None)
+            names = PlantNames.from_plant(plant, recipe.plant.learn_from, recipe.log.path3d or None,
+                                          learner=recipe.learner.params, ilc_enters=recipe.plant.ilc_enters)
             # written by a process of its own (cosim.recording): rerun's import and encoding stay off the run
             self.logger = RecordingProcess(recipe.run.name, fd=fd, spawn=spawn, connect=connect,
                                            signals=recipe.log.signals, trials=n_trials,
@@ -727,6 +730,11 @@ class _FileSink:
                                   "samples": len(t), "trials_done": keep}
         folder.save()
         self.writer = _Writer(folder, summary, recipe.run.name, recipe.log.plot, kept_rows or [])
+        from .log import PlantNames
+
+        # errors.png in the unit of the recording's panels
+        self.writer.error_unit = PlantNames.from_plant(plant, recipe.plant.learn_from).error_units(
+            prepared.reference, prepared.reference if prepared.z_desired is None else prepared.z_desired)
 
     @property
     def landed(self) -> int:
