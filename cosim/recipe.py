@@ -415,7 +415,8 @@ def _table(cls) -> list[str]:
                           if k in f.metadata)
         if f.metadata.get("allow_inf"):
             bounds += (", " if bounds else "") + "inf allowed"
-        doc = f.metadata.get("doc", "") + (f" ({bounds})" if bounds else "")
+        # a | inside the meaning (max(1, |input|)) would split its cell in Markdown
+        doc = (f.metadata.get("doc", "") + (f" ({bounds})" if bounds else "")).replace("|", "\\|")
         lines.append(f"| `{f.name}` | {kind} | {f.metadata.get('unit', '')} | {_default_text(f)} | {doc} |")
     return lines
 

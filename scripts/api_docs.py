@@ -111,19 +111,6 @@ def _recipes_readme_prose() -> str:
     return re.sub(r"^(#+) ", r"#\1 ", text, flags=re.M)     # one level below the page's title
 
 
-def _escape_cell_pipes(table: str) -> str:
-    """Key tables with each ``|`` inside their meaning cell (``max(1, |input|)``) escaped, so that
-    Markdown does not split the cell there (key, type, unit and default never hold one)."""
-    def row(line: str) -> str:
-        if not (line.startswith("| `") and line.endswith(" |")):
-            return line
-        cells = line[2:-2].split(" | ", 4)
-        if len(cells) < 5:
-            return line
-        return "| " + " | ".join(cells[:4] + [cells[4].replace("|", "\\|")]) + " |"
-    return "\n".join(row(line) for line in table.split("\n"))
-
-
 def _learner_keys(name: str) -> str:
     from cosim.learners import learner_class
     from cosim.recipe import _table
@@ -138,7 +125,7 @@ def generated(kind: str, argument: str | None) -> str:
     makers = {"recipe-reference": lambda: reference_markdown(),
               "recipes-readme": lambda: _recipes_readme_prose(),
               "learner-keys": lambda: _learner_keys(argument)}
-    return _escape_cell_pipes(makers[kind]())
+    return makers[kind]()
 
 
 # -- the mkdocs hook ----------------------------------------------------------------------------------

@@ -71,7 +71,7 @@ def test_the_recipe_reference_page_documents_every_key_the_code_accepts():
     assert undocumented(recipe_dataclasses(), page) == []
     assert without_meaning(page) == []                                # any table, any section ([machine] too)
     from cosim.recipe import reference_markdown
-    assert api_docs._escape_cell_pipes(reference_markdown()) in page   # the text recipes/README.md ends with
+    assert reference_markdown() in page                               # the text recipes/README.md ends with
     assert re.search(r"^### How the signals connect$", page, re.M)          # its prose, one level down
     assert not re.search(r"^## How the signals connect$", page, re.M)
 
