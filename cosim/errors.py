@@ -12,7 +12,8 @@ code    meaning
 1       a bug in cosim (``cosim: internal error``); never the answer to bad input
 2       a user error: a recipe, file, folder or option that cannot be used as given
 3       the learning diverged (or its error stopped being finite); completed trials are kept
-4       the FMU failed: it crashed, hung past its timeout, or returned a fatal status
+4       the FMU failed: it crashed, hung past its timeout, or returned a fatal status (or a
+        [machine]'s controller: unreachable, no ready within its timeout, a start refused or lost)
 5       every trial ran but the learning is not converging (cosim.verdict); trials and summary kept
 130     interrupted (Ctrl-C); 143 terminated (SIGTERM) — completed trials are kept
 ======  ==========================================================================================
