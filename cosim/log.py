@@ -300,12 +300,15 @@ class RerunLog:
     background : bool
         Make the rerun calls in a thread of the logger's own (True), or in the caller's (False: the
         recording process of :mod:`cosim.recording`, which is itself beside the run).
+    system : dict, optional
+        A system plant's components and connections (:func:`cosim.log_views.describe_system`): the
+        recording then draws its block diagram and each component's outputs.
     """
 
     def __init__(self, application: str, *, path: Path | None = None, spawn: bool = False,
                  connect: str | None = None, signals=("r", "y", "z", "u", "e"), trials: int = 1,
                  error_map: bool = True, recording_id: str | None = None, names: PlantNames | None = None,
-                 background: bool = True, iterations: int | None = None):
+                 background: bool = True, iterations: int | None = None, system: dict | None = None):
         import rerun as rr
 
         self._rr = rr
@@ -324,6 +327,9 @@ class RerunLog:
         self._time = None
         self._reference = self._z_desired = None
         self._channels: list[_Channel] = []
+        self._path_view = None         # the 3-D view (cosim.log_views.PathView), made at the first trial
+        self._system = system
+        self._system_view = None       # a system's views (cosim.log_views.SystemView)
         self._metrics: list[tuple[int, dict]] = []
         self._metrics_sent = 0
         self._conv: list[tuple[float, float]] = []
@@ -379,6 +385,11 @@ class RerunLog:
             ref = (r if ch.kind == "learned" else z_desired)[:, ch.column]
             span = max(float(np.max(np.abs(ref - ch.offset))), float(np.max(np.abs(out - ch.offset))))
             ch.scale, ch.label = display_scale(ch.unit, span)
+        self._path_view = self._new_path_view(first)
+        if self._system:
+            from .log_views import SystemView
+
+            self._system_view = SystemView(self._system, self.iterations)
         path, spawn, connect = self._sink
         blueprint = self._blueprint()
         if path is not None:
@@ -438,10 +449,12 @@ class RerunLog:
         # the run's verdict (cosim.verdict), written after its last trial
         left.append(rrb.TextDocumentView(name="verdict: did the learning work?", origin="/verdict"))
         shares.append(1)
-        if names.path3d:
-            left.append(rrb.Spatial3DView(name=f"3-D path {', '.join(names.path3d)}: desired (grey) vs trial k",
-                                          origin="/path3d"))
+        if self._path_view is not None:
+            left.append(self._path_view.view())
             shares.append(4)
+        if self._system_view is not None:
+            left.append(self._system_view.diagram_view())
+            shares.append(3)
         panels = []
         for ch in self._channels:
             key = _part(ch.name)
@@ -462,6 +475,8 @@ class RerunLog:
                          f"(light: 0 → dark: {self.iterations - 1})",
                     origin=f"/overlay/{s}/{_part(name)}", plot_legend=rrb.PlotLegend(visible=False)))
         tabs = [ilc, rrb.Grid(*overlays, name="all trials (time timeline)")]
+        if self._system_view is not None:
+            tabs.append(self._system_view.tab())
         if self._roles:     # the probe experiments, every trial in order, to scrub on the trial timeline
             tabs.append(rrb.Grid(*[rrb.BarChartView(name=f"{ch.name}: {'r − y' if ch.kind == 'learned' else 'z_d − z'} "
                                                          f"[{ch.error_label or ch.label or '-'}], every experiment "
@@ -524,20 +539,35 @@ class RerunLog:
                     self.rec.send_columns(path, indexes=index, columns=rr.Scalars.columns(scalars=values[:, c]))
                     self.rec.log(path, rr.SeriesLines(colors=[[230, 80, 80]], names=[label], widths=[1.5]),
                                  static=True)
-        if self.names.path3d:
-            cols = self._path_columns()
-            if cols is not None:
-                source, idx = cols
-                desired = (r if source == "learned" else z_desired)[:, idx]
-                self.rec.log("path3d/desired", rr.LineStrips3D([desired], colors=[_GREY], radii=[-3.0],
-                                                               labels=["desired"]), static=True)
-                self.rec.log("path3d/trial", rr.LineStrips3D.from_fields(colors=[_CURRENT], radii=[-1.5]),
-                             static=True)
+        if self._path_view is not None:
+            self._path_view.log_static(self.rec)
+        if self._system_view is not None:
+            self._system_view.log_static(self.rec)
 
     def _output(self, signals: dict, ch: _Channel) -> np.ndarray:
         """The output a panel shows: y (or z when learning from it) of a learned channel, else z."""
         learned_z = ch.kind == "controlled" or self.names.learn_from == "controlled"
         return (signals["z"] if learned_z else signals["y"])[:, ch.column]
+
+    def _new_path_view(self, first: dict):
+        """The 3-D view of the path outputs (:class:`cosim.log_views.PathView`), or None."""
+        cols = self._path_columns() if self.names.path3d else None
+        if cols is None:
+            return None
+        from .log_views import PathView
+
+        source, idx = cols
+        desired = (self._reference if source == "learned" else self._z_desired)[:, idx]
+        return PathView(self.names.path3d, self.names.units, desired, self._trial_path(first))
+
+    def _trial_path(self, signals: dict):
+        """A trial's path outputs, ``(N, 3)``, or None without a 3-D view."""
+        cols = self._path_columns() if self.names.path3d else None
+        if cols is None:
+            return None
+        source, idx = cols
+        learned_y = source == "learned" and self.names.learn_from == "measured"
+        return np.array((signals["y"] if learned_y else signals["z"])[:, idx], dtype=float)
 
     def _path_columns(self):
         """Where the three path outputs are: ("learned" | "controlled", their column indices)."""
@@ -606,13 +636,7 @@ class RerunLog:
         for ch in self._channels:
             err = (e if ch.kind == "learned" else e_z)[:, ch.column]
             panels[ch.name] = ((self._output(signals, ch) - ch.offset) * ch.scale, err * ch.error_scale)
-        path = None
-        if self.names.path3d:
-            cols = self._path_columns()
-            if cols is not None:
-                source, idx = cols
-                learned_y = source == "learned" and self.names.learn_from == "measured"
-                path = np.array((signals["y"] if learned_y else signals["z"])[:, idx], dtype=float)
+        path = self._trial_path(signals)
         if self._roles:
             # every experiment on the trial timeline; the iteration views get the current-input trials only,
             # numbered by their iteration (a probe's error is no result of the learning)
@@ -624,6 +648,8 @@ class RerunLog:
                 return
             k = int(metrics.get("iteration", k))
         self._pending.append((k, kept, panels, path))
+        if self._system_view is not None:
+            self._system_view.keep(k, signals)
         self._metrics.append((k, dict(metrics)))
         self._conv.append((float(metrics.get("e_rms", np.nan)), float(metrics.get("z_rms", np.nan))))
         if self.error_map:
@@ -686,8 +712,9 @@ class RerunLog:
                 self._last_error[ch.name] = errs[-1]
             paths = [p for *_, p in pending if p is not None]
             if paths:
-                self.rec.send_columns("path3d/trial", indexes=index,
-                                      columns=rr.LineStrips3D.columns(strips=[[p] for p in paths]))
+                self.rec.send_columns("path3d/trial", indexes=index, columns=self._path_view.strips(paths))
+            if self._system_view is not None:
+                self._system_view.send(self.rec, self._time)
             if not self._roles:
                 self.trials_flushed += len(pending)
         if self._experiments:
@@ -837,26 +864,13 @@ _SPREAD_PANELS = 12         # a sweep of up to this many points gets a spread pa
 def log_sweep(path: Path, application: str, points, stats: list[dict]) -> None:
     """A sweep's recording, on the ``iteration`` timeline: per point, the 2-norm (31) of the
     controlled error in log10, and E{eps_k(t)} with a lighter ±σ band across runs, one colour per
-    point in both views."""
+    point in both views.  The layout is :func:`cosim.log_views.sweep_blueprint`'s."""
     import rerun as rr
-    import rerun.blueprint as rrb
+
+    from .log_views import sweep_blueprint
 
     rec = rr.RecordingStream(f"{application}-sweep")
-    norm = rrb.TimeSeriesView(name="log10 ||eps_k||_2 per point (eq. 31)", origin="/norm2",
-                              plot_legend=rrb.PlotLegend(corner="RightTop"))
-    if len(points) <= _SPREAD_PANELS:
-        # a panel per point: 27 lines in one plot cannot be read, nine plots of three can
-        spread = rrb.Grid(*[rrb.TimeSeriesView(name=f"{p.label}: eps_k(t) mean ± one std across runs",
-                                               origin=f"/spread/p{p.index:03d}",
-                                               plot_legend=rrb.PlotLegend(visible=False)) for p in points],
-                          grid_columns=3 if len(points) > 4 else 2)
-    else:
-        spread = rrb.TimeSeriesView(name="eps_k(t) across runs: mean (dark) ± one std (light)",
-                                    origin="/spread", plot_legend=rrb.PlotLegend(visible=False))
-    blueprint = rrb.Blueprint(
-        rrb.Vertical(norm, spread, row_shares=[2, 3]),
-        rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
-        rrb.TimePanel(timeline="iteration", state="collapsed"))
+    blueprint = sweep_blueprint(points, stats, spread_panels=_SPREAD_PANELS)
     rec.save(str(path), default_blueprint=blueprint)
     rec.set_log_time_enabled(False)
     n = len(points)

@@ -637,10 +637,12 @@ class _FileSink:
         plant, t = prepared.plant, prepared.time
         self.logger = None
         self._rrd = None
+        self._components = None        # a system's component outputs, in the order its recording takes them
         # each trial file names its columns' FMU variables and units in its Arrow metadata
         self.columns = results.ColumnNames.from_plant(plant, recipe.plant.learn_from)
         if recipe.log.rerun or spawn or connect:
             from .log import PlantNames
+            from .log_views import component_outputs, describe_system
             from .recording import RecordingProcess
 
             # written through a descriptor made here, never followed through a link; listed, so a fresh
@@ -649,11 +651,14 @@ class _FileSink:
             fd = None if self._rrd is None else folder.open_for_child("run.rrd")
             # the recording names channels and units as the FMU does
             names = PlantNames.from_plant(plant, recipe.plant.learn_from, recipe.log.path3d or None)
+            # a system of FMUs is drawn as one: its components, connections and each one's outputs
+            system = describe_system(plant, prepared.reads)
+            self._components = component_outputs(system) if system else None
             # written by a process of its own (cosim.recording): rerun's import and encoding stay off the run
             self.logger = RecordingProcess(recipe.run.name, fd=fd, spawn=spawn, connect=connect,
                                            signals=recipe.log.signals, trials=n_trials,
                                            iterations=planned_iterations(prepared.learner, n_trials),
-                                           error_map=recipe.log.error_map, names=names)
+                                           error_map=recipe.log.error_map, names=names, system=system)
             self.logger.log_reference_signal(t, prepared.reference, prepared.z_desired)
         summary = {
             "recipe": {"path": str(recipe.path), "contents": recipe.raw},
@@ -682,7 +687,14 @@ class _FileSink:
             return
         for k, stored in enumerate(state.signals):
             row = state.metrics[k]
-            self._log(k, stored["time"], stored, {key: v for key, v in row.items() if key != "trial"}, stored["e"])
+            self._log(k, stored["time"], self._with_components(stored, stored.get("outputs")),
+                      {key: v for key, v in row.items() if key != "trial"}, stored["e"])
+
+    def _with_components(self, signals: dict, outputs: dict | None) -> dict:
+        """The signals a system's recording gets: with every component output, a column each."""
+        if not self._components or not outputs or any(n not in outputs for n in self._components):
+            return signals
+        return {**signals, "component_outputs": np.column_stack([outputs[n] for n in self._components])}
 
     def _log(self, k: int, *args) -> None:
         """Trial k to the recording.  A recording that fails is a lost view, not lost results: one
@@ -726,7 +738,8 @@ class _FileSink:
             self.writer.trial(k, data, metrics[-1])
             if self.logger is not None:
                 row = metrics[-1]
-                self._log(k, t, signals, {key: v for key, v in row.items() if key != "trial"}, signals["e"])
+                self._log(k, t, self._with_components(signals, outputs),
+                          {key: v for key, v in row.items() if key != "trial"}, signals["e"])
 
     def finish(self, metrics: list[dict], status: str, message: str, started: float, final: bool,
                verdict=None) -> None:
