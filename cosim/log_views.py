@@ -66,7 +66,8 @@ def place_legend(curves: list[tuple[np.ndarray, np.ndarray]], labels: list[str],
                  plot_size: tuple[float, float]) -> LegendPlacement:
     """A corner for the legend of ``curves`` (x, y arrays; NaN left out) in a plot of ``plot_size``
     screen points that no curve crosses; failing that, the x range widened so the curves end left of
-    the legend in the upper right corner."""
+    the legend in the upper right corner (or the y range raised so they pass under it, when the
+    legend takes less of the plot's height than of its width)."""
     xs = np.concatenate([x[np.isfinite(y)] for x, y in curves]) if curves else np.zeros(0)
     ys = np.concatenate([y[np.isfinite(y)] for _, y in curves]) if curves else np.zeros(0)
     x0, x1 = (float(xs.min()), float(xs.max())) if xs.size else (0.0, 1.0)
@@ -99,10 +100,29 @@ def place_legend(curves: list[tuple[np.ndarray, np.ndarray]], labels: list[str],
                            ("RightBottom", (1 - fw, 1), (0, fh)), ("LeftBottom", (0, fw), (0, fh))):
         if not crossed(fx, fy, x_range):
             return LegendPlacement(corner, x_range, y_range, False)
-    # every corner is crossed: the curves end at (1 - fw) of a widened axis, with a margin
+    # every corner is crossed: room is made along the axis where the legend takes less of the plot,
+    # above the curves (the y axis raised) or right of them (the iteration axis widened)
+    if fh <= fw:
+        end = max(0.3, 1.0 - fh - 0.03)
+        tall = (y_range[0], y_range[0] + (y_range[1] - y_range[0]) / end)
+        return LegendPlacement("RightTop", x_range, tall, True)
     end = max(0.3, 1.0 - fw - 0.03)
     wide = (x_range[0], float(math.ceil(x_range[0] + (x_range[1] - x_range[0]) / end)))
     return LegendPlacement("RightTop", wide, y_range, True)
+
+
+#: screen points the norm view needs for a legend of ten points and a few y ticks, and that a row of
+#: spread panels needs for three or four y tick labels
+_NORM_HEIGHT, _ROW_HEIGHT = 330.0, 150.0
+
+
+def _spread_title(label: str, what: str, panel_width: float) -> str:
+    """A spread panel's title, shortened to what fits its width (6.5 points a character, ~90 for the
+    view's buttons) rather than cut off by the viewer."""
+    for title in (f"{label}: {what}", f"{label}: E{{eps_k}} ± one std", label):
+        if 6.5 * len(title) + 90 <= panel_width:
+            return title
+    return label
 
 
 def spread_rows(n: int, columns: int = SPREAD_COLUMNS) -> list[int]:
@@ -133,14 +153,14 @@ def sweep_blueprint(points, stats: list[dict], *, spread_panels: int = 12):
                            np.where(norm > 0, np.log10(norm), np.nan)))
         labels.append(p.label)
     width, height = WINDOW
-    # side by side: the norm view keeps the window's height for its legend and y ticks, the spread
-    # panels theirs in rows of two (stacked under the norm view, ten points left them 90 points tall
-    # and one y tick label each)
-    norm_share, spread_share = 2, 3
-    # the norm view's plot area: its share of the width less the y axis' labels (~60 points), the
-    # window's height less the top bar and time panel (~80), its title and x axis (~50)
-    plot = (width * norm_share / (norm_share + spread_share) - 60.0, height - 130.0)
-    placement = place_legend(curves, labels, plot)
+    content = height - 110.0        # less the top bar, the tab bar and the time panel
+    rows = spread_rows(len(points)) if len(points) <= spread_panels else [1]
+    # one screen when the spread panels' rows stay tall enough for a few y tick labels each (a
+    # panel 90 points tall labels one value); more points get a tab for the norm and one for them
+    one_screen = _NORM_HEIGHT + _ROW_HEIGHT * len(rows) <= content
+    norm_height = _NORM_HEIGHT if one_screen else content
+    # the norm view's plot area: less its title and x axis (~50 points), the y axis' labels (~60)
+    placement = place_legend(curves, labels, (width - 60.0, norm_height - 50.0))
     norm = rrb.TimeSeriesView(
         name="log10 ||eps_k||_2 (eq. 31) per point, over iteration k", origin="/norm2",
         plot_legend=rrb.PlotLegend(corner=placement.corner),
@@ -148,20 +168,27 @@ def sweep_blueprint(points, stats: list[dict], *, spread_panels: int = 12):
         axis_x=rrb.TimeAxis(view_range=rrb.TimeRange(
             start=rrb.TimeRangeBoundary.absolute(seq=int(placement.x_range[0])),
             end=rrb.TimeRangeBoundary.absolute(seq=int(placement.x_range[1])))))
+    what = "E{eps_k} (dark) ± one std (light) across runs"
     if len(points) <= spread_panels:
-        panels = [rrb.TimeSeriesView(name=f"{p.label}: E{{eps_k}} (dark) ± one std (light) across runs",
+        panel_width = width / max(rows)
+        panels = [rrb.TimeSeriesView(name=_spread_title(p.label, what, panel_width),
                                      origin=f"/spread/p{p.index:03d}", plot_legend=rrb.PlotLegend(visible=False))
                   for p in points]
-        rows, at = [], 0
-        for count in spread_rows(len(panels)):
-            rows.append(rrb.Horizontal(*panels[at:at + count]) if count > 1 else panels[at])
+        lines, at = [], 0
+        for count in rows:
+            lines.append(rrb.Horizontal(*panels[at:at + count]) if count > 1 else panels[at])
             at += count
-        spread = rrb.Vertical(*rows) if len(rows) > 1 else rows[0]
+        spread = rrb.Vertical(*lines, name=f"{what}, per point") if len(lines) > 1 else lines[0]
     else:
-        spread = rrb.TimeSeriesView(name="E{eps_k} of every point across runs: mean (dark) ± one std (light)",
-                                    origin="/spread", plot_legend=rrb.PlotLegend(visible=False))
+        spread = rrb.TimeSeriesView(name=f"every point's {what}", origin="/spread",
+                                    plot_legend=rrb.PlotLegend(visible=False))
+    if one_screen:
+        layout = rrb.Vertical(norm, spread, row_shares=[norm_height, content - norm_height])
+    else:
+        layout = rrb.Tabs(rrb.Vertical(norm, name="||eps_k||_2 per point"),
+                          rrb.Vertical(spread, name=f"{what}, per point"), active_tab=0)
     return rrb.Blueprint(
-        rrb.Horizontal(norm, spread, column_shares=[norm_share, spread_share]),
+        layout,
         rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
         rrb.TimePanel(timeline="iteration", state="collapsed"))
 
@@ -454,7 +481,8 @@ def block_diagram(system: dict) -> _Diagram:
         if start is None or end is None:
             continue
         is_ilc = (a, b) in ilc_links
-        label = f"{a} → {b}" + ("  + u (ILC)" if is_ilc else "")
+        # the variables alone (the document names the components): the diagram's labels stay short
+        label = (va if va == vb else f"{va} → {vb}") + ("  + u (ILC)" if is_ilc else "")
         if end[0] > start[0]:
             d.wires.append(([start, end], label, is_ilc))
         else:       # feedback: under the boxes, back to the destination's left edge
@@ -548,17 +576,19 @@ class SystemView:
             mins=[b[1] for b in d.boxes], sizes=[b[2] for b in d.boxes], labels=[b[3] for b in d.boxes],
             show_labels=False, colors=[_BLOCK], radii=[-1.5]), static=True)
         rec.log("system/diagram/names", rr.Points2D(
-            [[b[1][0] + b[2][0] / 2, b[1][1] + 0.3 * b[2][1]] for b in d.boxes], radii=[0.0],
+            [[b[1][0] + b[2][0] / 2, b[1][1] + 0.12 * b[2][1]] for b in d.boxes], radii=[0.0],
             labels=[b[3].replace(": ", "\n", 1) for b in d.boxes], show_labels=True, colors=[_INK]), static=True)
         for i, (points, label, is_ilc) in enumerate(d.wires):
             color, radius = (_ILC, -2.5) if is_ilc else (_WIRE, -1.25)
             where = f"system/diagram/{'ilc' if is_ilc else 'wire'}_{i:02d}"
             (ax, ay), (bx, by) = points[-2], points[-1]
-            if len(points) > 2:     # a routed connection is labelled along its way, its arrow at the end
-                rec.log(f"{where}/route", rr.LineStrips2D([points[:-1]], colors=[color], radii=[radius],
-                                                          labels=[label], show_labels=True), static=True)
+            if len(points) > 2:     # a routed connection is labelled on its lane under the boxes
+                rec.log(f"{where}/route", rr.LineStrips2D([points[:-1]], colors=[color], radii=[radius]), static=True)
                 rec.log(where, rr.Arrows2D(origins=[[ax, ay]], vectors=[[bx - ax, by - ay]], colors=[color],
                                            radii=[radius]), static=True)
+                (lx, ly), (rx, _) = points[2], points[3]
+                rec.log(f"{where}/label", rr.Points2D([[(lx + rx) / 2, ly]], radii=[0.0], labels=[label],
+                                                      show_labels=True, colors=[color]), static=True)
                 continue
             rec.log(where, rr.Arrows2D(origins=[[ax, ay]], vectors=[[bx - ax, by - ay]], colors=[color],
                                        radii=[radius], labels=[label], show_labels=True), static=True)

@@ -1,11 +1,14 @@
 """Render the README's pictures of rerun recordings with the real rerun viewer.
 
-Runs ``two_mass_heuristic``, ``robot_joints_heuristic`` and the ``butcher_table1`` sweep (at 20 runs
-per point, so it takes seconds), opens each recording in the rerun viewer under a private Xvfb
-display and saves a screenshot into ``docs/images/``::
+Runs ``two_mass_heuristic``, ``robot_joints_heuristic``, a constrained run (``gantry_constrained``:
+its 3-D path and its input against the 5 V bound), a system of two FMUs (``two_mass_split``: its
+block diagram with the ILC input in orange) and the ``butcher_table1`` sweep (at 20 runs per point,
+so it takes seconds), opens each recording in the rerun viewer under a private Xvfb display and
+saves a screenshot into ``docs/images/``::
 
     apt-get install -y xvfb mesa-vulkan-drivers
     .venv/bin/python scripts/screenshots.py
+    .venv/bin/python scripts/screenshots.py --only gantry_constrained two_mass_split    # some of them
 
 The viewer draws with Vulkan (llvmpipe on a machine without a GPU); Xvfb runs with its Composite
 extension off, since with it on the viewer's window stays black.
@@ -25,6 +28,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 IMAGES = ROOT / "docs" / "images"
+#: the recipes whose run recordings are pictured, each as docs/images/<recipe>.png
+RUNS = ("two_mass_heuristic", "robot_joints_heuristic", "gantry_constrained", "two_mass_split")
+SWEEP = "butcher_table1_sweep"
 
 
 def _free_display() -> int:
@@ -65,18 +71,24 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--size", default="1600x1000", help="viewer window size (default 1600x1000)")
     parser.add_argument("--out", type=Path, default=IMAGES, help="folder for the PNGs (default docs/images)")
+    parser.add_argument("--only", nargs="+", metavar="NAME", choices=[*RUNS, SWEEP],
+                        help=f"render only these (of {', '.join([*RUNS, SWEEP])})")
     args = parser.parse_args()
+    wanted = set(args.only or [*RUNS, SWEEP])
     if shutil.which("Xvfb") is None:
         raise SystemExit("Xvfb is missing: apt-get install -y xvfb mesa-vulkan-drivers")
     args.out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="cosim-shots-") as tmp:
         tmp = Path(tmp)
-        for recipe in ("two_mass_heuristic", "robot_joints_heuristic"):
+        for recipe in RUNS:
+            if recipe not in wanted:
+                continue
             cosim("run", str(ROOT / "recipes" / f"{recipe}.toml"), "--output", str(tmp / recipe), "-q")
             screenshot(tmp / recipe / "run.rrd", args.out / f"{recipe}.png", args.size)
-        cosim("sweep", str(ROOT / "recipes" / "butcher_table1.toml"), "--runs", "20", "--workers", "2",
-              "--output", str(tmp / "sweep"))
-        screenshot(tmp / "sweep" / "sweep.rrd", args.out / "butcher_table1_sweep.png", args.size)
+        if SWEEP in wanted:
+            cosim("sweep", str(ROOT / "recipes" / "butcher_table1.toml"), "--runs", "20", "--workers", "2",
+                  "--output", str(tmp / "sweep"))
+            screenshot(tmp / "sweep" / "sweep.rrd", args.out / f"{SWEEP}.png", args.size)
     return 0
 
 

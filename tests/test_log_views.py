@@ -92,12 +92,12 @@ def test_the_diagram_draws_the_ilc_signal_onto_its_connection_in_its_own_colour(
               if path.startswith("/system/diagram/") and "Arrows2D:labels" in entry["static"][-1].schema.names}
     by_label = {b.column("Arrows2D:labels").to_pylist()[-1][0]: (path, b) for path, b in arrows.items()}
     orange = (235 << 24) | (130 << 16) | (40 << 8) | 255
-    for label in ("pre.y → plant.u  + u (ILC)", "u (ILC)"):
+    for label in ("y → u  + u (ILC)", "u (ILC)"):
         path, batch = by_label[label]
         assert batch.column("Arrows2D:colors").to_pylist()[-1] == [orange], label
     path, batch = by_label["r → pre.u"]
     assert batch.column("Arrows2D:colors").to_pylist()[-1] != [orange]
-    assert set(by_label) == {"pre.y → plant.u  + u (ILC)", "u (ILC)", "r → pre.u", "y = z: plant.y"}
+    assert set(by_label) == {"y → u  + u (ILC)", "u (ILC)", "r → pre.u", "y = z: plant.y"}
 
 
 def test_each_component_s_outputs_are_grouped_under_its_name_and_equal_the_trials(system_run):
@@ -172,13 +172,14 @@ def test_a_sweep_layout_has_no_empty_cell_and_its_legend_crosses_no_curve(tmp_pa
     assert x0 <= 0 and x1 >= 3 and y1 > y0
     # the legend's box at the size the layout assumes, in fractions of the plot, checked against every
     # segment of every curve (a segment crosses the box if any of 200 points along it is inside)
-    from cosim.log_views import WINDOW, _legend_size
+    from cosim.log_views import _NORM_HEIGHT, WINDOW, _legend_size
 
     w, h = _legend_size([f"kappa {k}" for k in (0.25, 0.5, 1.0, 1.5, 1.75)])
-    plot = (WINDOW[0] * 2 / 5 - 60, WINDOW[1] - 130)
+    plot = (WINDOW[0] - 60, _NORM_HEIGHT - 50)       # five points: the norm view above their panels
     fw, fh = (w + 12) / plot[0], (h + 12) / plot[1]
-    box_x = (1 - fw, 1) if "Right" in str(corner) or corner in (2, 4) else (0, fw)
-    box_y = (1 - fh, 1) if "Top" in str(corner) or corner in (1, 2) else (0, fh)
+    c = rrbc.Corner2D
+    box_x = (1 - fw, 1) if corner in (c.RightTop.value, c.RightBottom.value) else (0, fw)
+    box_y = (1 - fh, 1) if corner in (c.RightTop.value, c.LeftTop.value) else (0, fh)
     rows = pq.read_table(tmp_path / "out" / "stats.parquet").to_pylist()
     for point in range(5):
         mine = sorted((r["trial"], math.log10(r["norm2"])) for r in rows if r["point"] == point)
@@ -190,7 +191,7 @@ def test_a_sweep_layout_has_no_empty_cell_and_its_legend_crosses_no_curve(tmp_pa
             assert not inside.any(), (point, ka)
 
 
-def test_legend_placement_widens_the_axis_when_every_corner_is_crossed():
+def test_legend_placement_makes_room_along_the_cheaper_axis_when_every_corner_is_crossed():
     x = np.arange(10, dtype=float)
     # one curve along the top and one along the bottom: no corner is free
     curves = [(x, np.full(10, 1.0)), (x, np.full(10, 0.0)), (x, np.linspace(0.0, 1.0, 10))]
@@ -199,9 +200,15 @@ def test_legend_placement_widens_the_axis_when_every_corner_is_crossed():
     w = 6.5 * 1 + 40.0             # the legend of one-letter labels
     # the curves end left of the legend: at x = 9 the fraction is below 1 - legend width
     assert (9 - placed.x_range[0]) / (placed.x_range[1] - placed.x_range[0]) < 1 - (w + 12) / 1000.0
+    assert placed.y_range == (-0.06, 1.06)
+    # in a tall plot the legend takes less of the height: the y axis is raised, the curves pass under it
+    tall = place_legend(curves, ["a", "b", "c"], (300.0, 1000.0))
+    h = 20.0 * 3 + 12.0
+    assert tall.widened and tall.x_range == (0.0, 9.0)
+    assert (1.0 - tall.y_range[0]) / (tall.y_range[1] - tall.y_range[0]) < 1 - (h + 12) / 1000.0
     # a curve only in the lower left leaves the upper right free: nothing widened
     free = place_legend([(x, np.linspace(0.0, 1.0, 10) ** 8)], ["a"], (1000.0, 300.0))
-    assert free.corner == "LeftTop" or free.corner == "RightTop"
+    assert free.corner == "LeftTop"        # it ends in the upper right
     assert not free.widened and free.x_range == (0.0, 9.0)
 
 
