@@ -1,14 +1,14 @@
 """Render the README's pictures of rerun recordings with the real rerun viewer.
 
 Runs ``two_mass_heuristic``, ``robot_joints_heuristic``, a constrained run (``gantry_constrained``:
-its 3-D path and its input against the 5 V bound), a system of two FMUs (``two_mass_split``: its
-block diagram with the ILC input in orange) and the ``butcher_table1`` sweep (at 20 runs per point,
-so it takes seconds), opens each recording in the rerun viewer under a private Xvfb display and
-saves a screenshot into ``docs/images/``::
+its 3-D path and its input against the 5 V bound), a system of two FMUs (``lti_prefiltered_system``:
+its block diagram, the connection the ILC signal is added onto in orange) and the
+``butcher_table1`` sweep (at 20 runs per point, so it takes seconds), opens each recording in the
+rerun viewer under a private Xvfb display and saves a screenshot into ``docs/images/``::
 
     apt-get install -y xvfb mesa-vulkan-drivers
     .venv/bin/python scripts/screenshots.py
-    .venv/bin/python scripts/screenshots.py --only gantry_constrained two_mass_split    # some of them
+    .venv/bin/python scripts/screenshots.py --only gantry_constrained lti_prefiltered_system    # some of them
 
 The viewer draws with Vulkan (llvmpipe on a machine without a GPU); Xvfb runs with its Composite
 extension off, since with it on the viewer's window stays black.
@@ -29,7 +29,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 IMAGES = ROOT / "docs" / "images"
 #: the recipes whose run recordings are pictured, each as docs/images/<recipe>.png
-RUNS = ("two_mass_heuristic", "robot_joints_heuristic", "gantry_constrained", "two_mass_split")
+RUNS = ("two_mass_heuristic", "robot_joints_heuristic", "gantry_constrained", "lti_prefiltered_system")
 SWEEP = "butcher_table1_sweep"
 
 
