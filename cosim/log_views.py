@@ -114,6 +114,7 @@ def place_legend(curves: list[tuple[np.ndarray, np.ndarray]], labels: list[str],
 #: screen points the norm view needs for a legend of ten points and a few y ticks, and that a row of
 #: spread panels needs for three or four y tick labels
 _NORM_HEIGHT, _ROW_HEIGHT = 330.0, 150.0
+_ACTIVE_TAB = 0
 
 
 def _spread_title(label: str, what: str, panel_width: float) -> str:
@@ -186,7 +187,7 @@ def sweep_blueprint(points, stats: list[dict], *, spread_panels: int = 12):
         layout = rrb.Vertical(norm, spread, row_shares=[norm_height, content - norm_height])
     else:
         layout = rrb.Tabs(rrb.Vertical(norm, name="||eps_k||_2 per point"),
-                          rrb.Vertical(spread, name=f"{what}, per point"), active_tab=0)
+                          rrb.Vertical(spread, name=f"{what}, per point"), active_tab=_ACTIVE_TAB)
     return rrb.Blueprint(
         layout,
         rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
@@ -279,8 +280,8 @@ class PathView:
         position, target = self.eye()
         step = self.ticks[0][1] - self.ticks[0][0] if len(self.ticks[0]) > 1 else 1.0
         return rrb.Spatial3DView(
-            name=f"3-D path [{self.unit}]: desired (grey) vs trial k (blue)" if self.unit
-            else "3-D path: desired (grey) vs trial k (blue)",
+            name=f"3-D path {', '.join(self.names)}{f' [{self.unit}]' if self.unit else ''}: desired (grey) "
+                 "vs trial k (blue)",
             origin="/path3d",
             eye_controls=rrb.EyeControls3D(position=position.tolist(), look_target=target.tolist(),
                                            eye_up=[0.0, 0.0, 1.0]),
