@@ -114,7 +114,6 @@ def place_legend(curves: list[tuple[np.ndarray, np.ndarray]], labels: list[str],
 #: screen points the norm view needs for a legend of ten points and a few y ticks, and that a row of
 #: spread panels needs for three or four y tick labels
 _NORM_HEIGHT, _ROW_HEIGHT = 330.0, 150.0
-_ACTIVE_TAB = 0
 
 
 def _spread_title(label: str, what: str, panel_width: float) -> str:
@@ -187,7 +186,7 @@ def sweep_blueprint(points, stats: list[dict], *, spread_panels: int = 12):
         layout = rrb.Vertical(norm, spread, row_shares=[norm_height, content - norm_height])
     else:
         layout = rrb.Tabs(rrb.Vertical(norm, name="||eps_k||_2 per point"),
-                          rrb.Vertical(spread, name=f"{what}, per point"), active_tab=_ACTIVE_TAB)
+                          rrb.Vertical(spread, name=f"{what}, per point"), active_tab=0)
     return rrb.Blueprint(
         layout,
         rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
@@ -361,7 +360,8 @@ def describe_system(plant, ledger=None) -> dict | None:
             "guid": getattr(md, "guid", None) or getattr(md, "instantiationToken", None),
             "tool": getattr(md, "generationTool", None),
             "inputs": list(p.input_names), "outputs": list(p.recorded_names),
-            "units": {v: getattr(p.variables.get(v), "unit", None) for v in [*p.input_names, *p.recorded_names]},
+            "units": {v: getattr(getattr(p, "variables", {}).get(v), "unit", None)
+                      for v in [*p.input_names, *p.recorded_names]},
             "parameters": {k: v for k, v in dict(c.parameters).items()}})
     connections = [(f"{a[0]}.{a[1]}", f"{b[0]}.{b[1]}") for a, b in spec.connections]
     ilc = []
