@@ -429,7 +429,10 @@ def system_markdown(system: dict) -> str:
         word = "r + u (ILC)" if system["ilc_enters"] == "reference" else "u (ILC)"
         inputs += [(entry["input"], word) for entry in system["ilc"]]
     out += ["", "## Inputs", ""] + [f"- {cell(name)} takes **{what}**" for name, what in inputs]
-    out += ["", "## Outputs per component (recorded under components/<component>/ on the time timeline)", ""]
+    # a view plots against the timeline the time panel has chosen, never one of its own (rerun issue #6828)
+    out += ["", "## Outputs per component", "",
+            "Plotted beside this document, every trial over t: choose the **time** timeline at the bottom "
+            "(the recording opens on **iteration**).", ""]
     for c in system["components"]:
         parts = []
         for o in c["outputs"]:
