@@ -8,18 +8,23 @@ Choices, with the evidence for them (rerun 0.46.1):
   (rerun issue #2049).  So the sweep's norm view fixes its axes' ranges in the blueprint
   (``ScalarAxis(range=...)``, ``TimeAxis(view_range=...)``), finds a corner that no curve crosses at
   the size the legend takes, as :func:`cosim.chart._free_corner` does for PNGs, and when every corner
-  is crossed widens the iteration axis to the right until the curves end left of the legend.
+  is crossed makes room along the axis where the legend takes less of the plot: the iteration axis
+  widened until the curves end left of it, or the y axis raised until they pass under it.
 - **Tick labels.**  A time-series view on a sequence timeline labels its x axis in steps of 1, 10,
   100 ..., and a step only where it is wide enough on screen: in a third of a 1600-pixel window ten
-  trials get the label ``#0`` alone.  The spread panels are therefore laid out in rows of at most
-  :data:`SPREAD_COLUMNS`, so a panel is half the window wide and keeps a label per trial, and each row
-  has as many panels as it holds (no empty grid cells).
+  trials get the label ``#0`` alone; and a panel 90 points tall labels one y value.  The spread
+  panels are therefore laid out in rows of at most :data:`SPREAD_COLUMNS`, so a panel is half the
+  window wide and keeps a label per trial, each row as many panels as it holds (no empty grid cells);
+  when those rows and the norm view do not fit one screen at :data:`WINDOW` with rows tall enough for
+  a few y labels, the norm view and the spread panels get a tab each.
 - **3-D.**  A 3-D view draws no axes, ticks or units (rerun issue #1111, open) and picks its eye from
-  the scene's bounding box heuristically (issue #8265; ``EyeControls3D`` in the blueprint sets it since
-  0.24).  The path is drawn in a unit of its own size (mm for a gantry's centimetres), inside a box
-  with tick labels on three edges and each axis named with its unit, a legend of two labelled line
-  samples, and an eye whose distance fits the box's bounding sphere in the view's 55° vertical field
-  of view (rerun's ``DEFAULT_FOV_Y``).
+  the scene's bounding box heuristically (issue #8265); ``EyeControls3D``, the blueprint's eye, sets
+  it (rerun's "control the 3D camera" how-to).  The path is drawn in a unit of its own size (mm for a
+  gantry's centimetres), inside a box with tick labels on three edges and each axis named with its
+  unit, a legend of two labelled line samples, and an eye whose distance fits the box's bounding
+  sphere in the view's 55° vertical field of view (rerun's ``DEFAULT_FOV_Y``), turned towards a thin
+  axis so that a planar path is seen across its plane.  The grid lies on the box's floor, spaced as
+  its ticks (``LineGrid3D``).
 - **Systems.**  A graph view (``GraphNodes``/``GraphEdges``) colours nodes but not edges, so the
   connection the ILC signal enters could not be highlighted there; the system is drawn as a block
   diagram in a 2-D view instead (``Boxes2D`` per component, ``Arrows2D`` per connection, both with
