@@ -416,6 +416,9 @@ def check_simulated(folder) -> None:
     on the FMU (its trials would be a mix of measured and simulated ones)."""
     from .folders import MEASURED_KINDS
 
+    if folder.run_kind == "opcua":
+        return      # a [machine] run (cosim.machine): continued on its machine by cosim run --resume (the
+        #             recipe's fingerprint, [machine] and server included, is checked as for any resume)
     if folder.run_kind in MEASURED_KINDS:
         raise ResultsError(f"{folder.path}: holds trials measured on a machine (cosim step): continue it with "
                            f"cosim step {folder.path} --measured FILE; cosim run --resume continues simulated runs "
@@ -486,6 +489,8 @@ def run_recipe(recipe: Recipe, *, trials: int | None = None, output: Path | None
     try:
         prepared = prepare(recipe, plant, trials=n_trials, output=run_dir if store else None)
         try:
+            if recipe.machine is not None:   # the trials run on a controller (cosim.machine)
+                prepared = _on_machine(recipe, prepared, store and plant is None)
             if recipe.disturbance is not None and prepared.plant.measured_names and \
                     len(prepared.plant.measured_names) != len(prepared.plant.controlled_names):
                 raise RecipeError(f"{recipe.path}: [disturbance]: the plant has {len(prepared.plant.measured_names)} "
@@ -493,6 +498,8 @@ def run_recipe(recipe: Recipe, *, trials: int | None = None, output: Path | None
                                   "the same number, since d_k acts on both")
             if store:
                 provenance = run_provenance(recipe, prepared)
+                if recipe.machine is not None:   # a resume against another server is refused
+                    provenance["machine"] = prepared.plant.machine.identity()
                 if resume:
                     folder = folder or Folder.reopen(run_dir, "run")
                     check_simulated(folder)
@@ -501,11 +508,16 @@ def run_recipe(recipe: Recipe, *, trials: int | None = None, output: Path | None
                     state = _replay(recipe, prepared, folder, n_trials)
                     folder.remove_unlisted()
                 else:
-                    folder = claim_run(run_dir, provenance, numbered_runs=output is None, fresh=fresh)
+                    folder = claim_run(run_dir, provenance, numbered_runs=output is None, fresh=fresh,
+                                       run_kind="simulated" if recipe.machine is None else "opcua")
                     run_dir = folder.path
-                note_inputs(folder, input_listing(recipe, prepared))
+                machine = getattr(prepared.plant, "machine", None)     # its security files (cosim.machine)
+                note_inputs(folder, input_listing(recipe, prepared)
+                            + (machine.reads.listing(recipe.base) if machine is not None else []))
+                z_measured = bool(getattr(prepared.plant, "z_measured", True))
                 sink = _FileSink(recipe, prepared, folder, n_trials, spawn, connect, keep=state.k if state else 0,
-                                 kept_rows=state.metrics if state else None)
+                                 kept_rows=state.metrics if state else None, z_measured=z_measured, z_base=z_measured,
+                                 flagged=not z_measured, measured_source=None if machine is None else "machine")
                 if state is not None:
                     sink.relog(state)
             progress = Progress(n_trials, enabled=not quiet, role=getattr(prepared.learner, "trial_role", None),
@@ -529,6 +541,21 @@ def run_recipe(recipe: Recipe, *, trials: int | None = None, output: Path | None
     return result
 
 
+def _on_machine(recipe: Recipe, prepared: Prepared, stored: bool) -> Prepared:
+    """``prepared`` with the recipe's machine as its plant (connected and checked: cosim.machine.plant)."""
+    if not stored:
+        raise RecipeError(f"{recipe.path}: [machine]: a sweep (or a run that stores nothing) steps the FMU, never "
+                          "the machine: expected cosim run for a [machine] recipe")
+    if recipe.disturbance is not None:
+        import warnings
+
+        warnings.warn(f"cosim: {recipe.path}: [disturbance] is not added to the machine's trials: its measurements "
+                      "hold its own disturbances and noise (cosim machine serve adds the recipe's)", stacklevel=3)
+    from .machine.plant import attach
+
+    return attach(recipe, prepared, len(prepared.time))
+
+
 class _Writer:
     """Lands a run's files from a thread of its own, in order, so that the loop never waits for a disk:
     each trial file is written, fsync'ed, renamed and then entered in the manifest; metrics.parquet
@@ -541,6 +568,7 @@ class _Writer:
         import threading
 
         self.folder, self.summary, self.title, self.plot = folder, summary, title, plot
+        self.error_unit = None      # errors.png's (factor, unit label) of e and of z_d - z
         self.rows = list(keep_rows)          # the metrics of the trials landed so far
         self.error: CosimError | None = None
         self._queue = queue.Queue(maxsize=4)
@@ -562,6 +590,17 @@ class _Writer:
 
     def report(self, status: str, message: str, wall: float) -> None:
         self._queue.put(("report", status, message, wall))
+
+    def flush(self) -> None:
+        """Wait until every trial given so far is on disk and listed, with its checksum, in the saved
+        manifest (a machine's trial lands before its next input is computed)."""
+        import threading
+
+        done = threading.Event()
+        self._queue.put(("flush", done))
+        done.wait()
+        if self.error is not None:
+            raise self.error
 
     def close(self, status: str, message: str, wall: float, verdict=None) -> None:
         from . import watchdog
@@ -592,6 +631,12 @@ class _Writer:
                     if wallclock.perf_counter() - self._saved >= 0.5:
                         self._saved = wallclock.perf_counter()
                         self.folder.save(sync=False)
+                elif kind == "flush":
+                    try:
+                        if self.error is None:
+                            self.folder.save()
+                    finally:
+                        item[0].set()
                 elif kind == "report" and self.error is None:
                     if wallclock.perf_counter() - self._written >= 0.5:
                         self._summary(*item)
@@ -619,7 +664,8 @@ class _Writer:
             # (matplotlib takes 0.5-2 s, more on a loaded machine); the resumed run draws it
             if self.plot and self.rows and status not in ("interrupted", "failed"):
                 said = verdict.verdict if verdict is not None else status
-                self.folder.write("errors.png", results.plot_png(self.rows, f"{self.title}: {said}"),
+                self.folder.write("errors.png", results.plot_png(self.rows, f"{self.title}: {said}",
+                                                                 unit=self.error_unit),
                                   checksum=False, save=False, sync=False)
             self._summary(status, message, wall, verdict)
         finally:
@@ -629,11 +675,23 @@ class _Writer:
 
 
 class _FileSink:
-    """Everything a run leaves on disk: trials, metrics, summary, plot and the rerun recording."""
+    """Everything a run leaves on disk: trials, metrics, summary, plot and the rerun recording.
+
+    A measured trial without z (``z_measured`` false: a measured file of cosim step that has no z, a
+    machine that serves no controlled output) is recorded as not measured: null z columns in the trial
+    file, None z metrics and ``z_measured`` (:func:`cosim.results.judged_row`; ``z_base``: trial 0 had
+    z, ``flagged``: some trial of the run lacks it), a gap in the recording.  ``measured_source`` (a
+    [machine] run) enters each trial in the manifest's ``measured`` table, from the writer's thread."""
 
     def __init__(self, recipe: Recipe, prepared: Prepared, folder, n_trials: int, spawn: bool,
-                 connect: str | None, keep: int = 0, kept_rows: list[dict] | None = None):
+                 connect: str | None, keep: int = 0, kept_rows: list[dict] | None = None, *,
+                 z_measured: bool = True, z_base: bool = True, flagged: bool = False,
+                 measured_source: str | None = None):
         self.recipe, self.folder, self.run_dir = recipe, folder, folder.path
+        self.z_measured, self.z_base, self.flagged = z_measured, z_base, flagged
+        self.measured_source = measured_source
+        if measured_source is not None:
+            folder.manifest.setdefault("measured", {})
         plant, t = prepared.plant, prepared.time
         self.logger = None
         self._rrd = None
@@ -650,7 +708,8 @@ class _FileSink:
             self._rrd = None if (spawn or connect) else self.run_dir / "run.rrd"
             fd = None if self._rrd is None else folder.open_for_child("run.rrd")
             # the recording names channels and units as the FMU does
-            names = PlantNames.from_plant(plant, recipe.plant.learn_from, recipe.log.path3d or None)
+            names = PlantNames.from_plant(plant, recipe.plant.learn_from, recipe.log.path3d or None,
+                                          learner=recipe.learner.params, ilc_enters=recipe.plant.ilc_enters)
             # a system of FMUs is drawn as one: its components, connections and each one's outputs
             system = describe_system(plant, prepared.reads)
             self._components = component_outputs(system) if system else None
@@ -676,6 +735,11 @@ class _FileSink:
                                   "samples": len(t), "trials_done": keep}
         folder.save()
         self.writer = _Writer(folder, summary, recipe.run.name, recipe.log.plot, kept_rows or [])
+        from .log import PlantNames
+
+        # errors.png in the unit of the recording's panels
+        self.writer.error_unit = PlantNames.from_plant(plant, recipe.plant.learn_from).error_units(
+            prepared.reference, prepared.reference if prepared.z_desired is None else prepared.z_desired)
 
     @property
     def landed(self) -> int:
@@ -686,9 +750,8 @@ class _FileSink:
         if self.logger is None:
             return
         for k, stored in enumerate(state.signals):
-            row = state.metrics[k]
             self._log(k, stored["time"], self._with_components(stored, stored.get("outputs")),
-                      {key: v for key, v in row.items() if key != "trial"}, stored["e"])
+                      results.logged_row(state.metrics[k]), stored["e"])
 
     def _with_components(self, signals: dict, outputs: dict | None) -> dict:
         """The signals a system's recording gets: with every component output, a column each."""
@@ -733,13 +796,20 @@ class _FileSink:
     def trial(self, k: int, t: np.ndarray, signals: dict, metrics: list[dict], outputs: dict | None = None) -> None:
         from . import watchdog
 
+        row = results.judged_row(metrics[-1], self.z_measured, self.z_base, self.flagged)
         data = results.encode_trial(k, t, signals, outputs, names=self.columns)
+        if not self.z_measured:
+            data = results.null_z(data)
+        if self.measured_source is not None:
+            # the writer's thread saves the manifest: idle (all landed) before it is touched here
+            self.writer.flush()
         with watchdog.deferred():       # a Ctrl-C here lands after both: the trial is on disk and recorded, or neither
-            self.writer.trial(k, data, metrics[-1])
+            if self.measured_source is not None:
+                self.folder.manifest["measured"][str(k)] = {"source": self.measured_source} | (
+                    {} if self.z_measured else {"z_measured": False})
+            self.writer.trial(k, data, row)
             if self.logger is not None:
-                row = metrics[-1]
-                self._log(k, t, self._with_components(signals, outputs),
-                          {key: v for key, v in row.items() if key != "trial"}, signals["e"])
+                self._log(k, t, self._with_components(signals, outputs), results.logged_row(row), signals["e"])
 
     def finish(self, metrics: list[dict], status: str, message: str, started: float, final: bool,
                verdict=None) -> None:
@@ -911,6 +981,8 @@ def _trials(recipe: Recipe, prepared: Prepared, n_trials: int, run_index: int, s
     try:
         for k in range(state.k, n_trials if state.verdict is None else state.k):
             policy = learner.in_trial(k, u) if hasattr(learner, "in_trial") else None
+            if hasattr(plant, "next_trial"):    # a machine names its repetitions by trial
+                plant.next_trial = k
             try:
                 trial = plant.run_trial(offset + u, t0=0.0, feedback=_Offset(policy, offset) if policy else None)
             except PlantError as exc:   # keeps the class: FmuFailure (exit 4) stays one
@@ -919,7 +991,7 @@ def _trials(recipe: Recipe, prepared: Prepared, n_trials: int, run_index: int, s
                 u = trial.inputs - offset          # what the learner applied, sample by sample
             y, z = trial.measured, trial.controlled
             signals = {"r": r, "u": u}
-            if recipe.disturbance is not None:
+            if recipe.disturbance is not None and getattr(plant, "adds_disturbance", True):
                 d_z, d_y, n = recipe.disturbance.realizations(recipe.run.seed, run_index, k, len(t), z.shape[1],
                                                               plant.step)
                 y, z = y + d_y + n, z + d_z
@@ -935,6 +1007,8 @@ def _trials(recipe: Recipe, prepared: Prepared, n_trials: int, run_index: int, s
             signals |= {"y": y, "z": z, "e": e, "z_d": z_desired, "e_z": z_error}
             if sink is not None:
                 sink.trial(k, t, signals, metrics, trial.outputs)
+                if getattr(plant, "lands_each_trial", False):
+                    sink.writer.flush()
             if on_trial is not None:
                 on_trial(k, signals)
             progress.update(k, row["e_rms"], row["z_rms"], row)
