@@ -48,30 +48,43 @@ def _regressors(u: np.ndarray, y: np.ndarray, na: int, nb: int, nk: int):
     return phi, y[start:]
 
 
-def _tf_from_polynomials(a: np.ndarray, b: np.ndarray, nk: int, dt: float):
-    """A(q^-1) y = q^-nk B(q^-1) u as a transfer function in z."""
-    import control as ct
-
+def _z_polynomials(a: np.ndarray, b: np.ndarray, nk: int) -> tuple[np.ndarray, np.ndarray]:
+    """A(q^-1) y = q^-nk B(q^-1) u as num, den in z (highest power first, padded to one length)."""
     den = np.concatenate([[1.0], a])
     num = np.concatenate([np.zeros(nk), b])
     n = max(len(den), len(num))
     den = np.concatenate([den, np.zeros(n - len(den))])
     num = np.concatenate([num, np.zeros(n - len(num))])
-    return ct.tf(num, den, dt)
+    return num, den
 
 
-def fit_arx(u, y, na: int, nb: int, nk: int, dt: float):
-    """Least-squares ARX: ``y(t) + a_1 y(t-1) + ... = b_1 u(t-nk) + ... + b_nb u(t-nk-nb+1) + e(t)``.
+def _tf_from_polynomials(a: np.ndarray, b: np.ndarray, nk: int, dt: float):
+    """A(q^-1) y = q^-nk B(q^-1) u as a transfer function in z."""
+    import control as ct
 
-    Returns the discrete transfer function in z with sample time ``dt``.
-    """
+    return ct.tf(*_z_polynomials(a, b, nk), dt)
+
+
+def arx_polynomials(u, y, na: int, nb: int, nk: int) -> tuple[np.ndarray, np.ndarray]:
+    """The least-squares ARX fit of :func:`fit_arx` as num, den in z (highest power first), without
+    python-control: the model a ``[model] kind = "arx"`` builds from them (cosim.models.ArxSpec)."""
     u = np.asarray(u, dtype=float).ravel()
     y = np.asarray(y, dtype=float).ravel()
     if u.shape != y.shape:
         raise ValueError(f"u has shape {u.shape} but y has {y.shape}: expected the same")
     phi, target = _regressors(u, y, na, nb, nk)
     theta, *_ = np.linalg.lstsq(phi, target, rcond=None)
-    return _tf_from_polynomials(theta[:na], theta[na:], nk, dt)
+    return _z_polynomials(theta[:na], theta[na:], nk)
+
+
+def fit_arx(u, y, na: int, nb: int, nk: int, dt: float):
+    """Least-squares ARX: ``y(t) + a_1 y(t-1) + ... = b_1 u(t-nk) + ... + b_nb u(t-nk-nb+1) + e(t)``.
+
+    Returns the discrete transfer function in z with sample time ``dt`` (python-control).
+    """
+    import control as ct
+
+    return ct.tf(*arx_polynomials(u, y, na, nb, nk), dt)
 
 
 def fit_output_error(u, y, nb: int, nf: int, nk: int, dt: float):

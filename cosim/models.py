@@ -250,7 +250,9 @@ def _tf_model(spec: TfSpec, dt: float) -> SisoModel:
 
 @lru_cache(maxsize=128)
 def _zpk_model(spec: ZpkSpec, dt: float) -> SisoModel:
-    return SisoModel.from_control(zpk_cascade(spec.zeros, spec.poles, spec.gain), dt)
+    A, B, C, D = zpk_state_space(spec.zeros, spec.poles, spec.gain)
+    A, B = zero_order_hold(A, B, dt)
+    return SisoModel(A=A, B=B, C=C, D=D, dt=float(dt))
 
 
 def _factors(pairs) -> list[np.ndarray]:
@@ -264,10 +266,8 @@ def _factors(pairs) -> list[np.ndarray]:
     return out
 
 
-def zpk_cascade(zeros, poles, gain):
-    """The continuous system gain * prod(s - z) / prod(s - p) as a series of real sections."""
-    import control as ct
-
+def _zpk_sections(zeros, poles) -> list[tuple[np.ndarray, np.ndarray]]:
+    """prod(s - z) / prod(s - p) as real (num, den) sections, in series order, each proper."""
     num_f, den_f = _factors(zeros), _factors(poles)
     if len(sum(map(list, num_f), [])) - len(num_f) > len(sum(map(list, den_f), [])) - len(den_f):
         raise RecipeError("[model] zpk: more zeros than poles (improper model)")
@@ -279,13 +279,44 @@ def zpk_cascade(zeros, poles, gain):
         num = np.array([1.0])
         while pending and len(num) + len(pending[0]) - 1 <= len(den):
             num = np.polymul(num, pending.pop(0))
-        sections.append(ct.ss(ct.tf(num, den)))
+        sections.append((num, den))
     if pending:
         raise RecipeError("[model] zpk: cannot arrange the zeros into proper sections")
+    return sections
+
+
+def zpk_cascade(zeros, poles, gain):
+    """The continuous system gain * prod(s - z) / prod(s - p) as a series of real sections (a
+    python-control StateSpace; :func:`zpk_state_space` gives its matrices without python-control)."""
+    import control as ct
+
+    sections = [ct.ss(ct.tf(num, den)) for num, den in _zpk_sections(zeros, poles)]
     system = sections[0]
     for s in sections[1:]:
         system = ct.series(system, s)
     return gain * system
+
+
+def zpk_state_space(zeros, poles, gain) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """A, B, C, D of :func:`zpk_cascade`, bit for bit, without importing python-control (2 s with the
+    matplotlib it imports, the larger part of analysing a zpk recipe): each section in controllable
+    canonical form (:func:`tf_state_space`), joined as python-control's series joins them (the later
+    section's states after the earlier's), then the gain on B and D."""
+    A = B = C = D = None
+    for num, den in _zpk_sections(zeros, poles):
+        a, b, c, d = tf_state_space(num, den)
+        a, b, c, d = a, b[:, None], c[None, :], np.array([[d]])
+        if A is None:
+            A, B, C, D = a, b, c, d
+            continue
+        # python-control's StateSpace.__mul__ (section * system so far), the same products
+        A = np.concatenate((np.concatenate((A, np.zeros((A.shape[0], a.shape[1]))), axis=1),
+                            np.concatenate((b @ C, a), axis=1)), axis=0)
+        B, C, D = np.concatenate((B, b @ D), axis=0), np.concatenate((d @ C, c), axis=1), d @ D
+    if A is None:
+        raise RecipeError("[model] zpk: no poles: expected at least one pole (a static gain is a tf)")
+    B, D = gain * B, gain * D
+    return A, B.ravel(), C.ravel(), float(D.ravel()[0])
 
 
 @dataclass(frozen=True)
@@ -302,7 +333,7 @@ class ArxSpec:
     amplitude: float = field(default=0.01, metadata=meta(unit="input unit", doc="PRBS amplitude", gt=0.0))
 
     def build(self, dt: float, plant=None, channel: int = 0, base_input=None) -> SisoModel:
-        from .identify import experiment, fit_arx, prbs
+        from .identify import arx_polynomials, experiment, fit_arx, prbs
 
         length = (2**self.bits - 1) * self.periods * self.hold
         if length > MAX_EXPERIMENT:
@@ -314,7 +345,14 @@ class ArxSpec:
                               f"nb = {self.nb}, nk = {self.nk}: expected more samples than na + nb + nk")
         u = np.repeat(prbs(self.bits, self.periods, self.amplitude), self.hold)
         dy = experiment(plant, u, channel=channel, base_input=base_input)[:, channel]
-        return SisoModel.from_control(fit_arx(u, dy, self.na, self.nb, self.nk, dt))
+        num, den = arx_polynomials(u, dy, self.na, self.nb, self.nk)
+        try:    # python-control's realization, bit for bit, without its 2 s import
+            if not np.any(num):
+                raise ValueError("B = 0: python-control makes it a static gain")
+            A, B, C, D = tf_state_space(num, den)
+        except ValueError:    # B = 0 or a vanishing leading b (python-control trims it with a warning): as before
+            return SisoModel.from_control(fit_arx(u, dy, self.na, self.nb, self.nk, dt))
+        return SisoModel(A=A, B=B, C=C, D=D, dt=float(dt))
 
 
 @dataclass(frozen=True)
