@@ -536,17 +536,49 @@ def _quadratic_criteria(result: ChannelAnalysis, H, bounds, data: float) -> None
     result.set("rho", rho)
 
 
-def _fixed_point(H, b: np.ndarray):
-    """u = H u + b by GMRES on (I - H) u = b (products only), or None."""
-    from scipy.sparse.linalg import LinearOperator, gmres
+def _fixed_point(H, b: np.ndarray, tol: float = 1e-10, restart: int = 40, cycles: int = 3):
+    """u = H u + b by restarted GMRES on (I - H) u = b (products only), or None.
 
+    Up to ``cycles`` cycles of min(m, ``restart``) Arnoldi steps (Gram-Schmidt twice per step); the answer
+    is accepted on its true residual, ||b - (I - H) u|| <= ``tol`` ||b||, recomputed from H's products,
+    never on the recursion's estimate of it.  NumPy only: importing scipy.sparse.linalg for its gmres
+    (with scipy.linalg) costs more than a short analysis' products."""
+    b = np.asarray(b, dtype=float)
     m = H.n
-    op = LinearOperator((m, m), matvec=lambda v: np.ravel(v) - H.matvec(np.ravel(v)), dtype=float)
-    try:
-        u, info = gmres(op, b, rtol=1e-10, atol=0.0, restart=min(m, 40), maxiter=3)
-    except TypeError:    # SciPy < 1.12 names it tol
-        u, info = gmres(op, b, tol=1e-10, atol=0.0, restart=min(m, 40), maxiter=3)
-    return u if info == 0 else None
+
+    def residual(u):
+        return b - (u - np.asarray(H.matvec(u), dtype=float))
+
+    target = tol * float(np.linalg.norm(b))
+    u = np.zeros(m)
+    if target == 0:
+        return u
+    steps = min(m, restart)
+    for _ in range(cycles):
+        r = residual(u)
+        r_norm = float(np.linalg.norm(r))
+        if r_norm <= target:
+            return u
+        V = np.zeros((steps + 1, m))
+        Hess = np.zeros((steps + 1, steps))
+        V[0] = r / r_norm
+        rhs = np.zeros(steps + 1)
+        rhs[0] = r_norm
+        k, y = 0, np.zeros(0)
+        for j in range(steps):
+            w = V[j] - np.asarray(H.matvec(V[j]), dtype=float)
+            for _ in range(2):
+                h = V[:j + 1] @ w
+                w -= V[:j + 1].T @ h
+                Hess[:j + 1, j] += h
+            Hess[j + 1, j] = np.linalg.norm(w)
+            k = j + 1
+            y = np.linalg.lstsq(Hess[:k + 1, :k], rhs[:k + 1], rcond=None)[0]
+            if Hess[j + 1, j] == 0 or np.linalg.norm(Hess[:k + 1, :k] @ y - rhs[:k + 1]) <= 0.5 * target:
+                break
+            V[j + 1] = w / Hess[j + 1, j]
+        u = u + V[:k].T @ y
+    return u if float(np.linalg.norm(residual(u))) <= target else None
 
 
 class Progress:

@@ -176,11 +176,11 @@ def stable_inverse(n: int, inverse) -> LinearMap:
     one anti-causal pass per zero outside the unit circle.  Each causal factor C with a zero start is
     lower-triangular Toeplitz, so C' = R C R (R reverses time) and an anti-causal pass R C R has the
     transpose C."""
-    from scipy import signal
-
     lead = shift_ahead(n, inverse.delay)
     fir = len(inverse.causal_den) == 1 and not len(inverse.unstable)
     taps = inverse.causal_num / inverse.causal_den[0] / inverse.gain if fir else None
+    if not fir:    # a model with zeros: recursive factors (an FIR inverse never pays scipy.signal's 0.8 s import)
+        from scipy import signal
 
     def causal(x):
         if fir:
@@ -304,17 +304,18 @@ def top_bidiagonal(alpha: np.ndarray, beta: np.ndarray) -> tuple[float, float]:
     """The largest singular value s of the upper bidiagonal B (diagonal ``alpha``, superdiagonal ``beta``)
     and the last entry of its left singular vector, from the top eigenpair of the tridiagonal B B'.
 
-    LAPACK's tridiagonal bisection and inverse iteration, O(k) here: a dense SVD of B goes through
-    threaded BLAS, whose threads spinning on a shared machine made it 20x slower than the products."""
-    from scipy.linalg import eigh_tridiagonal
-
+    numpy's symmetric eigensolver on B B' (k <= 161; the caller holds BLAS to one thread, whose
+    spinning threads on a shared machine made a dense SVD of B 20x slower than the products), not
+    scipy.linalg's tridiagonal one: importing scipy.linalg costs more than a short analysis' products."""
     k = len(alpha)
     if k == 1:
         return float(abs(alpha[0])), 1.0
     diagonal = alpha ** 2
     diagonal[:-1] += beta ** 2
-    values, vectors = eigh_tridiagonal(diagonal, beta * alpha[1:], select="i", select_range=(k - 1, k - 1))
-    return float(np.sqrt(max(values[0], 0.0))), float(vectors[-1, 0])
+    off = beta * alpha[1:]
+    BBt = np.diag(diagonal) + np.diag(off, 1) + np.diag(off, -1)
+    values, vectors = np.linalg.eigh(BBt)
+    return float(np.sqrt(max(values[-1], 0.0))), float(vectors[-1, -1])
 
 
 def sigma_dense(M: np.ndarray) -> Criterion:
@@ -438,11 +439,10 @@ def quadratic_bounds(learner, ch: int, g: np.ndarray, d: int) -> QuadraticBounds
     """:class:`QuadraticBounds` for channel ``ch`` of a lifted quadratic learner analysed against the
     Markov parameters ``g`` with delay ``d``, or None when the structure does not hold (the model's
     delay is not d, or its first d Markov parameters are not exactly zero)."""
-    from scipy.linalg import solve_triangular
-
     T = getattr(learner, "T", None)
     if T is None or learner.name not in ("quadratic", "noilc"):
         return None
+    from scipy.linalg import solve_triangular
     Tm = np.asarray(T[ch])
     n = Tm.shape[0]
     gm = Tm[:, 0]
