@@ -305,7 +305,7 @@ def zpk_state_space(zeros, poles, gain) -> tuple[np.ndarray, np.ndarray, np.ndar
     A = B = C = D = None
     for num, den in _zpk_sections(zeros, poles):
         a, b, c, d = tf_state_space(num, den)
-        a, b, c, d = a, b[:, None], c[None, :], np.array([[d]])
+        b, c, d = b[:, None], c[None, :], np.array([[d]])
         if A is None:
             A, B, C, D = a, b, c, d
             continue
@@ -314,7 +314,7 @@ def zpk_state_space(zeros, poles, gain) -> tuple[np.ndarray, np.ndarray, np.ndar
                             np.concatenate((b @ C, a), axis=1)), axis=0)
         B, C, D = np.concatenate((B, b @ D), axis=0), np.concatenate((d @ C, c), axis=1), d @ D
     if A is None:
-        raise RecipeError("[model] zpk: no poles: expected at least one pole (a static gain is a tf)")
+        raise RecipeError("[model] zpk: poles is empty: expected at least one pole (a static gain is kind = \"tf\")")
     B, D = gain * B, gain * D
     return A, B.ravel(), C.ravel(), float(D.ravel()[0])
 

@@ -15,6 +15,7 @@ from cosim.analysis import _fixed_point
 from cosim.identify import arx_polynomials, fit_arx
 from cosim.lifted import dense_map, single_blas_thread, top_bidiagonal
 from cosim.models import SisoModel, ZpkSpec, _zpk_model, tf_state_space, zpk_cascade
+from hostile import assert_refused, cli
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -139,3 +140,9 @@ def test_analyze_of_arx_and_zpk_designs_imports_neither_python_control_nor_matpl
     (arx_modules, arx_verdicts), (zpk_modules, zpk_verdicts) = __import__("json").loads(out.stdout.splitlines()[-1])
     assert arx_modules == [] and zpk_modules == ["scipy.linalg"], (arx_modules, zpk_modules)
     assert len(arx_verdicts) == len(zpk_verdicts) == 2 and "not analysed" not in arx_verdicts + zpk_verdicts
+
+
+def test_a_zpk_model_without_poles_is_refused_in_one_line(tmp_path):
+    # python-control's cascade ended in an internal error (IndexError) here
+    path = _recipe(tmp_path / "gain.toml", 'kind = "zpk"\ngain = 2.0')
+    assert_refused(cli(["analyze", path]), 2, r"gain\.toml: \[model\] zpk: poles is empty: expected at least one pole")
