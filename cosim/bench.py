@@ -543,6 +543,8 @@ def bench_analyze(quick: bool, repeats: int | None = None, names: list[str] | No
     import statistics
     import tomllib
 
+    from .errors import EXIT_DIVERGED, EXIT_DONE, EXIT_NOT_CONVERGING
+
     folder = Path(__file__).resolve().parent.parent / "recipes"
     if not folder.is_dir():
         return ["## cosim analyze", "recipes/ not found (not a source checkout): skipped"]
@@ -566,7 +568,8 @@ def bench_analyze(quick: bool, repeats: int | None = None, names: list[str] | No
                     started = time.perf_counter()
                     done = subprocess.run(argv, capture_output=True, text=True)
                     times[what].append(time.perf_counter() - started)
-                    if done.returncode not in (0, 3):
+                    # a run that ends diverged (3) or not converging (5) has still run: its time counts
+                    if done.returncode not in (EXIT_DONE, EXIT_DIVERGED, EXIT_NOT_CONVERGING):
                         failed = f"{what}: " + (done.stderr.strip().splitlines() or ["?"])[-1]
                     elif what == "analyze" and not verdicts:
                         report = json.loads(done.stdout)
