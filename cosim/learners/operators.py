@@ -30,12 +30,38 @@ def q_response(cutoff: float | None, order: int, w: np.ndarray) -> np.ndarray:
     return np.abs(h) ** 2
 
 
-class LearningOperator:
-    """L per channel: ``"lead"`` kappa q^delta, or ``"inverse"`` kappa T^-1 of the nominal model."""
+def whole_trial_inverse(inverse, e: np.ndarray) -> np.ndarray:
+    """A :class:`cosim.filters.StableInverse` applied as the operator q^d a(q^-1) / b(q^-1) on the trial's
+    own samples at every t: its numerator reads e(t + d - j) wherever that is a sample of the trial
+    (zero only past the end).  ``StableInverse`` itself leads first and filters from rest, so its
+    numerator reads zero before the lead's first sample: for T = b q^-1 / (1 - a q^-1) it gives
+    e(1)/b at t = 0 where (q - a)/b e(0) = (e(1) - a e(0))/b.  The two differ only in the first
+    len(a) - 1 samples."""
+    d, n = inverse.delay, len(e)
+    padded = np.concatenate([np.asarray(e, dtype=float), np.zeros(d)])
+    if len(inverse.causal_den) == 1 and not len(inverse.unstable):
+        return np.convolve(padded, inverse.causal_num / inverse.causal_den[0])[d:d + n] / inverse.gain
+    from scipy import signal      # only here: its import is seconds, and a model without zeros needs none
 
-    def __init__(self, problem: Problem, kind: str, kappa, delta, learner: str):
+    y = signal.lfilter(inverse.causal_num, inverse.causal_den, padded)[d:d + n]
+    if len(inverse.unstable):
+        y = y.astype(complex)
+        for z in inverse.unstable:
+            y = signal.lfilter([0.0, -1.0 / z], [1.0, -1.0 / z], y[::-1])[::-1]
+    return np.real(y) / inverse.gain
+
+
+class LearningOperator:
+    """L per channel: ``"lead"`` kappa q^delta, or ``"inverse"`` kappa T^-1 of the nominal model.
+
+    ``inverse_start`` says what the inverse reads before its lead's first sample: ``"rest"`` zero
+    (:class:`cosim.filters.StableInverse`), ``"trial"`` the trial's own samples
+    (:func:`whole_trial_inverse`)."""
+
+    def __init__(self, problem: Problem, kind: str, kappa, delta, learner: str, inverse_start: str = "rest"):
         c = problem.n_channels
         self.kind = kind
+        self.inverse_start = inverse_start
         self.kappa = per_channel(kappa, c, "[learner] kappa")
         self.delta = per_channel(delta, c, "[learner] delta")
         self.models = problem.require_model(learner).channels if kind == "inverse" else None
@@ -56,6 +82,8 @@ class LearningOperator:
         for ch in range(e.shape[1]):
             if self.kind == "lead":
                 out[:, ch] = self.kappa[ch] * shift_ahead(e[:, ch], self.delta[ch])
+            elif self.inverse_start == "trial":
+                out[:, ch] = self.kappa[ch] * whole_trial_inverse(self.inverses[ch], e[:, ch])
             else:
                 out[:, ch] = self.kappa[ch] * self.inverses[ch](e[:, ch])
         return out

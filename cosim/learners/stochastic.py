@@ -28,6 +28,10 @@ class _LParams:
     delta: int | tuple[int, ...] = field(default=1, metadata={"doc": "lead of L' = kappa q^delta, samples",
                                                                          "ge": 0, "le": 10**8})
     u0: typing.Literal["zero", "reference"] = field(default="zero", metadata={"doc": "first input u_0"})
+    inverse_start: typing.Literal["rest", "trial"] = field(default="rest", metadata={
+        "doc": "what L' = kappa G^-1 reads before its lead's first sample: 'rest' zero (the stable inverse "
+               "filtered from rest), 'trial' the trial's own e(0..d-1), i.e. the operator applied at every t "
+               "(Butcher et al.'s L' = G^-1(q): with G = b q^-1/(1 - a q^-1), (e(1) - a e(0))/b at t = 0)"})
 
 
 @dataclass(frozen=True)
@@ -44,7 +48,7 @@ class _OptionalQ:
 class _WithL(Stateless):
     def _setup(self, problem, params):
         self.problem, self.params = problem, params
-        self.L = LearningOperator(problem, params.l, params.kappa, params.delta, self.name)
+        self.L = LearningOperator(problem, params.l, params.kappa, params.delta, self.name, params.inverse_start)
 
     def initial_input(self) -> np.ndarray:
         return initial_input(self.problem, self.params.u0)
