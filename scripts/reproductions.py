@@ -30,7 +30,7 @@ from cosim.papers import BUTCHER_TABLE_2 as TABLE_2  # noqa: E402
 from cosim.papers import BUTCHER_TABLE_3 as TABLE_3  # noqa: E402
 
 PAPER_RUNS = papers.BUTCHER_TABLE_1_RUNS
-EVEN = "low-pass filter 0.3 Hz, even edges"
+STEADY = "low-pass filter 0.3 Hz, steady edges"
 
 
 class Sizes:
@@ -66,33 +66,51 @@ def table1_z(row: dict, paper: tuple[float, float, float]) -> tuple[float, float
 # --- Butcher et al. 5.1: a lifted model of the simulation, for the readings side by side -------------
 
 class LiftedButcher:
-    """Section 5.1 as matrices: G the ZOH of 20/((s+1)(s+20)) at 0.1 s, L' the inverse of the ZOH of
-    1/(s+1) (as the learner applies it: e(N) = 0, starting from rest), Q cosim's zero-phase filter;
-    fed the disturbance realizations the sweep draws (cosim.disturbance, same seed), so that the
-    readings differ from the sweep only by the convention, not by Monte-Carlo noise."""
+    """Section 5.1 as matrices: G the ZOH of 20/((s+1)(s+20)) at 0.1 s, L' = (q - a)/b the inverse of
+    the ZOH of 1/(s+1) (e(N) = 0 past the trial; at t = 0 as the case's ``inverse_start`` says), Q
+    cosim's zero-phase filter; fed the disturbance realizations the sweep draws (cosim.disturbance,
+    same seed), so that the readings differ from the sweep only by the convention, not by Monte-Carlo
+    noise.  Every convention defaults to what the recipe and its case say: the first input ``u0``,
+    the trial count ``[run] trials``, the gain's first index ``k0``, the filter's ``q_edges``, L''s
+    ``inverse_start``, the measurement noise's shape and the evaluation sample ``[sweep] time``."""
 
     def __init__(self, recipe):
-        import control as ct
-        from scipy import signal
-
-        self.h, self.n = 0.1, 301
+        self.h, self.n = recipe.plant.step, recipe.reference.samples
         t = np.arange(self.n) * self.h
         self.yd = np.where(t <= 20 + 1e-9, 1 - np.cos(0.1 * np.pi * t), 0.0)
-        gd = ct.c2d(ct.tf([20.0], [1.0, 21.0, 20.0]), self.h, "zoh")
-        num, den = np.squeeze(gd.num[0][0]), np.squeeze(gd.den[0][0])
-        self.G = signal.lfilter(np.r_[0.0, num], den, np.eye(self.n), axis=0)
+        # the ZOH of 20/((s+1)(s+20)) = 20/19 (1/(s+1) - 1/(s+20)), each 1/(s+p) held giving the pulse
+        # response (1 - e^{-ph})/p e^{-ph(j-1)}, j >= 1 (c2d's numbers without python-control's import)
+        j = np.arange(self.n - 1)
+        pulse = np.r_[0.0, 20 / 19 * ((1 - np.exp(-self.h)) * np.exp(-self.h * j)
+                                      - (1 - np.exp(-20 * self.h)) / 20 * np.exp(-20 * self.h * j))]
+        self.G = pulse[np.subtract.outer(np.arange(self.n), np.arange(self.n)).clip(0)] * np.tri(self.n)
         self.a = np.exp(-self.h)
         self.disturbance, self.seed = recipe.disturbance, recipe.run.seed
+        self.trials = recipe.run.trials
+        self.sample = int(round(recipe.raw["sweep"]["time"] / self.h))
         self._moments: dict = {}
 
-    def inverse(self, e):
-        ahead = np.r_[e[1:], 0.0]
-        return (ahead - self.a * np.r_[0.0, ahead[:-1]]) / (1 - self.a)
+    @staticmethod
+    def conventions(case: dict) -> dict:
+        """The case's own first input, gain start, filter edges and L' start (the learners' defaults)."""
+        return {"u0": case.get("u0", "zero"), "k0": case.get("k0", 0), "edges": case.get("q_edges", "steady"),
+                "start": case.get("inverse_start", "rest")}
 
-    def run(self, case: dict, runs: int, u0: str, trials: int, k0: int, edges: str = "steady") -> np.ndarray:
-        """eps of the last trial, (runs, N)."""
+    def inverse(self, e, start: str = "trial"):
+        """L' e = (e(t+1) - a e(t))/b, e(N) = 0; at t = 0 e(0) itself ("trial") or 0 ("rest")."""
+        ahead = np.r_[e[1:], 0.0]
+        before = np.r_[e[0] if start == "trial" else 0.0, ahead[:-1]]
+        return (ahead - self.a * before) / (1 - self.a)
+
+    def run(self, case: dict, runs: int, u0: str | None = None, trials: int | None = None, k0: int | None = None,
+            edges: str | None = None, start: str | None = None) -> np.ndarray:
+        """eps of the last trial, (runs, N); each convention left None is the case's (or the recipe's)."""
         from cosim.filters import zero_phase_lowpass
 
+        own = self.conventions(case)
+        u0, k0, edges, start = (own[k] if v is None else v for k, v in
+                                (("u0", u0), ("k0", k0), ("edges", edges), ("start", start)))
+        trials = self.trials if trials is None else trials
         kind, alpha, variant = case["kind"], case.get("alpha", 0.0), case.get("variant", "input")
         out = np.empty((runs, self.n))
         for r in range(runs):
@@ -102,17 +120,19 @@ class LiftedButcher:
                 z = self.G @ u + d[:, 0]
                 eps, e = self.yd - z, self.yd - z - noise[:, 0]
                 if kind == "forgetting":
-                    u = ((1 - alpha) * u + self.inverse(e) if variant == "input"
-                         else (1 - alpha) * (u + self.inverse(e)))
+                    u = ((1 - alpha) * u + self.inverse(e, start) if variant == "input"
+                         else (1 - alpha) * (u + self.inverse(e, start)))
                 elif kind == "decreasing_gain":
-                    u = u + self.inverse(e) / (k + k0 + 1)
+                    u = u + self.inverse(e, start) / (k + k0 + 1)
                 else:
-                    u = zero_phase_lowpass(u + self.inverse(e), 5, 0.06, edges)
+                    u = zero_phase_lowpass(u + self.inverse(e, start), case.get("q_order", 5),
+                                           case.get("q_cutoff", 0.06), edges)
             out[r] = eps
         return out
 
-    def moments(self, case: dict, u0: str = "reference", trials: int = 10, k0: int = 1, edges: str = "steady",
-                noise: str = "recipe", lead: str = "zero", held: tuple[str, ...] = ()) -> dict:
+    def moments(self, case: dict, u0: str | None = None, trials: int | None = None, k0: int | None = None,
+                edges: str | None = None, noise: str = "recipe", lead: str = "zero", held: tuple[str, ...] = (),
+                start: str | None = None) -> dict:
         """The exact mean and covariance of eps, trial by trial, with no Monte-Carlo error.
 
         Every learner here is affine, u_{k+1} = F u_k + K e_k with e_k = y_d - G u_k - d_k - n_k, so
@@ -120,18 +140,30 @@ class LiftedButcher:
         covariance of the part drawn afresh every trial as P S P^T + K (s_d^2 I + s_n^2 H H^T) K^T,
         H the lifted measurement-noise filter.  A disturbance in ``held`` ("load", "measurement") is
         drawn once per run instead and carried as its coefficient matrix.  ``noise`` picks how n_k is
-        shaped ("recipe": the recipe's causal high-pass from rest, as the sweep draws it; "stationary":
-        the filter already running before the trial; "zero-phase": filtered forward and backward;
-        "white": unfiltered, of the measured variance 0.0015; "1 Hz": the cut-off read as 2 Hz / fs);
-        ``lead`` how L' treats the sample past the trial ("zero": e(N) = 0 as the learner; "hold":
-        e(N) = e(N-1); "none": L' without its one-sample lead).  Returns the last trial's ``mean``,
-        ``cov`` and, per trial, the mean square E{eps^2} of every sample (``ms``); cached per arguments."""
-        key = (repr(sorted(case.items())), u0, trials, k0, edges, noise, lead, held)
+        shaped ("recipe": the recipe's causal filter from rest, as the sweep draws it, or none if the
+        recipe has none; "stationary": the filter already running before the trial; "zero-phase":
+        filtered forward and backward; "white": unfiltered, of the measured variance 0.0015; "1 Hz": the
+        cut-off read as 2 Hz / fs); ``lead`` how L' treats the sample past the trial ("zero": e(N) = 0
+        as the learner; "hold": e(N) = e(N-1); "none": L' without its one-sample lead); ``start`` what
+        it reads before t = 0 ("trial": L' = (q - a)/b at t = 0 too; "rest": zero).  The conventions left
+        None are the case's and the recipe's.  Returns the last trial's ``mean``, ``cov`` and, per
+        trial, the mean square E{eps^2} of every sample (``ms``); cached per arguments."""
+        own = self.conventions(case)
+        u0, k0, edges, start = (own[k] if v is None else v for k, v in
+                                (("u0", u0), ("k0", k0), ("edges", edges), ("start", start)))
+        trials = self.trials if trials is None else trials
+        key = (repr(sorted(case.items())), u0, trials, k0, edges, noise, lead, held, start)
         if key not in self._moments:
-            self._moments[key] = self._propagate(case, u0, trials, k0, edges, noise, lead, held)
+            self._moments[key] = self._propagate(case, u0, trials, k0, edges, noise, lead, held, start)
         return self._moments[key]
 
-    def _propagate(self, case, u0, trials, k0, edges, noise, lead, held) -> dict:
+    def _propagate(self, *args) -> dict:
+        from cosim.lifted import single_blas_thread
+
+        with single_blas_thread():           # 301 x 301 products: OpenBLAS's threads only spin (10x)
+            return self._propagate_moments(*args)
+
+    def _propagate_moments(self, case, u0, trials, k0, edges, noise, lead, held, start) -> dict:
         from scipy import signal
 
         from cosim.filters import zero_phase_lowpass
@@ -139,8 +171,10 @@ class LiftedButcher:
         n, eye = self.n, np.eye(self.n)
         load, meas = self.disturbance.load, self.disturbance.measurement
         sd2, sn2 = load.variance, meas.variance
-        sos = signal.butter(meas.order, meas.cutoff_hz * 2 * self.h, btype=meas.filter[:-4], output="sos")
-        H = {"recipe": lambda: signal.sosfilt(sos, eye, axis=0),
+        shaped = meas.filter != "none"
+        sos = (signal.butter(meas.order, meas.cutoff_hz * 2 * self.h, btype=meas.filter[:-4], output="sos")
+               if shaped else None)
+        H = {"recipe": lambda: signal.sosfilt(sos, eye, axis=0) if shaped else eye,
              "stationary": lambda: signal.sosfilt(sos, np.eye(n + 500), axis=0)[500:],
              "zero-phase": lambda: signal.sosfiltfilt(sos, eye, axis=0),
              "white": lambda: eye * np.sqrt(0.0015 / sn2),
@@ -149,7 +183,8 @@ class LiftedButcher:
         noise_cov = sn2 * H @ H.T
         ahead = {"zero": np.vstack([eye[1:], np.zeros((1, n))]), "hold": np.vstack([eye[1:], eye[-1:]]),
                  "none": eye}[lead]
-        L = (ahead - self.a * np.vstack([np.zeros((1, n)), ahead[:-1]])) / (1 - self.a)
+        first = eye[:1] if start == "trial" and lead != "none" else np.zeros((1, n))
+        L = (ahead - self.a * np.vstack([first, ahead[:-1]])) / (1 - self.a)
         kind, alpha, variant = case["kind"], case.get("alpha", 0.0), case.get("variant", "input")
         Q = zero_phase_lowpass(eye, case.get("q_order", 5), case.get("q_cutoff", 0.06), edges) \
             if kind == "filtered" else None
@@ -194,6 +229,36 @@ class LiftedButcher:
             for which in held:
                 A[which] = P @ A[which] - K
         return {"mean": mean, "cov": cov, "ms": ms, "noise_var": np.diag(noise_cov).copy()}
+
+
+#: The printed table's last digit: a value within half of it of the paper's is the paper's.
+PRINTED = 5e-5
+
+
+def table1_exact(model: LiftedButcher, cases: dict, sample: int | None = None, **conventions) -> dict:
+    """Every Table 1 number of reading ``conventions`` (LiftedButcher.moments keywords; none: the
+    recipe's own) computed exactly, against the paper's: {(label, "mean" | "variance" | "norm"):
+    (exact, paper, the paper's standard error at its 200 runs, z)}.  The paper's are draws of 200
+    runs, so they sit a Monte-Carlo error from the exact value; ours have none.  ``sample`` is the
+    evaluation sample (the recipe's [sweep] time unless given)."""
+    _, se31 = _norm_readings()
+    sample = model.sample if sample is None else sample
+    out = {}
+    for label, (mean_p, var_p, norm_p) in TABLE_1.items():
+        r = model.moments(cases[label], **conventions)
+        se_m, se_v = paper_se(mean_p, var_p, PAPER_RUNS)
+        for stat, value, paper, se in (("mean", abs(float(r["mean"][sample])), mean_p, se_m),
+                                       ("variance", float(r["cov"][sample, sample]), var_p, se_v),
+                                       ("norm", float(np.sqrt(r["ms"][-1].mean())), norm_p, float(se31(r, PAPER_RUNS)))):
+            out[label, stat] = (value, paper, se, (value - paper) / se)
+    return out
+
+
+def table1_misses(exact: dict, within: float = 3.0) -> list[tuple[str, str, float]]:
+    """The numbers of :func:`table1_exact` farther from the paper's than ``within`` of its standard
+    errors plus the printed rounding: (label, statistic, z)."""
+    return [(label, stat, z) for (label, stat), (value, paper, se, z) in exact.items()
+            if abs(value - paper) > within * se + PRINTED]
 
 
 READINGS = {  # label: (u0, trials, first index of the gain, what it is)
@@ -271,7 +336,7 @@ def butcher_readings(model: LiftedButcher, recipe, runs: int, final: dict) -> li
 def exact_var(model: "LiftedButcher", recipe, label: str) -> float:
     """The exact variance of eps_10(15) under reading B."""
     case = next(c["learner"] for c in recipe.raw["sweep"]["cases"] if c["label"] == label)
-    return float(np.diag(model.moments(case)["cov"])[150])
+    return float(np.diag(model.moments(case)["cov"])[model.sample])
 
 
 def exact_mean_z(model: "LiftedButcher", case: dict, label: str, sample: int) -> float:
@@ -337,7 +402,6 @@ def butcher_norm_readings(model: "LiftedButcher", recipe, runs: int, final: dict
     """Every reading of ||eps_10||_2 on all nine rows, computed exactly (no Monte-Carlo error).  With
     ``quick`` the readings that need their own propagation are computed on the standard row only."""
     cases = {c["label"]: c["learner"] for c in recipe.raw["sweep"]["cases"]}
-    cases["low-pass filter 0.3 Hz"] = cases[EVEN]              # the edges that fit (its own section)
     readings, se31 = _norm_readings()
     table, exact, summary = [], {}, {}
     for name, keywords, norm in readings:
@@ -346,8 +410,7 @@ def butcher_norm_readings(model: "LiftedButcher", recipe, runs: int, final: dict
             if quick and keywords and label != "standard":
                 cells.append("—")
                 continue
-            edges = cases[label].get("q_edges", "steady")
-            r = model.moments(cases[label], edges=edges, **keywords)
+            r = model.moments(cases[label], **keywords)
             value, se_p = float(norm(r)), float(se31(r, PAPER_RUNS))
             z = (value - norm_p) / se_p
             fits += abs(z) <= 3
@@ -361,8 +424,7 @@ def butcher_norm_readings(model: "LiftedButcher", recipe, runs: int, final: dict
         summary[name] = (fits if "—" not in cells else None, z_std, out)
     std, (ex, se_p, se_ours) = final["standard"], exact["standard"]
     all_nine = [z for fits, z, _ in summary.values() if fits == len(TABLE_1)]
-    draw = {label: (final[label if label != "low-pass filter 0.3 Hz" else EVEN]["norm2"] - exact[label][0])
-            / exact[label][2] for label in TABLE_1}
+    draw = {label: (final[label]["norm2"] - exact[label][0]) / exact[label][2] for label in TABLE_1}
     lines = ["### The standard row's norm: every reading of ‖ε₁₀‖₂, computed exactly", "",
              "The sweep's norm carries its Monte-Carlo error; so does the paper's. To tell a reading from a draw, "
              "`LiftedButcher.moments` propagates the exact mean and covariance of ε through the ten trials (every "
@@ -411,7 +473,7 @@ def butcher_edges(model: LiftedButcher, recipe, runs: int, final: dict) -> list[
     _, se31 = _norm_readings()
     norm_p = TABLE_1["low-pass filter 0.3 Hz"][2]
     for edges in ("steady", "even", "zero", "odd"):
-        eps = model.run(cases["low-pass filter 0.3 Hz"], runs, "reference", 10, 1, edges)
+        eps = model.run(cases["low-pass filter 0.3 Hz"], runs, edges=edges)
         norms[edges] = float(np.sqrt(np.mean(eps**2)))
         r = model.moments(cases["low-pass filter 0.3 Hz"], edges=edges)
         value = float(np.sqrt(r["ms"][-1].mean()))
@@ -460,7 +522,7 @@ def butcher_table1(workers: int, sizes: Sizes, out: Path) -> list[str]:
              "| algorithm | paper E{ε₁₀(15)} | ours | z | paper E{ε̃₁₀²(15)} | ours | z | paper ‖ε₁₀‖₂ | ours | z |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     outside = []
-    for label, paper in list(TABLE_1.items()) + [(EVEN, TABLE_1["low-pass filter 0.3 Hz"])]:
+    for label, paper in list(TABLE_1.items()) + [(STEADY, TABLE_1["low-pass filter 0.3 Hz"])]:
         row = final[label]
         z = table1_z(row, paper)
         for name, value in zip(("mean", "variance", "‖ε‖₂"), z):

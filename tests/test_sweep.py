@@ -11,13 +11,11 @@ import numpy as np
 import pytest
 
 from cosim.disturbance import DisturbanceSection, NoiseSpec
-from cosim.papers import BUTCHER_TABLE_1
 from cosim.recipe import load_recipe, parse_recipe
 from cosim.sweep import run_sweep
 
 RECIPES = Path(__file__).resolve().parent.parent / "recipes"
 
-TABLE_1 = BUTCHER_TABLE_1
 
 
 def test_disturbances_are_seeded_by_run_trial_and_channel_only():
@@ -101,82 +99,9 @@ def test_dask_local_cluster_gives_exactly_the_local_statistics(tmp_path):
     assert np.array_equal(a.checksum.to_numpy(), b.checksum.to_numpy())
 
 
-#: Table 1 entries that miss the paper by more than 3 combined standard errors, each with the reason
-#: docs/reproductions.md computes; the test checks every reason, and fails on any miss not listed here.
-EXPLAINED = {
-    # the printed means of the forgetting rows fit the expected error at t = 14.9 s (sample 149, a
-    # 1-based index 150 = 15/h), not at 15.0 s where y_d falls by 0.031 per sample
-    ("forgetting 0.1, L = L'/(1-a)", "mean"): "time", ("forgetting 0.1, L = L'", "mean"): "time",
-    ("forgetting 0.5, L = L'/(1-a)", "mean"): "time", ("forgetting 0.5, L = L'", "mean"): "time",
-    ("forgetting 0.9, L = L'/(1-a)", "mean"): "time", ("forgetting 0.9, L = L'", "mean"): "time",
-    # the low-pass norm depends on the zero-phase filter's edges: the even-padded row fits the paper
-    ("low-pass filter 0.3 Hz", "norm"): "edges",
-    # Not exempt: the standard algorithm's norm.  At 200 runs it misses the paper by more than 3 combined
-    # standard errors; docs/reproductions.md ("every reading of ||eps_10||_2") computes its exact
-    # expectation under the recipe's reading and finds the paper's value and our 200-run draw each within
-    # 3 of their own standard errors of it, on opposite sides.  Here it is held to 3 like every row.
-}
-EVEN = "low-pass filter 0.3 Hz, even edges"
-
-
-def expected_error(recipe, label: str) -> np.ndarray:
-    """The exact expectation E{eps} of the last trial: the learners and plant are linear and the
-    disturbances zero-mean, so it is the error of the same trials without them."""
-    import copy
-
-    from cosim.loop import run_recipe
-    from cosim.recipe import recipe_from_dict
-
-    raw = copy.deepcopy(recipe.raw)
-    raw.pop("disturbance")
-    raw["learner"] = next(c["learner"] for c in raw.pop("sweep")["cases"] if c["label"] == label)
-    errors = {}
-    run_recipe(recipe_from_dict(raw, recipe.path), store=False,
-               on_trial=lambda k, s: errors.__setitem__(k, s["e_z"][:, 0].copy()))
-    return errors[max(errors)]
-
-
-def test_butcher_table1_at_40_runs_lands_in_the_papers_band(tmp_path):
-    """Every row's |mean|, variance and 2-norm within 3 combined Monte-Carlo standard errors of the
-    paper's: ours as the sweep reports them at 40 runs, the paper's from its 200 runs (sqrt(var/200)
-    for the mean, var sqrt(2/199) for the variance, for the norm ours scaled to 200 runs: the paper
-    gives no spread and its runs had the same disturbance statistics).  A miss must be in EXPLAINED,
-    and its reason is checked here."""
-    recipe = load_recipe(RECIPES / "butcher_table1.toml")
-    result = run_sweep(recipe, runs=40, workers=2, output=tmp_path / "t1")
-    last = recipe.run.trials - 1
-    final = {row["label"]: row for row in result.stats if row["trial"] == last}
-    assert set(final) == set(TABLE_1) | {EVEN}
-    misses = set()
-    for label, (mean_p, var_p, norm_p) in TABLE_1.items():
-        row = final[label]
-        assert row["runs"] == 40
-        se = {"mean": np.hypot(row["se_mean_eps"], np.sqrt(var_p / 200)),
-              "variance": np.hypot(row["se_var_eps"], var_p * np.sqrt(2 / 199)),
-              "norm": row["se_norm2"] * np.sqrt(1 + 40 / 200)}
-        gaps = {"mean": abs(row["mean_eps"]) - mean_p, "variance": row["var_eps"] - var_p, "norm": row["norm2"] - norm_p}
-        misses |= {(label, what) for what in gaps if abs(gaps[what]) > 3 * se[what]}
-    assert misses <= set(EXPLAINED), sorted(misses - set(EXPLAINED))
-    for (label, what), reason in EXPLAINED.items():
-        mean_p, var_p, norm_p = TABLE_1[label]
-        if reason == "time":
-            eps = expected_error(recipe, label)
-            se_paper = np.sqrt(var_p / 200)
-            assert abs(abs(eps[149]) - mean_p) <= 3 * se_paper, (label, eps[149])     # t = 14.9 s fits
-            assert abs(eps[150] - eps[149]) > 0.5 * se_paper                          # and the sample matters
-        else:
-            row = final[EVEN]
-            assert abs(row["norm2"] - norm_p) <= 3 * row["se_norm2"] * np.sqrt(1 + 40 / 200), row["norm2"]
-            assert final[label]["norm2"] - row["norm2"] > 3 * row["se_norm2"]         # the edges matter
-            # the edges reach the middle of the trial only faintly: the means at 15 s agree far inside their error
-            assert abs(row["mean_eps"] - final[label]["mean_eps"]) < 0.01 * row["se_mean_eps"]
-    # the orderings the paper draws: the filter has the smallest norm, forgetting 0.9 (L = L') the largest
-    norms = {label: final[label]["norm2"] for label in TABLE_1}
-    assert min(norms, key=norms.get) == "low-pass filter 0.3 Hz"
-    assert max(norms, key=norms.get) == "forgetting 0.9, L = L'"
-    # the measured error's statistics are reported beside the controlled one's
-    assert all(np.isfinite(final[label][key]) for label in final for key in ("mean_e", "se_mean_e", "var_e",
-                                                                              "se_var_e", "se_norm2_measured"))
+# Butcher et al.'s Table 1 is checked exactly in tests/test_fidelity_butcher.py: the sweep of
+# recipes/butcher_table1.toml against its lifted model to rounding, and that model's exact moments
+# against every printed number (a 40-run Monte-Carlo check here had bands of +-3-548 % on the mean).
 
 
 FAILING = """
