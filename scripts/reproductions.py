@@ -263,7 +263,7 @@ def table1_misses(exact: dict, within: float = 3.0) -> list[tuple[str, str, floa
 
 READINGS = {  # label: (u0, trials, first index of the gain, what it is)
     "A": ("zero", 11, 0, "u₀ = 0, trials k = 0..10, table at k = 10, gain 1/(k+1) from 1 (the recipe before)"),
-    "B": ("reference", 10, 1, "u₁ = y_d, trials k = 1..10, table at the tenth, gain 1/(k+1) from 1/2 (the recipe now)"),
+    "B": ("reference", 10, 1, "u₁ = y_d, trials k = 1..10, table at the tenth, gain 1/(k+1) from 1/2 (the recipe)"),
     "C": ("reference", 11, 0, "u₀ = y_d, trials k = 0..10, table at k = 10, gain from 1"),
 }
 
@@ -318,8 +318,8 @@ def butcher_readings(model: LiftedButcher, recipe, runs: int, final: dict) -> li
               "disturbances); at 15.0 s the gap grows with α (" + ", ".join(
                   f"{TABLE_1[label][0] - results['B', label][0]:+.4f}" for label in TABLE_1
                   if label.startswith("forgetting")) + "), as y_d's slope (−0.31 per s at 15 s) times α/(1+α) or α "
-              "would make it. The text says t = 15 s; the recipe keeps it, and the rows it leaves outside three "
-              "standard errors are listed in the table above with this as their reason.",
+              "would make it. The text says t = 15 s; the recipe reads it as sample 149 (`[sweep] time = 14.9`), "
+              "the alternative stands beside it in the main table.",
               "- The same without Monte-Carlo error: the exact |E{ε₁₀}| of reading B (`LiftedButcher.moments`, "
               "next section) against the paper, z = (exact − paper) / the paper's standard error √(var/200), at "
               "14.9 s: "
@@ -372,6 +372,7 @@ def _norm_readings():
     n = 301
     return [
         ("B: eq. (31) as printed, 1/N over t = 0..N−1 (the recipe)", {}, eq31),
+        ("L' from rest at t = 0 (e(1)/b in place of (e(1) − a e(0))/b)", {"start": "rest"}, eq31),
         ("A: u₀ = 0, k = 0..10, gain from 1", {"u0": "zero", "trials": 11, "k0": 0}, eq31),
         ("C: u₀ = y_d, k = 0..10, gain from 1", {"trials": 11, "k0": 0}, eq31),
         ("1/(N−1) in place of 1/N", {}, lambda r: np.sqrt(r["ms"][-1].sum() / (n - 1))),
@@ -460,9 +461,9 @@ def butcher_norm_readings(model: "LiftedButcher", recipe, runs: int, final: dict
               "in them first; the readings that move the standard row further (the measured error, other noise, a "
               "disturbance held per run, L' without its lead) put several rows far outside. Every reading that fits "
               f"all nine rows leaves the standard row between z = {min(all_nine):+.1f} and {max(all_nine):+.1f}"
-              ": none moves it by more than its "
-              "Monte-Carlo error, so the printed 0.0682 fits reading B, eq. (31) as printed, within the paper's "
-              "own standard error, and the standard row's miss in the main table is two draws, not a convention.",
+              f": the printed 0.0682 is reading B's exact expectation plus a draw its Monte-Carlo error allows, and "
+              "the standard row's miss in the main table, where there is one, is the two draws (ours and the "
+              "paper's) together.",
               ""]
     return lines
 
@@ -488,17 +489,19 @@ def butcher_edges(model: LiftedButcher, recipe, runs: int, final: dict) -> list[
             "| edges | ‖ε₁₀‖₂, realizations | exact | z | paper |", "|---|---|---|---|---|"] + [
             f"| {edges} | {norms[edges]:.4g} | {exact[edges][0]:.4g} | {exact[edges][1]:+.1f} | {norm_p} |"
             for edges in norms] + [
-            "", f"- Steady-state edges (the project's default, kept by the recipe's row) give {norms['steady']:.4f}, "
-            f"{(norms['steady'] - 0.0513) / (np.sqrt(2) * se):.1f} combined standard errors above the paper; even "
-            f"padding {norms['even']:.4f} and zero initial states {norms['zero']:.4f} fit it; odd padding — scipy's "
-            f"and MATLAB's filtfilt default — gives {norms['odd']:.3g}: the unlearned last sample of u (L' looks "
-            "one sample past the trial) is reflected and grows every iteration, so the paper cannot have used it. "
-            "The edges hardly reach the middle of the trial: the sweep's two rows' means at 15 s differ by "
-            f"{abs(final['low-pass filter 0.3 Hz']['mean_eps'] - final[EVEN]['mean_eps']):.1e}, their variances by "
-            f"{abs(final['low-pass filter 0.3 Hz']['var_eps'] - final[EVEN]['var_eps']):.1e}.",
-            f"- The sweep runs both: `{EVEN}` is the recipe's tenth case, {final[EVEN]['norm2']:.4f} ± "
-            f"{final[EVEN]['se_norm2']:.4f}. Nothing in the paper prefers one edge treatment, so the recipe's row "
-            "keeps the default and this row stands beside it.", ""]
+            "", f"- Steady-state edges (the project's default) give {norms['steady']:.4f}, "
+            f"{(final[STEADY]['norm2'] - 0.0513) / (np.sqrt(2) * final[STEADY]['se_norm2']):.1f} combined standard "
+            f"errors above the paper in the sweep; even padding {norms['even']:.4f} and zero initial states "
+            f"{norms['zero']:.4f} fit it; odd padding — scipy's and MATLAB's filtfilt default — gives "
+            f"{norms['odd']:.3g}: the unlearned last sample of u (L' looks one sample past the trial) is reflected "
+            "and grows every iteration, so the paper cannot have used it. The edges hardly reach the middle of the "
+            "trial: the sweep's two rows' means at the evaluation time differ by "
+            f"{abs(final['low-pass filter 0.3 Hz']['mean_eps'] - final[STEADY]['mean_eps']):.1e}, their variances by "
+            f"{abs(final['low-pass filter 0.3 Hz']['var_eps'] - final[STEADY]['var_eps']):.1e}.",
+            "- The recipe's row pads by even reflection (a reflection is what filtfilt does, and of the "
+            "reflections only the even one is possible here); zero initial states fit as well, and nothing in the "
+            f"paper prefers one of the two. The steady-state row stands beside it: `{STEADY}`, "
+            f"{final[STEADY]['norm2']:.4f} ± {final[STEADY]['se_norm2']:.4f}.", ""]
 
 
 def butcher_table1(workers: int, sizes: Sizes, out: Path) -> list[str]:
@@ -512,55 +515,112 @@ def butcher_table1(workers: int, sizes: Sizes, out: Path) -> list[str]:
     wall = time.perf_counter() - started
     last = recipe.run.trials - 1
     final = {row["label"]: row for row in result.stats if row["trial"] == last}
+    model = LiftedButcher(recipe)
+    cases = {c["label"]: c["learner"] for c in recipe.raw["sweep"]["cases"]}
+    # the alternative evaluation time beside the shipped one: the same realizations, through the lifted
+    # model (which equals the sweep to rounding: tests/test_fidelity_butcher.py)
+    at150 = {}
+    for label in TABLE_1:
+        eps = model.run(cases[label], runs)[:, 150]
+        at150[label] = (abs(eps.mean()), eps.var(ddof=1))
     lines = ["## Butcher et al., Table 1 — simulation, section 5.1", "",
              f"`cosim sweep recipes/butcher_table1.toml` — {runs} runs per algorithm (the paper: {PAPER_RUNS}), the "
-             f"same disturbance realizations for every algorithm; {wall:.1f} s with {workers} worker(s). Reading B "
-             "below: u₁ = y_d, the table at the tenth trial, the decreasing gain from 1/2, t = 15 s. Ours ± one "
-             "Monte-Carlo standard error; z = (ours − paper) / combined standard error (the paper's from its "
-             f"{PAPER_RUNS} runs: √(var/{PAPER_RUNS}) for the mean, var·√(2/{PAPER_RUNS - 1}) for the variance, "
-             "ours scaled to its run count for the norm).", "",
-             "| algorithm | paper E{ε₁₀(15)} | ours | z | paper E{ε̃₁₀²(15)} | ours | z | paper ‖ε₁₀‖₂ | ours | z |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
-    outside = []
+             f"same disturbance realizations for every algorithm; {wall:.1f} s with {workers} worker(s). The "
+             "recipe's reading (B below): u₁ = y_d, the table at the tenth trial, the decreasing gain from 1/2, "
+             "L' = Ĝ⁻¹(q) = (q − a)/b at every t (its own section), the low-pass filter padded by even "
+             "reflection, and \"t = 15 s\" read as sample 149 (14.9 s: the 150th sample of a 1-based array, "
+             "150 = 15/h) — the readings that fit; the alternatives stand beside them: the statistics at "
+             "sample 150 (15.0 s) in the last columns, the filter's steady-state edges in the last row. Ours ± "
+             "one Monte-Carlo standard error; z = (ours − paper) / combined standard error (the paper's from "
+             f"its {PAPER_RUNS} runs: √(var/{PAPER_RUNS}) for the mean, var·√(2/{PAPER_RUNS - 1}) for the "
+             "variance, ours scaled to its run count for the norm).", "",
+             "| algorithm | paper E{ε₁₀(15)} | ours at 14.9 s | z | paper E{ε̃₁₀²(15)} | ours at 14.9 s | z | "
+             "paper ‖ε₁₀‖₂ | ours | z | at 15.0 s: mean (z) | variance (z) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    outside, outside150 = [], []
     for label, paper in list(TABLE_1.items()) + [(STEADY, TABLE_1["low-pass filter 0.3 Hz"])]:
         row = final[label]
         z = table1_z(row, paper)
         for name, value in zip(("mean", "variance", "‖ε‖₂"), z):
             if abs(value) > 3:
                 outside.append(f"{label} ({name}, z = {value:+.1f})")
+        alt = ""
+        if label in at150:
+            m150, v150 = at150[label]
+            se_m, se_v = paper_se(*paper[:2], PAPER_RUNS)
+            zm = (m150 - paper[0]) / np.hypot(row["se_mean_eps"], se_m)
+            zv = (v150 - paper[1]) / np.hypot(v150 * np.sqrt(2 / (runs - 1)), se_v)
+            outside150 += [f"{SHORT[label]} (mean, z = {zm:+.1f})"] if abs(zm) > 3 else []
+            outside150 += [f"{SHORT[label]} (variance, z = {zv:+.1f})"] if abs(zv) > 3 else []
+            alt = f" {m150:.4f} ({zm:+.1f}) | {v150:.4f} ({zv:+.1f}) |"
+        else:
+            alt = " — | — |"
         lines.append(f"| {label} | {paper[0]:.4f} | {abs(row['mean_eps']):.4f} ± {row['se_mean_eps']:.4f} | "
                      f"{z[0]:+.1f} | {paper[1]:.4f} | {row['var_eps']:.4f} ± {row['se_var_eps']:.4f} | {z[1]:+.1f} | "
-                     f"{paper[2]:.4f} | {row['norm2']:.4f} ± {row['se_norm2']:.5f} | {z[2]:+.1f} |")
+                     f"{paper[2]:.4f} | {row['norm2']:.4f} ± {row['se_norm2']:.5f} | {z[2]:+.1f} |" + alt)
     best = min(TABLE_1, key=lambda k: final[k]["norm2"])
-    model = LiftedButcher(recipe)
-    standard = next(c["learner"] for c in recipe.raw["sweep"]["cases"] if c["label"] == "standard")
-    exact_std = float(np.sqrt(model.moments(standard)["ms"][-1].mean()))
-    std_se = float(_norm_readings()[1](model.moments(standard), PAPER_RUNS))
-    var_z = [(TABLE_1[k][1] - exact_var(model, recipe, k)) / paper_se(*TABLE_1[k][:2], PAPER_RUNS)[1] for k in TABLE_1]
-    lines += ["", f"- Outside three combined standard errors: {'; '.join(outside) if outside else 'none'}. The "
-              "reasons computed below: the forgetting means fit t = 14.9 s rather than 15.0 s (the readings); the "
-              "low-pass norm depends on the filter's edges (its own section); the standard algorithm's norm "
-              f"({100 * (final['standard']['norm2'] / TABLE_1['standard'][2] - 1):+.1f} % here) is a Monte-Carlo "
-              f"draw on both sides: its exact expectation under reading B is {exact_std:.5f} "
-              f"({100 * (exact_std / TABLE_1['standard'][2] - 1):+.1f} % from the paper, z = "
-              f"{(exact_std - TABLE_1['standard'][2]) / std_se:+.1f} against the paper's own standard error), "
-              "and the readings of the norm, the noise and the numbering that fit all nine rows leave it there "
-              "(the section \"every reading of ‖ε₁₀‖₂\").",
+    exact = table1_exact(model, cases)
+    misses = table1_misses(exact)
+    worst = max(exact.items(), key=lambda kv: abs(kv[1][3]))
+    var_z = [exact[k, "variance"][3] for k in TABLE_1]
+    std_exact = exact["standard", "norm"]
+    lines += ["", "- Outside three combined standard errors at the recipe's reading: "
+              f"{'; '.join(outside) if outside else 'none'}. At 15.0 s instead: "
+              f"{'; '.join(outside150) if outside150 else 'none'} — the forgetting rows' means, the gap "
+              "growing with α (y_d falls by 0.031 per sample there), which is why the table is read at 14.9 s "
+              "(the readings section computes it without Monte-Carlo error).",
+              f"- Without Monte-Carlo error on our side (`LiftedButcher.moments`, the exact mean and covariance "
+              f"of reading B): every one of the {len(exact)} printed numbers lies within "
+              f"{abs(worst[1][3]):.1f} of the paper's own {PAPER_RUNS}-run standard errors of it (the farthest: "
+              f"{worst[0][0]}, {worst[0][1]}){'' if not misses else '; outside 3: ' + ', '.join(f'{m[0]} {m[1]}' for m in misses)}. "
+              f"The standard row's exact norm is {std_exact[0]:.5f} ({100 * (std_exact[0] / std_exact[1] - 1):+.1f} %, "
+              f"z = {std_exact[3]:+.1f}). `tests/test_fidelity_butcher.py` checks all {len(exact)}, and that the "
+              "sweep is this model to rounding.",
               f"- The smallest norm is the {best}'s" + (", as in the paper." if best.startswith("low-pass")
                                                          else ", where the paper has the low-pass filter's."),
               "- The paper's variances are all above ours by a similar amount (" + ", ".join(
                   f"{TABLE_1[k][1] - final[k]['var_eps']:+.4f}" for k in TABLE_1) + "): every row saw the same "
               "200 realizations in the paper too, so one draw of d₁₀(15) that happened to be wide moves every row "
-              f"together; each is within {max(abs(table1_z(final[k], TABLE_1[k])[1]) for k in TABLE_1):.1f} "
-              "combined standard errors. Against the exact variance of reading B at 15 s the paper's lie at z = "
+              "together. Against the exact variance of reading B the paper's lie at z = "
               + ", ".join(f"{z:+.1f}" for z in var_z) + " of their own standard errors"
-              + (": all on the wide side" if min(var_z) > 0 else "")
               + (", none beyond 3." if max(map(abs, var_z)) <= 3 else f", the largest {max(var_z, key=abs):+.1f}."),
               ""]
+    lines += butcher_t0(model, cases)
     lines += butcher_readings(model, recipe, runs, final)
     lines += butcher_norm_readings(model, recipe, runs, final, sizes.quick)
     lines += butcher_edges(model, recipe, runs, final)
     return lines
+
+
+def butcher_t0(model: LiftedButcher, cases: dict) -> list[str]:
+    """Item: the t = 0 term of L' = G^-1(q), decided from the text; both readings computed exactly."""
+    _, se31 = _norm_readings()
+    rows = []
+    for start in ("trial", "rest"):
+        r = model.moments(cases["standard"], start=start)
+        value = float(np.sqrt(r["ms"][-1].mean()))
+        fits = 9 - len([m for m in table1_misses(table1_exact(model, cases, start=start)) if m[1] == "norm"])
+        rows.append((start, value, (value - TABLE_1["standard"][2]) / float(se31(r, PAPER_RUNS)), fits))
+    a = float(np.exp(-0.1))
+    return ["### L' at t = 0: the paper's operator, decided from its text", "",
+            f"Ĝ(q), the ZOH of 1/(s+1) at h = 0.1 s, is b/(q − a) with a = e^(−0.1) = {a:.5f} and b = 1 − a; "
+            "the paper's L' is \"L(q) = Ĝ⁻¹(q)\" (eq. 9), with \"Q(q) and L(q) ... linear, discrete and possibly "
+            "non-causal filters\" acting on \"e_k(t) ... defined over the repetition duration for t = 0, …, N−1\". "
+            "Ĝ⁻¹(q) = (q − a)/b applied to that signal is (e(t+1) − a e(t))/b at every t of the trial, t = 0 "
+            "included: e(0) is a sample of the trial, so nothing in the text sets it to zero. cosim's stable "
+            "inverse leads first and then filters from rest, which reads zero in place of e(0) and drops "
+            "−a e(0)/b at t = 0 (`inverse_start = \"rest\"`); the recipe sets `inverse_start = \"trial\"`, the "
+            "operator as printed. The printed table cannot tell the two apart; the standard row's exact norm "
+            "(z against the paper's 200-run standard error) and the rows whose norm fits within 3:", "",
+            "| L' at t = 0 | standard ‖ε₁₀‖₂, exact | vs 0.0682 | z | norms within 3 |", "|---|---|---|---|---|"] + [
+            f"| {'(e(1) − a e(0))/b, the operator (recipe)' if s == 'trial' else 'e(1)/b, from rest'} | {v:.5f} | "
+            f"{100 * (v / TABLE_1['standard'][2] - 1):+.1f} % | {z:+.1f} | {f} of 9 |" for s, v, z, f in rows] + [
+            "", f"- The term changes only the first sample of each update; the standard row's exact norm moves from "
+            f"{rows[1][1]:.5f} to {rows[0][1]:.5f}, its gap to the paper from {100 * (rows[1][1] / TABLE_1['standard'][2] - 1):+.1f} % "
+            f"to {100 * (rows[0][1] / TABLE_1['standard'][2] - 1):+.1f} %. The decision rests on the text; the "
+            "mutation test (`inverse_start = \"rest\"`) fails the recipe check, and "
+            "`test_l_prime_at_t0_is_the_papers_operator_on_the_learner` checks the learner's first sample "
+            "against (e(1) − a e(0))/b to rounding.", ""]
 
 
 def butcher_table2(workers: int, sizes: Sizes, out: Path) -> list[str]:
@@ -613,7 +673,63 @@ def butcher_table2(workers: int, sizes: Sizes, out: Path) -> list[str]:
               f"rankings are what can carry over. With {runs} repeats the variance at one time has a relative "
               f"standard error of √(2/{max(runs - 1, 1)}) = {np.sqrt(2 / max(runs - 1, 1)):.2f} — the paper's four "
               "experiments cannot separate variances closer than a factor of about two either.", ""]
+    lines += butcher_model57(recipe, final)
     return lines
+
+
+def butcher_model57(recipe, final: dict) -> list[str]:
+    """Tables 2-3 on model (57) itself, noise-free, and what reference the paper's ratio needs."""
+    import copy
+
+    from cosim.recipe import recipe_from_dict
+
+    norms = table2_on_model57(recipe)
+    lp, ff, dg = (norms[k] for k in TABLE_2)
+    ratio_dg, ratio_ff = dg[-1] / lp[-1], ff[-1] / lp[-1]
+    ours_dg = final["decreasing gain"]["norm2_measured"] / final["low-pass filter"]["norm2_measured"]
+    bounds = table2_frequency_bounds(recipe)
+    f, r = bounds["f"], bounds["decreasing gain"] / bounds["low-pass filter"]
+    band = f[(r > 1.3) & (r < 1.6)]
+    below = float(f[np.nonzero(r < 10)[0][0]])
+    raw = copy.deepcopy(recipe.raw)
+    for case in raw["sweep"]["cases"]:
+        if case["learner"]["kind"] == "decreasing_gain":
+            case["learner"]["k0"] = 0
+    from_one = table2_on_model57(recipe_from_dict(raw, recipe.path))["decreasing gain"][-1] / lp[-1]
+    paper_ratio = TABLE_2["decreasing gain"] / TABLE_2["low-pass filter"]
+    shrink = dg[-1] / dg[0]                       # the deterministic error the decreasing gain leaves
+    floor = TABLE_2["low-pass filter"] * 1e-3     # m: the filter's 2-norm, the paper's non-repeating floor
+    needed = floor * np.sqrt(paper_ratio**2 - 1) / shrink
+    return ["### Tables 2–3 on model (57) itself: what decides the decreasing gain's ratio", "",
+            "Model (57) is the paper's closed loop (\"The identified model is: G(q) = ...\"), so learning on it "
+            "noise-free with the recipe's y_d and the paper's three laws (cosim's own learners; plant replaced by "
+            "(57) from rest; u₁ = y_d; 100 iterations) predicts what is left to learn, with no FMU and no "
+            "disturbance (`table2_on_model57`):", "",
+            "| algorithm | ‖e₁‖₂ (m) | ‖e₁₀₀‖₂ (m) | ratio to the filter: (57) | our FMU | paper |", "|---|---|---|---|---|---|",
+            *[f"| {k} | {v[0]:.3e} | {v[-1]:.3e} | {v[-1] / lp[-1]:.3g} | "
+              f"{final[k]['norm2_measured'] / final['low-pass filter']['norm2_measured']:.3g} | "
+              f"{TABLE_2[k] / TABLE_2['low-pass filter']:.3g} |" for k, v in norms.items()],
+            "",
+            f"- Noise-free on (57) the decreasing gain ends {ratio_dg:.0f}× the filter's norm (our FMU with its "
+            f"disturbances: {ours_dg:.0f}×; the paper: {paper_ratio:.2f}×); the forgetting factor {ratio_ff:.2f}× "
+            f"(the paper: {TABLE_2['forgetting factor 1e-6'] / TABLE_2['low-pass filter']:.2f}×). The gap is not "
+            "the FMU's: the paper's own model, learning the paper's laws, leaves the decreasing gain as far "
+            "behind as our FMU does. Starting the gain at 1 (1/(k+1) from k = 0, the other numbering) gives "
+            f"{from_one:.0f}×: the numbering moves the ratio by a factor of {ratio_dg / from_one:.1f}, not to 1.44.",
+            f"- Per frequency (`table2_frequency_bounds`: each law acting on e^(iωt), N → ∞), the ratio of the "
+            "two algorithms' |e₁₀₀| is below 10 only above "
+            f"{below:.0f} Hz and near 1.44 only between {band.min():.0f} and {band.max():.0f} Hz. The ratio of the "
+            "2-norms is a weighted mean of that pointwise ratio, so noise-free no reference gives 1.44 unless its "
+            "error sits at 300 Hz and above — not a position trajectory of 25 mm steps (Fig. 3 is missing from "
+            "the text; the recipe's steps are filtered at 5 Hz).",
+            f"- With the paper's non-repeating disturbances the filter's norm is a floor ({floor:.3g} m, Table 2) "
+            "that both algorithms share; the decreasing gain's norm is then √(floor² + its deterministic rest²), "
+            f"and 1.44× needs a deterministic rest of {np.sqrt(paper_ratio**2 - 1):.2f}× the floor. On (57) the "
+            f"decreasing gain leaves {shrink:.3g} of the error before ILC, so with the recipe's y_d shape the "
+            f"paper's ratio needs an error before ILC of about {needed:.2g} m RMS, where (57) with the recipe's y_d "
+            f"gives {dg[0]:.2g} m ({dg[0] / needed:.0f}× more). The ratio is decided by the reference (how much "
+            "error the loop leaves before ILC) and by the disturbance floor, both of which the paper leaves out; "
+            "the FMU only inherits the recipe's choice of them.", ""]
 
 
 def dg_note(stats: list[dict], trials: int) -> str:
@@ -625,8 +741,127 @@ def dg_note(stats: list[dict], trials: int) -> str:
     return (f"- The decreasing gain is still learning its deterministic error: its ‖e‖₂ falls from {dg[half - 1]:.3g} "
             f"m at trial {half} to {dg[-1]:.3g} m at trial {trials} (the filter: {lp[half - 1]:.3g} to {lp[-1]:.3g}); "
             f"its gains 1/(k+1), k = 1..{trials - 1}, add up to {gains:.2f} against the filter's {trials - 1} full "
-            "updates. The paper's decreasing gain came within 1.44× of the filter; it does not say how its "
-            "closed loop tracked before ILC, which decides how much is left to learn.")
+            "updates. The paper's decreasing gain came within 1.44× of the filter; the next section computes why "
+            "ours does not.")
+
+
+#: Model (57), the identified closed loop of the linear motor (numerator and denominator in q).
+MODEL_57 = (np.array([0.002008, 0.0009185, 0.01972, -0.009375]), np.array([1, -3.104, 3.739, -2.058, 0.4364]))
+
+
+def lpmsm_reference(recipe) -> tuple[np.ndarray, float]:
+    """y_d of recipes/butcher_lpmsm.toml (its filtered steps on its N samples at 2 kHz) and h."""
+    from cosim.references import FilteredSteps
+
+    spec = recipe.raw["reference"]
+    h = 1 / 2000
+    t = np.arange(spec["samples"]) * h
+    steps = FilteredSteps(times=tuple(spec["times"]), heights=tuple(spec["heights"]), cutoff_hz=spec["cutoff_hz"],
+                          order=spec["order"])
+    return steps(t, RECIPES), h
+
+
+def table2_on_model57(recipe, trials: int | None = None) -> dict:
+    """Noise-free learning on model (57) itself: the recipe's three cases (cosim's own learners, the
+    recipe's y_d, u_1 = y_d), the plant replaced by (57) from rest; ||e_k||_2 of every trial per case."""
+    from scipy import signal
+
+    from cosim.learners.protocol import Problem
+    from cosim.learners.registry import learner_class
+
+    yd, h = lpmsm_reference(recipe)
+    n = len(yd)
+    num, den = MODEL_57
+    problem = Problem(reference=yd[:, None], time=np.arange(n) * h, step=h, ilc_enters="input", model=None)
+    trials = trials or recipe.run.trials
+    norms = {}
+    for case in recipe.raw["sweep"]["cases"]:
+        params = {k: v for k, v in case["learner"].items() if k != "kind"}
+        cls = learner_class(case["learner"]["kind"])
+        learner = cls(problem, cls.Params(**params))
+        u = learner.initial_input()
+        out = []
+        for k in range(trials):
+            e = yd[:, None] - signal.lfilter(np.r_[0.0, num], den, u[:, 0])[:, None]
+            out.append(float(np.sqrt(np.mean(e**2))))
+            if k < trials - 1:
+                u = learner.update(k, u, e)
+        norms[case["label"]] = np.array(out)
+    return norms
+
+
+def table2_frequency_bounds(recipe, trials: int = 100, points: int = 20001) -> dict:
+    """The same laws per frequency (N -> infinity: every operator acts on e^{iwt} by its response):
+    e_1 = (1 - G) y_d and e_{k+1} = (1 - Q F) y_d + Q (F - G L_k) e_k, with F = 1 - alpha (forgetting)
+    or 1, L_k = L' / (k + 2) (decreasing gain from 1/2) or L'.  Returns f and each case's |e_100 / y_d|
+    there: the ratio of two cases' 2-norms is a weighted mean of their pointwise ratio, so no y_d can
+    give a ratio outside that ratio's range over the frequencies it occupies."""
+    from cosim.learners.operators import q_response
+
+    num, den = MODEL_57
+    f = np.linspace(0.0, 1000.0, points)
+    w = 2 * np.pi * f / 2000
+    z = np.exp(1j * w)
+    G = np.polyval(num, z) / np.polyval(den, z)
+    out = {}
+    for case in recipe.raw["sweep"]["cases"]:
+        p = case["learner"]
+        Lp = p.get("kappa", 1.0) * z ** p.get("delta", 1)
+        Q = q_response(p.get("q_cutoff"), p.get("q_order", 5), w)
+        F = 1 - p.get("alpha", 0.0) if p["kind"] == "forgetting" else 1.0
+        e = 1 - G
+        for k in range(trials - 1):
+            L = Lp / (k + p.get("k0", 0) + 1) if p["kind"] == "decreasing_gain" else Lp
+            e = (1 - Q * F) + Q * (F - G * L) * e
+        out[case["label"]] = np.abs(e)
+    return {"f": f, **out}
+
+
+def norrlof_design1_delta(deltas=range(0, 9)) -> dict:
+    """sup_w |Q (1 - 0.9 e^{i w delta} T(e^{iw}))| of design 1 for each delta, on models (20) and (21),
+    with the stated Q = Qbar(q) Qbar(1/q), Qbar 2nd-order Butterworth at 20 % of Nyquist; and the same
+    with the readings of Q that move the minimum (order, cut-off, one pass)."""
+    from cosim.learners.operators import q_response
+
+    w = np.linspace(0.0, np.pi, 20001)
+    z = np.exp(1j * w)
+    models = {"(20), joints 1-2": (0.1, 0.9), "(21), joint 3": (0.13, 0.87)}
+    readings = {"as stated: 2nd order, 0.2, Qbar(q)Qbar(1/q)": (2, 0.2, 2), "Qbar once (|Qbar|)": (2, 0.2, 1),
+                "cut-off 0.1 of Nyquist": (2, 0.1, 2), "1st order": (1, 0.2, 2), "4th order": (4, 0.2, 2)}
+    out = {}
+    for name, (order, cutoff, power) in readings.items():
+        Q = q_response(cutoff, order, w) ** (power / 2)
+        for model, (b, a) in models.items():
+            T = b / z / (1 - a / z)
+            out[name, model] = [float(np.max(np.abs(Q * (1 - 0.9 * z**d * T)))) for d in deltas]
+    return out
+
+
+def fig4_margin() -> dict:
+    """Where |1 - G L| of Fig. 4 first comes within ``margin`` of 1 (L = 0.85 q^6, G of (57)): the curve
+    meets 1 at a grazing angle, so the crossing moves far for a small error in reading it."""
+    num, den = MODEL_57
+    f = np.linspace(0.1, 1000.0, 400_000)
+    z = np.exp(1j * 2 * np.pi * f / 2000)
+    value = np.abs(1 - np.polyval(num, z) / np.polyval(den, z) * 0.85 * z**6)
+    first = {m: float(f[np.nonzero(value >= 1 - m)[0][0]]) for m in (1e-2, 1e-3, 5e-4, 1e-4, 0.0)}
+    at424 = float(value[np.argmin(abs(f - 424))])
+    above = f > first[0.0]
+
+    near = np.linspace(380.0, 480.0, 100_001)            # the crossing's neighbourhood, 1 mHz apart
+    zn = np.exp(1j * 2 * np.pi * near / 2000)
+
+    def crossing(n, d, kappa=0.85):
+        v = np.abs(1 - np.polyval(n, zn) / np.polyval(d, zn) * kappa * zn**6)
+        return float(near[np.nonzero(v >= 1)[0][0]])
+
+    rng = np.random.default_rng(57)
+    digit_n, digit_d = np.array([1e-6, 1e-7, 1e-5, 1e-6]), np.array([0.0, 1e-3, 1e-3, 1e-3, 1e-4])
+    perturbed = [crossing(num + rng.uniform(-0.5, 0.5, 4) * digit_n, den + rng.uniform(-0.5, 0.5, 5) * digit_d)
+                 for _ in range(300)]
+    return {"first": first, "at424": at424, "max": float(value[above].max()),
+            "argmax": float(f[above][np.argmax(value[above])]), "perturbed": (min(perturbed), max(perturbed)),
+            "kappa": [crossing(num, den, k) for k in (0.80, 0.85, 0.90)]}
 
 
 def butcher_fig4(images: Path) -> list[str]:
@@ -645,6 +880,7 @@ def butcher_fig4(images: Path) -> list[str]:
     value = np.abs(1 - G * 0.85 * z**6)
     above = np.nonzero(value >= 1)[0]
     first = float(f[above[0]]) if len(above) else float("nan")
+    margin = fig4_margin()
     fig, ax = plt.subplots(figsize=(6, 3.2))
     ax.plot(f, value)
     ax.axhline(1.0, color="k", lw=0.8)
@@ -659,8 +895,26 @@ def butcher_fig4(images: Path) -> list[str]:
             "![condition (8)](images/butcher_fig4.png)", "",
             f"- |1 − G(e^{{iωh}}) 0.85 e^{{6iωh}}| with G of eq. (57) and h = 0.5 ms, on 100 000 frequencies up to "
             f"1 kHz, first reaches 1 at {first:.1f} Hz; the paper: \"up to a frequency of "
-            f"{papers.BUTCHER_FIG_4_HZ:.0f}Hz\" (the printed coefficients have four significant digits). The "
-            f"{papers.BUTCHER_Q_CUTOFF_HZ:.0f} Hz Q cut-off is below it, as the paper chose.", ""]
+            f"{papers.BUTCHER_FIG_4_HZ:.0f}Hz\". The {papers.BUTCHER_Q_CUTOFF_HZ:.0f} Hz Q cut-off is below "
+            "both, as the paper chose.",
+            f"- Why 424 and not {first:.1f}: the curve meets 1 at a grazing angle. At 424 Hz it is "
+            f"{margin['at424']:.5f}, {1 - margin['at424']:.1e} below 1; it comes within 1e-3 of 1 at "
+            f"{margin['first'][1e-3]:.1f} Hz, within 5e-4 at {margin['first'][5e-4]:.1f} Hz and within 1e-4 at "
+            f"{margin['first'][1e-4]:.1f} Hz. A crossing read off a plotted curve (Fig. 4 is missing from the text) "
+            "is uncertain by the frequencies where the curve is within a line's width of 1: 5e-4 of the axis is "
+            "3 Hz here. The printed coefficients are not the reason: perturbing each by up to half its last digit "
+            f"(300 draws) puts the crossing between {margin['perturbed'][0]:.2f} and {margin['perturbed'][1]:.2f} Hz, "
+            f"and κ from 0.80 to 0.90 puts it between {min(margin['kappa']):.2f} and {max(margin['kappa']):.2f} Hz. "
+            "Verdict: explained (a reading within 5e-4 of 1).",
+            f"- \"Because a low-pass filter was necessary for deterministic convergence the standard algorithm was "
+            f"not implementable experimentally\": above {first:.0f} Hz |1 − GL| stays above 1, up to "
+            f"{margin['max']:.4f} at {margin['argmax']:.0f} Hz, so without Q the error there grows by at most "
+            f"{margin['max']:.4f}ᵏ: {margin['max'] ** 100:.2f}× in 100 iterations, {margin['max'] ** 1000:.3g}× in "
+            "1000. The condition is the N → ∞ one, an asymptotic statement; a noise-free run of 100 iterations "
+            "starts with almost nothing above 427 Hz (the reference's steps are filtered at 5 Hz), so standard "
+            "ILC without Q converging on our FMU in that time does not contradict it. On the machine, noise "
+            "feeds that band every trial, which the filter removes. Verdict: explained (the divergence is "
+            f"asymptotic and slow, at most {100 * (margin['max'] - 1):.2f} % per iteration).", ""]
 
 
 def norrlof_designs(out: Path, sizes: Sizes) -> list[str]:
