@@ -932,7 +932,7 @@ def norrlof_designs(out: Path, sizes: Sizes) -> list[str]:
              "what it says of them.", "",
              "| design | joint | " + " | ".join(f"k={k}" for k in range(sizes.designs)) + " |",
              "|---|---|" + "---|" * sizes.designs]
-    finals = {}
+    finals, peaks = {}, {}
     for design, name in names.items():
         run_recipe(load_recipe(RECIPES / f"{name}.toml"), output=out / name, trials=sizes.designs)
         trials = pd.read_parquet(out / name / "trials")
@@ -940,6 +940,8 @@ def norrlof_designs(out: Path, sizes: Sizes) -> list[str]:
                           for k in range(sizes.designs)])
         v = norms / norms[0].max()
         finals[design] = v[-1]
+        peaks[design] = np.array([[np.max(np.abs(trials[trials.trial == k][f"e[{j}]"])) for j in range(3)]
+                                  for k in range(sizes.designs)])
         for j in range(3):
             lines.append(f"| {design} | {j + 1} | " + " | ".join(f"{x:.3f}" for x in v[:, j]) + " |")
     lines += ["", f"- Design 2 (model inverse) reaches its floor first and lowest (max V at the last "
@@ -947,7 +949,44 @@ def norrlof_designs(out: Path, sizes: Sizes) -> list[str]:
               f"{finals['3b'].max():.4f} against 3a's {finals['3a'].max():.4f}) — the paper's point that ρ buys "
               "robustness with bandwidth.",
               "- Our floors are far below the paper's experimental ones: the FMU has no measurement noise and no "
-              "unmodelled flexibility, which is what limits a real robot.", ""]
+              "unmodelled flexibility, which is what limits a real robot.",
+              "- Fig. 3, \"the maximum value of the error of joint 1 is about 50 % of what is achieved by joint 2\": "
+              "ours, max|e₁| / max|e₂| per iteration, design 1: " + ", ".join(
+                  f"{x:.2f}" for x in peaks["1"][:, 0] / peaks["1"][:, 1]) + "; design 2: " + ", ".join(
+                  f"{x:.2f}" for x in peaks["2"][:, 0] / peaks["2"][:, 1]) + ". The ratio is the trajectory's: how "
+              "far each joint moves for the paper's Cartesian program through the IRB 1400's kinematics, which our "
+              "arm model and our program (comparable to Fig. 2, not its coordinates) set. Verdict: not "
+              "reproduced; explained by the program and kinematics, which the text gives only as Fig. 2.", ""]
+    lines += norrlof_delta()
+    return lines
+
+
+def norrlof_delta() -> list[str]:
+    """Design 1: the delta that minimises sup |Q (1 - 0.9 q^delta T)|, on models (20) and (21)."""
+    table = norrlof_design1_delta()
+    models = sorted({m for _, m in table})
+    stated = "as stated: 2nd order, 0.2, Qbar(q)Qbar(1/q)"
+    lines = ["### Design 1: the δ that minimises sup|Q(1 − L T̂)|", "",
+             "\"This choice can be explained by calculating sup |Q(e^{iω})(1 − L(e^{iω})T̂_u(e^{iω}))| for "
+             "different choices of δ. ... it has a minimum for δ = 5. The choice is here δ = 4 which gives about "
+             "the same value.\" Computed on models (20) and (21) with L = 0.9 q^δ and Q = Q̄(q)Q̄(1/q), Q̄ a "
+             "2nd-order Butterworth at 20 % of Nyquist (`norrlof_design1_delta`, 20 001 frequencies), and with "
+             "the readings of Q that move the minimum:", "",
+             "| Q | model | " + " | ".join(f"δ={d}" for d in range(9)) + " | minimum at |",
+             "|---|---|" + "---|" * 10]
+    for (name, model), values in table.items():
+        best = int(np.argmin(values))
+        lines.append(f"| {name} | {model} | " + " | ".join(f"{x:.4f}" for x in values) + f" | δ = {best} |")
+    s4, s5 = (table[stated, models[0]][d] for d in (4, 5))
+    fives = [f"{n} ({m})" for (n, m), v in table.items() if int(np.argmin(v)) == 5]
+    lines += ["", f"- With Q as stated the minimum is at δ = {int(np.argmin(table[stated, models[0]]))} on (20) and "
+              f"δ = {int(np.argmin(table[stated, models[1]]))} on (21); on (20) δ = 4 gives {s4:.4f} and δ = 5 "
+              f"{s5:.4f}, {100 * (s5 / s4 - 1):.1f} % apart — \"about the same value\", with 4 and 5 the other "
+              "way round. The minimum is at 5 only for: " + "; ".join(fives) + ". Verdict: explained — the "
+              "paper's minimum at 5 needs a Q other than the stated one (half the cut-off, or a first-order "
+              "Q̄), or models other than (20)–(21); on the stated design the two δ differ by a few per cent, "
+              "which is the paper's own conclusion that δ = 4 gives about the same value. The recipe keeps the "
+              "paper's δ = 4. `tests/test_fidelity_papers.py` checks these numbers against the doc.", ""]
     return lines
 
 
@@ -1163,6 +1202,7 @@ def ratcliffe_fig7(sizes: Sizes, images: Path) -> list[str]:
         parts.append(f"{axis}: the two curves part (more than 2×) {where}; mse at iteration {n}: {rough[-1, c]:.2e} "
                      f"against the simulation's {lin[-1, c]:.2e}, the last-quarter mean {floor[c]:.2e}")
     friction_share = float(np.max(np.abs(rough[-tail:].mean(axis=0) / alone[-tail:].mean(axis=0) - 1)))
+    ranges = fig7_ranges(lin, alone, RESOLUTION_M)
     return ["### Fig. 7 — the mse plateau of quantization and friction", "",
             f"F-NOILC ({n} iterations) on the gantry FMU as simulated, then with its encoder quantization "
             f"({RESOLUTION_M * 1e3:.1f} mm) and Coulomb friction (V_c = {FRICTION_V} V) switched on on every axis "
@@ -1173,7 +1213,148 @@ def ratcliffe_fig7(sizes: Sizes, images: Path) -> list[str]:
             f"- Friction changes the last-quarter mse by at most {100 * friction_share:.0f} % beside quantization "
             "alone: it is the same in every trial, so the ILC learns it like the rest of the dynamics. "
             "Quantization is what sets the floor, as the paper says (\"it defines the maximum level of accuracy "
-            "which the plant can achieve\").", ""]
+            "which the plant can achieve\")."] + fig7_range_lines(sizes, ranges)
+
+
+
+#: Every simulable claim of the four seeds, with its verdict: reproduced, explained (the computation
+#: named), or not attempted (why).  (paper, claim as the paper puts it, verdict, where / why)
+CLAIMS = [
+    ("Norrlöf & Gunnarsson", "Example 1: with L = κq, Theorem 1 holds for 0 < κ < 21", "reproduced",
+     "Example 1: 0 < κ < 21.02 from the lifted H of the code that runs"),
+    ("Norrlöf & Gunnarsson", "Example 1: with L = 1 (the delay assumed away) \"convergence will not be achieved for "
+     "any κ\"", "reproduced", "Example 1: ρ = 1; the error falls, then grows"),
+    ("Norrlöf & Gunnarsson", "Example 1: κ = 5 is stable but \"the transient response can be bad\"", "reproduced",
+     "Example 1: growth by ~1e17 before convergence"),
+    ("Norrlöf & Gunnarsson", "Example 1: the monotone condition (11)", "reproduced",
+     "Example 1: 0 < κ < 2.001 (|1 − 0.09516κ| < 1 … the FFT grid)"),
+    ("Norrlöf & Gunnarsson", "Design 1: sup|Q(1 − L T̂)| \"has a minimum for δ = 5\"; δ = 4 \"gives about the same "
+     "value\"", "explained", "the δ section: minimum at δ = 4 with the stated Q on (20)–(21), 5 only under other Q "
+     "readings"),
+    ("Norrlöf & Gunnarsson", "Fig. 3: joint 1's maximum error \"about 50 %\" of joint 2's", "not reproduced, "
+     "explained", "designs section: the ratio is the program's and the kinematics', given only as Fig. 2"),
+    ("Norrlöf & Gunnarsson", "the model-based designs 2 and 3a give the best result", "reproduced (design 2; 3a "
+     "level with design 1)", "designs table"),
+    ("Norrlöf & Gunnarsson", "design 3b is slower and more robust, with a large steady-state error since |Q| < 1",
+     "reproduced", "designs table: 3b's floor 0.097 against ≤ 0.012"),
+    ("Norrlöf & Gunnarsson", "the experimental floors of Fig. 3–4", "not attempted",
+     "they are the real robot's noise and flexibility, which the FMU does not model"),
+    ("Wallén et al.", "Table I: e_∞ of cases A–D", "reproduced", "cases A–D: A to 0.04 %, B–D ≈ 0"),
+    ("Wallén et al.", "eq. (33): case C's e_∞ \"is independent of the controller F\"", "not attempted",
+     "needs case C run under two controllers F; not done in this round"),
+    ("Wallén et al.", "case D with Q ≠ 1: e_∞ = (1 − Q)(1 − T_rz)/(1 − Q(1 − L T_uz)) r", "not attempted",
+     "needs a Q ≠ 1 run of case D against the formula; not done in this round"),
+    ("Butcher et al.", "Table 1, all 27 numbers", "reproduced", "Table 1: the exact moments of the recipe's reading "
+     "within 3 of the paper's own standard errors, tested number by number"),
+    ("Butcher et al.", "Table 1: the low-pass filter has the smallest norm, the lowest expected error and joint "
+     "lowest variance", "reproduced", "Table 1 main table"),
+    ("Butcher et al.", "the high-passed measurement noise \"had a measured variance of 0.0015\"", "reproduced",
+     "tests/test_sweep.py (200 runs)"),
+    ("Butcher et al.", "closed-form variances (34), (37), (41), (44)", "reproduced",
+     "tests/test_learners.py, Monte-Carlo band from its own standard error"),
+    ("Butcher et al.", "Fig. 4: condition (8) holds \"up to a frequency of 424Hz\"", "explained",
+     "Fig. 4: 427.1 Hz; at 424 Hz the curve is 4.5e-4 below 1 (a grazing crossing)"),
+    ("Butcher et al.", "\"a low-pass filter was necessary for deterministic convergence\"", "explained",
+     "Fig. 4: |1 − GL| ≤ 1.0058 above 427 Hz, an asymptotic divergence of at most 0.58 % per iteration"),
+    ("Butcher et al.", "Table 2: decreasing gain ≈ 1.4×, forgetting ≈ 5× the filter's norm", "not reproduced, "
+     "explained", "Tables 2–3 on model (57): the paper's own model gives the same gap; the reference and the "
+     "disturbance floor decide it"),
+    ("Butcher et al.", "Table 3: the decreasing gain has the smaller mean and variance at 1 s", "not reproduced, "
+     "explained", "the same computation: its deterministic error is not yet learnt at 1 s"),
+    ("Ratcliffe et al.", "NOILC and F-NOILC \"generate exactly the same results\"", "reproduced",
+     "NOILC and F-NOILC table: 1e-14"),
+    ("Ratcliffe et al.", "iteration 1 (u = 0) leaves the plant at the origin", "reproduced", "Fig. 3"),
+    ("Ratcliffe et al.", "F-NOILC \"just less than three times faster\"", "reproduced as a ratio",
+     "whole runs 2.9× here; the paper's seconds are its controller's"),
+    ("Ratcliffe et al.", "Fig. 7: the curves \"virtually identical for the first 20 - 40 iterations\"", "explained, "
+     "with a variant", "Fig. 7: where they part is set by the quantization step; the range computed"),
+    ("Ratcliffe et al.", "quantisation \"defines the maximum level of accuracy\"", "reproduced",
+     "Fig. 7: the floor at q²/12"),
+]
+
+
+def claims_tables() -> list[str]:
+    lines = ["## Claims, paper by paper", "",
+             "Every claim of the four seeds that a simulation can test, with its verdict: reproduced, explained (the "
+             "computation in the section named), or not attempted (why).", ""]
+    for paper_name in dict.fromkeys(c[0] for c in CLAIMS):
+        lines += [f"### {paper_name}", "", "| claim | verdict | where, or why not |", "|---|---|---|"]
+        lines += [f"| {claim} | {verdict} | {where} |" for name, claim, verdict, where in CLAIMS if name == paper_name]
+        lines.append("")
+    return lines
+
+
+#: Fig. 7 variant: per-axis encoder steps that put each axis's parting at about iteration 30
+FIG7_RECIPE = "gantry_fnoilc_fig7"
+
+
+def fig7_ranges(lin: np.ndarray, quantized: np.ndarray, q0: float, first: int = 20, last: int = 40) -> dict:
+    """Where the quantized curve parts from the linear one, and the step that moves it: the quantized
+    mse is about the linear one plus a floor phi q^2 (phi per axis, measured on the last quarter at
+    q0), so the curves part (2x) about where the linear mse falls below the floor, and the step that
+    puts that at iteration k is sqrt(lin(k) / phi).  Returns phi, the predicted and measured partings
+    at q0, and per axis the steps for partings at ``first`` and ``last``."""
+    tail = max(1, len(lin) // 4)
+    phi = quantized[-tail:].mean(axis=0) / q0**2
+    out = {"phi": phi, "predicted": [], "measured": [], "steps": []}
+    for c in range(lin.shape[1]):
+        below = np.nonzero(lin[:, c] < phi[c] * q0**2)[0]
+        apart = np.nonzero(quantized[:, c] > 2 * lin[:, c])[0]
+        out["predicted"].append(int(below[0]) + 1 if len(below) else None)
+        out["measured"].append(int(apart[0]) + 1 if len(apart) else None)
+        ks = [k for k in (first, last) if k <= len(lin)]
+        out["steps"].append([float(np.sqrt(lin[k - 1, c] / phi[c])) for k in ks])
+    return out
+
+
+def fig7_range_lines(sizes: Sizes, ranges: dict) -> list[str]:
+    from cosim.loop import run_recipe
+    from cosim.recipe import load_recipe
+
+    lines = []
+    if any(len(s) < 2 for s in ranges["steps"]):
+        return ["- (the step ranges need 40 iterations: not computed with --quick)", ""]
+    (x_hi, x_lo), (y_hi, y_lo), (z_hi, z_lo) = ranges["steps"]
+    common = (max(x_lo, y_lo, z_lo), min(x_hi, y_hi, z_hi))
+    lines += [f"- Where the curves part is set by the quantization step, chosen here: the quantized mse is about "
+              f"the linear one plus a floor φq² (φ = {', '.join(f'{p:.3f}' for p in ranges['phi'])} for x, y, z, "
+              "measured at 0.3 mm; q²/12 would be 0.083), so they part about where the linear mse falls below "
+              f"the floor — predicted at iterations {', '.join(map(str, ranges['predicted']))} against the "
+              f"{', '.join(map(str, ranges['measured']))} measured with quantization alone. The step that puts "
+              f"the parting within the paper's 20–40 iterations: x {x_lo * 1e3:.2f}–{x_hi * 1e3:.2f} mm, y "
+              f"{y_lo * 1e3:.2f}–{y_hi * 1e3:.2f} mm, z {z_lo * 1e3:.2f}–{z_hi * 1e3:.2f} mm. "
+              + ("No single step serves all three axes: z needs a step below x's range (z's linear mse is lower "
+                 "at every iteration: Table I weighs it by Q = 1000 against 100, and our X and Y gains were "
+                 "chosen to copy Z's velocity constant)."
+                 if common[0] > common[1] else
+                 f"A single step of {common[0] * 1e3:.2f}–{common[1] * 1e3:.2f} mm serves all three axes."),
+              "- The choices of ours that decide it: the quantization step (the paper gives none), the X and Y "
+              "gains, the reference (pick and place; the paper's is not in the text) and the weights' scale (Table "
+              "I's, fixed). With the reference and gains fixed, the range above is the whole answer."]
+    if sizes.quick:
+        return lines + [""]
+    recipe = load_recipe(RECIPES / f"{FIG7_RECIPE}.toml")
+    steps = [recipe.raw["plant"]["parameters"][f"resolution_{a}"] for a in "xyz"]
+    lin_recipe = _variant(FIG7_RECIPE, {"plant": {"parameters": {f"resolution_{a}": 0.0 for a in "xyz"}},
+                                        "run": {"divergence_factor": float("inf")}})
+    curves = {}
+    for name, r in (("variant", recipe), ("linear", lin_recipe)):
+        errors = []
+        run_recipe(r, store=False, on_trial=lambda k, s, errors=errors: errors.append(np.mean(s["e"] ** 2, axis=0)))
+        curves[name] = np.array(errors)
+    parts, departed = [], []
+    for c, axis in enumerate("xyz"):
+        apart = np.nonzero(curves["variant"][:, c] > 2 * curves["linear"][:, c])[0]
+        departed.append(apart)
+        parts.append(f"{axis} from iteration {apart[0] + 1}" if len(apart) else f"{axis} not within "
+                     f"{len(curves['variant'])}")
+    return lines + [f"- The variant `recipes/{FIG7_RECIPE}.toml` takes one step per axis inside those ranges "
+                    f"({', '.join(f'{q * 1e3:.2f} mm' for q in steps)}); run for {len(curves['variant'])} "
+                    f"iterations beside the linear simulation its curves part (more than 2×): {'; '.join(parts)}"
+                    + (" — within the paper's 20–40 for all three axes. " if all(len(a) and 20 <= a[0] + 1 <= 40 for a in
+                       departed) else " — not all within the paper's 20–40. ") + "Coarse steps for an encoder (the paper's gantry's "
+                    "are not given); what carries over is that the parting iteration follows the step as "
+                    "√(mse_lin / φ), not its value.", ""]
 
 
 def main() -> None:
@@ -1200,6 +1381,7 @@ def main() -> None:
     lines += norrlof_designs(out, sizes)
     lines += wallen_cases(out)
     lines += ratcliffe(sizes, out, images)
+    lines += claims_tables()
     output.parent.mkdir(parents=True, exist_ok=True)
     output.write_text("\n".join(lines) + "\n")
     print(f"wrote {output}")

@@ -20,7 +20,8 @@ RECIPES = Path(__file__).resolve().parent.parent / "recipes"
 # recipes whose point is a [sweep] (Monte-Carlo statistics) are exercised by the sweep tests
 # robot_joints_gauss_newton: 50 s of FMU Jacobians; lpmsm_constrained (9 s) and gantry_noilc_clipped (6 s): their
 # learner kinds run in gantry_constrained and gantry_noilc
-SLOW = {"robot_joints_gauss_newton", "lpmsm_constrained", "gantry_noilc_clipped"}
+SLOW = {"robot_joints_gauss_newton", "lpmsm_constrained", "gantry_noilc_clipped",
+        "gantry_fnoilc_fig7"}   # 60 trials of gantry_fnoilc with quantization (the FMU parameter runs in test_gantry)
 BUNDLED = [pytest.param(p, marks=pytest.mark.slow) if p.stem in SLOW else p
            for p in sorted(p for p in RECIPES.glob("*.toml") if "\n[sweep]" not in "\n" + p.read_text())]
 
