@@ -201,14 +201,17 @@ def monte_carlo_variance(kind, params, runs=200, trials=10, seed=0):
                     final[run] = (r - z)[:, 0]
                     break
                 u = learner.update(k, u, r - y)
-    # white disturbances and an exact inverse make every sample alike away from the ends
-    return float(np.mean(np.var(final[:, 20:-20], axis=0)))
+    # white disturbances and an exact inverse make every sample alike and independent away from the ends:
+    # the mean of the per-sample variances, and its standard error from their own spread
+    per_sample = np.var(final[:, 20:-20], axis=0, ddof=1)
+    return float(per_sample.mean()), float(per_sample.std(ddof=1) / np.sqrt(per_sample.size))
 
 
 @pytest.mark.parametrize("kind, params, expected, equation", [
     ("forgetting", {"alpha": 0.0}, 2 * SIGMA_D2 + SIGMA_N2, "(34)"),
     ("forgetting", {"alpha": 0.0, "kappa": 0.5}, 2 / 1.5 * SIGMA_D2 + 0.5 / 1.5 * SIGMA_N2, "(37)"),
     ("forgetting", {"alpha": 0.5}, SIGMA_D2 + (SIGMA_D2 + SIGMA_N2) / (1 - 0.25), "(41)"),
+    ("forgetting", {"alpha": 0.5, "variant": "update"}, SIGMA_D2 + 0.25 * (SIGMA_D2 + SIGMA_N2), "(44)"),
 ])
 def test_butcher_closed_form_variances(kind, params, expected, equation):
     from cosim.analysis import predicted_variance
@@ -218,9 +221,11 @@ def test_butcher_closed_form_variances(kind, params, expected, equation):
     white = DisturbanceSection(load=NoiseSpec(variance=SIGMA_D2), measurement=NoiseSpec(variance=SIGMA_N2))
     predicted = predicted_variance(learner, white, 0.1)
     assert predicted["equation"] == equation and predicted["value"] == pytest.approx(expected, rel=1e-12)
-    measured = monte_carlo_variance(kind, params)
-    # 200 runs x 261 samples: the standard error of the mean variance is well under 1 %
-    assert measured == pytest.approx(expected, rel=0.10)
+    measured, se = monte_carlo_variance(kind, params)
+    # 200 runs x 261 samples: the band is the estimate's own Monte-Carlo error (about 0.6 % of it), three
+    # standard errors, in place of a fixed 10 %; 0.6 % is sqrt(2/199/261), the normal theory's, as a check
+    assert se == pytest.approx(measured * np.sqrt(2 / 199 / 261), rel=0.25)
+    assert abs(measured - expected) <= 3 * se, (measured, expected, se)
 
 
 def test_the_registry_table_names_each_built_in_learner_where_it_is_defined():
