@@ -1279,7 +1279,8 @@ def claims_tables() -> list[str]:
              "computation in the section named), or not attempted (why).", ""]
     for paper_name in dict.fromkeys(c[0] for c in CLAIMS):
         lines += [f"### {paper_name}", "", "| claim | verdict | where, or why not |", "|---|---|---|"]
-        lines += [f"| {claim} | {verdict} | {where} |" for name, claim, verdict, where in CLAIMS if name == paper_name]
+        lines += [f"| {claim.replace('|', chr(92) + '|')} | {verdict} | {where.replace('|', chr(92) + '|')} |"
+                  for name, claim, verdict, where in CLAIMS if name == paper_name]
         lines.append("")
     return lines
 

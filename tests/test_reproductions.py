@@ -20,7 +20,8 @@ def test_reproductions_script_runs_and_writes_every_section(tmp_path):
     text = output.read_text()
     for heading in ("Butcher et al., Table 1", "The paper's numbering", "every reading of ‖ε₁₀‖₂",
                     "zero-phase filter's edges", "Tables 2 and 3", "Fig. 4", "Norrlöf & Gunnarsson, Example 1", "designs 1, 2, 3a, 3b",
-                    "cases A–D", "NOILC and F-NOILC", "Fig. 7"):
+                    "cases A–D", "NOILC and F-NOILC", "Fig. 7", "L' at t = 0", "Tables 2–3 on model (57)",
+                    "Design 1: the δ", "Claims, paper by paper"):
         assert heading in text, heading
     for image in re.findall(r"\]\((images/[^)]+\.png)\)", text):
         assert (output.parent / image).stat().st_size > 5000, image
@@ -43,3 +44,10 @@ def test_reproductions_script_runs_and_writes_every_section(tmp_path):
     draws = re.search(r"exact expectation, row by row: (.+?)\.$", text, re.M).group(1)
     sweep_z = [float(z) for z in re.findall(r" ([+-]\d+\.\d)", draws)]
     assert len(sweep_z) == 9 and max(map(abs, sweep_z)) <= 3, draws
+    # every paper has its table of claims, each claim with one of the three verdicts
+    claims = text[text.index("## Claims, paper by paper"):]
+    assert [h for h in re.findall(r"^### (.+)$", claims, re.M)] == ["Norrlöf & Gunnarsson", "Wallén et al.",
+                                                                    "Butcher et al.", "Ratcliffe et al."]
+    cell = r"((?:[^|\\]|\\.)+)"                         # a cell: no unescaped |
+    verdicts = [m[1] for m in re.findall(rf"^\| {cell} \| {cell} \| {cell} \|$", claims, re.M) if m[1] != "verdict"]
+    assert len(verdicts) >= 20 and all(re.search(r"reproduced|explained|not attempted", v) for v in verdicts)

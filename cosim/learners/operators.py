@@ -35,8 +35,9 @@ def whole_trial_inverse(inverse, e: np.ndarray) -> np.ndarray:
     own samples at every t: its numerator reads e(t + d - j) wherever that is a sample of the trial
     (zero only past the end).  ``StableInverse`` itself leads first and filters from rest, so its
     numerator reads zero before the lead's first sample: for T = b q^-1 / (1 - a q^-1) it gives
-    e(1)/b at t = 0 where (q - a)/b e(0) = (e(1) - a e(0))/b.  The two differ only in the first
-    len(a) - 1 samples."""
+    e(1)/b at t = 0 where (q - a)/b e(0) = (e(1) - a e(0))/b.  For a model without zeros (an FIR
+    inverse) the two differ only in the first len(a) - 1 samples; with zeros the difference goes on
+    through their recursion, decaying as the zeros do (the causal ones from t = 0, the others unchanged)."""
     d, n = inverse.delay, len(e)
     padded = np.concatenate([np.asarray(e, dtype=float), np.zeros(d)])
     if len(inverse.causal_den) == 1 and not len(inverse.unstable):
