@@ -1227,7 +1227,7 @@ CLAIMS = [
     ("Norrlöf & Gunnarsson", "Example 1: κ = 5 is stable but \"the transient response can be bad\"", "reproduced",
      "Example 1: growth by ~1e17 before convergence"),
     ("Norrlöf & Gunnarsson", "Example 1: the monotone condition (11)", "reproduced",
-     "Example 1: 0 < κ < 2.001 (|1 − 0.09516κ| < 1 … the FFT grid)"),
+     "Example 1: 0 < κ < 2.001 from the code that runs"),
     ("Norrlöf & Gunnarsson", "Design 1: sup|Q(1 − L T̂)| \"has a minimum for δ = 5\"; δ = 4 \"gives about the same "
      "value\"", "explained", "the δ section: minimum at δ = 4 with the stated Q on (20)–(21), 5 only under other Q "
      "readings"),
@@ -1248,6 +1248,10 @@ CLAIMS = [
      "within 3 of the paper's own standard errors, tested number by number"),
     ("Butcher et al.", "Table 1: the low-pass filter has the smallest norm, the lowest expected error and joint "
      "lowest variance", "reproduced", "Table 1 main table"),
+    ("Butcher et al.", "Table 1: the standard algorithm has \"the second smallest expected error value but the "
+     "second largest error variance\"", "reproduced", "Table 1 main table, at 14.9 s"),
+    ("Butcher et al.", "Table 1: the decreasing gain's variance \"much smaller than the standard case\", its "
+     "expected value \"not so small\"", "reproduced", "Table 1 main table"),
     ("Butcher et al.", "the high-passed measurement noise \"had a measured variance of 0.0015\"", "reproduced",
      "tests/test_sweep.py (200 runs)"),
     ("Butcher et al.", "closed-form variances (34), (37), (41), (44)", "reproduced",
@@ -1260,12 +1264,14 @@ CLAIMS = [
      "explained", "Tables 2–3 on model (57): the paper's own model gives the same gap; the reference and the "
      "disturbance floor decide it"),
     ("Butcher et al.", "Table 3: the decreasing gain has the smaller mean and variance at 1 s", "not reproduced, "
-     "explained", "the same computation: its deterministic error is not yet learnt at 1 s"),
+     "explained", "the same cause as Table 2: the deterministic error the decreasing gain has not yet learnt, "
+     "set by the reference and the floor"),
     ("Ratcliffe et al.", "NOILC and F-NOILC \"generate exactly the same results\"", "reproduced",
      "NOILC and F-NOILC table: 1e-14"),
     ("Ratcliffe et al.", "iteration 1 (u = 0) leaves the plant at the origin", "reproduced", "Fig. 3"),
-    ("Ratcliffe et al.", "F-NOILC \"just less than three times faster\"", "reproduced as a ratio",
-     "whole runs 2.9× here; the paper's seconds are its controller's"),
+    ("Ratcliffe et al.", "F-NOILC \"just less than three times faster\"", "not attempted",
+     "a wall-clock of their real-time controller; ours (the NOILC section, `cosim bench`) times Python on a "
+     "shared machine, which says nothing about theirs"),
     ("Ratcliffe et al.", "Fig. 7: the curves \"virtually identical for the first 20 - 40 iterations\"", "explained, "
      "with a variant", "Fig. 7: where they part is set by the quantization step; the range computed"),
     ("Ratcliffe et al.", "quantisation \"defines the maximum level of accuracy\"", "reproduced",
