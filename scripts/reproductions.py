@@ -826,7 +826,7 @@ def norrlof_design1_delta(deltas=range(0, 9)) -> dict:
     w = np.linspace(0.0, np.pi, 20001)
     z = np.exp(1j * w)
     models = {"(20), joints 1-2": (0.1, 0.9), "(21), joint 3": (0.13, 0.87)}
-    readings = {"as stated: 2nd order, 0.2, Qbar(q)Qbar(1/q)": (2, 0.2, 2), "Qbar once (|Qbar|)": (2, 0.2, 1),
+    readings = {"as stated: 2nd order, 0.2, Qbar(q)Qbar(1/q)": (2, 0.2, 2), "Qbar once (one pass)": (2, 0.2, 1),
                 "cut-off 0.1 of Nyquist": (2, 0.1, 2), "1st order": (1, 0.2, 2), "4th order": (4, 0.2, 2)}
     out = {}
     for name, (order, cutoff, power) in readings.items():
