@@ -934,7 +934,7 @@ def norrlof_designs(out: Path, sizes: Sizes) -> list[str]:
              "|---|---|" + "---|" * sizes.designs]
     finals, peaks = {}, {}
     for design, name in names.items():
-        run_recipe(load_recipe(RECIPES / f"{name}.toml"), output=out / name, trials=sizes.designs)
+        run_recipe(load_recipe(RECIPES / f"{name}.toml"), output=out / name, trials=sizes.designs, fresh=True)
         trials = pd.read_parquet(out / name / "trials")
         norms = np.array([[np.linalg.norm(trials[trials.trial == k][f"e[{j}]"]) for j in range(3)]
                           for k in range(sizes.designs)])
@@ -999,7 +999,7 @@ def wallen_cases(out: Path) -> list[str]:
 
     results = {}
     for case in "abcd":
-        run = run_recipe(load_recipe(RECIPES / f"two_mass_case_{case}.toml"), output=out / f"case_{case}")
+        run = run_recipe(load_recipe(RECIPES / f"two_mass_case_{case}.toml"), output=out / f"case_{case}", fresh=True)
         results[case] = run.metrics[-1]["z_rms"]
     trials = pd.read_parquet(out / "case_a" / "trials")
     last = trials[trials.trial == trials.trial.max()]
@@ -1101,7 +1101,7 @@ def ratcliffe(sizes: Sizes, out: Path, images: Path) -> list[str]:
     walls, data = {}, {}
     for kind in ("noilc", "fnoilc"):
         started = time.perf_counter()
-        run_recipe(load_recipe(RECIPES / f"gantry_{kind}.toml"), output=out / f"gantry_{kind}", trials=n)
+        run_recipe(load_recipe(RECIPES / f"gantry_{kind}.toml"), output=out / f"gantry_{kind}", trials=n, fresh=True)
         walls[kind] = time.perf_counter() - started
         data[kind] = pd.read_parquet(out / f"gantry_{kind}" / "trials")
     columns = ["u[0]", "u[1]", "u[2]"]
