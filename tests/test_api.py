@@ -22,7 +22,8 @@ RECIPES = Path(__file__).resolve().parent.parent / "recipes"
 # here: lpmsm_constrained in gantry_constrained, gantry_noilc (3 x 2000) in gantry_noilc_clipped,
 # robot_joints_design3a in design3b, robot_joints_design2 in design2_fast, lpmsm_basis in two_mass_basis
 SLOW = {"robot_joints_gauss_newton", "lpmsm_constrained", "gantry_noilc", "robot_joints_design3a",
-        "robot_joints_design2", "lpmsm_basis"}
+        "robot_joints_design2", "lpmsm_basis",
+        "gantry_fnoilc_fig7"}   # 60 trials of gantry_fnoilc with quantization (the FMU parameter runs in test_gantry)
 BUNDLED = [pytest.param(p, marks=pytest.mark.slow) if p.stem in SLOW else p
            for p in sorted(p for p in RECIPES.glob("*.toml") if "\n[sweep]" not in "\n" + p.read_text()
                            and "\n[machine]" not in "\n" + p.read_text())]   # a machine's: tests/test_machine.py
