@@ -51,7 +51,11 @@ def test_table2_on_model57_is_the_stated_ratio():
     band = bounds["f"][(r > 1.3) & (r < 1.6)]
     printed = re.search(r"near 1\.44 only between (\d+) and (\d+) Hz", DOC)
     assert printed and (int(printed.group(1)), int(printed.group(2))) == (round(band.min()), round(band.max()))
-    assert band.min() > 100 * recipe.raw["reference"]["cutoff_hz"]
+    # and the recipe's y_d (25 mm steps through a 5 Hz filter) has almost none of its energy there: 4e-13 of it
+    # above 315 Hz, so its ratio is the low-frequency one
+    yd, h = paper.lpmsm_reference(recipe)
+    energy = np.abs(np.fft.rfft(yd)) ** 2
+    assert energy[np.fft.rfftfreq(len(yd), h) >= band.min()].sum() < 1e-9 * energy.sum()
 
 
 @pytest.mark.slow     # 2 x 60 gantry trials, about 20 s
