@@ -58,6 +58,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .bounds import InputBounds
 from .chart import display_scale, error_unit, motion, point_color, shared_unit, unit_text as _unit_text
 
 _MAP_COLUMNS = 512          # the heat map keeps at most this many time columns (max-pooled)
@@ -197,41 +198,6 @@ def _reference_offset(reference: np.ndarray) -> float:
     lo, hi = float(np.min(reference)), float(np.max(reference))
     start = float(reference[0])
     return start if abs(start) > 2 * (hi - lo) else 0.0
-
-
-@dataclass
-class InputBounds:
-    """A learner's bounds on the plant input, per input channel (±inf where there is none).
-
-    ``u_min <= p <= u_max`` bounds the plant input p (u, or r + u when the ILC signal enters the
-    reference), ``|u(t+1) - u(t)| <= du_max`` the ILC signal's step (cosim.learners.constrained)."""
-
-    u_min: list[float]
-    u_max: list[float]
-    du_max: list[float]
-    enters: str = "input"
-
-    @classmethod
-    def of(cls, params, channels: int, enters: str = "input") -> InputBounds | None:
-        """The bounds a learner's parameters set (``u_min``, ``u_max``, ``du_max``: a number or one per
-        channel), or None for a learner without any."""
-        def per_channel(value, default):
-            if value is None:
-                return [default] * channels
-            values = list(value) if isinstance(value, (list, tuple)) else [value] * channels
-            return [default if v is None else float(v) for v in values][:channels]
-
-        given = {key: getattr(params, key, None) for key in ("u_min", "u_max", "du_max")}
-        if all(v is None for v in given.values()):
-            return None
-        return cls(per_channel(given["u_min"], -math.inf), per_channel(given["u_max"], math.inf),
-                   per_channel(given["du_max"], math.inf), enters)
-
-    def limits(self, channel: int) -> tuple[float, float]:
-        return self.u_min[channel], self.u_max[channel]
-
-    def bounded(self, channel: int) -> bool:
-        return any(math.isfinite(v) for v in (self.u_min[channel], self.u_max[channel], self.du_max[channel]))
 
 
 @dataclass

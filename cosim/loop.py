@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from . import budget, results
+from .bounds import InputBounds
 from .fmu.sandbox import policy_of, sandbox_of
 from .errors import EXIT_DIVERGED, EXIT_NOT_CONVERGING, EXIT_USER, CosimError, PlantError, RecipeError, ResultsError
 from .paths import names_fmu_file
@@ -937,7 +938,7 @@ def _replay(recipe: Recipe, prepared: Prepared, folder, n_trials: int) -> _State
         m = trial_metrics(stored["e"], stored["e_z"], first)
         first = first or m
         row = {"trial": k, **{key: v for key, v in m.items() if not key.startswith("_")},
-               **_role_columns(learner, k, metrics)}
+               **_role_columns(learner, k, metrics), **_bound_columns(recipe, r, u)}
         if not all(z_given):
             row, raw = results.judged_row(row, z_given[k], bool(np.isfinite(first["_z_norm2"])), True), row
         metrics.append(row)
@@ -1002,7 +1003,7 @@ def _trials(recipe: Recipe, prepared: Prepared, n_trials: int, run_index: int, s
             if first is None:
                 first = m
             row = {"trial": k, **{key: v for key, v in m.items() if not key.startswith("_")},
-                   **_role_columns(learner, k, metrics)}
+                   **_role_columns(learner, k, metrics), **_bound_columns(recipe, r, u)}
             metrics.append(row)
             signals |= {"y": y, "z": z, "e": e, "z_d": z_desired, "e_z": z_error}
             if sink is not None:
@@ -1146,6 +1147,13 @@ def _role_columns(learner, k: int, rows: list[dict]) -> dict:
     current = role(k) == "current"
     done = sum(1 for row in rows if row.get("is_current_input"))
     return {"is_current_input": current, "iteration": done + int(current) - 1}
+
+
+def _bound_columns(recipe: Recipe, r: np.ndarray, u: np.ndarray) -> dict:
+    """The metrics columns of a learner with input bounds: per bounded channel its peak |plant input|,
+    the margin to its bounds and its peak step (cosim.bounds.InputBounds.metrics); none otherwise."""
+    bounds = InputBounds.of(recipe.learner.params, r.shape[1], recipe.plant.ilc_enters)
+    return bounds.metrics(u, r) if bounds is not None else {}
 
 
 def _first_nonfinite(trial, plant) -> str:

@@ -104,6 +104,17 @@ def test_gantry_bounds_hold_in_every_trial_and_beat_clipping(tmp_path):
     assert signals.trial.nunique() == 10
     # ilc_enters = "input": u is the plant input (the amplifier voltage); every trial, every axis
     assert np.max(np.abs(signals[columns].to_numpy())) <= limit
+    # metrics.parquet names the axes riding the bound: the margin to +-5 V per axis and trial, read back,
+    # equals the trial files'; by trial 9 Y and Z sit at it (OSQP's 5e-8 V), X does not
+    metrics = pd.read_parquet(tmp_path / "gantry_constrained" / "metrics.parquet")
+    for k in range(10):
+        u = signals[signals.trial == k][columns].to_numpy()
+        row = metrics[metrics.trial == k].iloc[0]
+        assert [row[f"u_peak[{c}]"] for c in range(3)] == list(np.max(np.abs(u), axis=0)), k
+        assert [row[f"u_margin[{c}]"] for c in range(3)] == list(np.min(np.minimum(limit - u, u + limit), axis=0)), k
+    last = metrics.iloc[-1]
+    assert last["u_margin[0]"] > 1.0 and max(last["u_margin[1]"], last["u_margin[2]"]) < 1e-6
+    assert "du_peak[0]" not in metrics      # no du_max in this recipe
     # the premise: NOILC's update passes the limit (clipping takes it to the limit itself on Y and Z)
     clipped = _trials(tmp_path / "gantry_noilc_clipped")
     assert [np.max(np.abs(clipped[c])) == limit for c in columns] == [False, True, True]
@@ -155,6 +166,16 @@ plot = false
     assert np.max(np.abs(np.diff(s[s.trial == 3]["u[0]"]))) == pytest.approx(0.02, rel=1e-5)   # it is active
     e = [m["e_rms"] for m in result.metrics]
     assert np.all(np.diff(e) < 0)
+    # metrics.parquet, read back: per trial the plant input's peak (r + u: it enters the reference), its
+    # margin to u_max (no u_min: the nearer bound is u_max) and the ILC signal's peak step, against the
+    # trial files, exactly (the same float64 arithmetic on the same numbers)
+    metrics = pd.read_parquet(tmp_path / "out" / "metrics.parquet")
+    for k in range(4):
+        d, row = s[s.trial == k], metrics[metrics.trial == k].iloc[0]
+        p, u = d["r[0]"].to_numpy() + d["u[0]"].to_numpy(), d["u[0]"].to_numpy()
+        assert (row["u_peak[0]"], row["u_margin[0]"], row["du_peak[0]"]) == \
+            (np.max(np.abs(p)), np.min(1.2 - p), np.max(np.abs(np.diff(u)))), k
+    assert metrics["u_margin[0]"].min() >= 0 and metrics["du_peak[0]"].iloc[-1] == pytest.approx(0.02, rel=1e-5)
 
 
 BAD = [
