@@ -49,8 +49,6 @@ A run's recording is written by a process of its own (:mod:`cosim.recording`), b
 
 from __future__ import annotations
 
-import colorsys
-import functools
 import math
 import re
 from dataclasses import dataclass, field
@@ -59,27 +57,13 @@ from pathlib import Path
 import numpy as np
 
 from .bounds import InputBounds
+from .log_style import entity_part as _part, iteration_color as _iteration_color, round_ticks as _ticks
 from .chart import display_scale, error_unit, motion, point_color, shared_unit, unit_text as _unit_text
 
 _MAP_COLUMNS = 512          # the heat map keeps at most this many time columns (max-pooled)
 _SIGNAL_TITLES = {"y": "measured output", "z": "controlled output", "u": "ILC input u", "e": "learning error e"}
 _GREY, _FADED = [150, 150, 150], [150, 150, 160, 150]
 _CURRENT, _CONTROLLED = [60, 140, 230], [235, 130, 40]
-
-
-def _iteration_color(k: int, trials: int) -> list[int]:
-    """From light to saturated blue as k grows, so the last trial stands out."""
-    frac = k / max(1, trials - 1)
-    r, g, b = colorsys.hls_to_rgb(0.6, 0.8 - 0.45 * frac, 0.4 + 0.5 * frac)
-    return [int(255 * r), int(255 * g), int(255 * b)]
-
-
-@functools.lru_cache(maxsize=4096)
-def _part(name: str) -> str:
-    """One entity-path part for an FMU variable name (``q[0]`` needs its brackets escaped)."""
-    import rerun as rr
-
-    return rr.escape_entity_path_part(name)
 
 
 def _column_pooling(n: int, step: float) -> int:
@@ -115,17 +99,6 @@ def _viridis(fraction: np.ndarray) -> np.ndarray:
     rgb = (1 - w) * _VIRIDIS[lower] + w * _VIRIDIS[lower + 1]
     rgb[np.isnan(f)] = _NO_DATA
     return np.round(rgb).astype(np.uint8)
-
-
-def _ticks(lo: float, hi: float, most: int = 7) -> list[float]:
-    """Round values in [lo, hi] (1, 2 or 5 times a power of ten apart), at most ``most`` of them."""
-    span = hi - lo
-    if not span > 0:
-        return [lo]
-    step = next(m * 10.0 ** e for e in range(math.floor(math.log10(span / most)) - 1, 30) for m in (1, 2, 5)
-                if span / (m * 10.0 ** e) <= most)
-    first = math.ceil(lo / step - 1e-9)
-    return [round((first + i) * step, 12) for i in range(int(math.floor(hi / step + 1e-9)) - first + 1)]
 
 
 def _format_seconds(s: float) -> str:

@@ -221,7 +221,7 @@ class PathView:
     """
 
     def __init__(self, names: list[str], units: dict, desired: np.ndarray, first: np.ndarray | None = None):
-        from .log import display_scale
+        from .chart import display_scale
 
         self.names = list(names)
         declared = [units.get(n) for n in names]
@@ -249,7 +249,7 @@ class PathView:
         self.hi = np.array([max(self.hi[a], t[-1]) for a, t in enumerate(self.ticks)])
 
     def _ticks(self, axis: int) -> list[float]:
-        from .log import _ticks
+        from .log_style import round_ticks as _ticks
 
         lo, hi = float(self.lo[axis]), float(self.hi[axis])
         # a short axis gets fewer labels: seen at an angle, its labels would run into each other
@@ -611,7 +611,7 @@ class SystemView:
     def send(self, rec, time: np.ndarray) -> None:
         """The held trials, one entity per component output and batch, one series per trial in it."""
         import rerun as rr
-        from .log import _iteration_color
+        from .log_style import iteration_color as _iteration_color
 
         pending, self._pending = self._pending, []
         if not pending:
@@ -630,6 +630,6 @@ class SystemView:
 
 
 def _part(name: str) -> str:
-    from .log import _part as part
+    from .log_style import entity_part
 
-    return part(name)
+    return entity_part(name)
