@@ -128,11 +128,16 @@ _INK = [200, 200, 200]
 _GRID = [90, 90, 95]
 
 
+_LARGEST_SHOWN = 1e300
+
+
 def _value_range(values, symmetric: bool) -> tuple[float, float]:
     """The value range a panel shows: the data's, padded by a twentieth, or about zero for an error."""
     finite = np.concatenate([np.ravel(v)[np.isfinite(np.ravel(v))] for v in values]) if values else np.zeros(1)
     if finite.size == 0:
         finite = np.zeros(1)
+    # a diverged trial's 1e305 is drawn at the edge of a range that stays finite once padded
+    finite = np.clip(finite, -_LARGEST_SHOWN, _LARGEST_SHOWN)
     lo, hi = float(np.min(finite)), float(np.max(finite))
     if symmetric:           # about zero, the largest |value| a twentieth inside the edge
         hi = max(abs(lo), abs(hi))
@@ -148,6 +153,8 @@ def _tick_text(value: float, step: float) -> str:
     """A tick's number with the digits its step needs (0.0004, not 4e-04; 1.25, not 1.2500001)."""
     if value == 0:
         return "0"
+    if not (math.isfinite(step) and step > 0):
+        return f"{value:.3g}"
     digits = max(0, -math.floor(math.log10(step) + 1e-9))
     if abs(value) >= 1e5 or digits > 6:
         return f"{value:.3g}"
@@ -677,7 +684,7 @@ class RerunLog:
             tick_n.append(len(ticks))
             for name, values in row.items():
                 if values is not None:
-                    shown = values if name == "trial" else np.clip(values, lo, hi)
+                    shown = np.clip(values, lo, hi)     # k − 1 (and a diverged k's inf) at the panel's edge
                     strips.setdefault(name, ([], []))
                     strips[name][0].append(k)
                     strips[name][1].append(np.column_stack([t, shown]))

@@ -8,6 +8,7 @@ u_max both become active within four trials.  The expected numbers come from the
 """
 
 import json
+import math
 import subprocess
 import sys
 from collections import defaultdict
@@ -264,3 +265,24 @@ def test_errors_png_is_in_the_panels_units_and_never_labels_two_quantities_as_on
     assert ax.get_ylabel() == "RMS error [learning: mrad, controlled: mm]"
     e_line, z_line = ax.get_lines()[:2]
     assert np.allclose(e_line.get_ydata(), [2.0, 1.0], rtol=1e-15) and np.allclose(z_line.get_ydata(), [0.5, 0.2], rtol=1e-15)
+
+
+@pytest.mark.parametrize("lo, hi", [(0.0, 1.0), (-3.2, 7.7), (1e-300, 3e-300), (0.0, 1e305), (-1e308, 1e308),
+                                    (0.0, math.inf), (2.0, 2.0), (math.nan, 1.0)])
+def test_ticks_and_panel_ranges_stay_finite_and_round_for_any_span(lo, hi):
+    """A diverged trial (errors of 1e305, or inf) still gets a panel: its range is finite, its ticks
+    finite, ascending, inside it and at most the number asked for, each labelled (the recording process
+    once stopped on such a trial with StopIteration, then OverflowError)."""
+    from cosim.log import _tick_text, _value_range, _value_ticks
+    from cosim.log_style import round_ticks
+
+    ticks = round_ticks(lo, hi, most=7)
+    assert ticks and all(math.isfinite(v) for v in ticks) and len(ticks) <= 7
+    assert ticks == sorted(set(ticks))
+    if math.isfinite(hi - lo) and hi > lo:
+        assert lo <= ticks[0] and ticks[-1] <= hi and len(ticks) >= 2
+    for symmetric in (True, False):
+        r_lo, r_hi = _value_range([np.array([lo, hi])], symmetric)
+        assert math.isfinite(r_hi - r_lo) and r_hi > r_lo
+        values, step = _value_ticks(r_lo, r_hi)
+        assert all(isinstance(_tick_text(v, step), str) for v in values)
