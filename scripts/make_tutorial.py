@@ -85,7 +85,7 @@ table = stats.pivot(index="trial", columns="label", values="norm2")
 table.plot(logy=True, marker="o", figsize=(7, 3), ylabel="||e_k||_2");
 table.round(4)"""),
     ("md", """The machine, at last: `cosim.Session(recipe, output)` gives `session.next_input()` to apply and takes
-`session.record(measured)` after each experiment (see the README, *Manual iterations*)."""),
+`session.record(measured)` after each experiment (see the guide's page *Manual iterations on a machine*, docs/manual.md)."""),
 ]
 
 
