@@ -517,7 +517,7 @@ class RerunLog:
             shares.append(3)
         # the run's verdict (cosim.verdict), written after its last trial
         left.append(rrb.TextDocumentView(name="verdict: did the learning work?", origin="/verdict"))
-        shares.append(1)
+        shares.append(2)
         if self._path_view is not None:
             left.append(self._path_view.view())
             shares.append(4)
@@ -970,7 +970,8 @@ class RerunLog:
         rr = self._rr
         rows = "\n".join(f"| {key} | {value:.6g} |" if isinstance(value, float) else f"| {key} | {value} |"
                          for key, value in basis.items())
-        text = f"# {verdict}\n\n{message}\n\n| number | value |\n|---|---|\n{rows}\n"
+        # a small heading: the panel is short, and the sentence that says why is what must show in it
+        text = f"### {verdict}\n\n{message}\n\n| number | value |\n|---|---|\n{rows}\n"
         self.rec.log("verdict", rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN), static=True)
 
     def _map_size(self) -> tuple[int, int]:

@@ -93,7 +93,7 @@ def test_an_anti_learning_run_is_not_converging_exit_5_one_line_and_it_survives_
     # the recording of the resumed run ends with the verdict, in its text document
     documents = [c.to_record_batch().column("TextDocument:text").to_pylist()[-1][0]
                  for c in RrdReader(run_dir / "run.rrd").stream().to_chunks() if c.entity_path == "/verdict"]
-    assert len(documents) == 1 and documents[0].startswith(f"# not converging\n\n{said}\n"), documents
+    assert len(documents) == 1 and documents[0].startswith(f"### not converging\n\n{said}\n"), documents
     assert f"| last_rms | {summary['verdict_basis']['last_rms']:.6g} |" in documents[0]
     # the API says it too
     run = cosim.Run(run_dir)
