@@ -527,6 +527,9 @@ def run_sweep(recipe, *, runs: int | None = None, grid: dict | None = None, work
     import time
 
     started = time.perf_counter()
+    if recipe.machine is not None:      # before any folder or worker: a sweep is Monte-Carlo on the FMU
+        raise RecipeError(f"{recipe.path}: [machine]: a sweep runs the FMU many times, never the machine: "
+                          "expected cosim run for a [machine] recipe (or the recipe without [machine] to sweep it)")
     section = recipe.sweep or SweepSection()
     runs = runs if runs is not None else section.runs
     if not 1 <= runs <= MAX_RUNS:

@@ -632,3 +632,43 @@ def test_a_misspelt_machine_key_is_refused_with_a_hint(tmp_path):
     assert_refused(cli(["run", "-q", recipe, "--output", tmp_path / "run"], cwd=tmp_path), code=2,
                    match=r"\[machine\]: unknown key 'u_maxx' \(did you mean 'u_max'\?\)")
     assert not (tmp_path / "run").exists()
+
+
+def _without_a_server(text: str) -> str:
+    """A [machine] table whose endpoint nothing listens on: a refusal that came after connecting would
+    be exit 4 ("could not be reached"), so exit 2 says the recipe was refused before any connection."""
+    return text + RIG.format(endpoint="opc.tcp://127.0.0.1:9/none", input="A", measured="B", start="C",
+                             ready="D", counter="", timeout=2, more="")
+
+
+FNOILC = PLANT.format(trials=TRIALS, samples=N, units="", extra="").replace(
+    'kind = "heuristic"\nkappa = 1.0\ndelta = 1',
+    'kind = "fnoilc"\nq = 100.0\nr = 0.01') + '\n[model]\nkind = "tf"\nnum = [0.09516]\nden = [1.0, -0.9048]\n'
+EVALUATE = PLANT.format(trials=TRIALS, samples=N, units="", extra="") + \
+    '\n[evaluate]\nkind = "point_to_point"\nsamples = 150\npositions = [0.0, 0.5]\nstart = 0.5\nmove_time = 5.0\n' \
+    'dwell = 4.0\n'
+
+
+@pytest.mark.parametrize("text, command, match", [
+    (FNOILC, "run", r"\[machine\]: learner 'fnoilc' acts inside the trial, sample by sample .*expected a learner "
+                    r"that updates between trials"),
+    (EVALUATE, "run", r"\[machine\]: \[evaluate\] runs three more trials on another reference"),
+    (PLANT.format(trials=TRIALS, samples=N, units="", extra=""), "sweep",
+     r"\[machine\]: a sweep runs the FMU many times, never the machine: expected cosim run"),
+], ids=["fnoilc", "evaluate", "sweep"])
+def test_what_a_machine_cannot_run_is_refused_before_connecting(text, command, match, tmp_path):
+    """Learners that act inside a trial, an [evaluate] of other lengths and a sweep are refused in one
+    line, exit 2, before a connection is tried and before any folder is made."""
+    recipe = write_recipe(tmp_path, _without_a_server(text), "m.toml")
+    assert_refused(cli([command, recipe, "--output", tmp_path / "out"], cwd=tmp_path), code=2, match=match)
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_system_whose_ilc_signal_enters_a_connection_is_refused_before_connecting(tmp_path):
+    text = (ROOT / "recipes" / "lti_prefiltered_system.toml").read_text() + RIG.format(
+        endpoint="opc.tcp://127.0.0.1:9/none", input="A", measured="B", start="C", ready="D", counter="",
+        timeout=2, more="").replace("{ u = ", '{ "plant.u" = ').replace("{ y = ", '{ "plant.y" = ')
+    recipe = write_recipe(tmp_path, text, "m.toml")
+    assert_refused(cli(["run", "-q", recipe, "--output", tmp_path / "out", "--no-rerun"], cwd=tmp_path), code=2,
+                   match=r"\[machine\]: \[plant\] ilc_enters = 'connection' adds u_k inside a system of FMUs")
+    assert not (tmp_path / "out").exists()
