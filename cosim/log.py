@@ -802,18 +802,18 @@ class RerunLog:
             u = np.asarray(signals["u"], dtype=float)
             for inp in self._inputs:
                 values = plant_input[:, inp.column]
-                margin = float(np.min(np.minimum(inp.hi - values, values - inp.lo)))
                 # a sample is at a bound when it is within a millionth of the bounds' scale of it
                 # (OSQP's solutions sit at 4.99999995 V against 5 V)
                 scale = max([abs(v) for v in (inp.lo, inp.hi) if math.isfinite(v)] or [1.0])
                 active = np.flatnonzero((np.minimum(inp.hi - values, values - inp.lo) <= 1e-6 * scale))
                 step = np.diff(u[:, inp.column]) * inp.scale if math.isfinite(inp.du_max) else None
                 inputs[inp.name] = (values * inp.scale, step, active)
-                unit = _unit_text(inp.label)
-                extra[f"peak |{inp.name}| [{unit}]"] = float(np.max(np.abs(values))) * inp.scale
-                extra[f"bound margin {inp.name} [{unit}]"] = margin * inp.scale
+                # the run's own numbers (cosim.bounds, in metrics.parquet), in the panel's unit
+                unit, c = _unit_text(inp.label), inp.column
+                extra[f"peak |{inp.name}| [{unit}]"] = metrics.get(f"u_peak[{c}]", math.nan) * inp.scale
+                extra[f"bound margin {inp.name} [{unit}]"] = metrics.get(f"u_margin[{c}]", math.nan) * inp.scale
                 if step is not None:
-                    extra[f"peak |Δ{inp.name}| [{unit}]"] = float(np.max(np.abs(step))) if len(step) else 0.0
+                    extra[f"peak |Δ{inp.name}| [{unit}]"] = metrics.get(f"du_peak[{c}]", math.nan) * inp.scale
         path = self._trial_path(signals)
         if self._roles:
             # every experiment on the trial timeline; the iteration views get the current-input trials only,
