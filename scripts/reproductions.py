@@ -1017,6 +1017,8 @@ def wallen_cases(out: Path) -> list[str]:
              f"- Case A matches Table I's (1 − T_yz) r to {100 * abs(results['a'] - rms_a) / rms_a:.2f} %.",
              "- Case B's residue is the first-order-hold discretization of T_yz: z is a continuous-time filtered "
              "y, no discrete filter of the sampled y gives it exactly.", ""]
+    lines += wallen_f_lines(wallen_controller_f())
+    lines += wallen_q_lines(wallen_case_d_q())
     return lines
 
 
@@ -1032,6 +1034,219 @@ def _variant(name: str, changes: dict):
     for table, keys in changes.items():
         raw.setdefault(table, {}).update(keys)
     return recipe_from_dict(raw, RECIPES / f"{name}.toml")
+
+
+# --- Wallén et al.: eq. (33) under several controllers F, and case D with Q != 1 ---------------------------
+
+#: the controllers F (K_p N m/rad, K_d N m s/rad) of the eq. (33) check: the FMU's default PD first, then a
+#: slower and a faster one (closed-loop poles of r -> y at most 0.995, 0.985 and 0.977 in modulus: all stable)
+WALLEN_CONTROLLERS = ((60.0, 4.1), (30.0, 2.0), (120.0, 6.0))
+#: case C with a model error, so that its e_∞ is not 0 for every F trivially: the observer's stiffness 10 % low
+WALLEN_OBSERVER_ERROR = {"k": 450.0}
+#: case D with Q ≠ 1: Q = Qbar(q) Qbar(1/q), Qbar the 2nd-order Butterworth at 0.02 of Nyquist (10 Hz), and
+#: L = q^30, a lead (Norrlöf's Algorithm 1) rather than T_uz^-1: with the stable inverse, whose anti-causal
+#: factor for T_uz's zero at -4.59 is cut at the trial's end, Q (I - L T_uz) has spectral radius 4.5 (its
+#: last rows, spread by Q) and the run diverges; with the lead sup |Q (1 - L T_uz)| = 0.36 on the unit circle,
+#: and L T_uz ≠ 1 makes the formula's denominator 1 - Q (1 - L T_uz) count
+WALLEN_Q = {"q_cutoff": 0.02, "q_order": 2, "l": "lead", "delta": 30, "kappa": 1.0}
+#: trials of those runs: 30 bring case C with the model error to its rounding floor (the change per
+#: iteration falls about 12x a trial), 60 case D with its 0.36 contraction (0.36^60 = 2e-27)
+WALLEN_F_TRIALS, WALLEN_Q_TRIALS = 30, 60
+
+
+def wallen_tail() -> int:
+    """Samples at the end of the trial left out of the e_∞ comparisons under different F: T_uz's sampling
+    zero outside the unit circle (z ≈ -4.59, from ū -> z; F adds none there) is inverted by the stable
+    inverse L anti-causally, from the end of the trial back, so the end's e_∞ carries a transient decaying as
+    |z|^-n with the distance n from the end; n from |z|^-n < the double-precision epsilon."""
+    from cosim.filters import StableInverse
+    from cosim.models import two_mass_closed_loop
+
+    zeros = np.abs(StableInverse(two_mass_closed_loop().T_uz).unstable)
+    return int(np.ceil(np.log(1 / np.finfo(float).eps) / np.log(zeros.min())))
+
+
+def _two_mass_errors(case: str, F: tuple[float, float], trials: int, learner: dict | None = None,
+                     nominal: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The arm errors e_k = r - z_k of every trial, (trials, N), of the shipped case run with the FMU's
+    controller F = (K_p, K_d) and the nominal model's F the same (L is the inverse of the loop it runs on),
+    and the reference r."""
+    from cosim.loop import run_recipe
+
+    kp, kd = F
+    recipe = _variant(f"two_mass_case_{case}", {
+        "plant": {"parameters": {"K_p": kp, "K_d": kd}}, "run": {"trials": trials},
+        "learner": {**(learner or {}), "nominal": {"K_p": kp, "K_d": kd, **(nominal or {})}}})
+    errors, ref = [], []
+    run_recipe(recipe, store=False, on_trial=lambda k, s: (errors.append(s["e_z"][:, 0].copy()),
+                                                           ref.append(s["r"][:, 0])))
+    return np.array(errors), ref[0]
+
+
+#: the rows of the eq. (33) table: label, shipped case, learner changes, nominal-model changes
+WALLEN_F_ROWS = (("A: ẑ = y", "a", {}, {}),
+                 ("C: observer of the true joint", "c", {}, {}),
+                 ("C: observer with k 10 % low", "c", {}, WALLEN_OBSERVER_ERROR),
+                 ("D with Q ≠ 1 (contrast)", "d", WALLEN_Q, {}))
+
+
+def wallen_controller_f(controllers=WALLEN_CONTROLLERS, trials: int = WALLEN_F_TRIALS,
+                        q_trials: int = WALLEN_Q_TRIALS) -> dict:
+    """Eq. (33): case C's e_∞ under each controller F, beside case A's (Table I's (1 - T_yz) r, F-free too)
+    and case D with Q ≠ 1 (whose e_∞ has T_rz in it, so F in it).  Per row label and F: ``e0`` the RMS of
+    e_0 (no learning yet: (1 - T_rz) r, F's own), ``einf`` the RMS of the last trial's e, ``step`` the
+    largest change of e in the last iteration (what is left of the convergence), ``diff`` the largest
+    |e_∞(F) - e_∞(F_0)| against the first F, all on the samples before the :func:`wallen_tail`, and
+    ``end`` the same difference at the trial's last sample."""
+    tail = wallen_tail()
+    out = {"tail": tail, "controllers": tuple(controllers), "rows": {}}
+    for label, case, learner, nominal in WALLEN_F_ROWS:
+        n = q_trials if learner else trials
+        first, rows = None, {}
+        for F in controllers:
+            e, _ = _two_mass_errors(case, F, n, learner, nominal)
+            body = e[:, :-tail]
+            first = e[-1] if first is None else first
+            rows[F] = {"e0": float(np.sqrt(np.mean(e[0] ** 2))), "einf": float(np.sqrt(np.mean(body[-1] ** 2))),
+                       "step": float(np.abs(body[-1] - body[-2]).max()),
+                       "diff": float(np.abs(body[-1] - first[:-tail]).max()), "end": float(abs(e[-1, -1] - first[-1])),
+                       "ratio": float(abs(e[-1, -2] - first[-2]) / max(abs(e[-1, -1] - first[-1]), 1e-300))}
+        out["rows"][label] = rows
+    return out
+
+
+def wallen_f_lines(result: dict) -> list[str]:
+    controllers, tail = result["controllers"], result["tail"]
+    names = [f"K_p {kp:g}, K_d {kd:g}" for kp, kd in controllers]
+    lines = ["### Eq. (33): case C's e_∞ under different controllers F", "",
+             "The paper, after (33): \"Assuming ū_k ≠ 0, thereby implicitly F ≠ 0, it can be noted that the "
+             "expression for e_∞ in (33) is independent of the controller F.\" Each case run on the FMU under "
+             f"{len(controllers)} PD controllers F (the FMU's parameters `K_p`, `K_d`; the nominal model's F set to "
+             f"the same, so that L = T_uz⁻¹ inverts the loop it runs on), {WALLEN_F_TRIALS} iterations, Q = 1 "
+             f"(case D: {WALLEN_Q_TRIALS}, with the Q and the lead L of the next section). RMS in rad, e_∞'s and the differences — the "
+             f"largest |e_∞(F) − e_∞({names[0]})| — over the samples but the last {tail} (below).", "",
+             "| case | F | RMS e_0 | RMS e_∞ | max change, last iteration | max diff. of e_∞ to the first F |",
+             "|---|---|---|---|---|---|"]
+    for label, rows in result["rows"].items():
+        for F, name in zip(controllers, names):
+            v = rows[F]
+            lines.append(f"| {label} | {name} | {v['e0']:.4e} | {v['einf']:.6e} | {v['step']:.1e} | "
+                         + ("—" if F == controllers[0] else f"{v['diff']:.1e}") + " |")
+    c_rows = [result["rows"][label] for label in result["rows"] if label.startswith("C")]
+    worst_c = max(v["diff"] for rows in c_rows for v in rows.values())
+    a = result["rows"]["A: ẑ = y"]
+    d = result["rows"]["D with Q ≠ 1 (contrast)"]
+    d_spread = max(v["einf"] for v in d.values()) / min(v["einf"] for v in d.values())
+    ends = max(v["end"] for rows in c_rows for v in rows.values())
+    ratio = max((v for rows in c_rows for v in rows.values()), key=lambda v: v["end"])["ratio"]
+    lines += ["",
+              f"- Case C: e_∞ is the same under all {len(controllers)} controllers to {worst_c:.0e} rad, the "
+              "rounding floor the iteration sits at (the max change of the last iteration is of the same "
+              "size), also with the observer's model error, where e_∞ ≠ 0 — while e_0, before learning, "
+              f"changes with F by a factor {max(v['e0'] for v in a.values()) / min(v['e0'] for v in a.values()):.1f}. "
+              "Reproduced.",
+              f"- Case A is no contrast: its e_∞ is the same under every F too (to "
+              f"{max(v['diff'] for v in a.values()):.0e} rad), as Table I's row A says — (1 − T_yz⁰) r has no F "
+              "in it: learning from ε = r − y drives y to r whatever F is, and z = T_yz⁰ y follows. What does "
+              f"depend on F is e_∞ with Q ≠ 1: case D's (next section) differs by a factor {d_spread:.2f} between "
+              "the controllers, through the T_rz and T_uz in its formula.",
+              f"- The last {tail} samples are left out: there the trial's end matters. Case C's e_∞ differs between "
+              f"the F by up to {ends:.1e} rad at the last sample, falling by a factor {ratio:.2f} a sample towards "
+              "the start — about 1/4.59, T_uz's sampling zero at −4.59 (of ū → z, outside the unit circle), which "
+              f"L = T_uz⁻¹ inverts anti-causally from the trial's end; {tail} samples take 4.59^−n below the "
+              "double-precision epsilon. Eq. (33) is a transfer-operator statement, without a trial's end.", ""]
+    return lines
+
+
+def zero_phase_matrix(order: int, cutoff: float, n: int) -> np.ndarray:
+    """The lifted Q of cosim.filters.zero_phase_lowpass (edges "steady"), built independently with scipy's
+    Butterworth: F the causal pass from rest (lower-triangular Toeplitz of its pulse response), f its
+    response to the steady start alone; forward (F + f e_0'), backward R (F + f e_0') R, R the reversal:
+    Q = (R F R + R f e_last')(F + f e_0')."""
+    from scipy import signal
+    from scipy.linalg import toeplitz
+
+    sos = signal.butter(order, cutoff, output="sos")
+    pulse = signal.sosfilt(sos, np.r_[1.0, np.zeros(n - 1)])
+    F = toeplitz(pulse, np.zeros(n))
+    f, _ = signal.sosfilt(sos, np.zeros(n), zi=signal.sosfilt_zi(sos))
+    forward = F.copy()
+    forward[:, 0] += f
+    backward = F[::-1, ::-1].copy()
+    backward[:, -1] += f[::-1]
+    return backward @ forward
+
+
+def wallen_case_d_q(trials: int = WALLEN_Q_TRIALS) -> dict:
+    """Case D with Q ≠ 1 (:data:`WALLEN_Q`) on the FMU against Section VI-D's e_∞, computed two ways without
+    the FMU: ``lifted`` the matrix form (Lemma 3, eq. 28 with F_r = F_u = 0, F_y T = T_uz) with the T of the
+    nominal model's pulse response, Q from :func:`zero_phase_matrix` and L the learner's stable inverse
+    (the lead, kappa q^delta: a shifted identity); ``fft`` the transfer-operator form (1 - Q)(1 - T_rz)/(1 - Q(1 - L T_uz)) r
+    on the N-point DFT grid (circular: the trial's ends wrap).  Returns the signals and the agreements."""
+    from scipy import signal
+
+    from cosim.filters import zero_phase_lowpass
+    from cosim.models import two_mass_closed_loop
+
+    e, r = _two_mass_errors("d", WALLEN_CONTROLLERS[0], trials, WALLEN_Q)
+    n = len(r)
+    order, cutoff, kappa, delta = (WALLEN_Q[k] for k in ("q_order", "q_cutoff", "kappa", "delta"))
+    T_uz = two_mass_closed_loop().T_uz
+    T = T_uz.toeplitz(n)                                 # = T_rz: the ILC input is added to r
+    Q = zero_phase_matrix(order, cutoff, n)
+    L = kappa * np.eye(n, k=delta)                      # (L e)(t) = kappa e(t + delta), zero past the end
+    I = np.eye(n)
+    u_inf = np.linalg.solve(I - Q @ (I - L @ T), Q @ L @ (r - T @ r))
+    lifted = r - T @ r - T @ u_inf
+    w = 2 * np.pi * np.fft.fftfreq(n)
+    Qw = np.abs(signal.sosfreqz(signal.butter(order, cutoff, output="sos"), worN=w)[1]) ** 2
+    Tw = T_uz.frequency_response(w)
+    LT = kappa * np.exp(1j * w * delta) * Tw
+    fft = np.real(np.fft.ifft((1 - Qw) * (1 - Tw) / (1 - Qw * (1 - LT)) * np.fft.fft(r)))
+    scale = np.abs(lifted).max()
+    probe = np.sin(np.linspace(0, 7, n)) + np.linspace(0, 1, n)
+    return {"run": e[-1], "lifted": lifted, "fft": fft, "r": r, "e0": e[0], "trials": trials,
+            "step": float(np.abs(e[-1] - e[-2]).max()), "scale": float(scale),
+            "run_vs_lifted": float(np.abs(e[-1] - lifted).max() / scale),
+            "run_vs_fft": float(np.abs(e[-1] - fft).max() / scale),
+            "run_vs_fft_inside": {m: float(np.abs(e[-1] - fft)[m:n - m].max() / scale) for m in (100, 300)},
+            "q_check": float(np.abs(Q @ probe - zero_phase_lowpass(probe, order, cutoff)).max()),
+            "rms": {k: float(np.sqrt(np.mean(v ** 2))) for k, v in (("run", e[-1]), ("lifted", lifted), ("fft", fft),
+                                                                   ("e0", e[0]))}}
+
+
+def wallen_q_lines(result: dict) -> list[str]:
+    rms = result["rms"]
+    fc = WALLEN_Q["q_cutoff"] * 500
+    return ["### Case D with Q ≠ 1: the asymptotic error of Section VI-D", "",
+            "The paper, Section VI-D (its last display, unnumbered; the matrix form is Lemma 3's (28) with "
+            "F_r = F_u = 0, F_y T_ry = T_rz): e_∞(t) = (1 − Q(q))(1 − T_rz⁰(q)) / (1 − Q(q)(1 − L(q)T_uz⁰(q))) "
+            f"r(t). Case D run on the FMU with Q = Q̄(q)Q̄(1/q), Q̄ the order-{WALLEN_Q['q_order']} Butterworth "
+            f"at {WALLEN_Q['q_cutoff']} of Nyquist ({fc:g} Hz; the learners' zero-phase filter, steady edges), "
+            f"L = q^{WALLEN_Q['delta']} (a lead: with L = T_uz⁻¹ the stable inverse's cut anti-causal tail at the "
+            "trial's end, spread by Q, gives ρ(Q(I − L T_uz)) = 4.5 and the run diverges; with the lead "
+            f"sup |Q(1 − L T_uz)| = 0.36), {result['trials']} iterations, the default F. "
+            "The formula is evaluated without the FMU, two ways: the lifted matrices (T from the nominal model's "
+            "pulse response, Q built from scipy's Butterworth as forward and backward passes with steady starts "
+            f"— equal to the learner's filter to {result['q_check']:.0e} —, L the shift by "
+            f"{WALLEN_Q['delta']} samples, zero past the end), which is how Q is applied, edges included; and the transfer-operator form on the N-point "
+            "DFT grid, which wraps the trial's ends onto each other.", "",
+            "| | RMS (rad) | max diff. to the run / max abs(e_∞) |", "|---|---|---|",
+            f"| e_0 (before learning) | {rms['e0']:.4e} | |",
+            f"| run: e_∞ after {result['trials']} iterations | {rms['run']:.6e} | — |",
+            f"| lifted (28), solved | {rms['lifted']:.6e} | {result['run_vs_lifted']:.1e} |",
+            f"| transfer-operator form, DFT | {rms['fft']:.6e} | {result['run_vs_fft']:.1e} |",
+            *(f"| the same, leaving out {m} samples at each end | | {v:.1e} |"
+              for m, v in result["run_vs_fft_inside"].items()), "",
+            f"- The run's e_∞ is the lifted formula's to {result['run_vs_lifted']:.0e} of its largest value (the "
+            f"last iteration still changed e by {result['step']:.0e} rad; the solve of (28) loses what its condition "
+            "number costs): reproduced. The transfer-operator form "
+            f"agrees to {result['run_vs_fft']:.0e} (at the last sample), to "
+            + " and ".join(f"{v:.0e} {m} samples ({m} ms) away from the ends" for m, v in result["run_vs_fft_inside"].items())
+            + ": the paper's SISO form holds inside the trial; at its ends the lead reads zeros past the end, Q "
+            "starts steady and the DFT wraps the ends onto each other, which only the lifted form has right.",
+            f"- With Q ≠ 1 the arm keeps an error: RMS {rms['run']:.2e} rad against {rms['e0']:.2e} before "
+            "learning — the part of (1 − T_rz) r above Q's band, which Q stops the ILC from learning.", ""]
 
 
 def norrlof_example1(sizes: Sizes, images: Path) -> list[str]:
@@ -1240,10 +1455,12 @@ CLAIMS = [
     ("Norrlöf & Gunnarsson", "the experimental floors of Fig. 3–4", "not attempted",
      "they are the real robot's noise and flexibility, which the FMU does not model"),
     ("Wallén et al.", "Table I: e_∞ of cases A–D", "reproduced", "cases A–D: A to 0.04 %, B–D ≈ 0"),
-    ("Wallén et al.", "eq. (33): case C's e_∞ \"is independent of the controller F\"", "not attempted",
-     "needs case C run under two controllers F; not done in this round"),
-    ("Wallén et al.", "case D with Q ≠ 1: e_∞ = (1 − Q)(1 − T_rz)/(1 − Q(1 − L T_uz)) r", "not attempted",
-     "needs a Q ≠ 1 run of case D against the formula; not done in this round"),
+    ("Wallén et al.", "eq. (33): case C's e_∞ \"is independent of the controller F\"", "reproduced",
+     "eq. (33) table: three controllers F, the same e_∞ to 5e-15 rad (also with an observer model error); "
+     "case A's is F-free too, as Table I says"),
+    ("Wallén et al.", "case D with Q ≠ 1 (Section VI-D's last display, unnumbered): e_∞ = (1 − Q)(1 − T_rz)/(1 − "
+     "Q(1 − L T_uz)) r", "reproduced", "case D with Q ≠ 1 table: the run is the lifted (28) to 2e-12; the "
+     "transfer-operator form to 1e-3 away from the trial's ends"),
     ("Butcher et al.", "Table 1, all 27 numbers", "reproduced", "Table 1: the exact moments of the recipe's reading "
      "within 3 of the paper's own standard errors, tested number by number"),
     ("Butcher et al.", "Table 1: the low-pass filter has the smallest norm, the lowest expected error and joint "
