@@ -1045,8 +1045,8 @@ WALLEN_CONTROLLERS = ((60.0, 4.1), (30.0, 2.0), (120.0, 6.0))
 WALLEN_OBSERVER_ERROR = {"k": 450.0}
 #: case D with Q ≠ 1: Q = Qbar(q) Qbar(1/q), Qbar the 2nd-order Butterworth at 0.02 of Nyquist (10 Hz), and
 #: L = q^30, a lead (Norrlöf's Algorithm 1) rather than T_uz^-1: with the stable inverse, whose anti-causal
-#: factor for T_uz's zero at -4.59 is cut at the trial's end, Q (I - L T_uz) has spectral radius 4.5 (its
-#: last rows, spread by Q) and the run diverges; with the lead sup |Q (1 - L T_uz)| = 0.36 on the unit circle,
+#: factor for T_uz's zero at -4.59 is cut at the trial's end, Q (I - L T_uz) has spectral radius 8.2 (4.5 with
+#: L = 0.5 T_uz^-1: its last rows, spread by Q) and the run diverges; with the lead sup |Q (1 - L T_uz)| = 0.36 on the unit circle,
 #: and L T_uz ≠ 1 makes the formula's denominator 1 - Q (1 - L T_uz) count
 WALLEN_Q = {"q_cutoff": 0.02, "q_order": 2, "l": "lead", "delta": 30, "kappa": 1.0}
 #: trials of those runs: 30 bring case C with the model error to its rounding floor (the change per
@@ -1224,7 +1224,7 @@ def wallen_q_lines(result: dict) -> list[str]:
             f"r(t). Case D run on the FMU with Q = Q̄(q)Q̄(1/q), Q̄ the order-{WALLEN_Q['q_order']} Butterworth "
             f"at {WALLEN_Q['q_cutoff']} of Nyquist ({fc:g} Hz; the learners' zero-phase filter, steady edges), "
             f"L = q^{WALLEN_Q['delta']} (a lead: with L = T_uz⁻¹ the stable inverse's cut anti-causal tail at the "
-            "trial's end, spread by Q, gives ρ(Q(I − L T_uz)) = 4.5 and the run diverges; with the lead "
+            "trial's end, spread by Q, gives ρ(Q(I − L T_uz)) = 8.2 (4.5 at L = 0.5 T_uz⁻¹) and the run diverges; with the lead "
             f"sup |Q(1 − L T_uz)| = 0.36), {result['trials']} iterations, the default F. "
             "The formula is evaluated without the FMU, two ways: the lifted matrices (T from the nominal model's "
             "pulse response, Q built from scipy's Butterworth as forward and backward passes with steady starts "
@@ -1239,8 +1239,7 @@ def wallen_q_lines(result: dict) -> list[str]:
             *(f"| the same, leaving out {m} samples at each end | | {v:.1e} |"
               for m, v in result["run_vs_fft_inside"].items()), "",
             f"- The run's e_∞ is the lifted formula's to {result['run_vs_lifted']:.0e} of its largest value (the "
-            f"last iteration still changed e by {result['step']:.0e} rad; the solve of (28) loses what its condition "
-            "number costs): reproduced. The transfer-operator form "
+            f"last iteration still changed e by {result['step']:.0e} rad): reproduced. The transfer-operator form "
             f"agrees to {result['run_vs_fft']:.0e} (at the last sample), to "
             + " and ".join(f"{v:.0e} {m} samples ({m} ms) away from the ends" for m, v in result["run_vs_fft_inside"].items())
             + ": the paper's SISO form holds inside the trial; at its ends the lead reads zeros past the end, Q "
