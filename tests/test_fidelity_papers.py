@@ -151,3 +151,21 @@ def test_wallen_case_d_with_q_is_the_lemma_3_error():
                       DOC)
     assert claim and float(claim.group(1)) == float(f"{result['run_vs_lifted']:.0e}")
     assert float(claim.group(2)) == float(f"{inside[0]:.0e}")
+
+
+@pytest.mark.slow     # two eigenvalue problems of 2001 x 2001, about 20 s
+def test_wallen_case_d_with_q_diverges_with_the_stable_inverse_as_the_doc_says():
+    """Why the case D run with Q != 1 takes a lead: with L = kappa T_uz^-1 the lifted Q (I - L T_uz) has a
+    spectral radius above 1 (the doc's 8.2 and 4.5), the stable inverse's cut tail at the trial's end."""
+    from cosim.filters import StableInverse
+    from cosim.models import two_mass_closed_loop
+
+    n = 2001
+    T_uz = two_mass_closed_loop().T_uz
+    inverse = StableInverse(T_uz)
+    LT = np.column_stack([inverse(c) for c in np.eye(n)]) @ T_uz.toeplitz(n)
+    Q = paper.zero_phase_matrix(paper.WALLEN_Q["q_order"], paper.WALLEN_Q["q_cutoff"], n)
+    rho = [np.abs(np.linalg.eigvals(Q @ (np.eye(n) - kappa * LT))).max() for kappa in (1.0, 0.5)]
+    said = re.search(r"gives ρ\(Q\(I − L T_uz\)\) = ([\d.]+) \(([\d.]+) at L = 0\.5 T_uz⁻¹\)", DOC)
+    assert said and [float(x) for x in said.groups()] == [round(r, 1) for r in rho]
+    assert min(rho) > 1
