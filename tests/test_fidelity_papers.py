@@ -153,7 +153,7 @@ def test_wallen_case_d_with_q_is_the_lemma_3_error():
     assert float(claim.group(2)) == float(f"{inside[0]:.0e}")
 
 
-@pytest.mark.slow     # two eigenvalue problems of 2001 x 2001, about 20 s
+@pytest.mark.slow     # two eigenvalue problems of 2001 x 2001, about a minute
 def test_wallen_case_d_with_q_diverges_with_the_stable_inverse_as_the_doc_says():
     """Why the case D run with Q != 1 takes a lead: with L = kappa T_uz^-1 the lifted Q (I - L T_uz) has a
     spectral radius above 1 (the doc's 8.2 and 4.5), the stable inverse's cut tail at the trial's end."""
