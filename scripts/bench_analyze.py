@@ -15,7 +15,8 @@ parser.add_argument("names", nargs="*", help="recipe file names in recipes/ (def
 parser.add_argument("--repeats", type=int, default=3)
 args = parser.parse_args()
 folder = Path(__file__).resolve().parent.parent / "recipes"
-names = args.names or sorted(p.name for p in folder.glob("*.toml") if "sweep" not in tomllib.loads(p.read_text()))
+names = args.names or sorted(p.name for p in folder.glob("*.toml")
+                            if not {"sweep", "machine"} & set(tomllib.loads(p.read_text())))   # as cosim bench
 print(machine())
 faster = 0
 for i, name in enumerate(names):      # one recipe at a time: each row as soon as it is measured
