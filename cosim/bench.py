@@ -480,7 +480,7 @@ def bench_startup(quick: bool) -> list[str]:
 # --- rerun logging share --------------------------------------------------------------------------
 
 
-def bench_logging(quick: bool) -> list[str]:
+def bench_logging(quick: bool, names: list[str] | None = None) -> list[str]:
     """What the rerun recording adds to a ``cosim run`` as the user waits for it: the whole command
     timed with and without ``--no-rerun``, interleaved, medians.  Every bundled run recipe (with
     ``--quick``: two_mass_heuristic at 3 trials, once).
@@ -496,8 +496,8 @@ def bench_logging(quick: bool) -> list[str]:
     if not folder.is_dir():
         return ["## rerun logging", "recipes/ not found (not a source checkout): skipped"]
     repeats = 1 if quick else 3
-    names = ["two_mass_heuristic.toml"] if quick else sorted(
-        p.name for p in folder.glob("*.toml") if not {"sweep", "machine"} & set(tomllib.loads(p.read_text())))
+    names = names or (["two_mass_heuristic.toml"] if quick else sorted(
+        p.name for p in folder.glob("*.toml") if not {"sweep", "machine"} & set(tomllib.loads(p.read_text()))))
     lines = [f"## rerun logging: `cosim run` with and without --no-rerun, whole process, median of {repeats} "
              f"interleaved (target: <= 10 % of the wall time)",
              f"{'recipe':34s} {'off s':>7s} {'on s':>7s} {'wall +':>7s}   {'cpu off':>7s} {'cpu on':>7s} {'cpu +':>6s}"]
@@ -518,7 +518,7 @@ def bench_logging(quick: bool) -> list[str]:
                 wall[rerun].append(time.perf_counter() - started)
                 after = resource.getrusage(resource.RUSAGE_CHILDREN)
                 cpu[rerun].append(after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime)
-                if done.returncode not in (0, 3):       # 3: a recipe that is meant to diverge
+                if done.returncode not in (0, 3, 5):    # 3 diverged, 5 not converging: it ran, and is timed
                     failed = (done.stderr.strip().splitlines() or ["?"])[-1]
                     break
             if failed:
