@@ -401,9 +401,10 @@ def _serve_web(rrd, port: int, grpc_port: int, note: str | None = None) -> int:
                 raise CosimError(f"cosim view --web: rerun's web server did not answer on port {port} within 30 s")
             time.sleep(0.1)
         url = f"http://localhost:{port}/?url={quote(f'rerun+http://localhost:{grpc_port}/proxy', safe='')}"
-        print(f"serving {rrd} at {url}", flush=True)
-        print(f"cosim: open that URL in a browser; from another machine first: ssh -L {port}:localhost:{port} "
+        # the hint first: whoever reads the URL line and stops the server at once has had the hint too
+        print(f"cosim: open the URL below in a browser; from another machine first: ssh -L {port}:localhost:{port} "
               f"-L {grpc_port}:localhost:{grpc_port} THIS_HOST; Ctrl-C stops it", file=sys.stderr, flush=True)
+        print(f"serving {rrd} at {url}", flush=True)
         code = server.wait()
     finally:
         _end(server)

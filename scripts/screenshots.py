@@ -53,9 +53,10 @@ def screenshot(rrd: Path, png: Path, size: str) -> None:
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         time.sleep(1.0)
+        # RUST_LOG=error: no warning toasts (a Docker container, a software rasterizer) over the picture
         viewer = Path(sys.executable).parent / "rerun"
         subprocess.run([str(viewer), str(rrd), "--screenshot-to", str(png), "--window-size", size,
-                        "--port", str(_free_port())], env={**os.environ, "DISPLAY": f":{display}"},
+                        "--port", str(_free_port())], env={**os.environ, "DISPLAY": f":{display}", "RUST_LOG": "error"},
                        check=True, capture_output=True, timeout=300)
     finally:
         xvfb.terminate()

@@ -303,7 +303,9 @@ def render(rrd: Path, png: Path, size: str = "1600x1000", timeout: float = 240) 
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         time.sleep(1.0)
-        env = {**os.environ, "DISPLAY": f":{display}"}
+        # RUST_LOG=error: the viewer's warnings (a Docker container, a software rasterizer) would be toasts
+        # over the right half of a small window, where the panels the tests read are
+        env = {**os.environ, "DISPLAY": f":{display}", "RUST_LOG": "error"}
         viewer = str(Path(sys.executable).parent / "rerun")
         subprocess.run([viewer, str(rrd), "--screenshot-to", str(png), "--window-size", size,
                         "--port", str(_free_port())], env=env, timeout=timeout, capture_output=True, check=True)
