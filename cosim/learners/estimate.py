@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import CosimError, RecipeError
-from .operators import LearningOperator, q_filter
+from .operators import LearningOperator, q_filter, q_response
 from .protocol import Problem, initial_input, optional_state
 from .registry import register
 
@@ -198,6 +198,84 @@ class Estimate:
             zhat[n] = M @ x
             x = F @ x + B * u_bar[n] + K @ m[n]
         return zhat
+
+    # --- the estimate as a linear map (cosim analyze) --------------------------------------------
+
+    def estimate_inputs(self) -> tuple[str, ...]:
+        """The trial signals zhat is formed from, as :meth:`estimate_from` takes them: ``"measured"``
+        (y), ``"controlled"`` (z) or an FMU output by its name (ū ``torque_output``, z''
+        ``acceleration_output``)."""
+        case = self.params.case
+        if case in ("A", "B"):
+            return ("measured",)
+        if case == "D":
+            return ("controlled",)
+        return ("measured", self.params.torque_output, self.params.acceleration_output)
+
+    def estimate_from(self, signals: dict) -> np.ndarray:
+        """zhat, shape (N,), of a trial whose :meth:`estimate_inputs` are ``signals`` (name -> (N,)).
+
+        zhat is linear in them and starts at rest (F_r = 0 here: ū is measured, not formed from r),
+        so given each signal's response to a unit impulse in u it returns the response of zhat:
+        the Markov parameters of the map M from u to zhat that Lemma 1's H = Q (I - L M) takes."""
+        from ..fmu.trial import Trial
+
+        first = np.asarray(next(iter(signals.values())), dtype=float)
+        n = len(first)
+
+        def column(key):
+            return np.asarray(signals[key], dtype=float).reshape(n, 1) if key in signals else np.zeros((n, 1))
+
+        outputs = {k: np.asarray(v, dtype=float) for k, v in signals.items() if k not in ("measured", "controlled")}
+        trial = Trial(time=np.arange(n) * self.problem.step, inputs=np.zeros((n, 1)), measured=column("measured"),
+                      controlled=column("controlled"), outputs=outputs)
+        return self.estimate(trial)
+
+    def nominal_output(self, signal: str) -> str:
+        """One of :meth:`estimate_inputs` as an output of the nominal closed loop (``TwoMassLoop.OUTPUTS``)."""
+        if signal == "measured":
+            return "y"
+        if signal == "controlled":
+            return "z"
+        return "u_bar" if signal == self.params.torque_output else "z_ddot"
+
+    def nominal_estimate(self):
+        """The nominal closed loop from u (added to r) to zhat, a cosim.models.SisoModel: M = F_u + F_y T_uy
+        of Lemma 1 on the nominal model — T_uy (A), T_yz T_uy (B), the observer on the loop's (ū, y, z'')
+        (C), T_uz (D).  Its Markov parameters equal :meth:`estimate_from` of the nominal loop's."""
+        from ..models import SisoModel
+
+        case, cl = self.params.case, self.model.closed_loop
+        if case == "A":
+            return self.model.T_uy
+        if case == "D":
+            return self.model.T_uz
+        A_cl, B_cl = np.asarray(cl.A, float), np.asarray(cl.B, float)[:, 0]
+        C_cl, D_cl = np.asarray(cl.C, float), np.asarray(cl.D, float)[:, 0]
+        rows = {name: i for i, name in enumerate(self.model.OUTPUTS)}
+        if case == "B":       # x_t(n+1) = A_t x_t + B_t y(n), zhat = C_t x_t + D_t y
+            t = self.T_yz
+            At, Bt, Ct, Dt = np.atleast_2d(t.A), np.atleast_1d(t.B), np.atleast_1d(t.C), float(t.D)
+            c_y, d_y = C_cl[rows["y"]], D_cl[rows["y"]]
+            top = np.hstack([A_cl, np.zeros((len(A_cl), len(At)))])
+            bottom = np.hstack([np.outer(Bt, c_y), At])
+            return SisoModel(A=np.vstack([top, bottom]), B=np.concatenate([B_cl, Bt * d_y]),
+                             C=np.concatenate([Dt * c_y, Ct]), D=Dt * d_y, dt=self.model.dt)
+        plant = self.model.plant           # the observer (12): x(n+1) = F x + B ū(n) + K m(n), zhat = M x
+        A, B = np.asarray(plant.A, float), np.asarray(plant.B, float)[:, 0]
+        C, M = np.asarray(plant.C, float)[[0, 2]], np.asarray(plant.C, float)[1]
+        F = A - self.K @ C
+        c_u, d_u = C_cl[rows["u_bar"]], D_cl[rows["u_bar"]]
+        c_m, d_m = C_cl[[rows["y"], rows["z_ddot"]]], D_cl[[rows["y"], rows["z_ddot"]]]
+        top = np.hstack([A_cl, np.zeros((len(A_cl), len(A)))])
+        bottom = np.hstack([np.outer(B, c_u) + self.K @ c_m, F])
+        return SisoModel(A=np.vstack([top, bottom]), B=np.concatenate([B_cl, B * d_u + self.K @ d_m]),
+                         C=np.concatenate([np.zeros(len(A_cl)), M]), D=0.0, dt=self.model.dt)
+
+    def frequency_response(self, ch: int, w: np.ndarray):
+        """Q(e^{iw}) (zero-phase: |Qbar|^2) and L(e^{iw}): condition (11) is sup |Q| |1 - L M| with M the
+        map from u to zhat (:meth:`nominal_estimate` on the model, the plant's measured one otherwise)."""
+        return q_response(self.params.q_cutoff, self.params.q_order, w), self.L.frequency_response(ch, w)
 
     # --- the protocol ---------------------------------------------------------------------------
 
