@@ -302,6 +302,62 @@ def iteration_map(A_u, A_e, T_markov: np.ndarray, d: int):
     return LinearMap(m, mv, None if A_u.rmatvec is None or A_e.rmatvec is None else rmv, upper, "H"), T
 
 
+def blocked_directions(H, g: np.ndarray, zeros, tol: float = WIDE_BOUND):
+    """The input directions a non-minimum-phase M blocks, or None: each candidate zero z outside the unit
+    circle is refined by Newton's method to a zero of G(z) = sum_k g(k) z^-k (g the Markov parameters
+    H's T takes, from the diagonal on); u(t) = z^(t - m + 1) (real and imaginary parts for a complex z)
+    then reaches the output only through G(z) and the trial's start, |z|^-m.  Those with
+    ||H v - v|| <= ``tol`` are returned as (V, ||H V - V||, the zeros), V orthonormal (m, p)."""
+    m = H.n
+    k = np.arange(len(g))
+    found, columns = [], []
+    for z0 in np.atleast_1d(np.asarray(zeros, dtype=complex)):
+        if abs(z0) <= 1.0 + 1e-6:
+            continue
+        z = z0
+        for _ in range(20):
+            powers = z ** -k.astype(float)
+            value, slope = np.sum(g * powers), np.sum(-k * g * powers / z)
+            if slope == 0:
+                break
+            step = value / slope
+            z = z - step
+            if abs(step) <= 1e-15 * abs(z):
+                break
+        if abs(z) <= 1.0 or any(abs(z - f) <= 1e-9 * abs(z) or abs(z - np.conj(f)) <= 1e-9 * abs(z) for f in found):
+            continue
+        t = np.arange(m) - (m - 1)
+        with np.errstate(under="ignore"):
+            v = z ** t.astype(float)
+        if abs(z.imag) > 1e-12 * abs(z):
+            columns += [v.real, v.imag]
+        else:
+            z = complex(z.real, 0.0)
+            columns.append(v.real)
+        found.append(z)
+    if not columns:
+        return None
+    V, _ = np.linalg.qr(np.column_stack(columns))
+    residual = float(np.linalg.norm(np.asarray(H.matvec(V)) - V, 2))
+    if not residual <= tol:
+        return None
+    return V, residual, [z.real if z.imag == 0 else z for z in found]
+
+
+def deflated(H, V: np.ndarray):
+    """P H P, P = I - V V' (V orthonormal): H on the orthogonal complement of the directions V it keeps
+    (H V = V: in the basis (V, V_perp) H is block upper triangular, so P H P has H's other eigenvalues,
+    and P (u_k - u*) evolves by it alone)."""
+    from .lifted import LinearMap
+
+    def project(x):
+        x = np.asarray(x, dtype=float)
+        return x - V @ (V.T @ x)
+
+    rmv = None if H.rmatvec is None else (lambda w: project(H.rmatvec(project(w))))
+    return LinearMap(H.n, lambda v: project(H.matvec(project(v))), rmv, None, f"P {H.label} P")
+
+
 def lead_kappa_bounds(g: np.ndarray, delta: int, T_freq: np.ndarray, w: np.ndarray) -> tuple[float, float]:
     """kappa bounds for L = kappa q^delta, Q = 1: Theorem 1 (when Q(I - L T) is triangular, i.e.
     delta <= the plant delay, rho = |1 - kappa g(delta)|) and condition (11)
@@ -338,7 +394,7 @@ def spectral_radius_matrix_free(learner, T_markov: np.ndarray, channel: int, n_c
 
 def analyze(learner, T_markov: np.ndarray, e_bar: np.ndarray, channel: int, n_channels: int, against: str,
             T_freq=None, w=None, dense_limit: int = DENSE_LIMIT, g_error: float | None = None, T_at=None,
-            maps=None) -> ChannelAnalysis:
+            maps=None, controlled=None, zeros=None) -> ChannelAnalysis:
     """Analyse one channel of ``learner`` against a plant with Markov parameters ``T_markov`` (N,).
 
     Parameters
@@ -363,6 +419,14 @@ def analyze(learner, T_markov: np.ndarray, e_bar: np.ndarray, channel: int, n_ch
         w -> T(e^{iw}) anywhere, to refine the frequency condition (default: the DTFT of ``T_markov``).
     maps : tuple, optional
         (A_u, A_e, how) from :func:`learner_maps`, when the caller has them already.
+    controlled : tuple, optional
+        (g_z, ez_bar): the Markov parameters from u to the controlled output and its error r - z of the
+        trial with u = 0, when the learner's error is another signal (``estimate``: eps = r - zhat); the
+        predicted asymptotic controlled error r - z is then noted too.
+    zeros : array, optional
+        Candidate zeros of T outside the unit circle (e.g. the nominal model's): each one refined to a
+        zero of ``T_markov``'s transfer function whose input direction u(t) ~ z^t H keeps (eigenvalue 1
+        to within a bound of 1e-6, :func:`blocked_directions`) is taken out, as the delay's samples are.
     """
     from . import lifted
 
@@ -426,6 +490,18 @@ def analyze(learner, T_markov: np.ndarray, e_bar: np.ndarray, channel: int, n_ch
     H, T = iteration_map(A_u, A_e, T_markov, d)
     if d:
         result.notes.append(f"plant delay d = {d}: analysed on u(0..N-1-d) against e(d..N-1)")
+    deflation = 0.0
+    blocked = blocked_directions(H, T_markov[d:], zeros) if zeros is not None and len(zeros) else None
+    if blocked is not None:
+        V, deflation, found = blocked
+        H = deflated(H, V)
+        result.map = "P Q(I - L M) P"
+        listed = ", ".join(f"{z:.6g}" for z in found)
+        result.notes.append(
+            f"{V.shape[1]} input direction(s) u(t) ~ z^(t - m + 1), z = {listed} (zeros of M outside the unit circle), "
+            f"reach the output by less than rounding: H keeps them (H v = v to {deflation:.1e}), as it keeps the last "
+            "d samples; analysed on their orthogonal complement (P the projector onto it; the deflation's residual "
+            "is in the bounds)")
     # ||A_e|| turns the Markov parameters' error into one of H: ||dH|| <= ||A_e|| ||dT|| <= ||A_e|| N g_error
     dense = m <= dense_limit
     if dense:
@@ -444,7 +520,7 @@ def analyze(learner, T_markov: np.ndarray, e_bar: np.ndarray, channel: int, n_ch
         A_e_norm = estimate.value + estimate.bound
     else:    # a rough scale without a transpose
         A_e_norm = float(np.linalg.norm(A_e.matvec(np.ones(n)))) / np.sqrt(n) * 10
-    data = A_e_norm * n * g_error
+    data = A_e_norm * n * g_error + deflation
     method = {"structured": "structured products", "dense": "the learner's dense maps",
               "forward": "the learner's update (no transpose)"}[how]
     if dense:
@@ -494,6 +570,8 @@ def analyze(learner, T_markov: np.ndarray, e_bar: np.ndarray, channel: int, n_ch
         result.notes.append("asymptotic error from the structure: w_u = 0, so e_inf = 0 on e(d..N-1)")
     elif rho_ok:
         b = A_e.matvec(e_bar)[:m]
+        if blocked is not None:
+            b = b - blocked[0] @ (blocked[0].T @ b)
         if dense:
             u_inf = np.linalg.solve(np.eye(m) - M, b)
         else:
@@ -503,6 +581,20 @@ def analyze(learner, T_markov: np.ndarray, e_bar: np.ndarray, channel: int, n_ch
         if u_inf is not None:
             e_inf = np.concatenate([e_bar[:d], e_bar[d:] - T.matvec(u_inf)])
             result.asymptotic_rms = float(np.sqrt(np.mean(e_inf**2)))
+            if controlled is not None:
+                g_z, ez_bar = controlled
+                u_full = np.zeros(n)
+                u_full[:m] = u_inf
+                G_z = lifted.LowerToeplitz(g_z)
+                ez_inf = np.asarray(ez_bar, dtype=float) - G_z.matvec(u_full)
+                kept = ""
+                if blocked is not None:
+                    reach = float(np.linalg.norm(G_z.matvec(np.vstack([blocked[0], np.zeros((d, blocked[0].shape[1]))]))))
+                    if reach > 1e-9 * max(1.0, float(np.max(np.abs(ez_bar)))):
+                        kept = f", plus what the kept direction(s) give z (|G_z v| = {reach:.2g}: not predicted)"
+                result.notes.append(f"predicted asymptotic controlled error r - z, RMS: "
+                                    f"{float(np.sqrt(np.mean(ez_inf ** 2))):.6g}{kept} (the error above is the "
+                                    "learner's eps = r - zhat)")
     return result
 
 
@@ -652,7 +744,8 @@ def analyze_recipe(recipe, n_freq: int = 4096, progress=None) -> dict:
         base = np.tile(operating_input(recipe, r), (n, 1))
         zero_ilc = r if recipe.plant.ilc_enters == "reference" else np.zeros_like(r)
         say("the trial with u = 0")
-        measured = plant.run_trial(zero_ilc).measured
+        zero_trial = plant.run_trial(zero_ilc)
+        measured = zero_trial.measured
         e_bar = r - measured    # a system on a connection takes r at its inputs (prepare)
         feed = getattr(plant, "use_reference", None)
         if feed is not None:   # identified around the held start, as prepare's [model] experiments and r(0) are
@@ -667,15 +760,19 @@ def analyze_recipe(recipe, n_freq: int = 4096, progress=None) -> dict:
         y_scale = float(np.max(np.abs(measured))) + float(np.max(np.abs(base))) if n else 0.0
         from .lifted import single_blas_thread
 
-        base_measured = None
+        base_trial = None
         with single_blas_thread():    # small products from here on: OpenBLAS's threads only spin
             for c in range(channels):
                 amplitude = 1e-3 * max(1e-6, float(np.max(np.abs(r[:, c]))))
                 say(f"channel {c + 1} of {channels}: the plant's impulse response")
                 # at sample 1, not 0: some plants start at rest at their first input (robot_joints)
-                if base_measured is None:    # the unexcited trial, the same for every channel's impulse
-                    base_measured = plant.run_trial(base).measured
-                g = _impulse_response(plant, base, base_measured, amplitude, c)
+                if base_trial is None:    # the unexcited trial, the same for every channel's impulse
+                    base_trial = plant.run_trial(base)
+                if getattr(learner, "estimate_inputs", None) is not None:
+                    report["channels"].append(analyze_estimate(learner, plant, base, base_trial, zero_trial, amplitude,
+                                                               c, channels, w, n_freq, say))
+                    continue
+                g = _impulse_response(plant, base, base_trial.measured, amplitude, c)
                 # g is a difference of two trials over the impulse: each output carries rounding eps |y|
                 g_error = 4.0 * EPS * max(y_scale, float(np.max(np.abs(g))) * amplitude) / amplitude
                 maps = None
@@ -713,6 +810,151 @@ def _impulse_response(plant, base: np.ndarray, base_measured: np.ndarray, amplit
     g = np.zeros(n)
     g[:n - 1] = dy[1:, channel]
     return g
+
+
+def _impulse_trial(plant, base: np.ndarray, amplitude: float, channel: int):
+    """The trial of ``base`` with an impulse of ``amplitude`` at sample 1 on input ``channel``."""
+    excited = np.array(base, dtype=float)
+    excited[1, channel] += amplitude
+    return plant.run_trial(excited)
+
+
+def trial_signal(trial, name: str, channel: int = 0) -> np.ndarray:
+    """One signal of a trial, (N,): ``"measured"`` and ``"controlled"`` this channel's, else an output by name."""
+    if name == "measured":
+        return np.asarray(trial.measured, dtype=float)[:, channel]
+    if name == "controlled":
+        return np.asarray(trial.controlled, dtype=float)[:, channel]
+    outputs = getattr(trial, "outputs", None) or {}
+    if name not in outputs:
+        from .errors import CosimError
+
+        raise CosimError(f"[plant] cosim analyze: the learner needs the output '{name}' but the trial has "
+                         f"{', '.join(sorted(outputs)) or 'none'}")
+    return np.asarray(outputs[name], dtype=float)
+
+
+def with_signals(trial, signals: dict, channel: int = 0):
+    """``trial`` with the named signals (:func:`trial_signal`'s names) replaced, a cosim.fmu.trial.Trial."""
+    import dataclasses
+
+    measured = np.array(trial.measured, dtype=float)
+    controlled = np.array(trial.controlled, dtype=float)
+    outputs = dict(getattr(trial, "outputs", None) or {})
+    for name, value in signals.items():
+        if name == "measured":
+            measured[:, channel] = value
+        elif name == "controlled":
+            controlled[:, channel] = value
+        else:
+            outputs[name] = np.asarray(value, dtype=float)
+    return dataclasses.replace(trial, measured=measured, controlled=controlled, outputs=outputs)
+
+
+def estimate_maps(learner, channel: int, n: int):
+    """A_u = Q and A_eps = Q L of the estimate learner's u_{k+1} = Q (u_k + L eps_k), eps = r - zhat, as
+    :class:`cosim.lifted.LinearMap` (its own zero-phase Q and stable inverse or lead, with transposes)."""
+    from . import lifted
+
+    p, op = learner.params, learner.L
+    Q = lifted.identity(n) if p.q_cutoff is None else lifted.zero_phase(n, p.q_order, p.q_cutoff)
+    inner = lifted.shift_ahead(n, op.delta[channel]) if op.kind == "lead" else \
+        lifted.stable_inverse(n, op.inverses[channel])
+    return Q, Q @ inner.scaled(op.kappa[channel])
+
+
+def estimate_reproduces(learner, A_u, A_e, m_zhat: np.ndarray, responses: dict, trial, channel: int,
+                        n_channels: int) -> bool:
+    """Whether A_u u - A_e (M u), M the lower-triangular Toeplitz map of ``m_zhat`` (u -> zhat), is the
+    learner's own update on a synthetic trial: ``trial`` (u = 0) with each signal s moved by G_s u (G_s
+    the Toeplitz map of ``responses[s]``, as a linear plant moves it), u random; to 1e-9 sqrt(N) of the
+    update's scale.  It checks the maps and that zhat is the linear, from-rest function of the
+    signals that M assumes, on the update that runs."""
+    from .lifted import LowerToeplitz
+
+    n = len(m_zhat)
+    zero = np.zeros((n, n_channels))
+    offset = learner.update(0, zero, zero, trial)[:, channel]
+    u = zero.copy()
+    u[:, channel] = np.random.default_rng(0).standard_normal(n)
+    moved = {s: trial_signal(trial, s, channel) + LowerToeplitz(g).matvec(u[:, channel]) for s, g in responses.items()}
+    probed = learner.update(0, u, zero, with_signals(trial, moved, channel))[:, channel] - offset
+    ours = A_u.matvec(u[:, channel]) - A_e.matvec(LowerToeplitz(m_zhat).matvec(u[:, channel]))
+    scale = max(np.max(np.abs(probed)), np.max(np.abs(ours)), 1e-300)
+    return bool(np.all(np.isfinite(ours)) and np.max(np.abs(ours - probed)) <= 1e-9 * scale * np.sqrt(n))
+
+
+def analyze_estimate(learner, plant, base: np.ndarray, base_trial, zero_trial, amplitude: float, channel: int,
+                     n_channels: int, w: np.ndarray, n_freq: int, say=lambda what: None) -> list[dict]:
+    """The estimate learner (cosim.learners.estimate, cases A-D), Lemma 1: u_{k+1} = H u_k + H_r r with
+    H = Q (I - L M), M the map from u to zhat (A: T_uy; B: T_yz T_uy; C: the observer on the responses
+    of ū, y and z''; D: T_uz).  Against the plant M's Markov parameters are the learner's own estimate
+    (``estimate_from``) of the FMU's impulse responses of the signals it reads (y, z, ū, z'': all from
+    the one impulse trial and the unexcited one); against its nominal model, of the nominal loop's.
+    The maps A_u = Q, A_eps = Q L are checked against the learner's update on a synthetic trial
+    (:func:`estimate_reproduces`) before they are used."""
+    from . import lifted
+
+    n = base.shape[0]
+    names = learner.estimate_inputs()
+    excited = _impulse_trial(plant, base, amplitude, channel)
+    responses, errors = {}, {}
+    for s in names:
+        g = np.zeros(n)
+        g[:n - 1] = ((trial_signal(excited, s, channel) - trial_signal(base_trial, s, channel)) / amplitude)[1:]
+        responses[s] = g
+        scale = float(np.max(np.abs(trial_signal(zero_trial, s, channel)))) + \
+            float(np.max(np.abs(trial_signal(base_trial, s, channel))))
+        # a difference of two trials over the impulse: each output carries rounding eps |s|
+        errors[s] = 4.0 * lifted.EPS * max(scale, float(np.max(np.abs(g))) * amplitude) / amplitude
+    m_zhat = learner.estimate_from(responses)
+    # the error of M's Markov parameters: each signal's through its filter to zhat (its 1-norm)
+    m_error = 0.0
+    for s in names:
+        pulse = {t: np.zeros(n) for t in names}
+        pulse[s][0] = 1.0
+        m_error += float(np.sum(np.abs(learner.estimate_from(pulse)))) * errors[s]
+    r = learner.problem.reference[:, channel]
+    eps_bar = r - learner.estimate(zero_trial)
+    g_z = np.zeros(n)
+    g_z[:n - 1] = ((trial_signal(excited, "controlled", channel) - trial_signal(base_trial, "controlled", channel))
+                   / amplitude)[1:]
+    ez_bar = r - trial_signal(zero_trial, "controlled", channel)
+    A_u, A_e = estimate_maps(learner, channel, n)
+    used = ", ".join({"measured": "y", "controlled": "z"}.get(s, s) for s in names)
+    if not estimate_reproduces(learner, A_u, A_e, m_zhat, responses, zero_trial, channel, n_channels):
+        entry = ChannelAnalysis(channel=channel, against="plant", map="Q(I - L M)")
+        entry.notes.append("the structured maps Q, Q L of this estimate learner do not reproduce its update on a "
+                           "synthetic trial: not analysed")
+        return [entry.as_dict()]
+    maps = (A_u, A_e, "structured")
+    from .filters import _polynomials
+
+    model = learner.nominal_estimate()
+    zeros = np.roots(_polynomials(model)[0])
+    zeros = zeros[np.abs(zeros) > 1.0]
+    case = learner.params.case
+    note = {"A": "M = T_uy (zhat = y)", "B": "M = T_yz T_uy (zhat = T_yz y)",
+            "C": "M = the observer on the responses of ū, y and z'' to u", "D": "M = T_uz (zhat = z)"}[case]
+    say(f"channel {channel + 1} of {n_channels}: against the plant")
+    entry = analyze(learner, m_zhat, eps_bar, channel, n_channels,
+                    f"plant (M: u -> zhat from the FMU's impulse responses of {used})",
+                    lifted.frequency_grid_response(m_zhat, n_freq), w, g_error=m_error, maps=maps,
+                    controlled=(g_z, ez_bar), zeros=zeros)
+    entry.map = entry.map.replace("I - L T", "I - L M")
+    entry.notes.insert(0, f"Lemma 1: H = Q(I - L M), {note}; the error is eps = r - zhat")
+    entries = [entry.as_dict()]
+    say(f"channel {channel + 1} of {n_channels}: against the model")
+    nominal = {s: learner.model.siso(learner.nominal_output(s)).markov(n) for s in names}
+    m_nominal = learner.estimate_from(nominal)
+    response = _frequency_response(model)
+    entry = analyze(learner, m_nominal, eps_bar, channel, n_channels,
+                    "nominal model (the learner's own, cosim.models.two_mass_closed_loop)", response(w), w,
+                    T_at=response, maps=maps, controlled=(learner.model.T_uz.markov(n), ez_bar), zeros=zeros)
+    entry.map = entry.map.replace("I - L T", "I - L M")
+    entry.notes.insert(0, f"Lemma 1: H = Q(I - L M), {note}; the error is eps = r - zhat")
+    entries.append(entry.as_dict())
+    return entries
 
 
 def _frequency_response(model):
@@ -853,6 +1095,8 @@ def format_report(report: dict) -> str:
             criteria = entry.get("criteria", {})
             for key, label, meaning in rows:
                 label = label.format(entry.get("map", "Q(I - L T)"))
+                if key == "frequency" and "L M" in entry.get("map", ""):
+                    label = "sup_w |Q| |1 - L M|"
                 criterion = criteria.get(key)
                 if criterion is None:
                     continue
