@@ -73,6 +73,7 @@ class ChannelAnalysis:
     kappa_stable: float | None = None       # upper bound of kappa for Theorem 1 (lead L, Q = 1)
     kappa_monotone: float | None = None     # upper bound of kappa for condition (11)
     asymptotic_rms: float | None = None
+    asymptotic_controlled_rms: float | None = None   # r - z, when the learner's error is another (estimate)
     notes: list[str] = field(default_factory=list)
     map: str = "Q(I - L T)"                 # the iteration map rho and sigma are of
     samples: int | None = None              # the m = N - d samples H acts on
@@ -138,7 +139,8 @@ class ChannelAnalysis:
 
     def as_dict(self) -> dict:
         out = {k: getattr(self, k) for k in ("channel", "against", "rho", "sigma", "frequency", "kappa_stable",
-                                             "kappa_monotone", "asymptotic_rms", "notes", "map", "samples")}
+                                             "kappa_monotone", "asymptotic_rms", "asymptotic_controlled_rms", "notes", "map",
+                                             "samples")}
         out["criteria"] = {name: c.as_dict() for name, c in self.criteria.items()}
         out["verdict"], out["because"] = self.judge()
         return out
@@ -592,9 +594,9 @@ def analyze(learner, T_markov: np.ndarray, e_bar: np.ndarray, channel: int, n_ch
                     reach = float(np.linalg.norm(G_z.matvec(np.vstack([blocked[0], np.zeros((d, blocked[0].shape[1]))]))))
                     if reach > 1e-9 * max(1.0, float(np.max(np.abs(ez_bar)))):
                         kept = f", plus what the kept direction(s) give z (|G_z v| = {reach:.2g}: not predicted)"
-                result.notes.append(f"predicted asymptotic controlled error r - z, RMS: "
-                                    f"{float(np.sqrt(np.mean(ez_inf ** 2))):.6g}{kept} (the error above is the "
-                                    "learner's eps = r - zhat)")
+                result.asymptotic_controlled_rms = float(np.sqrt(np.mean(ez_inf ** 2)))
+                result.notes.append("the predicted asymptotic error is the learner's, eps = r - zhat; the controlled "
+                                    f"one is r - z{kept}")
     return result
 
 
@@ -885,7 +887,8 @@ def estimate_reproduces(learner, A_u, A_e, m_zhat: np.ndarray, responses: dict, 
 
 
 def analyze_estimate(learner, plant, base: np.ndarray, base_trial, zero_trial, amplitude: float, channel: int,
-                     n_channels: int, w: np.ndarray, n_freq: int, say=lambda what: None) -> list[dict]:
+                     n_channels: int, w: np.ndarray, n_freq: int, say=lambda what: None,
+                     dense_limit: int = DENSE_LIMIT) -> list[dict]:
     """The estimate learner (cosim.learners.estimate, cases A-D), Lemma 1: u_{k+1} = H u_k + H_r r with
     H = Q (I - L M), M the map from u to zhat (A: T_uy; B: T_yz T_uy; C: the observer on the responses
     of ū, y and z''; D: T_uz).  Against the plant M's Markov parameters are the learner's own estimate
@@ -940,7 +943,7 @@ def analyze_estimate(learner, plant, base: np.ndarray, base_trial, zero_trial, a
     entry = analyze(learner, m_zhat, eps_bar, channel, n_channels,
                     f"plant (M: u -> zhat from the FMU's impulse responses of {used})",
                     lifted.frequency_grid_response(m_zhat, n_freq), w, g_error=m_error, maps=maps,
-                    controlled=(g_z, ez_bar), zeros=zeros)
+                    controlled=(g_z, ez_bar), zeros=zeros, dense_limit=dense_limit)
     entry.map = entry.map.replace("I - L T", "I - L M")
     entry.notes.insert(0, f"Lemma 1: H = Q(I - L M), {note}; the error is eps = r - zhat")
     entries = [entry.as_dict()]
@@ -950,7 +953,8 @@ def analyze_estimate(learner, plant, base: np.ndarray, base_trial, zero_trial, a
     response = _frequency_response(model)
     entry = analyze(learner, m_nominal, eps_bar, channel, n_channels,
                     "nominal model (the learner's own, cosim.models.two_mass_closed_loop)", response(w), w,
-                    T_at=response, maps=maps, controlled=(learner.model.T_uz.markov(n), ez_bar), zeros=zeros)
+                    T_at=response, maps=maps, controlled=(learner.model.T_uz.markov(n), ez_bar), zeros=zeros,
+                    dense_limit=dense_limit)
     entry.map = entry.map.replace("I - L T", "I - L M")
     entry.notes.insert(0, f"Lemma 1: H = Q(I - L M), {note}; the error is eps = r - zhat")
     entries.append(entry.as_dict())
@@ -1110,6 +1114,8 @@ def format_report(report: dict) -> str:
                 lines.append(f"    {label:36s} {value:30s} {status}: {meaning} needs < 1")
             if entry.get("asymptotic_rms") is not None:
                 lines.append(f"    {'predicted asymptotic error, RMS':36s} {entry['asymptotic_rms']:.6g}")
+            if entry.get("asymptotic_controlled_rms") is not None:
+                lines.append(f"    {'predicted asymptotic r - z, RMS':36s} {entry['asymptotic_controlled_rms']:.6g}")
             if entry["kappa_monotone"] is not None:
                 for label, bound in (("kappa for stability (Theorem 1)", entry["kappa_stable"]),
                                      ("kappa for monotone convergence (11)", entry["kappa_monotone"])):
