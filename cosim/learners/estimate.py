@@ -58,8 +58,11 @@ class Estimate:
     Q = 1 (``q_cutoff`` absent) or the zero-phase Butterworth of the other learners.
 
     The estimate is formed from the trial's own signals (``trial.measured``, ``trial.controlled``,
-    ``trial.outputs``), not from the loop's e_k; called without a trial (as ``cosim analyze``
-    probes the update) cases A and B take y = r - e_k.
+    ``trial.outputs``), not from the loop's e_k; called without a trial cases A and B take
+    y = r - e_k (C and D need the trial).  zhat is linear in those signals and starts at rest:
+    :meth:`estimate_inputs` names them and :meth:`estimate_from` applies the estimate to given ones,
+    so ``cosim analyze`` forms M below from the FMU's impulse responses of them, and checks its
+    structured Q and Q L against this update on a synthetic trial.
 
     Index conventions: zhat_k(t) is the estimate at sample t of trial k; sample t of u_{k+1}
     learns from eps_k(t + 1) on for the inverse (T_uy and T_uz have one sample of delay) and from
@@ -67,9 +70,15 @@ class Estimate:
     u, which reaches no output within the trial, is never learned with a lead.
 
     Convergence (Lemma 1): u_{k+1} = H u_k + H_r r with
-    H = Q (I - L (F_u + F_y T_uy^0)), H_r = Q L (I - (F_r + F_y T_ry^0)); stable iff rho(H) < 1
-    (Theorem 2) — computed on the samples of u that reach the output (the last one does not), and
-    monotone in u if sigma_max(H) < 1 (Theorem 4).  Then u_k -> u_inf = (I - H)^-1 H_r r (eq. 27).
+    H = Q (I - L (F_u + F_y T_uy^0)) = Q (I - L M), H_r = Q L (I - (F_r + F_y T_ry^0)); M the map
+    from u to zhat: T_uy^0 (A), T_yz T_uy^0 (B), the observer on the loop's (ū, y, z'') (C), T_uz^0
+    (D) (:meth:`nominal_estimate` on the nominal model).  Stable iff rho(H) < 1 (Theorem 2) —
+    computed on the samples of u that reach the output (the last one does not), and monotone in u
+    if sigma_max(H) < 1 (Theorem 4).  Then u_k -> u_inf = (I - H)^-1 H_r r (eq. 27).  A zero z of
+    M outside the unit circle (at 1 ms T_uz has a sampling zero at -4.59, T_yz T_uy one at -1.36)
+    blocks the input u(t) ~ z^t: it reaches zhat only through the trial's start (|z|^-N), and H
+    keeps it (eigenvalue 1), as it keeps the last sample; ``cosim analyze`` computes rho and sigma
+    on the rest.
     Asymptotic controlled error with Q = 1 (Table I, T^0 the true system):
 
     - A: e_inf = (1 - T_yz^0) r
