@@ -3,7 +3,8 @@
 Every built-in learner is linear in (u_k, e_k): ``u_{k+1} = A_u u_k + A_e e_k`` — or is analysed through
 the linear learner its ``analysis_equivalent`` gives (``constrained``: its unconstrained QP, the limit
 that bounds can only slow; ``model_free``: the gradient step its experiments estimate, one iteration
-being three trials).  With the plant's
+being three trials); ``estimate`` learns from eps = r - zhat and is analysed as H = Q(I - L M), M the
+map from u to zhat (:func:`analyze_estimate`).  With the plant's
 lifted operator T (e_k = e_bar - T u_k, e_bar the error of a trial with u = 0) the ILC system is
 
     u_{k+1} = H u_k + A_e e_bar,     H = A_u - A_e T     (= Q(I - L T) for u_{k+1} = Q(u_k + L e_k))
