@@ -318,19 +318,20 @@ def blocked_directions(H, g: np.ndarray, zeros, tol: float = WIDE_BOUND):
         if abs(z0) <= 1.0 + 1e-6:
             continue
         z = z0
-        for _ in range(20):
-            powers = z ** -k.astype(float)
-            value, slope = np.sum(g * powers), np.sum(-k * g * powers / z)
-            if slope == 0:
-                break
-            step = value / slope
-            z = z - step
-            if abs(step) <= 1e-15 * abs(z):
-                break
-        if abs(z) <= 1.0 or any(abs(z - f) <= 1e-9 * abs(z) or abs(z - np.conj(f)) <= 1e-9 * abs(z) for f in found):
+        with np.errstate(all="ignore"):
+            for _ in range(20):
+                powers = z ** -k.astype(float)
+                value, slope = np.sum(g * powers), np.sum(-k * g * powers / z)
+                if slope == 0 or not np.isfinite(value) or not np.isfinite(slope):
+                    break
+                step = value / slope
+                z = z - step
+                if not np.isfinite(z) or abs(z) <= 1.0 or abs(step) <= 1e-15 * abs(z):
+                    break
+        if not np.isfinite(z) or not 1.0 + 1e-6 < abs(z) < 1e6 or any(abs(z - f) <= 1e-9 * abs(z) or abs(z - np.conj(f)) <= 1e-9 * abs(z) for f in found):
             continue
         t = np.arange(m) - (m - 1)
-        with np.errstate(under="ignore"):
+        with np.errstate(all="ignore"):
             v = z ** t.astype(float)
         if abs(z.imag) > 1e-12 * abs(z):
             columns += [v.real, v.imag]
@@ -340,8 +341,14 @@ def blocked_directions(H, g: np.ndarray, zeros, tol: float = WIDE_BOUND):
         found.append(z)
     if not columns:
         return None
-    V, _ = np.linalg.qr(np.column_stack(columns))
-    residual = float(np.linalg.norm(np.asarray(H.matvec(V)) - V, 2))
+    V = np.column_stack(columns)
+    if not np.all(np.isfinite(V)):
+        return None
+    V, _ = np.linalg.qr(V)
+    image = np.asarray(H.matvec(V))
+    if not np.all(np.isfinite(image)):
+        return None
+    residual = float(np.linalg.norm(image - V, 2))
     if not residual <= tol:
         return None
     return V, residual, [z.real if z.imag == 0 else z for z in found]
