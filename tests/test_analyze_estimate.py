@@ -135,3 +135,20 @@ def test_each_bundled_case_recipes_verdict_is_what_its_run_does(case, tmp_path):
         assert plant_entry["criteria"]["sigma"]["status"] == "not met"
         assert abs(plant_entry["frequency"] - 0.999) < 1e-3
         assert z[-1] < 1e-4 * z[0] and 0.5 < z[-1] / z[-2] < 2.0, z
+
+
+def test_a_model_error_the_run_diverges_on_is_never_called_convergent(tmp_path):
+    """Case C with the nominal k 10 % low and the accelerometer trusted (sigma_acc = 0.01): the learner's
+    docstring's max |1 - L T_u,zhat| = 6.3; the run diverges.  Against the plant the analysis may not say
+    it converges (M has no zero outside the unit circle there to deflate: the Newton refinement of the
+    nominal one must fail cleanly, not overflow into the criteria)."""
+    text = (RECIPES / "two_mass_case_c.toml").read_text().replace("sigma_acc = 10.0 ", "sigma_acc = 0.01 ")
+    text = text.replace("kappa = 1.0", "kappa = 1.0\nnominal = { k = 450.0 }")
+    text += "\n[log]\nrerun = false\nplot = false\n"
+    rec = parse_recipe(text, tmp_path / "c_k450.toml")
+    plant_entry = analyze_recipe(rec)["channels"][0][0]
+    assert abs(plant_entry["frequency"] - 6.32) < 0.01 and plant_entry["criteria"]["frequency"]["status"] == "not met"
+    assert plant_entry["criteria"]["sigma"]["status"] == "not met"
+    assert "converge" not in plant_entry["verdict"] or plant_entry["verdict"].startswith("does not"), plant_entry
+    run = run_recipe(rec, output=tmp_path / "out")
+    assert run.verdict.verdict == "diverged"
