@@ -567,6 +567,13 @@ def analyze(learner, T_markov: np.ndarray, e_bar: np.ndarray, channel: int, n_ch
                 rho = lifted.rho_arnoldi(H, result.sigma, scale)
                 if np.isfinite(rho.bound):
                     rho.bound += data * rho.bound / max(lifted.roundoff(m, scale), 1e-300)
+                if rho.status not in (lifted.MET, lifted.NOT_MET) and H.rmatvec is not None \
+                        and result.sigma is not None:
+                    # an eigenvalue Arnoldi cannot pin down (a far-from-normal H): its powers may still
+                    # be shown to contract, which is Theorem 1 at this N
+                    power = lifted.rho_power_bound(H, result.sigma, extra=data)
+                    if power.status == lifted.MET:
+                        rho = power
             result.set("rho", rho)
     if "sigma" in result.criteria:    # rho <= sigma: an ill-conditioned eigenvalue is still bounded by it
         rho = result.criteria["rho"]
@@ -584,6 +591,12 @@ def analyze(learner, T_markov: np.ndarray, e_bar: np.ndarray, channel: int, n_ch
             b = b - blocked[0] @ (blocked[0].T @ b)
         if dense:
             u_inf = np.linalg.solve(np.eye(m) - M, b)
+        elif result.criteria["rho"].value is None and result.criteria["rho"].method.startswith("bounded by ||H^"):
+            # rho is only bounded, by H's powers: GMRES on (I - H) converges about as slowly as those
+            # powers contract, at more cost than the run that shows the limit
+            u_inf = None
+            result.notes.append("asymptotic error not computed: rho < 1 is known from ||H^k||^(1/k) only, and "
+                                "(I - H) u = b is as slow to solve as the iteration is to settle (run it and watch)")
         else:
             u_inf = _fixed_point(H, b)
             if u_inf is None:
@@ -1114,7 +1127,9 @@ def format_report(report: dict) -> str:
                     continue
                 status = criterion["status"] or "not determined"
                 if criterion["value"] is None and criterion.get("upper") is not None:
-                    value = f"<= {criterion['upper']:.6g} (rho <= sigma)"
+                    powers = criterion["method"].startswith("bounded by ||H^")    # lifted.rho_power_bound
+                    by = criterion["method"].split(" (")[0].removeprefix("bounded by ") if powers else "rho <= sigma"
+                    value = f"<= {criterion['upper']:.6g} ({by})"
                 elif criterion["value"] is None:
                     value = "not computed"
                 else:

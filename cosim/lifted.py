@@ -358,6 +358,50 @@ def eigen_condition(y: np.ndarray, x: np.ndarray) -> float:
 ARNOLDI_RESTARTS = 5
 
 
+def rho_power_bound(H: LinearMap, sigma: float, extra: float = 0.0, powers=(4, 16, 64),
+                    budget: float = 3e6) -> Criterion:
+    """An upper bound of rho(H) that needs no eigenvalue: rho(H) <= ||H^k||^(1/k) for every k (Gelfand),
+    ||H^k|| = sigma_max(H^k) by Lanczos (k products of H and k of H' per step), for k in ``powers`` until
+    the bound is below 1.
+
+    A far-from-normal map (a lead past the delay, a zero-phase Q) has sigma > 1 and eigenvalues that
+    Arnoldi iteration cannot pin down; its powers still contract when rho < 1, and this bound proves it
+    (Theorem 1 at this N) without settling rho itself.  ``extra`` bounds ||dH|| (the Markov parameters'
+    error): (||H|| + ||dH||)^k - ||H||^k bounds ||(H + dH)^k - H^k|| and is added before the k-th root,
+    so the bound holds for the true H.  ``budget`` caps the work at that many sample-products (n times
+    the products of H and H'; 3e6 is a few tenths of a second), so that the analysis stays cheaper than
+    the run whatever N is: a power whose Lanczos would not fit in what is left is not tried.  Returns
+    ``upper`` only (``value`` None): met when the smallest bound found is below 1, else not determined."""
+    best, how = np.inf, "not tried"
+    left = budget / H.n
+    for k in powers:
+        steps = min(40, int(left // (2 * k)))
+        if steps < 8:
+            break
+
+        def mv(v, k=k):
+            for _ in range(k):
+                v = H.matvec(v)
+            return v
+
+        def rmv(w, k=k):
+            for _ in range(k):
+                w = H.rmatvec(w)
+            return w
+
+        power = LinearMap(H.n, mv, rmv, None, f"{H.label}^{k}")
+        s = sigma_lanczos(power, tol=1e-3, steps=steps, threshold=1.0)
+        left -= 2 * k * steps
+        perturbed = (sigma + extra) ** k - sigma ** k if extra > 0 else 0.0
+        upper = (s.value + s.bound + perturbed + k * roundoff(H.n, s.value)) ** (1.0 / k)
+        if upper < best:
+            best, how = upper, f"||H^{k}||^(1/{k}) (Gelfand: rho <= ||H^k||^(1/k))"
+        if best < 1.0:
+            break
+    return Criterion(None, np.inf, f"bounded by {how}" if np.isfinite(best) else "power bound not computed",
+                     upper=best if np.isfinite(best) else None)
+
+
 def rho_arnoldi(H: LinearMap, sigma: float | None, scale: float) -> Criterion:
     """rho by Arnoldi iteration (ARPACK) on H's products, the left eigenvector from H' (when known) for the
     eigenvalue's condition; the bound is cond x (the Ritz pair's residual + roundoff)."""

@@ -7,6 +7,8 @@ structured ones (diagonal or Arnoldi, Lanczos, FFT grid): they must agree to the
 stated bounds.  Multiplying the plant or the model by 1 +- 1e-12 must never move a criterion from
 met to not met or back."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -148,3 +150,42 @@ def test_one_part_in_1e12_never_flips_a_criterion(design, dense_limit):
         # Arnoldi iteration does not settle the far-from-normal transient map's rho (its dense eigenvalue is
         # well-conditioned): structured, that design stays undetermined rather than guessed
         assert got.startswith(verdict) or (design == "transient" and dense_limit == 0 and got == "undetermined"), got
+
+
+def test_the_power_bound_proves_rho_below_one_where_sigma_is_above_it():
+    """rho(H) <= ||H^k||^(1/k) (lifted.rho_power_bound): on H = 0.5 I + u v' with v'u = 0 (rho = 0.5,
+    sigma = 1.2, H^k = 0.5^k I + k 0.5^(k-1) u v') the bound is the dense ||H^4||^(1/4) to the Lanczos
+    tolerance it asks for (1e-3, under the 4th root) and decides Theorem 1 although sigma > 1; on a map
+    with rho > 1 it never does."""
+    n = 300
+    rng = np.random.default_rng(5)
+    u, v = rng.standard_normal(n), rng.standard_normal(n)
+    v -= (v @ u) / (u @ u) * u
+    u, v = u / np.linalg.norm(u), v / np.linalg.norm(v)
+    M = 0.5 * np.eye(n) + 1.0 * np.outer(u, v)
+    sigma = np.linalg.norm(M, 2)
+    assert sigma > 1.1 and max(abs(np.linalg.eigvals(M))) == pytest.approx(0.5, abs=1e-6)
+    bound = lifted.rho_power_bound(lifted.dense_map(M), sigma)
+    exact = np.linalg.norm(np.linalg.matrix_power(M, 4), 2) ** 0.25
+    assert bound.status == "met" and bound.method.startswith("bounded by ||H^4||")
+    assert exact <= bound.upper <= exact * (1 + 2e-3) ** 0.25 + 1e-12
+    # a Jordan block past the unit circle (rho = 1.02): whatever power, never below 1
+    J = 1.02 * np.eye(n) + 0.1 * np.eye(n, k=1)
+    assert lifted.rho_power_bound(lifted.dense_map(J), np.linalg.norm(J, 2)).status is None
+
+
+def test_the_two_mass_recipe_is_called_convergent_with_transient_growth_and_its_run_converges(tmp_path):
+    """two_mass_heuristic (a lead of 10 past the delay, a zero-phase Q): sigma = 1.15 > 1 at N = 2000, and
+    Arnoldi cannot pin down rho; ||H^4||^(1/4) = 0.90 proves rho < 1, so the verdict is "converges, with
+    transient growth" -- and the run's learning error falls every trial."""
+    import cosim
+    from cosim.analysis import analyze_recipe
+    from cosim.recipe import load_recipe
+
+    recipe = load_recipe(Path(__file__).resolve().parent.parent / "recipes" / "two_mass_heuristic.toml")
+    (entry,) = analyze_recipe(recipe)["channels"][0]
+    assert entry["verdict"] == "converges, with transient growth", entry["because"]
+    assert entry["criteria"]["sigma"]["status"] == "not met" and entry["criteria"]["rho"]["upper"] < 0.95
+    run = cosim.run(recipe.path, trials=5, output=tmp_path / "run")
+    rms = run.metrics["e_rms"].to_numpy()
+    assert np.all(np.diff(rms) < 0) and run.verdict in ("converging", "converged")
