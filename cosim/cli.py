@@ -10,6 +10,7 @@ trials are on disk either way.
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 
@@ -75,6 +76,7 @@ def _run(args) -> int:
         trials, output = args.trials or planned, folder.path
     elif args.recipe:
         if args.spawn or args.connect or (not args.no_rerun and recording.wanted(args.recipe)):
+            _share_cores_with_the_recorder()
             recording.prestart()    # rerun loads in the recording process while this one loads the rest
         from .recipe import load_recipe
 
@@ -86,6 +88,7 @@ def _run(args) -> int:
 
         recipe = dataclasses.replace(recipe, log=dataclasses.replace(recipe.log, rerun=False))
     if recipe.log.rerun or args.spawn or args.connect:
+        _share_cores_with_the_recorder()
         recording.prestart()
     from .loop import run_line, run_recipe
     from . import status, watchdog
@@ -656,6 +659,20 @@ def _check_path_arguments(args) -> None:
         value = getattr(args, name, None)
         if isinstance(value, str) and value:
             check_length(value, shown, CosimError)
+
+
+def _share_cores_with_the_recorder() -> None:
+    """OpenBLAS's idle threads sleep at once in a run that records, instead of spinning.
+
+    The recording process takes a core from the start (cosim.recording's prestart).  OpenBLAS's threads
+    spin for 2^28 cycles after each call by default (OPENBLAS_THREAD_TIMEOUT, the log2 of that, clamped
+    to [4, 30]; OpenMathLib/OpenBLAS#5171): after the small products of a trial that burnt 0.7 s of CPU
+    in gantry_fnoilc's 1.4 s run and took the recorder's core, +13 % wall time with the recording.  At
+    2^4 they sleep at once: +4 %, while a large factorization (gantry_noilc's 3 x 2000 Cholesky) still
+    uses every thread (one thread, OPENBLAS_NUM_THREADS=1, cost that run 0.35 s).  Read when numpy or
+    scipy loads OpenBLAS, so only before that; a user's own setting is kept."""
+    if "numpy" not in sys.modules and "scipy" not in sys.modules:
+        os.environ.setdefault("OPENBLAS_THREAD_TIMEOUT", "4")
 
 
 def main(argv: list[str] | None = None) -> int:

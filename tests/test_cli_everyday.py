@@ -169,3 +169,22 @@ def test_completion_scripts_complete_the_commands_and_options(tmp_path):
     zsh = cli(["completion", "zsh"])
     assert_ok(zsh)
     assert zsh.out.startswith("#compdef cosim") and "--fresh" in zsh.out
+
+
+@pytest.mark.parametrize("given, expected", [(None, "4"), ("20", "20")])
+def test_a_recorded_run_lets_openblas_threads_sleep_unless_the_user_said_otherwise(given, expected):
+    """Before numpy loads OpenBLAS, a run that records sets OPENBLAS_THREAD_TIMEOUT = 4 (its idle threads
+    sleep at once instead of spinning 2^28 cycles on the recorder's core); a value the user set is kept,
+    and once numpy is loaded (too late for OpenBLAS to read it) nothing is set."""
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_THREAD_TIMEOUT"}
+    if given is not None:
+        env["OPENBLAS_THREAD_TIMEOUT"] = given
+    code = ("import os, sys; from cosim import cli; assert 'numpy' not in sys.modules; "
+            "cli._share_cores_with_the_recorder(); print(os.environ.get('OPENBLAS_THREAD_TIMEOUT'))")
+    done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert done.stdout.strip() == expected
+    late = ("import os, sys, numpy; from cosim import cli; cli._share_cores_with_the_recorder(); "
+            "print(os.environ.get('OPENBLAS_THREAD_TIMEOUT'))")
+    env.pop("OPENBLAS_THREAD_TIMEOUT", None)
+    done = subprocess.run([sys.executable, "-c", late], env=env, capture_output=True, text=True, check=True)
+    assert done.stdout.strip() == "None"
