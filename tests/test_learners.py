@@ -224,7 +224,8 @@ def test_butcher_closed_form_variances(kind, params, expected, equation):
     measured, se = monte_carlo_variance(kind, params)
     # 200 runs x 261 samples: the band is the estimate's own Monte-Carlo error (about 0.6 % of it), three
     # standard errors, in place of a fixed 10 %; 0.6 % is sqrt(2/199/261), the normal theory's, as a check
-    assert se == pytest.approx(measured * np.sqrt(2 / 199 / 261), rel=0.25)
+    # to three of the standard error's own relative errors, 1/sqrt(2 x 260) (measured: within 2 %)
+    assert se == pytest.approx(measured * np.sqrt(2 / 199 / 261), rel=3 / np.sqrt(2 * 260))
     assert abs(measured - expected) <= 3 * se, (measured, expected, se)
 
 
