@@ -480,6 +480,15 @@ def bench_startup(quick: bool) -> list[str]:
 # --- rerun logging share --------------------------------------------------------------------------
 
 
+def run_recipe_names(folder: Path) -> list[str]:
+    """The bundled recipes a benchmark runs: those without a [sweep] (the sweep benchmark's) or a
+    [machine] (a live controller's)."""
+    import tomllib
+
+    return sorted(p.name for p in folder.glob("*.toml")
+                  if not {"sweep", "machine"} & set(tomllib.loads(p.read_text())))
+
+
 def bench_logging(quick: bool, names: list[str] | None = None) -> list[str]:
     """What the rerun recording adds to a ``cosim run`` as the user waits for it: the whole command
     timed with and without ``--no-rerun``, interleaved, medians.  Every bundled run recipe (with
@@ -490,14 +499,12 @@ def bench_logging(quick: bool, names: list[str] | None = None) -> list[str]:
     cores are busy the recording's CPU becomes wall time too."""
     import resource
     import statistics
-    import tomllib
 
     folder = Path(__file__).resolve().parent.parent / "recipes"
     if not folder.is_dir():
         return ["## rerun logging", "recipes/ not found (not a source checkout): skipped"]
     repeats = 1 if quick else 3
-    names = names or (["two_mass_heuristic.toml"] if quick else sorted(
-        p.name for p in folder.glob("*.toml") if not {"sweep", "machine"} & set(tomllib.loads(p.read_text()))))
+    names = names or (["two_mass_heuristic.toml"] if quick else run_recipe_names(folder))
     lines = [f"## rerun logging: `cosim run` with and without --no-rerun, whole process, median of {repeats} "
              f"interleaved (target: <= 10 % of the wall time)",
              f"{'recipe':34s} {'off s':>7s} {'on s':>7s} {'wall +':>7s}   {'cpu off':>7s} {'cpu on':>7s} {'cpu +':>6s}"]
@@ -541,7 +548,6 @@ def bench_analyze(quick: bool, repeats: int | None = None, names: list[str] | No
     Issue 27's target: analysing a design costs less wall time than trying it.  Beside the times,
     each recipe's verdicts (one per channel and system analysed against)."""
     import statistics
-    import tomllib
 
     from .errors import EXIT_DIVERGED, EXIT_DONE, EXIT_NOT_CONVERGING
 
@@ -550,8 +556,7 @@ def bench_analyze(quick: bool, repeats: int | None = None, names: list[str] | No
         return ["## cosim analyze", "recipes/ not found (not a source checkout): skipped"]
     repeats = repeats or (1 if quick else 3)
     if names is None:
-        names = ["two_mass_heuristic.toml"] if quick else sorted(
-            p.name for p in folder.glob("*.toml") if not {"sweep", "machine"} & set(tomllib.loads(p.read_text())))
+        names = ["two_mass_heuristic.toml"] if quick else run_recipe_names(folder)
     lines = [f"## cosim analyze against cosim run --no-rerun, whole process, median of {repeats} interleaved "
              "(target: analyze < run)",
              f"{'recipe':34s} {'analyze s':>9s} {'run s':>7s} {'ratio':>6s}  verdicts"]

@@ -5,18 +5,16 @@ Each recipe's row is printed as soon as it is measured: `cosim analyze --json` a
 by others loads both alike; the medians of K of each, and their ratio (target: below 1)."""
 
 import argparse
-import tomllib
 from pathlib import Path
 
-from cosim.bench import bench_analyze, machine
+from cosim.bench import bench_analyze, machine, run_recipe_names
 
 parser = argparse.ArgumentParser(description=__doc__)
 parser.add_argument("names", nargs="*", help="recipe file names in recipes/ (default: every run recipe)")
 parser.add_argument("--repeats", type=int, default=3)
 args = parser.parse_args()
 folder = Path(__file__).resolve().parent.parent / "recipes"
-names = args.names or sorted(p.name for p in folder.glob("*.toml")
-                            if not {"sweep", "machine"} & set(tomllib.loads(p.read_text())))   # as cosim bench
+names = args.names or run_recipe_names(folder)
 print(machine())
 faster = 0
 for i, name in enumerate(names):      # one recipe at a time: each row as soon as it is measured
